@@ -1,0 +1,16 @@
+//! retroloc-core: the pure vision and geometry of retroloc.
+//!
+//! No I/O, no async, no serde: frames come in as borrowed byte slices and
+//! geometry as plain numbers, so every stage can be tested and benchmarked
+//! alone. See ARCHITECTURE.md at the repository root for the map.
+
+pub mod camera;
+pub mod error;
+pub mod ids;
+pub mod map;
+pub mod marker;
+
+pub use camera::CameraModel;
+pub use error::{Error, Result};
+pub use map::BuildingMap;
+pub use marker::{CellGrid, Decoded, MarkerType};

@@ -1,0 +1,118 @@
+//! `camera.json` (FORMATS.md §3).
+
+use retroloc_core::camera::{CameraModel, Distortion};
+use serde::{Deserialize, Serialize};
+
+/// The camera file: image size, intrinsics, OpenCV distortion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraFile {
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Focal length along u, pixels.
+    pub fx: f64,
+    /// Focal length along v, pixels.
+    pub fy: f64,
+    /// Principal point u.
+    pub cx: f64,
+    /// Principal point v.
+    pub cy: f64,
+    /// OpenCV `[k1, k2, p1, p2, k3]` (shorter: missing terms 0; absent: none;
+    /// 8 terms: the rational model).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dist: Option<Vec<f64>>,
+}
+
+/// A camera file that parses but cannot describe a camera.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraFileError {
+    /// Not JSON of the camera file's shape.
+    #[error("{path}: {message}")]
+    Parse {
+        /// Where in the document.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// Numbers that describe no camera.
+    #[error(transparent)]
+    Invalid(#[from] retroloc_core::Error),
+}
+
+impl CameraFile {
+    /// Parses and validates a camera file.
+    pub fn parse(text: &str) -> Result<CameraModel, CameraFileError> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let file: CameraFile =
+            serde_path_to_error::deserialize(de).map_err(|e| CameraFileError::Parse {
+                path: e.path().to_string(),
+                message: e.inner().to_string(),
+            })?;
+        Ok(file.to_model()?)
+    }
+
+    /// The core camera model.
+    pub fn to_model(&self) -> retroloc_core::Result<CameraModel> {
+        let dist = Distortion::from_opencv(self.dist.as_deref().unwrap_or(&[]))?;
+        CameraModel::new(
+            self.width,
+            self.height,
+            [self.fx, self.fy, self.cx, self.cy],
+            dist,
+        )
+    }
+
+    /// The file form of a camera model.
+    pub fn from_model(c: &CameraModel) -> Self {
+        CameraFile {
+            width: c.width,
+            height: c.height,
+            fx: c.fx,
+            fy: c.fy,
+            cx: c.cx,
+            cy: c.cy,
+            dist: Some(c.dist.to_opencv()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn formats_example_parses() {
+        let c = CameraFile::parse(
+            r#"{"width": 640, "height": 480,
+ "fx": 382.0, "fy": 382.0, "cx": 319.5, "cy": 239.5,
+ "dist": [-0.28, 0.09, 0.0, 0.0, -0.012]}"#,
+        )
+        .unwrap();
+        assert_eq!(c, CameraModel::reference());
+        let back = serde_json::to_string(&CameraFile::from_model(&c)).unwrap();
+        assert_eq!(CameraFile::parse(&back).unwrap(), c);
+    }
+
+    #[test]
+    fn short_and_absent_dist() {
+        let c = CameraFile::parse(
+            r#"{"width": 8, "height": 6, "fx": 5, "fy": 5, "cx": 3.5, "cy": 2.5, "dist": [-0.1]}"#,
+        )
+        .unwrap();
+        assert_eq!(c.dist.k1, -0.1);
+        let c = CameraFile::parse(r#"{"width": 8, "height": 6, "fx": 5, "fy": 5, "cx": 3.5, "cy": 2.5}"#)
+            .unwrap();
+        assert_eq!(c.dist, Distortion::default());
+    }
+
+    #[test]
+    fn errors_name_the_fault() {
+        let e = CameraFile::parse(r#"{"width": 8, "height": 6, "fx": "a"}"#).unwrap_err();
+        assert!(e.to_string().starts_with("fx:"), "{e}");
+        let e = CameraFile::parse(r#"{"width": 8, "height": 6, "fx": -5, "fy": 5, "cx": 3.5, "cy": 2.5}"#)
+            .unwrap_err();
+        assert!(e.to_string().contains("fx must be positive"), "{e}");
+    }
+}

@@ -1,0 +1,28 @@
+//! Detections of a pair as `retroloc detect` prints them (FORMATS.md §8).
+
+use serde::{Deserialize, Serialize};
+
+/// One detected marker.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectionRecord {
+    /// Marker ID.
+    pub id: u64,
+    /// Grid size N.
+    pub grid: u32,
+    /// Outer corners, FORMATS.md §2 order, pixels of the distorted image.
+    pub corners_px: [[f64; 2]; 4],
+    /// The decision's margin, 0 to 1, higher is surer.
+    pub score: f64,
+    /// One-sigma uncertainty of each corner, pixels (an extension).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corner_sigma_px: Option<[f64; 4]>,
+}
+
+/// One output line: the detections of one pair.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectionsLine {
+    /// The pair's stem.
+    pub frame: String,
+    /// Its detections.
+    pub detections: Vec<DetectionRecord>,
+}

@@ -1,0 +1,17 @@
+//! retroloc-proto: the file and wire types of FORMATS.md, in one place.
+//!
+//! Plain serde structs that read and write the contract exactly, plus the
+//! conversions to and from the `retroloc-core` domain types, written here at
+//! the border so that core stays free of serde.
+
+pub mod camera;
+pub mod detections;
+pub mod locate;
+pub mod map;
+pub mod truth;
+
+pub use camera::CameraFile;
+pub use detections::{DetectionRecord, DetectionsLine};
+pub use locate::LocateLine;
+pub use map::{MapError, MapFile, parse_map};
+pub use truth::{GroundTruth, TruthMarker};
