@@ -5,12 +5,17 @@
 //! alone. See ARCHITECTURE.md at the repository root for the map.
 
 pub mod camera;
+pub mod detect;
+pub mod detection;
 pub mod error;
 pub mod ids;
 pub mod map;
 pub mod marker;
+pub mod pose;
+pub mod track;
 
 pub use camera::CameraModel;
+pub use detection::{CellObservation, Detection};
 pub use error::{Error, Result};
 pub use map::BuildingMap;
 pub use marker::{CellGrid, Decoded, MarkerType};

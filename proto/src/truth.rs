@@ -33,4 +33,8 @@ pub struct GroundTruth {
     /// Markers in view but partly occluded (not in `markers`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub occluded: Vec<u64>,
+    /// Markers partly in the image (some corner outside it; not in
+    /// `markers`): a detector may drop them, but must not misread them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub in_view: Vec<u64>,
 }

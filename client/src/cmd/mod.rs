@@ -1,0 +1,34 @@
+//! The subcommands, one module each with its `Args` and its `run`. A new
+//! subcommand is a new module, a variant of [`Command`] and a match arm.
+
+pub mod ids;
+pub mod marker;
+pub mod sheet;
+pub mod sim;
+
+use std::io::Write;
+
+/// The subcommands of `retroloc`.
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Choose marker IDs that are far apart, or check the IDs of a map.
+    Ids(ids::Args),
+    /// Draw one marker as an SVG at true size, to cut or print.
+    Marker(marker::Args),
+    /// Lay out the markers of a map on printable pages (SVG).
+    MarkerSheet(sheet::Args),
+    /// Render a scene's frame pairs with ground truth into a directory.
+    Sim(sim::Args),
+}
+
+impl Command {
+    /// Runs the subcommand, writing its results to `out`.
+    pub fn run(self, out: &mut dyn Write) -> anyhow::Result<()> {
+        match self {
+            Command::Ids(args) => ids::run(&args, out),
+            Command::Marker(args) => marker::run(&args, out),
+            Command::MarkerSheet(args) => sheet::run(&args, out),
+            Command::Sim(args) => sim::run(&args, out),
+        }
+    }
+}

@@ -1,0 +1,19 @@
+//! retroloc-client: the library behind the `retroloc` command-line tool.
+//!
+//! Printable markers and sheets (SVG at true size), ID selection reports and
+//! file loading; the binary's subcommands are thin wrappers over these.
+
+pub mod error;
+pub mod evaluate;
+pub mod files;
+pub mod id_choice;
+pub mod mounting;
+pub mod numbers;
+pub mod pairs;
+pub mod sheet;
+pub mod svg_text;
+pub mod tile;
+
+pub use error::ClientError;
+pub use sheet::{Paper, SheetOptions};
+pub use tile::{Tile, TileStyle};

@@ -1,0 +1,53 @@
+//! `retroloc sim`: a short run of a built-in scene writes pairs, truth, map
+//! and camera; bad scenes and options fail with one clear line.
+
+use crate::support::{retroloc_fails, retroloc_ok};
+
+#[test]
+fn a_short_run_writes_pairs_and_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let list = retroloc_ok(dir.path(), &["sim", "--list"]);
+    let first = list.lines().next().expect("a built-in scene");
+    let out = retroloc_ok(
+        dir.path(),
+        &["sim", first, "run", "--frames", "2", "--seed", "3"],
+    );
+    assert_eq!(out.lines().count(), 1, "one summary line: {out}");
+    assert!(out.contains("2 pairs written to run"), "{out}");
+    let run = dir.path().join("run");
+    for f in [
+        "map.json",
+        "camera.json",
+        "000000_on.png",
+        "000000_off.png",
+        "000001.json",
+    ] {
+        assert!(run.join(f).is_file(), "{f} missing");
+    }
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("000000.json")).unwrap()).unwrap();
+    assert!(
+        truth["floor"].is_string() && truth["position_m"].is_array(),
+        "{truth}"
+    );
+    // What the run wrote is a valid map for the other subcommands.
+    retroloc_ok(dir.path(), &["ids", "--check", "run/map.json"]);
+}
+
+#[test]
+fn unknown_scenes_and_bad_options_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    retroloc_fails(
+        dir.path(),
+        &["sim", "no-such-scene", "out"],
+        &["no-such-scene", "built-in scenes"],
+    );
+    retroloc_fails(
+        dir.path(),
+        &["sim", "paper", "out", "--frames", "0"],
+        &["--frames"],
+    );
+    std::fs::write(dir.path().join("scene.json"), "{").unwrap();
+    retroloc_fails(dir.path(), &["sim", "scene.json", "out"], &["scene.json"]);
+    assert!(!dir.path().join("out").exists());
+}

@@ -1,0 +1,175 @@
+//! Connected components (8-connectivity) of the foreground runs, by
+//! union-find over runs, with the statistics the quad stage needs.
+
+use super::threshold::Run;
+
+/// One connected component of foreground pixels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Component {
+    /// Foreground pixel count.
+    pub pixels: u32,
+    /// Bounding box, inclusive: min x, min y, max x, max y.
+    pub bbox: [u16; 4],
+    /// Indices into the run list of this component's runs, in row order.
+    pub runs: Vec<u32>,
+}
+
+impl Component {
+    /// Bounding box width in pixels.
+    pub fn width(&self) -> u32 {
+        u32::from(self.bbox[2] - self.bbox[0]) + 1
+    }
+
+    /// Bounding box height in pixels.
+    pub fn height(&self) -> u32 {
+        u32::from(self.bbox[3] - self.bbox[1]) + 1
+    }
+}
+
+/// Scratch space of the component stage, reused across frames.
+#[derive(Debug, Default)]
+pub struct ComponentScratch {
+    parent: Vec<u32>,
+    slot: Vec<u32>,
+    /// Components found by the last call, large enough to be candidates.
+    pub components: Vec<Component>,
+}
+
+fn find(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let p = parent[i as usize];
+        parent[i as usize] = parent[p as usize];
+        i = p;
+    }
+    i
+}
+
+fn union(parent: &mut [u32], a: u32, b: u32) {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra != rb {
+        let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+        parent[hi as usize] = lo;
+    }
+}
+
+impl ComponentScratch {
+    /// Labels the runs and keeps the components whose bounding box is at
+    /// least `min_side` pixels on both sides.
+    pub fn label(&mut self, runs: &[Run], row_start: &[u32], min_side: u32) {
+        let n = runs.len();
+        self.parent.clear();
+        self.parent.extend(0..n as u32);
+        let rows = row_start.len().saturating_sub(1);
+        for y in 1..rows {
+            let (prev_a, prev_b) = (row_start[y - 1] as usize, row_start[y] as usize);
+            let (cur_a, cur_b) = (row_start[y] as usize, row_start[y + 1] as usize);
+            let mut j = prev_a;
+            for i in cur_a..cur_b {
+                let r = runs[i];
+                // Skip runs of the row above that end left of this one.
+                while j < prev_b && u32::from(runs[j].x1) + 1 < u32::from(r.x0) {
+                    j += 1;
+                }
+                let mut k = j;
+                while k < prev_b && u32::from(runs[k].x0) <= u32::from(r.x1) + 1 {
+                    union(&mut self.parent, i as u32, k as u32);
+                    k += 1;
+                }
+            }
+        }
+        // Gather: one component per root.
+        self.slot.clear();
+        self.slot.resize(n, u32::MAX);
+        self.components.clear();
+        let mut all: Vec<Component> = Vec::new();
+        for i in 0..n {
+            let root = find(&mut self.parent, i as u32) as usize;
+            let r = runs[i];
+            let s = self.slot[root];
+            let c = if s == u32::MAX {
+                self.slot[root] = all.len() as u32;
+                all.push(Component {
+                    pixels: 0,
+                    bbox: [r.x0, r.y, r.x1, r.y],
+                    runs: Vec::new(),
+                });
+                all.last_mut()
+            } else {
+                all.get_mut(s as usize)
+            };
+            if let Some(c) = c {
+                c.pixels += u32::from(r.x1 - r.x0) + 1;
+                c.bbox[0] = c.bbox[0].min(r.x0);
+                c.bbox[1] = c.bbox[1].min(r.y);
+                c.bbox[2] = c.bbox[2].max(r.x1);
+                c.bbox[3] = c.bbox[3].max(r.y);
+                c.runs.push(i as u32);
+            }
+        }
+        self.components.extend(
+            all.into_iter()
+                .filter(|c| c.width() >= min_side && c.height() >= min_side),
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn runs_of(rows: &[&str]) -> (Vec<Run>, Vec<u32>) {
+        let mut runs = Vec::new();
+        let mut starts = Vec::new();
+        for (y, row) in rows.iter().enumerate() {
+            starts.push(runs.len() as u32);
+            let b = row.as_bytes();
+            let mut x = 0;
+            while x < b.len() {
+                if b[x] == b'#' {
+                    let x0 = x;
+                    while x < b.len() && b[x] == b'#' {
+                        x += 1;
+                    }
+                    runs.push(Run {
+                        y: y as u16,
+                        x0: x0 as u16,
+                        x1: (x - 1) as u16,
+                    });
+                } else {
+                    x += 1;
+                }
+            }
+        }
+        starts.push(runs.len() as u32);
+        (runs, starts)
+    }
+
+    #[test]
+    fn ring_and_inner_blob_are_separate_diagonals_join() {
+        let (runs, starts) = runs_of(&[
+            "#######....",
+            "#.....#....",
+            "#..#..#...#",
+            "#.....#..#.",
+            "#######.#..",
+        ]);
+        let mut s = ComponentScratch::default();
+        s.label(&runs, &starts, 1);
+        let mut sizes: Vec<u32> = s.components.iter().map(|c| c.pixels).collect();
+        sizes.sort();
+        assert_eq!(sizes, vec![1, 3, 20]);
+        let ring = s.components.iter().find(|c| c.pixels == 20).unwrap();
+        assert_eq!(ring.bbox, [0, 0, 6, 4]);
+        s.label(&runs, &starts, 3);
+        assert_eq!(s.components.len(), 2);
+    }
+
+    #[test]
+    fn u_shape_merges_late() {
+        let (runs, starts) = runs_of(&["#...#", "#...#", "#####"]);
+        let mut s = ComponentScratch::default();
+        s.label(&runs, &starts, 1);
+        assert_eq!(s.components.len(), 1);
+        assert_eq!(s.components[0].pixels, 9);
+    }
+}

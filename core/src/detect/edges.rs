@@ -1,0 +1,417 @@
+//! Sub-pixel corners: edge points of the frame's outer edge found on pixel
+//! scanlines of the linear difference, lines fitted to them in ideal
+//! (undistorted) coordinates, corners as the lines' intersections.
+//!
+//! On each scanline across an edge the outer edge is the steepest rise of
+//! the linear profile going inwards. For a symmetric blur the inflection of a
+//! blurred step lies exactly on the edge, whatever the blur; the thin frame's
+//! inner edge (a fall) is too far away to pull it measurably. The peak of the
+//! discrete derivative is located by a Gaussian (log-parabola) fit.
+
+use nalgebra::{Matrix2, Point2, Vector2};
+
+use super::lens::Lens;
+use super::linear::LinearDiff;
+
+/// A line `n . p = d` in ideal coordinates, `n` a unit normal pointing into
+/// the marker.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Line {
+    /// Unit normal, pointing inwards.
+    pub n: Vector2<f64>,
+    /// Offset.
+    pub d: f64,
+    /// Centroid of the fitted points.
+    pub centroid: Vector2<f64>,
+    /// One-sigma residual of a point, ideal units.
+    pub sigma: f64,
+    /// Number of inlier points.
+    pub count: usize,
+    /// Sum of squared positions of the points along the line about the
+    /// centroid (how well the direction is pinned).
+    pub spread2: f64,
+}
+
+/// Parameters of the edge stage.
+#[derive(Debug, Clone, Copy)]
+pub struct EdgeParams {
+    /// Half-width of the search window across the predicted edge, pixels.
+    pub window_px: f64,
+    /// Pixels skipped next to each corner, beyond the frame's thickness.
+    pub corner_margin_px: f64,
+    /// Least fraction of scanlines of a side that must give an inlier point.
+    pub min_inlier_fraction: f64,
+    /// Least rise of the linear profile between two pixels, linear gray.
+    pub min_step: f32,
+}
+
+/// The refined quadrilateral.
+#[derive(Debug, Clone)]
+pub struct EdgeFit {
+    /// Corners in pixels, same order as the input quad.
+    pub corners_px: [Point2<f64>; 4],
+    /// Corners in ideal coordinates.
+    pub corners_ideal: [Vector2<f64>; 4],
+    /// One-sigma corner uncertainty, pixels.
+    pub sigma_px: [f64; 4],
+    /// The fitted sides; side `i` runs from corner `i` to corner `i + 1`.
+    pub lines: [Line; 4],
+    /// Worst fraction of a side's scanlines that gave an inlier point.
+    pub min_inlier_fraction: f64,
+    /// RMS distance of all inlier points to their lines, pixels.
+    pub rms_px: f64,
+}
+
+/// Why the edge stage gave up on a quad.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EdgeFailure {
+    /// A corner could not be mapped to ideal coordinates.
+    OutsideLens,
+    /// Too few edge points on a side (occluded, cut, or not an edge).
+    TooFewPoints {
+        /// The side, 0 = top.
+        side: usize,
+    },
+    /// Two fitted sides are (nearly) parallel.
+    Degenerate,
+}
+
+/// One edge point: position in pixels and strength.
+#[derive(Debug, Clone, Copy)]
+struct EdgePoint {
+    px: Point2<f64>,
+    ideal: Vector2<f64>,
+    weight: f64,
+}
+
+/// Reusable buffers of the edge stage.
+#[derive(Debug, Default)]
+pub struct EdgeScratch {
+    points: Vec<EdgePoint>,
+    residuals: Vec<f64>,
+}
+
+/// Peak offset in (-0.5, 0.5) of three samples around a maximum: Gaussian
+/// interpolation when all are positive, parabolic otherwise.
+fn peak_offset(a: f64, b: f64, c: f64) -> f64 {
+    let off = if a > 0.0 && c > 0.0 {
+        let (la, lb, lc) = (a.ln(), b.ln(), c.ln());
+        let den = la - 2.0 * lb + lc;
+        if den < 0.0 {
+            0.5 * (la - lc) / den
+        } else {
+            0.0
+        }
+    } else {
+        let den = a - 2.0 * b + c;
+        if den < 0.0 { 0.5 * (a - c) / den } else { 0.0 }
+    };
+    off.clamp(-0.5, 0.5)
+}
+
+/// Weighted total-least-squares line through points, normal oriented like
+/// `inward`.
+fn fit_line(points: &[EdgePoint], inward: Vector2<f64>) -> Option<Line> {
+    let wsum: f64 = points.iter().map(|p| p.weight).sum();
+    if points.len() < 2 || wsum <= 0.0 {
+        return None;
+    }
+    let c = points
+        .iter()
+        .map(|p| p.ideal * p.weight)
+        .sum::<Vector2<f64>>()
+        / wsum;
+    let mut m = Matrix2::zeros();
+    for p in points {
+        let d = p.ideal - c;
+        m += d * d.transpose() * p.weight;
+    }
+    let eig = m.symmetric_eigen();
+    let (i_min, i_max) = if eig.eigenvalues[0] < eig.eigenvalues[1] {
+        (0, 1)
+    } else {
+        (1, 0)
+    };
+    let mut n: Vector2<f64> = eig.eigenvectors.column(i_min).into_owned();
+    if n.dot(&inward) < 0.0 {
+        n = -n;
+    }
+    let dir: Vector2<f64> = eig.eigenvectors.column(i_max).into_owned();
+    let spread2 = points.iter().map(|p| (p.ideal - c).dot(&dir).powi(2)).sum();
+    let ss: f64 = points.iter().map(|p| (p.ideal - c).dot(&n).powi(2)).sum();
+    let dof = (points.len() as f64 - 2.0).max(1.0);
+    Some(Line {
+        n,
+        d: n.dot(&c),
+        centroid: c,
+        sigma: (ss / dof).sqrt(),
+        count: points.len(),
+        spread2,
+    })
+}
+
+fn intersect(a: &Line, b: &Line) -> Option<Vector2<f64>> {
+    let m = Matrix2::new(a.n.x, a.n.y, b.n.x, b.n.y);
+    let det = m.determinant();
+    if det.abs() < 1e-6 {
+        return None;
+    }
+    m.try_inverse().map(|inv| inv * Vector2::new(a.d, b.d))
+}
+
+/// Variance of a line's offset at point `p` (ideal units squared).
+fn offset_variance(l: &Line, p: Vector2<f64>) -> f64 {
+    let dir = Vector2::new(-l.n.y, l.n.x);
+    let t = (p - l.centroid).dot(&dir);
+    let n = l.count as f64;
+    let s2 = l.sigma.max(1e-9).powi(2);
+    s2 * (1.0 / n + t * t / l.spread2.max(1e-18))
+}
+
+impl EdgeScratch {
+    /// Refines a clockwise-on-screen quad whose corners lie near the frame's
+    /// outer corners. `thickness_px` is the frame's apparent width.
+    pub fn refine(
+        &mut self,
+        quad_px: &[Point2<f64>; 4],
+        thickness_px: f64,
+        img: &LinearDiff<'_>,
+        lens: &Lens,
+        params: &EdgeParams,
+    ) -> Result<EdgeFit, EdgeFailure> {
+        let mut ideal = [Vector2::zeros(); 4];
+        for (k, q) in quad_px.iter().enumerate() {
+            ideal[k] = lens.to_ideal(*q).ok_or(EdgeFailure::OutsideLens)?;
+        }
+        let mut lines = [None; 4];
+        let mut worst_fraction: f64 = 1.0;
+        let mut ss = 0.0;
+        let mut count = 0usize;
+        // Two passes: the first searches around the initial quad, the second
+        // in a narrower window around the first fit's sides.
+        for pass in 0..2 {
+            let window = if pass == 0 {
+                params.window_px
+            } else {
+                (params.window_px * 0.5).max(1.5)
+            };
+            let mut new_lines = [None; 4];
+            worst_fraction = 1.0;
+            ss = 0.0;
+            count = 0;
+            for side in 0..4 {
+                let (a, b) = (ideal[side], ideal[(side + 1) % 4]);
+                let (attempted, points) =
+                    self.scan_side(a, b, thickness_px, window, img, lens, params);
+                if points < 4 {
+                    return Err(EdgeFailure::TooFewPoints { side });
+                }
+                let inward_px = {
+                    let (pa, pb) = (lens.to_pixel(a), lens.to_pixel(b));
+                    let t = (pb - pa).normalize();
+                    Vector2::new(-t.y, t.x)
+                };
+                let line = self.fit_robust(inward_px, lens, a, b)?;
+                let fraction = line.count as f64 / attempted.max(1) as f64;
+                if fraction < params.min_inlier_fraction || line.count < 4 {
+                    return Err(EdgeFailure::TooFewPoints { side });
+                }
+                worst_fraction = worst_fraction.min(fraction);
+                let scale = lens.local_scale(line.centroid);
+                ss += (line.sigma * scale).powi(2) * line.count as f64;
+                count += line.count;
+                new_lines[side] = Some(line);
+            }
+            let Some(l) = new_lines.iter().copied().collect::<Option<Vec<Line>>>() else {
+                return Err(EdgeFailure::Degenerate);
+            };
+            for k in 0..4 {
+                ideal[k] = intersect(&l[(k + 3) % 4], &l[k]).ok_or(EdgeFailure::Degenerate)?;
+            }
+            lines = new_lines;
+        }
+        let Some(l) = lines.iter().copied().collect::<Option<Vec<Line>>>() else {
+            return Err(EdgeFailure::Degenerate);
+        };
+        let lines = [l[0], l[1], l[2], l[3]];
+        let mut sigma_px = [0.0; 4];
+        let mut corners_px = [Point2::origin(); 4];
+        for k in 0..4 {
+            let (la, lb) = (&lines[(k + 3) % 4], &lines[k]);
+            let sin = (la.n.x * lb.n.y - la.n.y * lb.n.x).abs().max(0.2);
+            let var = offset_variance(la, ideal[k]) + offset_variance(lb, ideal[k]);
+            sigma_px[k] = (var.sqrt() / sin * lens.local_scale(ideal[k])).max(0.01);
+            corners_px[k] = lens.to_pixel(ideal[k]);
+        }
+        Ok(EdgeFit {
+            corners_px,
+            corners_ideal: ideal,
+            sigma_px,
+            lines,
+            min_inlier_fraction: worst_fraction,
+            rms_px: (ss / count.max(1) as f64).sqrt(),
+        })
+    }
+
+    /// Collects edge points of the side from ideal `a` to ideal `b`; returns
+    /// (scanlines attempted, points found).
+    #[allow(clippy::too_many_arguments)]
+    fn scan_side(
+        &mut self,
+        a: Vector2<f64>,
+        b: Vector2<f64>,
+        thickness_px: f64,
+        window_px: f64,
+        img: &LinearDiff<'_>,
+        lens: &Lens,
+        params: &EdgeParams,
+    ) -> (usize, usize) {
+        self.points.clear();
+        let (pa, pb) = (lens.to_pixel(a), lens.to_pixel(b));
+        let len_px = (pb - pa).norm();
+        let margin = thickness_px + params.corner_margin_px;
+        if len_px < 2.0 * margin + 3.0 {
+            return (0, 0);
+        }
+        // One scanline per pixel of length, at most 48 a side.
+        let samples = ((len_px - 2.0 * margin) as usize).clamp(3, 48);
+        let t_px = (pb - pa) / len_px;
+        let horizontal = t_px.x.abs() >= t_px.y.abs();
+        let r = window_px.ceil() as i64;
+        let mut attempted = 0;
+        for s in 0..samples {
+            let f = (margin + (len_px - 2.0 * margin) * (s as f64 + 0.5) / samples as f64) / len_px;
+            // Follow the straight ideal line, so the curved image of the edge
+            // is tracked through the distortion.
+            let p = lens.to_pixel(a + (b - a) * f);
+            attempted += 1;
+            if let Some(pt) = scan_one(p, t_px, horizontal, r, img, params) {
+                if let Some(id) = lens.to_ideal(pt.0) {
+                    self.points.push(EdgePoint {
+                        px: pt.0,
+                        ideal: id,
+                        weight: pt.1,
+                    });
+                }
+            }
+        }
+        (attempted, self.points.len())
+    }
+
+    /// Fits the side's points, drops outliers (beyond 3 robust sigmas,
+    /// within 0.25 to 1 px), and fits again.
+    fn fit_robust(
+        &mut self,
+        inward_px: Vector2<f64>,
+        lens: &Lens,
+        a: Vector2<f64>,
+        b: Vector2<f64>,
+    ) -> Result<Line, EdgeFailure> {
+        // Inward normal in ideal coordinates: perpendicular to a->b, on the
+        // side that maps to `inward_px`.
+        let t = (b - a).normalize();
+        let mut inward = Vector2::new(-t.y, t.x);
+        let mid = (a + b) * 0.5;
+        let probe = lens.to_pixel(mid + inward * 1e-4) - lens.to_pixel(mid);
+        if probe.dot(&inward_px) < 0.0 {
+            inward = -inward;
+        }
+        let first = fit_line(&self.points, inward).ok_or(EdgeFailure::Degenerate)?;
+        let scale = lens.local_scale(first.centroid);
+        self.residuals.clear();
+        self.residuals.extend(
+            self.points
+                .iter()
+                .map(|p| (first.n.dot(&p.ideal) - first.d).abs() * scale),
+        );
+        let mut sorted = self.residuals.clone();
+        sorted.sort_by(f64::total_cmp);
+        let mad = sorted[sorted.len() / 2] * 1.4826;
+        let limit = (3.0 * mad).clamp(0.25, 1.0);
+        let mut k = 0;
+        let residuals = &self.residuals;
+        self.points.retain(|_| {
+            let keep = residuals[k] <= limit;
+            k += 1;
+            keep
+        });
+        fit_line(&self.points, inward).ok_or(EdgeFailure::Degenerate)
+    }
+}
+
+/// One scanline through pixel position `p` across an edge running along
+/// `t_px`: the position of the steepest inward rise and its size.
+fn scan_one(
+    p: Point2<f64>,
+    t_px: Vector2<f64>,
+    horizontal: bool,
+    r: i64,
+    img: &LinearDiff<'_>,
+    params: &EdgeParams,
+) -> Option<(Point2<f64>, f64)> {
+    // Inward normal on screen (corners run clockwise): (-t.y, t.x).
+    let inward = Vector2::new(-t_px.y, t_px.x);
+    // Scan along a column (horizontal edge) or a row (vertical edge),
+    // stepping inwards.
+    let (step_x, step_y) = if horizontal {
+        (0i64, if inward.y >= 0.0 { 1 } else { -1 })
+    } else {
+        (if inward.x >= 0.0 { 1 } else { -1 }, 0i64)
+    };
+    // The scanline through the integer column (row) nearest p, with the
+    // predicted crossing moved along the edge direction.
+    let (cx, cy) = if horizontal {
+        let x = p.x.round();
+        (x, p.y + (x - p.x) * t_px.y / t_px.x)
+    } else {
+        let y = p.y.round();
+        (p.x + (y - p.y) * t_px.x / t_px.y, y)
+    };
+    let (x0, y0) = (cx.round() as i64, cy.round() as i64);
+    let n = (2 * r + 1) as usize;
+    let mut vals = [0f32; 16];
+    if n + 1 > vals.len() {
+        return None;
+    }
+    for k in 0..=n {
+        let off = k as i64 - r - 1;
+        vals[k] = img.at(x0 + step_x * off, y0 + step_y * off)?;
+    }
+    // Differences between neighbours, d[k] sits between vals[k] and vals[k+1].
+    let mut best = 0usize;
+    let mut best_d = f32::MIN;
+    for k in 0..n {
+        let d = vals[k + 1] - vals[k];
+        if d > best_d {
+            best_d = d;
+            best = k;
+        }
+    }
+    if best_d < params.min_step || best == 0 || best + 1 >= n {
+        return None;
+    }
+    let dm = f64::from(vals[best] - vals[best - 1]);
+    let dp = f64::from(vals[best + 2] - vals[best + 1]);
+    let delta = peak_offset(dm, f64::from(best_d), dp);
+    // Position along the scan of the rise: between samples best and best+1.
+    let along = (best as i64 - r - 1) as f64 + 0.5 + delta;
+    let pt = Point2::new(
+        x0 as f64 + step_x as f64 * along,
+        y0 as f64 + step_y as f64 * along,
+    );
+    Some((pt, f64::from(best_d)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaussian_peak_offset_is_exact_for_gaussians() {
+        for true_off in [-0.4, -0.13, 0.0, 0.21, 0.45] {
+            let g = |x: f64| (-(x - true_off).powi(2) / (2.0 * 0.6f64.powi(2))).exp();
+            let est = peak_offset(g(-1.0), g(0.0), g(1.0));
+            assert!((est - true_off).abs() < 1e-9, "{true_off}: {est}");
+        }
+    }
+}

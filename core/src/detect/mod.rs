@@ -1,0 +1,546 @@
+//! Marker detection in an (LED-on, LED-off) frame pair.
+//!
+//! Stages, each timed: `difference` (on - off and tile extrema, one pass),
+//! `threshold` (local thresholds, foreground runs), `components` (union-find
+//! over runs), `quads` (ring test, hull, largest quad), `edges` (sub-pixel
+//! lines in ideal coordinates, corners), `decode` (homography, cells, gaps,
+//! ID). A [`Detector`] owns all scratch space and reuses it across calls.
+
+mod components;
+mod decode;
+mod edges;
+mod frame;
+mod lens;
+mod linear;
+mod quad;
+mod threshold;
+
+#[cfg(test)]
+mod tests;
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use nalgebra::Point2;
+
+pub use frame::GrayFrame;
+pub use lens::Lens;
+
+use crate::camera::CameraModel;
+use crate::detection::{CellObservation, Detection};
+use crate::error::{Error, Result};
+use crate::map::BuildingMap;
+use crate::marker::MarkerType;
+use components::ComponentScratch;
+use decode::{DecodeFailure, DecodeParams, GridSampler, SquareHomography};
+use edges::{EdgeFailure, EdgeParams, EdgeScratch};
+use linear::{LinearDiff, linear_lut};
+use threshold::{ThresholdParams, ThresholdScratch};
+
+/// Tunables of the detector. Every field documents its trade-off.
+#[derive(Debug, Clone)]
+pub struct DetectorConfig {
+    /// Marker shapes to look for. Default: the small and large types of
+    /// FORMATS.md §2. Replaced by the map's shapes in [`Detector::set_map`].
+    pub shapes: Vec<MarkerType>,
+    /// The camera's output gamma (2.2 for most cameras, 1.0 for a linear
+    /// sensor). Sub-pixel work undoes it; a wrong value biases corners by a
+    /// fraction of a pixel outwards (too low) or inwards (too high).
+    pub gamma: f32,
+    /// Least max - min of a 24 x 24 px neighbourhood of the difference image
+    /// for its pixels to be foreground. Lower finds dimmer markers far off
+    /// axis and lets more noise through. Default 10 gray levels.
+    pub min_contrast: u8,
+    /// Least difference for any foreground pixel. Default 6.
+    pub min_value: u8,
+    /// Where the local threshold sits between the neighbourhood's darkest
+    /// and brightest difference (0..1). Lower keeps thin, faint frames in
+    /// one piece; higher keeps cells apart from the frame. Default 0.4.
+    pub threshold_fraction: f64,
+    /// Blur of optics plus pixel aperture, pixels (one sigma); sets the
+    /// expected level of small cells. Default 0.8.
+    pub psf_sigma_px: f64,
+    /// Smooth the difference (3 x 3 box) before thresholding: finds faint
+    /// frames far off axis; costs one more pass. Sub-pixel work always reads
+    /// the unsmoothed frames. Default on.
+    pub smooth: bool,
+    /// Least fraction of a candidate's hull that its best quad covers.
+    /// Default 0.7.
+    pub min_quad_coverage: f64,
+    /// Least bounding box side of a candidate, pixels. Default 10: a small
+    /// marker whose frame is about 2 px wide is about 30 px across.
+    pub min_side_px: u32,
+    /// Most foreground fraction of a candidate's hull: rings are hollow,
+    /// lamps and sun patches are not. Default 0.6.
+    pub max_fill: f64,
+    /// Half-width of the edge search, pixels. Default 3.
+    pub edge_window_px: f64,
+    /// Least fraction of each side's scanlines with a good edge point;
+    /// guards against occluded and cut markers. Default 0.6.
+    pub min_edge_fraction: f64,
+    /// Least decision margin (0..1) of the weakest cell or gap. Default 0.25.
+    pub min_margin: f64,
+    /// Keep every dropped candidate with its reason in [`DetectOutput::rejected`].
+    pub debug: bool,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        DetectorConfig {
+            shapes: vec![MarkerType::SMALL, MarkerType::LARGE],
+            gamma: 2.2,
+            min_contrast: 10,
+            min_value: 6,
+            threshold_fraction: 0.4,
+            psf_sigma_px: 0.8,
+            min_quad_coverage: 0.7,
+            smooth: true,
+            min_side_px: 10,
+            max_fill: 0.6,
+            edge_window_px: 3.0,
+            min_edge_fraction: 0.6,
+            min_margin: 0.25,
+            debug: false,
+        }
+    }
+}
+
+/// Wall time of each stage of the last call.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// on - off and tile extrema.
+    pub difference: Duration,
+    /// Local thresholds and runs.
+    pub threshold: Duration,
+    /// Connected components.
+    pub components: Duration,
+    /// Ring test, hull and quad.
+    pub quads: Duration,
+    /// Sub-pixel edges and corners.
+    pub edges: Duration,
+    /// Sampling, decoding and cell centres.
+    pub decode: Duration,
+}
+
+impl StageTimes {
+    /// Sum of all stages.
+    pub fn total(&self) -> Duration {
+        self.difference + self.threshold + self.components + self.quads + self.edges + self.decode
+    }
+}
+
+/// Why a candidate was dropped.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RejectReason {
+    /// It touches the image border: the marker may be cut.
+    TouchesBorder,
+    /// It holds saturated pixels of the LED-on frame.
+    Saturated,
+    /// It is filled, not a ring (a lamp, the sun, a cell).
+    NotARing {
+        /// Foreground fraction of its hull.
+        fill: f64,
+    },
+    /// No quadrilateral fits its outline.
+    NoQuad,
+    /// The quad is far from its hull: not a square seen in perspective.
+    PoorQuad {
+        /// Fraction of the hull's area the quad covers.
+        coverage: f64,
+    },
+    /// The sub-pixel edge fit failed.
+    Edge(EdgeFailure),
+    /// The grid did not read.
+    Decode(DecodeFailure),
+    /// It decoded to an ID the map does not hold.
+    UnknownId(u64),
+}
+
+impl std::fmt::Display for RejectReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RejectReason::TouchesBorder => write!(f, "touches the image border"),
+            RejectReason::Saturated => write!(f, "saturated pixels"),
+            RejectReason::NotARing { fill } => write!(f, "not a ring (fill {fill:.2})"),
+            RejectReason::NoQuad => write!(f, "no quadrilateral"),
+            RejectReason::PoorQuad { coverage } => {
+                write!(f, "quad covers {coverage:.2} of the outline")
+            }
+            RejectReason::Edge(EdgeFailure::OutsideLens) => write!(f, "outside the lens model"),
+            RejectReason::Edge(EdgeFailure::TooFewPoints { side }) => {
+                write!(f, "too few edge points on side {side} (occluded or cut)")
+            }
+            RejectReason::Edge(EdgeFailure::Degenerate) => write!(f, "degenerate edges"),
+            RejectReason::Decode(d) => write!(
+                f,
+                "{}",
+                match d {
+                    DecodeFailure::OutOfImage => "cells outside the image or saturated",
+                    DecodeFailure::LowContrast => "frame hardly brighter than its gaps",
+                    DecodeFailure::GapNotDark => "a gap between cells is bright",
+                    DecodeFailure::CornerRule => "corner cells break the rule",
+                    DecodeFailure::LowMargin => "a cell is too close to the threshold",
+                }
+            ),
+            RejectReason::UnknownId(id) => write!(f, "id {id} is not in the map"),
+        }
+    }
+}
+
+/// A dropped candidate and why (debug mode).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rejection {
+    /// Bounding box: min x, min y, max x, max y.
+    pub bbox: [u16; 4],
+    /// Its quad, if it got that far.
+    pub quad_px: Option<[Point2<f64>; 4]>,
+    /// Why it was dropped.
+    pub reason: RejectReason,
+}
+
+/// Everything one call found.
+#[derive(Debug, Clone, Default)]
+pub struct DetectOutput {
+    /// Decoded markers, in the order found (top to bottom).
+    pub detections: Vec<Detection>,
+    /// Dropped candidates with reasons (only with `debug`).
+    pub rejected: Vec<Rejection>,
+    /// Pixels saturated in the LED-on frame (where nothing can be measured).
+    pub saturated_px: usize,
+    /// Stage timings of the call.
+    pub times: StageTimes,
+}
+
+/// The marker detector: configuration, camera, valid IDs, and all scratch
+/// buffers, reused across calls.
+pub struct Detector {
+    config: DetectorConfig,
+    lens: Lens,
+    lut: [f32; 256],
+    /// ID -> shape index, when a map restricts the IDs.
+    valid_ids: Option<HashMap<u64, usize>>,
+    threshold: ThresholdScratch,
+    components: ComponentScratch,
+    edges: EdgeScratch,
+    hull_in: Vec<Point2<f64>>,
+    hull_out: Vec<Point2<f64>>,
+    output: DetectOutput,
+}
+
+impl Detector {
+    /// A detector without a camera model (edges fitted in pixel
+    /// coordinates) and without an ID restriction.
+    pub fn new(config: DetectorConfig) -> Self {
+        let lut = linear_lut(config.gamma);
+        Detector {
+            config,
+            lens: Lens::pinhole(),
+            lut,
+            valid_ids: None,
+            threshold: ThresholdScratch::default(),
+            components: ComponentScratch::default(),
+            edges: EdgeScratch::default(),
+            hull_in: Vec::new(),
+            hull_out: Vec::new(),
+            output: DetectOutput::default(),
+        }
+    }
+
+    /// Fits edges in the camera's undistorted coordinates (builds a table
+    /// once; frames must then have the camera's size).
+    pub fn set_camera(&mut self, camera: Option<&CameraModel>) {
+        self.lens = camera.map_or_else(Lens::pinhole, Lens::for_camera);
+    }
+
+    /// Looks for the map's marker shapes only, and reports only its IDs.
+    pub fn set_map(&mut self, map: &BuildingMap) {
+        self.config.shapes = map.shapes();
+        let ids = map
+            .markers
+            .iter()
+            .filter_map(|m| {
+                let shape = map.shape(m);
+                self.config
+                    .shapes
+                    .iter()
+                    .position(|s| s == shape)
+                    .map(|i| (m.id, i))
+            })
+            .collect();
+        self.valid_ids = Some(ids);
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &DetectorConfig {
+        &self.config
+    }
+
+    /// Detects markers in a frame pair. Fails only if the two frames (or the
+    /// camera) disagree on the size.
+    pub fn detect(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> Result<&DetectOutput> {
+        let (w, h) = (on.width(), on.height());
+        if (off.width(), off.height()) != (w, h) {
+            return Err(Error::InvalidFrame(format!(
+                "LED-on frame is {w}x{h} but LED-off frame is {}x{}",
+                off.width(),
+                off.height()
+            )));
+        }
+        if let Some(cam) = self.lens.camera() {
+            if (cam.width as usize, cam.height as usize) != (w, h) {
+                return Err(Error::InvalidFrame(format!(
+                    "frame is {w}x{h} but the camera is {}x{}",
+                    cam.width, cam.height
+                )));
+            }
+        }
+        let mut times = StageTimes::default();
+        let debug = self.config.debug;
+        self.output.detections.clear();
+        self.output.rejected.clear();
+
+        let t = Instant::now();
+        self.output.saturated_px = self.threshold.difference(on, off, self.config.smooth);
+        times.difference = t.elapsed();
+
+        let t = Instant::now();
+        self.threshold.binarize(
+            w,
+            h,
+            ThresholdParams {
+                min_contrast: self.config.min_contrast,
+                min_value: self.config.min_value,
+                fraction_256: (self.config.threshold_fraction.clamp(0.0, 1.0) * 256.0) as u16,
+            },
+        );
+        times.threshold = t.elapsed();
+
+        let t = Instant::now();
+        self.components.label(
+            &self.threshold.runs,
+            &self.threshold.row_start,
+            self.config.min_side_px,
+        );
+        times.components = t.elapsed();
+
+        let lut = self.lut;
+        let img = LinearDiff::new(*on, *off, &lut);
+        let components = std::mem::take(&mut self.components.components);
+        for comp in &components {
+            let t = Instant::now();
+            let quad = self.quad_of(comp, w, h, on);
+            times.quads += t.elapsed();
+            let (quad, thickness) = match quad {
+                Ok(q) => q,
+                Err(reason) => {
+                    if debug {
+                        self.output.rejected.push(Rejection {
+                            bbox: comp.bbox,
+                            quad_px: None,
+                            reason,
+                        });
+                    }
+                    continue;
+                }
+            };
+            let t = Instant::now();
+            let params = EdgeParams {
+                window_px: self.config.edge_window_px,
+                corner_margin_px: 1.5,
+                min_inlier_fraction: self.config.min_edge_fraction,
+                min_step: 2.0,
+            };
+            let fit = self
+                .edges
+                .refine(&quad, thickness, &img, &self.lens, &params);
+            times.edges += t.elapsed();
+            let fit = match fit {
+                Ok(f) => f,
+                Err(e) => {
+                    if debug {
+                        self.output.rejected.push(Rejection {
+                            bbox: comp.bbox,
+                            quad_px: Some(quad),
+                            reason: RejectReason::Edge(e),
+                        });
+                    }
+                    continue;
+                }
+            };
+            let t = Instant::now();
+            let result = self.decode(&fit, &img);
+            times.decode += t.elapsed();
+            match result {
+                Ok(d) => self.output.detections.push(d),
+                Err(reason) => {
+                    if debug {
+                        self.output.rejected.push(Rejection {
+                            bbox: comp.bbox,
+                            quad_px: Some(fit.corners_px),
+                            reason,
+                        });
+                    }
+                }
+            }
+        }
+        self.components.components = components;
+        self.output.times = times;
+        Ok(&self.output)
+    }
+
+    /// Ring test, hull and largest quad of one component; also the frame's
+    /// apparent thickness in pixels.
+    fn quad_of(
+        &mut self,
+        comp: &components::Component,
+        w: usize,
+        h: usize,
+        on: &GrayFrame<'_>,
+    ) -> std::result::Result<([Point2<f64>; 4], f64), RejectReason> {
+        let [x0, y0, x1, y1] = comp.bbox;
+        if x0 == 0 || y0 == 0 || usize::from(x1) + 1 >= w || usize::from(y1) + 1 >= h {
+            return Err(RejectReason::TouchesBorder);
+        }
+        quad::hull(
+            comp,
+            &self.threshold.runs,
+            &mut self.hull_in,
+            &mut self.hull_out,
+        );
+        let Some((q, area)) = quad::max_area_quad(&self.hull_out) else {
+            return Err(RejectReason::NoQuad);
+        };
+        let hull_area = polygon_area(&self.hull_out);
+        let fill = f64::from(comp.pixels) / hull_area.max(1.0);
+        if fill > self.config.max_fill {
+            return Err(RejectReason::NotARing { fill });
+        }
+        let coverage = area / hull_area.max(1.0);
+        if coverage < self.config.min_quad_coverage {
+            return Err(RejectReason::PoorQuad { coverage });
+        }
+        // Saturation anywhere on the ring makes its edges unreliable.
+        let tiles = &self.threshold;
+        let tx0 = usize::from(x0) / threshold::TILE;
+        let tx1 = usize::from(x1) / threshold::TILE;
+        let ty0 = usize::from(y0) / threshold::TILE;
+        let ty1 = usize::from(y1) / threshold::TILE;
+        let any_sat_tile =
+            (ty0..=ty1).any(|j| (tx0..=tx1).any(|i| tiles.tile_saturated[j * tiles.tiles_x + i]));
+        if any_sat_tile {
+            let runs = &self.threshold.runs;
+            let sat = comp.runs.iter().any(|&r| {
+                let r = runs[r as usize];
+                (r.x0..=r.x1).any(|x| on.at(usize::from(x), usize::from(r.y)) == u8::MAX)
+            });
+            if sat {
+                return Err(RejectReason::Saturated);
+            }
+        }
+        let q = quad::order_quad(q);
+        let perimeter: f64 = (0..4).map(|k| (q[(k + 1) % 4] - q[k]).norm()).sum();
+        let thickness = (f64::from(comp.pixels) / perimeter.max(1.0)).clamp(1.0, 20.0);
+        Ok((q, thickness))
+    }
+
+    /// Decodes a refined quad against each candidate shape.
+    fn decode(
+        &self,
+        fit: &edges::EdgeFit,
+        img: &LinearDiff<'_>,
+    ) -> std::result::Result<Detection, RejectReason> {
+        let h = SquareHomography::from_corners(&fit.corners_ideal)
+            .ok_or(RejectReason::Edge(EdgeFailure::Degenerate))?;
+        let params = DecodeParams {
+            min_contrast: 4.0,
+            min_margin: self.config.min_margin,
+            psf_sigma_px: self.config.psf_sigma_px,
+        };
+        let mut last_err = RejectReason::Decode(DecodeFailure::CornerRule);
+        let mut best: Option<((bool, f64), Detection)> = None;
+        for (si, shape) in self.config.shapes.iter().enumerate() {
+            let sampler = GridSampler {
+                h,
+                shape,
+                img,
+                lens: &self.lens,
+            };
+            let read = match sampler.read(&params) {
+                Ok(r) => r,
+                Err(e) => {
+                    last_err = RejectReason::Decode(e);
+                    continue;
+                }
+            };
+            let Some(decoded) = read.sampled.decode() else {
+                last_err = RejectReason::Decode(DecodeFailure::CornerRule);
+                continue;
+            };
+            // With a map, the ID must be in it. Its type in the map should be
+            // the shape read; the two types' cells sit at nearly the same
+            // fractions of the edge, so a read with the other shape still
+            // counts, ranked below a read with the map's own shape.
+            let shape_matches = match &self.valid_ids {
+                Some(valid) => match valid.get(&decoded.id) {
+                    Some(&s) => s == si,
+                    None => {
+                        last_err = RejectReason::UnknownId(decoded.id);
+                        continue;
+                    }
+                },
+                None => true,
+            };
+            let k = decoded.rotation;
+            let n = shape.grid;
+            // Corner i of the upright marker is quad corner (i - k) mod 4.
+            let corner = |i: usize| (i + 4 - usize::from(k)) % 4;
+            let corners_px = [0, 1, 2, 3].map(|i| fit.corners_px[corner(i)]);
+            let corner_sigma_px = [0, 1, 2, 3].map(|i| fit.sigma_px[corner(i)]);
+            let mut cells_px = Vec::new();
+            for r in 0..n {
+                for c in 0..n {
+                    if !read.sampled.get(r, c) {
+                        continue;
+                    }
+                    if let Some((centre_px, sigma_px)) = sampler.cell_centroid(r, c, &read) {
+                        // Sampled (r, c) turned clockwise k times.
+                        let (mut ur, mut uc) = (r, c);
+                        for _ in 0..k {
+                            (ur, uc) = (uc, n - 1 - ur);
+                        }
+                        cells_px.push(CellObservation {
+                            row: ur,
+                            col: uc,
+                            centre_px,
+                            sigma_px,
+                        });
+                    }
+                }
+            }
+            let det = Detection {
+                id: decoded.id,
+                grid: n,
+                cells: read.sampled.rotated_cw(k),
+                corners_px,
+                corner_sigma_px,
+                cells_px,
+                score: read.margin,
+            };
+            let rank = (shape_matches, det.score);
+            if best.as_ref().is_none_or(|(r, _)| rank.0 > r.0 || (rank.0 == r.0 && rank.1 > r.1)) {
+                best = Some((rank, det));
+            }
+        }
+        best.map(|(_, d)| d).ok_or(last_err)
+    }
+}
+
+fn polygon_area(p: &[Point2<f64>]) -> f64 {
+    let n = p.len();
+    let mut s = 0.0;
+    for i in 0..n {
+        let (a, b) = (p[i], p[(i + 1) % n]);
+        s += a.x * b.y - b.x * a.y;
+    }
+    s.abs() * 0.5
+}

@@ -1,0 +1,250 @@
+//! Detector tests on a small analytic renderer (pinhole, supersampled,
+//! blurred, gamma-encoded), independent of `retroloc-sim` so that core's
+//! tests stand alone. The full-physics checks run on sim renders in
+//! `tests/`.
+
+use nalgebra::{Matrix3, Point2, Rotation3, Vector3};
+use proptest::prelude::*;
+
+use super::*;
+
+struct Shot {
+    on: Vec<u8>,
+    off: Vec<u8>,
+    w: usize,
+    h: usize,
+    corners: [Point2<f64>; 4],
+}
+
+/// Renders one marker seen by a pinhole camera (f px, centre of image) at
+/// distance `z_m`, turned `yaw` about the optical axis and tilted `tilt`
+/// about x, shifted by (dx, dy) metres.
+fn render(
+    shape: &MarkerType,
+    id: u64,
+    yaw: f64,
+    tilt: f64,
+    z_m: f64,
+    shift: (f64, f64),
+    noise: f64,
+    seed: u64,
+) -> Shot {
+    let (w, h) = (320usize, 240usize);
+    let f = 382.0;
+    let k = Matrix3::new(
+        f,
+        0.0,
+        (w as f64 - 1.0) / 2.0,
+        0.0,
+        f,
+        (h as f64 - 1.0) / 2.0,
+        0.0,
+        0.0,
+        1.0,
+    );
+    // Marker frame M -> camera: face the camera (M z towards camera = -C z).
+    let face = Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw)
+        * Rotation3::from_axis_angle(&Vector3::x_axis(), tilt)
+        * face;
+    let t = Vector3::new(shift.0, shift.1, z_m);
+    // Homography from (x, y) of M to pixels.
+    let m = r.matrix();
+    let hm = k * Matrix3::from_columns(&[m.column(0).into_owned(), m.column(1).into_owned(), t]);
+    let hinv = hm.try_inverse().unwrap();
+    let cells = shape.encode(id).unwrap();
+    let ss = 4;
+    let mut lin = vec![0f64; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut cov = 0.0;
+            for sy in 0..ss {
+                for sx in 0..ss {
+                    let u = x as f64 - 0.5 + (sx as f64 + 0.5) / ss as f64;
+                    let v = y as f64 - 0.5 + (sy as f64 + 0.5) / ss as f64;
+                    let p = hinv * Vector3::new(u, v, 1.0);
+                    if shape.is_reflective(&cells, p.x / p.z, p.y / p.z) {
+                        cov += 1.0;
+                    }
+                }
+            }
+            lin[y * w + x] = cov / (ss * ss) as f64;
+        }
+    }
+    // Blur: Gaussian sigma 0.5 px, 5-tap separable.
+    let g: Vec<f64> = (-2..=2)
+        .map(|i: i32| (-(i * i) as f64 / (2.0 * 0.25)).exp())
+        .collect();
+    let gs: f64 = g.iter().sum();
+    let blur = |src: &[f64], horizontal: bool| {
+        let mut out = vec![0.0; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for (i, gi) in g.iter().enumerate() {
+                    let o = i as i64 - 2;
+                    let (xx, yy) = if horizontal {
+                        (x as i64 + o, y as i64)
+                    } else {
+                        (x as i64, y as i64 + o)
+                    };
+                    let xx = xx.clamp(0, w as i64 - 1) as usize;
+                    let yy = yy.clamp(0, h as i64 - 1) as usize;
+                    acc += gi * src[yy * w + xx];
+                }
+                out[y * w + x] = acc / gs;
+            }
+        }
+        out
+    };
+    let lin = blur(&blur(&lin, true), false);
+    let mut state = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    let mut gauss = || {
+        // Sum of uniforms: a cheap, deterministic near-Gaussian.
+        let mut s = 0.0;
+        for _ in 0..4 {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            s += (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+        }
+        s * (3.0f64).sqrt()
+    };
+    let encode = |l: f64| (255.0 * (l / 255.0).clamp(0.0, 1.0).powf(1.0 / 2.2)).round() as u8;
+    let ambient = 20.0;
+    let mut on = vec![0u8; w * h];
+    let mut off = vec![0u8; w * h];
+    for i in 0..w * h {
+        on[i] = encode(ambient + 180.0 * lin[i] + noise * gauss());
+        off[i] = encode(ambient + noise * gauss());
+    }
+    let corners = shape.corners_m().map(|[x, y]| {
+        let p = hm * Vector3::new(x, y, 1.0);
+        Point2::new(p.x / p.z, p.y / p.z)
+    });
+    Shot {
+        on,
+        off,
+        w,
+        h,
+        corners,
+    }
+}
+
+fn detect(shot: &Shot, config: DetectorConfig) -> Vec<Detection> {
+    let mut d = Detector::new(config);
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    d.detect(&on, &off).unwrap().detections.clone()
+}
+
+#[test]
+fn identical_frames_yield_nothing() {
+    let shot = render(&MarkerType::SMALL, 17, 0.3, 0.1, 1.0, (0.0, 0.0), 2.0, 1);
+    let mut d = Detector::new(DetectorConfig::default());
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    assert!(d.detect(&on, &on).unwrap().detections.is_empty());
+}
+
+#[test]
+fn finds_a_marker_with_subpixel_corners() {
+    let shot = render(&MarkerType::SMALL, 17, 0.3, 0.2, 1.2, (0.02, -0.01), 0.0, 1);
+    let dets = detect(&shot, DetectorConfig::default());
+    assert_eq!(dets.len(), 1, "{dets:?}");
+    let d = &dets[0];
+    assert_eq!(d.id, 17);
+    for k in 0..4 {
+        let e = (d.corners_px[k] - shot.corners[k]).norm();
+        eprintln!(
+            "corner {k} error {e:.4} px, sigma {:.4}",
+            d.corner_sigma_px[k]
+        );
+        assert!(
+            e < 0.05,
+            "corner {k} off by {e}: {} vs {}",
+            d.corners_px[k],
+            shot.corners[k]
+        );
+    }
+    assert!(d.score > 0.5, "{}", d.score);
+}
+
+#[test]
+fn wrong_sized_frames_are_an_error() {
+    let a = vec![0u8; 100];
+    let b = vec![0u8; 90];
+    let mut d = Detector::new(DetectorConfig::default());
+    let on = GrayFrame::packed(&a, 10, 10).unwrap();
+    let off = GrayFrame::packed(&b, 10, 9).unwrap();
+    assert!(d.detect(&on, &off).is_err());
+    d.set_camera(Some(&CameraModel::reference()));
+    assert!(d.detect(&on, &on).is_err());
+}
+
+#[test]
+fn a_map_restricts_the_ids() {
+    let shot = render(&MarkerType::SMALL, 17, 0.0, 0.0, 1.0, (0.0, 0.0), 1.0, 3);
+    let mut config = DetectorConfig::default();
+    config.debug = true;
+    let mut d = Detector::new(config);
+    let map = BuildingMap::new(
+        "b".into(),
+        "B".into(),
+        vec![crate::map::NamedMarkerType {
+            name: "small".into(),
+            shape: MarkerType::SMALL,
+        }],
+        vec![crate::map::Floor {
+            id: "1F".into(),
+            name: String::new(),
+            ordinal: 0,
+            elevation_m: 0.0,
+            zones: vec![],
+        }],
+        vec![crate::map::PlacedMarker {
+            id: 18,
+            type_index: 0,
+            floor_index: 0,
+            floor_from_marker: nalgebra::Isometry3::identity(),
+            cells: MarkerType::SMALL.encode(18).unwrap(),
+        }],
+    );
+    d.set_map(&map);
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    let out = d.detect(&on, &off).unwrap();
+    assert!(out.detections.is_empty());
+    assert!(
+        out.rejected
+            .iter()
+            .any(|r| r.reason == RejectReason::UnknownId(17)),
+        "{:?}",
+        out.rejected
+    );
+}
+
+#[test]
+fn cut_by_the_border_is_dropped() {
+    let shot = render(&MarkerType::LARGE, 99, 0.1, 0.0, 1.0, (0.35, 0.0), 1.0, 4);
+    assert!(detect(&shot, DetectorConfig::default()).is_empty());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+    /// A marker rendered at any rotation decodes to its ID, with its corners
+    /// in FORMATS.md order.
+    #[test]
+    fn any_rotation_decodes(id in 0u64..4096, yaw in -3.14f64..3.14, tilt in -0.4f64..0.4, large in any::<bool>(), seed in 0u64..1000) {
+        let shape = if large { MarkerType::LARGE } else { MarkerType::SMALL };
+        let z = if large { 1.4 } else { 1.0 };
+        let shot = render(&shape, id, yaw, tilt, z, (0.0, 0.0), 1.5, seed);
+        let dets = detect(&shot, DetectorConfig::default());
+        prop_assert_eq!(dets.len(), 1);
+        prop_assert_eq!(dets[0].id, id);
+        for k in 0..4 {
+            prop_assert!((dets[0].corners_px[k] - shot.corners[k]).norm() < 0.25);
+        }
+    }
+}

@@ -1,0 +1,283 @@
+//! Difference and local threshold: one pass builds the (on - off) image and
+//! per-tile minima and maxima, a second turns the pixels above their tile's
+//! threshold into horizontal runs.
+//!
+//! Thresholds are local (tiles of `TILE` pixels, each judged with its eight
+//! neighbours) because the LEDs light the centre of the image far more than
+//! its edge. Tiles without enough contrast hold nothing.
+
+use super::frame::GrayFrame;
+
+/// Tile edge in pixels.
+pub const TILE: usize = 8;
+
+/// A horizontal run of foreground pixels `x0..=x1` on row `y`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Run {
+    /// Row.
+    pub y: u16,
+    /// First pixel.
+    pub x0: u16,
+    /// Last pixel (inclusive).
+    pub x1: u16,
+}
+
+/// Scratch space of the threshold stage, reused across frames.
+#[derive(Debug, Default)]
+pub struct ThresholdScratch {
+    /// The saturating difference `on - off`, row-major, `width` stride.
+    pub diff: Vec<u8>,
+    tile_min: Vec<u8>,
+    tile_max: Vec<u8>,
+    /// Per tile: threshold, or `u8::MAX` where the tile holds nothing.
+    tile_thr: Vec<u8>,
+    /// Horizontal 3-sums of the raw difference (smoothing only).
+    hsum: Vec<u16>,
+    /// Per tile: whether any pixel of the LED-on frame is saturated.
+    pub tile_saturated: Vec<bool>,
+    /// Tiles across and down.
+    pub tiles_x: usize,
+    /// Tiles down.
+    pub tiles_y: usize,
+    /// Foreground runs in row order, each row's runs in column order.
+    pub runs: Vec<Run>,
+    /// Index into `runs` of the first run of each row, plus one final entry.
+    pub row_start: Vec<u32>,
+}
+
+/// Threshold parameters.
+#[derive(Debug, Clone, Copy)]
+pub struct ThresholdParams {
+    /// Least max - min difference in a tile neighbourhood for its pixels to
+    /// count, in gray levels of the difference image.
+    pub min_contrast: u8,
+    /// Least difference for a pixel to be foreground at all.
+    pub min_value: u8,
+    /// Where between the neighbourhood's min and max the threshold sits
+    /// (0..1), in 1/256 steps.
+    pub fraction_256: u16,
+}
+
+impl ThresholdScratch {
+    /// Pass 1: the difference, smoothed by a 3 x 3 box when `smooth` (it
+    /// triples the signal-to-noise ratio of a faint frame a few pixels wide),
+    /// and the tile extrema. Returns the number of saturated pixels of the
+    /// LED-on frame.
+    pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
+        let (w, h) = (on.width(), on.height());
+        self.tiles_x = w.div_ceil(TILE);
+        self.tiles_y = h.div_ceil(TILE);
+        let tiles = self.tiles_x * self.tiles_y;
+        self.diff.resize(w * h, 0);
+        self.tile_min.clear();
+        self.tile_min.resize(tiles, u8::MAX);
+        self.tile_max.clear();
+        self.tile_max.resize(tiles, 0);
+        self.tile_saturated.clear();
+        self.tile_saturated.resize(tiles, false);
+        let mut saturated = 0usize;
+        if smooth {
+            self.hsum.resize(w * h, 0);
+        }
+        for y in 0..h {
+            let (a, b) = (on.row(y), off.row(y));
+            let out = &mut self.diff[y * w..(y + 1) * w];
+            for ((o, &p), &q) in out.iter_mut().zip(a).zip(b) {
+                *o = p.saturating_sub(q);
+            }
+            if smooth {
+                let hs = &mut self.hsum[y * w..(y + 1) * w];
+                horizontal_sum3(out, hs);
+            }
+            let t0 = (y / TILE) * self.tiles_x;
+            let sats = &mut self.tile_saturated[t0..t0 + self.tiles_x];
+            for (src, sat) in a.chunks(TILE).zip(sats.iter_mut()) {
+                let s = src.iter().filter(|&&v| v == u8::MAX).count();
+                if s > 0 {
+                    *sat = true;
+                    saturated += s;
+                }
+            }
+        }
+        if smooth {
+            for y in 0..h {
+                let (up, down) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                let (r0, r1, r2) = (
+                    &self.hsum[up * w..(up + 1) * w],
+                    &self.hsum[y * w..(y + 1) * w],
+                    &self.hsum[down * w..(down + 1) * w],
+                );
+                let out = &mut self.diff[y * w..(y + 1) * w];
+                for (((o, &p), &q), &r) in out.iter_mut().zip(r0).zip(r1).zip(r2) {
+                    // (p + q + r) / 9 in fixed point.
+                    *o = ((u32::from(p) + u32::from(q) + u32::from(r)) * 7282 >> 16) as u8;
+                }
+            }
+        }
+        for y in 0..h {
+            let out = &self.diff[y * w..(y + 1) * w];
+            let t0 = (y / TILE) * self.tiles_x;
+            let mins = &mut self.tile_min[t0..t0 + self.tiles_x];
+            let maxs = &mut self.tile_max[t0..t0 + self.tiles_x];
+            for (chunk, (mn, mx)) in out.chunks(TILE).zip(mins.iter_mut().zip(maxs.iter_mut())) {
+                let (mut lo, mut hi) = (*mn, *mx);
+                for &d in chunk {
+                    lo = lo.min(d);
+                    hi = hi.max(d);
+                }
+                *mn = lo;
+                *mx = hi;
+            }
+        }
+        saturated
+    }
+
+    /// Pass 2: per-tile thresholds from each 3x3 tile neighbourhood, then
+    /// the runs of pixels above them.
+    pub fn binarize(&mut self, width: usize, height: usize, params: ThresholdParams) {
+        let (tx, ty) = (self.tiles_x, self.tiles_y);
+        self.tile_thr.clear();
+        self.tile_thr.resize(tx * ty, u8::MAX);
+        for j in 0..ty {
+            for i in 0..tx {
+                let (mut lo, mut hi) = (u8::MAX, 0u8);
+                for jj in j.saturating_sub(1)..(j + 2).min(ty) {
+                    for ii in i.saturating_sub(1)..(i + 2).min(tx) {
+                        lo = lo.min(self.tile_min[jj * tx + ii]);
+                        hi = hi.max(self.tile_max[jj * tx + ii]);
+                    }
+                }
+                if hi.saturating_sub(lo) >= params.min_contrast {
+                    let range = u16::from(hi - lo);
+                    let mid = (u16::from(lo) + (range * params.fraction_256) / 256) as u8;
+                    self.tile_thr[j * tx + i] = mid.max(params.min_value);
+                }
+            }
+        }
+        self.runs.clear();
+        self.row_start.clear();
+        for y in 0..height {
+            self.row_start.push(self.runs.len() as u32);
+            let row = &self.diff[y * width..(y + 1) * width];
+            let thr_row = &self.tile_thr[(y / TILE) * tx..(y / TILE + 1) * tx];
+            let mut open: Option<u16> = None;
+            for (t, chunk) in row.chunks(TILE).enumerate() {
+                let thr = thr_row[t];
+                let x_base = t * TILE;
+                if thr == u8::MAX {
+                    if let Some(x0) = open.take() {
+                        self.runs.push(Run {
+                            y: y as u16,
+                            x0,
+                            x1: (x_base - 1) as u16,
+                        });
+                    }
+                    continue;
+                }
+                let mut bits = 0u32;
+                for (k, &d) in chunk.iter().enumerate() {
+                    bits |= u32::from(d > thr) << k;
+                }
+                if bits == 0 && open.is_none() {
+                    continue;
+                }
+                for k in 0..chunk.len() {
+                    let set = bits >> k & 1 == 1;
+                    match (set, open) {
+                        (true, None) => open = Some((x_base + k) as u16),
+                        (false, Some(x0)) => {
+                            self.runs.push(Run {
+                                y: y as u16,
+                                x0,
+                                x1: (x_base + k - 1) as u16,
+                            });
+                            open = None;
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            if let Some(x0) = open {
+                self.runs.push(Run {
+                    y: y as u16,
+                    x0,
+                    x1: (width - 1) as u16,
+                });
+            }
+        }
+        self.row_start.push(self.runs.len() as u32);
+    }
+}
+
+/// `out[x] = d[x-1] + d[x] + d[x+1]`, the ends repeated.
+fn horizontal_sum3(d: &[u8], out: &mut [u16]) {
+    let n = d.len();
+    if n == 0 {
+        return;
+    }
+    let at = |i: usize| u16::from(d[i]);
+    out[0] = 2 * at(0) + at(1.min(n - 1));
+    for x in 1..n.saturating_sub(1) {
+        out[x] = at(x - 1) + at(x) + at(x + 1);
+    }
+    if n > 1 {
+        out[n - 1] = at(n - 2) + 2 * at(n - 1);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn identical_frames_give_no_runs() {
+        let img: Vec<u8> = (0..64 * 48).map(|i| (i * 7 % 251) as u8).collect();
+        let f = GrayFrame::packed(&img, 64, 48).unwrap();
+        let mut s = ThresholdScratch::default();
+        s.difference(&f, &f, true);
+        s.binarize(
+            64,
+            48,
+            ThresholdParams {
+                min_contrast: 16,
+                min_value: 8,
+                fraction_256: 128,
+            },
+        );
+        assert!(s.diff.iter().all(|&d| d == 0));
+        assert!(s.runs.is_empty());
+    }
+
+    #[test]
+    fn a_bright_bar_becomes_runs() {
+        let (w, h) = (40, 24);
+        let off = vec![10u8; w * h];
+        let mut on = off.clone();
+        for y in 10..13 {
+            for x in 5..30 {
+                on[y * w + x] = 200;
+            }
+        }
+        let (fon, foff) = (
+            GrayFrame::packed(&on, w, h).unwrap(),
+            GrayFrame::packed(&off, w, h).unwrap(),
+        );
+        let mut s = ThresholdScratch::default();
+        assert_eq!(s.difference(&fon, &foff, false), 0);
+        s.binarize(
+            w,
+            h,
+            ThresholdParams {
+                min_contrast: 16,
+                min_value: 8,
+                fraction_256: 128,
+            },
+        );
+        assert_eq!(
+            s.runs,
+            (10..13)
+                .map(|y| Run { y, x0: 5, x1: 29 })
+                .collect::<Vec<_>>()
+        );
+    }
+}

@@ -1,0 +1,44 @@
+//! The detector on simulator renders: detection rate, wrong IDs and corner
+//! accuracy against ground truth, for each built-in scene.
+
+use retroloc_client::evaluate::{DetectionScore, ScoreSummary};
+use retroloc_sim::Scene;
+use retroloc_tests::{detect, detector_for};
+
+fn score(scene_name: &str, frames: usize, seed: u64) -> ScoreSummary {
+    let scene = Scene::builtin(scene_name).expect("built-in scene");
+    let mut detector = detector_for(&scene);
+    let mut score = DetectionScore::default();
+    for i in 0..frames {
+        let pair = scene.render_pair(i * 7 % scene.default_frames(), seed).expect("render");
+        let out = detect(&mut detector, &pair).expect("detect");
+        let us = out.times.total().as_secs_f64() * 1e6;
+        score.add(&pair.truth, &out.detections, us);
+    }
+    let s = score.summary();
+    eprintln!("{scene_name}: {s:?}");
+    s
+}
+
+#[test]
+fn paper_scene() {
+    let s = score("paper", 12, 1);
+    assert!(s.visible > 20, "{s:?}");
+    assert_eq!(s.wrong_ids, 0);
+    assert!(s.detected_pct >= 99.0, "{s:?}");
+    assert!(s.corner_median_px <= 0.08, "{s:?}");
+}
+
+#[test]
+fn two_floor_scene() {
+    let s = score("two-floor", 12, 2);
+    assert_eq!(s.wrong_ids, 0);
+    assert!(s.detected_pct >= 90.0, "{s:?}");
+}
+
+#[test]
+fn hostile_scene() {
+    let s = score("hostile", 12, 3);
+    assert_eq!(s.wrong_ids, 0);
+    assert!(s.detected_pct >= 85.0, "{s:?}");
+}

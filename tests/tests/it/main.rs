@@ -1,0 +1,3 @@
+//! End-to-end tests across crates, one binary.
+
+mod detect_sim;
