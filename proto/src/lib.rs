@@ -8,6 +8,7 @@ pub mod camera;
 pub mod detections;
 pub mod locate;
 pub mod map;
+pub mod opencv;
 pub mod truth;
 
 pub use camera::CameraFile;

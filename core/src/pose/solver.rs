@@ -1,0 +1,1188 @@
+//! The pose solver: from the detections of one frame pair, the camera's
+//! pose in a floor frame, its floor, zones and uncertainty.
+//!
+//! 1. Each detection of a map marker gives its points (four corners and the
+//!    set cell centres) in the floor frame and two IPPE hypotheses.
+//! 2. The floor with the clear majority of markers is solved; markers of
+//!    other floors must be outliers against it, else the pair is a
+//!    conflict.
+//! 3. Consensus: the hypothesis that best explains all markers (truncated
+//!    cost) starts a joint Levenberg–Marquardt solve on the markers it
+//!    explains; then markers whose residuals fail a chi-square test are
+//!    dropped one at a time, consistent ones added back, and re-solved.
+//! 4. Ambiguity: the best other local solution is refined as well; the data
+//!    decides if it can, else the prior pose, else both are reported.
+//! 5. Covariance from `J^T W J`, accuracy radius, zones.
+
+use nalgebra::{Isometry3, Point3, Translation3, Vector2};
+
+use super::consensus::{MarkerStats, OutlierTest, Verdict, chi2_quantile, robust_scale2};
+use super::covariance::{floor_covariance, horizontal_radius_m, sigma_scale2};
+use super::fix::{Ambiguity, DropReason, DroppedMarker, Fix, FloorCount, NoFix, PoseCandidate};
+use super::ippe::{PlanePoint, ippe};
+use super::lm::{LmResult, refine};
+use super::project::{Frame, ObsPoint, project, residuals};
+use crate::camera::CameraModel;
+use crate::detection::Detection;
+use crate::map::BuildingMap;
+
+/// The solver's tunables. Every default is documented on its field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolverConfig {
+    /// Floor on any point's sigma, pixels (default 0.02). A detector that
+    /// claims better is not believed; lower lets the best-measured points
+    /// dominate the solve, higher evens the weights out.
+    pub min_sigma_px: f64,
+    /// Sigma used for a point whose reported sigma is not a positive number,
+    /// pixels (default 0.5).
+    pub fallback_sigma_px: f64,
+    /// Whether the centres of the set cells join the corners in the solve
+    /// (default true). They add points (more accuracy) at the cost of time.
+    pub use_cell_centres: bool,
+    /// Most Levenberg–Marquardt iterations per refinement (default 30). The
+    /// solve usually converges in 3 to 6.
+    pub max_iterations: usize,
+    /// A marker whose corners reproject within this RMS under another
+    /// marker's hypothesis counts towards that hypothesis' consensus,
+    /// pixels (default 15). It only has to separate gross outliers (a wrong
+    /// ID, a moved marker: tens of pixels) from the error of a single-marker
+    /// pose; the chi-square test decides after the joint solve.
+    pub consensus_rms_px: f64,
+    /// Probability that the outlier test keeps a consistent marker, the
+    /// chi-square quantile of its residuals (default 0.999). Higher keeps
+    /// more slightly-wrong markers; lower drops more good ones.
+    pub outlier_confidence: f64,
+    /// A marker whose RMS error is below this is never dropped, pixels
+    /// (default 1.0): protects against sigmas far too small for a map's
+    /// placement error.
+    pub outlier_min_rms_px: f64,
+    /// Chi-square difference (at the scaled sigmas) below which two local
+    /// solutions are a real ambiguity that the data cannot settle
+    /// (default 9, i.e. a likelihood ratio of about 90).
+    pub ambiguity_chi2: f64,
+    /// How far, in metres, the prior pose's position may be off
+    /// (one sigma, default 0.05); smaller trusts the prior more.
+    pub prior_sigma_m: f64,
+    /// How far the prior pose's rotation may be off, radians (one sigma,
+    /// default 0.05).
+    pub prior_sigma_rad: f64,
+    /// The floor with most markers is taken only if it has at least this
+    /// many times the markers of all other floors together, and they are
+    /// all outliers against its pose (default 2.0).
+    pub floor_majority_ratio: f64,
+    /// The accuracy radius is this many sigmas of the x-y position's major
+    /// axis (default 2.4477: sqrt of the 95 % chi-square quantile in two
+    /// dimensions, so at least 95 % of true positions fall inside).
+    pub radius_sigma_factor: f64,
+}
+
+impl Default for SolverConfig {
+    fn default() -> Self {
+        SolverConfig {
+            min_sigma_px: 0.02,
+            fallback_sigma_px: 0.5,
+            use_cell_centres: true,
+            max_iterations: 30,
+            consensus_rms_px: 15.0,
+            outlier_confidence: 0.999,
+            outlier_min_rms_px: 1.0,
+            ambiguity_chi2: 9.0,
+            prior_sigma_m: 0.05,
+            prior_sigma_rad: 0.05,
+            floor_majority_ratio: 2.0,
+            radius_sigma_factor: 2.4477,
+        }
+    }
+}
+
+/// One usable detection.
+#[derive(Debug, Clone)]
+struct MarkerObs {
+    /// Marker ID.
+    id: u64,
+    /// Its floor.
+    floor_index: usize,
+    /// Its points: `points[start..start + len]`, the four corners first.
+    start: usize,
+    len: usize,
+    /// Inverse of the map's `floor_from_marker`.
+    marker_from_floor: Isometry3<f64>,
+    /// Its IPPE hypotheses as `camera_from_floor`, where valid.
+    hypotheses: [Option<Isometry3<f64>>; 2],
+}
+
+/// The outcome of the consensus on a set of markers.
+#[derive(Debug, Clone)]
+struct Consensus {
+    lm: LmResult,
+    inliers: Vec<usize>,
+    outliers: Vec<(usize, DropReason)>,
+}
+
+/// The pose solver. Owns its scratch space: create once, call
+/// [`Solver::solve`] for every frame pair.
+#[derive(Debug, Clone, Default)]
+pub struct Solver {
+    config: SolverConfig,
+    points: Vec<ObsPoint>,
+    plane: Vec<PlanePoint>,
+    markers: Vec<MarkerObs>,
+    work: Vec<ObsPoint>,
+}
+
+impl Solver {
+    /// A solver with this configuration.
+    pub fn new(config: SolverConfig) -> Self {
+        Solver {
+            config,
+            ..Solver::default()
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SolverConfig {
+        &self.config
+    }
+
+    /// The camera's fix from the detections of one frame pair.
+    ///
+    /// `prior` is a predicted `floor_from_camera` in the frame of the floor
+    /// being solved (the tracker's floor); it settles pose ambiguities the
+    /// data cannot. Detections of IDs the map does not hold are ignored and
+    /// reported in [`Fix::dropped`].
+    pub fn solve(
+        &mut self,
+        map: &BuildingMap,
+        camera: &CameraModel,
+        detections: &[Detection],
+        prior: Option<&Isometry3<f64>>,
+    ) -> Result<Fix, NoFix> {
+        if detections.is_empty() {
+            return Err(NoFix::NoDetections);
+        }
+        self.points.clear();
+        self.plane.clear();
+        self.markers.clear();
+        let mut dropped = Vec::new();
+        for det in detections {
+            if let Err(reason) = self.add_detection(map, camera, det) {
+                dropped.push(DroppedMarker { id: det.id, reason });
+            }
+        }
+        if self.markers.is_empty() {
+            return Err(NoFix::NoKnownMarkers { dropped });
+        }
+
+        // Floors, most markers first.
+        let mut floors: Vec<(usize, Vec<usize>)> = Vec::new();
+        for (i, m) in self.markers.iter().enumerate() {
+            match floors.iter_mut().find(|(f, _)| *f == m.floor_index) {
+                Some((_, v)) => v.push(i),
+                None => floors.push((m.floor_index, vec![i])),
+            }
+        }
+        floors.sort_by(|a, b| b.1.len().cmp(&a.1.len()).then(a.0.cmp(&b.0)));
+        let conflict = |s: &Solver| NoFix::FloorConflict {
+            floors: floors
+                .iter()
+                .map(|(f, v)| FloorCount {
+                    floor_index: *f,
+                    floor_id: map.floors.get(*f).map(|x| x.id.clone()).unwrap_or_default(),
+                    markers: v.iter().map(|&i| s.markers[i].id).collect(),
+                })
+                .collect(),
+        };
+        let (floor_index, members) = (floors[0].0, floors[0].1.clone());
+        let others: usize = floors[1..].iter().map(|(_, v)| v.len()).sum();
+        if (members.len() as f64) < self.config.floor_majority_ratio * others as f64 {
+            return Err(conflict(self));
+        }
+
+        let chosen = self.choose_group(camera, &members, prior, &dropped)?;
+        let (lm, alternative, ambiguity) =
+            self.settle_ambiguity(camera, chosen.lm, &chosen.inliers, prior);
+        for (i, reason) in &chosen.outliers {
+            dropped.push(DroppedMarker {
+                id: self.markers[*i].id,
+                reason: reason.clone(),
+            });
+        }
+
+        // Markers of other floors must be outliers against this pose.
+        let elevation = |f: usize| map.floors.get(f).map_or(0.0, |x| x.elevation_m);
+        for (other_floor, list) in &floors[1..] {
+            let shift =
+                Translation3::new(0.0, 0.0, elevation(*other_floor) - elevation(floor_index));
+            let pose = lm.camera_from_floor * shift;
+            for &i in list {
+                let s = self.stats(camera, &pose, i);
+                let scale2 = sigma_scale2(lm.chi2, self.point_count(&chosen.inliers) * 2);
+                if self.outlier_test().verdict(&s, scale2) == Verdict::Inlier {
+                    return Err(conflict(self));
+                }
+                dropped.push(DroppedMarker {
+                    id: self.markers[i].id,
+                    reason: DropReason::OtherFloor {
+                        floor_index: *other_floor,
+                        rms_px: s.rms_px(),
+                    },
+                });
+            }
+        }
+
+        self.assemble(
+            map,
+            camera,
+            floor_index,
+            &chosen.inliers,
+            lm,
+            alternative,
+            ambiguity,
+            dropped,
+        )
+    }
+
+    /// Adds a detection's points and hypotheses, or says why it is unusable.
+    fn add_detection(
+        &mut self,
+        map: &BuildingMap,
+        camera: &CameraModel,
+        det: &Detection,
+    ) -> Result<(), DropReason> {
+        let pm = map.marker(det.id).ok_or(DropReason::NotInMap)?;
+        let shape = map.shape(pm);
+        if det.grid != shape.grid {
+            return Err(DropReason::GridMismatch {
+                detected: det.grid,
+                map: shape.grid,
+            });
+        }
+        let start = self.points.len();
+        let sigma = |s: f64| {
+            if s.is_finite() && s > 0.0 {
+                s.max(self.config.min_sigma_px)
+            } else {
+                self.config.fallback_sigma_px
+            }
+        };
+        let mut new_points = Vec::with_capacity(4 + det.cells_px.len());
+        for (k, xy) in shape.corners_m().iter().enumerate() {
+            let px = det.corners_px[k];
+            let n = camera.undistort_pixel(px).ok_or(DropReason::OutsideLens)?;
+            new_points.push((*xy, px, n, sigma(det.corner_sigma_px[k])));
+        }
+        if self.config.use_cell_centres {
+            for c in &det.cells_px {
+                if !pm.cells.get(c.row, c.col) {
+                    continue;
+                }
+                let Some(n) = camera.undistort_pixel(c.centre_px) else {
+                    continue;
+                };
+                new_points.push((
+                    shape.cell_centre_m(c.row, c.col),
+                    c.centre_px,
+                    n,
+                    sigma(c.sigma_px),
+                ));
+            }
+        }
+        for (xy, px, n, s) in &new_points {
+            let p_floor = pm.floor_from_marker * Point3::new(xy[0], xy[1], 0.0);
+            self.points.push(ObsPoint {
+                p_floor: p_floor.coords,
+                px: *px,
+                weight: 1.0 / s,
+            });
+            self.plane.push(PlanePoint {
+                plane_xy: Vector2::new(xy[0], xy[1]),
+                image_n: *n,
+            });
+        }
+        let len = new_points.len();
+        let Some(sols) = ippe(&self.plane[start..start + len]) else {
+            self.points.truncate(start);
+            self.plane.truncate(start);
+            return Err(DropReason::Degenerate);
+        };
+        let marker_from_floor = pm.floor_from_marker.inverse();
+        let hypotheses = sols.map(|s| {
+            // The camera must be on the reflective side (marker z > 0).
+            let centre_m = s.camera_from_plane.inverse() * Point3::origin();
+            (centre_m.z > 0.0 && s.rms_n.is_finite())
+                .then_some(s.camera_from_plane * marker_from_floor)
+        });
+        if hypotheses.iter().all(Option::is_none) {
+            self.points.truncate(start);
+            self.plane.truncate(start);
+            return Err(DropReason::WrongSide);
+        }
+        self.markers.push(MarkerObs {
+            id: det.id,
+            floor_index: pm.floor_index,
+            start,
+            len,
+            marker_from_floor,
+            hypotheses,
+        });
+        Ok(())
+    }
+
+    fn outlier_test(&self) -> OutlierTest {
+        OutlierTest {
+            confidence: self.config.outlier_confidence,
+            min_rms_px: self.config.outlier_min_rms_px,
+        }
+    }
+
+    fn point_count(&self, set: &[usize]) -> usize {
+        set.iter().map(|&i| self.markers[i].len).sum()
+    }
+
+    /// How marker `i` fits a `camera_from_floor` pose.
+    fn stats(
+        &self,
+        camera: &CameraModel,
+        camera_from_floor: &Isometry3<f64>,
+        i: usize,
+    ) -> MarkerStats {
+        let m = &self.markers[i];
+        let frame = Frame::new(camera_from_floor);
+        let (chi2, sq_px) = residuals(camera, &frame, &self.points[m.start..m.start + m.len])
+            .unwrap_or((f64::INFINITY, f64::INFINITY));
+        let centre_f = camera_from_floor.inverse() * Point3::origin();
+        let centre_m = m.marker_from_floor * centre_f;
+        MarkerStats {
+            chi2,
+            sq_px,
+            points: m.len,
+            wrong_side: centre_m.z <= 0.0,
+        }
+    }
+
+    /// Plain squared pixel errors of marker `i`'s corners under a pose,
+    /// infinite if one does not project.
+    fn corner_sq_px(&self, camera: &CameraModel, frame: &Frame, i: usize) -> f64 {
+        let m = &self.markers[i];
+        let mut sum = 0.0;
+        for p in &self.points[m.start..m.start + 4] {
+            match project(camera, &frame.in_camera(&p.p_floor)) {
+                Some(px) => sum += (px - p.px).norm_squared(),
+                None => return f64::INFINITY,
+            }
+        }
+        sum
+    }
+
+    /// Joint refinement on a set of markers.
+    fn refine_on(
+        &mut self,
+        camera: &CameraModel,
+        start: &Isometry3<f64>,
+        set: &[usize],
+    ) -> Option<LmResult> {
+        self.work.clear();
+        for &i in set {
+            let m = &self.markers[i];
+            self.work
+                .extend_from_slice(&self.points[m.start..m.start + m.len]);
+        }
+        refine(camera, start, &self.work, self.config.max_iterations)
+    }
+
+    /// Consensus on `members`, and, when no majority emerges, the prior's
+    /// choice between the two groups.
+    fn choose_group(
+        &mut self,
+        camera: &CameraModel,
+        members: &[usize],
+        prior: Option<&Isometry3<f64>>,
+        dropped: &[DroppedMarker],
+    ) -> Result<Consensus, NoFix> {
+        let first = self.consensus(camera, members)?;
+        if first.outliers.len() < first.inliers.len() {
+            return Ok(first);
+        }
+        // No majority: the rejected markers may be a group of their own.
+        let rest: Vec<usize> = first.outliers.iter().map(|(i, _)| *i).collect();
+        let second = self.consensus(camera, &rest).ok();
+        let ids = |v: &[usize]| v.iter().map(|&i| self.markers[i].id).collect::<Vec<_>>();
+        let mut groups = vec![ids(&first.inliers)];
+        if let Some(s) = &second {
+            groups.push(ids(&s.inliers));
+        }
+        let inconsistent = NoFix::Inconsistent {
+            groups,
+            dropped: dropped.to_vec(),
+        };
+        let Some(prior) = prior else {
+            return Err(inconsistent);
+        };
+        // The prior chooses, if one group is near it (3 sigma in both).
+        let near = |c: &Consensus| {
+            let d2 = self.prior_d2(&c.lm.camera_from_floor, prior);
+            (d2 <= 2.0 * 9.0).then_some(d2)
+        };
+        let d_first = near(&first);
+        let d_second = second.as_ref().and_then(near);
+        match (d_first, d_second) {
+            (Some(a), Some(b)) if b < a => Ok(self.prefer_second(camera, second, first)),
+            (Some(_), _) => Ok(first),
+            (None, Some(_)) => Ok(self.prefer_second(camera, second, first)),
+            (None, None) => Err(inconsistent),
+        }
+    }
+
+    /// The second group's consensus with the first group's inliers added to
+    /// its outliers, with their figures against the second group's pose.
+    fn prefer_second(
+        &self,
+        camera: &CameraModel,
+        second: Option<Consensus>,
+        first: Consensus,
+    ) -> Consensus {
+        let Some(mut s) = second else {
+            return first;
+        };
+        let scale2 = sigma_scale2(s.lm.chi2, 2 * self.point_count(&s.inliers));
+        let test = self.outlier_test();
+        for &i in &first.inliers {
+            let st = self.stats(camera, &s.lm.camera_from_floor, i);
+            s.outliers.push((
+                i,
+                DropReason::Outlier {
+                    rms_px: st.rms_px(),
+                    chi2: st.chi2,
+                    threshold: chi2_quantile(st.dof(), test.confidence) * scale2,
+                },
+            ));
+        }
+        s.outliers.sort_by_key(|(i, _)| *i);
+        s
+    }
+
+    /// Squared normalized distance of a `camera_from_floor` pose from the
+    /// prior `floor_from_camera`.
+    fn prior_d2(&self, camera_from_floor: &Isometry3<f64>, prior: &Isometry3<f64>) -> f64 {
+        let pose = camera_from_floor.inverse();
+        let dp =
+            (pose.translation.vector - prior.translation.vector).norm() / self.config.prior_sigma_m;
+        let dr = pose.rotation.angle_to(&prior.rotation) / self.config.prior_sigma_rad;
+        dp * dp + dr * dr
+    }
+
+    /// Hypothesis selection, joint solve and the outlier loop on `members`.
+    fn consensus(&mut self, camera: &CameraModel, members: &[usize]) -> Result<Consensus, NoFix> {
+        let t2 = self.config.consensus_rms_px.powi(2);
+        // Best hypothesis by truncated (MSAC) corner cost over all members.
+        let mut best: Option<(f64, Isometry3<f64>, usize)> = None;
+        for &owner in members {
+            for h in self.markers[owner].hypotheses.iter().flatten() {
+                let frame = Frame::new(h);
+                let cost: f64 = members
+                    .iter()
+                    .map(|&j| (self.corner_sq_px(camera, &frame, j) / 4.0).min(t2))
+                    .sum();
+                if best.as_ref().is_none_or(|b| cost < b.0) {
+                    best = Some((cost, *h, owner));
+                }
+            }
+        }
+        let Some((_, start, owner)) = best else {
+            return Err(NoFix::SolveFailed {
+                reason: "no valid single-marker hypothesis",
+            });
+        };
+        let frame = Frame::new(&start);
+        let mut inliers: Vec<usize> = members
+            .iter()
+            .copied()
+            .filter(|&j| j == owner || self.corner_sq_px(camera, &frame, j) / 4.0 <= t2)
+            .collect();
+        let mut lm = match self.refine_on(camera, &start, &inliers) {
+            Some(lm) => lm,
+            None => {
+                inliers = vec![owner];
+                self.refine_on(camera, &start, &inliers)
+                    .ok_or(NoFix::SolveFailed {
+                        reason: "joint refinement diverged",
+                    })?
+            }
+        };
+
+        let test = self.outlier_test();
+        for _ in 0..members.len() + 2 {
+            let stats: Vec<(usize, MarkerStats)> = members
+                .iter()
+                .map(|&j| (j, self.stats(camera, &lm.camera_from_floor, j)))
+                .collect();
+            let scale2 = robust_scale2(
+                stats
+                    .iter()
+                    .filter(|(j, _)| inliers.contains(j))
+                    .map(|(_, s)| s.ratio()),
+            );
+            let verdicts: Vec<(usize, MarkerStats, Verdict)> = stats
+                .iter()
+                .map(|(j, s)| (*j, *s, test.verdict(s, scale2)))
+                .collect();
+            // Drop the worst failing inlier; add back every passing outsider.
+            let worst = verdicts
+                .iter()
+                .filter(|(j, _, _)| inliers.contains(j))
+                .filter_map(|(j, _, v)| match v {
+                    Verdict::Inlier => None,
+                    Verdict::WrongSide => Some((*j, f64::INFINITY)),
+                    Verdict::Outlier { excess, .. } => Some((*j, *excess)),
+                })
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            let mut next: Vec<usize> = verdicts
+                .iter()
+                .filter(|(j, _, v)| inliers.contains(j) || *v == Verdict::Inlier)
+                .map(|(j, _, _)| *j)
+                .collect();
+            if let Some((w, _)) = worst {
+                next.retain(|&j| j != w);
+            }
+            if next == inliers || next.is_empty() {
+                break;
+            }
+            inliers = next;
+            match self.refine_on(camera, &lm.camera_from_floor, &inliers) {
+                Some(r) => lm = r,
+                None => break,
+            }
+        }
+        // Final verdicts against the final pose: inliers stay unless the
+        // camera is behind them; the others are outliers with their figures.
+        let stats: Vec<(usize, MarkerStats)> = members
+            .iter()
+            .map(|&j| (j, self.stats(camera, &lm.camera_from_floor, j)))
+            .collect();
+        let scale2 = robust_scale2(
+            stats
+                .iter()
+                .filter(|(j, _)| inliers.contains(j))
+                .map(|(_, s)| s.ratio()),
+        );
+        let mut outliers = Vec::new();
+        let mut kept = Vec::new();
+        for &(j, s) in &stats {
+            match test.verdict(&s, scale2) {
+                Verdict::WrongSide => outliers.push((j, DropReason::WrongSide)),
+                _ if inliers.contains(&j) => kept.push(j),
+                v => {
+                    let threshold = match v {
+                        Verdict::Outlier { threshold, .. } => threshold,
+                        _ => chi2_quantile(s.dof(), test.confidence) * scale2,
+                    };
+                    outliers.push((
+                        j,
+                        DropReason::Outlier {
+                            rms_px: s.rms_px(),
+                            chi2: s.chi2,
+                            threshold,
+                        },
+                    ));
+                }
+            }
+        }
+        if kept.is_empty() {
+            return Err(NoFix::SolveFailed {
+                reason: "the camera is behind every marker at the solution",
+            });
+        }
+        if kept != inliers {
+            lm =
+                self.refine_on(camera, &lm.camera_from_floor, &kept)
+                    .ok_or(NoFix::SolveFailed {
+                        reason: "joint refinement diverged",
+                    })?;
+        }
+        Ok(Consensus {
+            lm,
+            inliers: kept,
+            outliers,
+        })
+    }
+
+    /// Refines the best other local solution and settles the ambiguity by
+    /// the data, the prior, or not at all.
+    fn settle_ambiguity(
+        &mut self,
+        camera: &CameraModel,
+        best: LmResult,
+        inliers: &[usize],
+        prior: Option<&Isometry3<f64>>,
+    ) -> (LmResult, Option<(LmResult, f64)>, Ambiguity) {
+        let best_pose = best.camera_from_floor.inverse();
+        let best_frame = Frame::new(&best.camera_from_floor);
+        let corner_cost = |s: &Solver, frame: &Frame| -> f64 {
+            inliers
+                .iter()
+                .map(|&j| s.corner_sq_px(camera, frame, j))
+                .sum()
+        };
+        let best_cost = corner_cost(self, &best_frame);
+        let gate = 4.0 * best_cost + 4.0 * inliers.len() as f64 * 4.0; // 2 px per corner
+        // Each marker's flip partner: its hypothesis farther from the best
+        // pose, if it is distinct from it.
+        let mut alt: Option<(f64, Isometry3<f64>)> = None;
+        for &i in inliers {
+            let hs = self.markers[i].hypotheses;
+            let angle = |h: &Option<Isometry3<f64>>| {
+                h.map_or(-1.0, |h| {
+                    h.rotation.angle_to(&best.camera_from_floor.rotation)
+                })
+            };
+            let partner = if angle(&hs[0]) > angle(&hs[1]) {
+                hs[0]
+            } else {
+                hs[1]
+            };
+            let Some(h) = partner else {
+                continue;
+            };
+            let pose = h.inverse();
+            let distinct = pose.rotation.angle_to(&best_pose.rotation) > 0.5f64.to_radians()
+                || (pose.translation.vector - best_pose.translation.vector).norm() > 0.01;
+            if !distinct {
+                continue;
+            }
+            let cost = corner_cost(self, &Frame::new(&h));
+            if cost <= gate && alt.as_ref().is_none_or(|a| cost < a.0) {
+                alt = Some((cost, h));
+            }
+        }
+        let Some((_, alt_start)) = alt else {
+            return (best, None, Ambiguity::Unique);
+        };
+        let Some(other) = self.refine_on(camera, &alt_start, inliers) else {
+            return (best, None, Ambiguity::Unique);
+        };
+        let other_pose = other.camera_from_floor.inverse();
+        let same = other_pose.rotation.angle_to(&best_pose.rotation) < 1e-4
+            && (other_pose.translation.vector - best_pose.translation.vector).norm() < 1e-4;
+        let valid = inliers
+            .iter()
+            .all(|&j| !self.stats(camera, &other.camera_from_floor, j).wrong_side);
+        if same || !valid {
+            return (best, None, Ambiguity::Unique);
+        }
+        let residual_count = self.point_count(inliers) * 2;
+        let (lo, hi) = if other.chi2 < best.chi2 {
+            (other, best)
+        } else {
+            (best, other)
+        };
+        let scale2 = sigma_scale2(lo.chi2, residual_count);
+        let data_gap = (hi.chi2 - lo.chi2) / scale2;
+        let decisive = data_gap >= self.config.ambiguity_chi2;
+        let (chosen, rest, how) = match prior {
+            None if decisive => (lo, hi, Ambiguity::ByData),
+            None => (lo, hi, Ambiguity::Unresolved),
+            Some(p) => {
+                let score_lo = lo.chi2 / scale2 + self.prior_d2(&lo.camera_from_floor, p);
+                let score_hi = hi.chi2 / scale2 + self.prior_d2(&hi.camera_from_floor, p);
+                if score_hi < score_lo {
+                    (hi, lo, Ambiguity::ByPrior)
+                } else if decisive {
+                    (lo, hi, Ambiguity::ByData)
+                } else {
+                    (lo, hi, Ambiguity::ByPrior)
+                }
+            }
+        };
+        let frame = Frame::new(&rest.camera_from_floor);
+        let sq: f64 = inliers
+            .iter()
+            .map(|&j| {
+                let m = &self.markers[j];
+                residuals(camera, &frame, &self.points[m.start..m.start + m.len])
+                    .map_or(f64::INFINITY, |r| r.1)
+            })
+            .sum();
+        let rms = (sq / self.point_count(inliers).max(1) as f64).sqrt();
+        (chosen, Some((rest, rms)), how)
+    }
+
+    /// The fix from the chosen solution.
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(
+        &self,
+        map: &BuildingMap,
+        camera: &CameraModel,
+        floor_index: usize,
+        inliers: &[usize],
+        lm: LmResult,
+        alternative: Option<(LmResult, f64)>,
+        ambiguity: Ambiguity,
+        dropped: Vec<DroppedMarker>,
+    ) -> Result<Fix, NoFix> {
+        let floor_from_camera = lm.camera_from_floor.inverse();
+        let frame = Frame::new(&lm.camera_from_floor);
+        let (mut sq_all, mut sq_corners, mut n_all) = (0.0, 0.0, 0usize);
+        for &i in inliers {
+            let m = &self.markers[i];
+            let (_, sq) = residuals(camera, &frame, &self.points[m.start..m.start + m.len])
+                .unwrap_or((f64::INFINITY, f64::INFINITY));
+            sq_all += sq;
+            sq_corners += self.corner_sq_px(camera, &frame, i);
+            n_all += m.len;
+        }
+        let scale2 = sigma_scale2(lm.chi2, 2 * n_all);
+        let covariance = floor_covariance(&lm.hessian, &floor_from_camera, scale2).ok_or(
+            NoFix::SolveFailed {
+                reason: "singular information matrix",
+            },
+        )?;
+        let accuracy_radius_m = horizontal_radius_m(&covariance, self.config.radius_sigma_factor);
+        let t = floor_from_camera.translation.vector;
+        let zones = map
+            .floors
+            .get(floor_index)
+            .map(|f| {
+                f.zones
+                    .iter()
+                    .filter(|z| z.contains(t.x, t.y))
+                    .map(|z| z.id.clone())
+                    .collect()
+            })
+            .unwrap_or_default();
+        let mut markers: Vec<usize> = inliers.to_vec();
+        markers.sort_unstable();
+        Ok(Fix {
+            floor_index,
+            floor_from_camera,
+            covariance,
+            accuracy_radius_m,
+            markers: markers.iter().map(|&i| self.markers[i].id).collect(),
+            dropped,
+            rms_px: (sq_all / n_all.max(1) as f64).sqrt(),
+            corner_rms_px: (sq_corners / (4 * inliers.len()).max(1) as f64).sqrt(),
+            points: n_all,
+            sigma_scale: scale2.sqrt(),
+            zones,
+            ambiguity,
+            alternative: alternative.map(|(a, rms_px)| PoseCandidate {
+                floor_from_camera: a.camera_from_floor.inverse(),
+                rms_px,
+                chi2: a.chi2,
+            }),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::testing::{
+        self, Rng, camera_pose, observe, paper_map, position_error_m, rotation_angle,
+        with_marker_moved,
+    };
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    fn solver() -> Solver {
+        Solver::new(SolverConfig::default())
+    }
+
+    /// A camera 1.2 m below the ceiling, a few degrees from vertical.
+    fn random_pose(rng: &mut Rng) -> Isometry3<f64> {
+        camera_pose(
+            [
+                0.1 + 0.85 * rng.uniform(),
+                0.1 + 1.0 * rng.uniform(),
+                1.45 + 0.1 * rng.uniform(),
+            ],
+            [
+                4.0 * rng.gaussian(),
+                4.0 * rng.gaussian(),
+                360.0 * rng.uniform(),
+            ],
+        )
+    }
+
+    #[test]
+    fn noise_free_joint_solve_is_exact() {
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(1);
+        let truth = camera_pose([0.5, 0.6, 1.5], [3.0, -2.0, 30.0]);
+        let dets = observe(&map, &camera, 0, &truth, 0.0, 0.1, &mut rng);
+        assert!(dets.len() >= 6, "{}", dets.len());
+        let fix = solver().solve(&map, &camera, &dets, None).unwrap();
+        assert!(position_error_m(&fix.floor_from_camera, &truth) < 1e-9);
+        assert!(rotation_angle(&fix.floor_from_camera.rotation, &truth.rotation) < 1e-9);
+        assert_eq!(fix.markers.len(), dets.len());
+        assert!(fix.dropped.is_empty());
+        assert!(fix.rms_px < 1e-6);
+    }
+
+    /// Mean and max position (m) and rotation (rad) errors over random
+    /// poses under the paper ceiling.
+    fn joint_errors(noise_px: f64, seed: u64) -> [f64; 4] {
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(seed);
+        let mut solver = solver();
+        let (mut sum_pos, mut max_pos, mut sum_rot, mut max_rot, mut n) =
+            (0.0, 0.0f64, 0.0, 0.0f64, 0);
+        while n < 100 {
+            let truth = random_pose(&mut rng);
+            let dets = observe(&map, &camera, 0, &truth, noise_px, noise_px, &mut rng);
+            if dets.len() < 2 {
+                continue;
+            }
+            let fix = solver.solve(&map, &camera, &dets, None).unwrap();
+            assert!(fix.dropped.is_empty(), "{:?}", fix.dropped);
+            assert_eq!(fix.ambiguity, Ambiguity::Unique);
+            let e_pos = position_error_m(&fix.floor_from_camera, &truth);
+            let e_rot = rotation_angle(&fix.floor_from_camera.rotation, &truth.rotation);
+            (sum_pos, sum_rot, n) = (sum_pos + e_pos, sum_rot + e_rot, n + 1);
+            max_pos = max_pos.max(e_pos);
+            max_rot = max_rot.max(e_rot);
+        }
+        [
+            sum_pos / f64::from(n),
+            max_pos,
+            sum_rot / f64::from(n),
+            max_rot,
+        ]
+    }
+
+    #[test]
+    fn joint_solve_on_the_paper_layout_is_sub_millimetre() {
+        let [mean_pos, max_pos, mean_rot, max_rot] = joint_errors(0.05, 2);
+        eprintln!(
+            "0.05 px: position mean {mean_pos:.2e} max {max_pos:.2e} m, rotation mean {:.4} max {:.4} deg",
+            mean_rot.to_degrees(),
+            max_rot.to_degrees()
+        );
+        assert!(mean_pos < 0.4e-3 && max_pos < 1e-3, "{mean_pos} {max_pos}");
+        assert!(mean_rot.to_degrees() < 0.01 && max_rot.to_degrees() < 0.03);
+        let [mean_pos, max_pos, mean_rot, max_rot] = joint_errors(0.2, 3);
+        eprintln!(
+            "0.2 px: position mean {mean_pos:.2e} max {max_pos:.2e} m, rotation mean {:.4} max {:.4} deg",
+            mean_rot.to_degrees(),
+            max_rot.to_degrees()
+        );
+        assert!(mean_pos < 1.5e-3 && max_pos < 4e-3, "{mean_pos} {max_pos}");
+        assert!(mean_rot.to_degrees() < 0.05 && max_rot.to_degrees() < 0.12);
+    }
+
+    /// The map with only the marker `id`.
+    fn single_marker_map(id: u64) -> BuildingMap {
+        let map = paper_map();
+        let markers = map.markers.iter().filter(|m| m.id == id).cloned().collect();
+        BuildingMap::new(
+            map.building,
+            map.name,
+            map.marker_types,
+            map.floors,
+            markers,
+        )
+    }
+
+    #[test]
+    fn single_marker_flip_stays_on_the_reflective_side_and_the_prior_chooses() {
+        let camera = CameraModel::reference();
+        let id = testing::paper_ids()[4]; // small marker at (0.52, 0.3)
+        let map = single_marker_map(id);
+        let pm = map.marker(id).unwrap().clone();
+        let c = pm.floor_from_marker.translation.vector;
+        let reflective = |p: &Isometry3<f64>| {
+            (pm.floor_from_marker.inverse() * Point3::from(p.translation.vector)).z > 0.0
+        };
+        let mut rng = Rng::new(5);
+        let mut solver = solver();
+        let (mut ambiguous, mut trials) = (0, 0);
+        // Straight on and oblique, sharp and noisy: the valley of one marker.
+        for (off_m, noise_px) in [
+            (0.0, 0.2),
+            (0.0, 1.0),
+            (0.3, 1.0),
+            (0.6, 1.0),
+            (0.9, 1.0),
+            (0.45, 0.5),
+        ] {
+            for _ in 0..40 {
+                let yaw = 360.0 * rng.uniform();
+                let truth = camera_pose(
+                    [c.x + off_m, c.y, 1.5],
+                    [5.0 * rng.gaussian(), 5.0 * rng.gaussian(), yaw],
+                );
+                let dets = observe(&map, &camera, 0, &truth, noise_px, noise_px, &mut rng);
+                if dets.is_empty() {
+                    continue;
+                }
+                trials += 1;
+                let fix = solver.solve(&map, &camera, &dets, None).unwrap();
+                assert!(
+                    reflective(&fix.floor_from_camera),
+                    "camera behind the marker"
+                );
+                if let Some(alt) = &fix.alternative {
+                    assert!(
+                        reflective(&alt.floor_from_camera),
+                        "alternative behind the marker"
+                    );
+                }
+                if matches!(fix.ambiguity, Ambiguity::Unresolved) {
+                    ambiguous += 1;
+                }
+                // A prior near the truth (2 cm, 1 degree) takes the true side.
+                let prior = Isometry3::from_parts(
+                    Translation3::from(truth.translation.vector + Vector3::new(0.02, -0.01, 0.0)),
+                    UnitQuaternion::from_euler_angles(0.017, 0.0, 0.0) * truth.rotation,
+                );
+                let fix = solver.solve(&map, &camera, &dets, Some(&prior)).unwrap();
+                assert_ne!(fix.ambiguity, Ambiguity::Unresolved);
+                if let Some(alt) = &fix.alternative {
+                    let err = position_error_m(&fix.floor_from_camera, &truth);
+                    // (Straight on under 1 px noise both are far off: only the
+                    // oblique flips are a clear two-way choice.)
+                    let alt_err = position_error_m(&alt.floor_from_camera, &truth);
+                    assert!(
+                        off_m == 0.0 || err < alt_err,
+                        "prior ignored: {err} vs {alt_err}"
+                    );
+                }
+            }
+        }
+        assert!(
+            ambiguous > 3,
+            "the scenes should leave some ambiguities: {ambiguous}/{trials}"
+        );
+    }
+
+    #[test]
+    fn flip_is_resolved_by_the_other_markers() {
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(6);
+        for _ in 0..30 {
+            let truth = random_pose(&mut rng);
+            let dets = observe(&map, &camera, 0, &truth, 0.2, 0.2, &mut rng);
+            if dets.len() < 3 {
+                continue;
+            }
+            let fix = solver().solve(&map, &camera, &dets, None).unwrap();
+            assert!(fix.alternative.is_none());
+            assert!(position_error_m(&fix.floor_from_camera, &truth) < 5e-3);
+        }
+    }
+
+    #[test]
+    fn a_moved_marker_is_dropped_and_named() {
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(8);
+        let truth = camera_pose([0.5, 0.6, 1.5], [2.0, -3.0, 10.0]);
+        let visible = observe(&map, &camera, 0, &truth, 0.0, 0.1, &mut rng);
+        for moved in [visible[0].id, visible[visible.len() / 2].id] {
+            for offset in [Vector3::new(0.2, 0.0, 0.0), Vector3::new(0.0, -0.03, 0.0)] {
+                // The building as it is now; the solver has the old map.
+                let real = with_marker_moved(&map, moved, offset);
+                let dets = observe(&real, &camera, 0, &truth, 0.1, 0.1, &mut rng);
+                let fix = solver().solve(&map, &camera, &dets, None).unwrap();
+                assert!(!fix.markers.contains(&moved), "{moved} used");
+                let d = fix.dropped.iter().find(|d| d.id == moved).unwrap();
+                assert!(
+                    matches!(d.reason, DropReason::Outlier { .. }),
+                    "{:?}",
+                    d.reason
+                );
+                assert_eq!(fix.dropped.len(), 1, "{:?}", fix.dropped);
+                assert!(position_error_m(&fix.floor_from_camera, &truth) < 1e-3);
+            }
+        }
+    }
+
+    #[test]
+    fn a_wrong_id_is_dropped() {
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(9);
+        let truth = camera_pose([0.3, 0.3, 1.5], [1.0, 2.0, -20.0]);
+        let mut dets = observe(&map, &camera, 0, &truth, 0.1, 0.1, &mut rng);
+        let visible: Vec<u64> = dets.iter().map(|d| d.id).collect();
+        let wrong = *testing::paper_ids()
+            .iter()
+            .rev()
+            .find(|id| !visible.contains(id))
+            .unwrap();
+        dets[1].id = wrong;
+        dets[1].cells = map.marker(wrong).unwrap().cells;
+        dets.push(Detection {
+            id: 4000,
+            ..dets[0].clone()
+        });
+        let fix = solver().solve(&map, &camera, &dets, None).unwrap();
+        assert!(!fix.markers.contains(&wrong));
+        assert!(fix.dropped.iter().any(|d| d.id == wrong));
+        assert!(
+            fix.dropped
+                .iter()
+                .any(|d| d.id == 4000 && d.reason == DropReason::NotInMap)
+        );
+        assert!(position_error_m(&fix.floor_from_camera, &truth) < 1e-3);
+    }
+
+    #[test]
+    fn two_markers_that_disagree_are_inconsistent_without_a_prior() {
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(10);
+        let truth = camera_pose([0.26, 0.15, 1.5], [1.0, 2.0, 0.0]);
+        let dets = observe(&map, &camera, 0, &truth, 0.1, 0.1, &mut rng);
+        let pair = [dets[0].clone(), dets[1].clone()];
+        let real = with_marker_moved(&map, pair[1].id, Vector3::new(0.0, 0.25, 0.0));
+        let pair_moved = observe(&real, &camera, 0, &truth, 0.1, 0.1, &mut rng)
+            .into_iter()
+            .filter(|d| d.id == pair[0].id || d.id == pair[1].id)
+            .collect::<Vec<_>>();
+        let err = solver()
+            .solve(&map, &camera, &pair_moved, None)
+            .unwrap_err();
+        assert!(matches!(err, NoFix::Inconsistent { .. }), "{err:?}");
+        // The tracker's prediction settles it.
+        let fix = solver()
+            .solve(&map, &camera, &pair_moved, Some(&truth))
+            .unwrap();
+        assert_eq!(fix.markers, vec![pair[0].id]);
+        assert!(position_error_m(&fix.floor_from_camera, &truth) < 0.1);
+    }
+
+    #[test]
+    fn two_floors_are_a_conflict_unless_the_other_is_an_outlier() {
+        let (map, camera) = (testing::two_floor_map(), CameraModel::reference());
+        let mut rng = Rng::new(11);
+        let truth = camera_pose([0.5, 0.6, 1.5], [2.0, -3.0, 10.0]);
+        let dets = observe(&map, &camera, 0, &truth, 0.1, 0.1, &mut rng);
+        assert!(dets.len() >= 6);
+        let relabel = |d: &Detection| {
+            let id = d.id + 2000;
+            Detection {
+                id,
+                cells: map.marker(id).unwrap().cells,
+                ..d.clone()
+            }
+        };
+        // Half the markers read as the other floor's: a conflict naming both.
+        let mut mixed = dets.clone();
+        for d in mixed.iter_mut().skip(dets.len() / 2) {
+            *d = relabel(d);
+        }
+        let err = solver().solve(&map, &camera, &mixed, None).unwrap_err();
+        let NoFix::FloorConflict { floors } = &err else {
+            panic!("{err:?}");
+        };
+        assert_eq!(floors.len(), 2);
+        assert_eq!(
+            floors.iter().map(|f| f.markers.len()).sum::<usize>(),
+            dets.len()
+        );
+        assert!(
+            err.to_string().contains("1F") && err.to_string().contains("2F"),
+            "{err}"
+        );
+        // One stray marker of 2F among many of 1F: dropped, fix on 1F.
+        let mut stray = dets.clone();
+        stray[2] = relabel(&stray[2]);
+        let fix = solver().solve(&map, &camera, &stray, None).unwrap();
+        assert_eq!(fix.floor_index, 0);
+        assert!(matches!(
+            fix.dropped[0].reason,
+            DropReason::OtherFloor { floor_index: 1, .. }
+        ));
+        assert!(position_error_m(&fix.floor_from_camera, &truth) < 1e-3);
+        // Seen from floor 2 (same place, 3.5 m up), its own markers: 2F.
+        let truth2 = camera_pose([0.5, 0.6, 1.5], [2.0, -3.0, 10.0]);
+        let dets2 = observe(&map, &camera, 1, &truth2, 0.1, 0.1, &mut rng);
+        let fix = solver().solve(&map, &camera, &dets2, None).unwrap();
+        assert_eq!(fix.floor_index, 1);
+    }
+
+    #[track_caller]
+    fn check_coverage(noise_px: f64, reported_sigma_px: f64, seed: u64) -> f64 {
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(seed);
+        let mut solver = solver();
+        let (mut inside, mut n) = (0, 0);
+        while n < 200 {
+            let truth = random_pose(&mut rng);
+            let dets = observe(
+                &map,
+                &camera,
+                0,
+                &truth,
+                noise_px,
+                reported_sigma_px,
+                &mut rng,
+            );
+            if dets.is_empty() {
+                continue;
+            }
+            let fix = solver.solve(&map, &camera, &dets, None).unwrap();
+            let d = fix.floor_from_camera.translation.vector - truth.translation.vector;
+            n += 1;
+            if d.xy().norm() <= fix.accuracy_radius_m {
+                inside += 1;
+            }
+        }
+        let frac = f64::from(inside) / f64::from(n);
+        assert!((0.85..=0.995).contains(&frac), "coverage {frac}");
+        frac
+    }
+
+    #[test]
+    fn accuracy_radius_is_honest() {
+        check_coverage(0.15, 0.15, 21);
+        // Sigmas reported three times too small: the residuals inflate them.
+        check_coverage(0.15, 0.05, 22);
+    }
+
+    #[test]
+    fn zones_contain_the_position() {
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(12);
+        for (x, zone) in [(0.3, "west"), (0.8, "east")] {
+            let truth = camera_pose([x, 0.6, 1.5], [0.0, 0.0, 0.0]);
+            let dets = observe(&map, &camera, 0, &truth, 0.1, 0.1, &mut rng);
+            let fix = solver().solve(&map, &camera, &dets, None).unwrap();
+            assert_eq!(fix.zones, vec![zone.to_string()]);
+        }
+    }
+
+    #[test]
+    fn nothing_to_solve() {
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        assert_eq!(
+            solver().solve(&map, &camera, &[], None),
+            Err(NoFix::NoDetections)
+        );
+        let mut rng = Rng::new(13);
+        let truth = camera_pose([0.5, 0.6, 1.5], [0.0, 0.0, 0.0]);
+        let mut dets = observe(&map, &camera, 0, &truth, 0.1, 0.1, &mut rng);
+        for d in &mut dets {
+            d.id = 4095;
+        }
+        let err = solver().solve(&map, &camera, &dets, None).unwrap_err();
+        let NoFix::NoKnownMarkers { dropped } = err else {
+            panic!("{err:?}");
+        };
+        assert_eq!(dropped.len(), dets.len());
+    }
+
+    #[test]
+    fn floor_from_camera_follows_formats() {
+        // Camera straight below a marker, looking up, image x along floor x:
+        // identity rotation, position the camera centre.
+        let (map, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(14);
+        let truth = Isometry3::translation(0.52, 0.6, 1.5);
+        let dets = observe(&map, &camera, 0, &truth, 0.0, 0.1, &mut rng);
+        let fix = solver().solve(&map, &camera, &dets, None).unwrap();
+        let q = crate::map::wxyz_from_rotation(&fix.floor_from_camera.rotation);
+        assert!((q[0] - 1.0).abs() < 1e-9, "{q:?}");
+        let p = fix.position_m();
+        assert!(
+            (p[0] - 0.52).abs() < 1e-9 && (p[2] - 1.5).abs() < 1e-9,
+            "{p:?}"
+        );
+    }
+}
