@@ -35,6 +35,14 @@ pub enum ClientError {
         /// Where in the map, and what is wrong.
         source: MapError,
     },
+    /// A camera file that is not a valid camera.
+    #[error("{}: {message}", path.display())]
+    Camera {
+        /// The camera file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
     /// A marker type or ID the pattern cannot represent.
     #[error(transparent)]
     Pattern(#[from] retroloc_core::Error),

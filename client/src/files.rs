@@ -20,6 +20,20 @@ pub fn read_map(path: &Path) -> Result<BuildingMap, ClientError> {
     })
 }
 
+/// Reads and validates a camera file: `camera.json` (FORMATS.md §3), or
+/// OpenCV's calibration output (`.yml`/`.yaml`, or JSON with
+/// `camera_matrix`).
+pub fn read_camera(path: &Path) -> Result<retroloc_core::CameraModel, ClientError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ClientError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    retroloc_proto::camera::parse_any_camera(&text).map_err(|message| ClientError::Camera {
+        path: path.to_path_buf(),
+        message,
+    })
+}
+
 /// Writes an SVG document to `path`.
 pub fn write_svg(path: &Path, document: &Document) -> Result<(), ClientError> {
     svg::save(path, document).map_err(|source| ClientError::Write {

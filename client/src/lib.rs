@@ -3,6 +3,7 @@
 //! Printable markers and sheets (SVG at true size), ID selection reports and
 //! file loading; the binary's subcommands are thin wrappers over these.
 
+pub mod debug_draw;
 pub mod error;
 pub mod evaluate;
 pub mod files;

@@ -78,6 +78,16 @@ impl CameraFile {
     }
 }
 
+/// Parses a camera in any accepted form: `camera.json`, or OpenCV's
+/// calibration output (YAML, or JSON with `camera_matrix`). The error names
+/// the field at fault.
+pub fn parse_any_camera(text: &str) -> Result<CameraModel, String> {
+    if text.contains("camera_matrix") {
+        return crate::opencv::parse_opencv_calibration(text).map_err(|e| e.to_string());
+    }
+    CameraFile::parse(text).map_err(|e| e.to_string())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

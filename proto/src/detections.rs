@@ -18,6 +18,15 @@ pub struct DetectionRecord {
     pub corner_sigma_px: Option<[f64; 4]>,
 }
 
+/// A candidate the detector dropped, and why (an extension, `--debug`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RejectedRecord {
+    /// Bounding box: min x, min y, max x, max y, pixels.
+    pub bbox: [u16; 4],
+    /// Why it was dropped.
+    pub reason: String,
+}
+
 /// One output line: the detections of one pair.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DetectionsLine {
@@ -25,4 +34,7 @@ pub struct DetectionsLine {
     pub frame: String,
     /// Its detections.
     pub detections: Vec<DetectionRecord>,
+    /// Dropped candidates (an extension, only with `--debug`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rejected: Vec<RejectedRecord>,
 }

@@ -1,1 +1,44 @@
-fn main() {}
+//! `pair_vga`: the detector on a 640 x 480 paper-scene pair with its
+//! markers, beside the floor of one plain read of both frames (a sum over
+//! every pixel), on one core.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use retroloc_core::detect::GrayFrame;
+use retroloc_sim::Scene;
+use retroloc_tests::detector_for;
+
+fn bench(c: &mut Criterion) {
+    let Some(scene) = Scene::builtin("paper") else {
+        return;
+    };
+    let Ok(pair) = scene.render_pair(10, 1) else {
+        return;
+    };
+    let (w, h) = (pair.width as usize, pair.height as usize);
+    let mut detector = detector_for(&scene);
+    let (Ok(on), Ok(off)) = (GrayFrame::packed(&pair.on, w, h), GrayFrame::packed(&pair.off, w, h)) else {
+        return;
+    };
+    let found = detector.detect(&on, &off).map(|o| o.detections.len()).unwrap_or(0);
+    eprintln!("pair_vga: {found} of {} visible markers detected", pair.truth.markers.len());
+    let mut g = c.benchmark_group("pair_vga");
+    g.bench_function("detect", |b| {
+        b.iter(|| detector.detect(black_box(&on), black_box(&off)).map(|o| o.detections.len()))
+    });
+    g.bench_function("read_floor", |b| {
+        b.iter(|| {
+            let (a, z) = (black_box(&pair.on), black_box(&pair.off));
+            let s: u64 = a.iter().map(|&v| u64::from(v)).sum::<u64>() + z.iter().map(|&v| u64::from(v)).sum::<u64>();
+            s
+        })
+    });
+    g.finish();
+    if let Ok(out) = detector.detect(&on, &off) {
+        eprintln!("pair_vga stages: {:?}", out.times);
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

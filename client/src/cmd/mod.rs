@@ -1,6 +1,7 @@
 //! The subcommands, one module each with its `Args` and its `run`. A new
 //! subcommand is a new module, a variant of [`Command`] and a match arm.
 
+pub mod detect;
 pub mod ids;
 pub mod marker;
 pub mod sheet;
@@ -11,6 +12,8 @@ use std::io::Write;
 /// The subcommands of `retroloc`.
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
+    /// Find and decode the markers of every frame pair of a folder.
+    Detect(detect::Args),
     /// Choose marker IDs that are far apart, or check the IDs of a map.
     Ids(ids::Args),
     /// Draw one marker as an SVG at true size, to cut or print.
@@ -25,6 +28,7 @@ impl Command {
     /// Runs the subcommand, writing its results to `out`.
     pub fn run(self, out: &mut dyn Write) -> anyhow::Result<()> {
         match self {
+            Command::Detect(args) => detect::run(&args, out),
             Command::Ids(args) => ids::run(&args, out),
             Command::Marker(args) => marker::run(&args, out),
             Command::MarkerSheet(args) => sheet::run(&args, out),

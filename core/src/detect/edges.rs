@@ -54,12 +54,6 @@ pub struct EdgeFit {
     pub corners_ideal: [Vector2<f64>; 4],
     /// One-sigma corner uncertainty, pixels.
     pub sigma_px: [f64; 4],
-    /// The fitted sides; side `i` runs from corner `i` to corner `i + 1`.
-    pub lines: [Line; 4],
-    /// Worst fraction of a side's scanlines that gave an inlier point.
-    pub min_inlier_fraction: f64,
-    /// RMS distance of all inlier points to their lines, pixels.
-    pub rms_px: f64,
 }
 
 /// Why the edge stage gave up on a quad.
@@ -79,7 +73,6 @@ pub enum EdgeFailure {
 /// One edge point: position in pixels and strength.
 #[derive(Debug, Clone, Copy)]
 struct EdgePoint {
-    px: Point2<f64>,
     ideal: Vector2<f64>,
     weight: f64,
 }
@@ -184,9 +177,6 @@ impl EdgeScratch {
             ideal[k] = lens.to_ideal(*q).ok_or(EdgeFailure::OutsideLens)?;
         }
         let mut lines = [None; 4];
-        let mut worst_fraction: f64 = 1.0;
-        let mut ss = 0.0;
-        let mut count = 0usize;
         // Two passes: the first searches around the initial quad, the second
         // in a narrower window around the first fit's sides.
         for pass in 0..2 {
@@ -196,9 +186,6 @@ impl EdgeScratch {
                 (params.window_px * 0.5).max(1.5)
             };
             let mut new_lines = [None; 4];
-            worst_fraction = 1.0;
-            ss = 0.0;
-            count = 0;
             for side in 0..4 {
                 let (a, b) = (ideal[side], ideal[(side + 1) % 4]);
                 let (attempted, points) =
@@ -216,10 +203,6 @@ impl EdgeScratch {
                 if fraction < params.min_inlier_fraction || line.count < 4 {
                     return Err(EdgeFailure::TooFewPoints { side });
                 }
-                worst_fraction = worst_fraction.min(fraction);
-                let scale = lens.local_scale(line.centroid);
-                ss += (line.sigma * scale).powi(2) * line.count as f64;
-                count += line.count;
                 new_lines[side] = Some(line);
             }
             let Some(l) = new_lines.iter().copied().collect::<Option<Vec<Line>>>() else {
@@ -247,9 +230,6 @@ impl EdgeScratch {
             corners_px,
             corners_ideal: ideal,
             sigma_px,
-            lines,
-            min_inlier_fraction: worst_fraction,
-            rms_px: (ss / count.max(1) as f64).sqrt(),
         })
     }
 
@@ -288,7 +268,6 @@ impl EdgeScratch {
             if let Some(pt) = scan_one(p, t_px, horizontal, r, img, params) {
                 if let Some(id) = lens.to_ideal(pt.0) {
                     self.points.push(EdgePoint {
-                        px: pt.0,
                         ideal: id,
                         weight: pt.1,
                     });

@@ -69,9 +69,4 @@ impl<'a> LinearDiff<'a> {
         let bottom = v01 + (v11 - v01) * ax;
         Some(top + (bottom - top) * ay)
     }
-
-    /// Whether the LED-on frame is saturated at a pixel inside the image.
-    pub fn saturated(&self, x: usize, y: usize) -> bool {
-        self.on.at(x, y) == u8::MAX
-    }
 }

@@ -1,0 +1,164 @@
+//! `retroloc detect`: the markers of every pair of a folder as JSON lines
+//! (FORMATS.md §8), optionally drawn for a person, and scored against the
+//! ground truth when the folder holds it.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use retroloc_client::debug_draw::DebugImage;
+use retroloc_client::evaluate::DetectionScore;
+use retroloc_client::files::{read_camera, read_map};
+use retroloc_client::pairs::{list_pairs, load_pair};
+use retroloc_core::detect::{DetectOutput, Detector, DetectorConfig, GrayFrame};
+use retroloc_proto::detections::RejectedRecord;
+use retroloc_proto::{DetectionRecord, DetectionsLine, GroundTruth};
+
+/// Arguments of `retroloc detect`.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Prints one JSON object per pair, in stem order. With --camera, edges are fitted in \
+undistorted coordinates (more accurate on wide lenses) and frames must have the camera's \
+size; with --map, only the map's marker types are sought and only its IDs reported.
+
+Examples:
+  retroloc detect out/paper --camera out/paper/camera.json --map out/paper/map.json
+  retroloc detect out/paper --camera out/paper/camera.json --debug-png out/debug --eval")]
+pub struct Args {
+    /// Folder of <stem>_on.png / <stem>_off.png pairs.
+    dir: PathBuf,
+    /// Camera file (camera.json, or OpenCV calibration YAML/JSON).
+    #[arg(long)]
+    camera: Option<PathBuf>,
+    /// Building map: restricts the shapes and IDs.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Write <stem>_debug.png here: the difference image with accepted
+    /// (green) and dropped (red, orange) candidates.
+    #[arg(long, value_name = "OUTDIR")]
+    debug_png: Option<PathBuf>,
+    /// Add every dropped candidate and its reason to the JSON lines.
+    #[arg(long)]
+    debug: bool,
+    /// Score against the <stem>.json ground truth beside each pair
+    /// (written by `retroloc sim`) and print a summary on stderr.
+    #[arg(long)]
+    eval: bool,
+}
+
+fn progress_bar(len: usize) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len as u64);
+    if let Ok(style) = ProgressStyle::with_template("detecting {pos}/{len} pairs [{bar:40}] {elapsed}") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
+    DetectionsLine {
+        frame: stem.to_string(),
+        detections: out
+            .detections
+            .iter()
+            .map(|d| DetectionRecord {
+                id: d.id,
+                grid: d.grid,
+                corners_px: d.corners_px.map(|p| [round3(p.x), round3(p.y)]),
+                score: round3(d.score),
+                corner_sigma_px: Some(d.corner_sigma_px.map(round3)),
+            })
+            .collect(),
+        rejected: if debug {
+            out.rejected
+                .iter()
+                .map(|r| RejectedRecord {
+                    bbox: r.bbox,
+                    reason: r.reason.to_string(),
+                })
+                .collect()
+        } else {
+            Vec::new()
+        },
+    }
+}
+
+/// Rounds to a thousandth (of a pixel): finer digits are noise.
+fn round3(v: f64) -> f64 {
+    (v * 1000.0).round() / 1000.0
+}
+
+fn read_truth(dir: &Path, stem: &str) -> Result<GroundTruth> {
+    let path = dir.join(format!("{stem}.json"));
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("--eval needs the ground truth {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a ground-truth file", path.display()))
+}
+
+/// Runs `retroloc detect`.
+pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
+    let camera = args.camera.as_deref().map(read_camera).transpose()?;
+    let map = args.map.as_deref().map(read_map).transpose()?;
+    let pairs = list_pairs(&args.dir)?;
+    if let Some(dir) = &args.debug_png {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let debug = args.debug || args.debug_png.is_some();
+    let mut detector = Detector::new(DetectorConfig {
+        debug,
+        ..DetectorConfig::default()
+    });
+    detector.set_camera(camera.as_ref());
+    if let Some(map) = &map {
+        detector.set_map(map);
+    }
+    let mut score = DetectionScore::default();
+    let bar = progress_bar(pairs.len());
+    let started = Instant::now();
+    let mut found = 0usize;
+    for p in &pairs {
+        let pair = load_pair(p, camera.as_ref().map(|c| (c.width, c.height)))?;
+        let (w, h) = (pair.width as usize, pair.height as usize);
+        let on = GrayFrame::packed(&pair.on, w, h)?;
+        let off = GrayFrame::packed(&pair.off, w, h)?;
+        let result = detector.detect(&on, &off)?;
+        found += result.detections.len();
+        serde_json::to_writer(&mut *out, &record(result, args.debug, &p.stem))?;
+        writeln!(out)?;
+        if let Some(dir) = &args.debug_png {
+            let mut img = DebugImage::from_pair(pair.width, pair.height, &pair.on, &pair.off);
+            for r in &result.rejected {
+                img.rejection(r);
+            }
+            for d in &result.detections {
+                img.detection(d);
+            }
+            let path = dir.join(format!("{}_debug.png", p.stem));
+            img.save(&path).with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        if args.eval {
+            let truth = read_truth(&args.dir, &p.stem)?;
+            score.add(&truth, &result.detections, result.times.total().as_secs_f64() * 1e6);
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let secs = started.elapsed().as_secs_f64();
+    eprintln!(
+        "{} pairs, {found} detections, {:.1} pairs/s",
+        pairs.len(),
+        pairs.len() as f64 / secs.max(1e-9)
+    );
+    if args.eval {
+        let s = score.summary();
+        eprintln!(
+            "eval: {}/{} visible markers found ({:.2} %), {} wrong IDs, {} partly visible; corner error median {:.3} px, p95 {:.3} px, max {:.3} px; detector median {:.0} us/pair",
+            s.found, s.visible, s.detected_pct, s.wrong_ids, s.partial, s.corner_median_px, s.corner_p95_px, s.corner_max_px, s.time_median_us
+        );
+    }
+    Ok(())
+}
