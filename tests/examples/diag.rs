@@ -15,9 +15,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let scene = Scene::builtin(name).ok_or("unknown scene")?;
     let mut config = DetectorConfig::default();
     config.debug = true;
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    if let Some(v) = env("MIN_CONTRAST") { config.min_contrast = v as u8; }
+    if let Some(v) = env("MIN_VALUE") { config.min_value = v as u8; }
+    if let Some(v) = env("FRACTION") { config.threshold_fraction = v; }
+    if let Some(v) = env("MIN_MARGIN") { config.min_margin = v; }
+    if let Some(v) = env("PSF") { config.psf_sigma_px = v; }
     let mut detector = retroloc_core::detect::Detector::new(config);
     detector.set_camera(Some(&scene.camera));
     detector.set_map(&scene.map);
+    let (mut visible, mut found) = (0, 0);
     for i in 0..frames {
         let index = i * 7 % scene.default_frames();
         let pair = scene.render_pair(index, seed)?;
@@ -27,6 +34,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             image::GrayImage::from_raw(pair.width, pair.height, pair.on.clone()).ok_or("size")?.save(format!("/tmp/diag_{name}_{index}_on.png"))?;
         }
         let out = detect(&mut detector, &pair)?;
+        if std::env::var_os("DIAG_PNG").is_some() {
+            let mut fg = vec![0u8; (pair.width * pair.height) as usize];
+            for (y, x0, x1) in detector.foreground_runs() {
+                for x in x0..=x1 {
+                    fg[y as usize * pair.width as usize + x as usize] = 255;
+                }
+            }
+            image::GrayImage::from_raw(pair.width, pair.height, fg).ok_or("size")?.save(format!("/tmp/diag_{name}_{index}_fg.png"))?;
+        }
+        let out = detector.detect(&retroloc_core::detect::GrayFrame::packed(&pair.on, pair.width as usize, pair.height as usize)?, &retroloc_core::detect::GrayFrame::packed(&pair.off, pair.width as usize, pair.height as usize)?)?;
+        visible += pair.truth.markers.len();
+        found += pair.truth.markers.iter().filter(|m| out.detections.iter().any(|d| d.id == m.id)).count();
         println!(
             "frame {index}: {} visible, {} detected, {:?} total, {:?}",
             pair.truth.markers.len(),
@@ -77,5 +96,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
     }
+    println!("TOTAL found {found} of {visible} ({:.2} %)", 100.0 * found as f64 / visible.max(1) as f64);
     Ok(())
 }

@@ -43,6 +43,11 @@ pub struct EdgeParams {
     pub min_inlier_fraction: f64,
     /// Least rise of the linear profile between two pixels, linear gray.
     pub min_step: f32,
+    /// Search passes (1 or 2): a second pass re-centres the search on the
+    /// first fit.
+    pub passes: usize,
+    /// Most scanlines a side.
+    pub max_samples: usize,
 }
 
 /// The refined quadrilateral.
@@ -119,17 +124,23 @@ fn fit_line(points: &[EdgePoint], inward: Vector2<f64>) -> Option<Line> {
         let d = p.ideal - c;
         m += d * d.transpose() * p.weight;
     }
-    let eig = m.symmetric_eigen();
-    let (i_min, i_max) = if eig.eigenvalues[0] < eig.eigenvalues[1] {
-        (0, 1)
+    // Closed-form eigen-decomposition of the symmetric 2 x 2 scatter.
+    let (sxx, sxy, syy) = (m[(0, 0)], m[(0, 1)], m[(1, 1)]);
+    let half_trace = 0.5 * (sxx + syy);
+    let disc = (0.25 * (sxx - syy).powi(2) + sxy * sxy).sqrt();
+    let l_max = half_trace + disc;
+    // Direction: eigenvector of the largest eigenvalue.
+    let dir = if sxy.abs() > 1e-300 {
+        Vector2::new(l_max - syy, sxy).normalize()
+    } else if sxx >= syy {
+        Vector2::new(1.0, 0.0)
     } else {
-        (1, 0)
+        Vector2::new(0.0, 1.0)
     };
-    let mut n: Vector2<f64> = eig.eigenvectors.column(i_min).into_owned();
+    let mut n = Vector2::new(-dir.y, dir.x);
     if n.dot(&inward) < 0.0 {
         n = -n;
     }
-    let dir: Vector2<f64> = eig.eigenvectors.column(i_max).into_owned();
     let spread2 = points.iter().map(|p| (p.ideal - c).dot(&dir).powi(2)).sum();
     let ss: f64 = points.iter().map(|p| (p.ideal - c).dot(&n).powi(2)).sum();
     let dof = (points.len() as f64 - 2.0).max(1.0);
@@ -177,9 +188,9 @@ impl EdgeScratch {
             ideal[k] = lens.to_ideal(*q).ok_or(EdgeFailure::OutsideLens)?;
         }
         let mut lines = [None; 4];
-        // Two passes: the first searches around the initial quad, the second
-        // in a narrower window around the first fit's sides.
-        for pass in 0..2 {
+        // Passes: the first searches around the initial quad; further ones
+        // (if configured) in a narrower window around the previous fit.
+        for pass in 0..params.passes.max(1) {
             let window = if pass == 0 {
                 params.window_px
             } else {
@@ -253,8 +264,8 @@ impl EdgeScratch {
         if len_px < 2.0 * margin + 3.0 {
             return (0, 0);
         }
-        // One scanline per pixel of length, at most 48 a side.
-        let samples = ((len_px - 2.0 * margin) as usize).clamp(3, 48);
+        // One scanline per pixel of length, at most `max_samples` a side.
+        let samples = ((len_px - 2.0 * margin) as usize).clamp(3, params.max_samples.max(3));
         let t_px = (pb - pa) / len_px;
         let horizontal = t_px.x.abs() >= t_px.y.abs();
         let r = window_px.ceil() as i64;
@@ -352,21 +363,45 @@ fn scan_one(
     if n + 1 > vals.len() {
         return None;
     }
-    for k in 0..=n {
-        let off = k as i64 - r - 1;
-        vals[k] = img.at(x0 + step_x * off, y0 + step_y * off)?;
+    // The profile may be cut by the image border (or saturation) at either
+    // end, never in its middle: keep the stretch around the predicted edge.
+    let centre = (r + 1) as usize;
+    let (mut lo, mut hi) = (centre, centre);
+    vals[centre] = img.at(x0, y0)?;
+    while lo > 0 {
+        let off = (lo - 1) as i64 - r - 1;
+        match img.at(x0 + step_x * off, y0 + step_y * off) {
+            Some(v) => {
+                lo -= 1;
+                vals[lo] = v;
+            }
+            None => break,
+        }
+    }
+    while hi < n {
+        let off = (hi + 1) as i64 - r - 1;
+        match img.at(x0 + step_x * off, y0 + step_y * off) {
+            Some(v) => {
+                hi += 1;
+                vals[hi] = v;
+            }
+            None => break,
+        }
+    }
+    if hi - lo < 4 {
+        return None;
     }
     // Differences between neighbours, d[k] sits between vals[k] and vals[k+1].
-    let mut best = 0usize;
+    let mut best = lo;
     let mut best_d = f32::MIN;
-    for k in 0..n {
+    for k in lo..hi {
         let d = vals[k + 1] - vals[k];
         if d > best_d {
             best_d = d;
             best = k;
         }
     }
-    if best_d < params.min_step || best == 0 || best + 1 >= n {
+    if best_d < params.min_step || best == lo || best + 1 >= hi {
         return None;
     }
     let dm = f64::from(vals[best] - vals[best - 1]);

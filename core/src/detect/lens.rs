@@ -78,11 +78,17 @@ impl Lens {
         let top = t(x0, y0) * (1.0 - ax) + t(x1, y0) * ax;
         let bottom = t(x0, y1) * (1.0 - ax) + t(x1, y1) * ax;
         let mut p = top * (1.0 - ay) + bottom * ay;
+        // The table is good to ~1e-4; Newton converges quadratically, so one
+        // step reaches ~1e-8 and a second makes it exact to rounding.
         let target = cam.pixel_to_normalized(px);
         for _ in 0..2 {
             let (d, j) = cam.dist.distort_with_jacobian(p);
-            let step = j.lu().solve(&(d - target))?;
-            p -= step;
+            let det = j.m11 * j.m22 - j.m12 * j.m21;
+            if det.abs() < 1e-12 {
+                return None;
+            }
+            let e = d - target;
+            p -= Vector2::new(j.m22 * e.x - j.m12 * e.y, j.m11 * e.y - j.m21 * e.x) / det;
         }
         Some(p)
     }

@@ -75,6 +75,13 @@ pub struct DetectorConfig {
     pub max_fill: f64,
     /// Half-width of the edge search, pixels. Default 3.
     pub edge_window_px: f64,
+    /// Edge search passes: 2 re-centres the scanlines on the first fit
+    /// (slightly more robust on strongly curved edges, twice the cost).
+    /// Default 1.
+    pub edge_passes: usize,
+    /// Most scanlines (edge points) a side: more averages noise down,
+    /// costs time. Default 32.
+    pub edge_samples: usize,
     /// Least fraction of each side's scanlines with a good edge point;
     /// guards against occluded and cut markers. Default 0.6.
     pub min_edge_fraction: f64,
@@ -99,6 +106,8 @@ impl Default for DetectorConfig {
             max_fill: 0.6,
             edge_window_px: 3.0,
             min_edge_fraction: 0.6,
+            edge_passes: 1,
+            edge_samples: 32,
             min_margin: 0.25,
             debug: false,
         }
@@ -132,7 +141,7 @@ impl StageTimes {
 /// Why a candidate was dropped.
 #[derive(Debug, Clone, PartialEq)]
 pub enum RejectReason {
-    /// It touches the image border: the marker may be cut.
+    /// A corner lies outside the image: the marker is cut by the border.
     TouchesBorder,
     /// It holds saturated pixels of the LED-on frame.
     Saturated,
@@ -159,7 +168,7 @@ pub enum RejectReason {
 impl std::fmt::Display for RejectReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            RejectReason::TouchesBorder => write!(f, "touches the image border"),
+            RejectReason::TouchesBorder => write!(f, "cut by the image border"),
             RejectReason::Saturated => write!(f, "saturated pixels"),
             RejectReason::NotARing { fill } => write!(f, "not a ring (fill {fill:.2})"),
             RejectReason::NoQuad => write!(f, "no quadrilateral"),
@@ -275,6 +284,17 @@ impl Detector {
         &self.config
     }
 
+    /// The (smoothed) difference image of the last call, row-major, packed.
+    pub fn difference_image(&self) -> &[u8] {
+        &self.threshold.diff
+    }
+
+    /// The foreground runs of the last call: `(row, first column, last
+    /// column)`, for drawing what the threshold kept.
+    pub fn foreground_runs(&self) -> impl Iterator<Item = (u16, u16, u16)> + '_ {
+        self.threshold.runs.iter().map(|r| (r.y, r.x0, r.x1))
+    }
+
     /// Detects markers in a frame pair. Fails only if the two frames (or the
     /// camera) disagree on the size.
     pub fn detect(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> Result<&DetectOutput> {
@@ -328,7 +348,7 @@ impl Detector {
         let components = std::mem::take(&mut self.components.components);
         for comp in &components {
             let t = Instant::now();
-            let quad = self.quad_of(comp, w, h, on);
+            let quad = self.quad_of(comp, on);
             times.quads += t.elapsed();
             let (quad, thickness) = match quad {
                 Ok(q) => q,
@@ -349,12 +369,24 @@ impl Detector {
                 corner_margin_px: 1.5,
                 min_inlier_fraction: self.config.min_edge_fraction,
                 min_step: 2.0,
+                passes: self.config.edge_passes,
+                max_samples: self.config.edge_samples,
             };
             let fit = self
                 .edges
                 .refine(&quad, thickness, &img, &self.lens, &params);
             times.edges += t.elapsed();
             let fit = match fit {
+                Ok(f) if !f.corners_px.iter().all(|p| inside(p, w, h)) => {
+                    if debug {
+                        self.output.rejected.push(Rejection {
+                            bbox: comp.bbox,
+                            quad_px: Some(f.corners_px),
+                            reason: RejectReason::TouchesBorder,
+                        });
+                    }
+                    continue;
+                }
                 Ok(f) => f,
                 Err(e) => {
                     if debug {
@@ -393,21 +425,19 @@ impl Detector {
     fn quad_of(
         &mut self,
         comp: &components::Component,
-        w: usize,
-        h: usize,
         on: &GrayFrame<'_>,
     ) -> std::result::Result<([Point2<f64>; 4], f64), RejectReason> {
         let [x0, y0, x1, y1] = comp.bbox;
-        if x0 == 0 || y0 == 0 || usize::from(x1) + 1 >= w || usize::from(y1) + 1 >= h {
-            return Err(RejectReason::TouchesBorder);
-        }
+        // A candidate at the border may be a marker cut by it: it must then
+        // pass every edge and decode check, and its corners must lie inside
+        // the image (checked after the edge fit).
         quad::hull(
             comp,
             &self.threshold.runs,
             &mut self.hull_in,
             &mut self.hull_out,
         );
-        let Some((q, area)) = quad::max_area_quad(&self.hull_out) else {
+        let Some((q, area)) = quad::quad_corners(&self.hull_out) else {
             return Err(RejectReason::NoQuad);
         };
         let hull_area = polygon_area(&self.hull_out);
@@ -533,6 +563,12 @@ impl Detector {
         }
         best.map(|(_, d)| d).ok_or(last_err)
     }
+}
+
+/// Whether a pixel position lies inside a `w` x `h` image (pixel centres
+/// are integers, so the image spans -0.5 .. size - 0.5).
+fn inside(p: &Point2<f64>, w: usize, h: usize) -> bool {
+    p.x >= -0.5 && p.y >= -0.5 && p.x < w as f64 - 0.5 && p.y < h as f64 - 0.5
 }
 
 fn polygon_area(p: &[Point2<f64>]) -> f64 {

@@ -1,5 +1,5 @@
 //! From a ring component to a first quadrilateral: the convex hull of its
-//! run ends, and the largest-area quadrilateral on the hull's vertices.
+//! row extents, and four corners picked from the hull's vertices.
 //! Its corners are within a pixel or so of the frame's outer corners; the
 //! edge stage refines them.
 
@@ -13,19 +13,28 @@ fn cross(o: Point2<f64>, a: Point2<f64>, b: Point2<f64>) -> f64 {
 }
 
 /// Convex hull (Andrew's monotone chain) of the outer pixel corners of a
-/// component's runs, counter-clockwise in a y-up sense (positive shoelace
-/// area in image coordinates means clockwise on screen; see [`order_quad`]).
+/// component, from each row's leftmost and rightmost run ends. The runs come
+/// in row order, so the points come sorted by (y, x) and no sort is needed.
 pub fn hull(c: &Component, runs: &[Run], pts: &mut Vec<Point2<f64>>, out: &mut Vec<Point2<f64>>) {
     pts.clear();
-    for &i in &c.runs {
-        let r = runs[i as usize];
-        let y = f64::from(r.y);
-        pts.push(Point2::new(f64::from(r.x0) - 0.5, y - 0.5));
-        pts.push(Point2::new(f64::from(r.x0) - 0.5, y + 0.5));
-        pts.push(Point2::new(f64::from(r.x1) + 0.5, y - 0.5));
-        pts.push(Point2::new(f64::from(r.x1) + 0.5, y + 0.5));
+    let mut k = 0;
+    while k < c.runs.len() {
+        let y = runs[c.runs[k] as usize].y;
+        let (mut lo, mut hi) = (u16::MAX, 0u16);
+        while k < c.runs.len() && runs[c.runs[k] as usize].y == y {
+            let r = runs[c.runs[k] as usize];
+            lo = lo.min(r.x0);
+            hi = hi.max(r.x1);
+            k += 1;
+        }
+        let (yf, l, h) = (f64::from(y), f64::from(lo) - 0.5, f64::from(hi) + 0.5);
+        pts.push(Point2::new(l, yf - 0.5));
+        pts.push(Point2::new(h, yf - 0.5));
+        pts.push(Point2::new(l, yf + 0.5));
+        pts.push(Point2::new(h, yf + 0.5));
     }
-    pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    // Sorted by y, then x, within each half-row: what the chain needs.
+    pts.sort_by(|a, b| a.y.total_cmp(&b.y).then(a.x.total_cmp(&b.x)));
     pts.dedup();
     out.clear();
     if pts.len() < 3 {
@@ -52,46 +61,52 @@ fn tri_area(a: Point2<f64>, b: Point2<f64>, c: Point2<f64>) -> f64 {
     cross(a, b, c).abs() * 0.5
 }
 
-/// The largest-area quadrilateral whose corners are vertices of the convex
-/// polygon `h`, and its area. O(n^2) with rotating pointers.
-pub fn max_area_quad(h: &[Point2<f64>]) -> Option<([Point2<f64>; 4], f64)> {
+/// Four corners of a convex, roughly quadrilateral polygon `h`, in O(n):
+/// the vertex farthest from the centroid, the vertex farthest from that one
+/// (the opposite corner), and on each side of their diagonal the vertex
+/// farthest from it. Returns the corners (in hull order) and the quad's area.
+pub fn quad_corners(h: &[Point2<f64>]) -> Option<([Point2<f64>; 4], f64)> {
     let n = h.len();
     if n < 4 {
         return None;
     }
-    let at = |i: usize| h[i % n];
-    let mut best = 0.0;
-    let mut best_q = [h[0]; 4];
-    for i in 0..n {
-        let mut j = i + 1;
-        let mut l = i + 3;
-        for k in i + 2..i + n - 1 {
-            // Best j in (i, k): maximises the triangle i-j-k.
-            if j <= i || j >= k {
-                j = i + 1;
-            }
-            while j + 1 < k && tri_area(at(i), at(j + 1), at(k)) >= tri_area(at(i), at(j), at(k)) {
-                j += 1;
-            }
-            if l <= k {
-                l = k + 1;
-            }
-            while l + 1 < i + n
-                && tri_area(at(k), at(l + 1), at(i)) >= tri_area(at(k), at(l), at(i))
-            {
-                l += 1;
-            }
-            if l >= i + n {
-                continue;
-            }
-            let area = tri_area(at(i), at(j), at(k)) + tri_area(at(k), at(l), at(i));
-            if area > best {
-                best = area;
-                best_q = [at(i), at(j), at(k), at(l)];
-            }
-        }
+    let c = h.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.coords) / n as f64;
+    let far = |from: nalgebra::Vector2<f64>| {
+        (0..n).max_by(|&a, &b| {
+            (h[a].coords - from)
+                .norm_squared()
+                .total_cmp(&(h[b].coords - from).norm_squared())
+        })
+    };
+    let i0 = far(c)?;
+    let i2 = far(h[i0].coords)?;
+    if i0 == i2 {
+        return None;
     }
-    (best > 0.0).then_some((best_q, best))
+    let (a, b) = (h[i0], h[i2]);
+    // Signed distance from the diagonal; the two sides of the hull between
+    // i0 and i2 hold one corner each.
+    let side = |p: Point2<f64>| cross(a, b, p);
+    let walk = |from: usize, to: usize| {
+        let mut best = (from, 0.0f64);
+        let mut k = (from + 1) % n;
+        while k != to {
+            let d = side(h[k]).abs();
+            if d > best.1 {
+                best = (k, d);
+            }
+            k = (k + 1) % n;
+        }
+        best
+    };
+    let (i1, d1) = walk(i0, i2);
+    let (i3, d3) = walk(i2, i0);
+    if d1 <= 0.0 || d3 <= 0.0 {
+        return None;
+    }
+    let q = [h[i0], h[i1], h[i2], h[i3]];
+    let area = (tri_area(q[0], q[1], q[2]) + tri_area(q[0], q[2], q[3])).abs();
+    Some((q, area))
 }
 
 /// Shoelace area in image coordinates (u right, v down): positive when the
@@ -118,7 +133,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn max_area_quad_of_an_octagon_like_hull() {
+    fn corners_of_an_octagon_like_hull() {
         // A square with its corners slightly cut.
         let h: Vec<Point2<f64>> = [
             (0.0, 1.0),
@@ -133,9 +148,9 @@ mod tests {
         .iter()
         .map(|&(x, y)| Point2::new(x, y))
         .collect();
-        let (_, area) = max_area_quad(&h).unwrap();
-        // The best quad on these vertices: e.g. (0,1),(9,0),(10,9),(1,10) = 82.
-        assert!((area - 82.0).abs() < 1e-9, "{area}");
+        let (q, area) = quad_corners(&h).unwrap();
+        // Any quad of one vertex per cut corner covers 82 of the 98.
+        assert!((area - 82.0).abs() < 1e-9, "{area} {q:?}");
     }
 
     #[test]

@@ -33,6 +33,10 @@ pub struct ThresholdScratch {
     tile_thr: Vec<u8>,
     /// Horizontal 3-sums of the raw difference (smoothing only).
     hsum: Vec<u16>,
+    /// Column-wise minima of the current tile row.
+    row_min: Vec<u8>,
+    /// Column-wise maxima of the current tile row.
+    row_max: Vec<u8>,
     /// Per tile: whether any pixel of the LED-on frame is saturated.
     pub tile_saturated: Vec<bool>,
     /// Tiles across and down.
@@ -62,7 +66,8 @@ impl ThresholdScratch {
     /// Pass 1: the difference, smoothed by a 3 x 3 box when `smooth` (it
     /// triples the signal-to-noise ratio of a faint frame a few pixels wide),
     /// and the tile extrema. Returns the number of saturated pixels of the
-    /// LED-on frame.
+    /// LED-on frame. Every inner loop runs over whole rows so that it
+    /// vectorizes.
     pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
         let (w, h) = (on.width(), on.height());
         self.tiles_x = w.div_ceil(TILE);
@@ -86,16 +91,17 @@ impl ThresholdScratch {
                 *o = p.saturating_sub(q);
             }
             if smooth {
-                let hs = &mut self.hsum[y * w..(y + 1) * w];
-                horizontal_sum3(out, hs);
+                horizontal_sum3(out, &mut self.hsum[y * w..(y + 1) * w]);
             }
-            let t0 = (y / TILE) * self.tiles_x;
-            let sats = &mut self.tile_saturated[t0..t0 + self.tiles_x];
-            for (src, sat) in a.chunks(TILE).zip(sats.iter_mut()) {
-                let s = src.iter().filter(|&&v| v == u8::MAX).count();
-                if s > 0 {
-                    *sat = true;
-                    saturated += s;
+            if a.iter().fold(0u8, |m, &v| m.max(v)) == u8::MAX {
+                let t0 = (y / TILE) * self.tiles_x;
+                let sats = &mut self.tile_saturated[t0..t0 + self.tiles_x];
+                for (src, sat) in a.chunks(TILE).zip(sats.iter_mut()) {
+                    let s = src.iter().filter(|&&v| v == u8::MAX).count();
+                    if s > 0 {
+                        *sat = true;
+                        saturated += s;
+                    }
                 }
             }
         }
@@ -114,19 +120,24 @@ impl ThresholdScratch {
                 }
             }
         }
-        for y in 0..h {
-            let out = &self.diff[y * w..(y + 1) * w];
-            let t0 = (y / TILE) * self.tiles_x;
-            let mins = &mut self.tile_min[t0..t0 + self.tiles_x];
-            let maxs = &mut self.tile_max[t0..t0 + self.tiles_x];
-            for (chunk, (mn, mx)) in out.chunks(TILE).zip(mins.iter_mut().zip(maxs.iter_mut())) {
-                let (mut lo, mut hi) = (*mn, *mx);
-                for &d in chunk {
-                    lo = lo.min(d);
-                    hi = hi.max(d);
+        // Tile extrema: element-wise over the tile's rows first (vectorizes),
+        // then one reduction per tile.
+        self.row_min.resize(w, u8::MAX);
+        self.row_max.resize(w, 0);
+        for ty in 0..self.tiles_y {
+            self.row_min.fill(u8::MAX);
+            self.row_max.fill(0);
+            for y in ty * TILE..((ty + 1) * TILE).min(h) {
+                let d = &self.diff[y * w..(y + 1) * w];
+                for ((mn, mx), &v) in self.row_min.iter_mut().zip(self.row_max.iter_mut()).zip(d) {
+                    *mn = (*mn).min(v);
+                    *mx = (*mx).max(v);
                 }
-                *mn = lo;
-                *mx = hi;
+            }
+            let t0 = ty * self.tiles_x;
+            for (i, (mn, mx)) in self.row_min.chunks(TILE).zip(self.row_max.chunks(TILE)).enumerate() {
+                self.tile_min[t0 + i] = mn.iter().fold(u8::MAX, |m, &v| m.min(v));
+                self.tile_max[t0 + i] = mx.iter().fold(0, |m, &v| m.max(v));
             }
         }
         saturated
@@ -178,7 +189,8 @@ impl ThresholdScratch {
                 for (k, &d) in chunk.iter().enumerate() {
                     bits |= u32::from(d > thr) << k;
                 }
-                if bits == 0 && open.is_none() {
+                let full = (1u32 << chunk.len()) - 1;
+                if (bits == 0 && open.is_none()) || (bits == full && open.is_some()) {
                     continue;
                 }
                 for k in 0..chunk.len() {
@@ -212,17 +224,17 @@ impl ThresholdScratch {
 /// `out[x] = d[x-1] + d[x] + d[x+1]`, the ends repeated.
 fn horizontal_sum3(d: &[u8], out: &mut [u16]) {
     let n = d.len();
-    if n == 0 {
+    if n < 2 {
+        if let (Some(o), Some(&v)) = (out.first_mut(), d.first()) {
+            *o = 3 * u16::from(v);
+        }
         return;
     }
-    let at = |i: usize| u16::from(d[i]);
-    out[0] = 2 * at(0) + at(1.min(n - 1));
-    for x in 1..n.saturating_sub(1) {
-        out[x] = at(x - 1) + at(x) + at(x + 1);
+    for (((o, &l), &c), &r) in out[1..n - 1].iter_mut().zip(&d[..n - 2]).zip(&d[1..n - 1]).zip(&d[2..]) {
+        *o = u16::from(l) + u16::from(c) + u16::from(r);
     }
-    if n > 1 {
-        out[n - 1] = at(n - 2) + 2 * at(n - 1);
-    }
+    out[0] = 2 * u16::from(d[0]) + u16::from(d[1]);
+    out[n - 1] = u16::from(d[n - 2]) + 2 * u16::from(d[n - 1]);
 }
 
 #[cfg(test)]
