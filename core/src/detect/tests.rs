@@ -248,3 +248,24 @@ proptest! {
         }
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, .. ProptestConfig::default() })]
+    /// Any bytes, any size and stride: the detector answers, never panics,
+    /// and reports nothing for a pair of identical frames.
+    #[test]
+    fn arbitrary_frames_never_panic(
+        w in 1usize..96, h in 1usize..72, pad in 0usize..5,
+        seed in any::<u64>(), bright in any::<bool>(),
+    ) {
+        let stride = w + pad;
+        let mut state = seed | 1;
+        let mut next = || { state ^= state << 13; state ^= state >> 7; state ^= state << 17; state };
+        let on: Vec<u8> = (0..stride * h).map(|_| if bright { 255 - (next() % 7) as u8 } else { next() as u8 }).collect();
+        let off: Vec<u8> = (0..stride * h).map(|_| (next() % 40) as u8).collect();
+        let (fon, foff) = (GrayFrame::new(&on, w, h, stride).unwrap(), GrayFrame::new(&off, w, h, stride).unwrap());
+        let mut d = Detector::new(DetectorConfig { debug: true, ..DetectorConfig::default() });
+        prop_assert!(d.detect(&fon, &foff).is_ok());
+        prop_assert!(d.detect(&fon, &fon).unwrap().detections.is_empty());
+    }
+}
