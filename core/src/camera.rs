@@ -310,8 +310,8 @@ mod tests {
     use proptest::prelude::*;
 
     fn rational() -> CameraModel {
-        let d = Distortion::from_opencv(&[-0.1, 0.02, 0.001, -0.0008, 0.0, 0.05, 0.001, 0.0])
-            .unwrap();
+        let d =
+            Distortion::from_opencv(&[-0.1, 0.02, 0.001, -0.0008, 0.0, 0.05, 0.001, 0.0]).unwrap();
         CameraModel::new(640, 480, [400.0, 401.0, 320.2, 241.1], d).unwrap()
     }
 

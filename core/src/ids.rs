@@ -108,7 +108,10 @@ mod tests {
         for (n, count, d) in [(4, 200, 3), (4, 40, 5), (5, 300, 4), (3, 10, 2)] {
             let ids = choose_far_apart(n, count, d, u64::MAX).unwrap();
             assert!(!ids.is_empty());
-            let grids: Vec<_> = ids.iter().map(|&i| CellGrid::encode(n, i).unwrap()).collect();
+            let grids: Vec<_> = ids
+                .iter()
+                .map(|&i| CellGrid::encode(n, i).unwrap())
+                .collect();
             for i in 0..grids.len() {
                 for j in 0..i {
                     for k in 0..4 {

@@ -128,7 +128,12 @@ impl MarkerType {
     pub fn cell_square_m(&self, row: u32, col: u32) -> [[f64; 2]; 4] {
         let [x, y] = self.cell_centre_m(row, col);
         let h = self.cell_m / 2.0;
-        [[x - h, y + h], [x + h, y + h], [x + h, y - h], [x - h, y - h]]
+        [
+            [x - h, y + h],
+            [x + h, y + h],
+            [x + h, y - h],
+            [x - h, y - h],
+        ]
     }
 
     /// The cell grid of `id`, or an error if it does not fit the grid.
@@ -266,10 +271,7 @@ impl CellGrid {
     pub fn rotated_cw(&self, quarter_turns: u8) -> CellGrid {
         let mut g = *self;
         for _ in 0..quarter_turns % 4 {
-            let mut out = CellGrid {
-                n: self.n,
-                bits: 0,
-            };
+            let mut out = CellGrid { n: self.n, bits: 0 };
             for r in 0..self.n {
                 for c in 0..self.n {
                     // new(r, c) = old(N-1-c, r)
@@ -389,7 +391,13 @@ mod tests {
         // id 17 turned a quarter clockwise must be turned three more to be upright.
         let g = CellGrid::encode(4, 17).unwrap();
         let turned = g.rotated_cw(1);
-        assert_eq!(turned.decode(), Some(Decoded { id: 17, rotation: 3 }));
+        assert_eq!(
+            turned.decode(),
+            Some(Decoded {
+                id: 17,
+                rotation: 3
+            })
+        );
         assert_eq!(turned.rotated_cw(3), g);
     }
 

@@ -112,8 +112,10 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.dist.k1, -0.1);
-        let c = CameraFile::parse(r#"{"width": 8, "height": 6, "fx": 5, "fy": 5, "cx": 3.5, "cy": 2.5}"#)
-            .unwrap();
+        let c = CameraFile::parse(
+            r#"{"width": 8, "height": 6, "fx": 5, "fy": 5, "cx": 3.5, "cy": 2.5}"#,
+        )
+        .unwrap();
         assert_eq!(c.dist, Distortion::default());
     }
 
@@ -121,8 +123,10 @@ mod tests {
     fn errors_name_the_fault() {
         let e = CameraFile::parse(r#"{"width": 8, "height": 6, "fx": "a"}"#).unwrap_err();
         assert!(e.to_string().starts_with("fx:"), "{e}");
-        let e = CameraFile::parse(r#"{"width": 8, "height": 6, "fx": -5, "fy": 5, "cx": 3.5, "cy": 2.5}"#)
-            .unwrap_err();
+        let e = CameraFile::parse(
+            r#"{"width": 8, "height": 6, "fx": -5, "fy": 5, "cx": 3.5, "cy": 2.5}"#,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("fx must be positive"), "{e}");
     }
 }

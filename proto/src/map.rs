@@ -6,8 +6,7 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 
 use nalgebra::{Isometry3, Translation3};
 use retroloc_core::map::{
-    BuildingMap, Floor, NamedMarkerType, PlacedMarker, Zone, rotation_from_wxyz,
-    wxyz_from_rotation,
+    BuildingMap, Floor, NamedMarkerType, PlacedMarker, Zone, rotation_from_wxyz, wxyz_from_rotation,
 };
 use retroloc_core::{CellGrid, MarkerType};
 use serde::{Deserialize, Serialize};
@@ -147,7 +146,10 @@ fn segments_intersect(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> boo
 
 fn validate_polygon(path: &str, poly: &[[f64; 2]]) -> Result<(), MapError> {
     if poly.len() < 3 {
-        return fail(path, format!("a polygon needs at least 3 vertices, got {}", poly.len()));
+        return fail(
+            path,
+            format!("a polygon needs at least 3 vertices, got {}", poly.len()),
+        );
     }
     for (i, p) in poly.iter().enumerate() {
         check_finite(&format!("{path}[{i}]"), p)?;
@@ -160,7 +162,10 @@ fn validate_polygon(path: &str, poly: &[[f64; 2]]) -> Result<(), MapError> {
                 continue;
             }
             if segments_intersect(poly[i], poly[(i + 1) % n], poly[j], poly[(j + 1) % n]) {
-                return fail(path, format!("not a simple polygon: edge {i} crosses edge {j}"));
+                return fail(
+                    path,
+                    format!("not a simple polygon: edge {i} crosses edge {j}"),
+                );
             }
         }
     }
@@ -421,7 +426,10 @@ mod tests {
             |v| v["floors"][0]["markers"][0]["position_m"] = serde_json::json!([0, 1]),
             "floors[0].markers[0].position_m: invalid length 2, expected an array of length 3",
         );
-        check_error(|v| v["floors"] = serde_json::json!([]), "floors: a building needs at least one floor");
+        check_error(
+            |v| v["floors"] = serde_json::json!([]),
+            "floors: a building needs at least one floor",
+        );
     }
 
     #[test]

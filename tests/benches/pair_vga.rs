@@ -18,19 +18,33 @@ fn bench(c: &mut Criterion) {
     };
     let (w, h) = (pair.width as usize, pair.height as usize);
     let mut detector = detector_for(&scene);
-    let (Ok(on), Ok(off)) = (GrayFrame::packed(&pair.on, w, h), GrayFrame::packed(&pair.off, w, h)) else {
+    let (Ok(on), Ok(off)) = (
+        GrayFrame::packed(&pair.on, w, h),
+        GrayFrame::packed(&pair.off, w, h),
+    ) else {
         return;
     };
-    let found = detector.detect(&on, &off).map(|o| o.detections.len()).unwrap_or(0);
-    eprintln!("pair_vga: {found} of {} visible markers detected", pair.truth.markers.len());
+    let found = detector
+        .detect(&on, &off)
+        .map(|o| o.detections.len())
+        .unwrap_or(0);
+    eprintln!(
+        "pair_vga: {found} of {} visible markers detected",
+        pair.truth.markers.len()
+    );
     let mut g = c.benchmark_group("pair_vga");
     g.bench_function("detect", |b| {
-        b.iter(|| detector.detect(black_box(&on), black_box(&off)).map(|o| o.detections.len()))
+        b.iter(|| {
+            detector
+                .detect(black_box(&on), black_box(&off))
+                .map(|o| o.detections.len())
+        })
     });
     g.bench_function("read_floor", |b| {
         b.iter(|| {
             let (a, z) = (black_box(&pair.on), black_box(&pair.off));
-            let s: u64 = a.iter().map(|&v| u64::from(v)).sum::<u64>() + z.iter().map(|&v| u64::from(v)).sum::<u64>();
+            let s: u64 = a.iter().map(|&v| u64::from(v)).sum::<u64>()
+                + z.iter().map(|&v| u64::from(v)).sum::<u64>();
             s
         })
     });

@@ -16,11 +16,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut config = DetectorConfig::default();
     config.debug = true;
     let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
-    if let Some(v) = env("MIN_CONTRAST") { config.min_contrast = v as u8; }
-    if let Some(v) = env("MIN_VALUE") { config.min_value = v as u8; }
-    if let Some(v) = env("FRACTION") { config.threshold_fraction = v; }
-    if let Some(v) = env("MIN_MARGIN") { config.min_margin = v; }
-    if let Some(v) = env("PSF") { config.psf_sigma_px = v; }
+    if let Some(v) = env("MIN_CONTRAST") {
+        config.min_contrast = v as u8;
+    }
+    if let Some(v) = env("MIN_VALUE") {
+        config.min_value = v as u8;
+    }
+    if let Some(v) = env("FRACTION") {
+        config.threshold_fraction = v;
+    }
+    if let Some(v) = env("MIN_MARGIN") {
+        config.min_margin = v;
+    }
+    if let Some(v) = env("PSF") {
+        config.psf_sigma_px = v;
+    }
     let mut detector = retroloc_core::detect::Detector::new(config);
     detector.set_camera(Some(&scene.camera));
     detector.set_map(&scene.map);
@@ -29,9 +39,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let index = i * 7 % scene.default_frames();
         let pair = scene.render_pair(index, seed)?;
         if std::env::var_os("DIAG_PNG").is_some() {
-            let amp: Vec<u8> = pair.on.iter().zip(&pair.off).map(|(a, b)| a.saturating_sub(*b).saturating_mul(4)).collect();
-            image::GrayImage::from_raw(pair.width, pair.height, amp).ok_or("size")?.save(format!("/tmp/diag_{name}_{index}.png"))?;
-            image::GrayImage::from_raw(pair.width, pair.height, pair.on.clone()).ok_or("size")?.save(format!("/tmp/diag_{name}_{index}_on.png"))?;
+            let amp: Vec<u8> = pair
+                .on
+                .iter()
+                .zip(&pair.off)
+                .map(|(a, b)| a.saturating_sub(*b).saturating_mul(4))
+                .collect();
+            image::GrayImage::from_raw(pair.width, pair.height, amp)
+                .ok_or("size")?
+                .save(format!("/tmp/diag_{name}_{index}.png"))?;
+            image::GrayImage::from_raw(pair.width, pair.height, pair.on.clone())
+                .ok_or("size")?
+                .save(format!("/tmp/diag_{name}_{index}_on.png"))?;
         }
         let out = detect(&mut detector, &pair)?;
         if std::env::var_os("DIAG_PNG").is_some() {
@@ -41,11 +60,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     fg[y as usize * pair.width as usize + x as usize] = 255;
                 }
             }
-            image::GrayImage::from_raw(pair.width, pair.height, fg).ok_or("size")?.save(format!("/tmp/diag_{name}_{index}_fg.png"))?;
+            image::GrayImage::from_raw(pair.width, pair.height, fg)
+                .ok_or("size")?
+                .save(format!("/tmp/diag_{name}_{index}_fg.png"))?;
         }
-        let out = detector.detect(&retroloc_core::detect::GrayFrame::packed(&pair.on, pair.width as usize, pair.height as usize)?, &retroloc_core::detect::GrayFrame::packed(&pair.off, pair.width as usize, pair.height as usize)?)?;
+        let out = detector.detect(
+            &retroloc_core::detect::GrayFrame::packed(
+                &pair.on,
+                pair.width as usize,
+                pair.height as usize,
+            )?,
+            &retroloc_core::detect::GrayFrame::packed(
+                &pair.off,
+                pair.width as usize,
+                pair.height as usize,
+            )?,
+        )?;
         visible += pair.truth.markers.len();
-        found += pair.truth.markers.iter().filter(|m| out.detections.iter().any(|d| d.id == m.id)).count();
+        found += pair
+            .truth
+            .markers
+            .iter()
+            .filter(|m| out.detections.iter().any(|d| d.id == m.id))
+            .count();
         println!(
             "frame {index}: {} visible, {} detected, {:?} total, {:?}",
             pair.truth.markers.len(),
@@ -71,8 +108,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 })
                 .map(|r| format!("{} bbox {:?}", r.reason, r.bbox))
                 .collect();
-            let (x0, x1) = (c.iter().map(|p| p[0]).fold(f64::MAX, f64::min) as usize, c.iter().map(|p| p[0]).fold(0.0, f64::max) as usize);
-            let (y0, y1) = (c.iter().map(|p| p[1]).fold(f64::MAX, f64::min) as usize, c.iter().map(|p| p[1]).fold(0.0, f64::max) as usize);
+            let (x0, x1) = (
+                c.iter().map(|p| p[0]).fold(f64::MAX, f64::min) as usize,
+                c.iter().map(|p| p[0]).fold(0.0, f64::max) as usize,
+            );
+            let (y0, y1) = (
+                c.iter().map(|p| p[1]).fold(f64::MAX, f64::min) as usize,
+                c.iter().map(|p| p[1]).fold(0.0, f64::max) as usize,
+            );
             let w = pair.width as usize;
             let mut maxd = 0u8;
             let mut maxon = 0u8;
@@ -83,19 +126,37 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
             }
             println!("  max diff {maxd}, max on {maxon}");
-            println!("  missed {} at ({cx:.0}, {cy:.0}) size {:.0}px: {near:?}", m.id, (c[1][0]-c[0][0]).hypot(c[1][1]-c[0][1]));
+            println!(
+                "  missed {} at ({cx:.0}, {cy:.0}) size {:.0}px: {near:?}",
+                m.id,
+                (c[1][0] - c[0][0]).hypot(c[1][1] - c[0][1])
+            );
         }
         for d in &out.detections {
             if let Some(t) = pair.truth.markers.iter().find(|m| m.id == d.id) {
                 let e: Vec<String> = (0..4)
-                    .map(|k| format!("{:.3}", (d.corners_px[k].x - t.corners_px[k][0]).hypot(d.corners_px[k].y - t.corners_px[k][1])))
+                    .map(|k| {
+                        format!(
+                            "{:.3}",
+                            (d.corners_px[k].x - t.corners_px[k][0])
+                                .hypot(d.corners_px[k].y - t.corners_px[k][1])
+                        )
+                    })
                     .collect();
-                println!("  found {} err {:?} sigma {:?}", d.id, e, d.corner_sigma_px.map(|s| (s * 1000.0).round() / 1000.0));
+                println!(
+                    "  found {} err {:?} sigma {:?}",
+                    d.id,
+                    e,
+                    d.corner_sigma_px.map(|s| (s * 1000.0).round() / 1000.0)
+                );
             } else {
                 println!("  found {} not fully visible", d.id);
             }
         }
     }
-    println!("TOTAL found {found} of {visible} ({:.2} %)", 100.0 * found as f64 / visible.max(1) as f64);
+    println!(
+        "TOTAL found {found} of {visible} ({:.2} %)",
+        100.0 * found as f64 / visible.max(1) as f64
+    );
     Ok(())
 }

@@ -53,7 +53,9 @@ fn progress_bar(len: usize) -> ProgressBar {
         return ProgressBar::hidden();
     }
     let bar = ProgressBar::new(len as u64);
-    if let Ok(style) = ProgressStyle::with_template("detecting {pos}/{len} pairs [{bar:40}] {elapsed}") {
+    if let Ok(style) =
+        ProgressStyle::with_template("detecting {pos}/{len} pairs [{bar:40}] {elapsed}")
+    {
         bar.set_style(style.progress_chars("=> "));
     }
     bar
@@ -96,7 +98,8 @@ fn read_truth(dir: &Path, stem: &str) -> Result<GroundTruth> {
     let path = dir.join(format!("{stem}.json"));
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("--eval needs the ground truth {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not a ground-truth file", path.display()))
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a ground-truth file", path.display()))
 }
 
 /// Runs `retroloc detect`.
@@ -138,11 +141,16 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
                 img.detection(d);
             }
             let path = dir.join(format!("{}_debug.png", p.stem));
-            img.save(&path).with_context(|| format!("cannot write {}", path.display()))?;
+            img.save(&path)
+                .with_context(|| format!("cannot write {}", path.display()))?;
         }
         if args.eval {
             let truth = read_truth(&args.dir, &p.stem)?;
-            score.add(&truth, &result.detections, result.times.total().as_secs_f64() * 1e6);
+            score.add(
+                &truth,
+                &result.detections,
+                result.times.total().as_secs_f64() * 1e6,
+            );
         }
         bar.inc(1);
     }
@@ -157,7 +165,15 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         let s = score.summary();
         eprintln!(
             "eval: {}/{} visible markers found ({:.2} %), {} wrong IDs, {} partly visible; corner error median {:.3} px, p95 {:.3} px, max {:.3} px; detector median {:.0} us/pair",
-            s.found, s.visible, s.detected_pct, s.wrong_ids, s.partial, s.corner_median_px, s.corner_p95_px, s.corner_max_px, s.time_median_us
+            s.found,
+            s.visible,
+            s.detected_pct,
+            s.wrong_ids,
+            s.partial,
+            s.corner_median_px,
+            s.corner_p95_px,
+            s.corner_max_px,
+            s.time_median_us
         );
     }
     Ok(())

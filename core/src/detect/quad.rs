@@ -70,7 +70,10 @@ pub fn quad_corners(h: &[Point2<f64>]) -> Option<([Point2<f64>; 4], f64)> {
     if n < 4 {
         return None;
     }
-    let c = h.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.coords) / n as f64;
+    let c = h
+        .iter()
+        .fold(nalgebra::Vector2::zeros(), |s, p| s + p.coords)
+        / n as f64;
     let far = |from: nalgebra::Vector2<f64>| {
         (0..n).max_by(|&a, &b| {
             (h[a].coords - from)

@@ -135,7 +135,12 @@ impl ThresholdScratch {
                 }
             }
             let t0 = ty * self.tiles_x;
-            for (i, (mn, mx)) in self.row_min.chunks(TILE).zip(self.row_max.chunks(TILE)).enumerate() {
+            for (i, (mn, mx)) in self
+                .row_min
+                .chunks(TILE)
+                .zip(self.row_max.chunks(TILE))
+                .enumerate()
+            {
                 self.tile_min[t0 + i] = mn.iter().fold(u8::MAX, |m, &v| m.min(v));
                 self.tile_max[t0 + i] = mx.iter().fold(0, |m, &v| m.max(v));
             }
@@ -230,7 +235,12 @@ fn horizontal_sum3(d: &[u8], out: &mut [u16]) {
         }
         return;
     }
-    for (((o, &l), &c), &r) in out[1..n - 1].iter_mut().zip(&d[..n - 2]).zip(&d[1..n - 1]).zip(&d[2..]) {
+    for (((o, &l), &c), &r) in out[1..n - 1]
+        .iter_mut()
+        .zip(&d[..n - 2])
+        .zip(&d[1..n - 1])
+        .zip(&d[2..])
+    {
         *o = u16::from(l) + u16::from(c) + u16::from(r);
     }
     out[0] = 2 * u16::from(d[0]) + u16::from(d[1]);

@@ -10,7 +10,9 @@ fn score(scene_name: &str, frames: usize, seed: u64) -> ScoreSummary {
     let mut detector = detector_for(&scene);
     let mut score = DetectionScore::default();
     for i in 0..frames {
-        let pair = scene.render_pair(i * 7 % scene.default_frames(), seed).expect("render");
+        let pair = scene
+            .render_pair(i * 7 % scene.default_frames(), seed)
+            .expect("render");
         let out = detect(&mut detector, &pair).expect("detect");
         let us = out.times.total().as_secs_f64() * 1e6;
         score.add(&pair.truth, &out.detections, us);
