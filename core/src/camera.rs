@@ -123,7 +123,7 @@ impl Distortion {
             let r = limit * f64::from(i) / f64::from(steps);
             let (k, _) = self.radial(r * r);
             let rd = r * k;
-            if !(rd > prev) || !rd.is_finite() {
+            if rd <= prev || !rd.is_finite() {
                 return limit * f64::from(i - 1) / f64::from(steps);
             }
             prev = rd;

@@ -193,7 +193,15 @@ impl Tracker {
                 self.propagate(&mut s, t_s);
                 if let Some(f) = f {
                     fix_use = self.fuse(&mut s, f);
-                    if let FixUse::Rejected { .. } = fix_use {
+                    if let (FixUse::Rejected { .. }, true) = (fix_use, s.stale) {
+                        // A stale track has nothing to hold against a fix
+                        // (the user took the stairs, or came back into
+                        // view elsewhere): restart at it.
+                        let total = s.rejected_total;
+                        s = self.start(t_s, f);
+                        s.rejected_total = total;
+                        fix_use = FixUse::Started;
+                    } else if let FixUse::Rejected { .. } = fix_use {
                         s.consecutive_rejections += 1;
                         s.rejected_total += 1;
                         if s.consecutive_rejections >= self.config.restart_after_rejections {
@@ -564,6 +572,17 @@ mod tests {
             .unwrap();
         assert!(!s.stale);
         assert!(matches!(s.fix_use, FixUse::Accepted { .. }));
+        // Stale again, then a fix on another floor: the track restarts
+        // there at once instead of rejecting it.
+        t += 2.0;
+        assert!(tracker.update(t, None).unwrap().stale);
+        let mut upstairs = fix_at(walk(t, false), 0.002, 0.01);
+        upstairs.floor_index = 1;
+        let s = tracker.update(t, Some(&upstairs)).unwrap();
+        assert_eq!(
+            (s.fix_use, s.floor_index, s.stale),
+            (FixUse::Started, 1, false)
+        );
         // Forgotten after long silence.
         assert!(tracker.update(t + 31.0, None).is_none());
     }

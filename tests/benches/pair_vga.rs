@@ -2,6 +2,8 @@
 //! markers, beside the floor of one plain read of both frames (a sum over
 //! every pixel), on one core.
 
+#![allow(missing_docs)] // criterion_group! defines an undocumented function
+
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};

@@ -13,8 +13,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let frames: usize = args.get(2).map_or(Ok(5), |s| s.parse())?;
     let seed: u64 = args.get(3).map_or(Ok(1), |s| s.parse())?;
     let scene = Scene::builtin(name).ok_or("unknown scene")?;
-    let mut config = DetectorConfig::default();
-    config.debug = true;
+    let mut config = DetectorConfig {
+        debug: true,
+        ..DetectorConfig::default()
+    };
     let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
     if let Some(v) = env("MIN_CONTRAST") {
         config.min_contrast = v as u8;
@@ -52,8 +54,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .ok_or("size")?
                 .save(format!("/tmp/diag_{name}_{index}_on.png"))?;
         }
-        let out = detect(&mut detector, &pair)?;
         if std::env::var_os("DIAG_PNG").is_some() {
+            // Run once for the foreground picture (the result borrows the
+            // detector), then again below for the report.
+            detect(&mut detector, &pair)?;
             let mut fg = vec![0u8; (pair.width * pair.height) as usize];
             for (y, x0, x1) in detector.foreground_runs() {
                 for x in x0..=x1 {

@@ -82,9 +82,8 @@ impl ComponentScratch {
         self.slot.resize(n, u32::MAX);
         self.components.clear();
         let mut all: Vec<Component> = Vec::new();
-        for i in 0..n {
+        for (i, &r) in runs.iter().enumerate() {
             let root = find(&mut self.parent, i as u32) as usize;
-            let r = runs[i];
             let s = self.slot[root];
             let c = if s == u32::MAX {
                 self.slot[root] = all.len() as u32;

@@ -559,7 +559,7 @@ impl Detector {
             let rank = (shape_matches, det.score);
             if best
                 .as_ref()
-                .is_none_or(|(r, _)| rank.0 > r.0 || (rank.0 == r.0 && rank.1 > r.1))
+                .is_none_or(|(r, _)| (rank.0 && !r.0) || (rank.0 == r.0 && rank.1 > r.1))
             {
                 best = Some((rank, det));
             }

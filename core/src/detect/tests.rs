@@ -19,6 +19,7 @@ struct Shot {
 /// Renders one marker seen by a pinhole camera (f px, centre of image) at
 /// distance `z_m`, turned `yaw` about the optical axis and tilted `tilt`
 /// about x, shifted by (dx, dy) metres.
+#[allow(clippy::too_many_arguments)] // a test renderer: every knob is a view parameter
 fn render(
     shape: &MarkerType,
     id: u64,
@@ -186,9 +187,10 @@ fn wrong_sized_frames_are_an_error() {
 #[test]
 fn a_map_restricts_the_ids() {
     let shot = render(&MarkerType::SMALL, 17, 0.0, 0.0, 1.0, (0.0, 0.0), 1.0, 3);
-    let mut config = DetectorConfig::default();
-    config.debug = true;
-    let mut d = Detector::new(config);
+    let mut d = Detector::new(DetectorConfig {
+        debug: true,
+        ..DetectorConfig::default()
+    });
     let map = BuildingMap::new(
         "b".into(),
         "B".into(),
@@ -236,7 +238,7 @@ proptest! {
     /// A marker rendered at any rotation decodes to its ID, with its corners
     /// in FORMATS.md order.
     #[test]
-    fn any_rotation_decodes(id in 0u64..4096, yaw in -3.14f64..3.14, tilt in -0.4f64..0.4, large in any::<bool>(), seed in 0u64..1000) {
+    fn any_rotation_decodes(id in 0u64..4096, yaw in -std::f64::consts::PI..std::f64::consts::PI, tilt in -0.4f64..0.4, large in any::<bool>(), seed in 0u64..1000) {
         let shape = if large { MarkerType::LARGE } else { MarkerType::SMALL };
         let z = if large { 1.4 } else { 1.0 };
         let shot = render(&shape, id, yaw, tilt, z, (0.0, 0.0), 1.5, seed);

@@ -116,7 +116,7 @@ impl ThresholdScratch {
                 let out = &mut self.diff[y * w..(y + 1) * w];
                 for (((o, &p), &q), &r) in out.iter_mut().zip(r0).zip(r1).zip(r2) {
                     // (p + q + r) / 9 in fixed point.
-                    *o = ((u32::from(p) + u32::from(q) + u32::from(r)) * 7282 >> 16) as u8;
+                    *o = (((u32::from(p) + u32::from(q) + u32::from(r)) * 7282) >> 16) as u8;
                 }
             }
         }

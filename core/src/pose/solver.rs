@@ -53,8 +53,13 @@ pub struct SolverConfig {
     /// more slightly-wrong markers; lower drops more good ones.
     pub outlier_confidence: f64,
     /// A marker whose RMS error is below this is never dropped, pixels
-    /// (default 1.0): protects against sigmas far too small for a map's
-    /// placement error.
+    /// (default 2.5): protects against sigmas far too small for a map's
+    /// placement error and a camera's calibration error. With 3 mm
+    /// placement and 1 % focal error, good markers leave 1–3 px at 1.2 m
+    /// (docs/ACCURACY.md); at 1.0 px a third of them were dropped and some
+    /// pairs split into "inconsistent" groups. A marker moved by more than
+    /// about 1 cm (or a wrong ID) is still caught; lower catches smaller
+    /// moves on an exact map.
     pub outlier_min_rms_px: f64,
     /// Chi-square difference (at the scaled sigmas) below which two local
     /// solutions are a real ambiguity that the data cannot settle
@@ -85,7 +90,7 @@ impl Default for SolverConfig {
             max_iterations: 30,
             consensus_rms_px: 15.0,
             outlier_confidence: 0.999,
-            outlier_min_rms_px: 1.0,
+            outlier_min_rms_px: 2.5,
             ambiguity_chi2: 9.0,
             prior_sigma_m: 0.05,
             prior_sigma_rad: 0.05,
