@@ -8,6 +8,7 @@ pub mod error;
 pub mod evaluate;
 pub mod files;
 pub mod id_choice;
+pub mod locate_eval;
 pub mod mounting;
 pub mod numbers;
 pub mod pairs;

@@ -31,8 +31,9 @@ pub struct LoadedPair {
 /// What can be wrong with a pair folder or a frame.
 #[derive(Debug, thiserror::Error)]
 pub enum PairError {
-    /// The folder or a file could not be read.
-    #[error("{path}: {source}")]
+    /// The folder or a file could not be read (the cause follows in the
+    /// error chain).
+    #[error("cannot read {path}")]
     Io {
         /// The path.
         path: PathBuf,

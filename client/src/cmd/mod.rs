@@ -3,6 +3,7 @@
 
 pub mod detect;
 pub mod ids;
+pub mod locate;
 pub mod marker;
 pub mod sheet;
 pub mod sim;
@@ -16,6 +17,9 @@ pub enum Command {
     Detect(detect::Args),
     /// Choose marker IDs that are far apart, or check the IDs of a map.
     Ids(ids::Args),
+    /// Locate the camera (floor, position, orientation) in every frame pair
+    /// of a folder.
+    Locate(locate::Args),
     /// Draw one marker as an SVG at true size, to cut or print.
     Marker(marker::Args),
     /// Lay out the markers of a map on printable pages (SVG).
@@ -30,6 +34,7 @@ impl Command {
         match self {
             Command::Detect(args) => detect::run(&args, out),
             Command::Ids(args) => ids::run(&args, out),
+            Command::Locate(args) => locate::run(&args, out),
             Command::Marker(args) => marker::run(&args, out),
             Command::MarkerSheet(args) => sheet::run(&args, out),
             Command::Sim(args) => sim::run(&args, out),

@@ -270,6 +270,7 @@ impl EdgeScratch {
         let horizontal = t_px.x.abs() >= t_px.y.abs();
         let r = window_px.ceil() as i64;
         let mut attempted = 0;
+        let (mut first, mut last) = (None, 0);
         for s in 0..samples {
             let f = (margin + (len_px - 2.0 * margin) * (s as f64 + 0.5) / samples as f64) / len_px;
             // Follow the straight ideal line, so the curved image of the edge
@@ -282,10 +283,19 @@ impl EdgeScratch {
                         ideal: id,
                         weight: pt.1,
                     });
+                    first.get_or_insert(s);
+                    last = s;
                 }
             }
         }
-        (attempted, self.points.len())
+        // A side whose points stop well short of a corner (hidden by an
+        // occluder, a saturated lamp or the border) would put that corner
+        // at the end of a long extrapolation: refuse it.
+        let reach = (samples as f64 * 0.34).ceil() as usize;
+        match first {
+            Some(f) if f <= reach && last + 1 + reach >= samples => (attempted, self.points.len()),
+            _ => (attempted, 0),
+        }
     }
 
     /// Fits the side's points, drops outliers (beyond 3 robust sigmas,
@@ -363,28 +373,33 @@ fn scan_one(
     if n + 1 > vals.len() {
         return None;
     }
-    // The profile may be cut by the image border (or saturation) at either
-    // end, never in its middle: keep the stretch around the predicted edge.
+    // The profile may be cut by the image border at either end: keep the
+    // stretch around the predicted edge.
     let centre = (r + 1) as usize;
     let (mut lo, mut hi) = (centre, centre);
     vals[centre] = img.at(x0, y0)?;
     while lo > 0 {
         let off = (lo - 1) as i64 - r - 1;
-        match img.at(x0 + step_x * off, y0 + step_y * off) {
+        let (x, y) = (x0 + step_x * off, y0 + step_y * off);
+        match img.at(x, y) {
             Some(v) => {
                 lo -= 1;
                 vals[lo] = v;
             }
+            // Saturated pixels inside the image make the profile a lie.
+            None if img.contains(x, y) => return None,
             None => break,
         }
     }
     while hi < n {
         let off = (hi + 1) as i64 - r - 1;
-        match img.at(x0 + step_x * off, y0 + step_y * off) {
+        let (x, y) = (x0 + step_x * off, y0 + step_y * off);
+        match img.at(x, y) {
             Some(v) => {
                 hi += 1;
                 vals[hi] = v;
             }
+            None if img.contains(x, y) => return None,
             None => break,
         }
     }
@@ -402,6 +417,14 @@ fn scan_one(
         }
     }
     if best_d < params.min_step || best == lo || best + 1 >= hi {
+        return None;
+    }
+    // The outer edge rises from the dark: where the outside is lit too (a
+    // lamp's flicker or motion residue), the rise is not the frame's edge.
+    let outside = vals[lo..best].iter().fold(f32::MAX, |m, &v| m.min(v));
+    let outside_max = vals[lo..best].iter().fold(f32::MIN, |m, &v| m.max(v));
+    let inside = vals[best + 1];
+    if outside_max - outside > 0.5 * (inside - outside) {
         return None;
     }
     let dm = f64::from(vals[best] - vals[best - 1]);

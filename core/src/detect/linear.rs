@@ -56,6 +56,12 @@ impl<'a> LinearDiff<'a> {
         Some(self.lut[a as usize] - self.lut[self.off.at(x, y) as usize])
     }
 
+    /// Whether an integer pixel position lies inside the image.
+    #[inline]
+    pub fn contains(&self, x: i64, y: i64) -> bool {
+        x >= 0 && y >= 0 && (x as usize) < self.width() && (y as usize) < self.height()
+    }
+
     /// Bilinear sample at a sub-pixel position (pixel centres are integers).
     pub fn sample(&self, x: f64, y: f64) -> Option<f32> {
         let (x0, y0) = (x.floor(), y.floor());

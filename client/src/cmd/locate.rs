@@ -1,0 +1,323 @@
+//! `retroloc locate`: the camera's fix (floor, position, orientation) for
+//! every pair of a folder as JSON lines (FORMATS.md §6), each pair alone or
+//! as one user's tracked stream, scored against the ground truth on demand.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, anyhow, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::Isometry3;
+use retroloc_client::files::{read_camera, read_map};
+use retroloc_client::locate_eval::LocateScore;
+use retroloc_client::pairs::{PairPaths, list_pairs, load_pair};
+use retroloc_core::BuildingMap;
+use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
+use retroloc_core::map::wxyz_from_rotation;
+use retroloc_core::pose::{DroppedMarker, Fix, NoFix, Solver, SolverConfig};
+use retroloc_core::track::{FixUse, TrackState, Tracker, TrackerConfig};
+use retroloc_proto::locate::DroppedLine;
+use retroloc_proto::{GroundTruth, LocateLine};
+
+/// Arguments of `retroloc locate`.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Prints one JSON object per pair, in stem order (FORMATS.md §6), with the extensions \
+accuracy_m (95 % horizontal radius, metres), zones and dropped (detections not used, with why).
+
+Without --track every pair is solved on its own. With --track the pairs are one user's \
+stream: the pair at time t gets the track's prediction as the solver's prior, and the line \
+gives the tracked pose. Time: pairs whose stems are all numbers (as `retroloc sim` writes \
+them) are at stem / --rate-hz seconds, so missing stems are gaps; other stems are taken one \
+1/--rate-hz apart in stem order. A pair without an accepted fix prints the track carried \
+forward, marked \"coasted\" (and \"stale\" after a second without fixes), while the track \
+lives; a pair without fix and without track prints null fields and a reason.
+
+Examples:
+  retroloc locate --map out/paper/map.json --camera out/paper/camera.json out/paper
+  retroloc locate --map out/paper/map.json --camera out/paper/camera.json out/paper --track --eval")]
+pub struct Args {
+    /// Folder of <stem>_on.png / <stem>_off.png pairs.
+    dir: PathBuf,
+    /// Building map (map.json).
+    #[arg(long)]
+    map: PathBuf,
+    /// Camera file (camera.json, or OpenCV calibration YAML/JSON).
+    #[arg(long)]
+    camera: PathBuf,
+    /// Treat the pairs as one user's stream and track it.
+    #[arg(long)]
+    track: bool,
+    /// Frame rate of the stream with --track, pairs per second.
+    #[arg(long, default_value_t = 15.0)]
+    rate_hz: f64,
+    /// Score against the <stem>.json ground truth beside each pair
+    /// (written by `retroloc sim`) and print a summary on stderr.
+    #[arg(long)]
+    eval: bool,
+}
+
+fn progress_bar(len: usize) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len as u64);
+    if let Ok(style) =
+        ProgressStyle::with_template("locating {pos}/{len} pairs [{bar:40}] {elapsed}")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+/// Each pair's time in seconds: numeric stems (strictly increasing) at
+/// `stem / rate_hz`, else the pairs one `1 / rate_hz` apart.
+fn pair_times(pairs: &[PairPaths], rate_hz: f64) -> Vec<f64> {
+    let numbers: Option<Vec<u64>> = pairs.iter().map(|p| p.stem.parse().ok()).collect();
+    match numbers {
+        Some(n) if n.windows(2).all(|w| w[0] < w[1]) => {
+            n.iter().map(|&i| i as f64 / rate_hz).collect()
+        }
+        _ => (0..pairs.len()).map(|i| i as f64 / rate_hz).collect(),
+    }
+}
+
+/// Rounds to `digits` decimals: finer digits are noise.
+fn round(v: f64, digits: i32) -> f64 {
+    let s = 10f64.powi(digits);
+    (v * s).round() / s
+}
+
+fn dropped_lines(dropped: &[DroppedMarker]) -> Vec<DroppedLine> {
+    dropped
+        .iter()
+        .map(|d| DroppedLine {
+            id: d.id,
+            reason: d.reason.to_string(),
+        })
+        .collect()
+}
+
+/// A line with a pose on a floor; markers, rms and dropped left empty.
+fn pose_line(
+    map: &BuildingMap,
+    stem: &str,
+    floor_index: usize,
+    pose: &Isometry3<f64>,
+    accuracy_m: f64,
+) -> LocateLine {
+    let t = pose.translation.vector;
+    let floor = map.floors.get(floor_index);
+    LocateLine {
+        frame: stem.to_string(),
+        floor: floor.map(|f| f.id.clone()),
+        position_m: Some([round(t.x, 6), round(t.y, 6), round(t.z, 6)]),
+        rotation_wxyz: Some(wxyz_from_rotation(&pose.rotation).map(|v| round(v, 8))),
+        markers: Vec::new(),
+        rms_px: None,
+        reason: None,
+        accuracy_m: Some(round(accuracy_m, 6)),
+        zones: floor.map_or_else(Vec::new, |f| {
+            f.zones
+                .iter()
+                .filter(|z| z.contains(t.x, t.y))
+                .map(|z| z.id.clone())
+                .collect()
+        }),
+        dropped: Vec::new(),
+        coasted: false,
+        stale: false,
+    }
+}
+
+/// The line of a fix of this pair alone.
+fn fix_line(map: &BuildingMap, stem: &str, fix: &Fix) -> LocateLine {
+    LocateLine {
+        markers: fix.markers.clone(),
+        rms_px: Some(round(fix.corner_rms_px, 3)),
+        dropped: dropped_lines(&fix.dropped),
+        ..pose_line(
+            map,
+            stem,
+            fix.floor_index,
+            &fix.floor_from_camera,
+            fix.accuracy_radius_m,
+        )
+    }
+}
+
+/// The line of a pair without fix.
+fn no_fix_line(stem: &str, why: &NoFix) -> LocateLine {
+    let dropped = match why {
+        NoFix::NoKnownMarkers { dropped } | NoFix::Inconsistent { dropped, .. } => {
+            dropped_lines(dropped)
+        }
+        _ => Vec::new(),
+    };
+    LocateLine {
+        frame: stem.to_string(),
+        floor: None,
+        position_m: None,
+        rotation_wxyz: None,
+        markers: Vec::new(),
+        rms_px: None,
+        reason: Some(why.to_string()),
+        accuracy_m: None,
+        zones: Vec::new(),
+        dropped,
+        coasted: false,
+        stale: false,
+    }
+}
+
+/// The line of a tracked pair: the track's pose, with the fix's markers if
+/// the track took the fix, else marked coasted.
+fn tracked_line(
+    map: &BuildingMap,
+    stem: &str,
+    fix: &Result<Fix, NoFix>,
+    state: Option<&TrackState>,
+) -> LocateLine {
+    let Some(s) = state else {
+        return match fix {
+            Ok(f) => fix_line(map, stem, f),
+            Err(why) => no_fix_line(stem, why),
+        };
+    };
+    let mut line = pose_line(
+        map,
+        stem,
+        s.floor_index,
+        &s.floor_from_camera,
+        s.accuracy_radius_m,
+    );
+    line.stale = s.stale;
+    match (fix, s.fix_use) {
+        (Ok(f), FixUse::Started | FixUse::Accepted { .. }) => {
+            line.markers = f.markers.clone();
+            line.rms_px = Some(round(f.corner_rms_px, 3));
+            line.dropped = dropped_lines(&f.dropped);
+        }
+        (Ok(f), _) => {
+            line.coasted = true;
+            line.dropped = f
+                .markers
+                .iter()
+                .map(|&id| DroppedLine {
+                    id,
+                    reason: "fix rejected by the track's gate".into(),
+                })
+                .chain(dropped_lines(&f.dropped))
+                .collect();
+        }
+        (Err(_), _) => line.coasted = true,
+    }
+    line
+}
+
+fn read_truth(dir: &Path, stem: &str) -> Result<GroundTruth> {
+    let path = dir.join(format!("{stem}.json"));
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("--eval needs the ground truth {}", path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a ground-truth file", path.display()))
+}
+
+/// Runs `retroloc locate`.
+pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
+    if !(args.rate_hz.is_finite() && args.rate_hz > 0.0) {
+        bail!("--rate-hz must be a positive number, not {}", args.rate_hz);
+    }
+    let map = read_map(&args.map)?;
+    let camera = read_camera(&args.camera)?;
+    let pairs = list_pairs(&args.dir)?;
+    let times = pair_times(&pairs, args.rate_hz);
+    let mut detector = Detector::new(DetectorConfig::default());
+    detector.set_camera(Some(&camera));
+    detector.set_map(&map);
+    let mut solver = Solver::new(SolverConfig::default());
+    let mut tracker = args.track.then(|| Tracker::new(TrackerConfig::default()));
+    let mut score = LocateScore::default();
+    let bar = progress_bar(pairs.len());
+    let started = Instant::now();
+    let mut fixes = 0usize;
+    for (p, &t_s) in pairs.iter().zip(&times) {
+        let pair = load_pair(p, Some((camera.width, camera.height))).map_err(|e| anyhow!("{e}"))?;
+        let (w, h) = (pair.width as usize, pair.height as usize);
+        let on =
+            GrayFrame::packed(&pair.on, w, h).with_context(|| format!("{}", p.on.display()))?;
+        let off =
+            GrayFrame::packed(&pair.off, w, h).with_context(|| format!("{}", p.off.display()))?;
+        let detections = &detector
+            .detect(&on, &off)
+            .with_context(|| format!("{}", p.on.display()))?
+            .detections;
+        let line = match tracker.as_mut() {
+            None => match solver.solve(&map, &camera, detections, None) {
+                Ok(fix) => fix_line(&map, &p.stem, &fix),
+                Err(why) => no_fix_line(&p.stem, &why),
+            },
+            Some(tracker) => {
+                let prior = tracker.predict(t_s);
+                let fix = solver.solve(&map, &camera, detections, prior.as_ref());
+                let state = tracker.update(t_s, fix.as_ref().ok());
+                tracked_line(&map, &p.stem, &fix, state.as_ref())
+            }
+        };
+        fixes += usize::from(line.position_m.is_some() && !line.coasted);
+        serde_json::to_writer(&mut *out, &line)?;
+        writeln!(out)?;
+        if args.eval {
+            score.add(&read_truth(&args.dir, &p.stem)?, &line);
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let secs = started.elapsed().as_secs_f64();
+    eprintln!(
+        "{} pairs, {fixes} fixes, {:.1} pairs/s",
+        pairs.len(),
+        pairs.len() as f64 / secs.max(1e-9)
+    );
+    if args.eval {
+        eprintln!("{}", score.summary());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paths(stems: &[&str]) -> Vec<PairPaths> {
+        stems
+            .iter()
+            .map(|s| PairPaths {
+                stem: (*s).to_string(),
+                on: PathBuf::from(format!("{s}_on.png")),
+                off: PathBuf::from(format!("{s}_off.png")),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn numeric_stems_give_the_time_and_others_the_order() {
+        assert_eq!(
+            pair_times(&paths(&["000000", "000001", "000003"]), 4.0),
+            [0.0, 0.25, 0.75]
+        );
+        assert_eq!(pair_times(&paths(&["a", "b"]), 2.0), [0.0, 0.5]);
+        // Stems as strings: "10" before "9", not increasing as numbers.
+        assert_eq!(pair_times(&paths(&["10", "9"]), 1.0), [0.0, 1.0]);
+    }
+
+    #[test]
+    fn a_pair_without_fix_prints_nulls_and_the_reason() {
+        let line = no_fix_line("000007", &NoFix::NoDetections);
+        assert_eq!(
+            serde_json::to_string(&line).unwrap(),
+            r#"{"frame":"000007","floor":null,"position_m":null,"rotation_wxyz":null,"markers":[],"reason":"no markers detected"}"#
+        );
+    }
+}

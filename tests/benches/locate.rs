@@ -1,0 +1,79 @@
+//! `locate`: `retroloc locate` end to end on rendered paper-scene pairs —
+//! detection and pose solve of each pair alone (frames rendered once,
+//! outside the timed loop; file decoding not included), per pair; the
+//! throughput in pairs per second is the inverse of the median. Beside it,
+//! the solve alone on the same pairs' detections.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, Throughput, criterion_main};
+use retroloc_core::detect::GrayFrame;
+use retroloc_core::pose::{Solver, SolverConfig};
+use retroloc_sim::Scene;
+use retroloc_tests::detector_for;
+
+fn bench(c: &mut Criterion) {
+    let Some(scene) = Scene::builtin("paper") else {
+        return;
+    };
+    let pairs: Vec<_> = [5usize, 25, 45, 65, 85]
+        .iter()
+        .filter_map(|&i| scene.render_pair(i, 1).ok())
+        .collect();
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let frames: Vec<_> = pairs
+        .iter()
+        .filter_map(|p| {
+            Some((
+                GrayFrame::packed(&p.on, w, h).ok()?,
+                GrayFrame::packed(&p.off, w, h).ok()?,
+            ))
+        })
+        .collect();
+    let mut detector = detector_for(&scene);
+    let mut solver = Solver::new(SolverConfig::default());
+    let mut locate = |on: &GrayFrame<'_>, off: &GrayFrame<'_>| -> usize {
+        let Ok(out) = detector.detect(on, off) else {
+            return 0;
+        };
+        solver
+            .solve(&scene.map, &scene.camera, &out.detections, None)
+            .map_or(0, |f| f.markers.len())
+    };
+    let used: Vec<usize> = frames.iter().map(|(on, off)| locate(on, off)).collect();
+    eprintln!("locate: markers used per pair {used:?}");
+    let mut g = c.benchmark_group("locate");
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("paper_pair_detect_solve", |b| {
+        let mut k = 0usize;
+        b.iter(|| {
+            let (on, off) = &frames[k % frames.len()];
+            k += 1;
+            locate(black_box(on), black_box(off))
+        })
+    });
+    // The solve's share: the same pairs' detections, solved again.
+    let detections: Vec<_> = frames
+        .iter()
+        .filter_map(|(on, off)| Some(detector.detect(on, off).ok()?.detections.clone()))
+        .collect();
+    g.bench_function("paper_pair_solve_only", |b| {
+        let mut k = 0usize;
+        b.iter(|| {
+            let dets = &detections[k % detections.len()];
+            k += 1;
+            solver
+                .solve(&scene.map, &scene.camera, black_box(dets), None)
+                .map_or(0, |f| f.markers.len())
+        })
+    });
+    g.finish();
+}
+
+/// The benchmark group (what `criterion_group!` writes, documented).
+fn benches() {
+    let mut c = Criterion::default().configure_from_args();
+    bench(&mut c);
+}
+
+criterion_main!(benches);

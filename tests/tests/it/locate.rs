@@ -1,0 +1,229 @@
+//! Localization end to end on simulator renders: detector, solver and
+//! tracker against the exact ground truth of each built-in scene, and the
+//! `retroloc locate` command on a folder written by `retroloc_sim`.
+//!
+//! Bounds are a little looser than the figures measured on these very
+//! pairs (docs/ACCURACY.md has the full runs), so they guard regressions
+//! without being flaky.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use nalgebra::Isometry3;
+use retroloc_core::pose::{Fix, NoFix, Solver, SolverConfig};
+use retroloc_core::track::{Tracker, TrackerConfig};
+use retroloc_proto::LocateLine;
+use retroloc_sim::{RenderedPair, RunOptions, Scene, write_run};
+use retroloc_tests::{detect, detector_for};
+
+/// Errors of one pose against the truth: position (m) and rotation (deg).
+fn errors(pose: &Isometry3<f64>, pair: &RenderedPair) -> (f64, f64) {
+    let truth = &pair.pose_on.floor_from_camera;
+    (
+        (pose.translation.vector - truth.translation.vector).norm(),
+        pose.rotation.angle_to(&truth.rotation).to_degrees(),
+    )
+}
+
+/// Worst errors, fixes and pairs with a whole marker over some pairs.
+#[derive(Debug, Default)]
+struct Tally {
+    with_marker: usize,
+    fixes: usize,
+    sum_pos_m: f64,
+    max_pos_m: f64,
+    max_rot_deg: f64,
+}
+
+impl Tally {
+    fn add(&mut self, pair: &RenderedPair, fix: &Result<Fix, NoFix>, scene: &Scene) {
+        self.with_marker += usize::from(!pair.truth.markers.is_empty());
+        let Ok(fix) = fix else {
+            return;
+        };
+        self.fixes += 1;
+        assert_eq!(
+            fix.floor_index, pair.pose_on.floor_index,
+            "frame {}: wrong floor",
+            pair.index
+        );
+        let visible: Vec<u64> = pair.truth.markers.iter().map(|m| m.id).collect();
+        for id in &fix.markers {
+            assert!(
+                visible.contains(id)
+                    || pair.truth.occluded.contains(id)
+                    || pair.truth.in_view.contains(id),
+                "frame {}: marker {id} of {} is not in view",
+                pair.index,
+                scene.name
+            );
+        }
+        let (pos, rot) = errors(&fix.floor_from_camera, pair);
+        self.sum_pos_m += pos;
+        self.max_pos_m = self.max_pos_m.max(pos);
+        self.max_rot_deg = self.max_rot_deg.max(rot);
+    }
+
+    fn mean_pos_m(&self) -> f64 {
+        self.sum_pos_m / self.fixes.max(1) as f64
+    }
+}
+
+/// Each pair on its own.
+fn alone(scene_name: &str, frames: &[usize], seed: u64) -> Tally {
+    let scene = Scene::builtin(scene_name).expect("built-in scene");
+    let mut detector = detector_for(&scene);
+    let mut solver = Solver::new(SolverConfig::default());
+    let mut tally = Tally::default();
+    for &i in frames {
+        let pair = scene.render_pair(i, seed).expect("render");
+        let dets = detect(&mut detector, &pair)
+            .expect("detect")
+            .detections
+            .clone();
+        let fix = solver.solve(&scene.map, &scene.camera, &dets, None);
+        tally.add(&pair, &fix, &scene);
+    }
+    eprintln!("{scene_name} alone: {tally:?}");
+    tally
+}
+
+#[test]
+fn paper_pairs_alone_are_sub_millimetre() {
+    let t = alone("paper", &[0, 23, 46, 69], 1);
+    assert_eq!(t.fixes, t.with_marker, "{t:?}");
+    // Measured: mean 0.24 mm, max 0.50 mm, 0.023 deg.
+    assert!(t.mean_pos_m() < 0.0006 && t.max_pos_m < 0.0015, "{t:?}");
+    assert!(t.max_rot_deg < 0.08, "{t:?}");
+}
+
+#[test]
+fn two_floor_fixes_are_on_the_right_floor() {
+    let t = alone("two-floor", &[0, 1, 2, 3, 4], 2);
+    assert!(t.fixes + 1 >= t.with_marker, "{t:?}");
+    // Measured: mean 0.59 mm, max 0.79 mm, 0.037 deg.
+    assert!(t.mean_pos_m() < 0.0015 && t.max_pos_m < 0.003, "{t:?}");
+    assert!(t.max_rot_deg < 0.12, "{t:?}");
+}
+
+#[test]
+fn hostile_pairs_tracked_use_no_wrong_marker() {
+    let scene = Scene::builtin("hostile").expect("built-in scene");
+    let mut detector = detector_for(&scene);
+    let mut solver = Solver::new(SolverConfig::default());
+    let mut tracker = Tracker::new(TrackerConfig::default());
+    let (mut raw, mut tracked) = (Tally::default(), 0.0f64);
+    for i in 30..35 {
+        let pair = scene.render_pair(i, 3).expect("render");
+        let dets = detect(&mut detector, &pair)
+            .expect("detect")
+            .detections
+            .clone();
+        let t_s = i as f64 / 15.0;
+        let prior = tracker.predict(t_s);
+        let fix = solver.solve(&scene.map, &scene.camera, &dets, prior.as_ref());
+        raw.add(&pair, &fix, &scene);
+        if let Some(s) = tracker.update(t_s, fix.as_ref().ok()) {
+            tracked = tracked.max(errors(&s.floor_from_camera, &pair).0);
+        }
+    }
+    eprintln!("hostile tracked: raw {raw:?}, tracked max {tracked} m");
+    assert!(raw.fixes + 1 >= raw.with_marker, "{raw:?}");
+    // Measured: mean 0.48 mm, max 0.74 mm raw and tracked, 0.032 deg.
+    assert!(
+        raw.mean_pos_m() < 0.0015 && raw.max_pos_m < 0.003,
+        "{raw:?}"
+    );
+    assert!(raw.max_rot_deg < 0.12, "{raw:?}");
+    assert!(tracked < 0.003, "tracked max {tracked} m");
+}
+
+/// The `retroloc` binary of this build profile, built if needed (it is not
+/// a dependency of this package, so cargo does not build it for us).
+fn retroloc_bin() -> PathBuf {
+    let exe = std::env::current_exe().expect("test binary path");
+    // target/<profile>/deps/it-<hash> -> target/<profile>
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .to_path_buf();
+    let target_dir = profile_dir.parent().expect("target root").to_path_buf();
+    let status = Command::new(env!("CARGO"))
+        .args([
+            "build",
+            "--quiet",
+            "-p",
+            "retroloc-client",
+            "--bin",
+            "retroloc",
+        ])
+        .env("CARGO_TARGET_DIR", &target_dir)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .status()
+        .expect("run cargo build");
+    assert!(status.success(), "cargo build of retroloc failed");
+    profile_dir.join(format!("retroloc{}", std::env::consts::EXE_SUFFIX))
+}
+
+#[test]
+fn locate_command_prints_one_line_per_pair_and_names_a_bad_map() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = Scene::builtin("paper").expect("built-in scene");
+    let opts = RunOptions {
+        frames: Some(3),
+        ..RunOptions::default()
+    };
+    write_run(&scene, dir.path(), &opts, &mut |_, _| {}).expect("write run");
+    let bin = retroloc_bin();
+    let (map, camera) = (dir.path().join("map.json"), dir.path().join("camera.json"));
+    for track in [false, true] {
+        let mut cmd = Command::new(&bin);
+        cmd.arg("locate")
+            .arg("--map")
+            .arg(&map)
+            .arg("--camera")
+            .arg(&camera);
+        cmd.arg(dir.path()).arg("--eval");
+        if track {
+            cmd.arg("--track");
+        }
+        let out = cmd.output().expect("run retroloc");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{stderr}");
+        assert!(stderr.contains("3 pairs, 3 fixes"), "{stderr}");
+        assert!(stderr.contains("right floor 100.00 %"), "{stderr}");
+        let lines: Vec<LocateLine> = String::from_utf8(out.stdout)
+            .expect("utf-8")
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("a LocateLine"))
+            .collect();
+        let stems: Vec<&str> = lines.iter().map(|l| l.frame.as_str()).collect();
+        assert_eq!(stems, ["000000", "000001", "000002"]);
+        for l in &lines {
+            assert_eq!(l.floor.as_deref(), Some("1F"), "{l:?}");
+            assert!(!l.markers.is_empty() && l.rms_px.is_some(), "{l:?}");
+            let q = l.rotation_wxyz.expect("rotation");
+            assert!(q[0] >= 0.0, "{q:?}");
+        }
+    }
+    // A broken map: non-zero status and one line naming the file.
+    std::fs::write(&map, "{\"building\": ").expect("write");
+    let out = Command::new(&bin)
+        .arg("locate")
+        .arg("--map")
+        .arg(&map)
+        .arg("--camera")
+        .arg(&camera)
+        .arg(dir.path())
+        .output()
+        .expect("run retroloc");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(out.stdout.is_empty());
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.starts_with("error: ") && stderr.contains(&map.display().to_string()),
+        "{stderr}"
+    );
+}
