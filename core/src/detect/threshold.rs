@@ -31,7 +31,17 @@ pub struct ThresholdScratch {
     tile_max: Vec<u8>,
     /// Per tile: threshold, or `u8::MAX` where the tile holds nothing.
     tile_thr: Vec<u8>,
-    /// Horizontal 3-sums of the raw difference (smoothing only).
+    /// Tile minima over each tile's row neighbours.
+    nb_min: Vec<u8>,
+    /// Tile maxima over each tile's row neighbours.
+    nb_max: Vec<u8>,
+    /// Per-pixel threshold of the current tile row.
+    thr_px: Vec<u8>,
+    /// 0/1 foreground mask of the current row, padded to whole words.
+    mask: Vec<u8>,
+    /// Raw difference of the current row (smoothing only).
+    raw: Vec<u8>,
+    /// Ring of three rows of horizontal 3-sums (smoothing only).
     hsum: Vec<u16>,
     /// Column-wise minima of the current tile row.
     row_min: Vec<u8>,
@@ -63,11 +73,12 @@ pub struct ThresholdParams {
 }
 
 impl ThresholdScratch {
-    /// Pass 1: the difference, smoothed by a 3 x 3 box when `smooth` (it
-    /// triples the signal-to-noise ratio of a faint frame a few pixels wide),
-    /// and the tile extrema. Returns the number of saturated pixels of the
-    /// LED-on frame. Every inner loop runs over whole rows so that it
-    /// vectorizes.
+    /// Pass 1, one sweep over the frames: the difference, smoothed by a
+    /// 3 x 3 box when `smooth` (it triples the signal-to-noise ratio of a
+    /// faint frame a few pixels wide), the saturation flags and the tile
+    /// extrema. Three rows of horizontal sums live in a ring buffer. Returns
+    /// the number of saturated pixels of the LED-on frame. Every inner loop
+    /// runs over whole rows so that it vectorizes.
     pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
         let (w, h) = (on.width(), on.height());
         self.tiles_x = w.div_ceil(TILE);
@@ -80,61 +91,89 @@ impl ThresholdScratch {
         self.tile_max.resize(tiles, 0);
         self.tile_saturated.clear();
         self.tile_saturated.resize(tiles, false);
+        self.row_min.clear();
+        self.row_min.resize(w, u8::MAX);
+        self.row_max.clear();
+        self.row_max.resize(w, 0);
+        self.raw.resize(w, 0);
+        self.hsum.resize(3 * w, 0);
         let mut saturated = 0usize;
-        if smooth {
-            self.hsum.resize(w * h, 0);
-        }
         for y in 0..h {
             let (a, b) = (on.row(y), off.row(y));
-            let out = &mut self.diff[y * w..(y + 1) * w];
-            for ((o, &p), &q) in out.iter_mut().zip(a).zip(b) {
+            if a.iter().fold(0u8, |m, &v| m.max(v)) == u8::MAX {
+                saturated += self.flag_saturated(y, a);
+            }
+            if !smooth {
+                let out = &mut self.diff[y * w..(y + 1) * w];
+                for ((o, &p), &q) in out.iter_mut().zip(a).zip(b) {
+                    *o = p.saturating_sub(q);
+                }
+                self.extrema_row(y, w, h);
+                continue;
+            }
+            for ((o, &p), &q) in self.raw.iter_mut().zip(a).zip(b) {
                 *o = p.saturating_sub(q);
             }
-            if smooth {
-                horizontal_sum3(out, &mut self.hsum[y * w..(y + 1) * w]);
+            let slot = y % 3;
+            horizontal_sum3(&self.raw, &mut self.hsum[slot * w..(slot + 1) * w]);
+            if y == 0 {
+                continue;
             }
-            if a.iter().fold(0u8, |m, &v| m.max(v)) == u8::MAX {
-                let t0 = (y / TILE) * self.tiles_x;
-                let sats = &mut self.tile_saturated[t0..t0 + self.tiles_x];
-                for (src, sat) in a.chunks(TILE).zip(sats.iter_mut()) {
-                    let s = src.iter().filter(|&&v| v == u8::MAX).count();
-                    if s > 0 {
-                        *sat = true;
-                        saturated += s;
-                    }
-                }
-            }
+            // Row y - 1 now has both neighbours (row -1 repeats row 0).
+            self.smooth_row(y - 1, w, h);
+            self.extrema_row(y - 1, w, h);
         }
         if smooth {
-            for y in 0..h {
-                let (up, down) = (y.saturating_sub(1), (y + 1).min(h - 1));
-                let (r0, r1, r2) = (
-                    &self.hsum[up * w..(up + 1) * w],
-                    &self.hsum[y * w..(y + 1) * w],
-                    &self.hsum[down * w..(down + 1) * w],
-                );
-                let out = &mut self.diff[y * w..(y + 1) * w];
-                for (((o, &p), &q), &r) in out.iter_mut().zip(r0).zip(r1).zip(r2) {
-                    // (p + q + r) / 9 in fixed point.
-                    *o = (((u32::from(p) + u32::from(q) + u32::from(r)) * 7282) >> 16) as u8;
-                }
+            self.smooth_row(h - 1, w, h);
+            self.extrema_row(h - 1, w, h);
+        }
+        saturated
+    }
+
+    /// Marks the tiles of row `y` holding saturated pixels; their count.
+    fn flag_saturated(&mut self, y: usize, a: &[u8]) -> usize {
+        let t0 = (y / TILE) * self.tiles_x;
+        let mut count = 0;
+        let sats = &mut self.tile_saturated[t0..t0 + self.tiles_x];
+        for (src, sat) in a.chunks(TILE).zip(sats.iter_mut()) {
+            let s = src.iter().filter(|&&v| v == u8::MAX).count();
+            if s > 0 {
+                *sat = true;
+                count += s;
             }
         }
-        // Tile extrema: element-wise over the tile's rows first (vectorizes),
-        // then one reduction per tile.
-        self.row_min.resize(w, u8::MAX);
-        self.row_max.resize(w, 0);
-        for ty in 0..self.tiles_y {
-            self.row_min.fill(u8::MAX);
-            self.row_max.fill(0);
-            for y in ty * TILE..((ty + 1) * TILE).min(h) {
-                let d = &self.diff[y * w..(y + 1) * w];
-                for ((mn, mx), &v) in self.row_min.iter_mut().zip(self.row_max.iter_mut()).zip(d) {
-                    *mn = (*mn).min(v);
-                    *mx = (*mx).max(v);
-                }
-            }
-            let t0 = ty * self.tiles_x;
+        count
+    }
+
+    /// Writes smoothed row `y` from the ring of horizontal sums.
+    fn smooth_row(&mut self, y: usize, w: usize, h: usize) {
+        let (up, down) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        let ring = |r: usize| (r % 3) * w;
+        let (i0, i1, i2) = (ring(up), ring(y), ring(down));
+        let out = &mut self.diff[y * w..(y + 1) * w];
+        let hs = &self.hsum;
+        for (((o, &p), &q), &r) in out
+            .iter_mut()
+            .zip(&hs[i0..i0 + w])
+            .zip(&hs[i1..i1 + w])
+            .zip(&hs[i2..i2 + w])
+        {
+            // (p + q + r) / 9 in fixed point; the sum fits 16 bits.
+            let sum = p + q + r;
+            *o = ((u32::from(sum) * 7282) >> 16) as u8;
+        }
+    }
+
+    /// Folds row `y` of the difference into its tile row's extrema; the
+    /// last row of a tile row reduces them to one value per tile.
+    fn extrema_row(&mut self, y: usize, w: usize, h: usize) {
+        let d = &self.diff[y * w..(y + 1) * w];
+        for ((mn, mx), &v) in self.row_min.iter_mut().zip(self.row_max.iter_mut()).zip(d) {
+            *mn = (*mn).min(v);
+            *mx = (*mx).max(v);
+        }
+        if (y + 1) % TILE == 0 || y + 1 == h {
+            let t0 = (y / TILE) * self.tiles_x;
             for (i, (mn, mx)) in self
                 .row_min
                 .chunks(TILE)
@@ -144,8 +183,9 @@ impl ThresholdScratch {
                 self.tile_min[t0 + i] = mn.iter().fold(u8::MAX, |m, &v| m.min(v));
                 self.tile_max[t0 + i] = mx.iter().fold(0, |m, &v| m.max(v));
             }
+            self.row_min.fill(u8::MAX);
+            self.row_max.fill(0);
         }
-        saturated
     }
 
     /// Pass 2: per-tile thresholds from each 3x3 tile neighbourhood, then
@@ -154,14 +194,29 @@ impl ThresholdScratch {
         let (tx, ty) = (self.tiles_x, self.tiles_y);
         self.tile_thr.clear();
         self.tile_thr.resize(tx * ty, u8::MAX);
+        // 3 x 3 neighbourhood extrema, separably: across, then down.
+        self.nb_min.clear();
+        self.nb_min.resize(tx * ty, u8::MAX);
+        self.nb_max.clear();
+        self.nb_max.resize(tx * ty, 0);
         for j in 0..ty {
+            let (mins, maxs) = (
+                &self.tile_min[j * tx..(j + 1) * tx],
+                &self.tile_max[j * tx..(j + 1) * tx],
+            );
+            for i in 0..tx {
+                let (a, b) = (i.saturating_sub(1), (i + 2).min(tx));
+                self.nb_min[j * tx + i] = mins[a..b].iter().fold(u8::MAX, |m, &v| m.min(v));
+                self.nb_max[j * tx + i] = maxs[a..b].iter().fold(0, |m, &v| m.max(v));
+            }
+        }
+        for j in 0..ty {
+            let (a, b) = (j.saturating_sub(1), (j + 2).min(ty));
             for i in 0..tx {
                 let (mut lo, mut hi) = (u8::MAX, 0u8);
-                for jj in j.saturating_sub(1)..(j + 2).min(ty) {
-                    for ii in i.saturating_sub(1)..(i + 2).min(tx) {
-                        lo = lo.min(self.tile_min[jj * tx + ii]);
-                        hi = hi.max(self.tile_max[jj * tx + ii]);
-                    }
+                for jj in a..b {
+                    lo = lo.min(self.nb_min[jj * tx + i]);
+                    hi = hi.max(self.nb_max[jj * tx + i]);
                 }
                 if hi.saturating_sub(lo) >= params.min_contrast {
                     let range = u16::from(hi - lo);
@@ -172,41 +227,41 @@ impl ThresholdScratch {
         }
         self.runs.clear();
         self.row_start.clear();
+        self.thr_px.resize(width, u8::MAX);
+        self.mask.resize(width.div_ceil(8) * 8, 0);
         for y in 0..height {
+            if y % TILE == 0 {
+                // Thresholds spread to pixels once per tile row; a tile that
+                // holds nothing keeps 255, which no difference exceeds.
+                let thr_row = &self.tile_thr[(y / TILE) * tx..(y / TILE + 1) * tx];
+                for (x, t) in self.thr_px.iter_mut().enumerate() {
+                    *t = thr_row[x / TILE];
+                }
+            }
             self.row_start.push(self.runs.len() as u32);
             let row = &self.diff[y * width..(y + 1) * width];
-            let thr_row = &self.tile_thr[(y / TILE) * tx..(y / TILE + 1) * tx];
+            for ((m, &d), &t) in self.mask.iter_mut().zip(row).zip(&self.thr_px) {
+                *m = u8::from(d > t);
+            }
+            // Runs from the 0/1 mask, eight pixels a word; uniform words
+            // that change nothing are skipped whole.
             let mut open: Option<u16> = None;
-            for (t, chunk) in row.chunks(TILE).enumerate() {
-                let thr = thr_row[t];
-                let x_base = t * TILE;
-                if thr == u8::MAX {
-                    if let Some(x0) = open.take() {
-                        self.runs.push(Run {
-                            y: y as u16,
-                            x0,
-                            x1: (x_base - 1) as u16,
-                        });
-                    }
+            for (wi, word) in self.mask.chunks_exact(8).enumerate() {
+                let v = u64::from_le_bytes([
+                    word[0], word[1], word[2], word[3], word[4], word[5], word[6], word[7],
+                ]);
+                if (v == 0 && open.is_none()) || (v == 0x0101_0101_0101_0101 && open.is_some()) {
                     continue;
                 }
-                let mut bits = 0u32;
-                for (k, &d) in chunk.iter().enumerate() {
-                    bits |= u32::from(d > thr) << k;
-                }
-                let full = (1u32 << chunk.len()) - 1;
-                if (bits == 0 && open.is_none()) || (bits == full && open.is_some()) {
-                    continue;
-                }
-                for k in 0..chunk.len() {
-                    let set = bits >> k & 1 == 1;
-                    match (set, open) {
-                        (true, None) => open = Some((x_base + k) as u16),
+                for (k, &m) in word.iter().enumerate() {
+                    let x = wi * 8 + k;
+                    match (m == 1, open) {
+                        (true, None) => open = Some(x as u16),
                         (false, Some(x0)) => {
                             self.runs.push(Run {
                                 y: y as u16,
                                 x0,
-                                x1: (x_base + k - 1) as u16,
+                                x1: (x - 1) as u16,
                             });
                             open = None;
                         }
