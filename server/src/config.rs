@@ -1,0 +1,74 @@
+//! Server configuration: flags and environment variables (clap), with a
+//! local default for every setting so that the server starts without any.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Command-line flags and environment of `retroloc-server`.
+#[derive(Debug, Clone, clap::Parser)]
+#[command(
+    name = "retroloc-server",
+    version,
+    about = "The retroloc localization service: building maps, wearable sessions, positions over HTTP and WebSocket.",
+    after_help = "Every flag can also be set by its environment variable. Without an admin token \
+the admin API is disabled (a warning is logged).\n\nExample:\n  RETROLOC_ADMIN_TOKEN=secret retroloc-server --listen 0.0.0.0:8700 --data-dir /var/lib/retroloc"
+)]
+pub struct Config {
+    /// Address to listen on.
+    #[arg(long, env = "RETROLOC_LISTEN", default_value = "127.0.0.1:8700")]
+    pub listen: SocketAddr,
+    /// Directory of the SQLite store (created if missing).
+    #[arg(long, env = "RETROLOC_DATA_DIR", default_value = "./retroloc-data")]
+    pub data_dir: PathBuf,
+    /// The admin token (manages buildings, maps and tokens).
+    #[arg(long, env = "RETROLOC_ADMIN_TOKEN", hide_env_values = true)]
+    pub admin_token: Option<String>,
+    /// Threads for CPU work (detection, pose); 0 = one per core.
+    #[arg(long, env = "RETROLOC_POOL_SIZE", default_value_t = 0)]
+    pub pool_size: usize,
+    /// Largest HTTP request body, bytes.
+    #[arg(long, env = "RETROLOC_MAX_BODY_BYTES", default_value_t = 8 << 20)]
+    pub max_body_bytes: usize,
+    /// Largest WebSocket message, bytes.
+    #[arg(long, env = "RETROLOC_MAX_MESSAGE_BYTES", default_value_t = 4 << 20)]
+    pub max_message_bytes: usize,
+    /// HTTP request timeout, milliseconds.
+    #[arg(long, env = "RETROLOC_REQUEST_TIMEOUT_MS", default_value_t = 10_000)]
+    pub request_timeout_ms: u64,
+    /// Messages per second a WebSocket connection may send (burst: twice
+    /// as many); beyond it the connection is closed.
+    #[arg(long, env = "RETROLOC_MAX_MESSAGES_PER_S", default_value_t = 60.0)]
+    pub max_messages_per_s: f64,
+}
+
+impl Config {
+    /// The defaults, as if started with no flags and no environment (the
+    /// data directory still has to be chosen by the caller for tests).
+    pub fn local(data_dir: PathBuf) -> Self {
+        Config {
+            listen: SocketAddr::from(([127, 0, 0, 1], 8700)),
+            data_dir,
+            admin_token: None,
+            pool_size: 0,
+            max_body_bytes: 8 << 20,
+            max_message_bytes: 4 << 20,
+            request_timeout_ms: 10_000,
+            max_messages_per_s: 60.0,
+        }
+    }
+
+    /// The request timeout.
+    pub fn request_timeout(&self) -> Duration {
+        Duration::from_millis(self.request_timeout_ms)
+    }
+
+    /// The pool size with 0 resolved to the number of cores.
+    pub fn pool_threads(&self) -> usize {
+        if self.pool_size > 0 {
+            self.pool_size
+        } else {
+            std::thread::available_parallelism().map_or(2, |n| n.get())
+        }
+    }
+}

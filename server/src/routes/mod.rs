@@ -1,0 +1,117 @@
+//! The HTTP surface: [`app`] builds the router with its layers (trace,
+//! timeout, body limit); one module per group of routes.
+
+pub mod buildings;
+pub mod fixes;
+pub mod locate;
+pub mod maps;
+pub mod ops;
+pub mod ws;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use axum::http::StatusCode;
+use axum::routing::{get, post, put};
+use tower_http::limit::RequestBodyLimitLayer;
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+use utoipa::OpenApi;
+
+use crate::state::AppState;
+
+/// The OpenAPI document of the HTTP routes, generated from the handlers.
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "retroloc-server",
+        description = "Indoor localization from retro-reflective ceiling markers. \
+Authenticate with `Authorization: Bearer <token>`: the admin token manages buildings, maps and tokens; \
+building tokens (role `submit` or `read`) act on their building only. WebSocket routes and messages: docs/PROTOCOL.md."
+    ),
+    paths(
+        ops::livez,
+        ops::readyz,
+        ops::metrics,
+        ops::openapi,
+        buildings::list,
+        buildings::create,
+        buildings::get,
+        buildings::delete,
+        buildings::put_camera,
+        buildings::create_token,
+        buildings::list_tokens,
+        buildings::delete_token,
+        maps::push,
+        maps::push_post,
+        maps::latest,
+        maps::versions,
+        maps::version,
+        locate::locate,
+        locate::locate_pair,
+        fixes::all,
+        fixes::one,
+        ws::session,
+        ws::feed,
+    )
+)]
+pub struct ApiDoc;
+
+/// The router of the whole server over `state`.
+pub fn app(state: AppState) -> Router {
+    let config = state.config();
+    let body_limit = config.max_body_bytes;
+    let timeout = config.request_timeout();
+    Router::new()
+        .route("/livez", get(ops::livez))
+        .route("/readyz", get(ops::readyz))
+        .route("/metrics", get(ops::metrics))
+        .route("/openapi.json", get(ops::openapi))
+        .route(
+            "/v1/buildings",
+            get(buildings::list).post(buildings::create),
+        )
+        .route(
+            "/v1/buildings/{building}",
+            get(buildings::get).delete(buildings::delete),
+        )
+        .route(
+            "/v1/buildings/{building}/camera",
+            put(buildings::put_camera),
+        )
+        .route(
+            "/v1/buildings/{building}/tokens",
+            get(buildings::list_tokens).post(buildings::create_token),
+        )
+        .route(
+            "/v1/buildings/{building}/tokens/{id}",
+            axum::routing::delete(buildings::delete_token),
+        )
+        .route(
+            "/v1/buildings/{building}/map",
+            get(maps::latest).put(maps::push).post(maps::push_post),
+        )
+        .route("/v1/buildings/{building}/maps", get(maps::versions))
+        .route(
+            "/v1/buildings/{building}/maps/{version}",
+            get(maps::version),
+        )
+        .route("/v1/buildings/{building}/locate", post(locate::locate))
+        .route(
+            "/v1/buildings/{building}/locate/pair",
+            post(locate::locate_pair),
+        )
+        .route("/v1/buildings/{building}/fixes", get(fixes::all))
+        .route("/v1/buildings/{building}/fixes/{user}", get(fixes::one))
+        .route("/v1/buildings/{building}/feed", get(ws::feed))
+        .route("/v1/buildings/{building}/events", get(ws::events))
+        .route("/v1/session", get(ws::session))
+        .layer(DefaultBodyLimit::max(body_limit))
+        .layer(RequestBodyLimitLayer::new(body_limit))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            timeout,
+        ))
+        .layer(axum::middleware::map_response(crate::error::json_errors))
+        .layer(TraceLayer::new_for_http())
+        .with_state(state)
+}

@@ -1,0 +1,97 @@
+//! The WebSocket upgrades: a wearable's session and a building's live feed
+//! (also as Server-Sent Events).
+//! The token may come as `?token=` or a `bearer.<token>` protocol entry
+//! (browsers cannot set headers); the server answers protocol
+//! `retroloc.v1` when offered.
+
+use axum::extract::ws::WebSocketUpgrade;
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
+use axum::extract::{Path, State};
+use axum::response::sse::{KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use futures_util::StreamExt;
+
+use crate::auth::Auth;
+use crate::error::{AppError, ErrorBody};
+use crate::state::AppState;
+use crate::store::Role;
+
+/// The subprotocol the server speaks.
+pub const PROTOCOL: &str = "retroloc.v1";
+
+/// Read buffer of a socket. tungstenite zero-fills its read buffer up to
+/// this size on every read, and keeps it per connection: its 128 KiB
+/// default costs CPU and memory with many small messages (a larger frame
+/// pair still grows the buffer as needed).
+const READ_BUFFER_BYTES: usize = 16 << 10;
+
+/// The upgrade, or a 400 naming what the request lacks (checked after
+/// the token, so that refusals read the same on every route).
+fn upgrade(
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> Result<WebSocketUpgrade, AppError> {
+    ws.map_err(|e| AppError::BadRequest(format!("not a WebSocket upgrade: {}", e.body_text())))
+}
+
+/// Opens a wearable session (`submit` token of the building named in the
+/// hello). Messages: docs/PROTOCOL.md.
+#[utoipa::path(get, path = "/v1/session", tag = "websocket",
+    responses((status = 101, description = "WebSocket session"), (status = 401, body = ErrorBody)))]
+pub async fn session(
+    State(state): State<AppState>,
+    Auth(p): Auth,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> Result<Response, AppError> {
+    let ws = upgrade(ws)?;
+    let limit = state.config().max_message_bytes;
+    Ok(ws
+        .protocols([PROTOCOL])
+        .read_buffer_size(READ_BUFFER_BYTES)
+        .max_message_size(limit)
+        .max_frame_size(limit)
+        .on_upgrade(move |socket| async move {
+            let (sink, stream) = socket.split();
+            crate::session::run(state, p, sink, stream).await;
+        }))
+}
+
+/// Subscribes to the live feed of a building's fixes (`read`).
+#[utoipa::path(get, path = "/v1/buildings/{building}/feed", tag = "websocket",
+    params(("building" = String, Path, description = "Building ID")),
+    responses((status = 101, description = "WebSocket feed"), (status = 403, body = ErrorBody)))]
+pub async fn feed(
+    State(state): State<AppState>,
+    Auth(p): Auth,
+    Path(building): Path<String>,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> Result<Response, AppError> {
+    p.require(&building, Some(Role::Read))?;
+    let ws = upgrade(ws)?;
+    let hub = state.hub(&building).await?;
+    Ok(ws
+        .protocols([PROTOCOL])
+        .read_buffer_size(READ_BUFFER_BYTES)
+        .max_message_size(64 << 10)
+        .on_upgrade(move |socket| async move {
+            let (sink, stream) = socket.split();
+            crate::feed::run(state, hub, sink, stream).await;
+        }))
+}
+
+/// The live feed of a building's fixes as Server-Sent Events (`read`;
+/// `?token=` works for `EventSource`, which cannot set headers).
+#[utoipa::path(get, path = "/v1/buildings/{building}/events", tag = "websocket",
+    params(("building" = String, Path, description = "Building ID")),
+    responses((status = 200, description = "text/event-stream of `fix` and `skipped` events"), (status = 403, body = ErrorBody)))]
+pub async fn events(
+    State(state): State<AppState>,
+    Auth(p): Auth,
+    Path(building): Path<String>,
+) -> Result<Response, AppError> {
+    p.require(&building, Some(Role::Read))?;
+    let hub = state.hub(&building).await?;
+    let stream = crate::feed::events(&state, &hub);
+    Ok(Sse::new(stream)
+        .keep_alive(KeepAlive::default())
+        .into_response())
+}

@@ -1,0 +1,487 @@
+//! One wearable's WebSocket session: hello, then observations (JSON
+//! detections or binary frame pairs), each answered with a fix from the
+//! session's own tracker. The newest observation wins: while one is being
+//! solved, a newer one replaces the waiting one (the replaced one is
+//! counted as dropped). Solving runs in the bounded pool. The session
+//! follows map pushes and closes on shutdown, deletion of the building,
+//! rate abuse or a malformed message, with a reason naming the fault.
+//!
+//! Generic over `Sink`/`Stream` of axum messages, so that tests can drive
+//! it through channels.
+
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::extract::ws::Message;
+use futures_util::{Sink, Stream, StreamExt};
+use retroloc_core::CameraModel;
+
+use crate::auth::Principal;
+use crate::engine::{Engine, LiveMap, Observation, ObservationData, ObservationError};
+use crate::frames::PairMessage;
+use crate::pool::PoolError;
+use crate::state::{AppState, BuildingHub};
+use crate::store::{Role, now_ms};
+use crate::wire::{DetectionsIn, FixOut, HelloIn, ServerOut, SessionIn};
+use crate::wsio::{close, code, send, until_set};
+
+/// How long a new connection may take to say hello.
+pub const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// A token bucket: `rate` messages per second, bursts of `2 * rate`.
+#[derive(Debug, Clone)]
+pub struct RateLimit {
+    rate: f64,
+    tokens: f64,
+    last: Instant,
+}
+
+impl RateLimit {
+    /// A full bucket.
+    pub fn new(rate: f64) -> Self {
+        RateLimit {
+            rate,
+            tokens: 2.0 * rate,
+            last: Instant::now(),
+        }
+    }
+
+    /// Takes one token at `now`; `false` if the bucket is empty.
+    pub fn allow(&mut self, now: Instant) -> bool {
+        let dt = now.saturating_duration_since(self.last).as_secs_f64();
+        self.last = now;
+        self.tokens = (self.tokens + dt * self.rate).min(2.0 * self.rate);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+type Job = Pin<
+    Box<
+        dyn Future<Output = Result<(Engine, Result<FixOut, ObservationError>, Duration), PoolError>>
+            + Send,
+    >,
+>;
+
+/// The session after a valid hello.
+struct Hello {
+    building: String,
+    user: String,
+    hub: Arc<BuildingHub>,
+    camera: Arc<CameraModel>,
+}
+
+/// Reads and checks the hello; on a fault, the close code and reason.
+async fn hello<R, E>(
+    state: &AppState,
+    principal: &Principal,
+    stream: &mut R,
+) -> Result<Hello, (u16, String)>
+where
+    R: Stream<Item = Result<Message, E>> + Unpin,
+{
+    let first = loop {
+        match tokio::time::timeout(HELLO_TIMEOUT, stream.next()).await {
+            Err(_) => return Err((code::POLICY, "no hello within 10 s".into())),
+            Ok(None | Some(Err(_)) | Some(Ok(Message::Close(_)))) => {
+                return Err((code::NORMAL, "closed before hello".into()));
+            }
+            Ok(Some(Ok(Message::Text(t)))) => break t,
+            Ok(Some(Ok(Message::Binary(_)))) => {
+                return Err((code::PROTOCOL, "expected a hello text message first".into()));
+            }
+            Ok(Some(Ok(_))) => {}
+        }
+    };
+    let msg: SessionIn = parse_text(first.as_str()).map_err(|e| (code::INVALID, e))?;
+    let SessionIn::Hello(HelloIn {
+        building,
+        user,
+        camera,
+    }) = msg
+    else {
+        return Err((code::PROTOCOL, "expected a hello message first".into()));
+    };
+    if user.is_empty() || user.len() > 128 {
+        return Err((code::INVALID, "hello.user: must be 1 to 128 bytes".into()));
+    }
+    principal
+        .require(&building, Some(Role::Submit))
+        .map_err(|e| (code::POLICY, format!("hello.building: {e}")))?;
+    let hub = state
+        .hub(&building)
+        .await
+        .map_err(|e| (code::POLICY, format!("hello.building: {e}")))?;
+    let camera = match camera {
+        Some(c) => Arc::new(
+            c.to_model()
+                .map_err(|e| (code::INVALID, format!("hello.camera: {e}")))?,
+        ),
+        None => hub.default_camera().ok_or_else(|| {
+            (
+                code::INVALID,
+                "hello.camera: required (the building has no default camera)".to_string(),
+            )
+        })?,
+    };
+    Ok(Hello {
+        building,
+        user,
+        hub,
+        camera,
+    })
+}
+
+/// Parses a text message, naming the offending place.
+fn parse_text(text: &str) -> Result<SessionIn, String> {
+    SessionIn::parse(text)
+}
+
+fn no_map_answer(building: &str, user: &str, obs: &Observation) -> FixOut {
+    let mut out = FixOut::without_fix(building, 0, obs.seq, obs.capture_ms);
+    out.user = Some(user.to_string());
+    out.reason = Some(format!("building \"{building}\" has no map yet"));
+    out.answer_ms = now_ms();
+    out
+}
+
+fn start(
+    state: &AppState,
+    mut engine: Engine,
+    live: Arc<LiveMap>,
+    camera: Arc<CameraModel>,
+    obs: Observation,
+) -> Job {
+    let pool = state.pool().clone();
+    Box::pin(async move {
+        pool.run(move || {
+            let t0 = Instant::now();
+            let r = engine.process(&live, &camera, obs);
+            (engine, r, t0.elapsed())
+        })
+        .await
+    })
+}
+
+/// Runs one session until the peer leaves or a fault closes it.
+pub async fn run<W, R, E>(state: AppState, principal: Principal, mut sink: W, mut stream: R)
+where
+    W: Sink<Message> + Unpin,
+    R: Stream<Item = Result<Message, E>> + Unpin,
+{
+    let _task = state.shutdown().task();
+    let metrics = crate::metrics::global();
+    let h = match hello(&state, &principal, &mut stream).await {
+        Ok(h) => h,
+        Err((c, reason)) => {
+            if c != code::NORMAL {
+                tracing::info!(reason = %reason, "session refused");
+                close(&mut sink, c, &reason).await;
+            }
+            return;
+        }
+    };
+    metrics.sessions(1);
+    let mut id = [0u8; 6];
+    let session_id = match getrandom::fill(&mut id) {
+        Ok(()) => format!("s_{}", hex::encode(id)),
+        Err(_) => format!("s_{:x}", now_ms()),
+    };
+    tracing::info!(building = %h.building, user = %h.user, session = %session_id, "session opened");
+    let mut map_rx = h.hub.map.subscribe();
+    let mut live = map_rx.borrow_and_update().clone();
+    let welcome = ServerOut::Welcome {
+        session: session_id.clone(),
+        building: h.building.clone(),
+        user: h.user.clone(),
+        map_version: live.as_ref().map(|l| l.version),
+    };
+    let mut shutdown = state.shutdown().subscribe();
+    let mut deleted = h.hub.deleted.subscribe();
+    let mut engine = Some(Engine::new(true));
+    let mut inflight: Option<Job> = None;
+    let mut pending: Option<Observation> = None;
+    let mut dropped: u64 = 0;
+    let mut rate = RateLimit::new(state.config().max_messages_per_s);
+    let (mut close_code, mut close_reason) = (code::NORMAL, String::new());
+    if !send(&mut sink, &welcome).await {
+        close_reason = "peer gone".into();
+    } else {
+        loop {
+            tokio::select! {
+                biased;
+                () = until_set(&mut shutdown) => {
+                    (close_code, close_reason) = (code::GOING_AWAY, "server shutting down".into());
+                    break;
+                }
+                () = until_set(&mut deleted) => {
+                    (close_code, close_reason) = (code::POLICY, "building deleted".into());
+                    break;
+                }
+                changed = map_rx.changed() => {
+                    if changed.is_err() {
+                        break;
+                    }
+                    live = map_rx.borrow_and_update().clone();
+                    if let Some(l) = &live {
+                        if !send(&mut sink, &ServerOut::Map { version: l.version }).await {
+                            break;
+                        }
+                    }
+                }
+                done = async {
+                    match inflight.as_mut() {
+                        Some(job) => job.await,
+                        None => std::future::pending().await,
+                    }
+                }, if inflight.is_some() => {
+                    inflight = None;
+                    let (eng, result, took) = match done {
+                        Ok(v) => v,
+                        Err(e) => {
+                            tracing::error!(error = %e, "session solve failed");
+                            (close_code, close_reason) = (code::INTERNAL, "internal error".into());
+                            break;
+                        }
+                    };
+                    metrics.solve_latency(took);
+                    let mut fix = match result {
+                        Ok(fix) => fix,
+                        Err(e) => {
+                            (close_code, close_reason) = (code::INVALID, e.to_string());
+                            break;
+                        }
+                    };
+                    fix.user = Some(h.user.clone());
+                    fix.observations_dropped = Some(dropped);
+                    metrics.answer(fix.position_m.is_some());
+                    h.hub.publish(fix.clone());
+                    if !send(&mut sink, &ServerOut::Fix(Box::new(fix))).await {
+                        break;
+                    }
+                    match (pending.take(), live.clone()) {
+                        (Some(obs), Some(l)) => inflight = Some(start(&state, eng, l, Arc::clone(&h.camera), obs)),
+                        _ => engine = Some(eng),
+                    }
+                }
+                msg = stream.next() => {
+                    let obs = match msg {
+                        None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                        Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
+                        Some(Ok(m)) => {
+                            if !rate.allow(Instant::now()) {
+                                (close_code, close_reason) = (
+                                    code::POLICY,
+                                    format!("rate limit: more than {} messages per second", state.config().max_messages_per_s),
+                                );
+                                break;
+                            }
+                            match observation(m) {
+                                Ok(obs) => obs,
+                                Err(reason) => {
+                                    (close_code, close_reason) = reason;
+                                    break;
+                                }
+                            }
+                        }
+                    };
+                    metrics.observation();
+                    let Some(l) = live.clone() else {
+                        if !send(&mut sink, &ServerOut::Fix(Box::new(no_map_answer(&h.building, &h.user, &obs)))).await {
+                            break;
+                        }
+                        continue;
+                    };
+                    match engine.take() {
+                        Some(eng) => inflight = Some(start(&state, eng, l, Arc::clone(&h.camera), obs)),
+                        None => {
+                            if pending.replace(obs).is_some() {
+                                dropped += 1;
+                                metrics.dropped();
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    if close_code != code::NORMAL {
+        tracing::info!(building = %h.building, user = %h.user, code = close_code, reason = %close_reason, "session closed");
+        close(&mut sink, close_code, &close_reason).await;
+    } else {
+        tracing::info!(building = %h.building, user = %h.user, "session ended");
+    }
+    metrics.sessions(-1);
+}
+
+/// Turns a client message into an observation, or the close it deserves.
+fn observation(m: Message) -> Result<Observation, (u16, String)> {
+    match m {
+        Message::Text(t) => match parse_text(t.as_str()).map_err(|e| (code::INVALID, e))? {
+            SessionIn::Hello(_) => Err((code::PROTOCOL, "hello sent twice".into())),
+            SessionIn::Detections(DetectionsIn {
+                seq,
+                capture_ms,
+                detections,
+            }) => Ok(Observation {
+                seq,
+                capture_ms: capture_ms.unwrap_or_else(now_ms),
+                data: ObservationData::Detections(detections),
+            }),
+        },
+        Message::Binary(b) => {
+            let p = PairMessage::parse(&b).map_err(|e| (code::INVALID, e.to_string()))?;
+            Ok(Observation {
+                seq: Some(p.seq),
+                capture_ms: if p.capture_ms == 0 {
+                    now_ms()
+                } else {
+                    p.capture_ms
+                },
+                data: ObservationData::Pair(p),
+            })
+        }
+        _ => Err((code::PROTOCOL, "unexpected message".into())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use serde_json::{Value, json};
+    use tokio::sync::mpsc;
+
+    use super::*;
+    use crate::store::SqliteStore;
+
+    const MAP: &str = r#"{"building": "b", "name": "B",
+        "marker_types": {"small": {"edge_m": 0.16, "frame_m": 0.01, "grid": 4, "cell_m": 0.01}},
+        "floors": [{"id": "1F", "name": "First", "ordinal": 0, "elevation_m": 0.0,
+            "markers": [{"id": 17, "type": "small", "position_m": [0.5, 0.3, 2.7], "rotation_wxyz": [0.0, 1.0, 0.0, 0.0]}]}]}"#;
+    const CAMERA: &str =
+        r#"{"width": 640, "height": 480, "fx": 382.0, "fy": 382.0, "cx": 319.5, "cy": 239.5}"#;
+
+    /// A session driven through channels: what the client sends in, what
+    /// the server sends back out.
+    async fn session() -> (
+        mpsc::Sender<Result<Message, ()>>,
+        mpsc::Receiver<Message>,
+        AppState,
+    ) {
+        let state = AppState::new(
+            crate::Config::local(std::env::temp_dir()),
+            Arc::new(SqliteStore::in_memory().unwrap()),
+        );
+        state
+            .store()
+            .create_building("b".into(), "B".into())
+            .await
+            .unwrap();
+        state
+            .store()
+            .push_map("b".into(), MAP.into())
+            .await
+            .unwrap();
+        let (in_tx, in_rx) = mpsc::channel::<Result<Message, ()>>(16);
+        let (out_tx, out_rx) = mpsc::channel::<Message>(16);
+        let sink = Box::pin(futures_util::sink::unfold(
+            out_tx,
+            |tx, m: Message| async move {
+                tx.send(m).await.map_err(|_| ())?;
+                Ok::<_, ()>(tx)
+            },
+        ));
+        let stream = Box::pin(futures_util::stream::unfold(in_rx, |mut rx| async move {
+            rx.recv().await.map(|m| (m, rx))
+        }));
+        tokio::spawn(run(state.clone(), Principal::Admin, sink, stream));
+        (in_tx, out_rx, state)
+    }
+
+    async fn text(tx: &mpsc::Sender<Result<Message, ()>>, v: Value) {
+        tx.send(Ok(Message::Text(v.to_string().into())))
+            .await
+            .unwrap();
+    }
+
+    async fn recv(rx: &mut mpsc::Receiver<Message>) -> Message {
+        tokio::time::timeout(Duration::from_secs(5), rx.recv())
+            .await
+            .unwrap()
+            .unwrap()
+    }
+
+    fn json_of(m: Message) -> Value {
+        match m {
+            Message::Text(t) => serde_json::from_str(t.as_str()).unwrap(),
+            other => panic!("not text: {other:?}"),
+        }
+    }
+
+    #[tokio::test]
+    async fn hello_observation_fix_then_close_on_garbage() {
+        let (tx, mut rx, _state) = session().await;
+        let camera: Value = serde_json::from_str(CAMERA).unwrap();
+        text(
+            &tx,
+            json!({"type": "hello", "building": "b", "user": "u", "camera": camera}),
+        )
+        .await;
+        let w = json_of(recv(&mut rx).await);
+        assert_eq!(
+            (w["type"].as_str(), w["map_version"].as_u64()),
+            (Some("welcome"), Some(1))
+        );
+        text(
+            &tx,
+            json!({"type": "detections", "seq": 5, "detections": []}),
+        )
+        .await;
+        let f = json_of(recv(&mut rx).await);
+        assert_eq!(
+            (f["type"].as_str(), f["seq"].as_u64()),
+            (Some("fix"), Some(5))
+        );
+        assert_eq!(f["reason"], "no markers detected");
+        text(&tx, json!({"type": "frobnicate"})).await;
+        let e = json_of(recv(&mut rx).await);
+        assert_eq!(
+            e["message"],
+            "message.type: unknown type \"frobnicate\" (\"hello\" or \"detections\")"
+        );
+        let Message::Close(Some(frame)) = recv(&mut rx).await else {
+            panic!("no close frame")
+        };
+        assert_eq!(frame.code, code::INVALID);
+    }
+
+    #[tokio::test]
+    async fn no_camera_anywhere_is_refused_at_hello() {
+        let (tx, mut rx, _state) = session().await;
+        text(&tx, json!({"type": "hello", "building": "b", "user": "u"})).await;
+        let e = json_of(recv(&mut rx).await);
+        assert!(
+            e["message"]
+                .as_str()
+                .unwrap()
+                .starts_with("hello.camera: required"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn rate_limit_refills() {
+        let t0 = Instant::now();
+        let mut r = RateLimit::new(2.0);
+        assert!((0..4).all(|_| r.allow(t0)));
+        assert!(!r.allow(t0));
+        assert!(r.allow(t0 + Duration::from_millis(600)));
+    }
+}

@@ -1,0 +1,157 @@
+//! Storage of buildings, map versions and tokens behind the [`MapStore`]
+//! trait, so that the handlers never see the backend.
+//!
+//! The methods return boxed futures: the default SQLite store runs its
+//! blocking calls on tokio's blocking threads; a PostgreSQL store for
+//! several replicas can implement the same trait with an async driver.
+
+mod sqlite;
+
+pub use sqlite::SqliteStore;
+
+use futures_util::future::BoxFuture;
+use serde::Serialize;
+
+/// A failure of the store.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StoreError {
+    /// The named resource does not exist.
+    #[error("{0}")]
+    NotFound(String),
+    /// The resource exists already.
+    #[error("{0}")]
+    Conflict(String),
+    /// The backend failed (I/O, corruption): not the client's fault.
+    #[error("{0}")]
+    Backend(String),
+}
+
+/// What the store answers.
+pub type StoreResult<T> = Result<T, StoreError>;
+
+/// A building as stored.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Building {
+    /// Identifier, `[a-z0-9][a-z0-9_-]{0,63}`.
+    pub id: String,
+    /// Human name.
+    pub name: String,
+    /// Creation time, milliseconds since the epoch.
+    pub created_ms: u64,
+    /// The latest map version, if a map was pushed.
+    pub map_version: Option<u64>,
+    /// The building's default camera (camera.json text), used when a
+    /// wearable names none.
+    #[serde(skip)]
+    pub camera_json: Option<String>,
+}
+
+/// One stored version of a building's map.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct MapVersion {
+    /// The building.
+    pub building: String,
+    /// Version number: 1 for the first push, then one more per push.
+    pub version: u64,
+    /// When it was pushed, milliseconds since the epoch.
+    pub created_ms: u64,
+    /// Its size, bytes.
+    pub size_bytes: u64,
+}
+
+/// A stored map: its version and its `map.json` text as pushed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredMap {
+    /// Version information.
+    pub info: MapVersion,
+    /// The map file's text.
+    pub body: String,
+}
+
+/// The role of a building-scoped token.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Wearables: open sessions, locate.
+    Submit,
+    /// Services: read fixes and the live feed.
+    Read,
+}
+
+impl Role {
+    /// The role's name in the store.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Submit => "submit",
+            Role::Read => "read",
+        }
+    }
+
+    /// The role of a stored name.
+    pub fn parse(s: &str) -> Option<Role> {
+        match s {
+            "submit" => Some(Role::Submit),
+            "read" => Some(Role::Read),
+            _ => None,
+        }
+    }
+}
+
+/// A building-scoped token as stored: never the secret, only its hash.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct TokenRecord {
+    /// Public identifier of the token (for listing and revoking).
+    pub id: String,
+    /// SHA-256 of the secret, hex.
+    #[serde(skip)]
+    pub hash: String,
+    /// The building it is valid for.
+    pub building: String,
+    /// What it may do.
+    pub role: Role,
+    /// Free label (`"wearable 12"`).
+    pub label: String,
+    /// Creation time, milliseconds since the epoch.
+    pub created_ms: u64,
+}
+
+/// The storage of the server.
+pub trait MapStore: Send + Sync + 'static {
+    /// Checks the store answers (readiness).
+    fn ping(&self) -> BoxFuture<'_, StoreResult<()>>;
+    /// Creates a building; `Conflict` if the ID exists.
+    fn create_building(&self, id: String, name: String) -> BoxFuture<'_, StoreResult<Building>>;
+    /// Every building, by ID.
+    fn list_buildings(&self) -> BoxFuture<'_, StoreResult<Vec<Building>>>;
+    /// One building.
+    fn building(&self, id: String) -> BoxFuture<'_, StoreResult<Building>>;
+    /// Deletes a building with its maps and tokens.
+    fn delete_building(&self, id: String) -> BoxFuture<'_, StoreResult<()>>;
+    /// Sets (or clears) the building's default camera.
+    fn set_camera(&self, id: String, camera_json: Option<String>)
+    -> BoxFuture<'_, StoreResult<()>>;
+    /// Stores a new map version atomically and durably; returns it. The
+    /// caller has validated the map.
+    fn push_map(&self, building: String, body: String) -> BoxFuture<'_, StoreResult<MapVersion>>;
+    /// The latest map, `None` if none was pushed.
+    fn latest_map(&self, building: String) -> BoxFuture<'_, StoreResult<Option<StoredMap>>>;
+    /// One map version.
+    fn map_version(&self, building: String, version: u64) -> BoxFuture<'_, StoreResult<StoredMap>>;
+    /// Every map version of a building, oldest first.
+    fn map_versions(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<MapVersion>>>;
+    /// Stores a token.
+    fn create_token(&self, token: TokenRecord) -> BoxFuture<'_, StoreResult<()>>;
+    /// The token of this hash, if any.
+    fn token_by_hash(&self, hash: String) -> BoxFuture<'_, StoreResult<Option<TokenRecord>>>;
+    /// The tokens of a building.
+    fn tokens(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<TokenRecord>>>;
+    /// Revokes a token of a building.
+    fn delete_token(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>>;
+}
+
+/// Milliseconds since the epoch, now.
+pub fn now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}

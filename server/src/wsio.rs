@@ -1,0 +1,96 @@
+//! Small helpers shared by the WebSocket tasks: send a [`ServerOut`] as a
+//! text message, close with a code and a reason (cut to the 123 bytes a
+//! close frame allows), after sending the full reason as an error message.
+
+use axum::extract::ws::{CloseFrame, Message, Utf8Bytes};
+use futures_util::{Sink, SinkExt};
+use tokio::sync::watch;
+
+use crate::wire::ServerOut;
+
+/// Close codes the server uses (RFC 6455 §7.4.1).
+pub mod code {
+    /// Normal closure.
+    pub const NORMAL: u16 = 1000;
+    /// The server is going away (shutdown).
+    pub const GOING_AWAY: u16 = 1001;
+    /// A message that breaks the protocol (hello missing, twice).
+    pub const PROTOCOL: u16 = 1002;
+    /// A message whose content is malformed.
+    pub const INVALID: u16 = 1007;
+    /// A policy refusal (auth, rate limit, building deleted).
+    pub const POLICY: u16 = 1008;
+    /// A fault of the server.
+    pub const INTERNAL: u16 = 1011;
+}
+
+/// Resolves once the flag is (or already was) set; never if its sender
+/// is gone.
+pub async fn until_set(rx: &mut watch::Receiver<bool>) {
+    if rx.wait_for(|&v| v).await.map(|_| ()).is_err() {
+        std::future::pending::<()>().await;
+    }
+}
+
+/// Sends one message; `false` if the peer is gone.
+pub async fn send<W>(sink: &mut W, msg: &ServerOut) -> bool
+where
+    W: Sink<Message> + Unpin,
+{
+    let Ok(text) = serde_json::to_string(msg) else {
+        return false;
+    };
+    sink.send(Message::Text(Utf8Bytes::from(text)))
+        .await
+        .is_ok()
+}
+
+/// Cuts `s` to at most `max` bytes on a character boundary.
+fn cut(s: &str, max: usize) -> &str {
+    if s.len() <= max {
+        return s;
+    }
+    let mut end = max;
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    &s[..end]
+}
+
+/// Sends the reason in full as an error message (not for normal and
+/// going-away closes), then a close frame with the reason cut to fit.
+pub async fn close<W>(sink: &mut W, code: u16, reason: &str)
+where
+    W: Sink<Message> + Unpin,
+{
+    if code != code::NORMAL && code != code::GOING_AWAY {
+        let _ = send(
+            sink,
+            &ServerOut::Error {
+                message: reason.to_string(),
+            },
+        )
+        .await;
+        crate::metrics::global().error(match code {
+            code::PROTOCOL => "ws_protocol",
+            code::INVALID => "ws_invalid",
+            code::POLICY => "ws_policy",
+            _ => "ws_internal",
+        });
+    }
+    let frame = CloseFrame {
+        code,
+        reason: Utf8Bytes::from(cut(reason, 123).to_string()),
+    };
+    let _ = sink.send(Message::Close(Some(frame))).await;
+    let _ = sink.close().await;
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn cut_respects_char_boundaries() {
+        assert_eq!(super::cut("héllo", 2), "h");
+        assert_eq!(super::cut("abc", 5), "abc");
+    }
+}

@@ -1,0 +1,11 @@
+//! Integration tests of retroloc-server: the router through `oneshot`
+//! (api), a real server on 127.0.0.1:0 with WebSocket clients (live), and
+//! the binary killed with SIGKILL after a push (durability).
+
+// Test helpers outside #[test] functions unwrap too.
+#![allow(clippy::unwrap_used)]
+
+mod api;
+mod durability;
+mod live;
+mod support;
