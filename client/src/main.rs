@@ -1,6 +1,10 @@
 //! The `retroloc` command-line tool: parses the command line and hands each
 //! subcommand to its module under `cmd/`; errors end as one line on stderr.
 
+// The subcommands' doc comments are their --help text, where `<stem>` is a
+// placeholder a user reads, not HTML.
+#![allow(rustdoc::invalid_html_tags)]
+
 mod cmd;
 
 use std::io::Write;
