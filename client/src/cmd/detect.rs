@@ -2,12 +2,11 @@
 //! (FORMATS.md §8), optionally drawn for a person, and scored against the
 //! ground truth when the folder holds it.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use retroloc_client::debug_draw::DebugImage;
 use retroloc_client::evaluate::DetectionScore;
 use retroloc_client::files::{read_camera, read_map};
@@ -46,19 +45,6 @@ pub struct Args {
     /// (written by `retroloc sim`) and print a summary on stderr.
     #[arg(long)]
     eval: bool,
-}
-
-fn progress_bar(len: usize) -> ProgressBar {
-    if !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(len as u64);
-    if let Ok(style) =
-        ProgressStyle::with_template("detecting {pos}/{len} pairs [{bar:40}] {elapsed}")
-    {
-        bar.set_style(style.progress_chars("=> "));
-    }
-    bar
 }
 
 fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
@@ -120,7 +106,10 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         detector.set_map(map);
     }
     let mut score = DetectionScore::default();
-    let bar = progress_bar(pairs.len());
+    let bar = super::progress::progress_bar(
+        pairs.len() as u64,
+        "detecting {pos}/{len} pairs [{bar:40}] {elapsed}",
+    );
     let started = Instant::now();
     let mut found = 0usize;
     for p in &pairs {

@@ -2,12 +2,11 @@
 //! every pair of a folder as JSON lines (FORMATS.md §6), each pair alone or
 //! as one user's tracked stream, scored against the ground truth on demand.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow, bail};
-use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Isometry3;
 use retroloc_client::files::{read_camera, read_map};
 use retroloc_client::locate_eval::LocateScore;
@@ -56,19 +55,6 @@ pub struct Args {
     /// (written by `retroloc sim`) and print a summary on stderr.
     #[arg(long)]
     eval: bool,
-}
-
-fn progress_bar(len: usize) -> ProgressBar {
-    if !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(len as u64);
-    if let Ok(style) =
-        ProgressStyle::with_template("locating {pos}/{len} pairs [{bar:40}] {elapsed}")
-    {
-        bar.set_style(style.progress_chars("=> "));
-    }
-    bar
 }
 
 /// Each pair's time in seconds: numeric stems (strictly increasing) at
@@ -239,7 +225,10 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     let mut solver = Solver::new(SolverConfig::default());
     let mut tracker = args.track.then(|| Tracker::new(TrackerConfig::default()));
     let mut score = LocateScore::default();
-    let bar = progress_bar(pairs.len());
+    let bar = super::progress::progress_bar(
+        pairs.len() as u64,
+        "locating {pos}/{len} pairs [{bar:40}] {elapsed}",
+    );
     let started = Instant::now();
     let mut fixes = 0usize;
     for (p, &t_s) in pairs.iter().zip(&times) {

@@ -5,6 +5,7 @@ pub mod detect;
 pub mod ids;
 pub mod locate;
 pub mod marker;
+pub mod progress;
 pub mod sheet;
 pub mod sim;
 

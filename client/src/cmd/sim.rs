@@ -1,11 +1,10 @@
 //! `retroloc sim`: render a scene's LED-on/LED-off frame pairs with ground
 //! truth into a directory (FORMATS.md §5, §7), over `retroloc_sim`.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use indicatif::{ProgressBar, ProgressStyle};
 use retroloc_sim::{RunOptions, Scene, write_run};
 
 /// Arguments of `retroloc sim`.
@@ -45,20 +44,6 @@ pub struct Args {
     list: bool,
 }
 
-/// A progress bar on stderr, hidden when stderr is not a terminal.
-fn progress_bar() -> ProgressBar {
-    if !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(0);
-    if let Ok(style) =
-        ProgressStyle::with_template("rendering {pos}/{len} pairs [{bar:40}] {elapsed} (eta {eta})")
-    {
-        bar.set_style(style.progress_chars("=> "));
-    }
-    bar
-}
-
 /// Runs `retroloc sim`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if args.list {
@@ -92,7 +77,10 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         map_error_mm: args.map_error_mm,
         focal_error_pct: args.focal_error_pct,
     };
-    let bar = progress_bar();
+    let bar = super::progress::progress_bar(
+        0,
+        "rendering {pos}/{len} pairs [{bar:40}] {elapsed} (eta {eta})",
+    );
     let mut progress = |done: usize, total: usize| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
