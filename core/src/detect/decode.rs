@@ -251,11 +251,14 @@ impl GridSampler<'_> {
     pub fn cell_centroid(&self, r: u32, c: u32, read: &GridRead) -> Option<(Point2<f64>, f64)> {
         let [x, y] = self.shape.cell_centre_m(r, c);
         let centre = self.pixel_of(x, y);
-        let p = self.shape.pitch_m();
-        let reach = (self.pixel_of(x + p / 2.0, y) - centre)
-            .norm()
-            .min((self.pixel_of(x, y + p / 2.0) - centre).norm());
-        let hw = (reach * 0.8).floor().clamp(1.0, 12.0) as i64;
+        // The window holds the cell's blurred image (half its size plus two
+        // pixels of blur) and stays clear of its neighbours (within 0.8 of
+        // half the pitch).
+        let (p, half_cell) = (self.shape.pitch_m(), self.shape.cell_m / 2.0);
+        let span = |dx: f64, dy: f64| (self.pixel_of(x + dx, y + dy) - centre).norm();
+        let reach = span(p / 2.0, 0.0).min(span(0.0, p / 2.0));
+        let cell = span(half_cell, 0.0).max(span(0.0, half_cell));
+        let hw = (cell + 2.0).min(reach * 0.8).floor().clamp(1.0, 12.0) as i64;
         let floor = read.gap_level + 0.25 * (read.frame_level - read.gap_level);
         let (cx, cy) = (centre.x.round() as i64, centre.y.round() as i64);
         let (mut sw, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);

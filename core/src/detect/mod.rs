@@ -487,7 +487,7 @@ impl Detector {
             psf_sigma_px: self.config.psf_sigma_px,
         };
         let mut last_err = RejectReason::Decode(DecodeFailure::CornerRule);
-        let mut best: Option<((bool, f64), Detection)> = None;
+        let mut best: Option<((bool, f64), usize, decode::GridRead, crate::marker::Decoded)> = None;
         for (si, shape) in self.config.shapes.iter().enumerate() {
             let sampler = GridSampler {
                 h,
@@ -520,51 +520,61 @@ impl Detector {
                 },
                 None => true,
             };
-            let k = decoded.rotation;
-            let n = shape.grid;
-            // Corner i of the upright marker is quad corner (i - k) mod 4.
-            let corner = |i: usize| (i + 4 - usize::from(k)) % 4;
-            let corners_px = [0, 1, 2, 3].map(|i| fit.corners_px[corner(i)]);
-            let corner_sigma_px = [0, 1, 2, 3].map(|i| fit.sigma_px[corner(i)]);
-            let mut cells_px = Vec::new();
-            for r in 0..n {
-                for c in 0..n {
-                    if !read.sampled.get(r, c) {
-                        continue;
-                    }
-                    if let Some((centre_px, sigma_px)) = sampler.cell_centroid(r, c, &read) {
-                        // Sampled (r, c) turned clockwise k times.
-                        let (mut ur, mut uc) = (r, c);
-                        for _ in 0..k {
-                            (ur, uc) = (uc, n - 1 - ur);
-                        }
-                        cells_px.push(CellObservation {
-                            row: ur,
-                            col: uc,
-                            centre_px,
-                            sigma_px,
-                        });
-                    }
-                }
-            }
-            let det = Detection {
-                id: decoded.id,
-                grid: n,
-                cells: read.sampled.rotated_cw(k),
-                corners_px,
-                corner_sigma_px,
-                cells_px,
-                score: read.margin,
-            };
-            let rank = (shape_matches, det.score);
+            let rank = (shape_matches, read.margin);
             if best
                 .as_ref()
-                .is_none_or(|(r, _)| (rank.0 && !r.0) || (rank.0 == r.0 && rank.1 > r.1))
+                .is_none_or(|(r, ..)| (rank.0 && !r.0) || (rank.0 == r.0 && rank.1 > r.1))
             {
-                best = Some((rank, det));
+                best = Some((rank, si, read, decoded));
             }
         }
-        best.map(|(_, d)| d).ok_or(last_err)
+        let Some((_, si, read, decoded)) = best else {
+            return Err(last_err);
+        };
+        // Cell centres are measured for the chosen reading only.
+        let shape = &self.config.shapes[si];
+        let sampler = GridSampler {
+            h,
+            shape,
+            img,
+            lens: &self.lens,
+        };
+        let k = decoded.rotation;
+        let n = shape.grid;
+        // Corner i of the upright marker is quad corner (i - k) mod 4.
+        let corner = |i: usize| (i + 4 - usize::from(k)) % 4;
+        let corners_px = [0, 1, 2, 3].map(|i| fit.corners_px[corner(i)]);
+        let corner_sigma_px = [0, 1, 2, 3].map(|i| fit.sigma_px[corner(i)]);
+        let mut cells_px = Vec::new();
+        for r in 0..n {
+            for c in 0..n {
+                if !read.sampled.get(r, c) {
+                    continue;
+                }
+                if let Some((centre_px, sigma_px)) = sampler.cell_centroid(r, c, &read) {
+                    // Sampled (r, c) turned clockwise k times.
+                    let (mut ur, mut uc) = (r, c);
+                    for _ in 0..k {
+                        (ur, uc) = (uc, n - 1 - ur);
+                    }
+                    cells_px.push(CellObservation {
+                        row: ur,
+                        col: uc,
+                        centre_px,
+                        sigma_px,
+                    });
+                }
+            }
+        }
+        Ok(Detection {
+            id: decoded.id,
+            grid: n,
+            cells: read.sampled.rotated_cw(k),
+            corners_px,
+            corner_sigma_px,
+            cells_px,
+            score: read.margin,
+        })
     }
 }
 
