@@ -35,6 +35,14 @@ pub enum ClientError {
         /// Where in the map, and what is wrong.
         source: MapError,
     },
+    /// A ground-truth file (FORMATS.md §7) that is not one.
+    #[error("{}: not a ground-truth file: {source}", path.display())]
+    Truth {
+        /// The truth file.
+        path: PathBuf,
+        /// What the JSON reader found.
+        source: serde_json::Error,
+    },
     /// A camera file that is not a valid camera.
     #[error("{}: {message}", path.display())]
     Camera {

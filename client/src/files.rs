@@ -34,6 +34,17 @@ pub fn read_camera(path: &Path) -> Result<retroloc_core::CameraModel, ClientErro
     })
 }
 
+/// Reads the ground truth `<stem>.json` that `retroloc sim` writes beside
+/// each pair (FORMATS.md §7), for scoring with `--eval`.
+pub fn read_truth(dir: &Path, stem: &str) -> Result<retroloc_proto::GroundTruth, ClientError> {
+    let path = dir.join(format!("{stem}.json"));
+    let text = std::fs::read_to_string(&path).map_err(|source| ClientError::Read {
+        path: path.clone(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|source| ClientError::Truth { path, source })
+}
+
 /// Writes an SVG document to `path`.
 pub fn write_svg(path: &Path, document: &Document) -> Result<(), ClientError> {
     svg::save(path, document).map_err(|source| ClientError::Write {

@@ -3,17 +3,17 @@
 //! ground truth when the folder holds it.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use retroloc_client::debug_draw::DebugImage;
 use retroloc_client::evaluate::DetectionScore;
-use retroloc_client::files::{read_camera, read_map};
+use retroloc_client::files::{read_camera, read_map, read_truth};
 use retroloc_client::pairs::{list_pairs, load_pair};
 use retroloc_core::detect::{DetectOutput, Detector, DetectorConfig, GrayFrame};
 use retroloc_proto::detections::RejectedRecord;
-use retroloc_proto::{DetectionRecord, DetectionsLine, GroundTruth};
+use retroloc_proto::{DetectionRecord, DetectionsLine};
 
 /// Arguments of `retroloc detect`.
 #[derive(Debug, clap::Args)]
@@ -80,14 +80,6 @@ fn round3(v: f64) -> f64 {
     (v * 1000.0).round() / 1000.0
 }
 
-fn read_truth(dir: &Path, stem: &str) -> Result<GroundTruth> {
-    let path = dir.join(format!("{stem}.json"));
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("--eval needs the ground truth {}", path.display()))?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a ground-truth file", path.display()))
-}
-
 /// Runs `retroloc detect`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     let camera = args.camera.as_deref().map(read_camera).transpose()?;
@@ -134,7 +126,8 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
                 .with_context(|| format!("cannot write {}", path.display()))?;
         }
         if args.eval {
-            let truth = read_truth(&args.dir, &p.stem)?;
+            let truth = read_truth(&args.dir, &p.stem)
+                .context("--eval needs the ground truth beside each pair")?;
             score.add(
                 &truth,
                 &result.detections,

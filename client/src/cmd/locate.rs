@@ -3,12 +3,12 @@
 //! as one user's tracked stream, scored against the ground truth on demand.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::Isometry3;
-use retroloc_client::files::{read_camera, read_map};
+use retroloc_client::files::{read_camera, read_map, read_truth};
 use retroloc_client::locate_eval::LocateScore;
 use retroloc_client::pairs::{PairPaths, list_pairs, load_pair};
 use retroloc_core::BuildingMap;
@@ -16,8 +16,8 @@ use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
 use retroloc_core::map::wxyz_from_rotation;
 use retroloc_core::pose::{DroppedMarker, Fix, NoFix, Solver, SolverConfig};
 use retroloc_core::track::{FixUse, TrackState, Tracker, TrackerConfig};
+use retroloc_proto::LocateLine;
 use retroloc_proto::locate::DroppedLine;
-use retroloc_proto::{GroundTruth, LocateLine};
 
 /// Arguments of `retroloc locate`.
 #[derive(Debug, clap::Args)]
@@ -202,14 +202,6 @@ fn tracked_line(
     line
 }
 
-fn read_truth(dir: &Path, stem: &str) -> Result<GroundTruth> {
-    let path = dir.join(format!("{stem}.json"));
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("--eval needs the ground truth {}", path.display()))?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a ground-truth file", path.display()))
-}
-
 /// Runs `retroloc locate`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0) {
@@ -258,7 +250,11 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         serde_json::to_writer(&mut *out, &line)?;
         writeln!(out)?;
         if args.eval {
-            score.add(&read_truth(&args.dir, &p.stem)?, &line);
+            score.add(
+                &read_truth(&args.dir, &p.stem)
+                    .context("--eval needs the ground truth beside each pair")?,
+                &line,
+            );
         }
         bar.inc(1);
     }

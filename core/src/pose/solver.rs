@@ -344,6 +344,28 @@ impl Solver {
         set.iter().map(|&i| self.markers[i].len).sum()
     }
 
+    /// How each of `members` fits a pose, and the robust sigma scale of
+    /// those among them that are `inliers`.
+    fn stats_and_scale(
+        &self,
+        camera: &CameraModel,
+        camera_from_floor: &Isometry3<f64>,
+        members: &[usize],
+        inliers: &[usize],
+    ) -> (Vec<(usize, MarkerStats)>, f64) {
+        let stats: Vec<(usize, MarkerStats)> = members
+            .iter()
+            .map(|&j| (j, self.stats(camera, camera_from_floor, j)))
+            .collect();
+        let scale2 = robust_scale2(
+            stats
+                .iter()
+                .filter(|(j, _)| inliers.contains(j))
+                .map(|(_, s)| s.ratio()),
+        );
+        (stats, scale2)
+    }
+
     /// How marker `i` fits a `camera_from_floor` pose.
     fn stats(
         &self,
@@ -517,16 +539,8 @@ impl Solver {
 
         let test = self.outlier_test();
         for _ in 0..members.len() + 2 {
-            let stats: Vec<(usize, MarkerStats)> = members
-                .iter()
-                .map(|&j| (j, self.stats(camera, &lm.camera_from_floor, j)))
-                .collect();
-            let scale2 = robust_scale2(
-                stats
-                    .iter()
-                    .filter(|(j, _)| inliers.contains(j))
-                    .map(|(_, s)| s.ratio()),
-            );
+            let (stats, scale2) =
+                self.stats_and_scale(camera, &lm.camera_from_floor, members, &inliers);
             let verdicts: Vec<(usize, MarkerStats, Verdict)> = stats
                 .iter()
                 .map(|(j, s)| (*j, *s, test.verdict(s, scale2)))
@@ -560,16 +574,8 @@ impl Solver {
         }
         // Final verdicts against the final pose: inliers stay unless the
         // camera is behind them; the others are outliers with their figures.
-        let stats: Vec<(usize, MarkerStats)> = members
-            .iter()
-            .map(|&j| (j, self.stats(camera, &lm.camera_from_floor, j)))
-            .collect();
-        let scale2 = robust_scale2(
-            stats
-                .iter()
-                .filter(|(j, _)| inliers.contains(j))
-                .map(|(_, s)| s.ratio()),
-        );
+        let (stats, scale2) =
+            self.stats_and_scale(camera, &lm.camera_from_floor, members, &inliers);
         let mut outliers = Vec::new();
         let mut kept = Vec::new();
         for &(j, s) in &stats {
