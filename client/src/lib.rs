@@ -7,6 +7,7 @@ pub mod debug_draw;
 pub mod error;
 pub mod evaluate;
 pub mod files;
+pub mod hw;
 pub mod id_choice;
 pub mod locate_eval;
 pub mod mounting;
