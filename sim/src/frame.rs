@@ -131,45 +131,20 @@ impl Scene {
             Occluder::place(&c.occlusion, &pose_on.floor_from_camera, &targets, &mut rng);
         let truth_on = truth::ground_truth(self, &pose_on, &pose_off, &in_view, &occluders);
 
-        let floor = &self.map.floors[pose_on.floor_index];
-        let ceiling_z_m = self.ceilings_m[pose_on.floor_index];
-        let exposure = |pose: &CameraPose, led: bool, phase: f64| {
-            let camera_from_floor = pose.floor_from_camera.inverse();
-            let markers = if led {
-                self.map
-                    .markers
-                    .iter()
-                    .filter(|m| m.floor_index == pose.floor_index)
-                    .filter_map(|m| {
-                        CameraMarker::new(&self.camera, &camera_from_floor, m, *self.map.shape(m))
-                    })
-                    .collect()
-            } else {
-                Vec::new()
-            };
-            let level_factor = factor(c.ambient.flicker, phase);
-            let ambient = AmbientField::new(
-                &c.ambient,
-                &floor.id,
-                level_factor,
+        let factors = |phase: f64| {
+            (
+                factor(c.ambient.flicker, phase),
                 factor(c.ambient.lamp_flicker, phase),
-            );
-            Exposure {
-                table,
-                camera: &self.camera,
-                floor_from_camera: pose.floor_from_camera,
-                ceiling_z_m,
-                ambient,
-                led: led.then(|| LedReturn::new(&c.led)),
-                markers,
-                occluders: occluders
-                    .iter()
-                    .filter_map(|o| CameraOccluder::new(&self.camera, &camera_from_floor, o))
-                    .collect(),
-                vignetting_power: c.sensor.vignetting_power,
-                occluder_ambient: c.occlusion.ambient_ratio * c.ambient.level * level_factor,
-                occluder_led_ratio: c.occlusion.led_ratio,
-            }
+            )
+        };
+        let exposure = |pose: &CameraPose, led: bool, phase: f64| {
+            let (level_factor, lamp_factor) = factors(phase);
+            let light = ExposureLight {
+                led,
+                level_factor,
+                lamp_factor,
+            };
+            self.exposure(table, pose, &light, &occluders)
         };
         let on_exposure = exposure(&pose_on, true, phase_on);
         let off_exposure = exposure(&pose_off, false, phase_off);
@@ -194,6 +169,67 @@ impl Scene {
             pose_off,
             occluders,
         })
+    }
+}
+
+/// The light of one exposure: LEDs on or off, and the flicker factors of
+/// the uniform ambient level and of the lamps.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ExposureLight {
+    /// LEDs on.
+    pub led: bool,
+    /// Factor on the uniform ambient level (flicker; 0 removes it).
+    pub level_factor: f64,
+    /// Factor on the lamps (flicker; 0 removes them).
+    pub lamp_factor: f64,
+}
+
+impl Scene {
+    /// The exposure of the camera at `pose` under `light`, with the frame's
+    /// occluders.
+    pub(crate) fn exposure<'a>(
+        &'a self,
+        table: &'a RayTable,
+        pose: &CameraPose,
+        light: &ExposureLight,
+        occluders: &[Occluder],
+    ) -> Exposure<'a> {
+        let c = &self.conditions;
+        let floor = &self.map.floors[pose.floor_index];
+        let camera_from_floor = pose.floor_from_camera.inverse();
+        let markers = if light.led {
+            self.map
+                .markers
+                .iter()
+                .filter(|m| m.floor_index == pose.floor_index)
+                .filter_map(|m| {
+                    CameraMarker::new(&self.camera, &camera_from_floor, m, *self.map.shape(m))
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Exposure {
+            table,
+            camera: &self.camera,
+            floor_from_camera: pose.floor_from_camera,
+            ceiling_z_m: self.ceilings_m[pose.floor_index],
+            ambient: AmbientField::new(
+                &c.ambient,
+                &floor.id,
+                light.level_factor,
+                light.lamp_factor,
+            ),
+            led: light.led.then(|| LedReturn::new(&c.led)),
+            markers,
+            occluders: occluders
+                .iter()
+                .filter_map(|o| CameraOccluder::new(&self.camera, &camera_from_floor, o))
+                .collect(),
+            vignetting_power: c.sensor.vignetting_power,
+            occluder_ambient: c.occlusion.ambient_ratio * c.ambient.level * light.level_factor,
+            occluder_led_ratio: c.occlusion.led_ratio,
+        }
     }
 }
 

@@ -64,6 +64,19 @@ pub fn expose(
     stream_base: u64,
 ) -> Vec<u8> {
     let mut out = vec![0u8; linear.len()];
+    expose_into(linear, width, sensor, seed, stream_base, &mut out);
+    out
+}
+
+/// [`expose`] into a caller's buffer of `linear.len()` bytes.
+pub fn expose_into(
+    linear: &[f32],
+    width: usize,
+    sensor: &Sensor,
+    seed: [u8; 32],
+    stream_base: u64,
+    out: &mut [u8],
+) {
     let inv_gamma = 1.0 / sensor.gamma.max(1e-6);
     let full_well = sensor.full_well_e.max(1.0);
     out.par_chunks_mut(width)
@@ -85,7 +98,6 @@ pub fn expose(
                 *o = (255.0 * s.powf(inv_gamma) + 0.5).floor().min(255.0) as u8;
             }
         });
-    out
 }
 
 /// The linear signal of an 8-bit value (the inverse of the gamma encoding,
