@@ -6,6 +6,15 @@
 
 use std::time::Duration;
 
+pub mod formats;
+pub mod serial;
+#[cfg(feature = "v4l")]
+pub mod v4l;
+
+pub use serial::{LedCommand, LedMode, SerialLed, SerialLedOptions};
+#[cfg(feature = "v4l")]
+pub use v4l::{V4lCamera, V4lGranted, V4lOptions};
+
 /// One captured frame: 8-bit gray (luma), row-major, stride = width.
 ///
 /// Frames are filled in place by [`Camera::next_frame`], so a capture loop

@@ -6,6 +6,8 @@
 #![allow(clippy::unwrap_used)]
 
 mod errors;
+#[cfg(target_os = "linux")]
+mod hw_serial;
 mod ids;
 mod marker;
 mod sheet;
