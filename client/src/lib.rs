@@ -3,6 +3,7 @@
 //! Printable markers and sheets (SVG at true size), ID selection reports and
 //! file loading; the binary's subcommands are thin wrappers over these.
 
+pub mod capture;
 pub mod debug_draw;
 pub mod error;
 pub mod evaluate;
@@ -14,6 +15,7 @@ pub mod mounting;
 pub mod numbers;
 pub mod pairs;
 pub mod sheet;
+pub mod stream;
 pub mod svg_text;
 pub mod tile;
 

@@ -1,0 +1,188 @@
+//! Turns a captured pair into the message the server's session takes: a
+//! frame-pair message with both frames PNG-compressed (the server runs the
+//! detector), or the detections of the wearable's own detector (JSON).
+
+use image::ImageEncoder;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use retroloc_core::CameraModel;
+use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
+use retroloc_core::map::BuildingMap;
+use retroloc_proto::DetectionRecord;
+use retroloc_server::frames::{Encoding, PairMessage};
+use serde_json::json;
+
+use crate::capture::PairRef;
+
+/// What the wearable sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SendMode {
+    /// Frame pairs, PNG-compressed; the server runs the detector.
+    Pairs,
+    /// The wearable runs the detector and sends the detections (a few
+    /// hundred bytes a pair).
+    Detections,
+}
+
+/// One observation ready to send.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outgoing {
+    /// Sequence number, echoed in the fix.
+    pub seq: u64,
+    /// Capture time, ms since the epoch.
+    pub capture_ms: u64,
+    /// The newer frame's sequence number (for matching truth in the sim).
+    pub frame_sequence: u64,
+    /// The LED-on frame's sequence number.
+    pub on_sequence: u64,
+    /// The message.
+    pub message: OutgoingMessage,
+}
+
+/// The WebSocket message of an observation.
+#[derive(Debug, Clone, PartialEq)]
+pub enum OutgoingMessage {
+    /// A `detections` text message.
+    Text(String),
+    /// A binary frame-pair message (FORMATS: docs/PROTOCOL.md).
+    Binary(Vec<u8>),
+}
+
+impl OutgoingMessage {
+    /// Size in bytes.
+    pub fn len(&self) -> usize {
+        match self {
+            OutgoingMessage::Text(t) => t.len(),
+            OutgoingMessage::Binary(b) => b.len(),
+        }
+    }
+
+    /// Whether the message is empty (never, for a built observation).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// An observation could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum ObserveError {
+    /// The detector refused the frames.
+    #[error("detector: {0}")]
+    Detect(#[from] retroloc_core::Error),
+    /// PNG encoding failed.
+    #[error("PNG encoding: {0}")]
+    Png(#[from] image::ImageError),
+}
+
+/// Builds observations from pairs; owns the detector and its buffers.
+pub struct ObservationBuilder {
+    mode: SendMode,
+    detector: Detector,
+    png: [Vec<u8>; 2],
+    next_seq: u64,
+}
+
+impl std::fmt::Debug for ObservationBuilder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ObservationBuilder")
+            .field("mode", &self.mode)
+            .field("next_seq", &self.next_seq)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ObservationBuilder {
+    /// A builder for `mode`; the detector (detections mode) uses the camera
+    /// model, and the map's IDs when a map is given.
+    pub fn new(mode: SendMode, camera: &CameraModel, map: Option<&BuildingMap>) -> Self {
+        let mut detector = Detector::new(DetectorConfig::default());
+        detector.set_camera(Some(camera));
+        if let Some(map) = map {
+            detector.set_map(map);
+        }
+        ObservationBuilder {
+            mode,
+            detector,
+            png: [Vec::new(), Vec::new()],
+            next_seq: 1,
+        }
+    }
+
+    /// The mode.
+    pub fn mode(&self) -> SendMode {
+        self.mode
+    }
+
+    /// The observation of `pair`, numbered in sequence.
+    pub fn build(&mut self, pair: &PairRef<'_>) -> Result<Outgoing, ObserveError> {
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        let capture_ms = pair.capture_ms();
+        let message = match self.mode {
+            SendMode::Detections => {
+                let (w, h) = (pair.on.width as usize, pair.on.height as usize);
+                let on = GrayFrame::packed(&pair.on.data, w, h)?;
+                let off = GrayFrame::packed(&pair.off.data, w, h)?;
+                let out = self.detector.detect(&on, &off)?;
+                let detections: Vec<DetectionRecord> = out
+                    .detections
+                    .iter()
+                    .map(|d| DetectionRecord {
+                        id: d.id,
+                        grid: d.grid,
+                        corners_px: d.corners_px.map(|p| [round3(p.x), round3(p.y)]),
+                        score: round3(d.score),
+                        corner_sigma_px: Some(d.corner_sigma_px.map(round4)),
+                    })
+                    .collect();
+                OutgoingMessage::Text(
+                    json!({
+                        "type": "detections",
+                        "seq": seq,
+                        "capture_ms": capture_ms,
+                        "detections": detections,
+                    })
+                    .to_string(),
+                )
+            }
+            SendMode::Pairs => {
+                for (buf, frame) in self.png.iter_mut().zip([pair.on, pair.off]) {
+                    buf.clear();
+                    PngEncoder::new_with_quality(&mut *buf, CompressionType::Fast, FilterType::Sub)
+                        .write_image(
+                            &frame.data,
+                            frame.width,
+                            frame.height,
+                            image::ExtendedColorType::L8,
+                        )?;
+                }
+                let message = PairMessage {
+                    capture_ms,
+                    seq,
+                    width: pair.on.width,
+                    height: pair.on.height,
+                    encoding: Encoding::Encoded,
+                    on: self.png[0].clone(),
+                    off: self.png[1].clone(),
+                };
+                OutgoingMessage::Binary(message.to_bytes())
+            }
+        };
+        Ok(Outgoing {
+            seq,
+            capture_ms,
+            frame_sequence: pair.sequence(),
+            on_sequence: pair.on.sequence,
+            message,
+        })
+    }
+}
+
+/// Rounds to a thousandth (of a pixel): finer digits are noise.
+fn round3(v: f64) -> f64 {
+    (v * 1000.0).round() / 1000.0
+}
+
+/// Rounds to a ten-thousandth (corner sigmas are a few hundredths).
+fn round4(v: f64) -> f64 {
+    (v * 10000.0).round() / 10000.0
+}

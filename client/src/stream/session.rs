@@ -1,0 +1,411 @@
+//! The wearable's WebSocket session with the server: hello, then the
+//! newest observation whenever the link can take one, fixes as they come
+//! back; reconnection with back-off when the link or the server goes away.
+//!
+//! **Newest wins.** The capture side puts each observation in an
+//! [`Outbox`] of one slot, replacing any that was not sent yet. The session
+//! keeps at most [`IN_FLIGHT`] observations unanswered, so neither the
+//! socket nor the server ever holds a backlog: what is sent is always the
+//! newest pair.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Mutex, PoisonError};
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use retroloc_proto::CameraFile;
+use retroloc_server::wire::{FixOut, ServerOut};
+use serde_json::json;
+use tokio::sync::{Notify, mpsc};
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::http::HeaderValue;
+use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
+
+use crate::stream::observe::{Outgoing, OutgoingMessage};
+
+/// Observations sent and not yet answered, at most.
+pub const IN_FLIGHT: usize = 2;
+
+/// An unanswered observation older than this means the link is dead.
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Where and as whom to connect.
+#[derive(Debug, Clone)]
+pub struct SessionConfig {
+    /// The server: `http://host:port`, `ws://host:port` (the session path
+    /// `/v1/session` is added) or a full `ws://…/v1/session` URL.
+    pub server: String,
+    /// A `submit` token of the building.
+    pub token: String,
+    /// The building's ID.
+    pub building: String,
+    /// The wearer's user name.
+    pub user: String,
+    /// The camera, sent in the hello (else the building's default).
+    pub camera: Option<CameraFile>,
+}
+
+impl SessionConfig {
+    /// The WebSocket URL of the session route.
+    pub fn session_url(&self) -> String {
+        let s = self.server.trim_end_matches('/');
+        let s = if let Some(rest) = s.strip_prefix("http://") {
+            format!("ws://{rest}")
+        } else if let Some(rest) = s.strip_prefix("https://") {
+            format!("wss://{rest}")
+        } else if s.contains("://") {
+            s.to_string()
+        } else {
+            format!("ws://{s}")
+        };
+        let after_scheme = s.split_once("://").map_or("", |(_, r)| r);
+        if after_scheme.contains('/') {
+            s
+        } else {
+            format!("{s}/v1/session")
+        }
+    }
+}
+
+/// A one-slot mailbox from the capture thread to the session: the newest
+/// observation wins.
+#[derive(Debug, Default)]
+pub struct Outbox {
+    slot: Mutex<Option<Outgoing>>,
+    notify: Notify,
+    replaced: AtomicU64,
+    closed: AtomicBool,
+}
+
+impl Outbox {
+    /// Puts `observation` in the slot, replacing (and counting) one that
+    /// was not sent yet.
+    pub fn put(&self, observation: Outgoing) {
+        let old = self
+            .slot
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .replace(observation);
+        if old.is_some() {
+            self.replaced.fetch_add(1, Ordering::Relaxed);
+        }
+        self.notify.notify_one();
+    }
+
+    /// No more observations will come: the session ends after the last.
+    pub fn close(&self) {
+        self.closed.store(true, Ordering::Release);
+        self.notify.notify_one();
+    }
+
+    /// Observations replaced before they could be sent.
+    pub fn replaced(&self) -> u64 {
+        self.replaced.load(Ordering::Relaxed)
+    }
+
+    fn take(&self) -> Option<Outgoing> {
+        self.slot
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .take()
+    }
+
+    fn is_closed(&self) -> bool {
+        self.closed.load(Ordering::Acquire)
+    }
+}
+
+/// What the session reports as it goes.
+#[derive(Debug, Clone)]
+pub enum SessionEvent {
+    /// Connected and welcomed.
+    Connected {
+        /// The server's session ID.
+        session: String,
+        /// The building's map version.
+        map_version: Option<u64>,
+    },
+    /// A fix, with the time from sending its observation to the answer.
+    Fix {
+        /// The fix.
+        fix: Box<FixOut>,
+        /// Send to answer.
+        latency: Duration,
+    },
+    /// The building's map changed.
+    Map {
+        /// The new version.
+        version: u64,
+    },
+    /// The link went away; the session reconnects after `retry_in`.
+    Disconnected {
+        /// Why.
+        reason: String,
+        /// When the next attempt is.
+        retry_in: Duration,
+    },
+}
+
+/// How a session ended.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SessionSummary {
+    /// Observations sent.
+    pub sent: u64,
+    /// Fixes received.
+    pub fixes: u64,
+    /// Connections made.
+    pub connections: u64,
+}
+
+/// A fault that retrying will not cure.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// The server refused the session (token, building, role, a malformed
+    /// message): its reason.
+    #[error("the server refused the session: {0}")]
+    Refused(String),
+    /// The URL or the token cannot form a request.
+    #[error("bad server URL or token: {0}")]
+    Request(String),
+}
+
+/// How one connection ended.
+enum Ended {
+    /// The outbox closed and every answer came back.
+    Done,
+    /// Retry.
+    Lost(String),
+}
+
+/// Runs the session until the outbox is closed (and drained), reconnecting
+/// with back-off (0.25 s doubling to 8 s) when the link drops.
+pub async fn run(
+    config: &SessionConfig,
+    outbox: &Outbox,
+    events: &mpsc::UnboundedSender<SessionEvent>,
+) -> Result<SessionSummary, SessionError> {
+    let mut summary = SessionSummary::default();
+    let mut backoff = Duration::from_millis(250);
+    loop {
+        let ended = connect_and_stream(config, outbox, events, &mut summary).await?;
+        match ended {
+            Ended::Done => return Ok(summary),
+            Ended::Lost(reason) => {
+                if outbox.is_closed() {
+                    return Ok(summary);
+                }
+                let _ = events.send(SessionEvent::Disconnected {
+                    reason,
+                    retry_in: backoff,
+                });
+                tokio::select! {
+                    () = tokio::time::sleep(backoff) => {}
+                    () = wait_closed(outbox) => return Ok(summary),
+                }
+                backoff = (backoff * 2).min(Duration::from_secs(8));
+            }
+        }
+    }
+}
+
+async fn wait_closed(outbox: &Outbox) {
+    while !outbox.is_closed() {
+        outbox.notify.notified().await;
+    }
+}
+
+/// Close codes after which reconnecting cannot help.
+fn is_permanent(code: CloseCode) -> bool {
+    matches!(
+        code,
+        CloseCode::Policy | CloseCode::Protocol | CloseCode::Invalid | CloseCode::Size
+    )
+}
+
+async fn connect_and_stream(
+    config: &SessionConfig,
+    outbox: &Outbox,
+    events: &mpsc::UnboundedSender<SessionEvent>,
+    summary: &mut SessionSummary,
+) -> Result<Ended, SessionError> {
+    let url = config.session_url();
+    let mut request = url
+        .as_str()
+        .into_client_request()
+        .map_err(|e| SessionError::Request(format!("{url}: {e}")))?;
+    let bearer = HeaderValue::from_str(&format!("Bearer {}", config.token)).map_err(|_| {
+        SessionError::Request("the token has characters a header cannot carry".into())
+    })?;
+    request.headers_mut().insert("authorization", bearer);
+    let ws = match tokio_tungstenite::connect_async(request).await {
+        Ok((ws, _)) => ws,
+        Err(tokio_tungstenite::tungstenite::Error::Http(res)) => {
+            let status = res.status();
+            let body = res
+                .body()
+                .as_ref()
+                .map(|b| String::from_utf8_lossy(b).into_owned())
+                .unwrap_or_default();
+            if status.is_client_error() {
+                return Err(SessionError::Refused(format!("{status}: {body}")));
+            }
+            return Ok(Ended::Lost(format!("{url}: {status}")));
+        }
+        Err(e) => return Ok(Ended::Lost(format!("{url}: {e}"))),
+    };
+    summary.connections += 1;
+    let (mut tx, mut rx) = ws.split();
+    let hello = json!({
+        "type": "hello",
+        "building": config.building,
+        "user": config.user,
+        "camera": config.camera,
+    });
+    if let Err(e) = tx.send(Message::Text(hello.to_string().into())).await {
+        return Ok(Ended::Lost(format!("sending hello: {e}")));
+    }
+    let mut in_flight: VecDeque<(u64, Instant)> = VecDeque::new();
+    let mut welcomed = false;
+    loop {
+        let can_send = welcomed && in_flight.len() < IN_FLIGHT;
+        if welcomed && outbox.is_closed() && in_flight.is_empty() {
+            let _ = tx.send(Message::Close(None)).await;
+            return Ok(Ended::Done);
+        }
+        if let Some(&(_, sent)) = in_flight.front() {
+            if sent.elapsed() > ANSWER_TIMEOUT {
+                return Ok(Ended::Lost("no answer from the server for 5 s".into()));
+            }
+        }
+        tokio::select! {
+            () = outbox.notify.notified(), if can_send => {
+                if let Some(obs) = outbox.take() {
+                    let seq = obs.seq;
+                    let message = match obs.message {
+                        OutgoingMessage::Text(t) => Message::Text(t.into()),
+                        OutgoingMessage::Binary(b) => Message::Binary(b.into()),
+                    };
+                    if let Err(e) = tx.send(message).await {
+                        return Ok(Ended::Lost(format!("sending: {e}")));
+                    }
+                    summary.sent += 1;
+                    in_flight.push_back((seq, Instant::now()));
+                }
+            }
+            () = tokio::time::sleep(Duration::from_millis(500)) => {}
+            incoming = rx.next() => {
+                let message = match incoming {
+                    None => return Ok(Ended::Lost("the server closed the connection".into())),
+                    Some(Err(e)) => return Ok(Ended::Lost(format!("receiving: {e}"))),
+                    Some(Ok(m)) => m,
+                };
+                match message {
+                    Message::Text(text) => {
+                        let parsed: ServerOut = match serde_json::from_str(&text) {
+                            Ok(p) => p,
+                            Err(e) => return Ok(Ended::Lost(format!("a server message is not understood: {e}"))),
+                        };
+                        match parsed {
+                            ServerOut::Welcome { session, map_version, .. } => {
+                                welcomed = true;
+                                // Anything waiting in the outbox can go now.
+                                outbox.notify.notify_one();
+                                let _ = events.send(SessionEvent::Connected { session, map_version });
+                            }
+                            ServerOut::Fix(fix) => {
+                                summary.fixes += 1;
+                                let answered = fix.seq.unwrap_or(0);
+                                let mut latency = Duration::ZERO;
+                                while let Some(&(seq, sent)) = in_flight.front() {
+                                    if seq > answered {
+                                        break;
+                                    }
+                                    latency = sent.elapsed();
+                                    in_flight.pop_front();
+                                }
+                                outbox.notify.notify_one();
+                                let _ = events.send(SessionEvent::Fix { fix, latency });
+                            }
+                            ServerOut::Map { version } => {
+                                let _ = events.send(SessionEvent::Map { version });
+                            }
+                            ServerOut::Error { message } => {
+                                // The close frame follows; keep the full text.
+                                return Err(SessionError::Refused(message));
+                            }
+                            ServerOut::Skipped { .. } => {}
+                        }
+                    }
+                    Message::Close(frame) => {
+                        let (code, reason) = frame
+                            .map(|f| (f.code, f.reason.to_string()))
+                            .unwrap_or((CloseCode::Normal, String::new()));
+                        if is_permanent(code) {
+                            return Err(SessionError::Refused(format!("{reason} (close code {code})")));
+                        }
+                        return Ok(Ended::Lost(format!("the server closed the session: {reason} ({code})")));
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(server: &str) -> SessionConfig {
+        SessionConfig {
+            server: server.into(),
+            token: "t".into(),
+            building: "b".into(),
+            user: "u".into(),
+            camera: None,
+        }
+    }
+
+    #[test]
+    fn session_urls_from_what_a_user_types() {
+        assert_eq!(
+            config("http://127.0.0.1:8700").session_url(),
+            "ws://127.0.0.1:8700/v1/session"
+        );
+        assert_eq!(
+            config("https://loc.example/").session_url(),
+            "wss://loc.example/v1/session"
+        );
+        assert_eq!(
+            config("127.0.0.1:8700").session_url(),
+            "ws://127.0.0.1:8700/v1/session"
+        );
+        assert_eq!(
+            config("ws://h:1/v1/session").session_url(),
+            "ws://h:1/v1/session"
+        );
+    }
+
+    fn outgoing(seq: u64) -> Outgoing {
+        Outgoing {
+            seq,
+            capture_ms: 0,
+            frame_sequence: seq,
+            on_sequence: seq,
+            message: OutgoingMessage::Text(String::new()),
+        }
+    }
+
+    #[test]
+    fn the_outbox_keeps_only_the_newest() {
+        let outbox = Outbox::default();
+        outbox.put(outgoing(1));
+        outbox.put(outgoing(2));
+        outbox.put(outgoing(3));
+        assert_eq!(outbox.take().map(|o| o.seq), Some(3));
+        assert_eq!(outbox.replaced(), 2);
+        assert!(outbox.take().is_none());
+    }
+}
