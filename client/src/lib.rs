@@ -5,6 +5,7 @@
 
 pub mod capture;
 pub mod debug_draw;
+pub mod demo;
 pub mod error;
 pub mod evaluate;
 pub mod files;
@@ -15,6 +16,7 @@ pub mod mounting;
 pub mod numbers;
 pub mod pairs;
 pub mod sheet;
+pub mod sim_wearable;
 pub mod stream;
 pub mod svg_text;
 pub mod tile;

@@ -12,7 +12,8 @@ use crate::hw::{Camera, Frame, HwError, Led};
 /// How the calibration runs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibrateOptions {
-    /// Frames each state is held (more than the longest delay expected).
+    /// Frames each state is held (more than twice the longest delay
+    /// expected: the new level is read half a block after the switch).
     pub block_frames: u32,
     /// On-off cycles measured.
     pub cycles: u32,
@@ -183,15 +184,13 @@ fn analyse(
     let mut latency: Option<(f64, f64)> = None;
     let mut measured = 0;
     for sw in switches {
-        // The old level: the two frames before the command; the new one:
-        // the last two frames of the block.
-        let old: Vec<f64> = (1..=2)
-            .filter_map(|d| at(sw.sequence.checked_sub(d)?).map(|s| s.brightness))
-            .collect();
-        let new: Vec<f64> = (block - 1..=block)
-            .filter_map(|d| at(sw.sequence + d).map(|s| s.brightness))
-            .collect();
-        let (Some(old), Some(new)) = (median(old), median(new)) else {
+        // The old level: the frame at whose arrival the command went out;
+        // the new one: half a block later. Levels close in time keep the
+        // wearer's motion (which changes the brightness too) out of them.
+        let (Some(old), Some(new)) = (
+            at(sw.sequence).map(|s| s.brightness),
+            at(sw.sequence + block / 2 + 1).map(|s| s.brightness),
+        ) else {
             continue;
         };
         let jump = new - old;
@@ -207,10 +206,10 @@ fn analyse(
                 continue;
             };
             let f = share(s);
-            if changed.is_none() && f > 0.1 {
+            if changed.is_none() && f > 0.2 {
                 changed = Some(d);
             }
-            if f >= 0.9 {
+            if f >= 0.8 {
                 full = Some(d);
                 break;
             }

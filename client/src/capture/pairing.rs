@@ -29,10 +29,10 @@ impl PairRef<'_> {
         self.on.sequence.max(self.off.sequence)
     }
 
-    /// The older frame's capture time, ms since the epoch (the capture time
-    /// of the pair).
+    /// The capture time of the pair, ms since the epoch: the LED-on
+    /// frame's, where the markers and their corners are seen.
     pub fn capture_ms(&self) -> u64 {
-        self.on.capture_ms.min(self.off.capture_ms)
+        self.on.capture_ms
     }
 }
 

@@ -173,19 +173,39 @@ pub struct SimWalk {
 }
 
 impl SimWalk {
-    /// The rendered pose of frame `sequence`: the walk goes back and forth
-    /// over the rendered poses.
+    /// The rendered pose of frame `sequence`. The walk goes back and forth
+    /// over the rendered poses, easing in and out at each end (a cosine in
+    /// time, at full speed — one pose a frame — in the middle) so that the
+    /// turn is one a person could make, not an instant reversal.
     pub fn pose_of(&self, sequence: u64) -> &PoseLayers {
-        let n = self.poses.len() as u64;
-        let index = if n <= 1 {
-            0
-        } else {
-            let period = 2 * (n - 1);
-            let k = sequence % period;
-            if k < n { k } else { period - k }
-        };
-        &self.poses[index as usize]
+        &self.poses[walk_index(sequence, self.poses.len())]
     }
+
+    /// Frames of one pass from the first pose to the last.
+    pub fn frames_per_pass(&self) -> f64 {
+        pass_frames(self.poses.len())
+    }
+}
+
+/// Frames of one pass over `n` poses: half a cosine period whose peak
+/// speed is one pose a frame.
+fn pass_frames(n: usize) -> f64 {
+    (n.saturating_sub(1) as f64 * std::f64::consts::FRAC_PI_2).max(1.0)
+}
+
+/// The pose index of frame `sequence` on a walk over `n` poses.
+fn walk_index(sequence: u64, n: usize) -> usize {
+    if n <= 1 {
+        return 0;
+    }
+    let phase = std::f64::consts::PI * sequence as f64 / pass_frames(n);
+    let u = (n - 1) as f64 * (1.0 - phase.cos()) / 2.0;
+    (u.round() as usize).min(n - 1)
+}
+
+/// Poses to render for a walk of one pass end to end in `frames` frames.
+pub fn poses_for_pass(frames: f64) -> usize {
+    (frames / std::f64::consts::FRAC_PI_2).ceil() as usize + 1
 }
 
 /// The simulated camera.
@@ -286,9 +306,11 @@ impl Camera for SimCamera {
                 k += 1;
                 start_us = self.start_us(k);
             }
-            let due = delivery(start_us);
-            if due > now {
-                std::thread::sleep(Duration::from_micros(due - now));
+            // The light of the exposure is known once it has ended; the
+            // frame is rendered during the readout.
+            let end = start_us + self.exposure_us;
+            if end > now {
+                std::thread::sleep(Duration::from_micros(end - now));
             }
         }
         let end_us = start_us + self.exposure_us;
@@ -321,6 +343,12 @@ impl Camera for SimCamera {
         frame.timestamp_us = start_us;
         frame.capture_ms = self.epoch_ms + start_us / 1000;
         self.next = k + 1;
+        if self.pacing == Pacing::RealTime {
+            let (now, due) = (self.start.elapsed().as_micros() as u64, delivery(start_us));
+            if due > now {
+                std::thread::sleep(Duration::from_micros(due - now));
+            }
+        }
         Ok(())
     }
 }
@@ -387,6 +415,23 @@ impl RigClock {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_walk_eases_into_its_turns() {
+        let n = 11;
+        let idx: Vec<usize> = (0..40).map(|k| walk_index(k, n)).collect();
+        assert_eq!(idx[0], 0);
+        // Never more than one pose a frame, and the ends are reached.
+        for w in idx.windows(2) {
+            assert!(w[0].abs_diff(w[1]) <= 1, "{idx:?}");
+        }
+        assert!(idx.contains(&(n - 1)));
+        let pass = pass_frames(n).round() as usize;
+        assert_eq!(idx[pass], n - 1);
+        assert_eq!(idx[2 * pass], 0);
+        assert_eq!(walk_index(5, 1), 0);
+        assert!(poses_for_pass(pass_frames(n)) >= n);
+    }
 
     #[test]
     fn lit_share_integrates_the_switches() {

@@ -1,11 +1,13 @@
 //! The subcommands, one module each with its `Args` and its `run`. A new
 //! subcommand is a new module, a variant of [`Command`] and a match arm.
 
+pub mod demo;
 pub mod detect;
 pub mod ids;
 pub mod locate;
 pub mod marker;
 pub mod progress;
+pub mod run;
 pub mod sheet;
 pub mod sim;
 
@@ -14,6 +16,9 @@ use std::io::Write;
 /// The subcommands of `retroloc`.
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
+    /// Run the whole system on this machine: a server, the paper building
+    /// and simulated wearables streaming to it, with an accuracy summary.
+    Demo(demo::Args),
     /// Find and decode the markers of every frame pair of a folder.
     Detect(detect::Args),
     /// Choose marker IDs that are far apart, or check the IDs of a map.
@@ -25,6 +30,9 @@ pub enum Command {
     Marker(marker::Args),
     /// Lay out the markers of a map on printable pages (SVG).
     MarkerSheet(sheet::Args),
+    /// Be the wearable: capture, LED sync, pairing, streaming to a server
+    /// (hardware, or the simulator with --sim).
+    Run(run::Args),
     /// Render a scene's frame pairs with ground truth into a directory.
     Sim(sim::Args),
 }
@@ -33,11 +41,13 @@ impl Command {
     /// Runs the subcommand, writing its results to `out`.
     pub fn run(self, out: &mut dyn Write) -> anyhow::Result<()> {
         match self {
+            Command::Demo(args) => demo::run(&args, out),
             Command::Detect(args) => detect::run(&args, out),
             Command::Ids(args) => ids::run(&args, out),
             Command::Locate(args) => locate::run(&args, out),
             Command::Marker(args) => marker::run(&args, out),
             Command::MarkerSheet(args) => sheet::run(&args, out),
+            Command::Run(args) => run::run(&args, out),
             Command::Sim(args) => sim::run(&args, out),
         }
     }

@@ -3,6 +3,7 @@
 //! [`wearable`] ties a capture loop to a session on a thread of its own.
 
 pub mod observe;
+pub mod print;
 pub mod session;
 pub mod wearable;
 

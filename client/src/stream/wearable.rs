@@ -127,3 +127,71 @@ where
         )
     })
 }
+
+/// Runs one wearable: the capture loop on its own thread feeding a
+/// session with the server, until `stop` is set or `duration` has passed
+/// (then the last answers are awaited). `on_observation` sees each
+/// observation as it is built (capture thread); `on_event` each session
+/// event (the caller's task).
+#[allow(clippy::too_many_arguments)]
+pub async fn run_wearable<C, L, F>(
+    capture_loop: CaptureLoop<C, L>,
+    builder: ObservationBuilder,
+    session: &crate::stream::session::SessionConfig,
+    stop: Arc<AtomicBool>,
+    duration: Option<Duration>,
+    recalibrate: Option<Recalibrate<C, L>>,
+    on_observation: F,
+    mut on_event: impl FnMut(crate::stream::session::SessionEvent),
+) -> Result<(CaptureReport, crate::stream::session::SessionSummary), RunError>
+where
+    C: Camera + 'static,
+    L: Led + 'static,
+    F: FnMut(&Outgoing) + Send + 'static,
+{
+    let outbox = Arc::new(Outbox::default());
+    let capture_thread = spawn_capture(
+        capture_loop,
+        builder,
+        Arc::clone(&outbox),
+        Arc::clone(&stop),
+        duration,
+        recalibrate,
+        on_observation,
+    );
+    let (events_tx, mut events_rx) = tokio::sync::mpsc::unbounded_channel();
+    let session_run = crate::stream::session::run(session, &outbox, &events_tx);
+    tokio::pin!(session_run);
+    let summary = loop {
+        tokio::select! {
+            result = &mut session_run => break result,
+            Some(event) = events_rx.recv() => on_event(event),
+        }
+    };
+    while let Ok(event) = events_rx.try_recv() {
+        on_event(event);
+    }
+    // A refused session ends the capture too.
+    stop.store(true, Ordering::Relaxed);
+    outbox.close();
+    let report = tokio::task::spawn_blocking(move || capture_thread.join())
+        .await
+        .map_err(|e| RunError::Thread(e.to_string()))?
+        .map_err(|_| RunError::Thread("the capture thread panicked".into()))?;
+    let summary = summary?;
+    Ok((report?, summary))
+}
+
+/// Why a wearable run ended early.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The capture side failed.
+    #[error("capture: {0}")]
+    Capture(#[from] WearableError),
+    /// The server refused the session.
+    #[error(transparent)]
+    Session(#[from] crate::stream::session::SessionError),
+    /// The capture thread could not be joined.
+    #[error("capture thread: {0}")]
+    Thread(String),
+}

@@ -1,0 +1,159 @@
+//! What `retroloc demo` and the end-to-end tests share: a localization
+//! server in-process on a loopback port with its store in a temporary
+//! directory, set up through its own HTTP API with a sim scene's building.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use anyhow::{Context, Result, bail};
+use axum::body::Body;
+use axum::http::{Request, StatusCode, header};
+use retroloc_proto::{CameraFile, MapFile};
+use retroloc_server::store::SqliteStore;
+use retroloc_server::{AppState, Config};
+use retroloc_sim::Scene;
+use serde_json::{Value, json};
+use tower::ServiceExt;
+
+/// A running in-process server with one building set up.
+pub struct LocalServer {
+    /// Where it listens.
+    pub addr: SocketAddr,
+    /// The building's ID.
+    pub building: String,
+    /// A `submit` token (wearables).
+    pub submit_token: String,
+    /// A `read` token (services, the browser).
+    pub read_token: String,
+    state: AppState,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+    _data: tempfile::TempDir,
+}
+
+impl LocalServer {
+    /// Starts a server on `listen` (port 0: any free one) with an SQLite
+    /// store in a new temporary directory, and pushes `scene`'s building:
+    /// the building, its default camera, its map, and one token of each
+    /// role — all through the HTTP API, as an operator would.
+    pub async fn start(listen: SocketAddr, scene: &Scene) -> Result<LocalServer> {
+        let data = tempfile::tempdir().context("cannot make a temporary data directory")?;
+        let (admin, _) = retroloc_server::auth::new_token().map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut config = Config::local(data.path().to_path_buf());
+        config.listen = listen;
+        config.admin_token = Some(admin.clone());
+        let store = SqliteStore::open(data.path()).context("cannot open the store")?;
+        let state = AppState::new(config, Arc::new(store));
+        let listener = tokio::net::TcpListener::bind(listen)
+            .await
+            .with_context(|| format!("cannot listen on {listen}"))?;
+        let addr = listener.local_addr()?;
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(retroloc_server::serve(listener, state.clone(), async {
+            let _ = stopped.await;
+        }));
+        let building = scene.map.building.clone();
+        let api = Api {
+            state: state.clone(),
+            admin,
+        };
+        api.call(
+            "POST",
+            "/v1/buildings",
+            json!({"id": building, "name": scene.map.name}),
+        )
+        .await?;
+        api.call(
+            "PUT",
+            &format!("/v1/buildings/{building}/camera"),
+            serde_json::to_value(CameraFile::from_model(&scene.camera))?,
+        )
+        .await?;
+        api.call(
+            "PUT",
+            &format!("/v1/buildings/{building}/map"),
+            serde_json::to_value(MapFile::from_map(&scene.map))?,
+        )
+        .await?;
+        let token = |role: &'static str| {
+            let api = &api;
+            let building = &building;
+            async move {
+                let v = api
+                    .call(
+                        "POST",
+                        &format!("/v1/buildings/{building}/tokens"),
+                        json!({"role": role, "label": format!("demo {role}")}),
+                    )
+                    .await?;
+                v["token"]
+                    .as_str()
+                    .map(str::to_string)
+                    .context("the token answer has no token")
+            }
+        };
+        let submit_token = token("submit").await?;
+        let read_token = token("read").await?;
+        Ok(LocalServer {
+            addr,
+            building,
+            submit_token,
+            read_token,
+            state,
+            stop: Some(stop),
+            task: Some(task),
+            _data: data,
+        })
+    }
+
+    /// `http://ADDR`.
+    pub fn http_url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// The server's state (for metrics in tests).
+    pub fn state(&self) -> &AppState {
+        &self.state
+    }
+
+    /// Stops the server gracefully (sessions get their close frames).
+    pub async fn stop(mut self) -> Result<()> {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(task) = self.task.take() {
+            task.await.context("server task")?.context("server")?;
+        }
+        Ok(())
+    }
+}
+
+/// The admin side of the router, called in-process.
+struct Api {
+    state: AppState,
+    admin: String,
+}
+
+impl Api {
+    async fn call(&self, method: &str, path: &str, body: Value) -> Result<Value> {
+        let request = Request::builder()
+            .method(method)
+            .uri(path)
+            .header(header::AUTHORIZATION, format!("Bearer {}", self.admin))
+            .header(header::CONTENT_TYPE, "application/json")
+            .body(Body::from(body.to_string()))?;
+        let response = retroloc_server::app(self.state.clone())
+            .oneshot(request)
+            .await
+            .map_err(|e| anyhow::anyhow!("{method} {path}: {e}"))?;
+        let status = response.status();
+        let bytes = axum::body::to_bytes(response.into_body(), 1 << 20).await?;
+        if !(status.is_success() || status == StatusCode::NO_CONTENT) {
+            bail!(
+                "{method} {path}: {status}: {}",
+                String::from_utf8_lossy(&bytes)
+            );
+        }
+        Ok(serde_json::from_slice(&bytes).unwrap_or(Value::Null))
+    }
+}
