@@ -77,8 +77,9 @@ pub fn expose_into(
     stream_base: u64,
     out: &mut [u8],
 ) {
-    let inv_gamma = 1.0 / sensor.gamma.max(1e-6);
     let full_well = sensor.full_well_e.max(1.0);
+    let read_variance = sensor.read_noise_e * sensor.read_noise_e;
+    let encode = GammaEncoder::new(sensor.gamma);
     out.par_chunks_mut(width)
         .zip(linear.par_chunks(width))
         .enumerate()
@@ -88,16 +89,63 @@ pub fn expose_into(
             for (o, &signal) in out.iter_mut().zip(row) {
                 let mut s = f64::from(signal).max(0.0);
                 if sensor.noise {
+                    // Shot noise (variance = electrons) and read noise are
+                    // independent Gaussians: one draw with the summed
+                    // variance is the same distribution.
                     let electrons = s * full_well;
-                    let shot: f64 = rng.sample(StandardNormal);
-                    let read: f64 = rng.sample(StandardNormal);
-                    let noisy = electrons + shot * electrons.sqrt() + read * sensor.read_noise_e;
-                    s = noisy / full_well;
+                    let sigma = (electrons + read_variance).sqrt();
+                    let z: f64 = rng.sample(StandardNormal);
+                    s = (electrons + z * sigma) / full_well;
                 }
-                let s = s.clamp(0.0, 1.0);
-                *o = (255.0 * s.powf(inv_gamma) + 0.5).floor().min(255.0) as u8;
+                *o = encode.encode(s);
             }
         });
+}
+
+/// Gamma encoding and 8-bit quantisation, `floor(255 * s^(1/gamma) +
+/// 0.5)` for `s` clamped to 0..=1, without a `powf` per pixel: a table over
+/// `sqrt(s)` in buckets finer than the gap between any two code steps
+/// gives the code at the bucket's start, and one comparison with the next
+/// step finishes it (the same codes as the formula).
+struct GammaEncoder {
+    /// `steps[c]`: the smallest signal coded `c + 1` (`steps[255]` = ∞).
+    steps: [f64; 256],
+    /// Code at the start of each `sqrt(s)` bucket.
+    table: Vec<u8>,
+}
+
+/// Buckets of the table over `sqrt(s)` in 0..=1.
+const ENCODE_BUCKETS: usize = 16384;
+
+impl GammaEncoder {
+    fn new(gamma: f64) -> Self {
+        let gamma = gamma.max(1e-6);
+        let mut steps = [f64::INFINITY; 256];
+        for (c, step) in steps.iter_mut().take(255).enumerate() {
+            *step = ((c as f64 + 0.5) / 255.0).powf(gamma);
+        }
+        let code = |s: f64| steps.iter().take_while(|&&t| t <= s).count().min(255) as u8;
+        let table = (0..=ENCODE_BUCKETS)
+            .map(|i| {
+                let r = i as f64 / ENCODE_BUCKETS as f64;
+                code(r * r)
+            })
+            .collect();
+        GammaEncoder { steps, table }
+    }
+
+    #[inline]
+    fn encode(&self, s: f64) -> u8 {
+        let s = s.clamp(0.0, 1.0);
+        let bucket = ((s.sqrt() * ENCODE_BUCKETS as f64) as usize).min(ENCODE_BUCKETS);
+        let mut c = self.table[bucket];
+        // A bucket holds at most one step for gammas up to about 3; loop
+        // for any gamma.
+        while s >= self.steps[usize::from(c)] {
+            c += 1;
+        }
+        c
+    }
 }
 
 /// The linear signal of an 8-bit value (the inverse of the gamma encoding,
@@ -109,6 +157,30 @@ pub fn decode(value: u8, gamma: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gamma_encoder_matches_the_formula() {
+        for gamma in [1.0, 1.8, 2.2, 2.4] {
+            let e = GammaEncoder::new(gamma);
+            for i in 0..=20_000 {
+                let s = i as f64 / 20_000.0;
+                let formula = (255.0 * s.powf(1.0 / gamma) + 0.5).floor().min(255.0) as u8;
+                let got = e.encode(s);
+                assert!(
+                    got.abs_diff(formula) <= 1
+                        && (got == formula || {
+                            // Only exactly at a step can rounding differ.
+                            let c = u32::from(got.max(formula));
+                            ((f64::from(c) - 0.5) / 255.0).powf(gamma) - s < 1e-12
+                        }),
+                    "gamma {gamma} s {s}: {got} vs {formula}"
+                );
+            }
+            assert_eq!(e.encode(0.0), 0);
+            assert_eq!(e.encode(1.0), 255);
+            assert_eq!(e.encode(5.0), 255);
+        }
+    }
 
     #[test]
     fn blur_keeps_the_mean_and_spreads_a_point() {

@@ -298,11 +298,12 @@ fn summary(out: &mut dyn Write, runs: &[SimRunResult]) -> Result<()> {
             });
         writeln!(
             out,
-            "  {:<8} calibrated: delay {} frame(s), {} settle frame(s){latency}; {:.1} pairs/s",
+            "  {:<8} calibrated: delay {} frame(s), {} settle frame(s){latency}; {:.1} pairs/s captured, {:.1}/s answered",
             user(i),
             t.delay_frames,
             t.settle_frames,
-            r.capture.pair_rate()
+            r.capture.pair_rate(),
+            r.fixes.len() as f64 / r.capture.elapsed.as_secs_f64().max(1e-9)
         )?;
     }
     writeln!(out)?;
