@@ -398,6 +398,66 @@ mod tests {
         }
     }
 
+    /// A server that drops every connection: the session retries with
+    /// growing back-off, and ends when the outbox closes.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_dropped_link_is_retried_with_back_off() {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
+        let addr = listener.local_addr().expect("addr");
+        tokio::spawn(async move {
+            while let Ok((socket, _)) = listener.accept().await {
+                drop(socket);
+            }
+        });
+        let config = config(&format!("http://{addr}"));
+        let outbox = std::sync::Arc::new(Outbox::default());
+        let (tx, mut rx) = mpsc::unbounded_channel();
+        let closer = std::sync::Arc::clone(&outbox);
+        let watcher = tokio::spawn(async move {
+            let mut waits = Vec::new();
+            while let Some(event) = rx.recv().await {
+                if let SessionEvent::Disconnected { retry_in, .. } = event {
+                    waits.push(retry_in);
+                    if waits.len() == 3 {
+                        closer.close();
+                    }
+                }
+            }
+            waits
+        });
+        let summary = run(&config, &outbox, &tx).await.expect("ends cleanly");
+        drop(tx);
+        let waits = watcher.await.expect("watcher");
+        assert_eq!(summary.connections, 0);
+        assert_eq!(waits.len(), 3, "{waits:?}");
+        assert!(waits[0] < waits[1] && waits[1] < waits[2], "{waits:?}");
+    }
+
+    /// A token the server does not know is a refusal, not a retry.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_unknown_token_is_refused_at_once() {
+        let scene = retroloc_sim::Scene::builtin("paper").expect("paper");
+        let server = crate::demo::LocalServer::start("127.0.0.1:0".parse().expect("addr"), &scene)
+            .await
+            .expect("server");
+        let mut config = config(&server.http_url());
+        config.building = server.building.clone();
+        config.token = "rlt_not_a_token".into();
+        let outbox = Outbox::default();
+        let (tx, _rx) = mpsc::unbounded_channel();
+        let err = run(&config, &outbox, &tx).await.expect_err("refused");
+        assert!(matches!(err, SessionError::Refused(_)), "{err}");
+        assert!(err.to_string().contains("401"), "{err}");
+        // A read token of the right building is refused too (wrong role).
+        config.token = server.read_token.clone();
+        outbox.put(outgoing(1));
+        let err = run(&config, &outbox, &tx).await.expect_err("refused");
+        assert!(err.to_string().contains("submit"), "{err}");
+        server.stop().await.expect("stop");
+    }
+
     #[test]
     fn the_outbox_keeps_only_the_newest() {
         let outbox = Outbox::default();
