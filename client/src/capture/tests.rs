@@ -149,10 +149,7 @@ fn a_wrong_timing_is_caught_by_the_brightness_check() {
     let mut capture = CaptureLoop::new(camera, led, LedTiming::FAST, Some(&c));
     // With a 40 ms latency, frames see the LED of two frames back: a
     // delay-1 labelling is wrong on every frame, and the loop says so.
-    let err = capture
-        .next_pair()
-        .err()
-        .expect("no pair is lit as labelled");
+    let err = capture.next_pair().expect_err("no pair is lit as labelled");
     assert!(matches!(err, CaptureError::LostSync(_)), "{err}");
     let stats = capture.stats().clone();
     assert_eq!(stats.pairs, 0, "{stats:?}");

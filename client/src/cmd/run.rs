@@ -318,7 +318,7 @@ fn open_camera(args: &Args, model: &CameraModel) -> Result<retroloc_client::hw::
         device: args.device.clone(),
         width: model.width,
         height: model.height,
-        fps: args.fps,
+        fps: args.fps.round().clamp(1.0, 1000.0) as u32,
         ..V4lOptions::default()
     };
     let camera = V4lCamera::open(&options)?;

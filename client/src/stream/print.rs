@@ -19,15 +19,13 @@ pub fn human_fix(fix: &FixOut) -> String {
     match (fix.position_m, fix.rotation_wxyz, fix.floor.as_ref()) {
         (Some(p), Some(r), Some(floor)) => {
             let zones: Vec<&str> = fix.zones.iter().map(|z| z.id.as_str()).collect();
-            let radius = fix
-                .accuracy_radius_m
-                .map_or_else(String::new, |r| {
-                    if r < 0.01 {
-                        format!("  ±{:.1} mm", r * 1000.0)
-                    } else {
-                        format!("  ±{:.1} cm", r * 100.0)
-                    }
-                });
+            let radius = fix.accuracy_radius_m.map_or_else(String::new, |r| {
+                if r < 0.01 {
+                    format!("  ±{:.1} mm", r * 1000.0)
+                } else {
+                    format!("  ±{:.1} cm", r * 100.0)
+                }
+            });
             format!(
                 "{user:<8} #{seq:<5} {floor:<4} x {:7.3}  y {:7.3}  z {:6.3} m  heading {:6.1}°{radius}{zones}{stale}",
                 p[0],
