@@ -54,26 +54,38 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
 
 impl ComponentScratch {
     /// Labels the runs and keeps the components whose bounding box is at
-    /// least `min_side` pixels on both sides.
-    pub fn label(&mut self, runs: &[Run], row_start: &[u32], min_side: u32) {
+    /// least `min_side` pixels on both sides. Runs up to `gap` pixels apart
+    /// (across, down or diagonally) join, so a faint ring the threshold
+    /// broke into pieces stays one candidate; 0 is plain 8-connectivity.
+    pub fn label(&mut self, runs: &[Run], row_start: &[u32], min_side: u32, gap: u16) {
         let n = runs.len();
         self.parent.clear();
         self.parent.extend(0..n as u32);
         let rows = row_start.len().saturating_sub(1);
-        for y in 1..rows {
-            let (prev_a, prev_b) = (row_start[y - 1] as usize, row_start[y] as usize);
+        let g = u32::from(gap);
+        for y in 0..rows {
             let (cur_a, cur_b) = (row_start[y] as usize, row_start[y + 1] as usize);
-            let mut j = prev_a;
-            for i in cur_a..cur_b {
-                let r = runs[i];
-                // Skip runs of the row above that end left of this one.
-                while j < prev_b && u32::from(runs[j].x1) + 1 < u32::from(r.x0) {
-                    j += 1;
+            // Runs of one row closer than the gap.
+            for i in cur_a + 1..cur_b {
+                if u32::from(runs[i].x0) <= u32::from(runs[i - 1].x1) + 1 + g {
+                    union(&mut self.parent, i as u32, (i - 1) as u32);
                 }
-                let mut k = j;
-                while k < prev_b && u32::from(runs[k].x0) <= u32::from(r.x1) + 1 {
-                    union(&mut self.parent, i as u32, k as u32);
-                    k += 1;
+            }
+            // Runs of the rows above, up to `gap` rows between.
+            for k in 1..=(1 + gap as usize).min(y) {
+                let (prev_a, prev_b) = (row_start[y - k] as usize, row_start[y - k + 1] as usize);
+                let mut j = prev_a;
+                for i in cur_a..cur_b {
+                    let r = runs[i];
+                    // Skip runs of that row that end left of this one.
+                    while j < prev_b && u32::from(runs[j].x1) + 1 + g < u32::from(r.x0) {
+                        j += 1;
+                    }
+                    let mut q = j;
+                    while q < prev_b && u32::from(runs[q].x0) <= u32::from(r.x1) + 1 + g {
+                        union(&mut self.parent, i as u32, q as u32);
+                        q += 1;
+                    }
                 }
             }
         }
@@ -153,13 +165,32 @@ mod tests {
             "#######.#..",
         ]);
         let mut s = ComponentScratch::default();
-        s.label(&runs, &starts, 1);
+        s.label(&runs, &starts, 1, 0);
         let mut sizes: Vec<u32> = s.components.iter().map(|c| c.pixels).collect();
         sizes.sort();
         assert_eq!(sizes, vec![1, 3, 20]);
         let ring = s.components.iter().find(|c| c.pixels == 20).unwrap();
         assert_eq!(ring.bbox, [0, 0, 6, 4]);
-        s.label(&runs, &starts, 3);
+        s.label(&runs, &starts, 3, 0);
+        assert_eq!(s.components.len(), 2);
+    }
+
+    #[test]
+    fn a_gap_joins_pieces_of_a_broken_ring() {
+        // A ring broken across (one pixel) and down (one empty row).
+        let (runs, starts) = runs_of(&[
+            "###.###", "#.....#", ".......", "#.....#", "#######", ".......",
+        ]);
+        let mut s = ComponentScratch::default();
+        s.label(&runs, &starts, 1, 0);
+        assert_eq!(s.components.len(), 3);
+        s.label(&runs, &starts, 1, 1);
+        assert_eq!(s.components.len(), 1);
+        assert_eq!(s.components[0].pixels, 17);
+        assert_eq!(s.components[0].bbox, [0, 0, 6, 4]);
+        // Two pixels apart stay apart with a gap of one.
+        let (runs, starts) = runs_of(&["##..##"]);
+        s.label(&runs, &starts, 1, 1);
         assert_eq!(s.components.len(), 2);
     }
 
@@ -167,7 +198,7 @@ mod tests {
     fn u_shape_merges_late() {
         let (runs, starts) = runs_of(&["#...#", "#...#", "#####"]);
         let mut s = ComponentScratch::default();
-        s.label(&runs, &starts, 1);
+        s.label(&runs, &starts, 1, 0);
         assert_eq!(s.components.len(), 1);
         assert_eq!(s.components[0].pixels, 9);
     }

@@ -55,6 +55,9 @@ pub struct DecodeParams {
     /// pixels: small cells and thin frames lose peak brightness to it, and
     /// the expected level of a set cell is scaled accordingly.
     pub psf_sigma_px: f64,
+    /// Judge each cell against the frame's level beside it (a plane fitted
+    /// to the frame), not the frame's median.
+    pub frame_plane: bool,
 }
 
 /// The error function (Abramowitz and Stegun 7.1.26, |error| < 1.5e-7).
@@ -87,6 +90,84 @@ pub enum DecodeFailure {
     CornerRule,
     /// A cell is too close to the threshold to be sure.
     LowMargin,
+}
+
+/// The frame's brightness as a plane over the marker, `a + b x + c y` in
+/// half-edge units: a least-squares fit, then again without the samples
+/// far from it (a cell's glow, a speck of noise). A fit that tilts by more
+/// than the level itself is not trusted: the level is then flat.
+#[derive(Debug, Clone, Copy)]
+struct FramePlane {
+    a: f32,
+    b: f32,
+    c: f32,
+}
+
+impl FramePlane {
+    fn at(&self, x: f64, y: f64) -> f32 {
+        self.a + self.b * x as f32 + self.c * y as f32
+    }
+
+    fn fit(v: &[f32; 24], at: &[(f64, f64); 24], level: f32) -> FramePlane {
+        let flat = FramePlane {
+            a: level,
+            b: 0.0,
+            c: 0.0,
+        };
+        let solve = |keep: &dyn Fn(usize) -> bool| -> Option<FramePlane> {
+            // Normal equations of a plane, 3 x 3.
+            let mut m = nalgebra::Matrix3::<f64>::zeros();
+            let mut r = nalgebra::Vector3::<f64>::zeros();
+            for i in (0..24).filter(|&i| keep(i)) {
+                let q = nalgebra::Vector3::new(1.0, at[i].0, at[i].1);
+                m += q * q.transpose();
+                r += q * f64::from(v[i]);
+            }
+            let x = m.lu().solve(&r)?;
+            Some(FramePlane {
+                a: x[0] as f32,
+                b: x[1] as f32,
+                c: x[2] as f32,
+            })
+        };
+        let Some(first) = solve(&|i| v[i].is_finite()) else {
+            return flat;
+        };
+        let mut dev = [0f32; 24];
+        for i in 0..24 {
+            dev[i] = (v[i] - first.at(at[i].0, at[i].1)).abs();
+        }
+        let mut sorted: Vec<f32> = dev.iter().copied().filter(|d| d.is_finite()).collect();
+        if sorted.is_empty() {
+            return flat;
+        }
+        let limit = (median(&mut sorted) * 1.4826 * 2.5).max(1e-3);
+        let keep = |i: usize| v[i].is_finite() && dev[i] <= limit;
+        let mut second = solve(&keep).unwrap_or(first);
+        // Only a tilt the noise cannot explain is kept: each slope shrinks
+        // by twice its standard error (soft threshold).
+        let (mut ss, mut sxx, mut syy, mut count) = (0f64, 0f64, 0f64, 0usize);
+        for i in (0..24).filter(|&i| keep(i)) {
+            ss += f64::from(v[i] - second.at(at[i].0, at[i].1)).powi(2);
+            sxx += at[i].0 * at[i].0;
+            syy += at[i].1 * at[i].1;
+            count += 1;
+        }
+        let sigma = (ss / (count as f64 - 3.0).max(1.0)).sqrt();
+        let shrink = |slope: f32, s2: f64| {
+            let se = (2.0 * sigma / s2.max(1e-9).sqrt()) as f32;
+            slope.signum() * (slope.abs() - se).max(0.0)
+        };
+        second.b = shrink(second.b, sxx);
+        second.c = shrink(second.c, syy);
+        // The level stays the median's, robust to a few bright samples.
+        second.a = level;
+        let tilt = second.b.abs() + second.c.abs();
+        if !(second.a > 0.0 && tilt < second.a) {
+            return flat;
+        }
+        second
+    }
 }
 
 /// A decoded grid with its evidence.
@@ -147,41 +228,69 @@ impl GridSampler<'_> {
         let half = e / 2.0;
         // Frame midline, 6 points a side away from the corners.
         let mid = half - s.frame_m / 2.0;
-        let mut frame = Vec::with_capacity(24);
-        for k in 0..6 {
-            let u = -mid + 2.0 * mid * (f64::from(k) + 0.5) / 6.0;
-            for (x, y) in [(u, mid), (mid, -u), (-u, -mid), (-mid, u)] {
-                frame.push(self.sample_m(x, y).ok_or(DecodeFailure::OutOfImage)?);
+        let mut frame = [0f32; 24];
+        let mut frame_at = [(0.0f64, 0.0f64); 24];
+        for k in 0..6usize {
+            let u = -mid + 2.0 * mid * (k as f64 + 0.5) / 6.0;
+            for (j, (x, y)) in [(u, mid), (mid, -u), (-u, -mid), (-mid, u)]
+                .into_iter()
+                .enumerate()
+            {
+                let i = 4 * k + j;
+                // Saturated or outside: NaN, left out below.
+                frame[i] = self.sample_m(x, y).unwrap_or(f32::NAN);
+                frame_at[i] = (x / half, y / half);
             }
         }
-        let frame_level = median(&mut frame);
+        // A lamp over a corner may hide a few of the frame's and the gaps'
+        // samples; three quarters of each must be readable (every cell
+        // must, below).
+        let mut sorted_frame: Vec<f32> = frame.iter().copied().filter(|v| v.is_finite()).collect();
+        if sorted_frame.len() < 18 {
+            return Err(DecodeFailure::OutOfImage);
+        }
+        let frame_level = median(&mut sorted_frame);
+        // LED fall-off and vignetting tilt the brightness across a marker
+        // far off axis: the frame's level as a plane over the marker, so
+        // every cell is judged against the frame beside it.
+        let plane = if params.frame_plane {
+            FramePlane::fit(&frame, &frame_at, frame_level)
+        } else {
+            FramePlane {
+                a: frame_level,
+                b: 0.0,
+                c: 0.0,
+            }
+        };
         // Gaps: midpoints between horizontally, vertically and diagonally
         // adjacent cell centres.
         let p = s.pitch_m();
-        let mut gaps = Vec::with_capacity(3 * (n * n) as usize);
+        let mut gap_at: Vec<(f32, f64, f64)> = Vec::with_capacity(3 * (n * n) as usize);
+        let mut expected = 0usize;
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
+                let mut push = |gx: f64, gy: f64| {
+                    expected += 1;
+                    if let Some(v) = self.sample_m(gx, gy) {
+                        gap_at.push((v, gx, gy));
+                    }
+                };
                 if c + 1 < n {
-                    gaps.push(
-                        self.sample_m(x + p / 2.0, y)
-                            .ok_or(DecodeFailure::OutOfImage)?,
-                    );
+                    push(x + p / 2.0, y);
                 }
                 if r + 1 < n {
-                    gaps.push(
-                        self.sample_m(x, y - p / 2.0)
-                            .ok_or(DecodeFailure::OutOfImage)?,
-                    );
+                    push(x, y - p / 2.0);
                 }
                 if r + 1 < n && c + 1 < n {
-                    gaps.push(
-                        self.sample_m(x + p / 2.0, y - p / 2.0)
-                            .ok_or(DecodeFailure::OutOfImage)?,
-                    );
+                    push(x + p / 2.0, y - p / 2.0);
                 }
             }
         }
+        if gap_at.is_empty() || 4 * gap_at.len() < 3 * expected {
+            return Err(DecodeFailure::OutOfImage);
+        }
+        let gaps: Vec<f32> = gap_at.iter().map(|g| g.0).collect();
         // The band just outside the frame must be dark too.
         let out = half + s.frame_m * 0.9;
         let mut outside = Vec::with_capacity(16);
@@ -189,7 +298,7 @@ impl GridSampler<'_> {
             let u = -half + e * (f64::from(k) + 0.5) / 4.0;
             for (x, y) in [(u, out), (out, -u), (-u, -out), (-out, u)] {
                 if let Some(v) = self.sample_m(x, y) {
-                    outside.push(v);
+                    outside.push((v, x, y));
                 }
             }
         }
@@ -213,11 +322,26 @@ impl GridSampler<'_> {
             .min((self.pixel_of(0.0, half) - self.pixel_of(0.0, half - s.frame_m)).norm());
         let sigma = params.psf_sigma_px;
         let ratio = (bar_peak(cell_px, sigma).powi(2) / bar_peak(frame_px, sigma)).clamp(0.2, 1.5);
-        let cell_contrast = contrast * ratio as f32;
-        let threshold = gap_level + 0.5 * cell_contrast;
-        let half_contrast = 0.5 * f64::from(cell_contrast);
+        let ratio = ratio as f32;
+        // Threshold and half-contrast at a marker point, from the plane.
+        let local = |x: f64, y: f64| {
+            let c = (plane.at(x / half, y / half) - gap_level).max(0.5 * contrast) * ratio;
+            (gap_level + 0.5 * c, 0.5 * f64::from(c))
+        };
+        // Inside, between the cells, a marker is as dark as the ceiling
+        // around it. An interior lit above its surroundings is something in
+        // front of it (a glowing hand, a brim) that hides its cells: they
+        // would read blank, a wrong ID.
+        if outside.len() >= 8 {
+            let mut around: Vec<f32> = outside.iter().map(|o| o.0).collect();
+            let around = median(&mut around);
+            if gap_level - around > 0.1 * contrast * ratio {
+                return Err(DecodeFailure::GapNotDark);
+            }
+        }
         let mut margin: f64 = 1.0;
-        for &g in gaps.iter().chain(&outside) {
+        for &(g, x, y) in gap_at.iter().chain(&outside) {
+            let (threshold, half_contrast) = local(x, y);
             if g >= threshold {
                 return Err(DecodeFailure::GapNotDark);
             }
@@ -228,6 +352,7 @@ impl GridSampler<'_> {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
                 let v = self.sample_m(x, y).ok_or(DecodeFailure::OutOfImage)?;
+                let (threshold, half_contrast) = local(x, y);
                 sampled.set(r, c, v > threshold);
                 margin = margin.min(f64::from((v - threshold).abs()) / half_contrast);
             }
@@ -307,6 +432,47 @@ mod tests {
             assert!((erf(x) - e).abs() < 2e-7, "{x}");
         }
         assert!(bar_peak(10.0, 0.7) > 0.999 && bar_peak(1.0, 0.7) < 0.6);
+    }
+
+    /// The frame's 24 sample places (half-edge units) of `read`.
+    fn frame_places() -> [(f64, f64); 24] {
+        let mid = 0.9;
+        let mut at = [(0.0, 0.0); 24];
+        for k in 0..6usize {
+            let u = -mid + 2.0 * mid * (k as f64 + 0.5) / 6.0;
+            for (j, p) in [(u, mid), (mid, -u), (-u, -mid), (-mid, u)]
+                .into_iter()
+                .enumerate()
+            {
+                at[4 * k + j] = p;
+            }
+        }
+        at
+    }
+
+    #[test]
+    fn the_frame_plane_follows_a_tilt_and_ignores_noise() {
+        let at = frame_places();
+        // Falling from 100 on the left to 40 on the right, one bright
+        // outlier (a cell's glow).
+        let mut v = [0f32; 24];
+        for (i, &(x, y)) in at.iter().enumerate() {
+            v[i] = (70.0 - 30.0 * x + 5.0 * y) as f32;
+        }
+        v[3] += 60.0;
+        let mut sorted = v;
+        let level = median(&mut sorted);
+        let p = FramePlane::fit(&v, &at, level);
+        assert!((p.b + 30.0).abs() < 2.0 && (p.c - 5.0).abs() < 2.0, "{p:?}");
+        assert!((p.at(-1.0, 0.0) - 100.0).abs() < 4.0, "{p:?}");
+        // Noise alone (alternating +-3): no tilt survives the shrinking.
+        let mut w = [0f32; 24];
+        for (i, x) in w.iter_mut().enumerate() {
+            *x = 50.0 + if i % 3 == 0 { 3.0 } else { -1.5 };
+        }
+        let q = FramePlane::fit(&w, &at, 50.0);
+        assert!(q.b.abs() < 1.0 && q.c.abs() < 1.0, "{q:?}");
+        assert_eq!(q.a, 50.0);
     }
 
     #[test]

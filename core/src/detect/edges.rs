@@ -48,6 +48,9 @@ pub struct EdgeParams {
     pub passes: usize,
     /// Most scanlines a side.
     pub max_samples: usize,
+    /// Pixels averaged on each side of a scanline, along the edge, when a
+    /// side fails with the scanline alone (0: no second try).
+    pub along_half_taps: usize,
 }
 
 /// The refined quadrilateral.
@@ -199,21 +202,25 @@ impl EdgeScratch {
             let mut new_lines = [None; 4];
             for side in 0..4 {
                 let (a, b) = (ideal[side], ideal[(side + 1) % 4]);
-                let (attempted, points) =
-                    self.scan_side(a, b, thickness_px, window, img, lens, params);
-                if points < 4 {
-                    return Err(EdgeFailure::TooFewPoints { side });
-                }
-                let inward_px = {
-                    let (pa, pb) = (lens.to_pixel(a), lens.to_pixel(b));
-                    let t = (pb - pa).normalize();
-                    Vector2::new(-t.y, t.x)
-                };
-                let line = self.fit_robust(inward_px, lens, a, b)?;
-                let fraction = line.count as f64 / attempted.max(1) as f64;
-                if fraction < params.min_inlier_fraction || line.count < 4 {
-                    return Err(EdgeFailure::TooFewPoints { side });
-                }
+                // A faint side is tried again with scanlines averaged
+                // along the edge; a side that reads alone keeps its
+                // sharper points.
+                let line =
+                    match self.fit_side(side, a, b, thickness_px, window, img, lens, params, 0) {
+                        Err(EdgeFailure::TooFewPoints { .. }) if params.along_half_taps > 0 => self
+                            .fit_side(
+                                side,
+                                a,
+                                b,
+                                thickness_px,
+                                window,
+                                img,
+                                lens,
+                                params,
+                                params.along_half_taps,
+                            )?,
+                        other => other?,
+                    };
                 new_lines[side] = Some(line);
             }
             let Some(l) = new_lines.iter().copied().collect::<Option<Vec<Line>>>() else {
@@ -244,6 +251,38 @@ impl EdgeScratch {
         })
     }
 
+    /// Scans and fits one side, from ideal `a` to ideal `b`.
+    #[allow(clippy::too_many_arguments)]
+    fn fit_side(
+        &mut self,
+        side: usize,
+        a: Vector2<f64>,
+        b: Vector2<f64>,
+        thickness_px: f64,
+        window_px: f64,
+        img: &LinearDiff<'_>,
+        lens: &Lens,
+        params: &EdgeParams,
+        half_taps: usize,
+    ) -> Result<Line, EdgeFailure> {
+        let (attempted, points) =
+            self.scan_side(a, b, thickness_px, window_px, img, lens, params, half_taps);
+        if points < 4 {
+            return Err(EdgeFailure::TooFewPoints { side });
+        }
+        let inward_px = {
+            let (pa, pb) = (lens.to_pixel(a), lens.to_pixel(b));
+            let t = (pb - pa).normalize();
+            Vector2::new(-t.y, t.x)
+        };
+        let line = self.fit_robust(inward_px, lens, a, b)?;
+        let fraction = line.count as f64 / attempted.max(1) as f64;
+        if fraction < params.min_inlier_fraction || line.count < 4 {
+            return Err(EdgeFailure::TooFewPoints { side });
+        }
+        Ok(line)
+    }
+
     /// Collects edge points of the side from ideal `a` to ideal `b`; returns
     /// (scanlines attempted, points found).
     #[allow(clippy::too_many_arguments)]
@@ -256,6 +295,7 @@ impl EdgeScratch {
         img: &LinearDiff<'_>,
         lens: &Lens,
         params: &EdgeParams,
+        half_taps: usize,
     ) -> (usize, usize) {
         self.points.clear();
         let (pa, pb) = (lens.to_pixel(a), lens.to_pixel(b));
@@ -269,32 +309,50 @@ impl EdgeScratch {
         let t_px = (pb - pa) / len_px;
         let horizontal = t_px.x.abs() >= t_px.y.abs();
         let r = window_px.ceil() as i64;
-        let mut attempted = 0;
-        let (mut first, mut last) = (None, 0);
-        for s in 0..samples {
+        // Per scanline: 0 no edge point, 1 a point, 2 the profile holds
+        // saturated pixels (a lamp beside the frame: nothing to read, but
+        // not a sign of an occluder).
+        let mut status = [0u8; 64];
+        let samples = samples.min(status.len());
+        for (s, st) in status.iter_mut().take(samples).enumerate() {
             let f = (margin + (len_px - 2.0 * margin) * (s as f64 + 0.5) / samples as f64) / len_px;
             // Follow the straight ideal line, so the curved image of the edge
             // is tracked through the distortion.
             let p = lens.to_pixel(a + (b - a) * f);
-            attempted += 1;
-            if let Some(pt) = scan_one(p, t_px, horizontal, r, img, params) {
-                if let Some(id) = lens.to_ideal(pt.0) {
-                    self.points.push(EdgePoint {
-                        ideal: id,
-                        weight: pt.1,
-                    });
-                    first.get_or_insert(s);
-                    last = s;
+            match scan_one(p, t_px, horizontal, r, half_taps, img, params) {
+                Scan::Point(pt, weight) => {
+                    if let Some(id) = lens.to_ideal(pt) {
+                        self.points.push(EdgePoint { ideal: id, weight });
+                        *st = 1;
+                    }
                 }
+                Scan::Saturated => *st = 2,
+                Scan::Nothing => {}
             }
         }
+        let status = &status[..samples];
+        let saturated = status.iter().filter(|&&v| v == 2).count();
+        let attempted = samples - saturated;
         // A side whose points stop well short of a corner (hidden by an
-        // occluder, a saturated lamp or the border) would put that corner
-        // at the end of a long extrapolation: refuse it.
+        // occluder or the border) would put that corner at the end of a
+        // long extrapolation: refuse it. Scanlines that crossed saturated
+        // pixels do not count against the side, but its points must then
+        // still cover half of it.
         let reach = (samples as f64 * 0.34).ceil() as usize;
-        match first {
-            Some(f) if f <= reach && last + 1 + reach >= samples => (attempted, self.points.len()),
-            _ => (attempted, 0),
+        let (Some(first), Some(last)) = (
+            status.iter().position(|&v| v == 1),
+            status.iter().rposition(|&v| v == 1),
+        ) else {
+            return (attempted, 0);
+        };
+        let unread = |range: &[u8]| range.iter().filter(|&&v| v == 0).count();
+        let (before, after) = (unread(&status[..first]), unread(&status[last + 1..]));
+        let explained = first + (samples - 1 - last) > before + after;
+        let span_ok = !explained || 2 * (last + 1 - first) >= samples;
+        if before <= reach && after <= reach && span_ok {
+            (attempted, self.points.len())
+        } else {
+            (attempted, 0)
         }
     }
 
@@ -339,6 +397,16 @@ impl EdgeScratch {
     }
 }
 
+/// What one scanline gave.
+enum Scan {
+    /// The steepest inward rise: its position in pixels and its size.
+    Point(Point2<f64>, f64),
+    /// The profile holds saturated pixels (a lie: nothing measured).
+    Saturated,
+    /// No edge (too weak, lit outside, or cut by the border).
+    Nothing,
+}
+
 /// One scanline through pixel position `p` across an edge running along
 /// `t_px`: the position of the steepest inward rise and its size.
 fn scan_one(
@@ -346,9 +414,10 @@ fn scan_one(
     t_px: Vector2<f64>,
     horizontal: bool,
     r: i64,
+    half_taps: usize,
     img: &LinearDiff<'_>,
     params: &EdgeParams,
-) -> Option<(Point2<f64>, f64)> {
+) -> Scan {
     // Inward normal on screen (corners run clockwise): (-t.y, t.x).
     let inward = Vector2::new(-t_px.y, t_px.x);
     // Scan along a column (horizontal edge) or a row (vertical edge),
@@ -371,40 +440,64 @@ fn scan_one(
     let n = (2 * r + 1) as usize;
     let mut vals = [0f32; 16];
     if n + 1 > vals.len() {
-        return None;
+        return Scan::Nothing;
     }
     // The profile may be cut by the image border at either end: keep the
     // stretch around the predicted edge.
     let centre = (r + 1) as usize;
     let (mut lo, mut hi) = (centre, centre);
-    vals[centre] = img.at(x0, y0)?;
+    // Each profile sample averages `2 half + 1` pixels along the edge (the
+    // row of a column scan, the column of a row scan): for a straight edge
+    // that is a symmetric blur of the profile across it, so the steepest
+    // rise stays on the edge, and the noise falls by the root of the taps.
+    let half = half_taps as i64;
+    let (px, py) = if horizontal { (1i64, 0i64) } else { (0, 1) };
+    let scale = 1.0 / (2 * half + 1) as f32;
+    let read = |x: i64, y: i64| -> Option<f32> {
+        if half == 0 {
+            return img.at(x, y);
+        }
+        let mut s = 0.0;
+        for j in -half..=half {
+            s += img.at(x + px * j, y + py * j)?;
+        }
+        Some(s * scale)
+    };
+    let inside = |x: i64, y: i64| {
+        img.contains(x - px * half, y - py * half) && img.contains(x + px * half, y + py * half)
+    };
+    vals[centre] = match read(x0, y0) {
+        Some(v) => v,
+        None if inside(x0, y0) => return Scan::Saturated,
+        None => return Scan::Nothing,
+    };
     while lo > 0 {
         let off = (lo - 1) as i64 - r - 1;
         let (x, y) = (x0 + step_x * off, y0 + step_y * off);
-        match img.at(x, y) {
+        match read(x, y) {
             Some(v) => {
                 lo -= 1;
                 vals[lo] = v;
             }
             // Saturated pixels inside the image make the profile a lie.
-            None if img.contains(x, y) => return None,
+            None if inside(x, y) => return Scan::Saturated,
             None => break,
         }
     }
     while hi < n {
         let off = (hi + 1) as i64 - r - 1;
         let (x, y) = (x0 + step_x * off, y0 + step_y * off);
-        match img.at(x, y) {
+        match read(x, y) {
             Some(v) => {
                 hi += 1;
                 vals[hi] = v;
             }
-            None if img.contains(x, y) => return None,
+            None if inside(x, y) => return Scan::Saturated,
             None => break,
         }
     }
     if hi - lo < 4 {
-        return None;
+        return Scan::Nothing;
     }
     // Differences between neighbours, d[k] sits between vals[k] and vals[k+1].
     let mut best = lo;
@@ -417,7 +510,7 @@ fn scan_one(
         }
     }
     if best_d < params.min_step || best == lo || best + 1 >= hi {
-        return None;
+        return Scan::Nothing;
     }
     // The outer edge rises from the dark: where the outside is lit too (a
     // lamp's flicker or motion residue), the rise is not the frame's edge.
@@ -425,7 +518,7 @@ fn scan_one(
     let outside_max = vals[lo..best].iter().fold(f32::MIN, |m, &v| m.max(v));
     let inside = vals[best + 1];
     if outside_max - outside > 0.5 * (inside - outside) {
-        return None;
+        return Scan::Nothing;
     }
     let dm = f64::from(vals[best] - vals[best - 1]);
     let dp = f64::from(vals[best + 2] - vals[best + 1]);
@@ -436,7 +529,7 @@ fn scan_one(
         x0 as f64 + step_x as f64 * along,
         y0 as f64 + step_y as f64 * along,
     );
-    Some((pt, f64::from(best_d)))
+    Scan::Point(pt, f64::from(best_d))
 }
 
 #[cfg(test)]

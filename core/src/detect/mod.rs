@@ -47,11 +47,13 @@ pub struct DetectorConfig {
     /// sensor). Sub-pixel work undoes it; a wrong value biases corners by a
     /// fraction of a pixel outwards (too low) or inwards (too high).
     pub gamma: f32,
-    /// Least max - min of a 24 x 24 px neighbourhood of the difference image
-    /// for its pixels to be foreground. Lower finds dimmer markers far off
-    /// axis and lets more noise through. Default 10 gray levels.
+    /// Least rise of the brightest pixel of a 24 x 24 px neighbourhood of
+    /// the (smoothed) difference image above the neighbourhood's background
+    /// (the least mean of its nine 8 x 8 tiles) for its pixels to be
+    /// foreground. Lower finds dimmer markers far off axis and lets more
+    /// noise through. Default 8 gray levels.
     pub min_contrast: u8,
-    /// Least difference for any foreground pixel. Default 6.
+    /// Least rise above that background of any foreground pixel. Default 4.
     pub min_value: u8,
     /// Where the local threshold sits between the neighbourhood's darkest
     /// and brightest difference (0..1). Lower keeps thin, faint frames in
@@ -64,9 +66,19 @@ pub struct DetectorConfig {
     /// frames far off axis; costs one more pass. Sub-pixel work always reads
     /// the unsmoothed frames. Default on.
     pub smooth: bool,
+    /// Pixels within this distance of a saturated pixel of the LED-on frame
+    /// are never foreground, so a lamp's rim and its flicker and motion
+    /// residue do not merge with a marker beside it (the marker is then
+    /// judged on its own, its saturated part unread). Larger separates more
+    /// surely and eats more of a marker touching a lamp. Default 1.
+    pub saturation_margin_px: u8,
     /// Least fraction of a candidate's hull that its best quad covers.
     /// Default 0.7.
     pub min_quad_coverage: f64,
+    /// Foreground pieces up to this many pixels apart join into one
+    /// candidate: a faint, thin ring that the threshold broke stays whole.
+    /// More joins more noise to the rings. Default 0 (plain 8-connectivity).
+    pub join_gap_px: u16,
     /// Least bounding box side of a candidate, pixels. Default 10: a small
     /// marker whose frame is about 2 px wide is about 30 px across.
     pub min_side_px: u32,
@@ -80,11 +92,21 @@ pub struct DetectorConfig {
     /// Default 1.
     pub edge_passes: usize,
     /// Most scanlines (edge points) a side: more averages noise down,
-    /// costs time. Default 32.
+    /// costs time. At most 64 are used. Default 32.
     pub edge_samples: usize,
+    /// Pixels averaged on each side of an edge scanline, along the edge:
+    /// 1 averages three neighbouring scanlines (noise down by the root of
+    /// 3, unbiased on straight edges, three times the reads); 0 reads the
+    /// scanline alone. Default 1.
+    pub edge_along_half_taps: usize,
     /// Least fraction of each side's scanlines with a good edge point;
     /// guards against occluded and cut markers. Default 0.6.
     pub min_edge_fraction: f64,
+    /// Judge each cell and gap against the frame's brightness beside it (a
+    /// plane fitted to the frame's samples, its tilt shrunk by twice its
+    /// standard error) instead of the frame's median: LED fall-off and
+    /// vignetting tilt a marker far off axis. Default on.
+    pub frame_plane: bool,
     /// Least decision margin (0..1) of the weakest cell or gap. Default 0.25.
     pub min_margin: f64,
     /// Keep every dropped candidate with its reason in [`DetectOutput::rejected`].
@@ -96,18 +118,22 @@ impl Default for DetectorConfig {
         DetectorConfig {
             shapes: vec![MarkerType::SMALL, MarkerType::LARGE],
             gamma: 2.2,
-            min_contrast: 10,
-            min_value: 6,
+            min_contrast: 8,
+            min_value: 4,
             threshold_fraction: 0.4,
             psf_sigma_px: 0.8,
             min_quad_coverage: 0.7,
+            saturation_margin_px: 1,
             smooth: true,
             min_side_px: 10,
+            join_gap_px: 0,
             max_fill: 0.6,
             edge_window_px: 3.0,
             min_edge_fraction: 0.6,
             edge_passes: 1,
             edge_samples: 32,
+            edge_along_half_taps: 1,
+            frame_plane: true,
             min_margin: 0.25,
             debug: false,
         }
@@ -325,12 +351,12 @@ impl Detector {
 
         let t = Instant::now();
         self.threshold.binarize(
-            w,
-            h,
+            on,
             ThresholdParams {
                 min_contrast: self.config.min_contrast,
                 min_value: self.config.min_value,
                 fraction_256: (self.config.threshold_fraction.clamp(0.0, 1.0) * 256.0) as u16,
+                saturation_margin: self.config.saturation_margin_px,
             },
         );
         times.threshold = t.elapsed();
@@ -340,6 +366,7 @@ impl Detector {
             &self.threshold.runs,
             &self.threshold.row_start,
             self.config.min_side_px,
+            self.config.join_gap_px,
         );
         times.components = t.elapsed();
 
@@ -371,10 +398,25 @@ impl Detector {
                 min_step: 2.0,
                 passes: self.config.edge_passes,
                 max_samples: self.config.edge_samples,
+                along_half_taps: self.config.edge_along_half_taps,
             };
-            let fit = self
+            let mut fit = self
                 .edges
                 .refine(&quad, thickness, &img, &self.lens, &params);
+            // A lamp over a corner cuts it off the ring (its pixels are no
+            // foreground): the quad then misses the hidden corner, and the
+            // two sides through it fail. Try once more with the corner where
+            // those sides, extended, meet.
+            if matches!(fit, Err(EdgeFailure::TooFewPoints { .. }))
+                && self.near_saturation(comp.bbox)
+            {
+                if let Some(q) = quad::uncut_corner(&quad, &self.hull_out, 2.5) {
+                    let q = quad::order_quad(q);
+                    if let Ok(f) = self.edges.refine(&q, thickness, &img, &self.lens, &params) {
+                        fit = Ok(f);
+                    }
+                }
+            }
             times.edges += t.elapsed();
             let fit = match fit {
                 Ok(f) if !f.corners_px.iter().all(|p| inside(p, w, h)) => {
@@ -473,6 +515,16 @@ impl Detector {
         Ok((q, thickness))
     }
 
+    /// Whether a tile within one tile of the bounding box holds saturated
+    /// pixels of the LED-on frame.
+    fn near_saturation(&self, bbox: [u16; 4]) -> bool {
+        let t = &self.threshold;
+        let [x0, y0, x1, y1] = bbox.map(|v| usize::from(v) / threshold::TILE);
+        let (tx1, ty1) = ((x1 + 1).min(t.tiles_x - 1), (y1 + 1).min(t.tiles_y - 1));
+        (y0.saturating_sub(1)..=ty1)
+            .any(|j| (x0.saturating_sub(1)..=tx1).any(|i| t.tile_saturated[j * t.tiles_x + i]))
+    }
+
     /// Decodes a refined quad against each candidate shape.
     fn decode(
         &self,
@@ -485,6 +537,7 @@ impl Detector {
             min_contrast: 4.0,
             min_margin: self.config.min_margin,
             psf_sigma_px: self.config.psf_sigma_px,
+            frame_plane: self.config.frame_plane,
         };
         let mut last_err = RejectReason::Decode(DecodeFailure::CornerRule);
         let mut best: Option<((bool, f64), usize, decode::GridRead, crate::marker::Decoded)> = None;

@@ -112,6 +112,78 @@ pub fn quad_corners(h: &[Point2<f64>]) -> Option<([Point2<f64>; 4], f64)> {
     Some((q, area))
 }
 
+fn line_intersection(
+    p1: Point2<f64>,
+    p2: Point2<f64>,
+    p3: Point2<f64>,
+    p4: Point2<f64>,
+) -> Option<Point2<f64>> {
+    let (d1, d2) = (p2 - p1, p4 - p3);
+    let den = d1.x * d2.y - d1.y * d2.x;
+    if den.abs() < 1e-9 * d1.norm() * d2.norm() {
+        return None;
+    }
+    let t = ((p3.x - p1.x) * d2.y - (p3.y - p1.y) * d2.x) / den;
+    Some(p1 + d1 * t)
+}
+
+/// A quad with one corner hidden (a saturated lamp over it, masked out of
+/// the foreground) has a hull of five corners, the fifth where the cut
+/// ends, and the largest quad of four of them misses the hidden corner.
+/// Finds the hull vertex farthest outside the quad; if it is well outside
+/// (more than `min_px`), the hidden corner is where the two sides through
+/// the cut meet, extended. `q` in hull order. `None` if nothing is cut.
+pub fn uncut_corner(
+    q: &[Point2<f64>; 4],
+    hull: &[Point2<f64>],
+    min_px: f64,
+) -> Option<[Point2<f64>; 4]> {
+    let area = signed_area(q);
+    if area.abs() < 1.0 {
+        return None;
+    }
+    let orient = area.signum();
+    // Outward distance of p from side k (positive outside).
+    let outside = |k: usize, p: Point2<f64>| {
+        let (a, b) = (q[k], q[(k + 1) % 4]);
+        -orient * cross(a, b, p) / (b - a).norm().max(1e-9)
+    };
+    let mut best: Option<(usize, Point2<f64>, f64)> = None;
+    for &p in hull {
+        for k in 0..4 {
+            let d = outside(k, p);
+            if d > best.map_or(min_px, |b| b.2) {
+                best = Some((k, p, d));
+            }
+        }
+    }
+    let (k, m, _) = best?;
+    let (a, b) = (q[k], q[(k + 1) % 4]);
+    let len = (b - a).norm();
+    let t = (m - a).dot(&(b - a)) / (len * len);
+    let mut out = *q;
+    let (replaced, corner) = if t < 0.5 {
+        // The cut is at a = q[k]: the side before a, extended, meets the
+        // line from m to b.
+        (k, line_intersection(q[(k + 3) % 4], a, m, b)?)
+    } else {
+        ((k + 1) % 4, line_intersection(a, m, b, q[(k + 2) % 4])?)
+    };
+    // The corner must move outwards, and not far.
+    let centre = q
+        .iter()
+        .fold(nalgebra::Vector2::zeros(), |s, p| s + p.coords)
+        / 4.0;
+    let old = q[replaced];
+    if (corner.coords - centre).norm() <= (old.coords - centre).norm()
+        || (corner - old).norm() > 0.6 * len
+    {
+        return None;
+    }
+    out[replaced] = corner;
+    Some(out)
+}
+
 /// Shoelace area in image coordinates (u right, v down): positive when the
 /// corners run clockwise on screen, as a marker's TL, TR, BR, BL do.
 pub fn signed_area(q: &[Point2<f64>; 4]) -> f64 {
@@ -154,6 +226,36 @@ mod tests {
         let (q, area) = quad_corners(&h).unwrap();
         // Any quad of one vertex per cut corner covers 82 of the 98.
         assert!((area - 82.0).abs() < 1e-9, "{area} {q:?}");
+    }
+
+    #[test]
+    fn a_cut_corner_is_restored() {
+        // A 20 x 20 square whose corner (20, 20) is cut off from (20, 14) to
+        // (14, 20).
+        let h: Vec<Point2<f64>> = [
+            (0.0, 0.0),
+            (20.0, 0.0),
+            (20.0, 14.0),
+            (14.0, 20.0),
+            (0.0, 20.0),
+        ]
+        .iter()
+        .map(|&(x, y)| Point2::new(x, y))
+        .collect();
+        let (q, _) = quad_corners(&h).unwrap();
+        let fixed = uncut_corner(&q, &h, 2.0).unwrap();
+        let want = Point2::new(20.0, 20.0);
+        assert!(
+            fixed.iter().any(|p| (p - want).norm() < 1e-9),
+            "{q:?} -> {fixed:?}"
+        );
+        // A whole square has nothing to restore.
+        let sq: Vec<Point2<f64>> = [(0.0, 0.0), (20.0, 0.0), (20.0, 20.0), (0.0, 20.0)]
+            .iter()
+            .map(|&(x, y)| Point2::new(x, y))
+            .collect();
+        let (q, _) = quad_corners(&sq).unwrap();
+        assert!(uncut_corner(&q, &sq, 2.0).is_none());
     }
 
     #[test]

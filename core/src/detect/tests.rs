@@ -271,3 +271,122 @@ proptest! {
         prop_assert!(d.detect(&fon, &fon).unwrap().detections.is_empty());
     }
 }
+
+/// Paints a saturated disc (a halogen lamp) with a bright rim on both
+/// frames, the LED-off frame's `shift` pixels across (the camera moved
+/// between the exposures), so the difference holds the lamp's motion
+/// residue, saturated pixels of the LED-on frame among it.
+fn paint_lamp(shot: &mut Shot, centre: Point2<f64>, radius: f64, shift: f64) {
+    let paint = |frame: &mut Vec<u8>, c: Point2<f64>, w: usize, h: usize| {
+        for y in 0..h {
+            for x in 0..w {
+                let r = (Point2::new(x as f64, y as f64) - c).norm();
+                let i = y * w + x;
+                if r <= radius {
+                    frame[i] = 255;
+                } else if r <= radius + 1.5 {
+                    frame[i] = frame[i].max(200);
+                }
+            }
+        }
+    };
+    let (w, h) = (shot.w, shot.h);
+    paint(&mut shot.on, centre, w, h);
+    paint(
+        &mut shot.off,
+        centre + nalgebra::Vector2::new(shift, 0.0),
+        w,
+        h,
+    );
+}
+
+#[test]
+fn a_lamp_over_a_corner_leaves_the_marker_readable() {
+    // A lamp just beyond the bottom-right corner, its rim on the frame:
+    // without the saturation margin the two are one candidate holding
+    // saturated pixels (dropped), and the scanlines of the corner's sides
+    // that cross the lamp must not count as an occluder.
+    let mut shot = render(&MarkerType::LARGE, 1234, 0.05, 0.1, 1.0, (0.0, 0.0), 1.0, 5);
+    let c = shot.corners[2];
+    let centroid = shot
+        .corners
+        .iter()
+        .fold(Vector3::zeros(), |s, p| s + Vector3::new(p.x, p.y, 0.0))
+        / 4.0;
+    let out_dir = (c - Point2::new(centroid.x, centroid.y)).normalize();
+    paint_lamp(&mut shot, c + out_dir * 9.5, 9.0, 2.0);
+    let mut d = Detector::new(DetectorConfig {
+        debug: true,
+        ..DetectorConfig::default()
+    });
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    let out = d.detect(&on, &off).unwrap();
+    assert_eq!(out.detections.len(), 1, "{:?}", out.rejected);
+    let det = &out.detections[0];
+    assert_eq!(det.id, 1234);
+    for k in 0..4 {
+        let e = (det.corners_px[k] - shot.corners[k]).norm();
+        assert!(e < 0.5, "corner {k} off by {e}");
+    }
+    assert!(
+        out.rejected
+            .iter()
+            .all(|r| r.reason != RejectReason::Saturated),
+        "{:?}",
+        out.rejected
+    );
+}
+
+#[test]
+fn a_lamp_on_a_corner_hides_it_but_not_the_marker() {
+    // The lamp sits on the bottom-right corner: the ring's outline loses
+    // the corner (the quad must be mended from the two sides through it),
+    // a few frame and gap samples are unreadable, every cell is readable.
+    let mut shot = render(&MarkerType::LARGE, 1234, 0.05, 0.1, 1.0, (0.0, 0.0), 1.0, 5);
+    let c = shot.corners[2];
+    paint_lamp(&mut shot, c, 6.0, 2.0);
+    let mut d = Detector::new(DetectorConfig {
+        debug: true,
+        ..DetectorConfig::default()
+    });
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    let out = d.detect(&on, &off).unwrap();
+    assert_eq!(out.detections.len(), 1, "{:?}", out.rejected);
+    let det = &out.detections[0];
+    assert_eq!(det.id, 1234);
+    for k in 0..4 {
+        let e = (det.corners_px[k] - shot.corners[k]).norm();
+        assert!(e < 0.5, "corner {k} off by {e}");
+    }
+}
+
+#[test]
+fn a_glow_over_the_cells_is_not_read_as_blank() {
+    // Something lit in front of the marker (a hand returning the LEDs'
+    // light) covers most of its inside but not its frame: the hidden cells
+    // would read blank.
+    let shape = MarkerType::LARGE;
+    let id = 0b1111_1111_1111;
+    let mut shot = render(&shape, id, 0.0, 0.0, 1.0, (0.0, 0.0), 1.0, 6);
+    let [tl, tr, br, bl] = shot.corners;
+    let inset = |p: Point2<f64>, q: Point2<f64>| p + (q - p) * 0.12;
+    let quad = [inset(tl, br), inset(tr, bl), inset(br, tl), inset(bl, tr)];
+    let (x0, x1) = (quad[0].x.max(quad[3].x), quad[1].x.min(quad[2].x));
+    let (y0, y1) = (quad[0].y.max(quad[1].y), quad[2].y.min(quad[3].y));
+    for y in 0..shot.h {
+        for x in 0..shot.w {
+            let (xf, yf) = (x as f64, y as f64);
+            // The right three quarters of the inside, top to bottom.
+            if xf >= x0 + 0.25 * (x1 - x0) && xf <= x1 && yf >= y0 && yf <= y1 {
+                let i = y * shot.w + x;
+                shot.on[i] = 150;
+            }
+        }
+    }
+    // Without the check this reads as the orientation cell alone (ID 0) or
+    // a few cells: whatever is found must be the marker's own ID.
+    let dets = detect(&shot, DetectorConfig::default());
+    assert!(dets.iter().all(|d| d.id == id), "{dets:?}");
+}

@@ -29,6 +29,11 @@ pub struct ThresholdScratch {
     pub diff: Vec<u8>,
     tile_min: Vec<u8>,
     tile_max: Vec<u8>,
+    /// Per tile: mean difference, rounded up.
+    tile_mean: Vec<u8>,
+    /// Per tile: the least mean of its 3 x 3 neighbourhood (the local
+    /// background: a marker's ring fills few of nine tiles).
+    nb_mean: Vec<u8>,
     /// Per tile: threshold, or `u8::MAX` where the tile holds nothing.
     tile_thr: Vec<u8>,
     /// Tile minima over each tile's row neighbours.
@@ -47,6 +52,13 @@ pub struct ThresholdScratch {
     row_min: Vec<u8>,
     /// Column-wise maxima of the current tile row.
     row_max: Vec<u8>,
+    /// Column-wise sums of the current tile row.
+    row_sum: Vec<u16>,
+    /// Per column: the last row read so far whose LED-on pixel there is
+    /// saturated (saturation masking only).
+    sat_last: Vec<i32>,
+    /// 0/1 per column: a saturated pixel within the margin vertically.
+    sat_near: Vec<u8>,
     /// Per tile: whether any pixel of the LED-on frame is saturated.
     pub tile_saturated: Vec<bool>,
     /// Tiles across and down.
@@ -62,14 +74,20 @@ pub struct ThresholdScratch {
 /// Threshold parameters.
 #[derive(Debug, Clone, Copy)]
 pub struct ThresholdParams {
-    /// Least max - min difference in a tile neighbourhood for its pixels to
-    /// count, in gray levels of the difference image.
+    /// Least max - background difference in a tile neighbourhood for its
+    /// pixels to count, in gray levels of the difference image.
     pub min_contrast: u8,
-    /// Least difference for a pixel to be foreground at all.
+    /// Least difference above the local background for a pixel to be
+    /// foreground at all.
     pub min_value: u8,
     /// Where between the neighbourhood's min and max the threshold sits
     /// (0..1), in 1/256 steps.
     pub fraction_256: u16,
+    /// Pixels within this distance (Chebyshev) of a saturated pixel of the
+    /// LED-on frame are never foreground: a lamp's rim and its flicker and
+    /// motion residue then stay apart from a marker beside it, and no
+    /// candidate holds a saturated pixel.
+    pub saturation_margin: u8,
 }
 
 impl ThresholdScratch {
@@ -95,6 +113,10 @@ impl ThresholdScratch {
         self.row_min.resize(w, u8::MAX);
         self.row_max.clear();
         self.row_max.resize(w, 0);
+        self.row_sum.clear();
+        self.row_sum.resize(w, 0);
+        self.tile_mean.clear();
+        self.tile_mean.resize(tiles, 0);
         self.raw.resize(w, 0);
         self.hsum.resize(3 * w, 0);
         let mut saturated = 0usize;
@@ -172,25 +194,38 @@ impl ThresholdScratch {
             *mn = (*mn).min(v);
             *mx = (*mx).max(v);
         }
+        // At most TILE rows of 255: fits 16 bits. A loop of its own, so
+        // that both vectorize.
+        for (sm, &v) in self.row_sum.iter_mut().zip(d) {
+            *sm += u16::from(v);
+        }
         if (y + 1) % TILE == 0 || y + 1 == h {
             let t0 = (y / TILE) * self.tiles_x;
-            for (i, (mn, mx)) in self
+            let rows = (y % TILE + 1) as u32;
+            for (i, ((mn, mx), sm)) in self
                 .row_min
                 .chunks(TILE)
                 .zip(self.row_max.chunks(TILE))
+                .zip(self.row_sum.chunks(TILE))
                 .enumerate()
             {
                 self.tile_min[t0 + i] = mn.iter().fold(u8::MAX, |m, &v| m.min(v));
                 self.tile_max[t0 + i] = mx.iter().fold(0, |m, &v| m.max(v));
+                let n = rows * sm.len() as u32;
+                let total: u32 = sm.iter().map(|&v| u32::from(v)).sum();
+                self.tile_mean[t0 + i] = total.div_ceil(n).min(255) as u8;
             }
             self.row_min.fill(u8::MAX);
             self.row_max.fill(0);
+            self.row_sum.fill(0);
         }
     }
 
     /// Pass 2: per-tile thresholds from each 3x3 tile neighbourhood, then
-    /// the runs of pixels above them.
-    pub fn binarize(&mut self, width: usize, height: usize, params: ThresholdParams) {
+    /// the runs of pixels above them, saturated pixels of `on` and their
+    /// surroundings left out.
+    pub fn binarize(&mut self, on: &GrayFrame<'_>, params: ThresholdParams) {
+        let (width, height) = (on.width(), on.height());
         let (tx, ty) = (self.tiles_x, self.tiles_y);
         self.tile_thr.clear();
         self.tile_thr.resize(tx * ty, u8::MAX);
@@ -199,29 +234,39 @@ impl ThresholdScratch {
         self.nb_min.resize(tx * ty, u8::MAX);
         self.nb_max.clear();
         self.nb_max.resize(tx * ty, 0);
+        self.nb_mean.clear();
+        self.nb_mean.resize(tx * ty, u8::MAX);
         for j in 0..ty {
-            let (mins, maxs) = (
+            let (mins, maxs, means) = (
                 &self.tile_min[j * tx..(j + 1) * tx],
                 &self.tile_max[j * tx..(j + 1) * tx],
+                &self.tile_mean[j * tx..(j + 1) * tx],
             );
             for i in 0..tx {
                 let (a, b) = (i.saturating_sub(1), (i + 2).min(tx));
                 self.nb_min[j * tx + i] = mins[a..b].iter().fold(u8::MAX, |m, &v| m.min(v));
                 self.nb_max[j * tx + i] = maxs[a..b].iter().fold(0, |m, &v| m.max(v));
+                self.nb_mean[j * tx + i] = means[a..b].iter().fold(u8::MAX, |m, &v| m.min(v));
             }
         }
         for j in 0..ty {
             let (a, b) = (j.saturating_sub(1), (j + 2).min(ty));
             for i in 0..tx {
-                let (mut lo, mut hi) = (u8::MAX, 0u8);
+                let (mut lo, mut hi, mut bg) = (u8::MAX, 0u8, u8::MAX);
                 for jj in a..b {
                     lo = lo.min(self.nb_min[jj * tx + i]);
                     hi = hi.max(self.nb_max[jj * tx + i]);
+                    bg = bg.min(self.nb_mean[jj * tx + i]);
                 }
-                if hi.saturating_sub(lo) >= params.min_contrast {
+                // Contrast and floor count from the local background (the
+                // diffuse ceiling under the LEDs, or the rectified noise),
+                // not from zero: a faint ring on the dark edge of the image
+                // still counts, a bright, grainy background needs more.
+                let floor = bg.saturating_add(params.min_value);
+                if hi.saturating_sub(bg) >= params.min_contrast {
                     let range = u16::from(hi - lo);
                     let mid = (u16::from(lo) + (range * params.fraction_256) / 256) as u8;
-                    self.tile_thr[j * tx + i] = mid.max(params.min_value);
+                    self.tile_thr[j * tx + i] = mid.max(floor);
                 }
             }
         }
@@ -229,6 +274,16 @@ impl ThresholdScratch {
         self.row_start.clear();
         self.thr_px.resize(width, u8::MAX);
         self.mask.resize(width.div_ceil(8) * 8, 0);
+        let margin = usize::from(params.saturation_margin);
+        let any_sat = self.tile_saturated.iter().any(|&s| s);
+        if any_sat {
+            self.sat_last.clear();
+            self.sat_last.resize(width, i32::MIN / 2);
+            self.sat_near.resize(width, 0);
+            for ya in 0..margin.min(height) {
+                self.read_saturated(on, ya);
+            }
+        }
         for y in 0..height {
             if y % TILE == 0 {
                 // Thresholds spread to pixels once per tile row; a tile that
@@ -242,6 +297,18 @@ impl ThresholdScratch {
             let row = &self.diff[y * width..(y + 1) * width];
             for ((m, &d), &t) in self.mask.iter_mut().zip(row).zip(&self.thr_px) {
                 *m = u8::from(d > t);
+            }
+            if any_sat {
+                if y + margin < height {
+                    self.read_saturated(on, y + margin);
+                }
+                let (r0, r1) = (
+                    y.saturating_sub(margin) / TILE,
+                    (y + margin).min(height - 1) / TILE,
+                );
+                if (r0..=r1).any(|j| self.tile_saturated[j * tx..(j + 1) * tx].iter().any(|&s| s)) {
+                    self.mask_saturated(y, width, margin);
+                }
             }
             // Runs from the 0/1 mask, eight pixels a word; uniform words
             // that change nothing are skipped whole.
@@ -281,6 +348,47 @@ impl ThresholdScratch {
     }
 }
 
+impl ThresholdScratch {
+    /// Records the saturated pixels of row `y` of `on` in `sat_last`; rows
+    /// of tiles without saturation are skipped unread.
+    fn read_saturated(&mut self, on: &GrayFrame<'_>, y: usize) {
+        let t = (y / TILE) * self.tiles_x;
+        if !self.tile_saturated[t..t + self.tiles_x].iter().any(|&s| s) {
+            return;
+        }
+        for (last, &v) in self.sat_last.iter_mut().zip(on.row(y)) {
+            if v == u8::MAX {
+                *last = y as i32;
+            }
+        }
+    }
+
+    /// Clears the mask of row `y` within `margin` of a saturated pixel.
+    fn mask_saturated(&mut self, y: usize, width: usize, margin: usize) {
+        let top = y as i32 - margin as i32;
+        for (n, &last) in self.sat_near.iter_mut().zip(&self.sat_last) {
+            *n = u8::from(last >= top);
+        }
+        // Horizontal dilation by `margin`: a running count of near columns
+        // in the window x - margin ..= x + margin.
+        let mut count = 0usize;
+        for x in 0..(margin.min(width)) {
+            count += usize::from(self.sat_near[x]);
+        }
+        for x in 0..width {
+            if x + margin < width {
+                count += usize::from(self.sat_near[x + margin]);
+            }
+            if count > 0 {
+                self.mask[x] = 0;
+            }
+            if x >= margin {
+                count -= usize::from(self.sat_near[x - margin]);
+            }
+        }
+    }
+}
+
 /// `out[x] = d[x-1] + d[x] + d[x+1]`, the ends repeated.
 fn horizontal_sum3(d: &[u8], out: &mut [u16]) {
     let n = d.len();
@@ -313,16 +421,64 @@ mod tests {
         let mut s = ThresholdScratch::default();
         s.difference(&f, &f, true);
         s.binarize(
-            64,
-            48,
+            &f,
             ThresholdParams {
                 min_contrast: 16,
                 min_value: 8,
                 fraction_256: 128,
+                saturation_margin: 2,
             },
         );
         assert!(s.diff.iter().all(|&d| d == 0));
         assert!(s.runs.is_empty());
+    }
+
+    #[test]
+    fn pixels_next_to_saturation_are_not_foreground() {
+        // A bright bar whose right end meets a saturated block (a lamp whose
+        // LED-off image moved away, so the difference is high there too).
+        let (w, h) = (48, 24);
+        let off = vec![10u8; w * h];
+        let mut on = off.clone();
+        for y in 10..13 {
+            for x in 5..30 {
+                on[y * w + x] = 200;
+            }
+        }
+        for y in 6..18 {
+            for x in 30..40 {
+                on[y * w + x] = 255;
+            }
+        }
+        let (fon, foff) = (
+            GrayFrame::packed(&on, w, h).unwrap(),
+            GrayFrame::packed(&off, w, h).unwrap(),
+        );
+        let mut s = ThresholdScratch::default();
+        assert_eq!(s.difference(&fon, &foff, false), 120);
+        let params = |margin| ThresholdParams {
+            min_contrast: 16,
+            min_value: 8,
+            fraction_256: 128,
+            saturation_margin: margin,
+        };
+        s.binarize(&fon, params(2));
+        // The bar stops two pixels short of the block; nothing saturated
+        // and nothing within two pixels of it (rows 4..20) is kept.
+        assert_eq!(
+            s.runs,
+            (10..13)
+                .map(|y| Run { y, x0: 5, x1: 27 })
+                .collect::<Vec<_>>()
+        );
+        // Without a margin only the saturated pixels themselves go.
+        s.binarize(&fon, params(0));
+        assert_eq!(
+            s.runs,
+            (10..13)
+                .map(|y| Run { y, x0: 5, x1: 29 })
+                .collect::<Vec<_>>()
+        );
     }
 
     #[test]
@@ -342,12 +498,12 @@ mod tests {
         let mut s = ThresholdScratch::default();
         assert_eq!(s.difference(&fon, &foff, false), 0);
         s.binarize(
-            w,
-            h,
+            &fon,
             ThresholdParams {
                 min_contrast: 16,
                 min_value: 8,
                 fraction_256: 128,
+                saturation_margin: 2,
             },
         );
         assert_eq!(

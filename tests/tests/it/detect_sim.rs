@@ -35,12 +35,17 @@ fn paper_scene() {
 fn two_floor_scene() {
     let s = score("two-floor", 12, 2);
     assert_eq!(s.wrong_ids, 0);
-    assert!(s.detected_pct >= 78.0, "{s:?}");
+    // 83.5 % on 2026-12-13 (was 78 % before the background-relative
+    // threshold and the averaged edge scanlines).
+    assert!(s.detected_pct >= 80.0, "{s:?}");
 }
 
 #[test]
 fn hostile_scene() {
     let s = score("hostile", 12, 3);
     assert_eq!(s.wrong_ids, 0);
-    assert!(s.detected_pct >= 85.0, "{s:?}");
+    // 96.0 % on 2026-12-13: markers beside and under saturated lamps are
+    // read since the saturation margin, the mended cut corner and the
+    // decode that skips a few unreadable frame and gap samples.
+    assert!(s.detected_pct >= 93.0, "{s:?}");
 }
