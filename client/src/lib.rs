@@ -11,6 +11,7 @@ pub mod evaluate;
 pub mod files;
 pub mod hw;
 pub mod id_choice;
+pub mod loadgen;
 pub mod locate_eval;
 pub mod mounting;
 pub mod numbers;

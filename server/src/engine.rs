@@ -7,7 +7,7 @@ use std::sync::Arc;
 use nalgebra::{Matrix6, Point2};
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
 use retroloc_core::map::wxyz_from_rotation;
-use retroloc_core::pose::{DropReason, Fix, NoFix, Solver, SolverConfig};
+use retroloc_core::pose::{DropReason, Fix, NoFix, Solver, SolverConfig, WarmStart};
 use retroloc_core::track::{TrackState, Tracker, TrackerConfig};
 use retroloc_core::{BuildingMap, CameraModel, CellGrid, Detection};
 use retroloc_proto::DetectionRecord;
@@ -159,19 +159,36 @@ impl Engine {
         obs: Observation,
     ) -> Result<FixOut, ObservationError> {
         let map = &*live.map;
-        let floor_ids: Vec<String> = map.floors.iter().map(|f| f.id.clone()).collect();
-        if floor_ids != self.floors {
+        let same_floors = map.floors.len() == self.floors.len()
+            && map
+                .floors
+                .iter()
+                .zip(&self.floors)
+                .all(|(f, id)| f.id == *id);
+        if !same_floors {
             // Floor indices of the old map mean nothing in the new one.
             if let Some(t) = self.tracker.as_mut() {
                 t.reset();
             }
-            self.floors = floor_ids;
+            self.floors = map.floors.iter().map(|f| f.id.clone()).collect();
         }
         let (seq, capture_ms) = (obs.seq, obs.capture_ms);
         let detections = self.detections(live, camera, obs)?;
         let t_s = capture_ms as f64 / 1000.0;
         let prior = self.tracker.as_ref().and_then(|t| t.predict(t_s));
-        let solved = self.solver.solve(map, camera, &detections, prior.as_ref());
+        // The tracked pose starts the solve where it explains the data.
+        let warm = self
+            .tracker
+            .as_ref()
+            .and_then(Tracker::floor_index)
+            .zip(prior)
+            .map(|(floor_index, floor_from_camera)| WarmStart {
+                floor_index,
+                floor_from_camera,
+            });
+        let solved =
+            self.solver
+                .solve_warm(map, camera, &detections, prior.as_ref(), warm.as_ref());
         let mut out = FixOut::without_fix(&live.building, live.version, seq, capture_ms);
         match &solved {
             Ok(fix) => {

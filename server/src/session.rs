@@ -64,8 +64,12 @@ impl RateLimit {
 
 type Job = Pin<
     Box<
-        dyn Future<Output = Result<(Engine, Result<FixOut, ObservationError>, Duration), PoolError>>
-            + Send,
+        dyn Future<
+                Output = Result<
+                    (Box<Engine>, Result<FixOut, ObservationError>, Duration),
+                    PoolError,
+                >,
+            > + Send,
     >,
 >;
 
@@ -153,7 +157,7 @@ fn no_map_answer(building: &str, user: &str, obs: &Observation) -> FixOut {
 
 fn start(
     state: &AppState,
-    mut engine: Engine,
+    mut engine: Box<Engine>,
     live: Arc<LiveMap>,
     camera: Arc<CameraModel>,
     obs: Observation,
@@ -204,7 +208,9 @@ where
     };
     let mut shutdown = state.shutdown().subscribe();
     let mut deleted = h.hub.deleted.subscribe();
-    let mut engine = Some(Engine::new(true));
+    // Boxed: the engine (some 3 KB) travels to the pool and back with
+    // every observation.
+    let mut engine = Some(Box::new(Engine::new(true)));
     let mut inflight: Option<Job> = None;
     let mut pending: Option<Observation> = None;
     let mut dropped: u64 = 0;

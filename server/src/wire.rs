@@ -243,15 +243,25 @@ impl SessionIn {
     /// Parses a text message; the error names the offending place
     /// (`message.detections[0].corners_px: invalid length 1, ...`).
     pub fn parse(text: &str) -> Result<SessionIn, String> {
-        let de = &mut serde_json::Deserializer::from_str(text);
-        let m: AnyIn = serde_path_to_error::deserialize(de).map_err(|e| {
-            let path = e.path().to_string();
-            if path == "." {
-                format!("message: {}", e.inner())
-            } else {
-                format!("message.{path}: {}", e.inner())
+        // The plain parse is several times cheaper than the one that tracks
+        // the path; only a message it refuses is parsed again, to name the
+        // place (the same deserializer refuses it the same way).
+        let m: AnyIn = match serde_json::from_str(text) {
+            Ok(m) => m,
+            Err(_) => {
+                let de = &mut serde_json::Deserializer::from_str(text);
+                let e = match serde_path_to_error::deserialize::<_, AnyIn>(de) {
+                    Ok(_) => return Err("message: malformed".into()),
+                    Err(e) => e,
+                };
+                let path = e.path().to_string();
+                return Err(if path == "." {
+                    format!("message: {}", e.inner())
+                } else {
+                    format!("message.{path}: {}", e.inner())
+                });
             }
-        })?;
+        };
         let missing = |field: &str| format!("message.{field}: missing");
         let stray =
             |field: &str, kind: &str| format!("message.{field}: not a field of a {kind} message");

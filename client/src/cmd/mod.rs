@@ -4,6 +4,7 @@
 pub mod demo;
 pub mod detect;
 pub mod ids;
+pub mod loadgen;
 pub mod locate;
 pub mod marker;
 pub mod progress;
@@ -23,6 +24,8 @@ pub enum Command {
     Detect(detect::Args),
     /// Choose marker IDs that are far apart, or check the IDs of a map.
     Ids(ids::Args),
+    /// Load-test a server: many simulated wearables sending at a rate.
+    Loadgen(loadgen::Args),
     /// Locate the camera (floor, position, orientation) in every frame pair
     /// of a folder.
     Locate(locate::Args),
@@ -32,7 +35,7 @@ pub enum Command {
     MarkerSheet(sheet::Args),
     /// Be the wearable: capture, LED sync, pairing, streaming to a server
     /// (hardware, or the simulator with --sim).
-    Run(run::Args),
+    Run(Box<run::Args>),
     /// Render a scene's frame pairs with ground truth into a directory.
     Sim(sim::Args),
 }
@@ -44,6 +47,7 @@ impl Command {
             Command::Demo(args) => demo::run(&args, out),
             Command::Detect(args) => detect::run(&args, out),
             Command::Ids(args) => ids::run(&args, out),
+            Command::Loadgen(args) => loadgen::run(&args, out),
             Command::Locate(args) => locate::run(&args, out),
             Command::Marker(args) => marker::run(&args, out),
             Command::MarkerSheet(args) => sheet::run(&args, out),

@@ -9,6 +9,7 @@ mod errors;
 #[cfg(target_os = "linux")]
 mod hw_serial;
 mod ids;
+mod loadgen;
 mod marker;
 mod sheet;
 mod sim;

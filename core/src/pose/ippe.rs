@@ -110,7 +110,8 @@ fn homography(points: &[PlanePoint]) -> Option<Matrix3<f64>> {
     let ti = normalizer(points.iter().map(|p| p.image_n))?;
     let mut ata = SMatrix::<f64, 8, 8>::zeros();
     let mut atb = SVector::<f64, 8>::zeros();
-    for p in points {
+    let exact = points.len() == 4;
+    for (k, p) in points.iter().enumerate() {
         let x = tp[(0, 0)] * p.plane_xy.x + tp[(0, 2)];
         let y = tp[(1, 1)] * p.plane_xy.y + tp[(1, 2)];
         let u = ti[(0, 0)] * p.image_n.x + ti[(0, 2)];
@@ -125,9 +126,17 @@ fn homography(points: &[PlanePoint]) -> Option<Matrix3<f64>> {
                 v,
             ),
         ];
-        for (a, b) in rows {
-            ata += a * a.transpose();
-            atb += a * b;
+        for (r, (a, b)) in rows.into_iter().enumerate() {
+            if exact {
+                // Four points (a marker's corners): the eight equations
+                // determine H; solve them as they are (the normal
+                // equations would square their condition number).
+                ata.set_row(2 * k + r, &a.transpose());
+                atb[2 * k + r] = b;
+            } else {
+                ata += a * a.transpose();
+                atb += a * b;
+            }
         }
     }
     let h = ata.lu().solve(&atb)?;

@@ -106,6 +106,14 @@ pub(crate) fn refine(
             lambda *= 10.0;
             continue;
         };
+        // The decrease the local model promises, `-(2 g.s + s'Hs)` (always
+        // positive for the damped step): when even that is below the
+        // tolerance, the pose has converged and the step need not be tried
+        // (it would change the cost by less than the tolerance allows).
+        let predicted = -(2.0 * g.dot(&step) + step.dot(&(h * step)));
+        if predicted <= COST_TOLERANCE * chi2 {
+            break;
+        }
         let candidate = apply(&pose, &step);
         match normal_equations(camera, &candidate, points) {
             Some((c2, h2, g2)) if c2 <= chi2 => {

@@ -30,4 +30,4 @@ pub mod testing;
 pub use fix::{Ambiguity, DropReason, DroppedMarker, Fix, FloorCount, NoFix, PoseCandidate};
 pub use ippe::{PlanarPose, PlanePoint, ippe};
 pub use single::{MarkerPose, MarkerPoseError, marker_poses};
-pub use solver::{Solver, SolverConfig};
+pub use solver::{Solver, SolverConfig, WarmStart};

@@ -100,6 +100,16 @@ impl Default for SolverConfig {
     }
 }
 
+/// A pose to start the joint solve from: a session tracker's prediction
+/// for the time of the frame pair, on the tracker's floor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WarmStart {
+    /// The floor of the pose, index into `BuildingMap::floors`.
+    pub floor_index: usize,
+    /// The predicted `floor_from_camera`.
+    pub floor_from_camera: Isometry3<f64>,
+}
+
 /// One usable detection.
 #[derive(Debug, Clone)]
 struct MarkerObs {
@@ -162,6 +172,26 @@ impl Solver {
         detections: &[Detection],
         prior: Option<&Isometry3<f64>>,
     ) -> Result<Fix, NoFix> {
+        self.solve_warm(map, camera, detections, prior, None)
+    }
+
+    /// [`Solver::solve`], started from a tracked pose where it explains the
+    /// data: when `warm` lies on the floor being solved and every marker of
+    /// that floor reprojects within `consensus_rms_px` of its detection at
+    /// it, the joint solve starts there with all of them, and the search of
+    /// the best single-marker hypothesis (quadratic in the markers) is
+    /// skipped. The outlier loop, the ambiguity check, the covariance and
+    /// every refusal are those of `solve`; where `warm` does not explain
+    /// every marker (a moved marker, a wrong ID, a jump), the solve is
+    /// exactly `solve`'s.
+    pub fn solve_warm(
+        &mut self,
+        map: &BuildingMap,
+        camera: &CameraModel,
+        detections: &[Detection],
+        prior: Option<&Isometry3<f64>>,
+        warm: Option<&WarmStart>,
+    ) -> Result<Fix, NoFix> {
         if detections.is_empty() {
             return Err(NoFix::NoDetections);
         }
@@ -203,7 +233,10 @@ impl Solver {
             return Err(conflict(self));
         }
 
-        let chosen = self.choose_group(camera, &members, prior, &dropped)?;
+        let warm = warm
+            .filter(|w| w.floor_index == floor_index)
+            .map(|w| w.floor_from_camera.inverse());
+        let chosen = self.choose_group(camera, &members, prior, warm.as_ref(), &dropped)?;
         let (lm, alternative, ambiguity) =
             self.settle_ambiguity(camera, chosen.lm, &chosen.inliers, prior);
         for (i, reason) in &chosen.outliers {
@@ -424,15 +457,16 @@ impl Solver {
         camera: &CameraModel,
         members: &[usize],
         prior: Option<&Isometry3<f64>>,
+        warm: Option<&Isometry3<f64>>,
         dropped: &[DroppedMarker],
     ) -> Result<Consensus, NoFix> {
-        let first = self.consensus(camera, members)?;
+        let first = self.consensus(camera, members, warm)?;
         if first.outliers.len() < first.inliers.len() {
             return Ok(first);
         }
         // No majority: the rejected markers may be a group of their own.
         let rest: Vec<usize> = first.outliers.iter().map(|(i, _)| *i).collect();
-        let second = self.consensus(camera, &rest).ok();
+        let second = self.consensus(camera, &rest, None).ok();
         let ids = |v: &[usize]| v.iter().map(|&i| self.markers[i].id).collect::<Vec<_>>();
         let mut groups = vec![ids(&first.inliers)];
         if let Some(s) = &second {
@@ -498,19 +532,59 @@ impl Solver {
         dp * dp + dr * dr
     }
 
-    /// Hypothesis selection, joint solve and the outlier loop on `members`.
-    fn consensus(&mut self, camera: &CameraModel, members: &[usize]) -> Result<Consensus, NoFix> {
+    /// Sum of [`Solver::corner_sq_px`] over `set`, each term mapped by
+    /// `term`; the sum stops growing once it exceeds `limit` (the partial
+    /// sum, already above `limit`, is returned), since the callers only
+    /// compare it with `limit`.
+    fn corner_cost_until(
+        &self,
+        camera: &CameraModel,
+        frame: &Frame,
+        set: &[usize],
+        limit: f64,
+        term: impl Fn(f64) -> f64,
+    ) -> f64 {
+        let mut cost = 0.0;
+        for &j in set {
+            cost += term(self.corner_sq_px(camera, frame, j));
+            if cost > limit {
+                break;
+            }
+        }
+        cost
+    }
+
+    /// Hypothesis selection, joint solve and the outlier loop on `members`;
+    /// the joint solve starts at `warm` (a `camera_from_floor`) with every
+    /// member if it explains them all.
+    fn consensus(
+        &mut self,
+        camera: &CameraModel,
+        members: &[usize],
+        warm: Option<&Isometry3<f64>>,
+    ) -> Result<Consensus, NoFix> {
         let t2 = self.config.consensus_rms_px.powi(2);
-        // Best hypothesis by truncated (MSAC) corner cost over all members.
+        if let Some(w) = warm {
+            let frame = Frame::new(w);
+            let explains_all = members
+                .iter()
+                .all(|&j| self.corner_sq_px(camera, &frame, j) / 4.0 <= t2);
+            if explains_all {
+                if let Some(lm) = self.refine_on(camera, w, members) {
+                    return self.outlier_loop(camera, members, members.to_vec(), lm);
+                }
+            }
+        }
+        // Best hypothesis by truncated (MSAC) corner cost over all members
+        // (a hypothesis stops being scored once it is worse than the best).
         let mut best: Option<(f64, Isometry3<f64>, usize)> = None;
         for &owner in members {
             for h in self.markers[owner].hypotheses.iter().flatten() {
                 let frame = Frame::new(h);
-                let cost: f64 = members
-                    .iter()
-                    .map(|&j| (self.corner_sq_px(camera, &frame, j) / 4.0).min(t2))
-                    .sum();
-                if best.as_ref().is_none_or(|b| cost < b.0) {
+                let limit = best.as_ref().map_or(f64::INFINITY, |b| b.0);
+                let cost =
+                    self.corner_cost_until(camera, &frame, members, limit, |sq| (sq / 4.0).min(t2));
+                if cost < limit {
                     best = Some((cost, *h, owner));
                 }
             }
@@ -526,7 +600,7 @@ impl Solver {
             .copied()
             .filter(|&j| j == owner || self.corner_sq_px(camera, &frame, j) / 4.0 <= t2)
             .collect();
-        let mut lm = match self.refine_on(camera, &start, &inliers) {
+        let lm = match self.refine_on(camera, &start, &inliers) {
             Some(lm) => lm,
             None => {
                 inliers = vec![owner];
@@ -536,8 +610,23 @@ impl Solver {
                     })?
             }
         };
+        self.outlier_loop(camera, members, inliers, lm)
+    }
 
+    /// The outlier loop from a first joint solve on `inliers`: drop the
+    /// worst failing inlier, add back passing outsiders, re-solve; then the
+    /// final verdicts.
+    fn outlier_loop(
+        &mut self,
+        camera: &CameraModel,
+        members: &[usize],
+        mut inliers: Vec<usize>,
+        mut lm: LmResult,
+    ) -> Result<Consensus, NoFix> {
         let test = self.outlier_test();
+        // The figures at the final pose and inliers, when the loop ends on
+        // them (the usual case: nothing to drop or add).
+        let mut last = None;
         for _ in 0..members.len() + 2 {
             let (stats, scale2) =
                 self.stats_and_scale(camera, &lm.camera_from_floor, members, &inliers);
@@ -564,6 +653,7 @@ impl Solver {
                 next.retain(|&j| j != w);
             }
             if next == inliers || next.is_empty() {
+                last = Some((stats, scale2));
                 break;
             }
             inliers = next;
@@ -574,8 +664,10 @@ impl Solver {
         }
         // Final verdicts against the final pose: inliers stay unless the
         // camera is behind them; the others are outliers with their figures.
-        let (stats, scale2) =
-            self.stats_and_scale(camera, &lm.camera_from_floor, members, &inliers);
+        let (stats, scale2) = match last {
+            Some(figures) => figures,
+            None => self.stats_and_scale(camera, &lm.camera_from_floor, members, &inliers),
+        };
         let mut outliers = Vec::new();
         let mut kept = Vec::new();
         for &(j, s) in &stats {
@@ -660,7 +752,8 @@ impl Solver {
             if !distinct {
                 continue;
             }
-            let cost = corner_cost(self, &Frame::new(&h));
+            let limit = alt.as_ref().map_or(gate, |a| a.0.min(gate));
+            let cost = self.corner_cost_until(camera, &Frame::new(&h), inliers, limit, |sq| sq);
             if cost <= gate && alt.as_ref().is_none_or(|a| cost < a.0) {
                 alt = Some((cost, h));
             }

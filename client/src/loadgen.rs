@@ -1,0 +1,895 @@
+//! The load generator behind `retroloc loadgen`: K WebSocket wearables
+//! sending observations at R Hz to a server (an in-process one on a
+//! loopback port by default), and a [`Summary`] of what came back: fixes
+//! per second, round-trip latency percentiles, errors and drops.
+//!
+//! The generator is meant to cost little next to the server it loads, so
+//! that a run on one machine measures the server: one task per wearable,
+//! all driven by tokio's shared timer wheel; messages prepared once (the
+//! detections of each frame serialized at start, the frame pair encoded at
+//! start) with only `seq` and `capture_ms` written per send; answers read
+//! for the few fields the summary needs.
+//!
+//! Two modes ([`Mode`]):
+//! - detections: each wearable walks the `paper` scene's trajectory (ping
+//!   pong over its frames, each wearable at its own phase); the detections
+//!   of each frame are the map's marker corners projected through the
+//!   scene's camera at that pose with 0.1 px noise, so every observation
+//!   differs and the session tracker follows a moving wearer;
+//! - pairs: the raw VGA frame pair of one rendered `paper` frame, the
+//!   server runs the detector.
+
+use std::collections::VecDeque;
+use std::fmt::Write as _;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use retroloc_core::pose::testing::{Rng, observe};
+use retroloc_proto::{CameraFile, DetectionRecord, MapFile};
+use retroloc_server::engine::{Engine, LiveMap, Observation, ObservationData};
+use retroloc_server::frames::{Encoding, PairMessage};
+use retroloc_server::store::{MapStore, Role, SqliteStore, TokenRecord, now_ms};
+use retroloc_server::{AppState, Config};
+use serde::{Deserialize, Serialize};
+use tokio::sync::watch;
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+
+/// The building of the in-process server (and the default of a running
+/// one): its map must be the `paper` scene's.
+pub const BUILDING: &str = "paper-lab";
+
+/// Corner noise of the synthetic detections, pixels.
+const NOISE_PX: f64 = 0.1;
+
+/// How long a wearable may take to connect and be welcomed.
+const OPEN_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// How long the generator waits for the answers still in flight at the end.
+const DRAIN: Duration = Duration::from_secs(2);
+
+/// What the wearables send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Decoded detections as JSON (the wearable ran the detector).
+    Detections,
+    /// Raw VGA frame pairs as binary messages (the server detects).
+    Pairs,
+}
+
+/// A running server to load instead of the in-process one.
+#[derive(Debug, Clone)]
+pub struct Target {
+    /// Base URL, `ws://host:port` (or `http://`, turned into `ws://`).
+    pub url: String,
+    /// A `submit` token of `building`.
+    pub token: String,
+    /// The building; its map must be the `paper` scene's.
+    pub building: String,
+}
+
+/// One load run.
+#[derive(Debug, Clone)]
+pub struct LoadConfig {
+    /// Concurrent wearables (WebSocket sessions).
+    pub wearables: usize,
+    /// Observations per second per wearable.
+    pub rate_hz: f64,
+    /// Length of the measured window, seconds.
+    pub seconds: f64,
+    /// Sending before the measured window starts, seconds (sessions warm
+    /// up: trackers start, buffers grow).
+    pub warmup_s: f64,
+    /// What to send.
+    pub mode: Mode,
+    /// A running server; `None` starts one in this process.
+    pub target: Option<Target>,
+    /// Pool size of the in-process server (0: one per core).
+    pub pool_size: usize,
+}
+
+impl LoadConfig {
+    /// `wearables` at `rate_hz` for `seconds`, detections, in-process
+    /// server, one second of warm-up.
+    pub fn new(wearables: usize, rate_hz: f64, seconds: f64) -> Self {
+        LoadConfig {
+            wearables,
+            rate_hz,
+            seconds,
+            warmup_s: 1.0,
+            mode: Mode::Detections,
+            target: None,
+            pool_size: 0,
+        }
+    }
+}
+
+/// Round-trip latency percentiles, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Latency {
+    /// Median.
+    pub p50_ms: f64,
+    /// 90th percentile.
+    pub p90_ms: f64,
+    /// 99th percentile.
+    pub p99_ms: f64,
+    /// 99.9th percentile.
+    pub p999_ms: f64,
+    /// Largest.
+    pub max_ms: f64,
+}
+
+impl Latency {
+    /// Percentiles of latencies in microseconds (sorted in place).
+    pub fn of(us: &mut [u32]) -> Latency {
+        us.sort_unstable();
+        let at = |p: f64| {
+            if us.is_empty() {
+                return 0.0;
+            }
+            // Nearest rank.
+            let rank = ((p * us.len() as f64).ceil() as usize).clamp(1, us.len());
+            f64::from(us[rank - 1]) / 1000.0
+        };
+        Latency {
+            p50_ms: at(0.5),
+            p90_ms: at(0.9),
+            p99_ms: at(0.99),
+            p999_ms: at(0.999),
+            max_ms: at(1.0),
+        }
+    }
+}
+
+/// What a run measured. Counts are over the measured window (sends
+/// scheduled in it and their answers) unless said otherwise.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Summary {
+    /// The mode.
+    pub mode: Option<Mode>,
+    /// Wearables asked for.
+    pub wearables: usize,
+    /// Wearables whose session opened (connection, hello, welcome).
+    pub connected: usize,
+    /// Observations per second per wearable.
+    pub rate_hz: f64,
+    /// The measured window, seconds.
+    pub seconds: f64,
+    /// The server loaded: its URL.
+    pub url: String,
+    /// Observations sent in the window.
+    pub sent: u64,
+    /// Answers (fix messages) to them.
+    pub answered: u64,
+    /// Answers with a position.
+    pub fixes: u64,
+    /// Answers without a position (`reason` set): with this load's data
+    /// they should not happen.
+    pub no_fix: u64,
+    /// Answers per second over the window.
+    pub fixes_per_s: f64,
+    /// Round trip, send to answer, of the answered observations.
+    pub latency: Latency,
+    /// Connections that failed or closed early, error messages and
+    /// unexpected messages from the server (whole run).
+    pub errors: u64,
+    /// A few of the errors, for the report.
+    pub error_samples: Vec<String>,
+    /// Observations the server replaced by newer ones before solving them
+    /// (the fixes' `observations_dropped`, whole run, all sessions).
+    pub server_dropped: u64,
+    /// Sends the generator could not make on time: scheduled ticks it was
+    /// more than one period late for, skipped (window).
+    pub late_sends: u64,
+    /// 99th percentile of how late the sends that went out were, ms (the
+    /// generator's own lag: large values mean the machine is saturated).
+    pub send_lag_p99_ms: f64,
+    /// Sent in the window but never answered (neither answered nor
+    /// replaced by a newer observation that was).
+    pub unanswered: u64,
+    /// Cores of this machine (generator and in-process server share them).
+    pub cores: usize,
+    /// Pairs mode: answered pairs per second per core.
+    pub pairs_per_s_per_core: Option<f64>,
+}
+
+impl Summary {
+    /// The summary as a few lines of text.
+    pub fn to_text(&self) -> String {
+        let mode = match self.mode {
+            Some(Mode::Pairs) => "pairs",
+            _ => "detections",
+        };
+        let l = &self.latency;
+        let mut s = format!(
+            "{} wearables ({} connected) at {} Hz, {mode}, {} s measured, against {}\n\
+             sent {} answered {} ({:.0} fixes/s), with position {}, without {}\n\
+             latency ms: p50 {:.2} p90 {:.2} p99 {:.2} p99.9 {:.2} max {:.2}\n\
+             errors {} | dropped by the server {} | late sends {} (send lag p99 {:.2} ms) | unanswered {}\n",
+            self.wearables,
+            self.connected,
+            self.rate_hz,
+            self.seconds,
+            self.url,
+            self.sent,
+            self.answered,
+            self.fixes_per_s,
+            self.fixes,
+            self.no_fix,
+            l.p50_ms,
+            l.p90_ms,
+            l.p99_ms,
+            l.p999_ms,
+            l.max_ms,
+            self.errors,
+            self.server_dropped,
+            self.late_sends,
+            self.send_lag_p99_ms,
+            self.unanswered,
+        );
+        if let Some(p) = self.pairs_per_s_per_core {
+            s.push_str(&format!(
+                "pairs: {p:.1} pairs/s per core ({} cores, generator included)\n",
+                self.cores
+            ));
+        }
+        for e in &self.error_samples {
+            s.push_str(&format!("error: {e}\n"));
+        }
+        s
+    }
+}
+
+/// What can stop a run before it measures anything.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadgenError {
+    /// The options make no sense.
+    #[error("{0}")]
+    Options(String),
+    /// The scene could not be prepared (rendering, detection).
+    #[error("preparing the paper scene: {0}")]
+    Scene(String),
+    /// The in-process server could not start.
+    #[error("starting the in-process server: {0}")]
+    Server(String),
+}
+
+/// Everything the wearables share: the server, and the messages.
+struct Plan {
+    url: String,
+    token: String,
+    building: String,
+    hello_camera: serde_json::Value,
+    payload: Payload,
+    period: Duration,
+    wearables: usize,
+    /// Sessions opening at once.
+    connecting: tokio::sync::Semaphore,
+    /// Every wearable and the conductor meet here once the sessions are
+    /// open (or failed).
+    opened: tokio::sync::Barrier,
+}
+
+/// The prepared observations.
+enum Payload {
+    /// The detections array (JSON) of each frame of the walk.
+    Detections(Vec<String>),
+    /// One encoded pair message; `seq` and `capture_ms` are patched.
+    Pair(Vec<u8>),
+}
+
+impl Plan {
+    /// Message number `n` of a wearable at `phase` of the walk.
+    fn message(&self, n: u64, phase: usize) -> Message {
+        match &self.payload {
+            Payload::Detections(frames) => {
+                let len = frames.len();
+                // Ping pong over the frames, so the walk never jumps.
+                let cycle = (2 * len).saturating_sub(2).max(1);
+                let k = (phase + n as usize) % cycle;
+                let i = if k < len { k } else { cycle - k };
+                let dets = &frames[i.min(len - 1)];
+                let mut s = String::with_capacity(dets.len() + 80);
+                let _ = write!(
+                    s,
+                    r#"{{"type":"detections","seq":{n},"capture_ms":{},"detections":{dets}}}"#,
+                    now_ms()
+                );
+                Message::Text(s.into())
+            }
+            Payload::Pair(bytes) => {
+                let mut b = bytes.clone();
+                b[4..12].copy_from_slice(&now_ms().to_le_bytes());
+                b[12..20].copy_from_slice(&n.to_le_bytes());
+                Message::Binary(b.into())
+            }
+        }
+    }
+}
+
+/// The fields of a server message the generator reads.
+#[derive(Deserialize)]
+struct Incoming<'a> {
+    #[serde(rename = "type", borrow)]
+    kind: std::borrow::Cow<'a, str>,
+    #[serde(default)]
+    seq: Option<u64>,
+    #[serde(default)]
+    position_m: Option<serde::de::IgnoredAny>,
+    #[serde(default)]
+    observations_dropped: Option<u64>,
+    #[serde(default)]
+    message: Option<String>,
+}
+
+/// One wearable's tally.
+#[derive(Default)]
+struct Tally {
+    connected: bool,
+    sent: u64,
+    answered: u64,
+    fixes: u64,
+    no_fix: u64,
+    latencies_us: Vec<u32>,
+    lags_us: Vec<u32>,
+    errors: u64,
+    error_samples: Vec<String>,
+    server_dropped: u64,
+    late_sends: u64,
+    unanswered: u64,
+}
+
+impl Tally {
+    fn error(&mut self, e: String) {
+        self.errors += 1;
+        if self.error_samples.len() < 3 {
+            self.error_samples.push(e);
+        }
+    }
+}
+
+/// When the run's phases start, set once every session is open.
+#[derive(Debug, Clone, Copy)]
+struct Clock {
+    /// First sends (warm-up).
+    start: Instant,
+    /// Measured window.
+    window: (Instant, Instant),
+}
+
+/// Runs one wearable: connect, hello, then send on its schedule until the
+/// window ends; every answer is matched to its send by `seq`.
+async fn wearable(
+    plan: Arc<Plan>,
+    index: usize,
+    mut clock: watch::Receiver<Option<Clock>>,
+) -> Tally {
+    let mut tally = Tally::default();
+    let permit = plan.connecting.acquire().await;
+    let ws = match tokio::time::timeout(OPEN_TIMEOUT, open(&plan, index)).await {
+        Ok(ws) => ws,
+        Err(_) => Err(format!(
+            "wearable {index}: no welcome within {OPEN_TIMEOUT:?}"
+        )),
+    };
+    drop(permit);
+    plan.opened.wait().await;
+    let mut ws = match ws {
+        Ok(ws) => ws,
+        Err(e) => {
+            tally.error(e);
+            return tally;
+        }
+    };
+    tally.connected = true;
+    let Ok(Some(clock)) = clock.wait_for(Option::is_some).await.map(|c| *c) else {
+        return tally;
+    };
+    // Spread the wearables evenly over one period, and over the walk.
+    let phase = index;
+    let offset = plan.period.mul_f64(index as f64 / plan.wearables as f64);
+    let first = clock.start + offset;
+    let (w0, w1) = clock.window;
+    let mut n: u64 = 0;
+    let due = |n: u64| first + plan.period.mul_f64(n as f64);
+    let timer = tokio::time::sleep_until(due(0).into());
+    tokio::pin!(timer);
+    // (seq, sent at, in the window), oldest first.
+    let mut in_flight: VecDeque<(u64, Instant, bool)> = VecDeque::new();
+    let mut sending = true;
+    loop {
+        if !sending && in_flight.is_empty() {
+            break;
+        }
+        tokio::select! {
+            biased;
+            m = ws.next() => {
+                match m {
+                    Some(Ok(Message::Text(t))) => {
+                        let Ok(msg) = serde_json::from_str::<Incoming>(t.as_str()) else {
+                            tally.error(format!("wearable {index}: unreadable message: {}", cut(t.as_str())));
+                            continue;
+                        };
+                        match msg.kind.as_ref() {
+                            "fix" => {
+                                if let Some(d) = msg.observations_dropped {
+                                    tally.server_dropped = d;
+                                }
+                                let Some(seq) = msg.seq else { continue };
+                                while in_flight.front().is_some_and(|f| f.0 < seq) {
+                                    in_flight.pop_front(); // replaced by the server
+                                }
+                                if let Some((_, at, in_window)) = in_flight.front().copied().filter(|f| f.0 == seq) {
+                                    in_flight.pop_front();
+                                    if in_window {
+                                        tally.answered += 1;
+                                        let us = at.elapsed().as_micros().min(u128::from(u32::MAX)) as u32;
+                                        tally.latencies_us.push(us);
+                                        if msg.position_m.is_some() {
+                                            tally.fixes += 1;
+                                        } else {
+                                            tally.no_fix += 1;
+                                        }
+                                    }
+                                }
+                            }
+                            "error" => tally.error(format!("wearable {index}: server error: {}", msg.message.unwrap_or_default())),
+                            "map" => {}
+                            other => tally.error(format!("wearable {index}: unexpected message type {other:?}")),
+                        }
+                    }
+                    Some(Ok(Message::Close(f))) => {
+                        tally.error(format!("wearable {index}: closed by the server: {f:?}"));
+                        break;
+                    }
+                    Some(Ok(_)) => {}
+                    Some(Err(e)) => {
+                        tally.error(format!("wearable {index}: {e}"));
+                        break;
+                    }
+                    None => {
+                        tally.error(format!("wearable {index}: connection ended"));
+                        break;
+                    }
+                }
+            }
+            () = &mut timer => {
+                if !sending {
+                    break; // the drain is over
+                }
+                let now = Instant::now();
+                let mut at = due(n);
+                if at >= w1 {
+                    sending = false;
+                    timer.as_mut().reset((now + DRAIN).into());
+                    continue;
+                }
+                let lag = now.saturating_duration_since(at);
+                if lag > plan.period {
+                    // Too late for these ticks: skip them.
+                    let missed = (lag.as_secs_f64() / plan.period.as_secs_f64()) as u64;
+                    for k in 0..missed {
+                        if due(n + k) >= w0 && due(n + k) < w1 {
+                            tally.late_sends += 1;
+                        }
+                    }
+                    n += missed;
+                    at = due(n);
+                    if at >= w1 {
+                        continue;
+                    }
+                }
+                let in_window = at >= w0;
+                if in_window {
+                    tally.sent += 1;
+                    tally.lags_us.push(now.saturating_duration_since(at).as_micros().min(u128::from(u32::MAX)) as u32);
+                }
+                let msg = plan.message(n, phase);
+                in_flight.push_back((n, Instant::now(), in_window));
+                if let Err(e) = ws.send(msg).await {
+                    tally.error(format!("wearable {index}: send: {e}"));
+                    break;
+                }
+                n += 1;
+                timer.as_mut().reset(due(n).into());
+            }
+        }
+    }
+    // What is left was sent and neither answered nor replaced.
+    tally.unanswered = in_flight.iter().filter(|f| f.2).count() as u64;
+    let _ = ws.close(None).await;
+    tally
+}
+
+type Socket =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// Connects wearable `index` and says hello; the open session after the
+/// welcome, or what went wrong.
+async fn open(plan: &Plan, index: usize) -> Result<Socket, String> {
+    let config = WebSocketConfig::default().read_buffer_size(4 << 10);
+    let url = format!("{}/v1/session?token={}", plan.url, plan.token);
+    let (mut ws, _) = tokio_tungstenite::connect_async_with_config(url, Some(config), true)
+        .await
+        .map_err(|e| format!("wearable {index}: connect: {e}"))?;
+    let hello = serde_json::json!({
+        "type": "hello", "building": plan.building, "user": format!("w{index}"),
+        "camera": plan.hello_camera,
+    });
+    ws.send(Message::Text(hello.to_string().into()))
+        .await
+        .map_err(|e| format!("wearable {index}: hello: {e}"))?;
+    loop {
+        match ws.next().await {
+            Some(Ok(Message::Text(t))) if t.as_str().contains(r#""type":"welcome""#) => {
+                return Ok(ws);
+            }
+            Some(Ok(Message::Text(t))) => {
+                return Err(format!("wearable {index}: no welcome: {}", cut(t.as_str())));
+            }
+            Some(Ok(Message::Close(f))) => {
+                return Err(format!("wearable {index}: closed at hello: {f:?}"));
+            }
+            Some(Ok(_)) => {}
+            Some(Err(e)) => return Err(format!("wearable {index}: hello: {e}")),
+            None => return Err(format!("wearable {index}: connection ended at hello")),
+        }
+    }
+}
+
+/// At most 200 characters of a message, for error samples.
+fn cut(s: &str) -> &str {
+    let mut end = s.len().min(200);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    &s[..end]
+}
+
+/// The `paper` scene.
+fn paper() -> Result<retroloc_sim::Scene, LoadgenError> {
+    retroloc_sim::Scene::builtin("paper")
+        .ok_or_else(|| LoadgenError::Scene("no built-in scene \"paper\"".into()))
+}
+
+/// The detections (as JSON arrays) of each frame of the scene's walk:
+/// the map's markers projected at the frame's pose, with noise.
+pub fn walk_detections(scene: &retroloc_sim::Scene) -> Result<Vec<String>, LoadgenError> {
+    let mut rng = Rng::new(7);
+    let mut frames = Vec::new();
+    for i in 0..scene.default_frames().max(1) {
+        let pose = scene
+            .pose(i, 1)
+            .map_err(|e| LoadgenError::Scene(e.to_string()))?;
+        let dets = observe(
+            &scene.map,
+            &scene.camera,
+            pose.floor_index,
+            &pose.floor_from_camera,
+            NOISE_PX,
+            NOISE_PX,
+            &mut rng,
+        );
+        let records: Vec<DetectionRecord> = dets
+            .iter()
+            .map(|d| DetectionRecord {
+                id: d.id,
+                grid: d.grid,
+                // Thousandths of a pixel: what a wearable would send.
+                corners_px: d.corners_px.map(|p| [round3(p.x), round3(p.y)]),
+                score: d.score,
+                corner_sigma_px: Some(d.corner_sigma_px.map(round3)),
+            })
+            .collect();
+        if records.is_empty() {
+            continue;
+        }
+        frames
+            .push(serde_json::to_string(&records).map_err(|e| LoadgenError::Scene(e.to_string()))?);
+    }
+    if frames.is_empty() {
+        return Err(LoadgenError::Scene("the walk sees no marker".into()));
+    }
+    Ok(frames)
+}
+
+fn round3(v: f64) -> f64 {
+    (v * 1000.0).round() / 1000.0
+}
+
+/// The raw frame-pair message of frame 0 of the scene.
+fn pair_message(scene: &retroloc_sim::Scene) -> Result<Vec<u8>, LoadgenError> {
+    let p = scene
+        .render_pair(0, 1)
+        .map_err(|e| LoadgenError::Scene(e.to_string()))?;
+    Ok(PairMessage {
+        capture_ms: 0,
+        seq: 0,
+        width: p.width,
+        height: p.height,
+        encoding: Encoding::Raw,
+        on: p.on,
+        off: p.off,
+    }
+    .to_bytes())
+}
+
+/// A server in this process on a loopback port, with the `paper` map in
+/// an in-memory store and a `submit` token.
+pub struct LocalServer {
+    /// The server's `ws://` URL.
+    pub url: String,
+    /// A `submit` token of [`BUILDING`].
+    pub token: String,
+    state: AppState,
+    task: tokio::task::JoinHandle<std::io::Result<()>>,
+}
+
+impl LocalServer {
+    /// Starts it (on the current tokio runtime). `max_messages_per_s` is
+    /// the session rate cap; `pool_size` 0 is one per core.
+    pub async fn start(
+        scene: &retroloc_sim::Scene,
+        max_messages_per_s: f64,
+        pool_size: usize,
+    ) -> Result<LocalServer, LoadgenError> {
+        let fail = |e: &dyn std::fmt::Display| LoadgenError::Server(e.to_string());
+        let store = Arc::new(SqliteStore::in_memory().map_err(|e| fail(&e))?);
+        store
+            .create_building(BUILDING.into(), "Paper".into())
+            .await
+            .map_err(|e| fail(&e))?;
+        let map = serde_json::to_string(&MapFile::from_map(&scene.map)).map_err(|e| fail(&e))?;
+        store
+            .push_map(BUILDING.into(), map)
+            .await
+            .map_err(|e| fail(&e))?;
+        let token = fresh_secret();
+        store
+            .create_token(TokenRecord {
+                id: "tok_loadgen".into(),
+                hash: retroloc_server::auth::hash_token(&token),
+                building: BUILDING.into(),
+                role: Role::Submit,
+                label: "loadgen".into(),
+                created_ms: now_ms(),
+            })
+            .await
+            .map_err(|e| fail(&e))?;
+        let mut config = Config::local(std::env::temp_dir());
+        config.max_messages_per_s = max_messages_per_s;
+        config.pool_size = pool_size;
+        let state = AppState::new(config, store);
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .map_err(|e| fail(&e))?;
+        let addr = listener.local_addr().map_err(|e| fail(&e))?;
+        let shutdown = state.shutdown().clone();
+        let task = tokio::spawn(retroloc_server::serve(
+            listener,
+            state.clone(),
+            async move {
+                let mut rx = shutdown.subscribe();
+                let _ = rx.wait_for(|&v| v).await;
+            },
+        ));
+        Ok(LocalServer {
+            url: format!("ws://{addr}"),
+            token,
+            state,
+            task,
+        })
+    }
+
+    /// Stops it: sessions get their close frames.
+    pub async fn stop(self) {
+        self.state.shutdown().trigger();
+        let _ = self.task.await;
+    }
+}
+
+/// A fresh token secret: 128 bits from the standard library's randomly
+/// seeded hasher (the server stores only its hash).
+fn fresh_secret() -> String {
+    use std::hash::{BuildHasher, Hasher};
+    let mut out = String::from("rlt_loadgen_");
+    for _ in 0..2 {
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u64(now_ms());
+        let _ = write!(out, "{:016x}", h.finish());
+    }
+    out
+}
+
+/// Runs the load. On the current tokio runtime (multi-threaded: the
+/// in-process server and the wearables share it).
+pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
+    if config.wearables == 0 {
+        return Err(LoadgenError::Options(
+            "--wearables must be at least 1".into(),
+        ));
+    }
+    if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 1000.0) {
+        return Err(LoadgenError::Options(
+            "--rate must be in (0, 1000] Hz".into(),
+        ));
+    }
+    if !(config.seconds.is_finite() && config.seconds > 0.0) {
+        return Err(LoadgenError::Options("--seconds must be positive".into()));
+    }
+    if !(config.warmup_s.is_finite() && config.warmup_s >= 0.0) {
+        return Err(LoadgenError::Options(
+            "the warm-up must be 0 or more seconds".into(),
+        ));
+    }
+    let scene = paper()?;
+    let payload = match config.mode {
+        Mode::Detections => Payload::Detections(walk_detections(&scene)?),
+        Mode::Pairs => Payload::Pair(pair_message(&scene)?),
+    };
+    let hello_camera = serde_json::to_value(CameraFile::from_model(&scene.camera))
+        .map_err(|e| LoadgenError::Scene(e.to_string()))?;
+    let (local, url, token, building) = match &config.target {
+        Some(t) => {
+            let url = t
+                .url
+                .trim_end_matches('/')
+                .replacen("http://", "ws://", 1)
+                .replacen("https://", "wss://", 1);
+            (None, url, t.token.clone(), t.building.clone())
+        }
+        None => {
+            // The server's default rate cap, unless the load asks for more.
+            let cap = Config::local(std::env::temp_dir())
+                .max_messages_per_s
+                .max(2.0 * config.rate_hz);
+            let s = LocalServer::start(&scene, cap, config.pool_size).await?;
+            let (url, token) = (s.url.clone(), s.token.clone());
+            (Some(s), url, token, BUILDING.to_string())
+        }
+    };
+    let plan = Arc::new(Plan {
+        url: url.clone(),
+        token,
+        building,
+        hello_camera,
+        payload,
+        period: Duration::from_secs_f64(1.0 / config.rate_hz),
+        wearables: config.wearables,
+        connecting: tokio::sync::Semaphore::new(256),
+        opened: tokio::sync::Barrier::new(config.wearables + 1),
+    });
+    let (clock_tx, clock_rx) = watch::channel(None);
+    let tasks: Vec<_> = (0..config.wearables)
+        .map(|i| tokio::spawn(wearable(Arc::clone(&plan), i, clock_rx.clone())))
+        .collect();
+    plan.opened.wait().await;
+    let start = Instant::now() + Duration::from_millis(200);
+    let w0 = start + Duration::from_secs_f64(config.warmup_s);
+    let w1 = w0 + Duration::from_secs_f64(config.seconds);
+    let _ = clock_tx.send(Some(Clock {
+        start,
+        window: (w0, w1),
+    }));
+    let mut all = Tally::default();
+    let mut connected = 0;
+    for t in tasks {
+        let t = t.await.unwrap_or_default();
+        connected += usize::from(t.connected);
+        all.sent += t.sent;
+        all.answered += t.answered;
+        all.fixes += t.fixes;
+        all.no_fix += t.no_fix;
+        all.latencies_us.extend(t.latencies_us);
+        all.lags_us.extend(t.lags_us);
+        all.errors += t.errors;
+        for e in t.error_samples {
+            if all.error_samples.len() < 5 {
+                all.error_samples.push(e);
+            }
+        }
+        all.server_dropped += t.server_dropped;
+        all.late_sends += t.late_sends;
+        all.unanswered += t.unanswered;
+    }
+    if let Some(s) = local {
+        s.stop().await;
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let fixes_per_s = all.answered as f64 / config.seconds;
+    Ok(Summary {
+        mode: Some(config.mode),
+        wearables: config.wearables,
+        connected,
+        rate_hz: config.rate_hz,
+        seconds: config.seconds,
+        url,
+        sent: all.sent,
+        answered: all.answered,
+        fixes: all.fixes,
+        no_fix: all.no_fix,
+        fixes_per_s,
+        latency: Latency::of(&mut all.latencies_us),
+        errors: all.errors,
+        error_samples: all.error_samples,
+        server_dropped: all.server_dropped,
+        late_sends: all.late_sends,
+        send_lag_p99_ms: Latency::of(&mut all.lags_us).p99_ms,
+        unanswered: all.unanswered,
+        cores,
+        pairs_per_s_per_core: (config.mode == Mode::Pairs).then(|| fixes_per_s / cores as f64),
+    })
+}
+
+/// The CPU cost of one answer on one core, without sockets: the engine of
+/// a session (tracker included) on the walk's detections, and on a raw
+/// VGA pair (detector included).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SolveCost {
+    /// Detections mode, microseconds per observation.
+    pub detections_us: f64,
+    /// Frame-pair mode, milliseconds per pair.
+    pub pair_ms: f64,
+}
+
+/// Measures [`SolveCost`] (about two seconds).
+pub fn solve_cost() -> Result<SolveCost, LoadgenError> {
+    let scene = paper()?;
+    let live = LiveMap {
+        building: BUILDING.into(),
+        version: 1,
+        map: Arc::new(scene.map.clone()),
+    };
+    let frames: Vec<Vec<DetectionRecord>> = walk_detections(&scene)?
+        .iter()
+        .map(|s| serde_json::from_str(s))
+        .collect::<Result<_, _>>()
+        .map_err(|e| LoadgenError::Scene(e.to_string()))?;
+    let mut engine = Engine::new(true);
+    let fail = |e: &dyn std::fmt::Display| LoadgenError::Scene(e.to_string());
+    let n: u32 = 4000;
+    let t0 = Instant::now();
+    for i in 0..n {
+        let k = i as usize % (2 * frames.len() - 2).max(1);
+        let f = if k < frames.len() {
+            k
+        } else {
+            2 * frames.len() - 2 - k
+        };
+        let obs = Observation {
+            seq: None,
+            capture_ms: 1_000_000 + 67 * u64::from(i),
+            data: ObservationData::Detections(frames[f].clone()),
+        };
+        engine
+            .process(&live, &scene.camera, obs)
+            .map_err(|e| fail(&e))?;
+    }
+    let detections_us = t0.elapsed().as_secs_f64() / f64::from(n) * 1e6;
+    let bytes = pair_message(&scene)?;
+    let pair = PairMessage::parse(&bytes).map_err(|e| fail(&e))?;
+    // Detector by itself for a warm start, then timed.
+    let n = 30;
+    let mut engine = Engine::new(true);
+    let mut total = Duration::ZERO;
+    for i in 0..=n {
+        let obs = Observation {
+            seq: None,
+            capture_ms: 1_000_000 + 67 * i,
+            data: ObservationData::Pair(pair.clone()),
+        };
+        let t0 = Instant::now();
+        engine
+            .process(&live, &scene.camera, obs)
+            .map_err(|e| fail(&e))?;
+        if i > 0 {
+            total += t0.elapsed();
+        }
+    }
+    Ok(SolveCost {
+        detections_us,
+        pair_ms: total.as_secs_f64() / n as f64 * 1e3,
+    })
+}
