@@ -1,5 +1,5 @@
 //! The capture side of the wearable: LED switching in step with the frames
-//! ([`schedule`]), its calibration ([`calibrate`]), overlapping pairing
+//! ([`schedule`]), its calibration ([`mod@calibrate`]), overlapping pairing
 //! ([`pairing`]), and the loop that ties them to a [`Camera`] and an
 //! [`Led`] ([`CaptureLoop`]). [`sim_rig`] is a simulated camera and LED
 //! that behave like the hardware.

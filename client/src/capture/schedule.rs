@@ -12,7 +12,7 @@
 
 use std::collections::VecDeque;
 
-/// LED timing in frames, as measured by [`crate::capture::calibrate`] or
+/// LED timing in frames, as measured by [`crate::capture::calibrate()`] or
 /// given by the user.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LedTiming {
