@@ -37,9 +37,20 @@ impl LocalServer {
     /// the building, its default camera, its map, and one token of each
     /// role — all through the HTTP API, as an operator would.
     pub async fn start(listen: SocketAddr, scene: &Scene) -> Result<LocalServer> {
+        Self::start_with(listen, scene, |_| {}).await
+    }
+
+    /// [`LocalServer::start`] with the server's configuration adjusted by
+    /// `configure` (rate caps, pool size) before it starts.
+    pub async fn start_with(
+        listen: SocketAddr,
+        scene: &Scene,
+        configure: impl FnOnce(&mut Config),
+    ) -> Result<LocalServer> {
         let data = tempfile::tempdir().context("cannot make a temporary data directory")?;
         let (admin, _) = retroloc_server::auth::new_token().map_err(|e| anyhow::anyhow!("{e}"))?;
         let mut config = Config::local(data.path().to_path_buf());
+        configure(&mut config);
         config.listen = listen;
         config.admin_token = Some(admin.clone());
         let store = SqliteStore::open(data.path()).context("cannot open the store")?;
@@ -109,6 +120,11 @@ impl LocalServer {
     /// `http://ADDR`.
     pub fn http_url(&self) -> String {
         format!("http://{}", self.addr)
+    }
+
+    /// `ws://ADDR`.
+    pub fn ws_url(&self) -> String {
+        format!("ws://{}", self.addr)
     }
 
     /// The server's state (for metrics in tests).

@@ -21,18 +21,21 @@
 
 use std::collections::VecDeque;
 use std::fmt::Write as _;
+use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
 use retroloc_core::pose::testing::{Rng, observe};
-use retroloc_proto::{CameraFile, DetectionRecord, MapFile};
+use retroloc_proto::{CameraFile, DetectionRecord};
+use retroloc_server::Config;
 use retroloc_server::engine::{Engine, LiveMap, Observation, ObservationData};
 use retroloc_server::frames::{Encoding, PairMessage};
-use retroloc_server::store::{MapStore, Role, SqliteStore, TokenRecord, now_ms};
-use retroloc_server::{AppState, Config};
+use retroloc_server::store::now_ms;
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
+
+use crate::demo::LocalServer;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 
@@ -572,17 +575,9 @@ pub fn walk_detections(scene: &retroloc_sim::Scene) -> Result<Vec<String>, Loadg
             NOISE_PX,
             &mut rng,
         );
-        let records: Vec<DetectionRecord> = dets
-            .iter()
-            .map(|d| DetectionRecord {
-                id: d.id,
-                grid: d.grid,
-                // Thousandths of a pixel: what a wearable would send.
-                corners_px: d.corners_px.map(|p| [round3(p.x), round3(p.y)]),
-                score: d.score,
-                corner_sigma_px: Some(d.corner_sigma_px.map(round3)),
-            })
-            .collect();
+        // Thousandths of a pixel: what a wearable sends.
+        let records: Vec<DetectionRecord> =
+            dets.iter().map(DetectionRecord::from_detection).collect();
         if records.is_empty() {
             continue;
         }
@@ -593,10 +588,6 @@ pub fn walk_detections(scene: &retroloc_sim::Scene) -> Result<Vec<String>, Loadg
         return Err(LoadgenError::Scene("the walk sees no marker".into()));
     }
     Ok(frames)
-}
-
-fn round3(v: f64) -> f64 {
-    (v * 1000.0).round() / 1000.0
 }
 
 /// The raw frame-pair message of frame 0 of the scene.
@@ -614,93 +605,6 @@ fn pair_message(scene: &retroloc_sim::Scene) -> Result<Vec<u8>, LoadgenError> {
         off: p.off,
     }
     .to_bytes())
-}
-
-/// A server in this process on a loopback port, with the `paper` map in
-/// an in-memory store and a `submit` token.
-pub struct LocalServer {
-    /// The server's `ws://` URL.
-    pub url: String,
-    /// A `submit` token of [`BUILDING`].
-    pub token: String,
-    state: AppState,
-    task: tokio::task::JoinHandle<std::io::Result<()>>,
-}
-
-impl LocalServer {
-    /// Starts it (on the current tokio runtime). `max_messages_per_s` is
-    /// the session rate cap; `pool_size` 0 is one per core.
-    pub async fn start(
-        scene: &retroloc_sim::Scene,
-        max_messages_per_s: f64,
-        pool_size: usize,
-    ) -> Result<LocalServer, LoadgenError> {
-        let fail = |e: &dyn std::fmt::Display| LoadgenError::Server(e.to_string());
-        let store = Arc::new(SqliteStore::in_memory().map_err(|e| fail(&e))?);
-        store
-            .create_building(BUILDING.into(), "Paper".into())
-            .await
-            .map_err(|e| fail(&e))?;
-        let map = serde_json::to_string(&MapFile::from_map(&scene.map)).map_err(|e| fail(&e))?;
-        store
-            .push_map(BUILDING.into(), map)
-            .await
-            .map_err(|e| fail(&e))?;
-        let token = fresh_secret();
-        store
-            .create_token(TokenRecord {
-                id: "tok_loadgen".into(),
-                hash: retroloc_server::auth::hash_token(&token),
-                building: BUILDING.into(),
-                role: Role::Submit,
-                label: "loadgen".into(),
-                created_ms: now_ms(),
-            })
-            .await
-            .map_err(|e| fail(&e))?;
-        let mut config = Config::local(std::env::temp_dir());
-        config.max_messages_per_s = max_messages_per_s;
-        config.pool_size = pool_size;
-        let state = AppState::new(config, store);
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-            .await
-            .map_err(|e| fail(&e))?;
-        let addr = listener.local_addr().map_err(|e| fail(&e))?;
-        let shutdown = state.shutdown().clone();
-        let task = tokio::spawn(retroloc_server::serve(
-            listener,
-            state.clone(),
-            async move {
-                let mut rx = shutdown.subscribe();
-                let _ = rx.wait_for(|&v| v).await;
-            },
-        ));
-        Ok(LocalServer {
-            url: format!("ws://{addr}"),
-            token,
-            state,
-            task,
-        })
-    }
-
-    /// Stops it: sessions get their close frames.
-    pub async fn stop(self) {
-        self.state.shutdown().trigger();
-        let _ = self.task.await;
-    }
-}
-
-/// A fresh token secret: 128 bits from the standard library's randomly
-/// seeded hasher (the server stores only its hash).
-fn fresh_secret() -> String {
-    use std::hash::{BuildHasher, Hasher};
-    let mut out = String::from("rlt_loadgen_");
-    for _ in 0..2 {
-        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-        h.write_u64(now_ms());
-        let _ = write!(out, "{:016x}", h.finish());
-    }
-    out
 }
 
 /// Runs the load. On the current tokio runtime (multi-threaded: the
@@ -745,9 +649,16 @@ pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
             let cap = Config::local(std::env::temp_dir())
                 .max_messages_per_s
                 .max(2.0 * config.rate_hz);
-            let s = LocalServer::start(&scene, cap, config.pool_size).await?;
-            let (url, token) = (s.url.clone(), s.token.clone());
-            (Some(s), url, token, BUILDING.to_string())
+            let pool_size = config.pool_size;
+            let s = LocalServer::start_with(SocketAddr::from(([127, 0, 0, 1], 0)), &scene, |c| {
+                c.max_messages_per_s = cap;
+                c.pool_size = pool_size;
+            })
+            .await
+            .map_err(|e| LoadgenError::Server(format!("{e:#}")))?;
+            let (url, token) = (s.ws_url(), s.submit_token.clone());
+            let building = s.building.clone();
+            (Some(s), url, token, building)
         }
     };
     let plan = Arc::new(Plan {
@@ -795,7 +706,7 @@ pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
         all.unanswered += t.unanswered;
     }
     if let Some(s) = local {
-        s.stop().await;
+        let _ = s.stop().await;
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let fixes_per_s = all.answered as f64 / config.seconds;

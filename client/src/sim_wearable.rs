@@ -9,12 +9,13 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
+use retroloc_core::map::rotation_from_wxyz;
 use retroloc_server::wire::FixOut;
 use retroloc_sim::{PoseLayers, Scene};
 
-use crate::capture::sim_rig::{Pacing, RigTiming, SimCamera, SimLed, SimRig, SimWalk};
-use crate::capture::{CalibrateOptions, Calibration, CaptureLoop, calibrate};
+use crate::capture::sim_rig::{Pacing, RigTiming, SimRig, SimWalk, calibrate_rig};
+use crate::capture::{Calibration, CaptureLoop};
 use crate::stream::observe::{ObservationBuilder, SendMode};
 use crate::stream::session::{SessionConfig, SessionEvent, SessionSummary};
 use crate::stream::wearable::{CaptureReport, RunError, run_wearable};
@@ -70,10 +71,9 @@ pub fn score(fix: &FixOut, scene: &Scene, truth: &PoseLayers, latency: Duration)
     let position_error_m = fix
         .position_m
         .map(|p| (Vector3::from(p) - pose.translation.vector).norm());
-    let rotation_error_deg = fix.rotation_wxyz.map(|[w, x, y, z]| {
-        let q = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-        q.angle_to(&pose.rotation).to_degrees()
-    });
+    let rotation_error_deg = fix
+        .rotation_wxyz
+        .map(|q| rotation_from_wxyz(q).angle_to(&pose.rotation).to_degrees());
     let floor_right = fix.floor.as_ref().map(|f| {
         scene
             .map
@@ -170,24 +170,6 @@ impl SimWearable {
             fixes,
         })
     }
-}
-
-/// Calibrates the LED timing of a simulated rig, with its exposure and
-/// clock (so the latency is measured too).
-pub fn calibrate_rig(
-    camera: &mut SimCamera,
-    led: &mut SimLed,
-) -> Result<Calibration, crate::capture::CalibrateError> {
-    let exposure = camera.exposure();
-    let clock = led.clock();
-    let mut command_clock = move || clock.now_us();
-    calibrate(
-        camera,
-        led,
-        &CalibrateOptions::default(),
-        Some(exposure),
-        Some(&mut command_clock),
-    )
 }
 
 /// Accuracy and rate over the fixes of one or more runs.

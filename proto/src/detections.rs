@@ -1,5 +1,6 @@
 //! Detections of a pair as `retroloc detect` prints them (FORMATS.md §8).
 
+use retroloc_core::detection::Detection;
 use serde::{Deserialize, Serialize};
 
 /// One detected marker.
@@ -16,6 +17,25 @@ pub struct DetectionRecord {
     /// One-sigma uncertainty of each corner, pixels (an extension).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub corner_sigma_px: Option<[f64; 4]>,
+}
+
+impl DetectionRecord {
+    /// The record of a detection, in thousandths of a pixel (finer digits
+    /// are noise): what `retroloc detect` prints and a wearable sends.
+    pub fn from_detection(d: &Detection) -> Self {
+        DetectionRecord {
+            id: d.id,
+            grid: d.grid,
+            corners_px: d.corners_px.map(|p| [round3(p.x), round3(p.y)]),
+            score: round3(d.score),
+            corner_sigma_px: Some(d.corner_sigma_px.map(round3)),
+        }
+    }
+}
+
+/// Rounds to a thousandth.
+fn round3(v: f64) -> f64 {
+    (v * 1000.0).round() / 1000.0
 }
 
 /// A candidate the detector dropped, and why (an extension, `--debug`).

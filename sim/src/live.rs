@@ -232,11 +232,6 @@ impl PoseLayers {
             out,
         );
     }
-
-    /// Bytes held by the layers.
-    pub fn size_bytes(&self) -> usize {
-        2 * (self.sun.len() + self.uniform.len() + self.lamps.len() + self.led.len())
-    }
 }
 
 #[cfg(test)]

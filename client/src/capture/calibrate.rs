@@ -111,7 +111,7 @@ pub fn linear_brightness(frame: &Frame, lut: &[f64; 256]) -> f64 {
 }
 
 /// The linear value of each gray level.
-fn gamma_lut(gamma: f64) -> [f64; 256] {
+pub(crate) fn gamma_lut(gamma: f64) -> [f64; 256] {
     let mut lut = [0.0; 256];
     for (i, l) in lut.iter_mut().enumerate() {
         *l = (i as f64 / 255.0).powf(gamma);

@@ -9,7 +9,7 @@ pub mod pairing;
 pub mod schedule;
 pub mod sim_rig;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 pub use calibrate::{CalibrateError, CalibrateOptions, Calibration, calibrate};
 pub use pairing::{PairRef, Pairer};
@@ -79,17 +79,12 @@ pub struct CaptureLoop<C, L> {
     mislabeled_in_a_row: u32,
     lut: Box<[f64; 256]>,
     stats: CaptureStats,
-    started: Instant,
 }
 
 impl<C: Camera, L: Led> CaptureLoop<C, L> {
     /// A loop with the given LED timing; with `calibration` the brightness
     /// jump is also checked on every pair.
     pub fn new(camera: C, led: L, timing: LedTiming, calibration: Option<&Calibration>) -> Self {
-        let mut lut = Box::new([0.0; 256]);
-        for (i, l) in lut.iter_mut().enumerate() {
-            *l = (i as f64 / 255.0).powf(2.2);
-        }
         CaptureLoop {
             camera,
             led,
@@ -100,9 +95,8 @@ impl<C: Camera, L: Led> CaptureLoop<C, L> {
             last_sequence: None,
             jump: calibration.map(|c| c.jump),
             mislabeled_in_a_row: 0,
-            lut,
+            lut: Box::new(calibrate::gamma_lut(CalibrateOptions::default().gamma)),
             stats: CaptureStats::default(),
-            started: Instant::now(),
         }
     }
 
@@ -184,16 +178,6 @@ impl<C: Camera, L: Led> CaptureLoop<C, L> {
     /// The camera and the LED, mutably (to recalibrate).
     pub fn devices(&mut self) -> (&mut C, &mut L) {
         (&mut self.camera, &mut self.led)
-    }
-
-    /// Time since the loop was made.
-    pub fn elapsed(&self) -> Duration {
-        self.started.elapsed()
-    }
-
-    /// The camera.
-    pub fn camera(&self) -> &C {
-        &self.camera
     }
 
     /// Switches the LEDs off (at the end of a run).

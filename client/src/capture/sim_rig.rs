@@ -22,6 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use retroloc_sim::{ExposeScratch, LiveLight, PoseLayers, RayTable, Scene};
 
+use crate::capture::{CalibrateError, CalibrateOptions, Calibration, calibrate};
 use crate::hw::{Camera, Frame, HwError, Led};
 
 /// How the simulated clock runs.
@@ -94,8 +95,6 @@ struct Shared {
     /// Times (µs since the start) at which the light switched, and to what,
     /// oldest first; the light is off before the first.
     switches: Vec<(u64, bool)>,
-    /// The state last commanded.
-    commanded: bool,
 }
 
 /// A simulated camera and LED driver sharing one clock: build one, then
@@ -132,7 +131,6 @@ impl SimRig {
         let shared = Arc::new(Mutex::new(Shared {
             now_us: 0,
             switches: Vec::new(),
-            commanded: false,
         }));
         let start = Instant::now();
         let epoch_ms = SystemTime::now()
@@ -179,11 +177,6 @@ impl SimWalk {
     /// turn is one a person could make, not an instant reversal.
     pub fn pose_of(&self, sequence: u64) -> &PoseLayers {
         &self.poses[walk_index(sequence, self.poses.len())]
-    }
-
-    /// Frames of one pass from the first pose to the last.
-    pub fn frames_per_pass(&self) -> f64 {
-        pass_frames(self.poses.len())
     }
 }
 
@@ -236,15 +229,6 @@ impl SimCamera {
     /// The exposure time.
     pub fn exposure(&self) -> Duration {
         Duration::from_micros(self.exposure_us)
-    }
-
-    /// The rig's clock now, µs since the start (the frames' timestamps run
-    /// on it).
-    pub fn clock_us(&self) -> u64 {
-        match self.pacing {
-            Pacing::RealTime => self.start.elapsed().as_micros() as u64,
-            Pacing::Virtual => lock(&self.shared).now_us,
-        }
     }
 
     /// Start of frame `k`'s exposure, µs since the start.
@@ -367,7 +351,6 @@ impl Led for SimLed {
     fn set(&mut self, on: bool) -> Result<(), HwError> {
         let now = self.clock().now_us();
         let mut shared = lock(&self.shared);
-        shared.commanded = on;
         let at = now + self.latency_us;
         // Commands are issued in time order, so their switches are too.
         shared.switches.push((at, on));
@@ -376,11 +359,6 @@ impl Led for SimLed {
 }
 
 impl SimLed {
-    /// The state last commanded.
-    pub fn commanded(&self) -> bool {
-        lock(&self.shared).commanded
-    }
-
     /// The clock this driver stamps its commands with.
     pub fn clock(&self) -> RigClock {
         RigClock {
@@ -410,6 +388,25 @@ impl RigClock {
             Pacing::Virtual => lock(&self.shared).now_us + self.host_delay_us,
         }
     }
+}
+
+/// Calibrates the LED timing of a simulated rig with its exposure and its
+/// clock, so the latency is measured too (the loop every wearable runs
+/// before streaming).
+pub fn calibrate_rig(
+    camera: &mut SimCamera,
+    led: &mut SimLed,
+) -> Result<Calibration, CalibrateError> {
+    let exposure = camera.exposure();
+    let clock = led.clock();
+    let mut command_clock = move || clock.now_us();
+    calibrate(
+        camera,
+        led,
+        &CalibrateOptions::default(),
+        Some(exposure),
+        Some(&mut command_clock),
+    )
 }
 
 #[cfg(test)]

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use retroloc_sim::{PoseLayers, Scene};
 
-use super::sim_rig::{Pacing, RigTiming, SimRig, render_walk};
+use super::sim_rig::{Pacing, RigTiming, SimRig, calibrate_rig, render_walk};
 use super::*;
 
 fn scene() -> Arc<Scene> {
@@ -33,17 +33,7 @@ fn rig(latency_ms: f64) -> (sim_rig::SimCamera, sim_rig::SimLed) {
 
 fn calibrated(latency_ms: f64) -> Calibration {
     let (mut camera, mut led) = rig(latency_ms);
-    let exposure = camera.exposure();
-    let clock = led.clock();
-    let mut command_clock = move || clock.now_us();
-    let c = calibrate(
-        &mut camera,
-        &mut led,
-        &CalibrateOptions::default(),
-        Some(exposure),
-        Some(&mut command_clock),
-    )
-    .expect("calibration");
+    let c = calibrate_rig(&mut camera, &mut led).expect("calibration");
     eprintln!("latency {latency_ms} ms: {c:?}");
     c
 }

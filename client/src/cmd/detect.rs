@@ -53,13 +53,7 @@ fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
         detections: out
             .detections
             .iter()
-            .map(|d| DetectionRecord {
-                id: d.id,
-                grid: d.grid,
-                corners_px: d.corners_px.map(|p| [round3(p.x), round3(p.y)]),
-                score: round3(d.score),
-                corner_sigma_px: Some(d.corner_sigma_px.map(round3)),
-            })
+            .map(DetectionRecord::from_detection)
             .collect(),
         rejected: if debug {
             out.rejected
@@ -73,11 +67,6 @@ fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
             Vec::new()
         },
     }
-}
-
-/// Rounds to a thousandth (of a pixel): finer digits are noise.
-fn round3(v: f64) -> f64 {
-    (v * 1000.0).round() / 1000.0
 }
 
 /// Runs `retroloc detect`.

@@ -47,21 +47,6 @@ pub enum OutgoingMessage {
     Binary(Vec<u8>),
 }
 
-impl OutgoingMessage {
-    /// Size in bytes.
-    pub fn len(&self) -> usize {
-        match self {
-            OutgoingMessage::Text(t) => t.len(),
-            OutgoingMessage::Binary(b) => b.len(),
-        }
-    }
-
-    /// Whether the message is empty (never, for a built observation).
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
-
 /// An observation could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum ObserveError {
@@ -107,11 +92,6 @@ impl ObservationBuilder {
         }
     }
 
-    /// The mode.
-    pub fn mode(&self) -> SendMode {
-        self.mode
-    }
-
     /// The observation of `pair`, numbered in sequence.
     pub fn build(&mut self, pair: &PairRef<'_>) -> Result<Outgoing, ObserveError> {
         let seq = self.next_seq;
@@ -126,13 +106,7 @@ impl ObservationBuilder {
                 let detections: Vec<DetectionRecord> = out
                     .detections
                     .iter()
-                    .map(|d| DetectionRecord {
-                        id: d.id,
-                        grid: d.grid,
-                        corners_px: d.corners_px.map(|p| [round3(p.x), round3(p.y)]),
-                        score: round3(d.score),
-                        corner_sigma_px: Some(d.corner_sigma_px.map(round4)),
-                    })
+                    .map(DetectionRecord::from_detection)
                     .collect();
                 OutgoingMessage::Text(
                     json!({
@@ -175,14 +149,4 @@ impl ObservationBuilder {
             message,
         })
     }
-}
-
-/// Rounds to a thousandth (of a pixel): finer digits are noise.
-fn round3(v: f64) -> f64 {
-    (v * 1000.0).round() / 1000.0
-}
-
-/// Rounds to a ten-thousandth (corner sigmas are a few hundredths).
-fn round4(v: f64) -> f64 {
-    (v * 10000.0).round() / 10000.0
 }

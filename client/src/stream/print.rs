@@ -1,13 +1,12 @@
 //! Fixes as a person reads them, one line each.
 
-use nalgebra::{Quaternion, UnitQuaternion};
+use nalgebra::Vector3;
+use retroloc_core::map::rotation_from_wxyz;
 use retroloc_server::wire::FixOut;
 
 /// Heading of the camera's image x axis from the floor's x axis, degrees.
 pub fn yaw_deg(rotation_wxyz: [f64; 4]) -> f64 {
-    let [w, x, y, z] = rotation_wxyz;
-    let q = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-    let ex = q * nalgebra::Vector3::x();
+    let ex = rotation_from_wxyz(rotation_wxyz) * Vector3::x();
     ex.y.atan2(ex.x).to_degrees()
 }
 

@@ -3,7 +3,8 @@
 //! summary adds up; never timings (speed is measured with the generator
 //! itself and criterion, see docs/PERFORMANCE.md).
 
-use retroloc_client::loadgen::{self, LoadConfig, LocalServer, Mode, Summary, Target};
+use retroloc_client::demo::LocalServer;
+use retroloc_client::loadgen::{self, LoadConfig, Mode, Summary, Target};
 
 #[track_caller]
 fn check_consistent(s: &Summary) {
@@ -62,16 +63,21 @@ async fn pairs_are_detected_by_the_server() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_refused_token_is_counted_as_errors_not_fixes() {
     let scene = retroloc_sim::Scene::builtin("paper").unwrap();
-    let server = LocalServer::start(&scene, 60.0, 1).await.unwrap();
+    let server = LocalServer::start_with("127.0.0.1:0".parse().unwrap(), &scene, |c| {
+        c.max_messages_per_s = 60.0;
+        c.pool_size = 1;
+    })
+    .await
+    .unwrap();
     let mut config = LoadConfig::new(2, 10.0, 0.5);
     config.warmup_s = 0.0;
     config.target = Some(Target {
-        url: server.url.clone(),
+        url: server.ws_url(),
         token: "rlt_not_a_token".into(),
         building: loadgen::BUILDING.into(),
     });
     let s = loadgen::run(&config).await.unwrap();
-    server.stop().await;
+    server.stop().await.unwrap();
     assert_eq!((s.connected, s.errors, s.sent, s.answered), (0, 2, 0, 0));
     assert!(
         s.error_samples.iter().all(|e| e.contains("401")),
