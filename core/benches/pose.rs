@@ -9,9 +9,10 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2};
 use retroloc_core::CameraModel;
 use retroloc_core::pose::testing::{Rng, camera_pose, observe, paper_map};
-use retroloc_core::pose::{Solver, SolverConfig};
+use retroloc_core::pose::{PlanePoint, Solver, SolverConfig, WarmStart, ippe};
 use retroloc_core::track::{Tracker, TrackerConfig};
 
 fn bench_solve(c: &mut Criterion) {
@@ -34,6 +35,33 @@ fn bench_solve(c: &mut Criterion) {
     c.bench_function("solve_6_markers_with_prior", |b| {
         b.iter(|| solver.solve(&map, &camera, black_box(&all[..6]), Some(&prior)))
     });
+    // What a server session does for each observation: every visible
+    // marker, started from the tracker's prediction (here 2 mm and 0.1
+    // degrees off the truth).
+    let predicted = Isometry3::from_parts(
+        Translation3::new(0.002, -0.001, 0.001),
+        UnitQuaternion::from_euler_angles(0.001, -0.001, 0.0015),
+    ) * truth;
+    let warm = WarmStart {
+        floor_index: 0,
+        floor_from_camera: predicted,
+    };
+    assert!(
+        solver
+            .solve_warm(&map, &camera, &all, Some(&predicted), Some(&warm))
+            .is_ok()
+    );
+    c.bench_function(&format!("solve_{}_markers_warm", all.len()), |b| {
+        b.iter(|| {
+            solver.solve_warm(
+                &map,
+                &camera,
+                black_box(&all),
+                Some(&predicted),
+                Some(&warm),
+            )
+        })
+    });
     let Ok(fix) = solver.solve(&map, &camera, &all[..6], None) else {
         return;
     };
@@ -47,5 +75,25 @@ fn bench_solve(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_solve);
+/// IPPE of one marker's four corners: the solver runs it for every
+/// detection.
+fn bench_ippe(c: &mut Criterion) {
+    let camera_from_plane = Isometry3::from_parts(
+        Translation3::new(0.3, -0.2, 1.4),
+        UnitQuaternion::from_euler_angles(0.2, -0.1, 0.7),
+    );
+    let points: Vec<PlanePoint> = [(-0.08, 0.08), (0.08, 0.08), (0.08, -0.08), (-0.08, -0.08)]
+        .iter()
+        .map(|&(x, y)| {
+            let p = camera_from_plane * Point3::new(x, y, 0.0);
+            PlanePoint {
+                plane_xy: Vector2::new(x, y),
+                image_n: Vector2::new(p.x / p.z, p.y / p.z),
+            }
+        })
+        .collect();
+    c.bench_function("ippe_square", |b| b.iter(|| ippe(black_box(&points))));
+}
+
+criterion_group!(benches, bench_solve, bench_ippe);
 criterion_main!(benches);

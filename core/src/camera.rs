@@ -273,8 +273,14 @@ impl CameraModel {
             if e.norm() < UNDISTORT_TOLERANCE {
                 return (p.norm() <= self.max_radius).then_some(p);
             }
-            let step = j.lu().solve(&e)?;
-            p -= step;
+            // The 2 x 2 Newton step by Cramer's rule (this runs for every
+            // detected point of every observation the server solves).
+            let det = j[(0, 0)] * j[(1, 1)] - j[(0, 1)] * j[(1, 0)];
+            if !det.is_normal() {
+                return None;
+            }
+            p.x -= (j[(1, 1)] * e.x - j[(0, 1)] * e.y) / det;
+            p.y -= (j[(0, 0)] * e.y - j[(1, 0)] * e.x) / det;
             if !p.x.is_finite() || !p.y.is_finite() {
                 return None;
             }

@@ -39,7 +39,11 @@ pub fn ippe(points: &[PlanePoint]) -> Option<[PlanarPose; 2]> {
     if points.len() < 4 {
         return None;
     }
-    let h = homography(points)?;
+    let h = if points.len() == 4 {
+        homography4(points)?
+    } else {
+        homography(points)?
+    };
     // Jacobian of the homography at the plane's origin, and the origin's
     // image (H is scaled so that h22 = 1).
     let j = Matrix2::new(
@@ -148,6 +152,56 @@ fn homography(points: &[PlanePoint]) -> Option<Matrix3<f64>> {
         return None;
     }
     Some(full / s)
+}
+
+/// The homography of exactly four points (a marker's corners), in closed
+/// form: each quadrilateral is the image of the unit square under a
+/// projective map (Heckbert 1989, "Fundamentals of texture mapping",
+/// square-to-quad), and `H = Q_image Q_plane^-1`. The same `H` as the DLT's
+/// exact solve, without its 8 x 8 system (this runs for every detection
+/// the server solves). Scaled so that `h22 = 1`.
+fn homography4(points: &[PlanePoint]) -> Option<Matrix3<f64>> {
+    let q_plane = square_to_quad(points.iter().map(|p| p.plane_xy))?;
+    let q_image = square_to_quad(points.iter().map(|p| p.image_n))?;
+    let full = q_image * q_plane.try_inverse()?;
+    let s = full[(2, 2)];
+    if s.is_nan() || s.abs() <= 1e-300 || !full.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    Some(full / s)
+}
+
+/// The projective map taking the unit square's corners (0,0), (1,0),
+/// (1,1), (0,1) to the four points in order; `None` if three of them are
+/// collinear.
+fn square_to_quad(mut pts: impl Iterator<Item = Vector2<f64>>) -> Option<Matrix3<f64>> {
+    let mut q = [Vector2::zeros(); 4];
+    for slot in &mut q {
+        *slot = pts.next()?;
+    }
+    let [p0, p1, p2, p3] = q;
+    let s = p0 - p1 + p2 - p3;
+    let d1 = p1 - p2;
+    let d2 = p3 - p2;
+    let det = d1.x * d2.y - d2.x * d1.y;
+    // Relative to the quad's size: collinear corners make it vanish.
+    let scale = (p1 - p0).norm_squared().max((p3 - p0).norm_squared());
+    if !(det.abs() > 1e-12 * scale) {
+        return None;
+    }
+    let g = (s.x * d2.y - d2.x * s.y) / det;
+    let h = (d1.x * s.y - s.x * d1.y) / det;
+    Some(Matrix3::new(
+        p1.x - p0.x + g * p1.x,
+        p3.x - p0.x + h * p3.x,
+        p0.x,
+        p1.y - p0.y + g * p1.y,
+        p3.y - p0.y + h * p3.y,
+        p0.y,
+        g,
+        h,
+        1.0,
+    ))
 }
 
 /// The two rotations of IPPE from the homography's Jacobian `j` at the
@@ -315,12 +369,48 @@ mod tests {
     }
 
     #[test]
+    fn four_point_homography_matches_the_dlt() {
+        let mut rng = Rng::new(11);
+        for _ in 0..200 {
+            let truth = Isometry3::from_parts(
+                Translation3::new(
+                    rng.gaussian() * 0.4,
+                    rng.gaussian() * 0.3,
+                    0.8 + rng.uniform(),
+                ),
+                UnitQuaternion::from_scaled_axis(
+                    Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.3,
+                ),
+            );
+            let mut plane = square(0.08);
+            // Not only squares: any four points in general position.
+            plane[2] += Vector2::new(rng.gaussian() * 0.02, rng.gaussian() * 0.02);
+            let points = observe(&plane, &truth);
+            let closed = homography4(&points).unwrap();
+            let dlt = homography(&points).unwrap();
+            let diff = (closed - dlt).abs().max();
+            assert!(diff < 1e-9 * dlt.abs().max(), "{closed} vs {dlt}");
+        }
+    }
+
+    #[test]
     fn degenerate_input_is_refused() {
         let p = PlanePoint {
             plane_xy: Vector2::new(0.0, 0.0),
             image_n: Vector2::new(0.0, 0.0),
         };
         assert!(ippe(&[p; 3]).is_none());
+        assert!(ippe(&[p; 4]).is_none());
         assert!(ippe(&[p; 5]).is_none());
+        // Three corners on a line.
+        let line: Vec<PlanePoint> = [0.0, 0.1, 0.2, 0.05]
+            .iter()
+            .enumerate()
+            .map(|(k, &x)| PlanePoint {
+                plane_xy: Vector2::new(x, if k == 3 { 0.1 } else { 0.0 }),
+                image_n: Vector2::new(x, if k == 3 { 0.1 } else { 0.0 }),
+            })
+            .collect();
+        assert!(ippe(&line).is_none());
     }
 }

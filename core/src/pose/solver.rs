@@ -140,7 +140,6 @@ struct Consensus {
 pub struct Solver {
     config: SolverConfig,
     points: Vec<ObsPoint>,
-    plane: Vec<PlanePoint>,
     markers: Vec<MarkerObs>,
     work: Vec<ObsPoint>,
 }
@@ -196,7 +195,6 @@ impl Solver {
             return Err(NoFix::NoDetections);
         }
         self.points.clear();
-        self.plane.clear();
         self.markers.clear();
         let mut dropped = Vec::new();
         for det in detections {
@@ -295,7 +293,6 @@ impl Solver {
                 map: shape.grid,
             });
         }
-        let start = self.points.len();
         let sigma = |s: f64| {
             if s.is_finite() && s > 0.0 {
                 s.max(self.config.min_sigma_px)
@@ -303,46 +300,51 @@ impl Solver {
                 self.config.fallback_sigma_px
             }
         };
-        let mut new_points = Vec::with_capacity(4 + det.cells_px.len());
-        for (k, xy) in shape.corners_m().iter().enumerate() {
-            let px = det.corners_px[k];
-            let n = camera.undistort_pixel(px).ok_or(DropReason::OutsideLens)?;
-            new_points.push((*xy, px, n, sigma(det.corner_sigma_px[k])));
+        // The hypotheses come from the four corners alone (IPPE of a
+        // square, as OpenCV's IPPE_SQUARE): they only start the joint
+        // solve, which uses every point; the cells' pixels need no
+        // undistortion then.
+        let corners_m = shape.corners_m();
+        let mut plane = [PlanePoint {
+            plane_xy: Vector2::zeros(),
+            image_n: Vector2::zeros(),
+        }; 4];
+        for (k, xy) in corners_m.iter().enumerate() {
+            plane[k] = PlanePoint {
+                plane_xy: Vector2::new(xy[0], xy[1]),
+                image_n: camera
+                    .undistort_pixel(det.corners_px[k])
+                    .ok_or(DropReason::OutsideLens)?,
+            };
         }
-        if self.config.use_cell_centres {
-            for c in &det.cells_px {
-                if !pm.cells.get(c.row, c.col) {
-                    continue;
-                }
-                let Some(n) = camera.undistort_pixel(c.centre_px) else {
-                    continue;
-                };
-                new_points.push((
-                    shape.cell_centre_m(c.row, c.col),
-                    c.centre_px,
-                    n,
-                    sigma(c.sigma_px),
-                ));
-            }
-        }
-        for (xy, px, n, s) in &new_points {
+        let sols = ippe(&plane).ok_or(DropReason::Degenerate)?;
+        let start = self.points.len();
+        let mut push = |xy: [f64; 2], px, s| {
             let p_floor = pm.floor_from_marker * Point3::new(xy[0], xy[1], 0.0);
             self.points.push(ObsPoint {
                 p_floor: p_floor.coords,
-                px: *px,
+                px,
                 weight: 1.0 / s,
             });
-            self.plane.push(PlanePoint {
-                plane_xy: Vector2::new(xy[0], xy[1]),
-                image_n: *n,
-            });
-        }
-        let len = new_points.len();
-        let Some(sols) = ippe(&self.plane[start..start + len]) else {
-            self.points.truncate(start);
-            self.plane.truncate(start);
-            return Err(DropReason::Degenerate);
         };
+        for (k, xy) in corners_m.iter().enumerate() {
+            push(*xy, det.corners_px[k], sigma(det.corner_sigma_px[k]));
+        }
+        if self.config.use_cell_centres {
+            // Only the cells the map's marker sets. Their ideal images lie
+            // inside the corners' (a projected square is convex, and so is
+            // the lens' valid field), so the corners' check covers them.
+            for c in &det.cells_px {
+                if pm.cells.get(c.row, c.col) {
+                    push(
+                        shape.cell_centre_m(c.row, c.col),
+                        c.centre_px,
+                        sigma(c.sigma_px),
+                    );
+                }
+            }
+        }
+        let len = self.points.len() - start;
         let marker_from_floor = pm.floor_from_marker.inverse();
         let hypotheses = sols.map(|s| {
             // The camera must be on the reflective side (marker z > 0).
@@ -352,7 +354,6 @@ impl Solver {
         });
         if hypotheses.iter().all(Option::is_none) {
             self.points.truncate(start);
-            self.plane.truncate(start);
             return Err(DropReason::WrongSide);
         }
         self.markers.push(MarkerObs {
