@@ -186,7 +186,7 @@ fn square_to_quad(mut pts: impl Iterator<Item = Vector2<f64>>) -> Option<Matrix3
     let det = d1.x * d2.y - d2.x * d1.y;
     // Relative to the quad's size: collinear corners make it vanish.
     let scale = (p1 - p0).norm_squared().max((p3 - p0).norm_squared());
-    if !(det.abs() > 1e-12 * scale) {
+    if det.is_nan() || det.abs() <= 1e-12 * scale {
         return None;
     }
     let g = (s.x * d2.y - d2.x * s.y) / det;
