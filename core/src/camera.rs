@@ -70,22 +70,30 @@ impl Distortion {
     }
 
     /// Whether the rational denominator is in use.
+    #[inline]
     pub fn is_rational(&self) -> bool {
         self.k4 != 0.0 || self.k5 != 0.0 || self.k6 != 0.0
     }
 
     /// Radial factor and its derivative with respect to r^2.
+    #[inline]
     fn radial(&self, r2: f64) -> (f64, f64) {
         let r4 = r2 * r2;
         let r6 = r4 * r2;
         let num = 1.0 + self.k1 * r2 + self.k2 * r4 + self.k3 * r6;
-        let den = 1.0 + self.k4 * r2 + self.k5 * r4 + self.k6 * r6;
         let dnum = self.k1 + 2.0 * self.k2 * r2 + 3.0 * self.k3 * r4;
+        if !self.is_rational() {
+            // The common polynomial model: no divisions (this runs for
+            // every point of every projection and undistortion).
+            return (num, dnum);
+        }
+        let den = 1.0 + self.k4 * r2 + self.k5 * r4 + self.k6 * r6;
         let dden = self.k4 + 2.0 * self.k5 * r2 + 3.0 * self.k6 * r4;
         (num / den, (dnum * den - num * dden) / (den * den))
     }
 
     /// Distorts an ideal normalized point `(x, y) = (X/Z, Y/Z)`.
+    #[inline]
     pub fn distort(&self, p: Vector2<f64>) -> Vector2<f64> {
         let (x, y) = (p.x, p.y);
         let r2 = x * x + y * y;
@@ -97,6 +105,7 @@ impl Distortion {
     }
 
     /// The distorted point and the Jacobian of [`Self::distort`] at `p`.
+    #[inline]
     pub fn distort_with_jacobian(&self, p: Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
         let (x, y) = (p.x, p.y);
         let r2 = x * x + y * y;
@@ -259,9 +268,16 @@ impl CameraModel {
     /// distorted normalized point `d`, by Newton's method on the exact
     /// model; `None` where the model cannot be inverted.
     pub fn undistort_normalized(&self, d: Vector2<f64>) -> Option<Vector2<f64>> {
-        // Start from a radial-only guess, then Newton on the full model.
-        let (k0, _) = self.dist.radial(d.norm_squared());
-        let mut p = if k0 > 0.1 { d / k0 } else { d };
+        // Start from a radial-only guess refined by two fixed-point steps
+        // (cheap: no Jacobian; they save about one Newton step in the
+        // corners of the reference lens), then Newton on the full model.
+        let mut p = d;
+        for _ in 0..3 {
+            let (k, _) = self.dist.radial(p.norm_squared());
+            if k > 0.1 {
+                p = d / k;
+            }
+        }
         for _ in 0..50 {
             let r2 = p.norm_squared();
             if r2 > self.max_radius * self.max_radius {
@@ -270,7 +286,7 @@ impl CameraModel {
             }
             let (f, j) = self.dist.distort_with_jacobian(p);
             let e = f - d;
-            if e.norm() < UNDISTORT_TOLERANCE {
+            if e.norm_squared() < UNDISTORT_TOLERANCE * UNDISTORT_TOLERANCE {
                 return (p.norm() <= self.max_radius).then_some(p);
             }
             // The 2 x 2 Newton step by Cramer's rule (this runs for every

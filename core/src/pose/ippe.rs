@@ -208,11 +208,22 @@ fn square_to_quad(mut pts: impl Iterator<Item = Vector2<f64>>) -> Option<Matrix3
 /// plane's origin and the origin's image `v`.
 fn rotations(j: &Matrix2<f64>, v: &Vector2<f64>) -> Option<[UnitQuaternion<f64>; 2]> {
     // Rv turns the optical axis onto the ray through v.
+    // The smallest such rotation, in closed form (Rodrigues about z x ray;
+    // the ray's z is positive, so 1 + c never vanishes).
     let ray = Vector3::new(v.x, v.y, 1.0).normalize();
-    let rv = UnitQuaternion::rotation_between(&Vector3::z(), &ray)
-        .unwrap_or_else(UnitQuaternion::identity)
-        .to_rotation_matrix()
-        .into_inner();
+    let (a, b, c) = (ray.x, ray.y, ray.z);
+    let k = 1.0 / (1.0 + c);
+    let rv = Matrix3::new(
+        1.0 - a * a * k,
+        -a * b * k,
+        a,
+        -a * b * k,
+        1.0 - b * b * k,
+        b,
+        -a,
+        -b,
+        c,
+    );
     // B = [I | -v] Rv[:, 0..2]
     let b = Matrix2::new(
         rv[(0, 0)] - v.x * rv[(2, 0)],

@@ -44,8 +44,8 @@ fn normal_equations(
         let mut a = [0.0f64; 6];
         let mut b = [0.0f64; 6];
         for c in 0..6 {
-            a[c] = j[(0, c)] * w;
-            b[c] = j[(1, c)] * w;
+            a[c] = j[0][c] * w;
+            b[c] = j[1][c] * w;
         }
         let mut k = 0;
         for r in 0..6 {

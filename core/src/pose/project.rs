@@ -6,7 +6,7 @@
 //! `camera_from_floor`: `p_c' = exp(w) p_c + dt` (so `dt` is in the camera
 //! frame, metres, and `w` a rotation vector, radians).
 
-use nalgebra::{Isometry3, Matrix3, Point2, SMatrix, Vector2, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point2, Vector2, Vector3};
 
 use crate::camera::CameraModel;
 
@@ -62,13 +62,13 @@ pub(crate) fn project(camera: &CameraModel, pc: &Vector3<f64>) -> Option<Point2<
     Some(camera.normalized_to_pixel(camera.dist.distort(n)))
 }
 
-/// Pixel of a camera-frame point and its 2x6 Jacobian with respect to the
-/// left pose perturbation `[dt, w]`.
+/// Pixel of a camera-frame point and its 2x6 Jacobian (two rows) with
+/// respect to the left pose perturbation `[dt, w]`.
 #[inline]
 pub(crate) fn project_with_jacobian(
     camera: &CameraModel,
     pc: &Vector3<f64>,
-) -> Option<(Point2<f64>, SMatrix<f64, 2, 6>)> {
+) -> Option<(Point2<f64>, [[f64; 6]; 2])> {
     if pc.z <= MIN_DEPTH_M {
         return None;
     }
@@ -80,25 +80,17 @@ pub(crate) fn project_with_jacobian(
         return None;
     }
     let (d, jd) = camera.dist.distort_with_jacobian(n);
-    // d n / d xi: the classic normalized-plane Jacobian.
-    let jn = SMatrix::<f64, 2, 6>::new(
-        iz,
-        0.0,
-        -x * iz,
-        -x * y,
-        1.0 + x * x,
-        -y,
-        0.0,
-        iz,
-        -y * iz,
-        -(1.0 + y * y),
-        x * y,
-        x,
-    );
-    let mut j = jd * jn;
+    // d n / d xi: the classic normalized-plane Jacobian, then through the
+    // lens (2 x 2) and the focal lengths, written out: this runs for every
+    // point of every Levenberg–Marquardt iteration.
+    let n0 = [iz, 0.0, -x * iz, -x * y, 1.0 + x * x, -y];
+    let n1 = [0.0, iz, -y * iz, -(1.0 + y * y), x * y, x];
+    let (a0, a1) = (camera.fx * jd[(0, 0)], camera.fx * jd[(0, 1)]);
+    let (b0, b1) = (camera.fy * jd[(1, 0)], camera.fy * jd[(1, 1)]);
+    let mut j = [[0.0; 6]; 2];
     for c in 0..6 {
-        j[(0, c)] *= camera.fx;
-        j[(1, c)] *= camera.fy;
+        j[0][c] = a0 * n0[c] + a1 * n1[c];
+        j[1][c] = b0 * n0[c] + b1 * n1[c];
     }
     Some((camera.normalized_to_pixel(d), j))
 }
@@ -146,11 +138,8 @@ mod tests {
                 project(&camera, &pc2).unwrap()
             };
             let num = (f(1.0) - f(-1.0)) / (2.0 * h);
-            assert!(
-                (num - j.column(k)).norm() < 1e-4,
-                "column {k}: {num} vs {}",
-                j.column(k)
-            );
+            let col = Vector2::new(j[0][k], j[1][k]);
+            assert!((num - col).norm() < 1e-4, "column {k}: {num} vs {col}");
         }
     }
 }
