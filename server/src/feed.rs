@@ -47,7 +47,7 @@ where
             },
             fix = rx.recv() => {
                 let out = match fix {
-                    Ok(fix) => ServerOut::Fix(Box::new((*fix).clone())),
+                    Ok(fix) => ServerOut::Fix(fix),
                     Err(RecvError::Lagged(count)) => {
                         metrics.feed_skipped(count);
                         ServerOut::Skipped { count }
@@ -150,7 +150,7 @@ mod tests {
         }
         let total = 3 * FEED_CAPACITY as u64;
         for seq in 0..total {
-            hub.publish(FixOut::without_fix("b", 1, Some(seq), 0));
+            hub.publish(Arc::new(FixOut::without_fix("b", 1, Some(seq), 0)));
         }
         let (mut fixes, mut skipped, mut notices) = (0u64, 0u64, 0);
         while fixes + skipped < total {
@@ -173,7 +173,7 @@ mod tests {
             "{fixes} fixes, {skipped} skipped"
         );
         // Still subscribed: a later fix arrives.
-        hub.publish(FixOut::without_fix("b", 1, Some(total), 0));
+        hub.publish(Arc::new(FixOut::without_fix("b", 1, Some(total), 0)));
         let Some(Message::Text(t)) = rx.recv().await else {
             panic!("feed ended")
         };

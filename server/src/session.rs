@@ -267,8 +267,11 @@ where
                     fix.user = Some(h.user.clone());
                     fix.observations_dropped = Some(dropped);
                     metrics.answer(fix.position_m.is_some());
-                    h.hub.publish(fix.clone());
-                    if !send(&mut sink, &ServerOut::Fix(Box::new(fix))).await {
+                    // One fix, shared by the answer, the feed and the
+                    // current-fix table: no copies.
+                    let fix = Arc::new(fix);
+                    h.hub.publish(Arc::clone(&fix));
+                    if !send(&mut sink, &ServerOut::Fix(fix)).await {
                         break;
                     }
                     match (pending.take(), live.clone()) {
@@ -299,7 +302,7 @@ where
                     };
                     metrics.observation();
                     let Some(l) = live.clone() else {
-                        if !send(&mut sink, &ServerOut::Fix(Box::new(no_map_answer(&h.building, &h.user, &obs)))).await {
+                        if !send(&mut sink, &ServerOut::Fix(Arc::new(no_map_answer(&h.building, &h.user, &obs)))).await {
                             break;
                         }
                         continue;

@@ -32,7 +32,7 @@ pub struct BuildingHub {
     /// Every fix of the building, for the live feed.
     pub feed: broadcast::Sender<Arc<FixOut>>,
     /// The current fix of each user.
-    pub current: Mutex<HashMap<String, FixOut>>,
+    pub current: Mutex<HashMap<String, Arc<FixOut>>>,
     /// Set when the building is deleted: sessions close.
     pub deleted: watch::Sender<bool>,
 }
@@ -49,10 +49,14 @@ impl BuildingHub {
     }
 
     /// Records a user's fix as current and sends it to the feed.
-    pub fn publish(&self, fix: FixOut) {
-        let fix = Arc::new(fix);
+    pub fn publish(&self, fix: Arc<FixOut>) {
         if let (Some(user), Ok(mut cur)) = (&fix.user, self.current.lock()) {
-            cur.insert(user.clone(), (*fix).clone());
+            match cur.get_mut(user) {
+                Some(slot) => *slot = Arc::clone(&fix),
+                None => {
+                    cur.insert(user.clone(), Arc::clone(&fix));
+                }
+            }
         }
         // No subscriber is not an error.
         let _ = self.feed.send(fix);

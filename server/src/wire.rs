@@ -363,7 +363,7 @@ pub enum ServerOut {
         map_version: Option<u64>,
     },
     /// A fix.
-    Fix(Box<FixOut>),
+    Fix(std::sync::Arc<FixOut>),
     /// The building's map changed; later fixes use this version.
     Map {
         /// The new version.

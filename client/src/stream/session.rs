@@ -130,7 +130,7 @@ pub enum SessionEvent {
     /// A fix, with the time from sending its observation to the answer.
     Fix {
         /// The fix.
-        fix: Box<FixOut>,
+        fix: std::sync::Arc<FixOut>,
         /// Send to answer.
         latency: Duration,
     },

@@ -25,7 +25,7 @@ pub async fn all(
         .lock()
         .map_err(|_| AppError::Internal("fix table lock poisoned".into()))?
         .values()
-        .cloned()
+        .map(|f| FixOut::clone(f))
         .collect();
     fixes.sort_by(|a, b| a.user.cmp(&b.user));
     Ok(Json(FixesOut { building, fixes }))
@@ -47,7 +47,7 @@ pub async fn one(
         .lock()
         .map_err(|_| AppError::Internal("fix table lock poisoned".into()))?
         .get(&user)
-        .cloned();
+        .map(|f| FixOut::clone(f));
     fix.map(Json).ok_or_else(|| {
         AppError::NotFound(format!(
             "user \"{user}\" has no fix in building \"{building}\""

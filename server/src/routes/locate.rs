@@ -47,7 +47,7 @@ async fn answer(
     metrics.answer(fix.position_m.is_some());
     if let Some(user) = user {
         fix.user = Some(user);
-        hub.publish(fix.clone());
+        hub.publish(Arc::new(fix.clone()));
     }
     Ok(fix)
 }
