@@ -194,7 +194,7 @@ impl Engine {
             Ok(fix) => {
                 out.markers.clone_from(&fix.markers);
                 out.dropped = fix.dropped.iter().map(dropped).collect();
-                out.rms_px = Some(fix.corner_rms_px);
+                out.rms_px = Some(to_decimals(fix.corner_rms_px, 3));
                 self.last_confidence = confidence(fix);
             }
             Err(no) => {
@@ -268,19 +268,58 @@ fn zones_at(map: &BuildingMap, index: usize, p: [f64; 3]) -> Vec<ZoneOut> {
     })
 }
 
+/// The covariance row-major, each entry to four significant digits (its
+/// own uncertainty is far larger; 17 digits would triple the fix's size
+/// on the wire for nothing).
 fn flat(m: &Matrix6<f64>) -> Vec<f64> {
     (0..6)
-        .flat_map(|r| (0..6).map(move |c| m[(r, c)]))
+        .flat_map(|r| (0..6).map(move |c| significant(m[(r, c)], 4)))
         .collect()
+}
+
+/// `v` rounded to `digits` significant digits.
+fn significant(v: f64, digits: i32) -> f64 {
+    if v == 0.0 || !v.is_finite() {
+        return v;
+    }
+    let e = digits - 1 - v.abs().log10().floor() as i32;
+    // Only exact powers of ten (10^e for e >= 0) scale, so that the
+    // result prints with the digits kept and no more.
+    let r = if e >= 0 {
+        let scale = 10f64.powi(e);
+        (v * scale).round() / scale
+    } else {
+        let scale = 10f64.powi(-e);
+        (v / scale).round() * scale
+    };
+    if r.is_finite() { r } else { v }
+}
+
+/// `v` rounded to `decimals` decimals: what the fix's figures are worth
+/// (positions to the micrometre, quaternions to 1e-9, about 1e-7 degrees).
+fn to_decimals(v: f64, decimals: i32) -> f64 {
+    // 10^decimals is exact in binary; its reciprocal would not be.
+    let scale = 10f64.powi(decimals);
+    (v * scale).round() / scale
+}
+
+fn position_out(p: [f64; 3]) -> [f64; 3] {
+    p.map(|x| to_decimals(x, 6))
+}
+
+fn rotation_out(q: [f64; 4]) -> [f64; 4] {
+    q.map(|x| to_decimals(x, 9))
 }
 
 fn fill_fix(out: &mut FixOut, map: &BuildingMap, fix: &Fix) {
     let p = fix.position_m();
     out.floor = floor_out(map, fix.floor_index, confidence(fix));
-    out.position_m = Some(p);
-    out.rotation_wxyz = Some(wxyz_from_rotation(&fix.floor_from_camera.rotation));
+    out.position_m = Some(position_out(p));
+    out.rotation_wxyz = Some(rotation_out(wxyz_from_rotation(
+        &fix.floor_from_camera.rotation,
+    )));
     out.zones = zones_at(map, fix.floor_index, p);
-    out.accuracy_radius_m = Some(fix.accuracy_radius_m);
+    out.accuracy_radius_m = Some(to_decimals(fix.accuracy_radius_m, 6));
     out.covariance = Some(flat(&fix.covariance));
 }
 
@@ -293,11 +332,34 @@ fn fill_tracked(out: &mut FixOut, map: &BuildingMap, s: &TrackState, confidence:
     cov.fixed_view_mut::<3, 3>(3, 3)
         .copy_from(&s.rotation_covariance);
     out.floor = floor_out(map, s.floor_index, confidence);
-    out.position_m = Some(p);
-    out.rotation_wxyz = Some(wxyz_from_rotation(&s.floor_from_camera.rotation));
+    out.position_m = Some(position_out(p));
+    out.rotation_wxyz = Some(rotation_out(wxyz_from_rotation(
+        &s.floor_from_camera.rotation,
+    )));
     out.zones = zones_at(map, s.floor_index, p);
-    out.accuracy_radius_m = Some(s.accuracy_radius_m);
+    out.accuracy_radius_m = Some(to_decimals(s.accuracy_radius_m, 6));
     out.covariance = Some(flat(&cov));
     out.stale = s.stale;
     out.tracked = true;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn figures_are_rounded_to_what_they_are_worth() {
+        let text = |v: f64| serde_json::to_string(&v).unwrap_or_default();
+        assert_eq!(text(significant(2.123_456_789e-8, 4)), "2.123e-8");
+        assert_eq!(text(significant(-0.000_123_456, 4)), "-0.0001235");
+        assert_eq!(text(significant(0.0, 4)), "0.0");
+        assert_eq!(text(significant(1234.5678, 4)), "1235.0");
+        assert_eq!(text(significant(123_456.0, 4)), "123500.0");
+        assert_eq!(text(to_decimals(0.600_203_123_456, 6)), "0.600203");
+        assert_eq!(text(to_decimals(-1.511_835_5, 6)), "-1.511836");
+        assert_eq!(text(to_decimals(0.999_738_512_345, 9)), "0.999738512");
+        // Not numbers stay what they are.
+        assert!(significant(f64::NAN, 4).is_nan());
+        assert_eq!(significant(f64::INFINITY, 4), f64::INFINITY);
+    }
 }
