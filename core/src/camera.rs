@@ -300,6 +300,14 @@ impl CameraModel {
             if !p.x.is_finite() || !p.y.is_finite() {
                 return None;
             }
+            // Newton converges quadratically: from an error below 1e-8, with
+            // the model well conditioned here (the lens is near 1:1 away
+            // from its fold), the step just taken leaves about 1e-16, far
+            // below the tolerance, so the check would only cost one more
+            // evaluation.
+            if e.norm_squared() < 1e-16 && det > 0.05 {
+                return (p.norm() <= self.max_radius).then_some(p);
+            }
         }
         let (f, _) = self.dist.distort_with_jacobian(p);
         ((f - d).norm() < 1e-9 && p.norm() <= self.max_radius).then_some(p)
@@ -361,6 +369,21 @@ mod tests {
             dp[axis] = h;
             let num = (c.dist.distort(p + dp) - c.dist.distort(p - dp)) / (2.0 * h);
             assert!((num - j.column(axis)).norm() < 1e-6, "axis {axis}");
+        }
+    }
+
+    #[test]
+    fn undistortion_is_exact_over_the_whole_image() {
+        for c in [CameraModel::reference(), rational()] {
+            let mut worst = 0.0f64;
+            for v in (0..=96).map(|i| -0.5 + f64::from(i) * 5.0) {
+                for u in (0..=128).map(|i| -0.5 + f64::from(i) * 5.0) {
+                    let n = c.undistort_pixel(Point2::new(u, v)).unwrap();
+                    let back = c.project(&Vector3::new(n.x, n.y, 1.0)).unwrap();
+                    worst = worst.max((back.x - u).abs()).max((back.y - v).abs());
+                }
+            }
+            assert!(worst < 1e-8, "worst {worst:e} px");
         }
     }
 
