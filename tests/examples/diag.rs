@@ -7,7 +7,8 @@
 //! reads a folder written by `retroloc sim` (its `camera.json`, `map.json`,
 //! pairs and truth).
 //!
-//! Environment: MIN_CONTRAST, MIN_VALUE, FRACTION, MIN_MARGIN, PSF, SAT_MARGIN, TAPS override
+//! Environment: MIN_CONTRAST, MIN_VALUE, FRACTION, MIN_MARGIN, PSF, SAT_MARGIN, TAPS, MIN_SEP,
+//! SOFT_CONTRAST, SOFT (0/1) override
 //! the configuration; DIAG_PNG writes the amplified difference, the LED-on
 //! frame and the foreground of each pair to /tmp; QUIET prints the tally
 //! only.
@@ -103,6 +104,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(v) = env("TAPS") {
         config.edge_along_half_taps = v as usize;
+    }
+    if let Some(v) = env("MIN_SEP") {
+        config.min_separation = v;
+    }
+    if let Some(v) = env("SOFT_CONTRAST") {
+        config.soft_min_contrast = v;
+    }
+    if let Some(v) = env("SOFT") {
+        config.soft_decode = v > 0.0;
     }
     if let Some(v) = env("SAT_MARGIN") {
         config.saturation_margin_px = v as u8;
@@ -276,7 +286,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             let reasons: Vec<String> = near
                 .iter()
-                .map(|r| format!("{} {:?}", r.reason, r.bbox))
+                .map(|r| {
+                    let q = r.quad_px.map(|q| q.map(|p| [p.x.round(), p.y.round()]));
+                    format!("{} {:?} quad {:?}", r.reason, r.bbox, q)
+                })
                 .collect();
             println!(
                 "  missed {} at ({cx:.0}, {cy:.0}) r {:.0} edge {min_edge:.0}px, max diff {maxd}, \

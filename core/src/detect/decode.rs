@@ -90,6 +90,9 @@ pub enum DecodeFailure {
     CornerRule,
     /// A cell is too close to the threshold to be sure.
     LowMargin,
+    /// The soft read against the map's IDs found no ID (and turn) clearly
+    /// better than every other.
+    Ambiguous,
 }
 
 /// The frame's brightness as a plane over the marker, `a + b x + c y` in
@@ -414,6 +417,248 @@ impl GridSampler<'_> {
             .sum();
         let sigma = (f64::from(read.noise) * (spread2 / 2.0).sqrt() / sw).max(0.03);
         Some((m, sigma))
+    }
+}
+
+/// The map's IDs of one shape, each as the bit masks (`r * N + c`) of the
+/// grid it would be sampled as in each of the four turns: `masks[k]` is the
+/// sampled grid whose reading needs `k` clockwise quarter turns.
+#[derive(Debug, Clone, Default)]
+pub struct IdBook {
+    /// `(id, masks)` per ID.
+    pub entries: Vec<(u64, [u64; 4])>,
+}
+
+impl IdBook {
+    /// Adds an ID of an `n x n` grid (ignored if out of range).
+    pub fn push(&mut self, n: u32, id: u64) {
+        let Ok(canonical) = CellGrid::encode(n, id) else {
+            return;
+        };
+        // sampled.rotated_cw(k) == canonical  <=>  sampled == canonical
+        // turned by 4 - k.
+        let masks = [0u8, 1, 2, 3].map(|k| canonical.rotated_cw((4 - k) % 4).bits());
+        self.entries.push((id, masks));
+    }
+}
+
+/// Parameters of the soft read.
+#[derive(Debug, Clone, Copy)]
+pub struct SoftParams {
+    /// Least gain in squared residual (in noise variances) of the best
+    /// (ID, turn) over the runner-up.
+    pub min_separation: f64,
+    /// Least set-minus-blank level of the best hypothesis, in noise sigmas.
+    pub min_contrast_sigmas: f64,
+}
+
+/// The outcome of a soft read.
+#[derive(Debug, Clone)]
+pub struct SoftRead {
+    /// The evidence, `sampled` being the chosen ID's grid as sampled.
+    pub read: GridRead,
+    /// The chosen ID and turn.
+    pub decoded: crate::marker::Decoded,
+    /// Squared-residual gain over the runner-up, in noise variances.
+    pub separation: f64,
+}
+
+impl GridSampler<'_> {
+    /// Mean of the linear difference over the square of half-side `half_m`
+    /// (marker metres) around a marker point, 4 x 4 bilinear samples taken
+    /// through the homography and the lens: it follows a cell's footprint
+    /// however the marker is tilted.
+    fn area_mean(&self, x_m: f64, y_m: f64, half_m: f64) -> Option<f32> {
+        let mut sum = 0f32;
+        for j in 0..4 {
+            let dy = half_m * ((f64::from(j) + 0.5) / 2.0 - 1.0);
+            for i in 0..4 {
+                let dx = half_m * ((f64::from(i) + 0.5) / 2.0 - 1.0);
+                sum += self.sample_m(x_m + dx, y_m + dy)?;
+            }
+        }
+        Some(sum / 16.0)
+    }
+
+    /// Soft read for cells too small to threshold one by one: each cell's
+    /// level averaged over its footprint and levelled by the frame's plane,
+    /// then the (ID, turn) among `book` whose two-level pattern fits the
+    /// levels best (least squares, the set and blank levels fitted per
+    /// hypothesis). Accepted only if it beats every other hypothesis by
+    /// `min_separation` noise variances, its set cells stand out of its
+    /// blank ones, every cell lies on its side of the midway level, and the
+    /// inside is not lit above its surround. Since the map's IDs differ in
+    /// at least three cells (two for turns of one ID), a wrong pick needs
+    /// several cells to be misread at once.
+    pub fn read_soft(&self, params: &SoftParams, book: &IdBook) -> Result<SoftRead, DecodeFailure> {
+        let s = self.shape;
+        let n = s.grid;
+        if n * n > 64 || book.entries.is_empty() {
+            return Err(DecodeFailure::Ambiguous);
+        }
+        let e = s.edge_m;
+        let half = e / 2.0;
+        let mid = half - s.frame_m / 2.0;
+        let mut frame = [0f32; 24];
+        let mut frame_at = [(0.0f64, 0.0f64); 24];
+        for k in 0..6usize {
+            let u = -mid + 2.0 * mid * (k as f64 + 0.5) / 6.0;
+            for (j, (x, y)) in [(u, mid), (mid, -u), (-u, -mid), (-mid, u)]
+                .into_iter()
+                .enumerate()
+            {
+                let i = 4 * k + j;
+                frame[i] = self.sample_m(x, y).unwrap_or(f32::NAN);
+                frame_at[i] = (x / half, y / half);
+            }
+        }
+        let mut sorted: Vec<f32> = frame.iter().copied().filter(|v| v.is_finite()).collect();
+        if sorted.len() < 18 {
+            return Err(DecodeFailure::OutOfImage);
+        }
+        let frame_level = median(&mut sorted);
+        if frame_level <= 0.0 {
+            return Err(DecodeFailure::LowContrast);
+        }
+        let plane = FramePlane::fit(&frame, &frame_at, frame_level);
+        let gain = |x: f64, y: f64| (plane.at(x / half, y / half) / plane.a).clamp(0.5, 2.0);
+        // The footprint: the cell itself, kept clear of its neighbours'
+        // blur.
+        let area = (s.cell_m / 2.0).max(0.3 * s.pitch_m().min(2.0 * s.cell_m));
+        let mut v = [0f32; 64];
+        let cells = (n * n) as usize;
+        for r in 0..n {
+            for c in 0..n {
+                let [x, y] = s.cell_centre_m(r, c);
+                let a = self
+                    .area_mean(x, y, area)
+                    .ok_or(DecodeFailure::OutOfImage)?;
+                v[(r * n + c) as usize] = a / gain(x, y);
+            }
+        }
+        let total: f64 = v[..cells].iter().map(|&x| f64::from(x)).sum();
+        let total2: f64 = v[..cells].iter().map(|&x| f64::from(x).powi(2)).sum();
+        // Best and runner-up by residual sum of squares.
+        let (mut best, mut second) = ((f64::INFINITY, 0u64, 0u8, 0u64), f64::INFINITY);
+        for &(id, masks) in &book.entries {
+            for (k, &m) in masks.iter().enumerate() {
+                let (mut s1, mut n1) = (0f64, 0u32);
+                let mut bits = m;
+                while bits != 0 {
+                    let i = bits.trailing_zeros() as usize;
+                    s1 += f64::from(v[i]);
+                    n1 += 1;
+                    bits &= bits - 1;
+                }
+                let n0 = cells as u32 - n1;
+                if n1 == 0 || n0 == 0 {
+                    continue;
+                }
+                let s0 = total - s1;
+                if s1 / f64::from(n1) <= s0 / f64::from(n0) {
+                    continue;
+                }
+                let rss = total2 - s1 * s1 / f64::from(n1) - s0 * s0 / f64::from(n0);
+                if rss < best.0 {
+                    second = best.0;
+                    best = (rss, id, k as u8, m);
+                } else if rss < second {
+                    second = rss;
+                }
+            }
+        }
+        let (rss, id, k, mask) = best;
+        if !rss.is_finite() {
+            return Err(DecodeFailure::LowContrast);
+        }
+        let n1 = mask.count_ones();
+        let n0 = cells as u32 - n1;
+        let (mut s1, mut s0) = (0f64, 0f64);
+        for (i, &x) in v[..cells].iter().enumerate() {
+            if mask >> i & 1 == 1 {
+                s1 += f64::from(x);
+            } else {
+                s0 += f64::from(x);
+            }
+        }
+        let (mu1, mu0) = (s1 / f64::from(n1), s0 / f64::from(n0));
+        // Every cell must lie on its hypothesis' side of the midway level:
+        // the soft read only settles cells too faint for a fixed margin, it
+        // never overrules a cell. So a marker the map lacks, one cell from
+        // a map ID, still does not read as that ID.
+        let midway = 0.5 * (mu0 + mu1);
+        let against = v[..cells]
+            .iter()
+            .enumerate()
+            .any(|(i, &x)| (mask >> i & 1 == 1) != (f64::from(x) > midway));
+        if against {
+            return Err(DecodeFailure::Ambiguous);
+        }
+        // Noise of a footprint mean: the fit's own residual, but never below
+        // what the same footprint reads between the cells (diagonal
+        // midpoints, farthest from every cell).
+        let p = s.pitch_m();
+        let mut gaps = Vec::with_capacity(((n - 1) * (n - 1)) as usize);
+        for r in 0..n - 1 {
+            for c in 0..n - 1 {
+                let [x, y] = s.cell_centre_m(r, c);
+                let (gx, gy) = (x + p / 2.0, y - p / 2.0);
+                if let Some(g) = self.area_mean(gx, gy, area) {
+                    gaps.push(g / gain(gx, gy));
+                }
+            }
+        }
+        if gaps.len() < 2 {
+            return Err(DecodeFailure::OutOfImage);
+        }
+        let gap_level = median(&mut gaps);
+        let mut dev: Vec<f32> = gaps.iter().map(|g| (g - gap_level).abs()).collect();
+        let gap_sigma = f64::from(median(&mut dev)) * 1.4826;
+        let dof = (cells as f64 - 2.0).max(1.0);
+        let sigma = (rss / dof).sqrt().max(gap_sigma).max(0.05);
+        if (mu1 - mu0) / sigma < params.min_contrast_sigmas {
+            return Err(DecodeFailure::LowContrast);
+        }
+        // The inside of a marker is as dark as the ceiling around it; a
+        // glowing occluder over it would hide cells.
+        let out = half + s.frame_m * 0.9;
+        let mut outside = Vec::with_capacity(16);
+        for q in 0..4 {
+            let u = -half + e * (f64::from(q) + 0.5) / 4.0;
+            for (x, y) in [(u, out), (out, -u), (-u, -out), (-out, u)] {
+                if let Some(o) = self.sample_m(x, y) {
+                    outside.push(o);
+                }
+            }
+        }
+        if outside.len() < 8 {
+            return Err(DecodeFailure::OutOfImage);
+        }
+        let around = f64::from(median(&mut outside));
+        if mu0 - around > 0.3 * (mu1 - mu0) + 2.0 * sigma {
+            return Err(DecodeFailure::GapNotDark);
+        }
+        let separation = (second - rss) / (sigma * sigma);
+        if separation < params.min_separation {
+            return Err(DecodeFailure::Ambiguous);
+        }
+        let mut sampled = CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
+        for r in 0..n {
+            for c in 0..n {
+                sampled.set(r, c, mask >> (r * n + c) & 1 == 1);
+            }
+        }
+        Ok(SoftRead {
+            read: GridRead {
+                sampled,
+                frame_level,
+                gap_level: mu0 as f32,
+                noise: sigma as f32,
+                margin: (separation / (4.0 * params.min_separation)).min(1.0),
+            },
+            decoded: crate::marker::Decoded { id, rotation: k },
+            separation,
+        })
     }
 }
 

@@ -205,22 +205,42 @@ impl EdgeScratch {
                 // A faint side is tried again with scanlines averaged
                 // along the edge; a side that reads alone keeps its
                 // sharper points.
-                let line =
-                    match self.fit_side(side, a, b, thickness_px, window, img, lens, params, 0) {
-                        Err(EdgeFailure::TooFewPoints { .. }) if params.along_half_taps > 0 => self
-                            .fit_side(
+                let mut line = Err(EdgeFailure::TooFewPoints { side });
+                for t in [0, params.along_half_taps] {
+                    line = self.fit_side(side, a, b, thickness_px, window, img, lens, params, t);
+                    if !matches!(line, Err(EdgeFailure::TooFewPoints { .. }))
+                        || params.along_half_taps == 0
+                    {
+                        break;
+                    }
+                }
+                // A quad from a ring the threshold broke may cut a corner
+                // off, so part of the side lies outside the search window:
+                // the points found fix the line, and the side is searched
+                // again along it.
+                if matches!(line, Err(EdgeFailure::TooFewPoints { .. })) && self.points.len() >= 6 {
+                    if let Some((a2, b2)) = self.recentred(a, b, lens) {
+                        for t in [0, params.along_half_taps] {
+                            line = self.fit_side(
                                 side,
-                                a,
-                                b,
+                                a2,
+                                b2,
                                 thickness_px,
                                 window,
                                 img,
                                 lens,
                                 params,
-                                params.along_half_taps,
-                            )?,
-                        other => other?,
-                    };
+                                t,
+                            );
+                            if !matches!(line, Err(EdgeFailure::TooFewPoints { .. }))
+                                || params.along_half_taps == 0
+                            {
+                                break;
+                            }
+                        }
+                    }
+                }
+                let line = line?;
                 new_lines[side] = Some(line);
             }
             let Some(l) = new_lines.iter().copied().collect::<Option<Vec<Line>>>() else {
@@ -354,6 +374,34 @@ impl EdgeScratch {
         } else {
             (attempted, 0)
         }
+    }
+
+    /// The side from ideal `a` to `b` moved onto the line through the last
+    /// scan's points (`a` and `b` projected onto it), if that line runs
+    /// roughly along the side (within 20 degrees) and stays within a few
+    /// pixels of it.
+    fn recentred(
+        &mut self,
+        a: Vector2<f64>,
+        b: Vector2<f64>,
+        lens: &Lens,
+    ) -> Option<(Vector2<f64>, Vector2<f64>)> {
+        let (pa, pb) = (lens.to_pixel(a), lens.to_pixel(b));
+        let t = (pb - pa).normalize();
+        let line = self.fit_robust(Vector2::new(-t.y, t.x), lens, a, b).ok()?;
+        if line.count < 5 {
+            return None;
+        }
+        let dir = Vector2::new(-line.n.y, line.n.x);
+        let side = (b - a).normalize();
+        if dir.dot(&side).abs() < 20f64.to_radians().cos() {
+            return None;
+        }
+        let project = |p: Vector2<f64>| p - line.n * (line.n.dot(&p) - line.d);
+        let (a2, b2) = (project(a), project(b));
+        let scale = lens.local_scale(line.centroid);
+        let moved = ((a2 - a).norm().max((b2 - b).norm())) * scale;
+        (moved <= 8.0).then_some((a2, b2))
     }
 
     /// Fits the side's points, drops outliers (beyond 3 robust sigmas,

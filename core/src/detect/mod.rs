@@ -32,7 +32,7 @@ use crate::error::{Error, Result};
 use crate::map::BuildingMap;
 use crate::marker::MarkerType;
 use components::ComponentScratch;
-use decode::{DecodeFailure, DecodeParams, GridSampler, SquareHomography};
+use decode::{DecodeFailure, DecodeParams, GridSampler, IdBook, SoftParams, SquareHomography};
 use edges::{EdgeFailure, EdgeParams, EdgeScratch};
 use linear::{LinearDiff, linear_lut};
 use threshold::{ThresholdParams, ThresholdScratch};
@@ -109,6 +109,18 @@ pub struct DetectorConfig {
     pub frame_plane: bool,
     /// Least decision margin (0..1) of the weakest cell or gap. Default 0.25.
     pub min_margin: f64,
+    /// With a map, a quad whose cells do not read one by one (cells of 1-2
+    /// px far off axis, blurred into their gaps) is read softly: each cell
+    /// averaged over its footprint, then the best-fitting of the map's IDs
+    /// and turns, if it stands clear of all others. Default on.
+    pub soft_decode: bool,
+    /// Least gain in squared residual, in noise variances, of the soft
+    /// read's best (ID, turn) over the runner-up. Higher refuses more faint
+    /// markers; lower risks a wrong ID. Default 30.
+    pub min_separation: f64,
+    /// Least set-minus-blank level of a soft read, in noise sigmas.
+    /// Default 4.
+    pub soft_min_contrast: f64,
     /// Keep every dropped candidate with its reason in [`DetectOutput::rejected`].
     pub debug: bool,
 }
@@ -135,6 +147,9 @@ impl Default for DetectorConfig {
             edge_along_half_taps: 1,
             frame_plane: true,
             min_margin: 0.25,
+            soft_decode: true,
+            min_separation: 30.0,
+            soft_min_contrast: 4.0,
             debug: false,
         }
     }
@@ -215,6 +230,7 @@ impl std::fmt::Display for RejectReason {
                     DecodeFailure::GapNotDark => "a gap between cells is bright",
                     DecodeFailure::CornerRule => "corner cells break the rule",
                     DecodeFailure::LowMargin => "a cell is too close to the threshold",
+                    DecodeFailure::Ambiguous => "no map ID fits clearly better than the others",
                 }
             ),
             RejectReason::UnknownId(id) => write!(f, "id {id} is not in the map"),
@@ -254,6 +270,8 @@ pub struct Detector {
     lut: [f32; 256],
     /// ID -> shape index, when a map restricts the IDs.
     valid_ids: Option<HashMap<u64, usize>>,
+    /// The map's IDs per shape, for soft reads.
+    books: Vec<IdBook>,
     threshold: ThresholdScratch,
     components: ComponentScratch,
     edges: EdgeScratch,
@@ -272,6 +290,7 @@ impl Detector {
             lens: Lens::pinhole(),
             lut,
             valid_ids: None,
+            books: Vec::new(),
             threshold: ThresholdScratch::default(),
             components: ComponentScratch::default(),
             edges: EdgeScratch::default(),
@@ -290,7 +309,7 @@ impl Detector {
     /// Looks for the map's marker shapes only, and reports only its IDs.
     pub fn set_map(&mut self, map: &BuildingMap) {
         self.config.shapes = map.shapes();
-        let ids = map
+        let ids: HashMap<u64, usize> = map
             .markers
             .iter()
             .filter_map(|m| {
@@ -302,6 +321,14 @@ impl Detector {
                     .map(|i| (m.id, i))
             })
             .collect();
+        let mut books = vec![IdBook::default(); self.config.shapes.len()];
+        for (&id, &si) in &ids {
+            books[si].push(self.config.shapes[si].grid, id);
+        }
+        for b in &mut books {
+            b.entries.sort_unstable_by_key(|e| e.0);
+        }
+        self.books = books;
         self.valid_ids = Some(ids);
     }
 
@@ -540,6 +567,9 @@ impl Detector {
             frame_plane: self.config.frame_plane,
         };
         let mut last_err = RejectReason::Decode(DecodeFailure::CornerRule);
+        // A clean read of an ID the map lacks is some other marker: it is
+        // not read softly into the nearest map ID.
+        let mut confident_unknown = false;
         let mut best: Option<((bool, f64), usize, decode::GridRead, crate::marker::Decoded)> = None;
         for (si, shape) in self.config.shapes.iter().enumerate() {
             let sampler = GridSampler {
@@ -568,6 +598,7 @@ impl Detector {
                     Some(&s) => s == si,
                     None => {
                         last_err = RejectReason::UnknownId(decoded.id);
+                        confident_unknown = true;
                         continue;
                     }
                 },
@@ -581,8 +612,16 @@ impl Detector {
                 best = Some((rank, si, read, decoded));
             }
         }
-        let Some((_, si, read, decoded)) = best else {
-            return Err(last_err);
+        let (si, read, decoded) = match best {
+            Some((_, si, read, decoded)) => (si, read, decoded),
+            None if self.config.soft_decode && !confident_unknown && !self.books.is_empty() => {
+                self.decode_soft(h, img).map_err(|e| match e {
+                    // Nothing read better than the hard read's failure.
+                    RejectReason::Decode(DecodeFailure::Ambiguous) => e,
+                    _ => last_err.clone(),
+                })?
+            }
+            None => return Err(last_err),
         };
         // Cell centres are measured for the chosen reading only.
         let shape = &self.config.shapes[si];
@@ -628,6 +667,47 @@ impl Detector {
             cells_px,
             score: read.margin,
         })
+    }
+}
+
+impl Detector {
+    /// Soft read of a quad against each shape's map IDs; the one clear
+    /// reading, or why there is none.
+    fn decode_soft(
+        &self,
+        h: SquareHomography,
+        img: &LinearDiff<'_>,
+    ) -> std::result::Result<(usize, decode::GridRead, crate::marker::Decoded), RejectReason> {
+        let params = SoftParams {
+            min_separation: self.config.min_separation,
+            min_contrast_sigmas: self.config.soft_min_contrast,
+        };
+        let mut err = RejectReason::Decode(DecodeFailure::Ambiguous);
+        let mut found: Option<(usize, decode::SoftRead)> = None;
+        for (si, shape) in self.config.shapes.iter().enumerate() {
+            let Some(book) = self.books.get(si) else {
+                continue;
+            };
+            let sampler = GridSampler {
+                h,
+                shape,
+                img,
+                lens: &self.lens,
+            };
+            match sampler.read_soft(&params, book) {
+                Ok(r) => match &found {
+                    // Two shapes reading two different IDs: neither is sure.
+                    Some((_, f)) if f.decoded.id != r.decoded.id => {
+                        return Err(RejectReason::Decode(DecodeFailure::Ambiguous));
+                    }
+                    Some((_, f)) if f.separation >= r.separation => {}
+                    _ => found = Some((si, r)),
+                },
+                Err(e) => err = RejectReason::Decode(e),
+            }
+        }
+        let (si, r) = found.ok_or(err)?;
+        Ok((si, r.read, r.decoded))
     }
 }
 

@@ -390,3 +390,94 @@ fn a_glow_over_the_cells_is_not_read_as_blank() {
     let dets = detect(&shot, DetectorConfig::default());
     assert!(dets.iter().all(|d| d.id == id), "{dets:?}");
 }
+
+/// A map of one small-marker floor holding `ids`.
+fn small_map(ids: &[u64]) -> BuildingMap {
+    BuildingMap::new(
+        "b".into(),
+        "B".into(),
+        vec![crate::map::NamedMarkerType {
+            name: "small".into(),
+            shape: MarkerType::SMALL,
+        }],
+        vec![crate::map::Floor {
+            id: "1F".into(),
+            name: String::new(),
+            ordinal: 0,
+            elevation_m: 0.0,
+            zones: vec![],
+        }],
+        ids.iter()
+            .map(|&id| crate::map::PlacedMarker {
+                id,
+                type_index: 0,
+                floor_index: 0,
+                floor_from_marker: nalgebra::Isometry3::identity(),
+                cells: MarkerType::SMALL.encode(id).unwrap(),
+            })
+            .collect(),
+    )
+}
+
+/// A small marker far away, steeply tilted and faint: cells of about a
+/// pixel, a thin frame a few gray levels above the noise.
+fn far_tilted_shot(id: u64) -> Shot {
+    let mut shot = render(&MarkerType::SMALL, id, 0.4, 0.9, 2.0, (0.0, 0.0), 1.0, 11);
+    dim(&mut shot, 0.1, 3.0, 5);
+    shot
+}
+
+/// What the detector with `map` reports on [`far_tilted_shot`].
+fn far_tilted(map: &BuildingMap, id: u64) -> DetectOutput {
+    let shot = far_tilted_shot(id);
+    let mut d = Detector::new(DetectorConfig {
+        debug: true,
+        ..DetectorConfig::default()
+    });
+    d.set_map(map);
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    d.detect(&on, &off).unwrap().clone()
+}
+
+#[test]
+fn a_thin_marker_far_off_axis_is_read_softly() {
+    let id = 0b1010_0110_1001;
+    // Cell by cell it does not read (and without a map there is nothing
+    // to read softly against).
+    assert!(detect(&far_tilted_shot(id), DetectorConfig::default()).is_empty());
+    let out = far_tilted(&small_map(&[id, 5, 900, 3000]), id);
+    assert_eq!(
+        out.detections.iter().map(|d| d.id).collect::<Vec<_>>(),
+        vec![id],
+        "{:?}",
+        out.rejected
+    );
+}
+
+#[test]
+fn a_near_miss_id_is_not_read_softly() {
+    // The map holds IDs one and two cells from the marker's, not its own:
+    // the soft read must not settle on either.
+    let id = 0b1010_0110_1001;
+    let out = far_tilted(&small_map(&[id ^ 0b1000, id ^ 0b0100_0001_0000]), id);
+    assert!(out.detections.is_empty(), "{:?}", out.detections);
+}
+
+/// Dims the marker of a shot to `gain` of its light (in linear light) and
+/// adds noise of `noise` gray levels to the LED-on frame.
+fn dim(shot: &mut Shot, gain: f64, noise: f64, seed: u64) {
+    let lin = |v: u8| 255.0 * (f64::from(v) / 255.0).powf(2.2);
+    let encode = |l: f64| (255.0 * (l / 255.0).clamp(0.0, 1.0).powf(1.0 / 2.2)).round() as u8;
+    let mut state = seed
+        .wrapping_mul(2862933555777941757)
+        .wrapping_add(3037000493);
+    for (a, &b) in shot.on.iter_mut().zip(&shot.off) {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let u = (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+        let l = lin(b) + gain * (lin(*a) - lin(b)).max(0.0);
+        *a = encode(l + noise * u * 12f64.sqrt());
+    }
+}
