@@ -486,8 +486,9 @@ impl GridSampler<'_> {
     /// levels best (least squares, the set and blank levels fitted per
     /// hypothesis). Accepted only if it beats every other hypothesis by
     /// `min_separation` noise variances, its set cells stand out of its
-    /// blank ones, every cell lies on its side of the midway level, and the
-    /// inside is not lit above its surround. Since the map's IDs differ in
+    /// blank ones, every cell lies on its side of the midway level, the
+    /// cells fit two levels, the blank ones are as dark as the ceiling
+    /// around, and the ID has at least three set cells. Since the map's IDs differ in
     /// at least three cells (two for turns of one ID), a wrong pick needs
     /// several cells to be misread at once.
     pub fn read_soft(&self, params: &SoftParams, book: &IdBook) -> Result<SoftRead, DecodeFailure> {
@@ -551,7 +552,11 @@ impl GridSampler<'_> {
                     bits &= bits - 1;
                 }
                 let n0 = cells as u32 - n1;
-                if n1 == 0 || n0 == 0 {
+                // At least three set cells, so the set level rests on more
+                // than one or two of them: a marker whose cells are hidden
+                // (an occluder darkens them) leans towards IDs of few set
+                // cells, and those must read cell by cell.
+                if n1 < 3 || n0 == 0 {
                     continue;
                 }
                 let s0 = total - s1;
@@ -619,24 +624,41 @@ impl GridSampler<'_> {
         if (mu1 - mu0) / sigma < params.min_contrast_sigmas {
             return Err(DecodeFailure::LowContrast);
         }
-        // The inside of a marker is as dark as the ceiling around it; a
-        // glowing occluder over it would hide cells.
-        let out = half + s.frame_m * 0.9;
+        // The ceiling around the marker, read with the same footprint
+        // beyond the frame's blur: its level, and the noise of a footprint
+        // mean where nothing is in front of the marker.
+        let out = half + s.frame_m * 0.9 + area;
         let mut outside = Vec::with_capacity(16);
         for q in 0..4 {
             let u = -half + e * (f64::from(q) + 0.5) / 4.0;
             for (x, y) in [(u, out), (out, -u), (-u, -out), (-out, u)] {
-                if let Some(o) = self.sample_m(x, y) {
-                    outside.push(o);
+                if let Some(o) = self.area_mean(x, y, area) {
+                    outside.push(o / gain(x, y));
                 }
             }
         }
-        if outside.len() < 8 {
+        if outside.len() < 12 {
             return Err(DecodeFailure::OutOfImage);
         }
-        let around = f64::from(median(&mut outside));
-        if mu0 - around > 0.3 * (mu1 - mu0) + 2.0 * sigma {
+        let around = median(&mut outside);
+        let mut dev: Vec<f32> = outside.iter().map(|o| (o - around).abs()).collect();
+        let (around, out_sigma) = (
+            f64::from(around),
+            (f64::from(median(&mut dev)) * 1.4826).max(0.05),
+        );
+        // The blank cells of a marker are as dark as the ceiling around
+        // it; a glowing occluder in front of it lifts them, hiding cells.
+        // Allowed: a tenth of the frame's contrast (as the cell-by-cell
+        // read allows), plus the noise of the two levels.
+        if mu0 - around > 0.1 * (f64::from(frame_level) - around) + out_sigma {
             return Err(DecodeFailure::GapNotDark);
+        }
+        // A marker's cells take two levels, up to the noise and some
+        // unevenness; a speckled occluder or a stray blob fits no two-level
+        // pattern, whichever ID it resembles most.
+        let unevenness = 0.2 * (mu1 - mu0);
+        if rss / dof > (3.0 * out_sigma).powi(2) + unevenness * unevenness {
+            return Err(DecodeFailure::Ambiguous);
         }
         let separation = (second - rss) / (sigma * sigma);
         if separation < params.min_separation {

@@ -481,3 +481,35 @@ fn dim(shot: &mut Shot, gain: f64, noise: f64, seed: u64) {
         *a = encode(l + noise * u * 12f64.sqrt());
     }
 }
+
+#[test]
+fn an_occluded_marker_is_not_read_softly_as_a_sparse_id() {
+    // A dim, glowing disc over all cells but the orientation cell: the map
+    // holds ID 0 (the orientation cell alone), which the soft read must not
+    // settle on.
+    let shape = MarkerType::SMALL;
+    let id = 0b1010_0110_1001;
+    let mut shot = render(&shape, id, 0.2, 0.3, 1.0, (0.0, 0.0), 1.0, 9);
+    let [tl, tr, br, bl] = shot.corners;
+    let centre = Point2::from((tl.coords + tr.coords + br.coords + bl.coords) / 4.0);
+    let radius = 0.33 * (br - tl).norm();
+    for y in 0..shot.h {
+        for x in 0..shot.w {
+            let p = Point2::new(x as f64, y as f64);
+            if (p - centre).norm() < radius {
+                let i = y * shot.w + x;
+                shot.on[i] = shot.off[i].saturating_add(12);
+            }
+        }
+    }
+    let mut d = Detector::new(DetectorConfig::default());
+    d.set_map(&small_map(&[id, 0]));
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    let out = d.detect(&on, &off).unwrap();
+    assert!(
+        out.detections.iter().all(|d| d.id == id),
+        "{:?}",
+        out.detections
+    );
+}
