@@ -465,16 +465,21 @@ pub struct SoftRead {
 
 impl GridSampler<'_> {
     /// Mean of the linear difference over the square of half-side `half_m`
-    /// (marker metres) around a marker point, 4 x 4 bilinear samples taken
-    /// through the homography and the lens: it follows a cell's footprint
-    /// however the marker is tilted.
+    /// (marker metres) around a marker point, 4 x 4 bilinear samples: it
+    /// follows a cell's footprint however the marker is tilted. Over so
+    /// small a square the mapping through the homography and the lens is
+    /// affine, so three points are mapped and the samples placed from them.
     fn area_mean(&self, x_m: f64, y_m: f64, half_m: f64) -> Option<f32> {
+        let c = self.pixel_of(x_m, y_m);
+        let ex = self.pixel_of(x_m + half_m, y_m) - c;
+        let ey = self.pixel_of(x_m, y_m + half_m) - c;
         let mut sum = 0f32;
         for j in 0..4 {
-            let dy = half_m * ((f64::from(j) + 0.5) / 2.0 - 1.0);
+            let fy = (f64::from(j) + 0.5) / 2.0 - 1.0;
             for i in 0..4 {
-                let dx = half_m * ((f64::from(i) + 0.5) / 2.0 - 1.0);
-                sum += self.sample_m(x_m + dx, y_m + dy)?;
+                let fx = (f64::from(i) + 0.5) / 2.0 - 1.0;
+                let p = c + ex * fx + ey * fy;
+                sum += self.img.sample(p.x, p.y)?;
             }
         }
         Some(sum / 16.0)
