@@ -105,6 +105,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(v) = env("TAPS") {
         config.edge_along_half_taps = v as usize;
     }
+    if let Some(v) = env("RELAXED_EDGE") {
+        config.relaxed_edge_fraction = v;
+    }
     if let Some(v) = env("MIN_SEP") {
         config.min_separation = v;
     }

@@ -102,6 +102,13 @@ pub struct DetectorConfig {
     /// Least fraction of each side's scanlines with a good edge point;
     /// guards against occluded and cut markers. Default 0.6.
     pub min_edge_fraction: f64,
+    /// With a map, a candidate whose sides fail `min_edge_fraction` is
+    /// tried once more needing only this fraction (faint sides far off axis
+    /// lose scanlines to the noise), kept if its corners stay within 3 px of
+    /// the quad's and their sigmas within 0.5 px; its read is then checked
+    /// against the map's IDs like any other. Default 0.45; at or above
+    /// `min_edge_fraction` there is no retry.
+    pub relaxed_edge_fraction: f64,
     /// Judge each cell and gap against the frame's brightness beside it (a
     /// plane fitted to the frame's samples, its tilt shrunk by twice its
     /// standard error) instead of the frame's median: LED fall-off and
@@ -145,6 +152,7 @@ impl Default for DetectorConfig {
             edge_passes: 1,
             edge_samples: 32,
             edge_along_half_taps: 1,
+            relaxed_edge_fraction: 0.45,
             frame_plane: true,
             min_margin: 0.25,
             soft_decode: true,
@@ -440,6 +448,32 @@ impl Detector {
                 if let Some(q) = quad::uncut_corner(&quad, &self.hull_out, 2.5) {
                     let q = quad::order_quad(q);
                     if let Ok(f) = self.edges.refine(&q, thickness, &img, &self.lens, &params) {
+                        fit = Ok(f);
+                    }
+                }
+            }
+            // A faint side far off axis loses scanlines to the noise: with a
+            // map (every read then checked against its IDs), once more with
+            // fewer points needed, if the corners stay near the quad's and
+            // come out sharp.
+            if matches!(fit, Err(EdgeFailure::TooFewPoints { .. }))
+                && self.valid_ids.is_some()
+                && self.config.relaxed_edge_fraction < self.config.min_edge_fraction
+            {
+                let relaxed = EdgeParams {
+                    min_inlier_fraction: self.config.relaxed_edge_fraction,
+                    ..params
+                };
+                if let Ok(f) = self
+                    .edges
+                    .refine(&quad, thickness, &img, &self.lens, &relaxed)
+                {
+                    let near = f
+                        .corners_px
+                        .iter()
+                        .zip(&quad)
+                        .all(|(a, b)| (a - b).norm() <= 3.0);
+                    if near && f.sigma_px.iter().all(|&s| s <= 0.5) {
                         fit = Ok(f);
                     }
                 }
