@@ -51,9 +51,9 @@ pub struct DetectorConfig {
     /// the (smoothed) difference image above the neighbourhood's background
     /// (the least mean of its nine 8 x 8 tiles) for its pixels to be
     /// foreground. Lower finds dimmer markers far off axis and lets more
-    /// noise through. Default 8 gray levels.
+    /// noise through. Default 6 gray levels.
     pub min_contrast: u8,
-    /// Least rise above that background of any foreground pixel. Default 4.
+    /// Least rise above that background of any foreground pixel. Default 3.
     pub min_value: u8,
     /// Where the local threshold sits between the neighbourhood's darkest
     /// and brightest difference (0..1). Lower keeps thin, faint frames in
@@ -137,8 +137,8 @@ impl Default for DetectorConfig {
         DetectorConfig {
             shapes: vec![MarkerType::SMALL, MarkerType::LARGE],
             gamma: 2.2,
-            min_contrast: 8,
-            min_value: 4,
+            min_contrast: 6,
+            min_value: 3,
             threshold_fraction: 0.4,
             psf_sigma_px: 0.8,
             min_quad_coverage: 0.7,
