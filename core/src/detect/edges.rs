@@ -585,6 +585,40 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_side_is_moved_onto_the_line_of_its_points() {
+        // The side was predicted along y = 10 from x = 10 to 40 (a quad
+        // that cut a corner); its points lie on y = 13 over the right part.
+        let lens = Lens::pinhole();
+        let mut s = EdgeScratch::default();
+        let point = |x: f64, y: f64| EdgePoint {
+            ideal: Vector2::new(x, y),
+            weight: 1.0,
+        };
+        for k in 0..12 {
+            let jitter = 0.05 * f64::from(k % 3) - 0.05;
+            s.points
+                .push(point(22.0 + 1.5 * f64::from(k), 13.0 + jitter));
+        }
+        let (a, b) = (Vector2::new(10.0, 10.0), Vector2::new(40.0, 10.0));
+        let (a2, b2) = s.recentred(a, b, &lens).unwrap();
+        assert!((a2 - Vector2::new(10.0, 13.0)).norm() < 0.1, "{a2:?}");
+        assert!((b2 - Vector2::new(40.0, 13.0)).norm() < 0.1, "{b2:?}");
+        // Points running across the side (a cell's edge, a neighbour) do
+        // not move it.
+        s.points.clear();
+        for k in 0..12 {
+            s.points.push(point(25.0, 4.0 + f64::from(k)));
+        }
+        assert!(s.recentred(a, b, &lens).is_none());
+        // Nor do points far from it.
+        s.points.clear();
+        for k in 0..12 {
+            s.points.push(point(12.0 + 2.0 * f64::from(k), 25.0));
+        }
+        assert!(s.recentred(a, b, &lens).is_none());
+    }
+
+    #[test]
     fn gaussian_peak_offset_is_exact_for_gaussians() {
         for true_off in [-0.4, -0.13, 0.0, 0.21, 0.45] {
             let g = |x: f64| (-(x - true_off).powi(2) / (2.0 * 0.6f64.powi(2))).exp();
