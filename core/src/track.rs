@@ -33,6 +33,16 @@ pub struct TrackerConfig {
     /// Consecutive rejected fixes after which the track restarts from the
     /// newest fix (default 4): the track, not the fixes, was wrong.
     pub restart_after_rejections: u32,
+    /// A rejected fix that rests on at least this many markers restarts the
+    /// track at once (default 3). The solver has already refused the
+    /// markers that disagree; several that agree on a place the track
+    /// cannot reach (another floor after the stairs or a lift, a jump after
+    /// the camera was covered) mean the track, not the fix, is wrong, and
+    /// holding it would report the wrong floor for
+    /// `restart_after_rejections` frames. A fix on fewer markers (one
+    /// marker with a wrong ID, a flipped single-marker pose) is still
+    /// gated. `usize::MAX` turns this off.
+    pub restart_min_markers: usize,
     /// Seconds without an accepted fix after which the track is stale
     /// (default 1.0): the velocity is dropped and the position held, its
     /// uncertainty growing at `stale_speed_mps`.
@@ -62,6 +72,7 @@ impl Default for TrackerConfig {
             angular_psd: 0.5,
             gate_chi2: 16.27,
             restart_after_rejections: 4,
+            restart_min_markers: 3,
             stale_after_s: 1.0,
             stale_speed_mps: 1.5,
             forget_after_s: 30.0,
@@ -204,7 +215,9 @@ impl Tracker {
                     } else if let FixUse::Rejected { .. } = fix_use {
                         s.consecutive_rejections += 1;
                         s.rejected_total += 1;
-                        if s.consecutive_rejections >= self.config.restart_after_rejections {
+                        if s.consecutive_rejections >= self.config.restart_after_rejections
+                            || f.markers.len() >= self.config.restart_min_markers
+                        {
                             let total = s.rejected_total;
                             s = self.start(t_s, f);
                             s.rejected_total = total;
@@ -534,6 +547,20 @@ mod tests {
         let s = tracker.update(t, Some(&other)).unwrap();
         assert!(matches!(s.fix_use, FixUse::Rejected { .. }));
         assert_eq!(s.floor_index, 0);
+        // Unless three markers agree on it: the user took the lift.
+        t += 1.0 / 15.0;
+        other.markers = vec![1, 2, 3];
+        let s = tracker.update(t, Some(&other)).unwrap();
+        assert_eq!((s.fix_use, s.floor_index), (FixUse::Started, 1));
+        // The same for a jump on the same floor; two markers are gated.
+        for (markers, started) in [(vec![4, 5], false), (vec![4, 5, 6], true)] {
+            t += 1.0 / 15.0;
+            let mut jump = fix_at(camera_pose([1.0, 1.0, 1.5], [0.0, 0.0, 0.0]), 0.002, 0.01);
+            jump.floor_index = 1;
+            jump.markers = markers;
+            let s = tracker.update(t, Some(&jump)).unwrap();
+            assert_eq!(s.fix_use == FixUse::Started, started, "{:?}", s.fix_use);
+        }
     }
 
     #[test]
