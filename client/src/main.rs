@@ -7,6 +7,13 @@
 
 mod cmd;
 
+// The server answers every observation with a few dozen small allocations
+// (parsed detections, the fix, JSON text) from many threads; glibc's
+// allocator spent about a tenth of the I/O threads' time on them under
+// load (docs/PERFORMANCE.md).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::io::Write;
 use std::process::ExitCode;
 

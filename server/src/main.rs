@@ -9,6 +9,13 @@ use retroloc_server::store::SqliteStore;
 use retroloc_server::{AppState, Config, serve, shutdown};
 use tracing_subscriber::EnvFilter;
 
+// Every observation is answered with a few dozen small allocations (parsed
+// detections, the fix, JSON text) from many threads; glibc's allocator
+// spent about a tenth of the I/O threads' time on them under load
+// (docs/PERFORMANCE.md).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[tokio::main]
 async fn main() -> Result<()> {
     let config = Config::parse();
