@@ -5,6 +5,8 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
+use retroloc_core::pose::SolverConfig;
+
 /// Command-line flags and environment of `retroloc-server`.
 #[derive(Debug, Clone, clap::Parser)]
 #[command(
@@ -40,6 +42,11 @@ pub struct Config {
     /// as many); beyond it the connection is closed.
     #[arg(long, env = "RETROLOC_MAX_MESSAGES_PER_S", default_value_t = 60.0)]
     pub max_messages_per_s: f64,
+    /// How far the maps' marker positions may be off (the survey's one
+    /// sigma per axis), millimetres; fixes' covariance and accuracy radius
+    /// include it (0: the maps are taken as exact).
+    #[arg(long, env = "RETROLOC_PLACEMENT_SIGMA_MM", default_value_t = 0.0)]
+    pub placement_sigma_mm: f64,
 }
 
 impl Config {
@@ -55,12 +62,28 @@ impl Config {
             max_message_bytes: 4 << 20,
             request_timeout_ms: 10_000,
             max_messages_per_s: 60.0,
+            placement_sigma_mm: 0.0,
         }
     }
 
     /// The request timeout.
     pub fn request_timeout(&self) -> Duration {
         Duration::from_millis(self.request_timeout_ms)
+    }
+
+    /// The pose solver's settings for this server's fixes (the binary
+    /// refuses a negative or non-finite placement sigma at start; here it
+    /// would count as 0).
+    pub fn solver_config(&self) -> SolverConfig {
+        let mm = self.placement_sigma_mm;
+        SolverConfig {
+            placement_sigma_m: if mm.is_finite() && mm > 0.0 {
+                mm / 1000.0
+            } else {
+                0.0
+            },
+            ..SolverConfig::default()
+        }
     }
 
     /// The pool size with 0 resolved to the number of cores.

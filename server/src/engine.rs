@@ -101,8 +101,13 @@ pub struct Engine {
 impl Engine {
     /// An engine; with `tracking`, fixes go through a tracker.
     pub fn new(tracking: bool) -> Self {
+        Engine::with_solver(tracking, SolverConfig::default())
+    }
+
+    /// [`Engine::new`] with these solver settings (`Config::solver_config`).
+    pub fn with_solver(tracking: bool, solver: SolverConfig) -> Self {
         Engine {
-            solver: Solver::new(SolverConfig::default()),
+            solver: Solver::new(solver),
             tracker: tracking.then(|| Tracker::new(TrackerConfig::default())),
             detector: None,
             floors: Vec::new(),

@@ -210,7 +210,10 @@ where
     let mut deleted = h.hub.deleted.subscribe();
     // Boxed: the engine (some 3 KB) travels to the pool and back with
     // every observation.
-    let mut engine = Some(Box::new(Engine::new(true)));
+    let mut engine = Some(Box::new(Engine::with_solver(
+        true,
+        state.config().solver_config(),
+    )));
     let mut inflight: Option<Job> = None;
     let mut pending: Option<Observation> = None;
     let mut dropped: u64 = 0;

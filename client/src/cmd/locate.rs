@@ -55,6 +55,11 @@ pub struct Args {
     /// (written by `retroloc sim`) and print a summary on stderr.
     #[arg(long)]
     eval: bool,
+    /// How far the map's marker positions may be off (the survey's one
+    /// sigma per axis), millimetres; the accuracy radius includes it
+    /// (default 0: the map is exact).
+    #[arg(long, default_value_t = 0.0)]
+    placement_sigma_mm: f64,
 }
 
 /// Each pair's time in seconds: numeric stems (strictly increasing) at
@@ -207,6 +212,12 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0) {
         bail!("--rate-hz must be a positive number, not {}", args.rate_hz);
     }
+    if !(args.placement_sigma_mm.is_finite() && args.placement_sigma_mm >= 0.0) {
+        bail!(
+            "--placement-sigma-mm must be zero or a positive number, not {}",
+            args.placement_sigma_mm
+        );
+    }
     let map = read_map(&args.map)?;
     let camera = read_camera(&args.camera)?;
     let pairs = list_pairs(&args.dir)?;
@@ -214,7 +225,10 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     let mut detector = Detector::new(DetectorConfig::default());
     detector.set_camera(Some(&camera));
     detector.set_map(&map);
-    let mut solver = Solver::new(SolverConfig::default());
+    let mut solver = Solver::new(SolverConfig {
+        placement_sigma_m: args.placement_sigma_mm / 1000.0,
+        ..SolverConfig::default()
+    });
     let mut tracker = args.track.then(|| Tracker::new(TrackerConfig::default()));
     let mut score = LocateScore::default();
     let bar = super::progress::progress_bar(

@@ -100,3 +100,16 @@ fn bad_ids_arguments_are_refused() {
     let out = retroloc(dir.path(), &["ids", "--check", "m.json", "--count", "3"]);
     assert!(!out.status.success(), "--check and --count conflict");
 }
+
+#[test]
+fn bad_locate_numbers_are_refused_before_any_file_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    for (flag, value) in [("--placement-sigma-mm", "-3"), ("--rate-hz", "0")] {
+        let arg = format!("{flag}={value}");
+        retroloc_fails(
+            dir.path(),
+            &["locate", "--map", "m.json", "--camera", "c.json", ".", &arg],
+            &[flag, value],
+        );
+    }
+}

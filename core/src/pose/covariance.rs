@@ -3,7 +3,7 @@
 //! when they show the a-priori sigmas too small, and the horizontal
 //! accuracy radius that follows.
 
-use nalgebra::{Isometry3, Matrix2, Matrix6};
+use nalgebra::{Isometry3, Matrix2, Matrix6, SMatrix};
 
 /// Covariance in the floor frame, order `[tx, ty, tz, rx, ry, rz]` (camera
 /// centre in F, then a left rotation vector in F), from the Gauss–Newton
@@ -25,6 +25,34 @@ pub(crate) fn floor_covariance(
     b.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
     let c = b * inv * b.transpose() * scale2;
     // Exact symmetry for the consumers (the tracker inverts blocks of it).
+    Some((c + c.transpose()) * 0.5)
+}
+
+/// The covariance in the floor frame (same order as [`floor_covariance`])
+/// that the markers' placement error adds to the pose: each marker's
+/// surveyed position off by an isotropic Gaussian of `sigma_m` per axis,
+/// which moves all of its points together. `sensitivities` holds, per
+/// marker used, `B = sum_i J_i^T W_i A_i` (the weighted pose Jacobians of
+/// its points times their pixels' derivatives with respect to the marker's
+/// position); the solve moves by `-H^-1 B delta`, so the parameters'
+/// covariance is `H^-1 (sum B B^T) H^-1 sigma^2`.
+pub(crate) fn placement_covariance(
+    hessian: &Matrix6<f64>,
+    floor_from_camera: &Isometry3<f64>,
+    sensitivities: &[SMatrix<f64, 6, 3>],
+    sigma_m: f64,
+) -> Option<Matrix6<f64>> {
+    let inv = hessian.cholesky()?.inverse();
+    let mut spread = Matrix6::zeros();
+    for b in sensitivities {
+        spread += b * b.transpose();
+    }
+    let params = inv * spread * inv * (sigma_m * sigma_m);
+    let r = floor_from_camera.rotation.to_rotation_matrix().into_inner();
+    let mut t = Matrix6::zeros();
+    t.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    t.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
+    let c = t * params * t.transpose();
     Some((c + c.transpose()) * 0.5)
 }
 

@@ -14,14 +14,16 @@
 //!    decides if it can, else the prior pose, else both are reported.
 //! 5. Covariance from `J^T W J`, accuracy radius, zones.
 
-use nalgebra::{Isometry3, Point3, Translation3, Vector2};
+use nalgebra::{Isometry3, Point3, SMatrix, Translation3, Vector2};
 
 use super::consensus::{MarkerStats, OutlierTest, Verdict, chi2_quantile, robust_scale2};
-use super::covariance::{floor_covariance, horizontal_radius_m, sigma_scale2};
+use super::covariance::{
+    floor_covariance, horizontal_radius_m, placement_covariance, sigma_scale2,
+};
 use super::fix::{Ambiguity, DropReason, DroppedMarker, Fix, FloorCount, NoFix, PoseCandidate};
 use super::ippe::{PlanePoint, ippe};
 use super::lm::{LmResult, refine};
-use super::project::{Frame, ObsPoint, project, residuals};
+use super::project::{Frame, ObsPoint, project, project_with_jacobian, residuals};
 use crate::camera::CameraModel;
 use crate::detection::Detection;
 use crate::map::BuildingMap;
@@ -75,6 +77,12 @@ pub struct SolverConfig {
     /// many times the markers of all other floors together, and they are
     /// all outliers against its pose (default 2.0).
     pub floor_majority_ratio: f64,
+    /// One-sigma error of each marker's surveyed position in the map, per
+    /// axis, metres (default 0: the map is taken as exact). A marker placed
+    /// off moves all its points together, which the pixel residuals cannot
+    /// show; with this set, the fix's covariance and accuracy radius
+    /// include it (a 3 mm survey, for instance: docs/ACCURACY.md).
+    pub placement_sigma_m: f64,
     /// The accuracy radius is this many sigmas of the x-y position's major
     /// axis (default 2.4477: sqrt of the 95 % chi-square quantile in two
     /// dimensions, so at least 95 % of true positions fall inside).
@@ -96,6 +104,7 @@ impl Default for SolverConfig {
             prior_sigma_rad: 0.05,
             floor_majority_ratio: 2.0,
             radius_sigma_factor: 2.4477,
+            placement_sigma_m: 0.0,
         }
     }
 }
@@ -811,6 +820,35 @@ impl Solver {
         (chosen, Some((rest, rms)), how)
     }
 
+    /// Per marker of `set`, `sum_i J_i^T W_i A_i` at a pose: how its
+    /// points' weighted residuals pull the solve when the marker's position
+    /// moves (`A_i = d px_i / d p_floor = J_i[:, dt] R_cf`).
+    fn placement_sensitivities(
+        &self,
+        camera: &CameraModel,
+        camera_from_floor: &Isometry3<f64>,
+        set: &[usize],
+    ) -> Vec<SMatrix<f64, 6, 3>> {
+        let frame = Frame::new(camera_from_floor);
+        let r_cf = camera_from_floor.rotation.to_rotation_matrix().into_inner();
+        set.iter()
+            .map(|&i| {
+                let m = &self.markers[i];
+                let mut b = SMatrix::<f64, 6, 3>::zeros();
+                for p in &self.points[m.start..m.start + m.len] {
+                    let Some((_, j)) = project_with_jacobian(camera, &frame.in_camera(&p.p_floor))
+                    else {
+                        continue;
+                    };
+                    let jm = SMatrix::<f64, 2, 6>::from_fn(|r, c| j[r][c]);
+                    let a = jm.fixed_view::<2, 3>(0, 0) * r_cf;
+                    b += jm.transpose() * a * (p.weight * p.weight);
+                }
+                b
+            })
+            .collect()
+    }
+
     /// The fix from the chosen solution.
     #[allow(clippy::too_many_arguments)]
     fn assemble(
@@ -836,11 +874,22 @@ impl Solver {
             n_all += m.len;
         }
         let scale2 = sigma_scale2(lm.chi2, 2 * n_all);
-        let covariance = floor_covariance(&lm.hessian, &floor_from_camera, scale2).ok_or(
-            NoFix::SolveFailed {
-                reason: "singular information matrix",
-            },
-        )?;
+        let singular = NoFix::SolveFailed {
+            reason: "singular information matrix",
+        };
+        let mut covariance =
+            floor_covariance(&lm.hessian, &floor_from_camera, scale2).ok_or(singular.clone())?;
+        if self.config.placement_sigma_m > 0.0 {
+            let sensitivities =
+                self.placement_sensitivities(camera, &lm.camera_from_floor, inliers);
+            covariance += placement_covariance(
+                &lm.hessian,
+                &floor_from_camera,
+                &sensitivities,
+                self.config.placement_sigma_m,
+            )
+            .ok_or(singular)?;
+        }
         let accuracy_radius_m = horizontal_radius_m(&covariance, self.config.radius_sigma_factor);
         let t = floor_from_camera.translation.vector;
         let zones = map
@@ -1239,6 +1288,50 @@ mod tests {
         check_coverage(0.15, 0.15, 21);
         // Sigmas reported three times too small: the residuals inflate them.
         check_coverage(0.15, 0.05, 22);
+    }
+
+    /// Coverage of the radius when the world's markers sit off the map by
+    /// 3 mm per axis (a fresh survey error each trial), with the solver
+    /// told `placement_sigma_m`.
+    fn placement_coverage(placement_sigma_m: f64, seed: u64) -> f64 {
+        let (survey, camera) = (paper_map(), CameraModel::reference());
+        let mut rng = Rng::new(seed);
+        let mut solver = Solver::new(SolverConfig {
+            placement_sigma_m,
+            ..SolverConfig::default()
+        });
+        let (mut inside, mut n) = (0, 0);
+        while n < 200 {
+            // The markers where they really are; the map says `survey`.
+            let mut world = survey.clone();
+            for m in &survey.markers {
+                let offset = Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.003;
+                world = with_marker_moved(&world, m.id, offset);
+            }
+            let truth = random_pose(&mut rng);
+            let dets = observe(&world, &camera, 0, &truth, 0.1, 0.1, &mut rng);
+            if dets.is_empty() {
+                continue;
+            }
+            let Ok(fix) = solver.solve(&survey, &camera, &dets, None) else {
+                continue;
+            };
+            let d = fix.floor_from_camera.translation.vector - truth.translation.vector;
+            n += 1;
+            if d.xy().norm() <= fix.accuracy_radius_m {
+                inside += 1;
+            }
+        }
+        f64::from(inside) / f64::from(n)
+    }
+
+    #[test]
+    fn placement_error_enters_the_radius_when_declared() {
+        let declared = placement_coverage(0.003, 31);
+        assert!((0.88..=0.995).contains(&declared), "coverage {declared}");
+        // Undeclared, the radius knows only the pixel noise.
+        let undeclared = placement_coverage(0.0, 31);
+        assert!(undeclared < 0.6, "coverage {undeclared}");
     }
 
     #[test]

@@ -35,9 +35,10 @@ async fn answer(
     user: Option<String>,
 ) -> Result<FixOut, AppError> {
     let started = Instant::now();
+    let solver = state.config().solver_config();
     let result = state
         .pool()
-        .run(move || Engine::new(false).process(&live, &camera, obs))
+        .run(move || Engine::with_solver(false, solver).process(&live, &camera, obs))
         .await
         .map_err(|e| AppError::Internal(e.to_string()))?;
     let metrics = crate::metrics::global();
