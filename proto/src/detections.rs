@@ -3,6 +3,8 @@
 use retroloc_core::detection::Detection;
 use serde::{Deserialize, Serialize};
 
+use crate::figures::round_decimals;
+
 /// One detected marker.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DetectionRecord {
@@ -26,16 +28,13 @@ impl DetectionRecord {
         DetectionRecord {
             id: d.id,
             grid: d.grid,
-            corners_px: d.corners_px.map(|p| [round3(p.x), round3(p.y)]),
-            score: round3(d.score),
-            corner_sigma_px: Some(d.corner_sigma_px.map(round3)),
+            corners_px: d
+                .corners_px
+                .map(|p| [round_decimals(p.x, 3), round_decimals(p.y, 3)]),
+            score: round_decimals(d.score, 3),
+            corner_sigma_px: Some(d.corner_sigma_px.map(|v| round_decimals(v, 3))),
         }
     }
-}
-
-/// Rounds to a thousandth.
-fn round3(v: f64) -> f64 {
-    (v * 1000.0).round() / 1000.0
 }
 
 /// A candidate the detector dropped, and why (an extension, `--debug`).

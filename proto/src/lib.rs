@@ -6,6 +6,7 @@
 
 pub mod camera;
 pub mod detections;
+pub mod figures;
 pub mod locate;
 pub mod map;
 pub mod opencv;

@@ -11,6 +11,7 @@ use retroloc_core::pose::{DropReason, Fix, NoFix, Solver, SolverConfig, WarmStar
 use retroloc_core::track::{TrackState, Tracker, TrackerConfig};
 use retroloc_core::{BuildingMap, CameraModel, CellGrid, Detection};
 use retroloc_proto::DetectionRecord;
+use retroloc_proto::figures::{round_decimals, round_significant};
 
 use crate::frames::{FrameError, PairMessage};
 use crate::store::now_ms;
@@ -199,7 +200,7 @@ impl Engine {
             Ok(fix) => {
                 out.markers.clone_from(&fix.markers);
                 out.dropped = fix.dropped.iter().map(dropped).collect();
-                out.rms_px = Some(to_decimals(fix.corner_rms_px, 3));
+                out.rms_px = Some(round_decimals(fix.corner_rms_px, 3));
                 self.last_confidence = confidence(fix);
             }
             Err(no) => {
@@ -278,42 +279,18 @@ fn zones_at(map: &BuildingMap, index: usize, p: [f64; 3]) -> Vec<ZoneOut> {
 /// on the wire for nothing).
 fn flat(m: &Matrix6<f64>) -> Vec<f64> {
     (0..6)
-        .flat_map(|r| (0..6).map(move |c| significant(m[(r, c)], 4)))
+        .flat_map(|r| (0..6).map(move |c| round_significant(m[(r, c)], 4)))
         .collect()
 }
 
-/// `v` rounded to `digits` significant digits.
-fn significant(v: f64, digits: i32) -> f64 {
-    if v == 0.0 || !v.is_finite() {
-        return v;
-    }
-    let e = digits - 1 - v.abs().log10().floor() as i32;
-    // Only exact powers of ten (10^e for e >= 0) scale, so that the
-    // result prints with the digits kept and no more.
-    let r = if e >= 0 {
-        let scale = 10f64.powi(e);
-        (v * scale).round() / scale
-    } else {
-        let scale = 10f64.powi(-e);
-        (v / scale).round() * scale
-    };
-    if r.is_finite() { r } else { v }
-}
-
-/// `v` rounded to `decimals` decimals: what the fix's figures are worth
-/// (positions to the micrometre, quaternions to 1e-9, about 1e-7 degrees).
-fn to_decimals(v: f64, decimals: i32) -> f64 {
-    // 10^decimals is exact in binary; its reciprocal would not be.
-    let scale = 10f64.powi(decimals);
-    (v * scale).round() / scale
-}
-
+/// Positions to the micrometre.
 fn position_out(p: [f64; 3]) -> [f64; 3] {
-    p.map(|x| to_decimals(x, 6))
+    p.map(|x| round_decimals(x, 6))
 }
 
+/// Quaternion components to 1e-9 (about 1e-7 degrees).
 fn rotation_out(q: [f64; 4]) -> [f64; 4] {
-    q.map(|x| to_decimals(x, 9))
+    q.map(|x| round_decimals(x, 9))
 }
 
 fn fill_fix(out: &mut FixOut, map: &BuildingMap, fix: &Fix) {
@@ -324,7 +301,7 @@ fn fill_fix(out: &mut FixOut, map: &BuildingMap, fix: &Fix) {
         &fix.floor_from_camera.rotation,
     )));
     out.zones = zones_at(map, fix.floor_index, p);
-    out.accuracy_radius_m = Some(to_decimals(fix.accuracy_radius_m, 6));
+    out.accuracy_radius_m = Some(round_decimals(fix.accuracy_radius_m, 6));
     out.covariance = Some(flat(&fix.covariance));
 }
 
@@ -342,29 +319,8 @@ fn fill_tracked(out: &mut FixOut, map: &BuildingMap, s: &TrackState, confidence:
         &s.floor_from_camera.rotation,
     )));
     out.zones = zones_at(map, s.floor_index, p);
-    out.accuracy_radius_m = Some(to_decimals(s.accuracy_radius_m, 6));
+    out.accuracy_radius_m = Some(round_decimals(s.accuracy_radius_m, 6));
     out.covariance = Some(flat(&cov));
     out.stale = s.stale;
     out.tracked = true;
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn figures_are_rounded_to_what_they_are_worth() {
-        let text = |v: f64| serde_json::to_string(&v).unwrap_or_default();
-        assert_eq!(text(significant(2.123_456_789e-8, 4)), "2.123e-8");
-        assert_eq!(text(significant(-0.000_123_456, 4)), "-0.0001235");
-        assert_eq!(text(significant(0.0, 4)), "0.0");
-        assert_eq!(text(significant(1234.5678, 4)), "1235.0");
-        assert_eq!(text(significant(123_456.0, 4)), "123500.0");
-        assert_eq!(text(to_decimals(0.600_203_123_456, 6)), "0.600203");
-        assert_eq!(text(to_decimals(-1.511_835_5, 6)), "-1.511836");
-        assert_eq!(text(to_decimals(0.999_738_512_345, 9)), "0.999738512");
-        // Not numbers stay what they are.
-        assert!(significant(f64::NAN, 4).is_nan());
-        assert_eq!(significant(f64::INFINITY, 4), f64::INFINITY);
-    }
 }

@@ -17,6 +17,7 @@ use retroloc_core::map::wxyz_from_rotation;
 use retroloc_core::pose::{DroppedMarker, Fix, NoFix, Solver, SolverConfig};
 use retroloc_core::track::{FixUse, TrackState, Tracker, TrackerConfig};
 use retroloc_proto::LocateLine;
+use retroloc_proto::figures::round_decimals;
 use retroloc_proto::locate::DroppedLine;
 
 /// Arguments of `retroloc locate`.
@@ -74,12 +75,6 @@ fn pair_times(pairs: &[PairPaths], rate_hz: f64) -> Vec<f64> {
     }
 }
 
-/// Rounds to `digits` decimals: finer digits are noise.
-fn round(v: f64, digits: i32) -> f64 {
-    let s = 10f64.powi(digits);
-    (v * s).round() / s
-}
-
 fn dropped_lines(dropped: &[DroppedMarker]) -> Vec<DroppedLine> {
     dropped
         .iter()
@@ -103,12 +98,16 @@ fn pose_line(
     LocateLine {
         frame: stem.to_string(),
         floor: floor.map(|f| f.id.clone()),
-        position_m: Some([round(t.x, 6), round(t.y, 6), round(t.z, 6)]),
-        rotation_wxyz: Some(wxyz_from_rotation(&pose.rotation).map(|v| round(v, 8))),
+        position_m: Some([
+            round_decimals(t.x, 6),
+            round_decimals(t.y, 6),
+            round_decimals(t.z, 6),
+        ]),
+        rotation_wxyz: Some(wxyz_from_rotation(&pose.rotation).map(|v| round_decimals(v, 8))),
         markers: Vec::new(),
         rms_px: None,
         reason: None,
-        accuracy_m: Some(round(accuracy_m, 6)),
+        accuracy_m: Some(round_decimals(accuracy_m, 6)),
         zones: floor.map_or_else(Vec::new, |f| {
             f.zones
                 .iter()
@@ -126,7 +125,7 @@ fn pose_line(
 fn fix_line(map: &BuildingMap, stem: &str, fix: &Fix) -> LocateLine {
     LocateLine {
         markers: fix.markers.clone(),
-        rms_px: Some(round(fix.corner_rms_px, 3)),
+        rms_px: Some(round_decimals(fix.corner_rms_px, 3)),
         dropped: dropped_lines(&fix.dropped),
         ..pose_line(
             map,
@@ -187,7 +186,7 @@ fn tracked_line(
     match (fix, s.fix_use) {
         (Ok(f), FixUse::Started | FixUse::Accepted { .. }) => {
             line.markers = f.markers.clone();
-            line.rms_px = Some(round(f.corner_rms_px, 3));
+            line.rms_px = Some(round_decimals(f.corner_rms_px, 3));
             line.dropped = dropped_lines(&f.dropped);
         }
         (Ok(f), _) => {

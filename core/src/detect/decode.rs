@@ -188,6 +188,22 @@ pub struct GridRead {
     pub margin: f64,
 }
 
+/// The frame's midline samples of [`GridSampler::frame_midline`].
+struct FrameSamples {
+    levels: [f32; 24],
+    at: [(f64, f64); 24],
+    level: f32,
+}
+
+/// Sixteen points (marker metres) on the square at distance `out` from the
+/// centre of a marker of edge `e`, four a side: the band outside the frame.
+fn band_points(e: f64, out: f64) -> impl Iterator<Item = (f64, f64)> {
+    (0..4).flat_map(move |k| {
+        let u = -e / 2.0 + e * (f64::from(k) + 0.5) / 4.0;
+        [(u, out), (out, -u), (-u, -out), (-out, u)]
+    })
+}
+
 fn median(v: &mut [f32]) -> f32 {
     v.sort_by(f32::total_cmp);
     v[v.len() / 2]
@@ -222,17 +238,16 @@ impl GridSampler<'_> {
         self.img.sample(p.x, p.y)
     }
 
-    /// Reads the grid: frame level from the frame's midline, gap level from
-    /// between the cells, each cell against their midpoint.
-    pub fn read(&self, params: &DecodeParams) -> Result<GridRead, DecodeFailure> {
+    /// The frame's midline, 6 points a side away from the corners: each
+    /// sample (NaN where saturated or outside the image), its position in
+    /// units of the half edge, and the median level. A lamp over a corner
+    /// may hide a few samples; three quarters must be readable.
+    fn frame_midline(&self) -> Result<FrameSamples, DecodeFailure> {
         let s = self.shape;
-        let n = s.grid;
-        let e = s.edge_m;
-        let half = e / 2.0;
-        // Frame midline, 6 points a side away from the corners.
+        let half = s.edge_m / 2.0;
         let mid = half - s.frame_m / 2.0;
-        let mut frame = [0f32; 24];
-        let mut frame_at = [(0.0f64, 0.0f64); 24];
+        let mut levels = [0f32; 24];
+        let mut at = [(0.0f64, 0.0f64); 24];
         for k in 0..6usize {
             let u = -mid + 2.0 * mid * (k as f64 + 0.5) / 6.0;
             for (j, (x, y)) in [(u, mid), (mid, -u), (-u, -mid), (-mid, u)]
@@ -240,19 +255,30 @@ impl GridSampler<'_> {
                 .enumerate()
             {
                 let i = 4 * k + j;
-                // Saturated or outside: NaN, left out below.
-                frame[i] = self.sample_m(x, y).unwrap_or(f32::NAN);
-                frame_at[i] = (x / half, y / half);
+                levels[i] = self.sample_m(x, y).unwrap_or(f32::NAN);
+                at[i] = (x / half, y / half);
             }
         }
-        // A lamp over a corner may hide a few of the frame's and the gaps'
-        // samples; three quarters of each must be readable (every cell
-        // must, below).
-        let mut sorted_frame: Vec<f32> = frame.iter().copied().filter(|v| v.is_finite()).collect();
-        if sorted_frame.len() < 18 {
+        let mut sorted: Vec<f32> = levels.iter().copied().filter(|v| v.is_finite()).collect();
+        if sorted.len() < 18 {
             return Err(DecodeFailure::OutOfImage);
         }
-        let frame_level = median(&mut sorted_frame);
+        let level = median(&mut sorted);
+        Ok(FrameSamples { levels, at, level })
+    }
+
+    /// Reads the grid: frame level from the frame's midline, gap level from
+    /// between the cells, each cell against their midpoint.
+    pub fn read(&self, params: &DecodeParams) -> Result<GridRead, DecodeFailure> {
+        let s = self.shape;
+        let n = s.grid;
+        let e = s.edge_m;
+        let half = e / 2.0;
+        let FrameSamples {
+            levels: frame,
+            at: frame_at,
+            level: frame_level,
+        } = self.frame_midline()?;
         // LED fall-off and vignetting tilt the brightness across a marker
         // far off axis: the frame's level as a plane over the marker, so
         // every cell is judged against the frame beside it.
@@ -295,16 +321,9 @@ impl GridSampler<'_> {
         }
         let gaps: Vec<f32> = gap_at.iter().map(|g| g.0).collect();
         // The band just outside the frame must be dark too.
-        let out = half + s.frame_m * 0.9;
-        let mut outside = Vec::with_capacity(16);
-        for k in 0..4 {
-            let u = -half + e * (f64::from(k) + 0.5) / 4.0;
-            for (x, y) in [(u, out), (out, -u), (-u, -out), (-out, u)] {
-                if let Some(v) = self.sample_m(x, y) {
-                    outside.push((v, x, y));
-                }
-            }
-        }
+        let outside: Vec<(f32, f64, f64)> = band_points(e, half + s.frame_m * 0.9)
+            .filter_map(|(x, y)| self.sample_m(x, y).map(|v| (v, x, y)))
+            .collect();
         let mut sorted = gaps.clone();
         let gap_level = median(&mut sorted);
         let mut dev: Vec<f32> = gaps.iter().map(|g| (g - gap_level).abs()).collect();
@@ -504,25 +523,11 @@ impl GridSampler<'_> {
         }
         let e = s.edge_m;
         let half = e / 2.0;
-        let mid = half - s.frame_m / 2.0;
-        let mut frame = [0f32; 24];
-        let mut frame_at = [(0.0f64, 0.0f64); 24];
-        for k in 0..6usize {
-            let u = -mid + 2.0 * mid * (k as f64 + 0.5) / 6.0;
-            for (j, (x, y)) in [(u, mid), (mid, -u), (-u, -mid), (-mid, u)]
-                .into_iter()
-                .enumerate()
-            {
-                let i = 4 * k + j;
-                frame[i] = self.sample_m(x, y).unwrap_or(f32::NAN);
-                frame_at[i] = (x / half, y / half);
-            }
-        }
-        let mut sorted: Vec<f32> = frame.iter().copied().filter(|v| v.is_finite()).collect();
-        if sorted.len() < 18 {
-            return Err(DecodeFailure::OutOfImage);
-        }
-        let frame_level = median(&mut sorted);
+        let FrameSamples {
+            levels: frame,
+            at: frame_at,
+            level: frame_level,
+        } = self.frame_midline()?;
         if frame_level <= 0.0 {
             return Err(DecodeFailure::LowContrast);
         }
@@ -632,16 +637,9 @@ impl GridSampler<'_> {
         // The ceiling around the marker, read with the same footprint
         // beyond the frame's blur: its level, and the noise of a footprint
         // mean where nothing is in front of the marker.
-        let out = half + s.frame_m * 0.9 + area;
-        let mut outside = Vec::with_capacity(16);
-        for q in 0..4 {
-            let u = -half + e * (f64::from(q) + 0.5) / 4.0;
-            for (x, y) in [(u, out), (out, -u), (-u, -out), (-out, u)] {
-                if let Some(o) = self.area_mean(x, y, area) {
-                    outside.push(o / gain(x, y));
-                }
-            }
-        }
+        let mut outside: Vec<f32> = band_points(e, half + s.frame_m * 0.9 + area)
+            .filter_map(|(x, y)| self.area_mean(x, y, area).map(|o| o / gain(x, y)))
+            .collect();
         if outside.len() < 12 {
             return Err(DecodeFailure::OutOfImage);
         }

@@ -135,10 +135,38 @@ fn render(
 }
 
 fn detect(shot: &Shot, config: DetectorConfig) -> Vec<Detection> {
+    detect_output(shot, config, None).detections
+}
+
+/// The whole output of a detector with `config` (and `map`) on a shot.
+fn detect_output(shot: &Shot, config: DetectorConfig, map: Option<&BuildingMap>) -> DetectOutput {
     let mut d = Detector::new(config);
+    if let Some(map) = map {
+        d.set_map(map);
+    }
     let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
     let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
-    d.detect(&on, &off).unwrap().detections.clone()
+    d.detect(&on, &off).unwrap().clone()
+}
+
+/// A detector in debug mode: every dropped candidate carries its reason.
+fn debug_config() -> DetectorConfig {
+    DetectorConfig {
+        debug: true,
+        ..DetectorConfig::default()
+    }
+}
+
+/// The shot's one marker, `id`, found with every corner within 0.5 px.
+#[track_caller]
+fn assert_found_alone(out: &DetectOutput, shot: &Shot, id: u64) {
+    assert_eq!(out.detections.len(), 1, "{:?}", out.rejected);
+    let det = &out.detections[0];
+    assert_eq!(det.id, id);
+    for k in 0..4 {
+        let e = (det.corners_px[k] - shot.corners[k]).norm();
+        assert!(e < 0.5, "corner {k} off by {e}");
+    }
 }
 
 #[test]
@@ -187,36 +215,7 @@ fn wrong_sized_frames_are_an_error() {
 #[test]
 fn a_map_restricts_the_ids() {
     let shot = render(&MarkerType::SMALL, 17, 0.0, 0.0, 1.0, (0.0, 0.0), 1.0, 3);
-    let mut d = Detector::new(DetectorConfig {
-        debug: true,
-        ..DetectorConfig::default()
-    });
-    let map = BuildingMap::new(
-        "b".into(),
-        "B".into(),
-        vec![crate::map::NamedMarkerType {
-            name: "small".into(),
-            shape: MarkerType::SMALL,
-        }],
-        vec![crate::map::Floor {
-            id: "1F".into(),
-            name: String::new(),
-            ordinal: 0,
-            elevation_m: 0.0,
-            zones: vec![],
-        }],
-        vec![crate::map::PlacedMarker {
-            id: 18,
-            type_index: 0,
-            floor_index: 0,
-            floor_from_marker: nalgebra::Isometry3::identity(),
-            cells: MarkerType::SMALL.encode(18).unwrap(),
-        }],
-    );
-    d.set_map(&map);
-    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
-    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
-    let out = d.detect(&on, &off).unwrap();
+    let out = detect_output(&shot, debug_config(), Some(&small_map(&[18])));
     assert!(out.detections.is_empty());
     assert!(
         out.rejected
@@ -315,20 +314,8 @@ fn a_lamp_over_a_corner_leaves_the_marker_readable() {
         / 4.0;
     let out_dir = (c - Point2::new(centroid.x, centroid.y)).normalize();
     paint_lamp(&mut shot, c + out_dir * 9.5, 9.0, 2.0);
-    let mut d = Detector::new(DetectorConfig {
-        debug: true,
-        ..DetectorConfig::default()
-    });
-    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
-    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
-    let out = d.detect(&on, &off).unwrap();
-    assert_eq!(out.detections.len(), 1, "{:?}", out.rejected);
-    let det = &out.detections[0];
-    assert_eq!(det.id, 1234);
-    for k in 0..4 {
-        let e = (det.corners_px[k] - shot.corners[k]).norm();
-        assert!(e < 0.5, "corner {k} off by {e}");
-    }
+    let out = detect_output(&shot, debug_config(), None);
+    assert_found_alone(&out, &shot, 1234);
     assert!(
         out.rejected
             .iter()
@@ -346,20 +333,7 @@ fn a_lamp_on_a_corner_hides_it_but_not_the_marker() {
     let mut shot = render(&MarkerType::LARGE, 1234, 0.05, 0.1, 1.0, (0.0, 0.0), 1.0, 5);
     let c = shot.corners[2];
     paint_lamp(&mut shot, c, 6.0, 2.0);
-    let mut d = Detector::new(DetectorConfig {
-        debug: true,
-        ..DetectorConfig::default()
-    });
-    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
-    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
-    let out = d.detect(&on, &off).unwrap();
-    assert_eq!(out.detections.len(), 1, "{:?}", out.rejected);
-    let det = &out.detections[0];
-    assert_eq!(det.id, 1234);
-    for k in 0..4 {
-        let e = (det.corners_px[k] - shot.corners[k]).norm();
-        assert!(e < 0.5, "corner {k} off by {e}");
-    }
+    assert_found_alone(&detect_output(&shot, debug_config(), None), &shot, 1234);
 }
 
 #[test]
@@ -429,15 +403,7 @@ fn far_tilted_shot(id: u64) -> Shot {
 
 /// What the detector with `map` reports on [`far_tilted_shot`].
 fn far_tilted(map: &BuildingMap, id: u64) -> DetectOutput {
-    let shot = far_tilted_shot(id);
-    let mut d = Detector::new(DetectorConfig {
-        debug: true,
-        ..DetectorConfig::default()
-    });
-    d.set_map(map);
-    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
-    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
-    d.detect(&on, &off).unwrap().clone()
+    detect_output(&far_tilted_shot(id), debug_config(), Some(map))
 }
 
 #[test]
@@ -502,11 +468,7 @@ fn an_occluded_marker_is_not_read_softly_as_a_sparse_id() {
             }
         }
     }
-    let mut d = Detector::new(DetectorConfig::default());
-    d.set_map(&small_map(&[id, 0]));
-    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
-    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
-    let out = d.detect(&on, &off).unwrap();
+    let out = detect_output(&shot, DetectorConfig::default(), Some(&small_map(&[id, 0])));
     assert!(
         out.detections.iter().all(|d| d.id == id),
         "{:?}",

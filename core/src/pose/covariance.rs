@@ -5,10 +5,23 @@
 
 use nalgebra::{Isometry3, Matrix2, Matrix6, SMatrix};
 
+/// The survey error of the markers used, for [`floor_covariance`]: each
+/// marker's surveyed position off by an isotropic Gaussian of `sigma_m` per
+/// axis, which moves all of its points together. `sensitivities` holds, per
+/// marker, `B = sum_i J_i^T W_i A_i` (the weighted pose Jacobians of its
+/// points times their pixels' derivatives with respect to the marker's
+/// position); the solve moves by `-H^-1 B delta`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Placement<'a> {
+    pub sensitivities: &'a [SMatrix<f64, 6, 3>],
+    pub sigma_m: f64,
+}
+
 /// Covariance in the floor frame, order `[tx, ty, tz, rx, ry, rz]` (camera
 /// centre in F, then a left rotation vector in F), from the Gauss–Newton
 /// information `J^T W J` of the `camera_from_floor` left perturbation
-/// `[dt, w]`, multiplied by `scale2`.
+/// `[dt, w]` multiplied by `scale2`, plus, when given, the markers'
+/// placement error `H^-1 (sum B B^T) H^-1 sigma^2`.
 ///
 /// With `camera_from_floor' = (exp(w), dt) * camera_from_floor`, the centre
 /// moves by `-R_fc dt` and `floor_from_camera` turns by `exp(-R_fc w)` on the
@@ -17,42 +30,23 @@ pub(crate) fn floor_covariance(
     hessian: &Matrix6<f64>,
     floor_from_camera: &Isometry3<f64>,
     scale2: f64,
+    placement: Option<Placement<'_>>,
 ) -> Option<Matrix6<f64>> {
     let inv = hessian.cholesky()?.inverse();
+    let mut params = inv * scale2;
+    if let Some(p) = placement {
+        let mut spread = Matrix6::zeros();
+        for b in p.sensitivities {
+            spread += b * b.transpose();
+        }
+        params += inv * spread * inv * (p.sigma_m * p.sigma_m);
+    }
     let r = floor_from_camera.rotation.to_rotation_matrix().into_inner();
     let mut b = Matrix6::zeros();
     b.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
     b.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
-    let c = b * inv * b.transpose() * scale2;
+    let c = b * params * b.transpose();
     // Exact symmetry for the consumers (the tracker inverts blocks of it).
-    Some((c + c.transpose()) * 0.5)
-}
-
-/// The covariance in the floor frame (same order as [`floor_covariance`])
-/// that the markers' placement error adds to the pose: each marker's
-/// surveyed position off by an isotropic Gaussian of `sigma_m` per axis,
-/// which moves all of its points together. `sensitivities` holds, per
-/// marker used, `B = sum_i J_i^T W_i A_i` (the weighted pose Jacobians of
-/// its points times their pixels' derivatives with respect to the marker's
-/// position); the solve moves by `-H^-1 B delta`, so the parameters'
-/// covariance is `H^-1 (sum B B^T) H^-1 sigma^2`.
-pub(crate) fn placement_covariance(
-    hessian: &Matrix6<f64>,
-    floor_from_camera: &Isometry3<f64>,
-    sensitivities: &[SMatrix<f64, 6, 3>],
-    sigma_m: f64,
-) -> Option<Matrix6<f64>> {
-    let inv = hessian.cholesky()?.inverse();
-    let mut spread = Matrix6::zeros();
-    for b in sensitivities {
-        spread += b * b.transpose();
-    }
-    let params = inv * spread * inv * (sigma_m * sigma_m);
-    let r = floor_from_camera.rotation.to_rotation_matrix().into_inner();
-    let mut t = Matrix6::zeros();
-    t.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    t.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
-    let c = t * params * t.transpose();
     Some((c + c.transpose()) * 0.5)
 }
 
@@ -95,7 +89,7 @@ mod tests {
         );
         let mut h = Matrix6::identity();
         h[(0, 0)] = 0.25; // uncertain along camera x (sigma 2)
-        let c = floor_covariance(&h, &pose, 1.0).unwrap();
+        let c = floor_covariance(&h, &pose, 1.0, None).unwrap();
         assert!((c[(1, 1)] - 4.0).abs() < 1e-9 && (c[(0, 0)] - 1.0).abs() < 1e-9);
         assert_eq!(sigma_scale2(10.0, 6), 1.0);
         assert_eq!(sigma_scale2(40.0, 16), 4.0);

@@ -107,15 +107,14 @@ fn normalizer(pts: impl Iterator<Item = Vector2<f64>> + Clone) -> Option<Matrix3
 }
 
 /// The homography mapping plane `(x, y, 1)` to image `(u, v, 1)`, by the
-/// normalized DLT (least squares with the last entry fixed), scaled so that
-/// `h22 = 1`.
+/// normalized DLT (least squares with the last entry fixed, for more than
+/// four points: four take [`homography4`]), scaled so that `h22 = 1`.
 fn homography(points: &[PlanePoint]) -> Option<Matrix3<f64>> {
     let tp = normalizer(points.iter().map(|p| p.plane_xy))?;
     let ti = normalizer(points.iter().map(|p| p.image_n))?;
     let mut ata = SMatrix::<f64, 8, 8>::zeros();
     let mut atb = SVector::<f64, 8>::zeros();
-    let exact = points.len() == 4;
-    for (k, p) in points.iter().enumerate() {
+    for p in points {
         let x = tp[(0, 0)] * p.plane_xy.x + tp[(0, 2)];
         let y = tp[(1, 1)] * p.plane_xy.y + tp[(1, 2)];
         let u = ti[(0, 0)] * p.image_n.x + ti[(0, 2)];
@@ -130,17 +129,9 @@ fn homography(points: &[PlanePoint]) -> Option<Matrix3<f64>> {
                 v,
             ),
         ];
-        for (r, (a, b)) in rows.into_iter().enumerate() {
-            if exact {
-                // Four points (a marker's corners): the eight equations
-                // determine H; solve them as they are (the normal
-                // equations would square their condition number).
-                ata.set_row(2 * k + r, &a.transpose());
-                atb[2 * k + r] = b;
-            } else {
-                ata += a * a.transpose();
-                atb += a * b;
-            }
+        for (a, b) in rows {
+            ata += a * a.transpose();
+            atb += a * b;
         }
     }
     let h = ata.lu().solve(&atb)?;

@@ -17,9 +17,7 @@
 use nalgebra::{Isometry3, Point3, SMatrix, Translation3, Vector2};
 
 use super::consensus::{MarkerStats, OutlierTest, Verdict, chi2_quantile, robust_scale2};
-use super::covariance::{
-    floor_covariance, horizontal_radius_m, placement_covariance, sigma_scale2,
-};
+use super::covariance::{Placement, floor_covariance, horizontal_radius_m, sigma_scale2};
 use super::fix::{Ambiguity, DropReason, DroppedMarker, Fix, FloorCount, NoFix, PoseCandidate};
 use super::ippe::{PlanePoint, ippe};
 use super::lm::{LmResult, refine};
@@ -874,22 +872,20 @@ impl Solver {
             n_all += m.len;
         }
         let scale2 = sigma_scale2(lm.chi2, 2 * n_all);
-        let singular = NoFix::SolveFailed {
-            reason: "singular information matrix",
+        let sigma_m = self.config.placement_sigma_m;
+        let sensitivities = if sigma_m > 0.0 {
+            self.placement_sensitivities(camera, &lm.camera_from_floor, inliers)
+        } else {
+            Vec::new()
         };
-        let mut covariance =
-            floor_covariance(&lm.hessian, &floor_from_camera, scale2).ok_or(singular.clone())?;
-        if self.config.placement_sigma_m > 0.0 {
-            let sensitivities =
-                self.placement_sensitivities(camera, &lm.camera_from_floor, inliers);
-            covariance += placement_covariance(
-                &lm.hessian,
-                &floor_from_camera,
-                &sensitivities,
-                self.config.placement_sigma_m,
-            )
-            .ok_or(singular)?;
-        }
+        let placement = (sigma_m > 0.0).then_some(Placement {
+            sensitivities: &sensitivities,
+            sigma_m,
+        });
+        let covariance = floor_covariance(&lm.hessian, &floor_from_camera, scale2, placement)
+            .ok_or(NoFix::SolveFailed {
+                reason: "singular information matrix",
+            })?;
         let accuracy_radius_m = horizontal_radius_m(&covariance, self.config.radius_sigma_factor);
         let t = floor_from_camera.translation.vector;
         let zones = map
