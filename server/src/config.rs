@@ -47,6 +47,11 @@ pub struct Config {
     /// include it (0: the maps are taken as exact).
     #[arg(long, env = "RETROLOC_PLACEMENT_SIGMA_MM", default_value_t = 0.0)]
     pub placement_sigma_mm: f64,
+    /// How far the camera files' focal lengths may be off (one sigma),
+    /// percent; fixes' covariance and accuracy radius include it (0: the
+    /// calibrations are taken as exact).
+    #[arg(long, env = "RETROLOC_FOCAL_SIGMA_PCT", default_value_t = 0.0)]
+    pub focal_sigma_pct: f64,
 }
 
 impl Config {
@@ -63,6 +68,7 @@ impl Config {
             request_timeout_ms: 10_000,
             max_messages_per_s: 60.0,
             placement_sigma_mm: 0.0,
+            focal_sigma_pct: 0.0,
         }
     }
 
@@ -72,18 +78,30 @@ impl Config {
     }
 
     /// The pose solver's settings for this server's fixes (the binary
-    /// refuses a negative or non-finite placement sigma at start; here it
-    /// would count as 0).
+    /// refuses a negative or non-finite sigma at start, see
+    /// [`Config::validate`]; here it would count as 0).
     pub fn solver_config(&self) -> SolverConfig {
-        let mm = self.placement_sigma_mm;
+        let positive = |v: f64| if v.is_finite() && v > 0.0 { v } else { 0.0 };
         SolverConfig {
-            placement_sigma_m: if mm.is_finite() && mm > 0.0 {
-                mm / 1000.0
-            } else {
-                0.0
-            },
+            placement_sigma_m: positive(self.placement_sigma_mm) / 1000.0,
+            focal_sigma_rel: positive(self.focal_sigma_pct) / 100.0,
             ..SolverConfig::default()
         }
+    }
+
+    /// Refuses settings that make no sense, naming the flag.
+    pub fn validate(&self) -> Result<(), String> {
+        for (flag, value) in [
+            ("--placement-sigma-mm", self.placement_sigma_mm),
+            ("--focal-sigma-pct", self.focal_sigma_pct),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(format!(
+                    "{flag} must be zero or a positive number, not {value}"
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The pool size with 0 resolved to the number of cores.
@@ -93,5 +111,27 @@ impl Config {
         } else {
             std::thread::available_parallelism().map_or(2, |n| n.get())
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn declared_errors_reach_the_solver_and_bad_ones_are_refused() {
+        let mut config = Config::local(PathBuf::from("."));
+        assert!(config.validate().is_ok());
+        config.placement_sigma_mm = 3.0;
+        config.focal_sigma_pct = 1.0;
+        let solver = config.solver_config();
+        assert!((solver.placement_sigma_m - 0.003).abs() < 1e-15);
+        assert!((solver.focal_sigma_rel - 0.01).abs() < 1e-15);
+        config.focal_sigma_pct = -1.0;
+        let err = config.validate().unwrap_err();
+        assert!(err.contains("--focal-sigma-pct"), "{err}");
+        assert_eq!(config.solver_config().focal_sigma_rel, 0.0);
+        config.focal_sigma_pct = f64::NAN;
+        assert!(config.validate().is_err());
     }
 }

@@ -19,10 +19,7 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 #[tokio::main]
 async fn main() -> Result<()> {
     let config = Config::parse();
-    let mm = config.placement_sigma_mm;
-    if !(mm.is_finite() && mm >= 0.0) {
-        anyhow::bail!("--placement-sigma-mm must be zero or a positive number, not {mm}");
-    }
+    config.validate().map_err(anyhow::Error::msg)?;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     if std::env::var("RETROLOC_LOG_FORMAT").is_ok_and(|v| v == "json") {
         tracing_subscriber::fmt()

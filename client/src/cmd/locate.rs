@@ -61,6 +61,11 @@ pub struct Args {
     /// (default 0: the map is exact).
     #[arg(long, default_value_t = 0.0)]
     placement_sigma_mm: f64,
+    /// How far the camera file's focal length may be off (one sigma),
+    /// percent; the accuracy radius includes it (default 0: the
+    /// calibration is exact).
+    #[arg(long, default_value_t = 0.0)]
+    focal_sigma_pct: f64,
 }
 
 /// Each pair's time in seconds: numeric stems (strictly increasing) at
@@ -211,11 +216,13 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0) {
         bail!("--rate-hz must be a positive number, not {}", args.rate_hz);
     }
-    if !(args.placement_sigma_mm.is_finite() && args.placement_sigma_mm >= 0.0) {
-        bail!(
-            "--placement-sigma-mm must be zero or a positive number, not {}",
-            args.placement_sigma_mm
-        );
+    for (flag, value) in [
+        ("--placement-sigma-mm", args.placement_sigma_mm),
+        ("--focal-sigma-pct", args.focal_sigma_pct),
+    ] {
+        if !(value.is_finite() && value >= 0.0) {
+            bail!("{flag} must be zero or a positive number, not {value}");
+        }
     }
     let map = read_map(&args.map)?;
     let camera = read_camera(&args.camera)?;
@@ -226,6 +233,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     detector.set_map(&map);
     let mut solver = Solver::new(SolverConfig {
         placement_sigma_m: args.placement_sigma_mm / 1000.0,
+        focal_sigma_rel: args.focal_sigma_pct / 100.0,
         ..SolverConfig::default()
     });
     let mut tracker = args.track.then(|| Tracker::new(TrackerConfig::default()));

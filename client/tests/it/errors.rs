@@ -104,7 +104,12 @@ fn bad_ids_arguments_are_refused() {
 #[test]
 fn bad_locate_numbers_are_refused_before_any_file_is_read() {
     let dir = tempfile::tempdir().unwrap();
-    for (flag, value) in [("--placement-sigma-mm", "-3"), ("--rate-hz", "0")] {
+    for (flag, value) in [
+        ("--placement-sigma-mm", "-3"),
+        ("--focal-sigma-pct", "-1"),
+        ("--focal-sigma-pct", "NaN"),
+        ("--rate-hz", "0"),
+    ] {
         let arg = format!("{flag}={value}");
         retroloc_fails(
             dir.path(),

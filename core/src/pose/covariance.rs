@@ -3,25 +3,19 @@
 //! when they show the a-priori sigmas too small, and the horizontal
 //! accuracy radius that follows.
 
-use nalgebra::{Isometry3, Matrix2, Matrix6, SMatrix};
-
-/// The survey error of the markers used, for [`floor_covariance`]: each
-/// marker's surveyed position off by an isotropic Gaussian of `sigma_m` per
-/// axis, which moves all of its points together. `sensitivities` holds, per
-/// marker, `B = sum_i J_i^T W_i A_i` (the weighted pose Jacobians of its
-/// points times their pixels' derivatives with respect to the marker's
-/// position); the solve moves by `-H^-1 B delta`.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Placement<'a> {
-    pub sensitivities: &'a [SMatrix<f64, 6, 3>],
-    pub sigma_m: f64,
-}
+use nalgebra::{Isometry3, Matrix2, Matrix6};
 
 /// Covariance in the floor frame, order `[tx, ty, tz, rx, ry, rz]` (camera
 /// centre in F, then a left rotation vector in F), from the Gauss–Newton
 /// information `J^T W J` of the `camera_from_floor` left perturbation
-/// `[dt, w]` multiplied by `scale2`, plus, when given, the markers'
-/// placement error `H^-1 (sum B B^T) H^-1 sigma^2`.
+/// `[dt, w]` multiplied by `scale2`, plus, when given, the spread of the
+/// systematic errors that the residuals cannot show, `H^-1 S H^-1`.
+///
+/// `S = sum_k s_k s_k^T sigma_k^2` over independent error sources `k` (a
+/// marker's survey error per axis, the focal length's scale), with
+/// `s_k = sum_i J_i^T W_i (d px_i / d e_k)` the weighted pull of source
+/// `k` on the solve's normal equations: an error `e_k` moves the solution
+/// by `-H^-1 s_k e_k`.
 ///
 /// With `camera_from_floor' = (exp(w), dt) * camera_from_floor`, the centre
 /// moves by `-R_fc dt` and `floor_from_camera` turns by `exp(-R_fc w)` on the
@@ -30,16 +24,12 @@ pub(crate) fn floor_covariance(
     hessian: &Matrix6<f64>,
     floor_from_camera: &Isometry3<f64>,
     scale2: f64,
-    placement: Option<Placement<'_>>,
+    systematic: Option<&Matrix6<f64>>,
 ) -> Option<Matrix6<f64>> {
     let inv = hessian.cholesky()?.inverse();
     let mut params = inv * scale2;
-    if let Some(p) = placement {
-        let mut spread = Matrix6::zeros();
-        for b in p.sensitivities {
-            spread += b * b.transpose();
-        }
-        params += inv * spread * inv * (p.sigma_m * p.sigma_m);
+    if let Some(spread) = systematic {
+        params += inv * spread * inv;
     }
     let r = floor_from_camera.rotation.to_rotation_matrix().into_inner();
     let mut b = Matrix6::zeros();

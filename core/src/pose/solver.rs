@@ -14,10 +14,10 @@
 //!    decides if it can, else the prior pose, else both are reported.
 //! 5. Covariance from `J^T W J`, accuracy radius, zones.
 
-use nalgebra::{Isometry3, Point3, SMatrix, Translation3, Vector2};
+use nalgebra::{Isometry3, Matrix6, Point3, SMatrix, Translation3, Vector2, Vector6};
 
 use super::consensus::{MarkerStats, OutlierTest, Verdict, chi2_quantile, robust_scale2};
-use super::covariance::{Placement, floor_covariance, horizontal_radius_m, sigma_scale2};
+use super::covariance::{floor_covariance, horizontal_radius_m, sigma_scale2};
 use super::fix::{Ambiguity, DropReason, DroppedMarker, Fix, FloorCount, NoFix, PoseCandidate};
 use super::ippe::{PlanePoint, ippe};
 use super::lm::{LmResult, refine};
@@ -81,6 +81,13 @@ pub struct SolverConfig {
     /// show; with this set, the fix's covariance and accuracy radius
     /// include it (a 3 mm survey, for instance: docs/ACCURACY.md).
     pub placement_sigma_m: f64,
+    /// One-sigma relative error of the camera file's focal length (both
+    /// `fx` and `fy` scaled together; default 0: the calibration is taken
+    /// as exact). A focal length off by 1 % scales every ray's angle from
+    /// the axis, which moves the fix by a centimetre or two at ceiling
+    /// distance while leaving residuals of a pixel or so; with this set,
+    /// the fix's covariance and accuracy radius include it.
+    pub focal_sigma_rel: f64,
     /// The accuracy radius is this many sigmas of the x-y position's major
     /// axis (default 2.4477: sqrt of the 95 % chi-square quantile in two
     /// dimensions, so at least 95 % of true positions fall inside).
@@ -103,6 +110,7 @@ impl Default for SolverConfig {
             floor_majority_ratio: 2.0,
             radius_sigma_factor: 2.4477,
             placement_sigma_m: 0.0,
+            focal_sigma_rel: 0.0,
         }
     }
 }
@@ -818,33 +826,45 @@ impl Solver {
         (chosen, Some((rest, rms)), how)
     }
 
-    /// Per marker of `set`, `sum_i J_i^T W_i A_i` at a pose: how its
-    /// points' weighted residuals pull the solve when the marker's position
-    /// moves (`A_i = d px_i / d p_floor = J_i[:, dt] R_cf`).
-    fn placement_sensitivities(
+    /// The spread `S` of the systematic errors declared in the
+    /// configuration, at a pose, for [`floor_covariance`]: per marker of
+    /// `set`, its survey error (`B = sum_i J_i^T W_i A_i`, with
+    /// `A_i = d px_i / d p_floor = J_i[:, dt] R_cf`, three axes of
+    /// `placement_sigma_m`), and for the whole solve the focal scale
+    /// (`g = sum_i J_i^T W_i (px_i - c)`, since `d px / d ln f = px - c`).
+    /// `None` when nothing is declared.
+    fn systematic_spread(
         &self,
         camera: &CameraModel,
         camera_from_floor: &Isometry3<f64>,
         set: &[usize],
-    ) -> Vec<SMatrix<f64, 6, 3>> {
+    ) -> Option<Matrix6<f64>> {
+        let (placement, focal) = (self.config.placement_sigma_m, self.config.focal_sigma_rel);
+        if placement <= 0.0 && focal <= 0.0 {
+            return None;
+        }
         let frame = Frame::new(camera_from_floor);
         let r_cf = camera_from_floor.rotation.to_rotation_matrix().into_inner();
-        set.iter()
-            .map(|&i| {
-                let m = &self.markers[i];
-                let mut b = SMatrix::<f64, 6, 3>::zeros();
-                for p in &self.points[m.start..m.start + m.len] {
-                    let Some((_, j)) = project_with_jacobian(camera, &frame.in_camera(&p.p_floor))
-                    else {
-                        continue;
-                    };
-                    let jm = SMatrix::<f64, 2, 6>::from_fn(|r, c| j[r][c]);
-                    let a = jm.fixed_view::<2, 3>(0, 0) * r_cf;
-                    b += jm.transpose() * a * (p.weight * p.weight);
-                }
-                b
-            })
-            .collect()
+        let mut spread = Matrix6::zeros();
+        let mut focal_pull = Vector6::zeros();
+        for &i in set {
+            let m = &self.markers[i];
+            let mut b = SMatrix::<f64, 6, 3>::zeros();
+            for p in &self.points[m.start..m.start + m.len] {
+                let Some((px, j)) = project_with_jacobian(camera, &frame.in_camera(&p.p_floor))
+                else {
+                    continue;
+                };
+                let jm = SMatrix::<f64, 2, 6>::from_fn(|r, c| j[r][c]);
+                let w2 = p.weight * p.weight;
+                b += jm.transpose() * jm.fixed_view::<2, 3>(0, 0) * r_cf * w2;
+                focal_pull +=
+                    jm.transpose() * Vector2::new(px.x - camera.cx, px.y - camera.cy) * w2;
+            }
+            spread += b * b.transpose() * (placement * placement);
+        }
+        spread += focal_pull * focal_pull.transpose() * (focal * focal);
+        Some(spread)
     }
 
     /// The fix from the chosen solution.
@@ -872,17 +892,8 @@ impl Solver {
             n_all += m.len;
         }
         let scale2 = sigma_scale2(lm.chi2, 2 * n_all);
-        let sigma_m = self.config.placement_sigma_m;
-        let sensitivities = if sigma_m > 0.0 {
-            self.placement_sensitivities(camera, &lm.camera_from_floor, inliers)
-        } else {
-            Vec::new()
-        };
-        let placement = (sigma_m > 0.0).then_some(Placement {
-            sensitivities: &sensitivities,
-            sigma_m,
-        });
-        let covariance = floor_covariance(&lm.hessian, &floor_from_camera, scale2, placement)
+        let spread = self.systematic_spread(camera, &lm.camera_from_floor, inliers);
+        let covariance = floor_covariance(&lm.hessian, &floor_from_camera, scale2, spread.as_ref())
             .ok_or(NoFix::SolveFailed {
                 reason: "singular information matrix",
             })?;
@@ -1287,25 +1298,34 @@ mod tests {
     }
 
     /// Coverage of the radius when the world's markers sit off the map by
-    /// 3 mm per axis (a fresh survey error each trial), with the solver
-    /// told `placement_sigma_m`.
-    fn placement_coverage(placement_sigma_m: f64, seed: u64) -> f64 {
+    /// `survey_m` per axis and the camera's true focal length is off the
+    /// camera file's by `focal_rel` (a fresh draw of both each trial), with
+    /// the solver told `declared`.
+    fn systematic_coverage(
+        survey_m: f64,
+        focal_rel: f64,
+        declared: SolverConfig,
+        seed: u64,
+    ) -> f64 {
         let (survey, camera) = (paper_map(), CameraModel::reference());
         let mut rng = Rng::new(seed);
-        let mut solver = Solver::new(SolverConfig {
-            placement_sigma_m,
-            ..SolverConfig::default()
-        });
+        let mut solver = Solver::new(declared);
         let (mut inside, mut n) = (0, 0);
         while n < 200 {
             // The markers where they really are; the map says `survey`.
             let mut world = survey.clone();
             for m in &survey.markers {
-                let offset = Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.003;
+                let offset =
+                    Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * survey_m;
                 world = with_marker_moved(&world, m.id, offset);
             }
+            // The lens as it really is; the camera file says `camera`.
+            let mut real = camera.clone();
+            let scale = 1.0 + focal_rel * rng.gaussian();
+            real.fx *= scale;
+            real.fy *= scale;
             let truth = random_pose(&mut rng);
-            let dets = observe(&world, &camera, 0, &truth, 0.1, 0.1, &mut rng);
+            let dets = observe(&world, &real, 0, &truth, 0.1, 0.1, &mut rng);
             if dets.is_empty() {
                 continue;
             }
@@ -1323,11 +1343,37 @@ mod tests {
 
     #[test]
     fn placement_error_enters_the_radius_when_declared() {
-        let declared = placement_coverage(0.003, 31);
+        let told = |placement_sigma_m| SolverConfig {
+            placement_sigma_m,
+            ..SolverConfig::default()
+        };
+        let declared = systematic_coverage(0.003, 0.0, told(0.003), 31);
         assert!((0.88..=0.995).contains(&declared), "coverage {declared}");
         // Undeclared, the radius knows only the pixel noise.
-        let undeclared = placement_coverage(0.0, 31);
+        let undeclared = systematic_coverage(0.003, 0.0, told(0.0), 31);
         assert!(undeclared < 0.6, "coverage {undeclared}");
+    }
+
+    #[test]
+    fn focal_error_enters_the_radius_when_declared() {
+        let told = |focal_sigma_rel| SolverConfig {
+            focal_sigma_rel,
+            ..SolverConfig::default()
+        };
+        // The focal error moves the fix mostly along one axis, so the
+        // circle of the major axis covers more than 95 % of it.
+        let declared = systematic_coverage(0.0, 0.01, told(0.01), 32);
+        assert!((0.9..=0.999).contains(&declared), "coverage {declared}");
+        let undeclared = systematic_coverage(0.0, 0.01, told(0.0), 32);
+        assert!(undeclared < 0.6, "coverage {undeclared}");
+        // Both at once, both declared.
+        let both = SolverConfig {
+            placement_sigma_m: 0.003,
+            focal_sigma_rel: 0.01,
+            ..SolverConfig::default()
+        };
+        let declared = systematic_coverage(0.003, 0.01, both, 33);
+        assert!((0.88..=0.995).contains(&declared), "coverage {declared}");
     }
 
     #[test]
