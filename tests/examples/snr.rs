@@ -18,7 +18,8 @@
 //!   whole cell. Below about 2 a single cell is read wrongly more than one
 //!   time in six even by that oracle.
 //!
-//! It prints found / visible per bin of `d` and of the cell side.
+//! It prints found / visible per bin of `d` and of the cell side; with
+//! `SNR_LIST` set, each missed marker with its `d` first.
 
 use std::collections::BTreeMap;
 
@@ -158,6 +159,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let side = area.sqrt() * shape.cell_m / shape.edge_m;
             let d = contrast * side / sigma.max(1e-9);
             let hit = detected.contains(&m.id);
+            if !hit && std::env::var_os("SNR_LIST").is_some() {
+                println!("missed frame {index} id {} d {d:.2} cell {side:.2} px", m.id);
+            }
             visible += 1;
             found += usize::from(hit);
             let e = by_d.entry(d.clamp(0.0, 12.0) as u32).or_default();
