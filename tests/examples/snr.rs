@@ -160,7 +160,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let d = contrast * side / sigma.max(1e-9);
             let hit = detected.contains(&m.id);
             if !hit && std::env::var_os("SNR_LIST").is_some() {
-                println!("missed frame {index} id {} d {d:.2} cell {side:.2} px", m.id);
+                println!(
+                    "missed frame {index} id {} d {d:.2} cell {side:.2} px",
+                    m.id
+                );
             }
             visible += 1;
             found += usize::from(hit);

@@ -45,6 +45,12 @@ pub struct Args {
     /// (written by `retroloc sim`) and print a summary on stderr.
     #[arg(long)]
     eval: bool,
+    /// The camera's output gamma: sub-pixel edges are taken on linear
+    /// light through it. 2.2 suits most cameras, 1.0 a linear sensor; a
+    /// wrong value pulls the corners outwards (too low) or inwards (too
+    /// high) by a fraction of a pixel (`--eval` prints the bias).
+    #[arg(long, default_value_t = 2.2)]
+    gamma: f32,
 }
 
 fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
@@ -71,6 +77,9 @@ fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
 
 /// Runs `retroloc detect`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
+    if !(args.gamma.is_finite() && args.gamma > 0.0) {
+        anyhow::bail!("--gamma must be a positive number, not {}", args.gamma);
+    }
     let camera = args.camera.as_deref().map(read_camera).transpose()?;
     let map = args.map.as_deref().map(read_map).transpose()?;
     let pairs = list_pairs(&args.dir)?;
@@ -80,6 +89,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     let debug = args.debug || args.debug_png.is_some();
     let mut detector = Detector::new(DetectorConfig {
         debug,
+        gamma: args.gamma,
         ..DetectorConfig::default()
     });
     detector.set_camera(camera.as_ref());
@@ -135,7 +145,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if args.eval {
         let s = score.summary();
         eprintln!(
-            "eval: {}/{} visible markers found ({:.2} %), {} wrong IDs, {} partly visible; corner error median {:.3} px, p95 {:.3} px, max {:.3} px; detector median {:.0} us/pair",
+            "eval: {}/{} visible markers found ({:.2} %), {} wrong IDs, {} partly visible; corner error median {:.3} px, p95 {:.3} px, max {:.3} px, bias outwards {:+.4} px (standard error {:.4}); detector median {:.0} us/pair",
             s.found,
             s.visible,
             s.detected_pct,
@@ -144,6 +154,8 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             s.corner_median_px,
             s.corner_p95_px,
             s.corner_max_px,
+            s.corner_bias_px,
+            s.corner_bias_se_px,
             s.time_median_us
         );
     }

@@ -102,12 +102,22 @@ fn bad_ids_arguments_are_refused() {
 }
 
 #[test]
+fn a_bad_detect_gamma_is_refused_before_any_file_is_read() {
+    let dir = tempfile::tempdir().unwrap();
+    for value in ["0", "-2.2", "NaN"] {
+        let arg = format!("--gamma={value}");
+        retroloc_fails(dir.path(), &["detect", ".", &arg], &["--gamma", value]);
+    }
+}
+
+#[test]
 fn bad_locate_numbers_are_refused_before_any_file_is_read() {
     let dir = tempfile::tempdir().unwrap();
     for (flag, value) in [
         ("--placement-sigma-mm", "-3"),
         ("--focal-sigma-pct", "-1"),
         ("--focal-sigma-pct", "NaN"),
+        ("--gamma", "0"),
         ("--rate-hz", "0"),
     ] {
         let arg = format!("{flag}={value}");
