@@ -141,6 +141,10 @@ impl Distortion {
     }
 }
 
+/// The encoding gamma assumed for a camera whose file states none: most
+/// cameras encode their 8-bit output with about 2.2.
+pub const DEFAULT_GAMMA: f64 = 2.2;
+
 /// A calibrated camera: image size, intrinsics and distortion.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraModel {
@@ -158,6 +162,11 @@ pub struct CameraModel {
     pub cy: f64,
     /// Lens distortion.
     pub dist: Distortion,
+    /// The encoding gamma of the camera's 8-bit output (2.2 for most
+    /// cameras, 1.0 for a linear sensor) when the camera file states it;
+    /// `None` leaves it to the detector's configuration (default 2.2). Set
+    /// it with [`CameraModel::with_gamma`].
+    pub gamma: Option<f64>,
     /// Ideal (undistorted) normalized radius beyond which the model is not
     /// one-to-one; points outside are refused.
     max_radius: f64,
@@ -208,9 +217,22 @@ impl CameraModel {
             cx,
             cy,
             dist,
+            gamma: None,
             max_radius,
         };
         Ok(cam)
+    }
+
+    /// The same camera with its output's encoding gamma stated; refused
+    /// outside 0.2..=5 (no camera encodes outside that).
+    pub fn with_gamma(mut self, gamma: f64) -> Result<Self> {
+        if !(gamma.is_finite() && (0.2..=5.0).contains(&gamma)) {
+            return Err(Error::InvalidCamera(format!(
+                "gamma must lie between 0.2 and 5, got {gamma}"
+            )));
+        }
+        self.gamma = Some(gamma);
+        Ok(self)
     }
 
     /// The reference wearable camera of FORMATS.md §3: 640 x 480, f = 382 px
@@ -232,6 +254,7 @@ impl CameraModel {
             cx: 319.5,
             cy: 239.5,
             dist: Distortion::default(),
+            gamma: None,
             max_radius: 10.0,
         })
     }

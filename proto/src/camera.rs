@@ -23,6 +23,12 @@ pub struct CameraFile {
     /// 8 terms: the rational model).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dist: Option<Vec<f64>>,
+    /// Extension of FORMATS.md §3: the encoding gamma of the camera's 8-bit
+    /// output (absent: the detector's default, 2.2; 1.0 for a linear
+    /// sensor). Written only when stated, so files of gamma-2.2 cameras
+    /// stay as FORMATS.md shows them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gamma: Option<f64>,
 }
 
 /// A camera file that parses but cannot describe a camera.
@@ -56,12 +62,16 @@ impl CameraFile {
     /// The core camera model.
     pub fn to_model(&self) -> retroloc_core::Result<CameraModel> {
         let dist = Distortion::from_opencv(self.dist.as_deref().unwrap_or(&[]))?;
-        CameraModel::new(
+        let model = CameraModel::new(
             self.width,
             self.height,
             [self.fx, self.fy, self.cx, self.cy],
             dist,
-        )
+        )?;
+        match self.gamma {
+            Some(g) => model.with_gamma(g),
+            None => Ok(model),
+        }
     }
 
     /// The file form of a camera model.
@@ -74,6 +84,7 @@ impl CameraFile {
             cx: c.cx,
             cy: c.cy,
             dist: Some(c.dist.to_opencv()),
+            gamma: c.gamma,
         }
     }
 }
@@ -103,6 +114,30 @@ mod tests {
         assert_eq!(c, CameraModel::reference());
         let back = serde_json::to_string(&CameraFile::from_model(&c)).unwrap();
         assert_eq!(CameraFile::parse(&back).unwrap(), c);
+    }
+
+    #[test]
+    fn gamma_is_an_optional_extension() {
+        let text = r#"{"width": 8, "height": 6, "fx": 5, "fy": 5, "cx": 3.5, "cy": 2.5}"#;
+        let plain = CameraFile::parse(text).unwrap();
+        assert_eq!(plain.gamma, None);
+        // Not stated, not written: the file stays as FORMATS.md shows it.
+        let back = serde_json::to_string(&CameraFile::from_model(&plain)).unwrap();
+        assert!(!back.contains("gamma"), "{back}");
+        let linear = CameraFile::parse(
+            r#"{"width": 8, "height": 6, "fx": 5, "fy": 5, "cx": 3.5, "cy": 2.5, "gamma": 1.0}"#,
+        )
+        .unwrap();
+        assert_eq!(linear.gamma, Some(1.0));
+        let back = serde_json::to_string(&CameraFile::from_model(&linear)).unwrap();
+        assert_eq!(CameraFile::parse(&back).unwrap(), linear);
+        for bad in ["0", "-2.2", "7"] {
+            let e = CameraFile::parse(&format!(
+                r#"{{"width": 8, "height": 6, "fx": 5, "fy": 5, "cx": 3.5, "cy": 2.5, "gamma": {bad}}}"#
+            ))
+            .unwrap_err();
+            assert!(e.to_string().contains("gamma"), "{e}");
+        }
     }
 
     #[test]

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+use retroloc_core::camera::DEFAULT_GAMMA;
 use retroloc_proto::{CameraFile, MapFile};
 use serde::Serialize;
 
@@ -149,10 +150,14 @@ pub fn write_run(
         }
     })?;
     write_json(&out_dir.join("map.json"), &MapFile::from_map(&map))?;
-    write_json(
-        &out_dir.join("camera.json"),
-        &CameraFile::from_model(&camera),
-    )?;
+    // The sensor's gamma goes into the camera file when it is not the
+    // detector's default 2.2, so `detect`, `locate` and the server
+    // linearize these frames right without a flag.
+    let mut camera_file = CameraFile::from_model(&camera);
+    if (scene.conditions.sensor.gamma - DEFAULT_GAMMA).abs() > 1e-9 {
+        camera_file.gamma = Some(scene.conditions.sensor.gamma);
+    }
+    write_json(&out_dir.join("camera.json"), &camera_file)?;
 
     let total = opts.frames.unwrap_or_else(|| scene.default_frames());
     remove_stale_pairs(out_dir, total)?;

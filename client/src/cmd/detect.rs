@@ -46,11 +46,12 @@ pub struct Args {
     #[arg(long)]
     eval: bool,
     /// The camera's output gamma: sub-pixel edges are taken on linear
-    /// light through it. 2.2 suits most cameras, 1.0 a linear sensor; a
-    /// wrong value pulls the corners outwards (too low) or inwards (too
-    /// high) by a fraction of a pixel (`--eval` prints the bias).
-    #[arg(long, default_value_t = 2.2)]
-    gamma: f32,
+    /// light through it. Default: the camera file's `gamma`, else 2.2 (most
+    /// cameras; 1.0 is a linear sensor). A wrong value pulls the corners
+    /// outwards (too low) or inwards (too high) by a fraction of a pixel
+    /// (`--eval` prints the bias).
+    #[arg(long)]
+    gamma: Option<f64>,
 }
 
 fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
@@ -77,10 +78,11 @@ fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
 
 /// Runs `retroloc detect`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
-    if !(args.gamma.is_finite() && args.gamma > 0.0) {
-        anyhow::bail!("--gamma must be a positive number, not {}", args.gamma);
+    let gamma = super::checked_gamma(args.gamma)?;
+    let mut camera = args.camera.as_deref().map(read_camera).transpose()?;
+    if let (Some(g), Some(c)) = (gamma, camera.take()) {
+        camera = Some(c.with_gamma(g)?);
     }
-    let camera = args.camera.as_deref().map(read_camera).transpose()?;
     let map = args.map.as_deref().map(read_map).transpose()?;
     let pairs = list_pairs(&args.dir)?;
     if let Some(dir) = &args.debug_png {
@@ -89,7 +91,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     let debug = args.debug || args.debug_png.is_some();
     let mut detector = Detector::new(DetectorConfig {
         debug,
-        gamma: args.gamma,
+        gamma: gamma.map_or(DetectorConfig::default().gamma, |g| g as f32),
         ..DetectorConfig::default()
     });
     detector.set_camera(camera.as_ref());

@@ -66,10 +66,11 @@ pub struct Args {
     /// calibration is exact).
     #[arg(long, default_value_t = 0.0)]
     focal_sigma_pct: f64,
-    /// The camera's output gamma (2.2 for most cameras, 1.0 for a linear
-    /// sensor): the detector takes its sub-pixel edges on linear light.
-    #[arg(long, default_value_t = 2.2)]
-    gamma: f32,
+    /// The camera's output gamma, through which the detector takes its
+    /// sub-pixel edges on linear light. Default: the camera file's
+    /// `gamma`, else 2.2 (most cameras; 1.0 is a linear sensor).
+    #[arg(long)]
+    gamma: Option<f64>,
 }
 
 /// Each pair's time in seconds: numeric stems (strictly increasing) at
@@ -228,17 +229,15 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             bail!("{flag} must be zero or a positive number, not {value}");
         }
     }
-    if !(args.gamma.is_finite() && args.gamma > 0.0) {
-        bail!("--gamma must be a positive number, not {}", args.gamma);
-    }
+    let gamma = super::checked_gamma(args.gamma)?;
     let map = read_map(&args.map)?;
-    let camera = read_camera(&args.camera)?;
+    let mut camera = read_camera(&args.camera)?;
+    if let Some(g) = gamma {
+        camera = camera.with_gamma(g)?;
+    }
     let pairs = list_pairs(&args.dir)?;
     let times = pair_times(&pairs, args.rate_hz);
-    let mut detector = Detector::new(DetectorConfig {
-        gamma: args.gamma,
-        ..DetectorConfig::default()
-    });
+    let mut detector = Detector::new(DetectorConfig::default());
     detector.set_camera(Some(&camera));
     detector.set_map(&map);
     let mut solver = Solver::new(SolverConfig {

@@ -56,3 +56,14 @@ impl Command {
         }
     }
 }
+
+/// A `--gamma` flag checked before any file is read: the same range a
+/// camera file's `gamma` may take.
+fn checked_gamma(gamma: Option<f64>) -> anyhow::Result<Option<f64>> {
+    match gamma {
+        Some(g) if !(g.is_finite() && (0.2..=5.0).contains(&g)) => {
+            anyhow::bail!("--gamma must lie between 0.2 and 5, not {g}")
+        }
+        other => Ok(other),
+    }
+}

@@ -44,7 +44,8 @@ pub struct DetectorConfig {
     /// FORMATS.md §2. Replaced by the map's shapes in [`Detector::set_map`].
     pub shapes: Vec<MarkerType>,
     /// The camera's output gamma (2.2 for most cameras, 1.0 for a linear
-    /// sensor). Sub-pixel work undoes it; a wrong value biases corners by a
+    /// sensor), unless the camera model given to [`Detector::set_camera`]
+    /// states its own. Sub-pixel work undoes it; a wrong value biases corners by a
     /// fraction of a pixel outwards (too low) or inwards (too high).
     pub gamma: f32,
     /// Least rise of the brightest pixel of a 24 x 24 px neighbourhood of
@@ -309,9 +310,15 @@ impl Detector {
     }
 
     /// Fits edges in the camera's undistorted coordinates (builds a table
-    /// once; frames must then have the camera's size).
+    /// once; frames must then have the camera's size), and linearizes
+    /// through the camera's gamma when it states one (else the
+    /// configuration's).
     pub fn set_camera(&mut self, camera: Option<&CameraModel>) {
         self.lens = camera.map_or_else(Lens::pinhole, Lens::for_camera);
+        let gamma = camera
+            .and_then(|c| c.gamma)
+            .map_or(self.config.gamma, |g| g as f32);
+        self.lut = linear_lut(gamma);
     }
 
     /// Looks for the map's marker shapes only, and reports only its IDs.

@@ -224,3 +224,27 @@ fn a_run_on_disk_follows_the_formats() {
             .unwrap();
     assert_eq!(cam, scene.camera);
 }
+
+#[test]
+fn a_sensor_that_is_not_gamma_2_2_states_its_gamma_in_the_camera_file() {
+    let opts = RunOptions {
+        frames: Some(1),
+        ..RunOptions::default()
+    };
+    let camera_text = |scene: &Scene| {
+        let dir = tempfile::tempdir().unwrap();
+        write_run(scene, dir.path(), &opts, &mut |_, _| {}).unwrap();
+        std::fs::read_to_string(dir.path().join("camera.json")).unwrap()
+    };
+    let mut scene = Scene::builtin("paper").unwrap();
+    // The usual sensor: the file is FORMATS.md §3's, no extension.
+    assert!(!camera_text(&scene).contains("gamma"));
+    scene.conditions.sensor.gamma = 1.0;
+    let cam = CameraFile::parse(&camera_text(&scene)).unwrap();
+    assert_eq!(cam.gamma, Some(1.0));
+    // A scene with a gamma no camera file could state is refused.
+    let mut file = scene.to_file();
+    file.conditions.sensor.gamma = 9.0;
+    let err = Scene::from_file(&file, "test").unwrap_err();
+    assert!(err.to_string().contains("sensor.gamma"), "{err}");
+}

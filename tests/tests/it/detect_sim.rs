@@ -49,3 +49,37 @@ fn hostile_scene() {
     // decode that skips a few unreadable frame and gap samples.
     assert!(s.detected_pct >= 93.0, "{s:?}");
 }
+
+/// The outward corner bias of the paper scene rendered by a linear sensor
+/// (gamma 1), with the detector told `camera_gamma` through the camera.
+fn linear_sensor_bias(camera_gamma: Option<f64>) -> ScoreSummary {
+    let mut scene = Scene::builtin("paper").expect("built-in scene");
+    scene.conditions.sensor.gamma = 1.0;
+    let mut detector = detector_for(&scene);
+    if let Some(g) = camera_gamma {
+        let camera = scene.camera.clone().with_gamma(g).expect("valid gamma");
+        detector.set_camera(Some(&camera));
+    }
+    let mut score = DetectionScore::default();
+    for i in 0..3 {
+        let pair = scene.render_pair(i * 11, 4).expect("render");
+        let out = detect(&mut detector, &pair).expect("detect");
+        score.add(&pair.truth, &out.detections, 0.0);
+    }
+    score.summary()
+}
+
+#[test]
+fn the_camera_files_gamma_linearizes_the_edges() {
+    // Told the sensor is linear, the corners sit on the edges.
+    let told = linear_sensor_bias(Some(1.0));
+    assert!(told.found > 10, "{told:?}");
+    assert!(told.corner_bias_px.abs() < 0.05, "{told:?}");
+    // Assuming 2.2 on linear frames undoes a gamma that is not there: the
+    // edges are taken too far in.
+    let assumed = linear_sensor_bias(None);
+    assert!(
+        assumed.corner_bias_px < told.corner_bias_px - 0.05,
+        "{assumed:?} vs {told:?}"
+    );
+}
