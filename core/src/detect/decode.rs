@@ -6,7 +6,7 @@
 use nalgebra::{Matrix3, Point2, SMatrix, SVector, Vector2, Vector3};
 
 use super::lens::Lens;
-use super::linear::LinearDiff;
+use super::linear::{LinearDiff, round_i64};
 use crate::marker::{CellGrid, MarkerType};
 
 /// A plane homography from marker fractions `(s, t)` (s right, t down, the
@@ -407,33 +407,54 @@ impl GridSampler<'_> {
         let cell = span(half_cell, 0.0).max(span(0.0, half_cell));
         let hw = (cell + 2.0).min(reach * 0.8).floor().clamp(1.0, 12.0) as i64;
         let floor = read.gap_level + 0.25 * (read.frame_level - read.gap_level);
-        let (cx, cy) = (centre.x.round() as i64, centre.y.round() as i64);
+        let (cx, cy) = (round_i64(centre.x), round_i64(centre.y));
+        // Sums over the pixels above the floor, positions relative to the
+        // window's centre: weights, weighted positions, and the count and
+        // squared positions of the pixels themselves (for the spread about
+        // the mean, without keeping them).
         let (mut sw, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
-        let mut pixels = Vec::with_capacity(((2 * hw + 1) * (2 * hw + 1)) as usize);
-        for yy in cy - hw..=cy + hw {
-            for xx in cx - hw..=cx + hw {
-                let v = self.img.at(xx, yy)?;
+        let (mut n, mut s1x, mut s1y, mut s2) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        let lut = self.img.lut();
+        let side = (2 * hw + 1) as usize;
+        for dy in -hw..=hw {
+            // The whole window must lie inside the image, unsaturated.
+            let (on, off) = self.img.rows(cx - hw, cy + dy, side)?;
+            if on.contains(&u8::MAX) {
+                return None;
+            }
+            let (mut rw, mut rx, mut rn, mut r1x, mut r2x) =
+                (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            for ((&a, &b), dx) in on.iter().zip(off).zip(-hw..=hw) {
+                let v = lut[a as usize] - lut[b as usize];
                 let w = f64::from(v - floor).max(0.0);
                 if w > 0.0 {
-                    sw += w;
-                    sx += w * xx as f64;
-                    sy += w * yy as f64;
-                    pixels.push((xx as f64, yy as f64));
+                    let dx = dx as f64;
+                    rw += w;
+                    rx += w * dx;
+                    rn += 1.0;
+                    r1x += dx;
+                    r2x += dx * dx;
                 }
             }
+            let dy = dy as f64;
+            sw += rw;
+            sx += rx;
+            sy += rw * dy;
+            n += rn;
+            s1x += r1x;
+            s1y += rn * dy;
+            s2 += r2x + rn * dy * dy;
         }
         if sw <= 0.0 {
             return None;
         }
-        let m = Point2::new(sx / sw, sy / sw);
+        let (mx, my) = (sx / sw, sy / sw);
+        let m = Point2::new(cx as f64 + mx, cy as f64 + my);
         if (m - centre).norm() > 0.75 {
             return None;
         }
         // Centroid noise: each pixel's noise moves it by (position - mean)/sum.
-        let spread2: f64 = pixels
-            .iter()
-            .map(|&(px, py)| (px - m.x).powi(2) + (py - m.y).powi(2))
-            .sum();
+        let spread2 = (s2 - 2.0 * (mx * s1x + my * s1y) + n * (mx * mx + my * my)).max(0.0);
         let sigma = (f64::from(read.noise) * (spread2 / 2.0).sqrt() / sw).max(0.03);
         Some((m, sigma))
     }

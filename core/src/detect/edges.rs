@@ -11,7 +11,7 @@
 use nalgebra::{Matrix2, Point2, Vector2};
 
 use super::lens::Lens;
-use super::linear::LinearDiff;
+use super::linear::{LinearDiff, round_i64};
 
 /// A line `n . p = d` in ideal coordinates, `n` a unit normal pointing into
 /// the marker.
@@ -90,16 +90,18 @@ struct EdgePoint {
 pub struct EdgeScratch {
     points: Vec<EdgePoint>,
     residuals: Vec<f64>,
+    /// The residuals again, reordered to find their median.
+    sorted: Vec<f64>,
 }
 
 /// Peak offset in (-0.5, 0.5) of three samples around a maximum: Gaussian
 /// interpolation when all are positive, parabolic otherwise.
 fn peak_offset(a: f64, b: f64, c: f64) -> f64 {
     let off = if a > 0.0 && c > 0.0 {
-        let (la, lb, lc) = (a.ln(), b.ln(), c.ln());
-        let den = la - 2.0 * lb + lc;
+        // ln a - 2 ln b + ln c and ln a - ln c, with two logarithms.
+        let den = (a * c / (b * b)).ln();
         if den < 0.0 {
-            0.5 * (la - lc) / den
+            0.5 * (a / c).ln() / den
         } else {
             0.0
         }
@@ -338,10 +340,13 @@ impl EdgeScratch {
             let f = (margin + (len_px - 2.0 * margin) * (s as f64 + 0.5) / samples as f64) / len_px;
             // Follow the straight ideal line, so the curved image of the edge
             // is tracked through the distortion.
-            let p = lens.to_pixel(a + (b - a) * f);
+            let q = a + (b - a) * f;
+            let (p, jac) = lens.to_pixel_jacobian(q);
             match scan_one(p, t_px, horizontal, r, half_taps, img, params) {
                 Scan::Point(pt, weight) => {
-                    if let Some(id) = lens.to_ideal(pt) {
+                    // The point lies a few pixels from `p` on the scanline:
+                    // undistorted from `q` through the Jacobian there.
+                    if let Some(id) = lens.to_ideal_near(pt, q, p, &jac) {
                         self.points.push(EdgePoint { ideal: id, weight });
                         *st = 1;
                     }
@@ -430,9 +435,11 @@ impl EdgeScratch {
                 .iter()
                 .map(|p| (first.n.dot(&p.ideal) - first.d).abs() * scale),
         );
-        let mut sorted = self.residuals.clone();
-        sorted.sort_by(f64::total_cmp);
-        let mad = sorted[sorted.len() / 2] * 1.4826;
+        self.sorted.clear();
+        self.sorted.extend_from_slice(&self.residuals);
+        let mid = self.sorted.len() / 2;
+        let (_, &mut median, _) = self.sorted.select_nth_unstable_by(mid, f64::total_cmp);
+        let mad = median * 1.4826;
         let limit = (3.0 * mad).clamp(0.25, 1.0);
         let mut k = 0;
         let residuals = &self.residuals;
@@ -478,13 +485,13 @@ fn scan_one(
     // The scanline through the integer column (row) nearest p, with the
     // predicted crossing moved along the edge direction.
     let (cx, cy) = if horizontal {
-        let x = p.x.round();
+        let x = round_i64(p.x) as f64;
         (x, p.y + (x - p.x) * t_px.y / t_px.x)
     } else {
-        let y = p.y.round();
+        let y = round_i64(p.y) as f64;
         (p.x + (y - p.y) * t_px.x / t_px.y, y)
     };
-    let (x0, y0) = (cx.round() as i64, cy.round() as i64);
+    let (x0, y0) = (round_i64(cx), round_i64(cy));
     let n = (2 * r + 1) as usize;
     let mut vals = [0f32; 16];
     if n + 1 > vals.len() {

@@ -5,7 +5,7 @@
 //! plane itself. Undistortion starts from a per-pixel table and finishes
 //! with one Newton step on the exact model, so it is both fast and exact.
 
-use nalgebra::{Point2, Vector2};
+use nalgebra::{Matrix2, Point2, Vector2};
 
 use crate::camera::CameraModel;
 
@@ -93,6 +93,57 @@ impl Lens {
         Some(p)
     }
 
+    /// Ideal coordinates of a pixel position `px` near a point whose ideal
+    /// coordinates `near` and pixel position `near_px` are known, with the
+    /// distortion's Jacobian `jac` there (from [`Self::to_pixel_jacobian`]):
+    /// the linear step from it is good to ~1e-5 within a few pixels, so one
+    /// Newton step on the exact model reaches ~1e-9 (a few micro-pixels),
+    /// without the table's scattered reads. Farther than 8 px, or where the
+    /// Jacobian is singular, it falls back to [`Self::to_ideal`].
+    #[inline]
+    pub fn to_ideal_near(
+        &self,
+        px: Point2<f64>,
+        near: Vector2<f64>,
+        near_px: Point2<f64>,
+        jac: &Matrix2<f64>,
+    ) -> Option<Vector2<f64>> {
+        let Some(cam) = &self.camera else {
+            return Some(px.coords);
+        };
+        let dp = px - near_px;
+        let det = jac.m11 * jac.m22 - jac.m12 * jac.m21;
+        if dp.norm_squared() > 64.0 || det.abs() < 1e-12 {
+            return self.to_ideal(px);
+        }
+        let (ex, ey) = (dp.x / cam.fx, dp.y / cam.fy);
+        let mut p =
+            near + Vector2::new(jac.m22 * ex - jac.m12 * ey, jac.m11 * ey - jac.m21 * ex) / det;
+        let target = cam.pixel_to_normalized(px);
+        let (d, j) = cam.dist.distort_with_jacobian(p);
+        let det = j.m11 * j.m22 - j.m12 * j.m21;
+        if det.abs() < 1e-12 {
+            return None;
+        }
+        let e = d - target;
+        p -= Vector2::new(j.m22 * e.x - j.m12 * e.y, j.m11 * e.y - j.m21 * e.x) / det;
+        Some(p)
+    }
+
+    /// Pixel position of ideal coordinates and the distortion's Jacobian
+    /// there (normalized units; the identity without a camera), for
+    /// [`Self::to_ideal_near`].
+    #[inline]
+    pub fn to_pixel_jacobian(&self, ideal: Vector2<f64>) -> (Point2<f64>, Matrix2<f64>) {
+        match &self.camera {
+            Some(cam) => {
+                let (d, j) = cam.dist.distort_with_jacobian(ideal);
+                (cam.normalized_to_pixel(d), j)
+            }
+            None => (Point2::from(ideal), Matrix2::identity()),
+        }
+    }
+
     /// Pixel position of ideal coordinates.
     pub fn to_pixel(&self, ideal: Vector2<f64>) -> Point2<f64> {
         match &self.camera {
@@ -137,6 +188,14 @@ mod tests {
                 (a - b).norm() * 382.0
             );
             assert!((lens.to_pixel(a) - p).norm() < 1e-6);
+            // From a point up to 5 px away, through its Jacobian.
+            for (dx, dy) in [(3.0, -4.0), (-0.7, 0.2), (0.0, 5.0)] {
+                let q = Point2::new(u + dx, v + dy);
+                let Some(qi) = lens.to_ideal(q) else { continue };
+                let (qp, j) = lens.to_pixel_jacobian(qi);
+                let c = lens.to_ideal_near(p, qi, qp, &j).unwrap();
+                assert!((c - b).norm() * 382.0 < 1e-5, "{u},{v} from {dx},{dy}");
+            }
         }
     }
 }

@@ -7,6 +7,29 @@
 
 use super::frame::GrayFrame;
 
+/// `x.floor() as i64` without a library call (x86-64 without SSE4.1 has no
+/// rounding instruction); exact for |x| < 2^52, 0 for NaN like the cast.
+#[inline]
+pub fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x { t - 1 } else { t }
+}
+
+/// `x.round() as i64` (halves away from zero) without a library call;
+/// exact for |x| < 2^52, 0 for NaN like the cast.
+#[inline]
+pub fn round_i64(x: f64) -> i64 {
+    let t = x as i64;
+    let r = x - t as f64;
+    if r >= 0.5 {
+        t + 1
+    } else if r <= -0.5 {
+        t - 1
+    } else {
+        t
+    }
+}
+
 /// Gamma lookup plus the two frames: the linear difference at any pixel.
 #[derive(Debug, Clone, Copy)]
 pub struct LinearDiff<'a> {
@@ -62,17 +85,43 @@ impl<'a> LinearDiff<'a> {
         x >= 0 && y >= 0 && (x as usize) < self.width() && (y as usize) < self.height()
     }
 
+    /// Pixels `x0..x0 + n` of row `y` of both frames, if they lie inside
+    /// the image.
+    #[inline]
+    pub fn rows(&self, x0: i64, y: i64, n: usize) -> Option<(&'a [u8], &'a [u8])> {
+        let w = self.width();
+        if x0 < 0 || y < 0 || n > w || x0 as usize > w - n || y as usize >= self.height() {
+            return None;
+        }
+        let (x0, y) = (x0 as usize, y as usize);
+        Some((&self.on.row(y)[x0..x0 + n], &self.off.row(y)[x0..x0 + n]))
+    }
+
+    /// The gamma table.
+    #[inline]
+    pub fn lut(&self) -> &'a [f32; 256] {
+        self.lut
+    }
+
     /// Bilinear sample at a sub-pixel position (pixel centres are integers).
     pub fn sample(&self, x: f64, y: f64) -> Option<f32> {
-        let (x0, y0) = (x.floor(), y.floor());
-        let (ax, ay) = ((x - x0) as f32, (y - y0) as f32);
-        let (xi, yi) = (x0 as i64, y0 as i64);
-        let v00 = self.at(xi, yi)?;
-        let v10 = self.at(xi + 1, yi)?;
-        let v01 = self.at(xi, yi + 1)?;
-        let v11 = self.at(xi + 1, yi + 1)?;
-        let top = v00 + (v10 - v00) * ax;
-        let bottom = v01 + (v11 - v01) * ax;
-        Some(top + (bottom - top) * ay)
+        let (xi, yi) = (floor_i64(x), floor_i64(y));
+        let (ax, ay) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
+        // Inside the image (the common case): both rows read directly.
+        if let (Some((a0, b0)), Some((a1, b1))) = (self.rows(xi, yi, 2), self.rows(xi, yi + 1, 2)) {
+            if a0[0] == u8::MAX || a0[1] == u8::MAX || a1[0] == u8::MAX || a1[1] == u8::MAX {
+                return None;
+            }
+            let l = self.lut;
+            let v00 = l[a0[0] as usize] - l[b0[0] as usize];
+            let v10 = l[a0[1] as usize] - l[b0[1] as usize];
+            let v01 = l[a1[0] as usize] - l[b1[0] as usize];
+            let v11 = l[a1[1] as usize] - l[b1[1] as usize];
+            let top = v00 + (v10 - v00) * ax;
+            let bottom = v01 + (v11 - v01) * ax;
+            return Some(top + (bottom - top) * ay);
+        }
+        // A corner of the 2 x 2 neighbourhood lies outside the image.
+        None
     }
 }

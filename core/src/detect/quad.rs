@@ -17,6 +17,21 @@ fn cross(o: Point2<f64>, a: Point2<f64>, b: Point2<f64>) -> f64 {
 /// in row order, so the points come sorted by (y, x) and no sort is needed.
 pub fn hull(c: &Component, runs: &[Run], pts: &mut Vec<Point2<f64>>, out: &mut Vec<Point2<f64>>) {
     pts.clear();
+    // Each row's ends give two points on the pixel boundary above it and
+    // two below; rows come in order, so these levels never decrease. Only
+    // the leftmost and rightmost point of a level can be a hull vertex
+    // (points between them are collinear with them), so each level keeps
+    // just those two: the points come out sorted by (y, x), without a sort.
+    let push = |pts: &mut Vec<Point2<f64>>, y: f64, l: f64, h: f64| {
+        let n = pts.len();
+        if n >= 2 && pts[n - 1].y == y {
+            pts[n - 2].x = pts[n - 2].x.min(l);
+            pts[n - 1].x = pts[n - 1].x.max(h);
+        } else {
+            pts.push(Point2::new(l, y));
+            pts.push(Point2::new(h, y));
+        }
+    };
     let mut k = 0;
     while k < c.runs.len() {
         let y = runs[c.runs[k] as usize].y;
@@ -28,14 +43,9 @@ pub fn hull(c: &Component, runs: &[Run], pts: &mut Vec<Point2<f64>>, out: &mut V
             k += 1;
         }
         let (yf, l, h) = (f64::from(y), f64::from(lo) - 0.5, f64::from(hi) + 0.5);
-        pts.push(Point2::new(l, yf - 0.5));
-        pts.push(Point2::new(h, yf - 0.5));
-        pts.push(Point2::new(l, yf + 0.5));
-        pts.push(Point2::new(h, yf + 0.5));
+        push(pts, yf - 0.5, l, h);
+        push(pts, yf + 0.5, l, h);
     }
-    // Sorted by y, then x, within each half-row: what the chain needs.
-    pts.sort_by(|a, b| a.y.total_cmp(&b.y).then(a.x.total_cmp(&b.x)));
-    pts.dedup();
     out.clear();
     if pts.len() < 3 {
         out.extend_from_slice(pts);

@@ -122,10 +122,10 @@ impl ThresholdScratch {
         let mut saturated = 0usize;
         for y in 0..h {
             let (a, b) = (on.row(y), off.row(y));
-            if a.iter().fold(0u8, |m, &v| m.max(v)) == u8::MAX {
-                saturated += self.flag_saturated(y, a);
-            }
             if !smooth {
+                if a.iter().fold(0u8, |m, &v| m.max(v)) == u8::MAX {
+                    saturated += self.flag_saturated(y, a);
+                }
                 let out = &mut self.diff[y * w..(y + 1) * w];
                 for ((o, &p), &q) in out.iter_mut().zip(a).zip(b) {
                     *o = p.saturating_sub(q);
@@ -133,8 +133,15 @@ impl ThresholdScratch {
                 self.extrema_row(y, w, h);
                 continue;
             }
+            // The difference and the row's brightest LED-on pixel, in one
+            // loop.
+            let mut top = 0u8;
             for ((o, &p), &q) in self.raw.iter_mut().zip(a).zip(b) {
                 *o = p.saturating_sub(q);
+                top = top.max(p);
+            }
+            if top == u8::MAX {
+                saturated += self.flag_saturated(y, a);
             }
             let slot = y % 3;
             horizontal_sum3(&self.raw, &mut self.hsum[slot * w..(slot + 1) * w]);
@@ -143,11 +150,9 @@ impl ThresholdScratch {
             }
             // Row y - 1 now has both neighbours (row -1 repeats row 0).
             self.smooth_row(y - 1, w, h);
-            self.extrema_row(y - 1, w, h);
         }
         if smooth {
             self.smooth_row(h - 1, w, h);
-            self.extrema_row(h - 1, w, h);
         }
         saturated
     }
@@ -167,23 +172,33 @@ impl ThresholdScratch {
         count
     }
 
-    /// Writes smoothed row `y` from the ring of horizontal sums.
+    /// Writes smoothed row `y` from the ring of horizontal sums and folds
+    /// it into its tile row's extrema and sums in the same loop; the last
+    /// row of a tile row reduces them to one value per tile.
     fn smooth_row(&mut self, y: usize, w: usize, h: usize) {
         let (up, down) = (y.saturating_sub(1), (y + 1).min(h - 1));
         let ring = |r: usize| (r % 3) * w;
         let (i0, i1, i2) = (ring(up), ring(y), ring(down));
         let out = &mut self.diff[y * w..(y + 1) * w];
         let hs = &self.hsum;
-        for (((o, &p), &q), &r) in out
-            .iter_mut()
-            .zip(&hs[i0..i0 + w])
-            .zip(&hs[i1..i1 + w])
-            .zip(&hs[i2..i2 + w])
-        {
-            // (p + q + r) / 9 in fixed point; the sum fits 16 bits.
-            let sum = p + q + r;
-            *o = ((u32::from(sum) * 7282) >> 16) as u8;
+        let (p, q, r) = (&hs[i0..i0 + w], &hs[i1..i1 + w], &hs[i2..i2 + w]);
+        let (mn, mx, sm) = (
+            &mut self.row_min[..w],
+            &mut self.row_max[..w],
+            &mut self.row_sum[..w],
+        );
+        for x in 0..w {
+            // (p + q + r) / 9 in fixed point: the sum fits 16 bits, so the
+            // product's high half is one 16-bit multiply.
+            let sum = p[x] + q[x] + r[x];
+            let v = ((u32::from(sum) * 7282) >> 16) as u16 as u8;
+            out[x] = v;
+            mn[x] = mn[x].min(v);
+            mx[x] = mx[x].max(v);
+            // At most TILE rows of 255: fits 16 bits.
+            sm[x] += u16::from(v);
         }
+        self.reduce_tiles(y, h);
     }
 
     /// Folds row `y` of the difference into its tile row's extrema; the
@@ -199,6 +214,12 @@ impl ThresholdScratch {
         for (sm, &v) in self.row_sum.iter_mut().zip(d) {
             *sm += u16::from(v);
         }
+        self.reduce_tiles(y, h);
+    }
+
+    /// After row `y` of a tile row's last row: the tile row's column-wise
+    /// extrema and sums reduced to one value per tile, and reset.
+    fn reduce_tiles(&mut self, y: usize, h: usize) {
         if (y + 1) % TILE == 0 || y + 1 == h {
             let t0 = (y / TILE) * self.tiles_x;
             let rows = (y % TILE + 1) as u32;
@@ -284,16 +305,27 @@ impl ThresholdScratch {
                 self.read_saturated(on, ya);
             }
         }
+        let mut active = false;
         for y in 0..height {
             if y % TILE == 0 {
                 // Thresholds spread to pixels once per tile row; a tile that
-                // holds nothing keeps 255, which no difference exceeds.
+                // holds nothing keeps 255, which no difference exceeds. A
+                // tile row holding nothing at all is not read.
                 let thr_row = &self.tile_thr[(y / TILE) * tx..(y / TILE + 1) * tx];
-                for (x, t) in self.thr_px.iter_mut().enumerate() {
-                    *t = thr_row[x / TILE];
+                active = thr_row.iter().any(|&t| t != u8::MAX);
+                if active {
+                    for (t8, &t) in self.thr_px.chunks_mut(TILE).zip(thr_row) {
+                        t8.fill(t);
+                    }
                 }
             }
             self.row_start.push(self.runs.len() as u32);
+            if !active {
+                if any_sat && y + margin < height {
+                    self.read_saturated(on, y + margin);
+                }
+                continue;
+            }
             let row = &self.diff[y * width..(y + 1) * width];
             for ((m, &d), &t) in self.mask.iter_mut().zip(row).zip(&self.thr_px) {
                 *m = u8::from(d > t);
@@ -307,7 +339,7 @@ impl ThresholdScratch {
                     (y + margin).min(height - 1) / TILE,
                 );
                 if (r0..=r1).any(|j| self.tile_saturated[j * tx..(j + 1) * tx].iter().any(|&s| s)) {
-                    self.mask_saturated(y, width, margin);
+                    self.mask_saturated(y, width, margin, r0, r1);
                 }
             }
             // Runs from the 0/1 mask, eight pixels a word; uniform words
@@ -364,26 +396,47 @@ impl ThresholdScratch {
     }
 
     /// Clears the mask of row `y` within `margin` of a saturated pixel.
-    fn mask_saturated(&mut self, y: usize, width: usize, margin: usize) {
+    /// Only the columns of tiles with saturated pixels in the rows within
+    /// `margin` (`r0..=r1` in tile rows) can be near one, so only they and
+    /// their `margin` beside them are visited.
+    fn mask_saturated(&mut self, y: usize, width: usize, margin: usize, r0: usize, r1: usize) {
         let top = y as i32 - margin as i32;
-        for (n, &last) in self.sat_near.iter_mut().zip(&self.sat_last) {
-            *n = u8::from(last >= top);
-        }
-        // Horizontal dilation by `margin`: a running count of near columns
-        // in the window x - margin ..= x + margin.
-        let mut count = 0usize;
-        for x in 0..(margin.min(width)) {
-            count += usize::from(self.sat_near[x]);
-        }
-        for x in 0..width {
-            if x + margin < width {
-                count += usize::from(self.sat_near[x + margin]);
+        let tx = self.tiles_x;
+        let mut i = 0;
+        while i < tx {
+            let sat = |i: usize| (r0..=r1).any(|j| self.tile_saturated[j * tx + i]);
+            if !sat(i) {
+                i += 1;
+                continue;
             }
-            if count > 0 {
-                self.mask[x] = 0;
+            // A stretch of saturated tile columns i..e.
+            let mut e = i + 1;
+            while e < tx && sat(e) {
+                e += 1;
             }
-            if x >= margin {
-                count -= usize::from(self.sat_near[x - margin]);
+            let (c0, c1) = (i * TILE, (e * TILE).min(width));
+            i = e;
+            for (n, &last) in self.sat_near[c0..c1].iter_mut().zip(&self.sat_last[c0..c1]) {
+                *n = u8::from(last >= top);
+            }
+            // Horizontal dilation by `margin`: a running count of near
+            // columns in the window x - margin ..= x + margin.
+            let (x0, x1) = (c0.saturating_sub(margin), (c1 + margin).min(width));
+            let near = |x: usize| usize::from((c0..c1).contains(&x) && self.sat_near[x] == 1);
+            let mut count = 0usize;
+            for x in x0..(x0 + margin).min(width) {
+                count += near(x);
+            }
+            for x in x0..x1 {
+                if x + margin < width {
+                    count += near(x + margin);
+                }
+                if count > 0 {
+                    self.mask[x] = 0;
+                }
+                if x >= x0 + margin {
+                    count -= near(x - margin);
+                }
             }
         }
     }
