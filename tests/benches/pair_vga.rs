@@ -51,9 +51,30 @@ fn bench(c: &mut Criterion) {
         })
     });
     g.finish();
-    if let Ok(out) = detector.detect(&on, &off) {
-        eprintln!("pair_vga stages: {:?}", out.times);
+    // Stage times: the mean over many calls (one call's are noisy).
+    let calls = 500u32;
+    let mut sum = [std::time::Duration::ZERO; 6];
+    for _ in 0..calls {
+        if let Ok(out) = detector.detect(&on, &off) {
+            let t = out.times;
+            let each = [
+                t.difference,
+                t.threshold,
+                t.components,
+                t.quads,
+                t.edges,
+                t.decode,
+            ];
+            for (s, e) in sum.iter_mut().zip(each) {
+                *s += e;
+            }
+        }
     }
+    let [d, t, c, q, e, k] = sum.map(|s| s.as_secs_f64() * 1e6 / f64::from(calls));
+    eprintln!(
+        "pair_vga stages (mean of {calls} calls, us): difference {d:.0}, threshold {t:.0}, \
+         components {c:.0}, quads {q:.0}, edges {e:.0}, decode {k:.0}"
+    );
 }
 
 criterion_group!(benches, bench);

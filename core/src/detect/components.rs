@@ -31,6 +31,10 @@ impl Component {
 pub struct ComponentScratch {
     parent: Vec<u32>,
     slot: Vec<u32>,
+    /// Per run: the slot of its component.
+    run_slot: Vec<u32>,
+    /// Per slot: pixel count (then the component's index) and bounding box.
+    stats: Vec<(u32, [u16; 4])>,
     /// Components found by the last call, large enough to be candidates.
     pub components: Vec<Component>,
 }
@@ -89,38 +93,52 @@ impl ComponentScratch {
                 }
             }
         }
-        // Gather: one component per root.
+        // Per root, in order of first appearance: pixel count and bounding
+        // box. Only the candidates large enough then gather their runs, so
+        // the many specks of noise allocate nothing.
         self.slot.clear();
         self.slot.resize(n, u32::MAX);
-        self.components.clear();
-        let mut all: Vec<Component> = Vec::new();
+        self.stats.clear();
+        self.run_slot.clear();
         for (i, &r) in runs.iter().enumerate() {
             let root = find(&mut self.parent, i as u32) as usize;
-            let s = self.slot[root];
-            let c = if s == u32::MAX {
-                self.slot[root] = all.len() as u32;
-                all.push(Component {
-                    pixels: 0,
-                    bbox: [r.x0, r.y, r.x1, r.y],
-                    runs: Vec::new(),
-                });
-                all.last_mut()
-            } else {
-                all.get_mut(s as usize)
+            let s = match self.slot[root] {
+                u32::MAX => {
+                    self.slot[root] = self.stats.len() as u32;
+                    self.stats.push((0, [r.x0, r.y, r.x1, r.y]));
+                    self.slot[root]
+                }
+                s => s,
             };
-            if let Some(c) = c {
-                c.pixels += u32::from(r.x1 - r.x0) + 1;
-                c.bbox[0] = c.bbox[0].min(r.x0);
-                c.bbox[1] = c.bbox[1].min(r.y);
-                c.bbox[2] = c.bbox[2].max(r.x1);
-                c.bbox[3] = c.bbox[3].max(r.y);
-                c.runs.push(i as u32);
+            self.run_slot.push(s);
+            let (pixels, bbox) = &mut self.stats[s as usize];
+            *pixels += u32::from(r.x1 - r.x0) + 1;
+            bbox[0] = bbox[0].min(r.x0);
+            bbox[1] = bbox[1].min(r.y);
+            bbox[2] = bbox[2].max(r.x1);
+            bbox[3] = bbox[3].max(r.y);
+        }
+        // Slot -> index of its component, or u32::MAX if too small.
+        self.components.clear();
+        for (pixels, bbox) in &mut self.stats {
+            let c = Component {
+                pixels: *pixels,
+                bbox: *bbox,
+                runs: Vec::new(),
+            };
+            if c.width() >= min_side && c.height() >= min_side {
+                *pixels = self.components.len() as u32;
+                self.components.push(c);
+            } else {
+                *pixels = u32::MAX;
             }
         }
-        self.components.extend(
-            all.into_iter()
-                .filter(|c| c.width() >= min_side && c.height() >= min_side),
-        );
+        for (i, &s) in self.run_slot.iter().enumerate() {
+            let k = self.stats[s as usize].0;
+            if k != u32::MAX {
+                self.components[k as usize].runs.push(i as u32);
+            }
+        }
     }
 }
 

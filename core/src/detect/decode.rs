@@ -204,9 +204,11 @@ fn band_points(e: f64, out: f64) -> impl Iterator<Item = (f64, f64)> {
     })
 }
 
+/// The upper median (the element at `len / 2` in sorted order), by
+/// selection; reorders `v`.
 fn median(v: &mut [f32]) -> f32 {
-    v.sort_by(f32::total_cmp);
-    v[v.len() / 2]
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
 /// Sampling positions and levels of one quad against one marker shape.

@@ -342,29 +342,51 @@ impl ThresholdScratch {
                     self.mask_saturated(y, width, margin, r0, r1);
                 }
             }
-            // Runs from the 0/1 mask, eight pixels a word; uniform words
-            // that change nothing are skipped whole.
+            // Runs from the 0/1 mask, 64 pixels at a time: each word of
+            // eight 0/1 bytes packs into eight bits (one multiply), and the
+            // run ends are the bits' changes, found by counting zeros.
             let mut open: Option<u16> = None;
-            for (wi, word) in self.mask.chunks_exact(8).enumerate() {
-                let v = u64::from_le_bytes([
-                    word[0], word[1], word[2], word[3], word[4], word[5], word[6], word[7],
-                ]);
-                if (v == 0 && open.is_none()) || (v == 0x0101_0101_0101_0101 && open.is_some()) {
-                    continue;
+            for (bi, block) in self.mask.chunks(64).enumerate() {
+                let mut bits = 0u64;
+                for (wi, word) in block.chunks_exact(8).enumerate() {
+                    let v = u64::from_le_bytes([
+                        word[0], word[1], word[2], word[3], word[4], word[5], word[6], word[7],
+                    ]);
+                    bits |= (v.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * wi);
                 }
-                for (k, &m) in word.iter().enumerate() {
-                    let x = wi * 8 + k;
-                    match (m == 1, open) {
-                        (true, None) => open = Some(x as u16),
-                        (false, Some(x0)) => {
+                let valid = if block.len() >= 64 {
+                    u64::MAX
+                } else {
+                    (1u64 << block.len()) - 1
+                };
+                let base = bi * 64;
+                let mut pos = 0usize;
+                while pos < 64 {
+                    let from = u64::MAX << pos;
+                    match open {
+                        // The open run ends before the first clear bit.
+                        Some(x0) => {
+                            let z = !bits & valid & from;
+                            if z == 0 {
+                                break;
+                            }
+                            pos = z.trailing_zeros() as usize;
                             self.runs.push(Run {
                                 y: y as u16,
                                 x0,
-                                x1: (x - 1) as u16,
+                                x1: (base + pos - 1) as u16,
                             });
                             open = None;
                         }
-                        _ => {}
+                        // A run starts at the next set bit.
+                        None => {
+                            let b = bits & from;
+                            if b == 0 {
+                                break;
+                            }
+                            pos = b.trailing_zeros() as usize;
+                            open = Some((base + pos) as u16);
+                        }
                     }
                 }
             }
