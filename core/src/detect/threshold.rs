@@ -40,6 +40,11 @@ pub struct ThresholdScratch {
     nb_min: Vec<u8>,
     /// Tile maxima over each tile's row neighbours.
     nb_max: Vec<u8>,
+    /// Minima, maxima and background of the current row of tile
+    /// neighbourhoods.
+    row_lo: Vec<u8>,
+    row_hi: Vec<u8>,
+    row_bg: Vec<u8>,
     /// Per-pixel threshold of the current tile row.
     thr_px: Vec<u8>,
     /// 0/1 foreground mask of the current row, padded to whole words.
@@ -257,38 +262,57 @@ impl ThresholdScratch {
         self.nb_max.resize(tx * ty, 0);
         self.nb_mean.clear();
         self.nb_mean.resize(tx * ty, u8::MAX);
+        // Each pass is elementwise over whole rows of tiles (neighbours as
+        // shifted slices), so that it vectorizes.
         for j in 0..ty {
-            let (mins, maxs, means) = (
-                &self.tile_min[j * tx..(j + 1) * tx],
-                &self.tile_max[j * tx..(j + 1) * tx],
-                &self.tile_mean[j * tx..(j + 1) * tx],
+            let r = j * tx..(j + 1) * tx;
+            across(
+                &self.tile_min[r.clone()],
+                &mut self.nb_min[r.clone()],
+                u8::min,
             );
-            for i in 0..tx {
-                let (a, b) = (i.saturating_sub(1), (i + 2).min(tx));
-                self.nb_min[j * tx + i] = mins[a..b].iter().fold(u8::MAX, |m, &v| m.min(v));
-                self.nb_max[j * tx + i] = maxs[a..b].iter().fold(0, |m, &v| m.max(v));
-                self.nb_mean[j * tx + i] = means[a..b].iter().fold(u8::MAX, |m, &v| m.min(v));
-            }
+            across(
+                &self.tile_max[r.clone()],
+                &mut self.nb_max[r.clone()],
+                u8::max,
+            );
+            across(&self.tile_mean[r.clone()], &mut self.nb_mean[r], u8::min);
         }
+        self.row_lo.resize(tx, 0);
+        self.row_hi.resize(tx, 0);
+        self.row_bg.resize(tx, 0);
         for j in 0..ty {
             let (a, b) = (j.saturating_sub(1), (j + 2).min(ty));
-            for i in 0..tx {
-                let (mut lo, mut hi, mut bg) = (u8::MAX, 0u8, u8::MAX);
-                for jj in a..b {
-                    lo = lo.min(self.nb_min[jj * tx + i]);
-                    hi = hi.max(self.nb_max[jj * tx + i]);
-                    bg = bg.min(self.nb_mean[jj * tx + i]);
-                }
+            fn row(v: &[u8], jj: usize, tx: usize) -> &[u8] {
+                &v[jj * tx..(jj + 1) * tx]
+            }
+            self.row_lo.copy_from_slice(row(&self.nb_min, a, tx));
+            self.row_hi.copy_from_slice(row(&self.nb_max, a, tx));
+            self.row_bg.copy_from_slice(row(&self.nb_mean, a, tx));
+            for jj in a + 1..b {
+                fold(&mut self.row_lo, row(&self.nb_min, jj, tx), u8::min);
+                fold(&mut self.row_hi, row(&self.nb_max, jj, tx), u8::max);
+                fold(&mut self.row_bg, row(&self.nb_mean, jj, tx), u8::min);
+            }
+            let thr = &mut self.tile_thr[j * tx..(j + 1) * tx];
+            for (((t, &lo), &hi), &bg) in thr
+                .iter_mut()
+                .zip(&self.row_lo)
+                .zip(&self.row_hi)
+                .zip(&self.row_bg)
+            {
                 // Contrast and floor count from the local background (the
                 // diffuse ceiling under the LEDs, or the rectified noise),
                 // not from zero: a faint ring on the dark edge of the image
                 // still counts, a bright, grainy background needs more.
                 let floor = bg.saturating_add(params.min_value);
-                if hi.saturating_sub(bg) >= params.min_contrast {
-                    let range = u16::from(hi - lo);
-                    let mid = (u16::from(lo) + (range * params.fraction_256) / 256) as u8;
-                    self.tile_thr[j * tx + i] = mid.max(floor);
-                }
+                let range = u16::from(hi.saturating_sub(lo));
+                let mid = (u16::from(lo) + (range * params.fraction_256) / 256) as u8;
+                *t = if hi.saturating_sub(bg) >= params.min_contrast {
+                    mid.max(floor)
+                } else {
+                    u8::MAX
+                };
             }
         }
         self.runs.clear();
@@ -461,6 +485,34 @@ impl ThresholdScratch {
                 }
             }
         }
+    }
+}
+
+/// `out[i] = f(v[i - 1], v[i], v[i + 1])`, over the neighbours that exist.
+fn across(v: &[u8], out: &mut [u8], f: impl Fn(u8, u8) -> u8) {
+    let n = v.len();
+    match n {
+        0 => {}
+        1 => out[0] = v[0],
+        _ => {
+            out[0] = f(v[0], v[1]);
+            out[n - 1] = f(v[n - 2], v[n - 1]);
+            for (((o, &l), &c), &r) in out[1..n - 1]
+                .iter_mut()
+                .zip(&v[..n - 2])
+                .zip(&v[1..n - 1])
+                .zip(&v[2..])
+            {
+                *o = f(f(l, c), r);
+            }
+        }
+    }
+}
+
+/// `acc[i] = f(acc[i], v[i])`.
+fn fold(acc: &mut [u8], v: &[u8], f: impl Fn(u8, u8) -> u8) {
+    for (a, &b) in acc.iter_mut().zip(v) {
+        *a = f(*a, b);
     }
 }
 
