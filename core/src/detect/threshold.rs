@@ -4,7 +4,8 @@
 //!
 //! Thresholds are local (tiles of `TILE` pixels, each judged with its eight
 //! neighbours) because the LEDs light the centre of the image far more than
-//! its edge. Tiles without enough contrast hold nothing.
+//! its edge. Tiles without enough contrast hold nothing, and rows of tiles
+//! that all hold nothing are not read at all.
 
 use super::frame::GrayFrame;
 
