@@ -4,7 +4,8 @@
 //!
 //! Thresholds are local (tiles of `TILE` pixels, each judged with its eight
 //! neighbours) because the LEDs light the centre of the image far more than
-//! its edge. Tiles without enough contrast hold nothing.
+//! its edge. Tiles without enough contrast hold nothing, and rows of tiles
+//! that all hold nothing are not read at all.
 
 use super::frame::GrayFrame;
 
@@ -40,6 +41,11 @@ pub struct ThresholdScratch {
     nb_min: Vec<u8>,
     /// Tile maxima over each tile's row neighbours.
     nb_max: Vec<u8>,
+    /// Minima, maxima and background of the current row of tile
+    /// neighbourhoods.
+    row_lo: Vec<u8>,
+    row_hi: Vec<u8>,
+    row_bg: Vec<u8>,
     /// Per-pixel threshold of the current tile row.
     thr_px: Vec<u8>,
     /// 0/1 foreground mask of the current row, padded to whole words.
@@ -122,10 +128,10 @@ impl ThresholdScratch {
         let mut saturated = 0usize;
         for y in 0..h {
             let (a, b) = (on.row(y), off.row(y));
-            if a.iter().fold(0u8, |m, &v| m.max(v)) == u8::MAX {
-                saturated += self.flag_saturated(y, a);
-            }
             if !smooth {
+                if a.iter().fold(0u8, |m, &v| m.max(v)) == u8::MAX {
+                    saturated += self.flag_saturated(y, a);
+                }
                 let out = &mut self.diff[y * w..(y + 1) * w];
                 for ((o, &p), &q) in out.iter_mut().zip(a).zip(b) {
                     *o = p.saturating_sub(q);
@@ -133,8 +139,15 @@ impl ThresholdScratch {
                 self.extrema_row(y, w, h);
                 continue;
             }
+            // The difference and the row's brightest LED-on pixel, in one
+            // loop.
+            let mut top = 0u8;
             for ((o, &p), &q) in self.raw.iter_mut().zip(a).zip(b) {
                 *o = p.saturating_sub(q);
+                top = top.max(p);
+            }
+            if top == u8::MAX {
+                saturated += self.flag_saturated(y, a);
             }
             let slot = y % 3;
             horizontal_sum3(&self.raw, &mut self.hsum[slot * w..(slot + 1) * w]);
@@ -143,11 +156,9 @@ impl ThresholdScratch {
             }
             // Row y - 1 now has both neighbours (row -1 repeats row 0).
             self.smooth_row(y - 1, w, h);
-            self.extrema_row(y - 1, w, h);
         }
         if smooth {
             self.smooth_row(h - 1, w, h);
-            self.extrema_row(h - 1, w, h);
         }
         saturated
     }
@@ -167,23 +178,33 @@ impl ThresholdScratch {
         count
     }
 
-    /// Writes smoothed row `y` from the ring of horizontal sums.
+    /// Writes smoothed row `y` from the ring of horizontal sums and folds
+    /// it into its tile row's extrema and sums in the same loop; the last
+    /// row of a tile row reduces them to one value per tile.
     fn smooth_row(&mut self, y: usize, w: usize, h: usize) {
         let (up, down) = (y.saturating_sub(1), (y + 1).min(h - 1));
         let ring = |r: usize| (r % 3) * w;
         let (i0, i1, i2) = (ring(up), ring(y), ring(down));
         let out = &mut self.diff[y * w..(y + 1) * w];
         let hs = &self.hsum;
-        for (((o, &p), &q), &r) in out
-            .iter_mut()
-            .zip(&hs[i0..i0 + w])
-            .zip(&hs[i1..i1 + w])
-            .zip(&hs[i2..i2 + w])
-        {
-            // (p + q + r) / 9 in fixed point; the sum fits 16 bits.
-            let sum = p + q + r;
-            *o = ((u32::from(sum) * 7282) >> 16) as u8;
+        let (p, q, r) = (&hs[i0..i0 + w], &hs[i1..i1 + w], &hs[i2..i2 + w]);
+        let (mn, mx, sm) = (
+            &mut self.row_min[..w],
+            &mut self.row_max[..w],
+            &mut self.row_sum[..w],
+        );
+        for x in 0..w {
+            // (p + q + r) / 9 in fixed point: the sum fits 16 bits, so the
+            // product's high half is one 16-bit multiply.
+            let sum = p[x] + q[x] + r[x];
+            let v = ((u32::from(sum) * 7282) >> 16) as u16 as u8;
+            out[x] = v;
+            mn[x] = mn[x].min(v);
+            mx[x] = mx[x].max(v);
+            // At most TILE rows of 255: fits 16 bits.
+            sm[x] += u16::from(v);
         }
+        self.reduce_tiles(y, h);
     }
 
     /// Folds row `y` of the difference into its tile row's extrema; the
@@ -199,6 +220,12 @@ impl ThresholdScratch {
         for (sm, &v) in self.row_sum.iter_mut().zip(d) {
             *sm += u16::from(v);
         }
+        self.reduce_tiles(y, h);
+    }
+
+    /// After row `y` of a tile row's last row: the tile row's column-wise
+    /// extrema and sums reduced to one value per tile, and reset.
+    fn reduce_tiles(&mut self, y: usize, h: usize) {
         if (y + 1) % TILE == 0 || y + 1 == h {
             let t0 = (y / TILE) * self.tiles_x;
             let rows = (y % TILE + 1) as u32;
@@ -236,38 +263,57 @@ impl ThresholdScratch {
         self.nb_max.resize(tx * ty, 0);
         self.nb_mean.clear();
         self.nb_mean.resize(tx * ty, u8::MAX);
+        // Each pass is elementwise over whole rows of tiles (neighbours as
+        // shifted slices), so that it vectorizes.
         for j in 0..ty {
-            let (mins, maxs, means) = (
-                &self.tile_min[j * tx..(j + 1) * tx],
-                &self.tile_max[j * tx..(j + 1) * tx],
-                &self.tile_mean[j * tx..(j + 1) * tx],
+            let r = j * tx..(j + 1) * tx;
+            across(
+                &self.tile_min[r.clone()],
+                &mut self.nb_min[r.clone()],
+                u8::min,
             );
-            for i in 0..tx {
-                let (a, b) = (i.saturating_sub(1), (i + 2).min(tx));
-                self.nb_min[j * tx + i] = mins[a..b].iter().fold(u8::MAX, |m, &v| m.min(v));
-                self.nb_max[j * tx + i] = maxs[a..b].iter().fold(0, |m, &v| m.max(v));
-                self.nb_mean[j * tx + i] = means[a..b].iter().fold(u8::MAX, |m, &v| m.min(v));
-            }
+            across(
+                &self.tile_max[r.clone()],
+                &mut self.nb_max[r.clone()],
+                u8::max,
+            );
+            across(&self.tile_mean[r.clone()], &mut self.nb_mean[r], u8::min);
         }
+        self.row_lo.resize(tx, 0);
+        self.row_hi.resize(tx, 0);
+        self.row_bg.resize(tx, 0);
         for j in 0..ty {
             let (a, b) = (j.saturating_sub(1), (j + 2).min(ty));
-            for i in 0..tx {
-                let (mut lo, mut hi, mut bg) = (u8::MAX, 0u8, u8::MAX);
-                for jj in a..b {
-                    lo = lo.min(self.nb_min[jj * tx + i]);
-                    hi = hi.max(self.nb_max[jj * tx + i]);
-                    bg = bg.min(self.nb_mean[jj * tx + i]);
-                }
+            fn row(v: &[u8], jj: usize, tx: usize) -> &[u8] {
+                &v[jj * tx..(jj + 1) * tx]
+            }
+            self.row_lo.copy_from_slice(row(&self.nb_min, a, tx));
+            self.row_hi.copy_from_slice(row(&self.nb_max, a, tx));
+            self.row_bg.copy_from_slice(row(&self.nb_mean, a, tx));
+            for jj in a + 1..b {
+                fold(&mut self.row_lo, row(&self.nb_min, jj, tx), u8::min);
+                fold(&mut self.row_hi, row(&self.nb_max, jj, tx), u8::max);
+                fold(&mut self.row_bg, row(&self.nb_mean, jj, tx), u8::min);
+            }
+            let thr = &mut self.tile_thr[j * tx..(j + 1) * tx];
+            for (((t, &lo), &hi), &bg) in thr
+                .iter_mut()
+                .zip(&self.row_lo)
+                .zip(&self.row_hi)
+                .zip(&self.row_bg)
+            {
                 // Contrast and floor count from the local background (the
                 // diffuse ceiling under the LEDs, or the rectified noise),
                 // not from zero: a faint ring on the dark edge of the image
                 // still counts, a bright, grainy background needs more.
                 let floor = bg.saturating_add(params.min_value);
-                if hi.saturating_sub(bg) >= params.min_contrast {
-                    let range = u16::from(hi - lo);
-                    let mid = (u16::from(lo) + (range * params.fraction_256) / 256) as u8;
-                    self.tile_thr[j * tx + i] = mid.max(floor);
-                }
+                let range = u16::from(hi.saturating_sub(lo));
+                let mid = (u16::from(lo) + (range * params.fraction_256) / 256) as u8;
+                *t = if hi.saturating_sub(bg) >= params.min_contrast {
+                    mid.max(floor)
+                } else {
+                    u8::MAX
+                };
             }
         }
         self.runs.clear();
@@ -284,16 +330,27 @@ impl ThresholdScratch {
                 self.read_saturated(on, ya);
             }
         }
+        let mut active = false;
         for y in 0..height {
             if y % TILE == 0 {
                 // Thresholds spread to pixels once per tile row; a tile that
-                // holds nothing keeps 255, which no difference exceeds.
+                // holds nothing keeps 255, which no difference exceeds. A
+                // tile row holding nothing at all is not read.
                 let thr_row = &self.tile_thr[(y / TILE) * tx..(y / TILE + 1) * tx];
-                for (x, t) in self.thr_px.iter_mut().enumerate() {
-                    *t = thr_row[x / TILE];
+                active = thr_row.iter().any(|&t| t != u8::MAX);
+                if active {
+                    for (t8, &t) in self.thr_px.chunks_mut(TILE).zip(thr_row) {
+                        t8.fill(t);
+                    }
                 }
             }
             self.row_start.push(self.runs.len() as u32);
+            if !active {
+                if any_sat && y + margin < height {
+                    self.read_saturated(on, y + margin);
+                }
+                continue;
+            }
             let row = &self.diff[y * width..(y + 1) * width];
             for ((m, &d), &t) in self.mask.iter_mut().zip(row).zip(&self.thr_px) {
                 *m = u8::from(d > t);
@@ -307,32 +364,54 @@ impl ThresholdScratch {
                     (y + margin).min(height - 1) / TILE,
                 );
                 if (r0..=r1).any(|j| self.tile_saturated[j * tx..(j + 1) * tx].iter().any(|&s| s)) {
-                    self.mask_saturated(y, width, margin);
+                    self.mask_saturated(y, width, margin, r0, r1);
                 }
             }
-            // Runs from the 0/1 mask, eight pixels a word; uniform words
-            // that change nothing are skipped whole.
+            // Runs from the 0/1 mask, 64 pixels at a time: each word of
+            // eight 0/1 bytes packs into eight bits (one multiply), and the
+            // run ends are the bits' changes, found by counting zeros.
             let mut open: Option<u16> = None;
-            for (wi, word) in self.mask.chunks_exact(8).enumerate() {
-                let v = u64::from_le_bytes([
-                    word[0], word[1], word[2], word[3], word[4], word[5], word[6], word[7],
-                ]);
-                if (v == 0 && open.is_none()) || (v == 0x0101_0101_0101_0101 && open.is_some()) {
-                    continue;
+            for (bi, block) in self.mask.chunks(64).enumerate() {
+                let mut bits = 0u64;
+                for (wi, word) in block.chunks_exact(8).enumerate() {
+                    let v = u64::from_le_bytes([
+                        word[0], word[1], word[2], word[3], word[4], word[5], word[6], word[7],
+                    ]);
+                    bits |= (v.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * wi);
                 }
-                for (k, &m) in word.iter().enumerate() {
-                    let x = wi * 8 + k;
-                    match (m == 1, open) {
-                        (true, None) => open = Some(x as u16),
-                        (false, Some(x0)) => {
+                let valid = if block.len() >= 64 {
+                    u64::MAX
+                } else {
+                    (1u64 << block.len()) - 1
+                };
+                let base = bi * 64;
+                let mut pos = 0usize;
+                while pos < 64 {
+                    let from = u64::MAX << pos;
+                    match open {
+                        // The open run ends before the first clear bit.
+                        Some(x0) => {
+                            let z = !bits & valid & from;
+                            if z == 0 {
+                                break;
+                            }
+                            pos = z.trailing_zeros() as usize;
                             self.runs.push(Run {
                                 y: y as u16,
                                 x0,
-                                x1: (x - 1) as u16,
+                                x1: (base + pos - 1) as u16,
                             });
                             open = None;
                         }
-                        _ => {}
+                        // A run starts at the next set bit.
+                        None => {
+                            let b = bits & from;
+                            if b == 0 {
+                                break;
+                            }
+                            pos = b.trailing_zeros() as usize;
+                            open = Some((base + pos) as u16);
+                        }
                     }
                 }
             }
@@ -364,28 +443,77 @@ impl ThresholdScratch {
     }
 
     /// Clears the mask of row `y` within `margin` of a saturated pixel.
-    fn mask_saturated(&mut self, y: usize, width: usize, margin: usize) {
+    /// Only the columns of tiles with saturated pixels in the rows within
+    /// `margin` (`r0..=r1` in tile rows) can be near one, so only they and
+    /// their `margin` beside them are visited.
+    fn mask_saturated(&mut self, y: usize, width: usize, margin: usize, r0: usize, r1: usize) {
         let top = y as i32 - margin as i32;
-        for (n, &last) in self.sat_near.iter_mut().zip(&self.sat_last) {
-            *n = u8::from(last >= top);
-        }
-        // Horizontal dilation by `margin`: a running count of near columns
-        // in the window x - margin ..= x + margin.
-        let mut count = 0usize;
-        for x in 0..(margin.min(width)) {
-            count += usize::from(self.sat_near[x]);
-        }
-        for x in 0..width {
-            if x + margin < width {
-                count += usize::from(self.sat_near[x + margin]);
+        let tx = self.tiles_x;
+        let mut i = 0;
+        while i < tx {
+            let sat = |i: usize| (r0..=r1).any(|j| self.tile_saturated[j * tx + i]);
+            if !sat(i) {
+                i += 1;
+                continue;
             }
-            if count > 0 {
-                self.mask[x] = 0;
+            // A stretch of saturated tile columns i..e.
+            let mut e = i + 1;
+            while e < tx && sat(e) {
+                e += 1;
             }
-            if x >= margin {
-                count -= usize::from(self.sat_near[x - margin]);
+            let (c0, c1) = (i * TILE, (e * TILE).min(width));
+            i = e;
+            for (n, &last) in self.sat_near[c0..c1].iter_mut().zip(&self.sat_last[c0..c1]) {
+                *n = u8::from(last >= top);
+            }
+            // Horizontal dilation by `margin`: a running count of near
+            // columns in the window x - margin ..= x + margin.
+            let (x0, x1) = (c0.saturating_sub(margin), (c1 + margin).min(width));
+            let near = |x: usize| usize::from((c0..c1).contains(&x) && self.sat_near[x] == 1);
+            let mut count = 0usize;
+            for x in x0..(x0 + margin).min(width) {
+                count += near(x);
+            }
+            for x in x0..x1 {
+                if x + margin < width {
+                    count += near(x + margin);
+                }
+                if count > 0 {
+                    self.mask[x] = 0;
+                }
+                if x >= x0 + margin {
+                    count -= near(x - margin);
+                }
             }
         }
+    }
+}
+
+/// `out[i] = f(v[i - 1], v[i], v[i + 1])`, over the neighbours that exist.
+fn across(v: &[u8], out: &mut [u8], f: impl Fn(u8, u8) -> u8) {
+    let n = v.len();
+    match n {
+        0 => {}
+        1 => out[0] = v[0],
+        _ => {
+            out[0] = f(v[0], v[1]);
+            out[n - 1] = f(v[n - 2], v[n - 1]);
+            for (((o, &l), &c), &r) in out[1..n - 1]
+                .iter_mut()
+                .zip(&v[..n - 2])
+                .zip(&v[1..n - 1])
+                .zip(&v[2..])
+            {
+                *o = f(f(l, c), r);
+            }
+        }
+    }
+}
+
+/// `acc[i] = f(acc[i], v[i])`.
+fn fold(acc: &mut [u8], v: &[u8], f: impl Fn(u8, u8) -> u8) {
+    for (a, &b) in acc.iter_mut().zip(v) {
+        *a = f(*a, b);
     }
 }
 
