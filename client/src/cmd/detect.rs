@@ -79,10 +79,10 @@ fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
 /// Runs `retroloc detect`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     let gamma = super::checked_gamma(args.gamma)?;
-    let mut camera = args.camera.as_deref().map(read_camera).transpose()?;
-    if let (Some(g), Some(c)) = (gamma, camera.take()) {
-        camera = Some(c.with_gamma(g)?);
-    }
+    let camera = args.camera.as_deref().map(read_camera).transpose()?;
+    let camera = camera
+        .map(|c| super::with_gamma_flag(c, gamma))
+        .transpose()?;
     let map = args.map.as_deref().map(read_map).transpose()?;
     let pairs = list_pairs(&args.dir)?;
     if let Some(dir) = &args.debug_png {

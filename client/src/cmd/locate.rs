@@ -231,10 +231,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     }
     let gamma = super::checked_gamma(args.gamma)?;
     let map = read_map(&args.map)?;
-    let mut camera = read_camera(&args.camera)?;
-    if let Some(g) = gamma {
-        camera = camera.with_gamma(g)?;
-    }
+    let camera = super::with_gamma_flag(read_camera(&args.camera)?, gamma)?;
     let pairs = list_pairs(&args.dir)?;
     let times = pair_times(&pairs, args.rate_hz);
     let mut detector = Detector::new(DetectorConfig::default());

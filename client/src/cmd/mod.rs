@@ -67,3 +67,32 @@ fn checked_gamma(gamma: Option<f64>) -> anyhow::Result<Option<f64>> {
         other => Ok(other),
     }
 }
+
+/// The camera with a `--gamma` flag, when given, in place of its file's.
+fn with_gamma_flag(
+    camera: retroloc_core::CameraModel,
+    gamma: Option<f64>,
+) -> anyhow::Result<retroloc_core::CameraModel> {
+    Ok(match gamma {
+        Some(g) => camera.with_gamma(g)?,
+        None => camera,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use retroloc_core::CameraModel;
+
+    #[test]
+    fn the_gamma_flag_replaces_the_files_and_keeps_the_camera() {
+        let file = CameraModel::reference().with_gamma(1.8).unwrap();
+        assert_eq!(with_gamma_flag(file.clone(), None).unwrap(), file);
+        let flagged = with_gamma_flag(file.clone(), Some(1.0)).unwrap();
+        assert_eq!(flagged.gamma, Some(1.0));
+        assert_eq!((flagged.fx, flagged.dist), (file.fx, file.dist));
+        assert!(checked_gamma(Some(0.0)).is_err());
+        assert!(checked_gamma(Some(f64::NAN)).is_err());
+        assert_eq!(checked_gamma(None).unwrap(), None);
+    }
+}

@@ -227,3 +227,54 @@ fn locate_command_prints_one_line_per_pair_and_names_a_bad_map() {
         "{stderr}"
     );
 }
+
+/// The figure after `key` in an `--eval` summary line.
+fn eval_figure(stderr: &str, key: &str) -> f64 {
+    let at = stderr
+        .find(key)
+        .unwrap_or_else(|| panic!("{key:?} in {stderr}"))
+        + key.len();
+    stderr[at..]
+        .split_whitespace()
+        .next()
+        .and_then(|v| v.trim_end_matches(',').parse().ok())
+        .unwrap_or_else(|| panic!("a number after {key:?} in {stderr}"))
+}
+
+#[test]
+fn detect_command_uses_the_camera_and_its_gamma() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = Scene::builtin("paper").expect("built-in scene");
+    let opts = RunOptions {
+        frames: Some(2),
+        ..RunOptions::default()
+    };
+    write_run(&scene, dir.path(), &opts, &mut |_, _| {}).expect("write run");
+    let bin = retroloc_bin();
+    let run = |extra: &[&str]| {
+        let out = Command::new(&bin)
+            .arg("detect")
+            .arg(dir.path())
+            .arg("--camera")
+            .arg(dir.path().join("camera.json"))
+            .arg("--map")
+            .arg(dir.path().join("map.json"))
+            .arg("--eval")
+            .args(extra)
+            .output()
+            .expect("run retroloc");
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "{stderr}");
+        assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 2);
+        stderr
+    };
+    // Edges fitted through the lens model: corners to a few hundredths of
+    // a pixel (without the camera they are tenths off on this lens).
+    let plain = run(&[]);
+    assert!(plain.contains(", 0 wrong IDs"), "{plain}");
+    assert!(eval_figure(&plain, "corner error median") < 0.08, "{plain}");
+    assert!(eval_figure(&plain, "bias outwards").abs() < 0.05, "{plain}");
+    // --gamma 1.0 on gamma-2.2 frames: edges on encoded levels, outwards.
+    let linear = run(&["--gamma", "1.0"]);
+    assert!(eval_figure(&linear, "bias outwards") > 0.1, "{linear}");
+}
