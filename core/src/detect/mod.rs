@@ -510,7 +510,7 @@ impl Detector {
                 }
             };
             let t = Instant::now();
-            let result = self.decode(&fit, &img);
+            let result = self.decode(&fit, thickness, &img);
             times.decode += t.elapsed();
             match result {
                 Ok(d) => self.output.detections.push(d),
@@ -593,10 +593,14 @@ impl Detector {
             .any(|j| (x0.saturating_sub(1)..=tx1).any(|i| t.tile_saturated[j * t.tiles_x + i]))
     }
 
-    /// Decodes a refined quad against each candidate shape.
+    /// Decodes a refined quad against the candidate shapes, the one whose
+    /// frame-to-edge ratio is nearest the quad's first; with a map, a read
+    /// whose ID the map gives the shape just read ends the search (the
+    /// other shapes could only rank by margin beside it).
     fn decode(
         &self,
         fit: &edges::EdgeFit,
+        thickness_px: f64,
         img: &LinearDiff<'_>,
     ) -> std::result::Result<Detection, RejectReason> {
         let h = SquareHomography::from_corners(&fit.corners_ideal)
@@ -612,7 +616,13 @@ impl Detector {
         // not read softly into the nearest map ID.
         let mut confident_unknown = false;
         let mut best: Option<((bool, f64), usize, decode::GridRead, crate::marker::Decoded)> = None;
-        for (si, shape) in self.config.shapes.iter().enumerate() {
+        // The shape whose frame-to-edge ratio is nearest the quad's is read
+        // first; a read whose ID the map gives that very shape settles it.
+        let mut order = [0usize; MAX_SHAPES];
+        let shapes = self.shape_order(fit, thickness_px, &mut order);
+        let rest = MAX_SHAPES..self.config.shapes.len().max(MAX_SHAPES);
+        for si in order[..shapes].iter().copied().chain(rest) {
+            let shape = &self.config.shapes[si];
             let sampler = GridSampler {
                 h,
                 shape,
@@ -651,6 +661,9 @@ impl Detector {
                 .is_none_or(|(r, ..)| (rank.0 && !r.0) || (rank.0 == r.0 && rank.1 > r.1))
             {
                 best = Some((rank, si, read, decoded));
+            }
+            if rank.0 && self.valid_ids.is_some() {
+                break;
             }
         }
         let (si, read, decoded) = match best {
@@ -711,7 +724,34 @@ impl Detector {
     }
 }
 
+/// Most shapes ordered by [`Detector::shape_order`]; any beyond are tried
+/// last, in the configuration's order.
+const MAX_SHAPES: usize = 8;
+
 impl Detector {
+    /// The configured shapes' indices into `order`, nearest first in the
+    /// ratio of the frame's width to the edge: the quad's apparent frame
+    /// thickness over its mean side against each shape's `frame_m / edge_m`
+    /// (in logarithm). Returns how many were written.
+    fn shape_order(
+        &self,
+        fit: &edges::EdgeFit,
+        thickness_px: f64,
+        order: &mut [usize; MAX_SHAPES],
+    ) -> usize {
+        let n = self.config.shapes.len().min(MAX_SHAPES);
+        let c = &fit.corners_px;
+        let side = (0..4).map(|k| (c[(k + 1) % 4] - c[k]).norm()).sum::<f64>() / 4.0;
+        let seen = (thickness_px / side.max(1.0)).max(1e-6).ln();
+        let mut key = [0f64; MAX_SHAPES];
+        for (k, shape) in self.config.shapes.iter().take(n).enumerate() {
+            order[k] = k;
+            key[k] = ((shape.frame_m / shape.edge_m).ln() - seen).abs();
+        }
+        order[..n].sort_by(|&a, &b| key[a].total_cmp(&key[b]));
+        n
+    }
+
     /// Soft read of a quad against each shape's map IDs; the one clear
     /// reading, or why there is none.
     fn decode_soft(
