@@ -521,6 +521,31 @@ fn scan_one(
     let inside = |x: i64, y: i64| {
         img.contains(x - px * half, y - py * half) && img.contains(x + px * half, y + py * half)
     };
+    // The whole window inside the image (the common case): read it without
+    // per-pixel bounds checks, the same values in the same order as below.
+    let (x_lo, x_hi, y_lo, y_hi) = if horizontal {
+        let (a, b) = (y0 + step_y * (-r - 1), y0 + step_y * r);
+        (x0 - half, x0 + half, a.min(b), a.max(b))
+    } else {
+        let (a, b) = (x0 + step_x * (-r - 1), x0 + step_x * r);
+        (a.min(b), a.max(b), y0 - half, y0 + half)
+    };
+    if img.contains(x_lo, y_lo) && img.contains(x_hi, y_hi) {
+        if !read_window(
+            img,
+            x0,
+            y0,
+            step_x,
+            step_y,
+            r,
+            half,
+            horizontal,
+            &mut vals[..=n],
+        ) {
+            return Scan::Saturated;
+        }
+        return locate_rise(&vals, 0, n, r, x0, y0, step_x, step_y, params);
+    }
     vals[centre] = match read(x0, y0) {
         Some(v) => v,
         None if inside(x0, y0) => return Scan::Saturated,
@@ -551,6 +576,75 @@ fn scan_one(
             None => break,
         }
     }
+    locate_rise(&vals, lo, hi, r, x0, y0, step_x, step_y, params)
+}
+
+/// Reads the profile samples `vals[i]` at offsets `i - r - 1` along the scan
+/// from `(x0, y0)`, each the mean of `2 half + 1` pixels across it (summed
+/// in the order of the checked reads); all pixels must lie in the image.
+/// False if one of the LED-on pixels is saturated.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn read_window(
+    img: &LinearDiff<'_>,
+    x0: i64,
+    y0: i64,
+    step_x: i64,
+    step_y: i64,
+    r: i64,
+    half: i64,
+    horizontal: bool,
+    vals: &mut [f32],
+) -> bool {
+    let (on, off) = img.frames();
+    let (on_data, off_data) = (on.data(), off.data());
+    let (on_s, off_s) = (on.stride() as i64, off.stride() as i64);
+    let lut = img.lut();
+    // Offsets of the pixels of one sample across the scan, and of the
+    // samples along it, in each buffer.
+    let (tap_on, tap_off) = if horizontal { (1, 1) } else { (on_s, off_s) };
+    let (walk_on, walk_off) = (step_x + step_y * on_s, step_x + step_y * off_s);
+    let start = -r - 1;
+    let mut i_on = x0 + y0 * on_s + start * walk_on;
+    let mut i_off = x0 + y0 * off_s + start * walk_off;
+    let scale = 1.0 / (2 * half + 1) as f32;
+    let mut saturated = false;
+    for v in vals.iter_mut() {
+        if half == 0 {
+            let a = on_data[i_on as usize];
+            saturated |= a == u8::MAX;
+            *v = lut[a as usize] - lut[off_data[i_off as usize] as usize];
+        } else {
+            let mut s = 0.0;
+            for j in -half..=half {
+                let a = on_data[(i_on + tap_on * j) as usize];
+                saturated |= a == u8::MAX;
+                s += lut[a as usize] - lut[off_data[(i_off + tap_off * j) as usize] as usize];
+            }
+            *v = s * scale;
+        }
+        i_on += walk_on;
+        i_off += walk_off;
+    }
+    !saturated
+}
+
+/// The steepest inward rise of the profile `vals[lo..=hi]` (sample `i` at
+/// offset `i - r - 1` from `(x0, y0)` along the scan), as [`scan_one`]
+/// returns it.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn locate_rise(
+    vals: &[f32; 16],
+    lo: usize,
+    hi: usize,
+    r: i64,
+    x0: i64,
+    y0: i64,
+    step_x: i64,
+    step_y: i64,
+    params: &EdgeParams,
+) -> Scan {
     if hi - lo < 4 {
         return Scan::Nothing;
     }

@@ -71,6 +71,18 @@ impl<'a> GrayFrame<'a> {
     pub fn at(&self, x: usize, y: usize) -> u8 {
         self.data[y * self.stride + x]
     }
+
+    /// The whole buffer, row `y` starting at `y * stride()`.
+    #[inline]
+    pub fn data(&self) -> &'a [u8] {
+        self.data
+    }
+
+    /// Bytes from the start of one row to the start of the next.
+    #[inline]
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
 }
 
 #[cfg(test)]

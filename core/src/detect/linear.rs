@@ -97,6 +97,12 @@ impl<'a> LinearDiff<'a> {
         Some((&self.on.row(y)[x0..x0 + n], &self.off.row(y)[x0..x0 + n]))
     }
 
+    /// The LED-on and the LED-off frame.
+    #[inline]
+    pub fn frames(&self) -> (GrayFrame<'a>, GrayFrame<'a>) {
+        (self.on, self.off)
+    }
+
     /// The gamma table.
     #[inline]
     pub fn lut(&self) -> &'a [f32; 256] {
