@@ -11,8 +11,10 @@ use super::frame::GrayFrame;
 /// rounding instruction); exact for |x| < 2^52, 0 for NaN like the cast.
 #[inline]
 pub fn floor_i64(x: f64) -> i64 {
+    // Branch-free: the comparison's outcome is data (a scanline's sub-pixel
+    // phase), which a branch would mispredict half the time.
     let t = x as i64;
-    if (t as f64) > x { t - 1 } else { t }
+    t - i64::from((t as f64) > x)
 }
 
 /// `x.round() as i64` (halves away from zero) without a library call;
@@ -21,13 +23,7 @@ pub fn floor_i64(x: f64) -> i64 {
 pub fn round_i64(x: f64) -> i64 {
     let t = x as i64;
     let r = x - t as f64;
-    if r >= 0.5 {
-        t + 1
-    } else if r <= -0.5 {
-        t - 1
-    } else {
-        t
-    }
+    t + i64::from(r >= 0.5) - i64::from(r <= -0.5)
 }
 
 /// Gamma lookup plus the two frames: the linear difference at any pixel.
@@ -129,5 +125,37 @@ impl<'a> LinearDiff<'a> {
         }
         // A corner of the 2 x 2 neighbourhood lies outside the image.
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rounding_matches_the_library() {
+        for x in [
+            -3.5,
+            -2.5000001,
+            -2.5,
+            -2.4999999,
+            -1.0,
+            -0.5,
+            -0.49,
+            -0.0,
+            0.0,
+            0.3,
+            0.5,
+            0.7,
+            1.5,
+            2.5,
+            479.49999,
+            479.5,
+            1e15 + 0.5,
+        ] {
+            assert_eq!(round_i64(x), x.round() as i64, "round {x}");
+            assert_eq!(floor_i64(x), x.floor() as i64, "floor {x}");
+        }
+        assert_eq!((round_i64(f64::NAN), floor_i64(f64::NAN)), (0, 0));
     }
 }
