@@ -145,6 +145,14 @@ impl Distortion {
 /// cameras encode their 8-bit output with about 2.2.
 pub const DEFAULT_GAMMA: f64 = 2.2;
 
+/// The encoding gammas a camera may state: no camera encodes outside them.
+pub const GAMMA_RANGE: std::ops::RangeInclusive<f64> = 0.2..=5.0;
+
+/// Whether `gamma` is one a camera may state (finite, in [`GAMMA_RANGE`]).
+pub fn is_valid_gamma(gamma: f64) -> bool {
+    gamma.is_finite() && GAMMA_RANGE.contains(&gamma)
+}
+
 /// A calibrated camera: image size, intrinsics and distortion.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraModel {
@@ -224,11 +232,13 @@ impl CameraModel {
     }
 
     /// The same camera with its output's encoding gamma stated; refused
-    /// outside 0.2..=5 (no camera encodes outside that).
+    /// outside [`GAMMA_RANGE`].
     pub fn with_gamma(mut self, gamma: f64) -> Result<Self> {
-        if !(gamma.is_finite() && (0.2..=5.0).contains(&gamma)) {
+        if !is_valid_gamma(gamma) {
             return Err(Error::InvalidCamera(format!(
-                "gamma must lie between 0.2 and 5, got {gamma}"
+                "gamma must lie between {} and {}, got {gamma}",
+                GAMMA_RANGE.start(),
+                GAMMA_RANGE.end()
             )));
         }
         self.gamma = Some(gamma);

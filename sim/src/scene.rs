@@ -234,8 +234,12 @@ fn validate_conditions(c: &Conditions, floor_ids: &[&str]) -> Result<(), (String
     if !(c.sensor.full_well_e.is_finite() && c.sensor.full_well_e >= 1.0) {
         return err("sensor.full_well_e", "must be at least 1");
     }
-    if !(c.sensor.gamma.is_finite() && (0.2..=5.0).contains(&c.sensor.gamma)) {
-        return err("sensor.gamma", "must lie between 0.2 and 5");
+    if !retroloc_core::camera::is_valid_gamma(c.sensor.gamma) {
+        let range = retroloc_core::camera::GAMMA_RANGE;
+        return err(
+            "sensor.gamma",
+            &format!("must lie between {} and {}", range.start(), range.end()),
+        );
     }
     if c.motion.min_px > c.motion.max_px {
         return err("motion.min_px", "must not exceed motion.max_px");

@@ -29,7 +29,7 @@ impl Default for CalibrateOptions {
         CalibrateOptions {
             block_frames: 8,
             cycles: 3,
-            gamma: 2.2,
+            gamma: retroloc_core::camera::DEFAULT_GAMMA,
             min_jump: 0.002,
         }
     }
@@ -48,6 +48,9 @@ pub struct Calibration {
     pub latency_us: Option<(f64, f64)>,
     /// Switches measured.
     pub switches: usize,
+    /// The encoding gamma the brightness was measured through; the per-pair
+    /// check reads frames through the same one.
+    pub gamma: f64,
 }
 
 /// A calibration fault.
@@ -162,7 +165,7 @@ pub fn calibrate(
         }
     }
     led.set(false)?;
-    analyse(&samples, &switches, block, options.min_jump, exposure)
+    analyse(&samples, &switches, block, options, exposure)
 }
 
 /// Delay and settle frames from the recorded brightness.
@@ -170,7 +173,7 @@ fn analyse(
     samples: &[Sample],
     switches: &[Switch],
     block: u64,
-    min_jump: f64,
+    options: &CalibrateOptions,
     exposure: Option<Duration>,
 ) -> Result<Calibration, CalibrateError> {
     let at = |seq: u64| samples.iter().find(|s| s.sequence == seq);
@@ -195,7 +198,7 @@ fn analyse(
         };
         let jump = new - old;
         jumps.push(jump.abs());
-        if jump.abs() < min_jump {
+        if jump.abs() < options.min_jump {
             continue;
         }
         let share = |s: &Sample| ((s.brightness - old) / jump).clamp(0.0, 1.0);
@@ -253,10 +256,10 @@ fn analyse(
         }
     }
     let jump = median(jumps).unwrap_or(0.0);
-    if measured == 0 || jump < min_jump {
+    if measured == 0 || jump < options.min_jump {
         return Err(CalibrateError::NoJump {
             jump,
-            min: min_jump,
+            min: options.min_jump,
         });
     }
     let delay = delay.max(1);
@@ -269,5 +272,6 @@ fn analyse(
         jump,
         latency_us: latency,
         switches: measured,
+        gamma: options.gamma,
     })
 }

@@ -95,7 +95,9 @@ impl<C: Camera, L: Led> CaptureLoop<C, L> {
             last_sequence: None,
             jump: calibration.map(|c| c.jump),
             mislabeled_in_a_row: 0,
-            lut: Box::new(calibrate::gamma_lut(CalibrateOptions::default().gamma)),
+            lut: Box::new(calibrate::gamma_lut(
+                calibration.map_or(retroloc_core::camera::DEFAULT_GAMMA, |c| c.gamma),
+            )),
             stats: CaptureStats::default(),
         }
     }
@@ -172,7 +174,10 @@ impl<C: Camera, L: Led> CaptureLoop<C, L> {
     pub fn set_timing(&mut self, timing: LedTiming, calibration: Option<&Calibration>) {
         self.schedule = LedSchedule::new(timing);
         self.pairer = Pairer::new(MAX_PAIR_GAP.max(2 * timing.block()));
-        self.jump = calibration.map(|c| c.jump).or(self.jump);
+        if let Some(c) = calibration {
+            self.jump = Some(c.jump);
+            *self.lut = calibrate::gamma_lut(c.gamma);
+        }
     }
 
     /// The camera and the LED, mutably (to recalibrate).

@@ -89,11 +89,15 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let debug = args.debug || args.debug_png.is_some();
-    let mut detector = Detector::new(DetectorConfig {
+    let mut config = DetectorConfig {
         debug,
-        gamma: gamma.map_or(DetectorConfig::default().gamma, |g| g as f32),
         ..DetectorConfig::default()
-    });
+    };
+    // Without a camera file the flag is the detector's own gamma.
+    if let Some(g) = gamma {
+        config.gamma = g as f32;
+    }
+    let mut detector = Detector::new(config);
     detector.set_camera(camera.as_ref());
     if let Some(map) = &map {
         detector.set_map(map);

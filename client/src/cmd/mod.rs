@@ -60,10 +60,13 @@ impl Command {
 /// A `--gamma` flag checked before any file is read: the same range a
 /// camera file's `gamma` may take.
 fn checked_gamma(gamma: Option<f64>) -> anyhow::Result<Option<f64>> {
+    use retroloc_core::camera::{GAMMA_RANGE, is_valid_gamma};
     match gamma {
-        Some(g) if !(g.is_finite() && (0.2..=5.0).contains(&g)) => {
-            anyhow::bail!("--gamma must lie between 0.2 and 5, not {g}")
-        }
+        Some(g) if !is_valid_gamma(g) => anyhow::bail!(
+            "--gamma must lie between {} and {}, not {g}",
+            GAMMA_RANGE.start(),
+            GAMMA_RANGE.end()
+        ),
         other => Ok(other),
     }
 }

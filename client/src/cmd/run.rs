@@ -22,6 +22,7 @@ use retroloc_client::stream::{
     ObservationBuilder, SendMode, SessionConfig, SessionEvent, SessionSummary,
 };
 use retroloc_core::CameraModel;
+use retroloc_core::camera::DEFAULT_GAMMA;
 use retroloc_core::map::BuildingMap;
 use retroloc_proto::CameraFile;
 use retroloc_server::wire::FixOut;
@@ -374,15 +375,14 @@ async fn stream_devices<C: Camera + 'static, L: Led + 'static>(
     duration: Option<Duration>,
     out: &mut dyn Write,
 ) -> Result<()> {
+    // Brightness is measured in linear light, through the camera's gamma.
+    let options = CalibrateOptions {
+        gamma: camera_model.gamma.unwrap_or(DEFAULT_GAMMA),
+        ..CalibrateOptions::default()
+    };
     let (timing, calibration) = if args.settle == "auto" {
         eprintln!("calibrating the LED timing...");
-        let c = calibrate(
-            &mut camera,
-            &mut led,
-            &CalibrateOptions::default(),
-            None,
-            None,
-        )?;
+        let c = calibrate(&mut camera, &mut led, &options, None, None)?;
         eprintln!(
             "LED timing: delay {} frame(s), {} settle frame(s), brightness jump {:.4}",
             c.timing.delay_frames, c.timing.settle_frames, c.jump
@@ -406,9 +406,7 @@ async fn stream_devices<C: Camera + 'static, L: Led + 'static>(
     let capture_loop = CaptureLoop::new(camera, led, timing, calibration.as_ref());
     let builder = ObservationBuilder::new(args.mode, camera_model, map);
     let recalibrate: retroloc_client::stream::wearable::Recalibrate<C, L> =
-        Box::new(|camera: &mut C, led: &mut L| {
-            calibrate(camera, led, &CalibrateOptions::default(), None, None)
-        });
+        Box::new(move |camera: &mut C, led: &mut L| calibrate(camera, led, &options, None, None));
     let session = session_config(args, camera_model);
     let json = args.json;
     let (report, summary) = run_wearable(

@@ -19,6 +19,24 @@ pub struct Lens {
     height: usize,
 }
 
+/// `j^-1 e` for a 2 x 2 Jacobian, or `None` where it is singular.
+#[inline]
+fn solve2(j: &Matrix2<f64>, e: Vector2<f64>) -> Option<Vector2<f64>> {
+    let det = j.m11 * j.m22 - j.m12 * j.m21;
+    if det.abs() < 1e-12 {
+        return None;
+    }
+    Some(Vector2::new(j.m22 * e.x - j.m12 * e.y, j.m11 * e.y - j.m21 * e.x) / det)
+}
+
+/// One Newton step of `distort(p) = target` (normalized coordinates) from
+/// `p`; `None` where the distortion's Jacobian is singular.
+#[inline]
+fn newton_step(cam: &CameraModel, p: Vector2<f64>, target: Vector2<f64>) -> Option<Vector2<f64>> {
+    let (d, j) = cam.dist.distort_with_jacobian(p);
+    Some(p - solve2(&j, d - target)?)
+}
+
 impl Lens {
     /// The identity lens: ideal coordinates are pixels.
     pub fn pinhole() -> Self {
@@ -82,13 +100,7 @@ impl Lens {
         // step reaches ~1e-8 and a second makes it exact to rounding.
         let target = cam.pixel_to_normalized(px);
         for _ in 0..2 {
-            let (d, j) = cam.dist.distort_with_jacobian(p);
-            let det = j.m11 * j.m22 - j.m12 * j.m21;
-            if det.abs() < 1e-12 {
-                return None;
-            }
-            let e = d - target;
-            p -= Vector2::new(j.m22 * e.x - j.m12 * e.y, j.m11 * e.y - j.m21 * e.x) / det;
+            p = newton_step(cam, p, target)?;
         }
         Some(p)
     }
@@ -112,22 +124,15 @@ impl Lens {
             return Some(px.coords);
         };
         let dp = px - near_px;
-        let det = jac.m11 * jac.m22 - jac.m12 * jac.m21;
-        if dp.norm_squared() > 64.0 || det.abs() < 1e-12 {
+        let step = if dp.norm_squared() > 64.0 {
+            None
+        } else {
+            solve2(jac, Vector2::new(dp.x / cam.fx, dp.y / cam.fy))
+        };
+        let Some(step) = step else {
             return self.to_ideal(px);
-        }
-        let (ex, ey) = (dp.x / cam.fx, dp.y / cam.fy);
-        let mut p =
-            near + Vector2::new(jac.m22 * ex - jac.m12 * ey, jac.m11 * ey - jac.m21 * ex) / det;
-        let target = cam.pixel_to_normalized(px);
-        let (d, j) = cam.dist.distort_with_jacobian(p);
-        let det = j.m11 * j.m22 - j.m12 * j.m21;
-        if det.abs() < 1e-12 {
-            return None;
-        }
-        let e = d - target;
-        p -= Vector2::new(j.m22 * e.x - j.m12 * e.y, j.m11 * e.y - j.m21 * e.x) / det;
-        Some(p)
+        };
+        newton_step(cam, near + step, cam.pixel_to_normalized(px))
     }
 
     /// Pixel position of ideal coordinates and the distortion's Jacobian

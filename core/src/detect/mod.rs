@@ -137,7 +137,7 @@ impl Default for DetectorConfig {
     fn default() -> Self {
         DetectorConfig {
             shapes: vec![MarkerType::SMALL, MarkerType::LARGE],
-            gamma: 2.2,
+            gamma: crate::camera::DEFAULT_GAMMA as f32,
             min_contrast: 6,
             min_value: 3,
             threshold_fraction: 0.4,
