@@ -15,6 +15,8 @@ pub struct DetectionScore {
     pub visible: usize,
     /// Of those, detected with the right ID.
     pub found: usize,
+    /// Of those found, how many by the map-guided search.
+    pub guided: usize,
     /// Detections whose ID is not in view at all (a misread).
     pub wrong_ids: usize,
     /// Detections of markers in view but not fully visible (occluded or at
@@ -40,6 +42,8 @@ pub struct ScoreSummary {
     pub visible: usize,
     /// Found with the right ID.
     pub found: usize,
+    /// Of those, found by the map-guided search.
+    pub guided: usize,
     /// `found / visible`, percent.
     pub detected_pct: f64,
     /// Misread IDs.
@@ -94,6 +98,7 @@ impl DetectionScore {
         for d in detections {
             if let Some(t) = truth.markers.iter().find(|m| m.id == d.id) {
                 self.found += 1;
+                self.guided += usize::from(d.guided);
                 let centre = t
                     .corners_px
                     .iter()
@@ -126,6 +131,7 @@ impl DetectionScore {
             pairs: self.pairs,
             visible: self.visible,
             found: self.found,
+            guided: self.guided,
             detected_pct: if self.visible == 0 {
                 100.0
             } else {
@@ -164,6 +170,7 @@ mod tests {
             corner_sigma_px: [0.1; 4],
             cells_px: vec![],
             score: 0.9,
+            guided: false,
         }
     }
 

@@ -36,4 +36,7 @@ pub struct Detection {
     pub cells_px: Vec<CellObservation>,
     /// The decision's margin, 0 to 1, higher is surer.
     pub score: f64,
+    /// Found by a guided fit where a fix predicted it (its ID and cells
+    /// are the map's, not read): see `Detector::find_predicted`.
+    pub guided: bool,
 }

@@ -9,6 +9,7 @@ pub mod detect;
 pub mod detection;
 pub mod error;
 pub mod ids;
+pub mod locate;
 pub mod map;
 pub mod marker;
 pub mod pose;

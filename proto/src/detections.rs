@@ -19,6 +19,10 @@ pub struct DetectionRecord {
     /// One-sigma uncertainty of each corner, pixels (an extension).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub corner_sigma_px: Option<[f64; 4]>,
+    /// Found by the map-guided search where a fix predicted it, its ID the
+    /// map's rather than read (an extension; written only when true).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub guided: bool,
 }
 
 impl DetectionRecord {
@@ -33,6 +37,7 @@ impl DetectionRecord {
                 .map(|p| [round_decimals(p.x, 3), round_decimals(p.y, 3)]),
             score: round_decimals(d.score, 3),
             corner_sigma_px: Some(d.corner_sigma_px.map(|v| round_decimals(v, 3))),
+            guided: d.guided,
         }
     }
 }

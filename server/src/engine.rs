@@ -84,6 +84,7 @@ pub fn to_detections(records: &[DetectionRecord]) -> Result<Vec<Detection>, Obse
                 corner_sigma_px: r.corner_sigma_px.unwrap_or([0.0; 4]),
                 cells_px: Vec::new(),
                 score: r.score,
+                guided: r.guided,
             })
         })
         .collect()

@@ -42,6 +42,7 @@ fn stage(r: &RejectReason) -> (u8, String) {
         RejectReason::TouchesBorder => (2, "edge: touches border".into()),
         RejectReason::Decode(d) => (3, format!("decode: {d:?}")),
         RejectReason::UnknownId(_) => (4, "decode: unknown id".into()),
+        RejectReason::Guided { why, .. } => (5, format!("guided: {why:?}")),
     }
 }
 

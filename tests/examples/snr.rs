@@ -89,6 +89,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Bins: d in steps of 1 (last open), cell side in steps of 0.5 px.
     let mut by_d: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
     let mut by_side: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
+    let mut by_presence: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
     let (mut visible, mut found) = (0usize, 0usize);
     for index in 0..frames {
         let noisy = scene.render_pair(index, seed)?;
@@ -150,6 +151,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let sigma =
                 (noise.iter().map(|v| (v - nm).powi(2)).sum::<f64>() / noise.len() as f64).sqrt();
             let c = &m.corners_px;
+            let c4 = m.corners_px;
+            let orient = {
+                let a2 = (c[1][0] - c[0][0]) * (c[2][1] - c[0][1])
+                    - (c[1][1] - c[0][1]) * (c[2][0] - c[0][0]);
+                if a2 >= 0.0 { -1.0 } else { 1.0 }
+            };
             let area = 0.5
                 * ((c[0][0] * c[1][1] - c[1][0] * c[0][1])
                     + (c[1][0] * c[2][1] - c[2][0] * c[1][1])
@@ -159,6 +166,49 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let side = area.sqrt() * shape.cell_m / shape.edge_m;
             let d = contrast * side / sigma.max(1e-9);
             let hit = detected.contains(&m.id);
+            // Presence SNR: a matched filter that knows the marker's exact
+            // image (noise-free difference within 2 px of its quad).
+            let inside = |x: f64, y: f64, grow: f64| {
+                (0..4).all(|k| {
+                    let (a, b) = (c4[k], c4[(k + 1) % 4]);
+                    let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+                    let len = (ex * ex + ey * ey).sqrt().max(1e-9);
+                    ((x - a[0]) * ey - (y - a[1]) * ex) / len * orient >= -grow
+                })
+            };
+            // The ceiling's own LED-lit level around the marker (2-6 px out).
+            let mut around = Vec::new();
+            let (bx0, by0) = (x0.saturating_sub(6), y0.saturating_sub(6));
+            let (bx1, by1) = ((x1 + 6).min(w - 1), (y1 + 6).min(h - 1));
+            for y in by0..=by1 {
+                for x in bx0..=bx1 {
+                    let (fx, fy) = (x as f64 + 0.5, y as f64 + 0.5);
+                    if inside(fx, fy, 6.0) && !inside(fx, fy, 2.0) {
+                        around.push(dc[y * w + x]);
+                    }
+                }
+            }
+            around.sort_by(f64::total_cmp);
+            let bg = around.get(around.len() / 2).copied().unwrap_or(0.0);
+            let (mut energy, mut px) = (0.0f64, 0usize);
+            for y in by0..=by1 {
+                for x in bx0..=bx1 {
+                    if inside(x as f64 + 0.5, y as f64 + 0.5, 2.0) {
+                        energy += (dc[y * w + x] - bg).powi(2);
+                        px += 1;
+                    }
+                }
+            }
+            let presence = energy.sqrt() / sigma.max(1e-9);
+            let _ = px;
+            let others = detected.iter().filter(|&&i| i != m.id).count();
+            if !hit {
+                let e = by_presence
+                    .entry((presence / 5.0).min(8.0) as u32)
+                    .or_default();
+                e.0 += usize::from(others >= 1);
+                e.1 += 1;
+            }
             if !hit && std::env::var_os("SNR_LIST").is_some() {
                 println!(
                     "missed frame {index} id {} d {d:.2} cell {side:.2} px",
@@ -186,6 +236,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             format!("{k:>2}-{:<2}", k + 1)
         };
         println!("  d {label}: {f:>5} / {v:<5} ({cum})");
+    }
+    println!("missed markers by presence SNR (bins of 5): with another marker found / missed");
+    for (k, (o, v)) in &by_presence {
+        println!("  {:>3}-{:<3}: {o:>5} / {v}", k * 5, k * 5 + 5);
     }
     println!("cell side (px): found / visible");
     for (k, (f, v)) in &by_side {

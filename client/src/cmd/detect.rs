@@ -11,7 +11,10 @@ use retroloc_client::debug_draw::DebugImage;
 use retroloc_client::evaluate::DetectionScore;
 use retroloc_client::files::{read_camera, read_map, read_truth};
 use retroloc_client::pairs::{list_pairs, load_pair};
+use retroloc_core::Detection;
 use retroloc_core::detect::{DetectOutput, Detector, DetectorConfig, GrayFrame};
+use retroloc_core::locate::locate_pair;
+use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::detections::RejectedRecord;
 use retroloc_proto::{DetectionRecord, DetectionsLine};
 
@@ -52,13 +55,17 @@ pub struct Args {
     /// (`--eval` prints the bias).
     #[arg(long)]
     gamma: Option<f64>,
+    /// With --map and --camera, markers that do not read are looked for
+    /// where a fix from those that did puts them (a fit of their known
+    /// pattern; reported with "guided": true). This turns that off.
+    #[arg(long)]
+    no_guided: bool,
 }
 
-fn record(out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
+fn record(detections: &[Detection], out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
     DetectionsLine {
         frame: stem.to_string(),
-        detections: out
-            .detections
+        detections: detections
             .iter()
             .map(DetectionRecord::from_detection)
             .collect(),
@@ -102,6 +109,8 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if let Some(map) = &map {
         detector.set_map(map);
     }
+    let guided = !args.no_guided;
+    let mut solver = Solver::new(SolverConfig::default());
     let mut score = DetectionScore::default();
     let bar = super::progress::progress_bar(
         pairs.len() as u64,
@@ -114,16 +123,35 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         let (w, h) = (pair.width as usize, pair.height as usize);
         let on = GrayFrame::packed(&pair.on, w, h)?;
         let off = GrayFrame::packed(&pair.off, w, h)?;
-        let result = detector.detect(&on, &off)?;
-        found += result.detections.len();
-        serde_json::to_writer(&mut *out, &record(result, args.debug, &p.stem))?;
+        // With a map and a camera, a fix guides the search for the map's
+        // markers that did not read.
+        let detections = match (&map, &camera, guided) {
+            (Some(map), Some(camera), true) => {
+                locate_pair(
+                    &mut detector,
+                    &mut solver,
+                    map,
+                    camera,
+                    &on,
+                    &off,
+                    None,
+                    None,
+                    true,
+                )?
+                .detections
+            }
+            _ => detector.detect(&on, &off)?.detections.clone(),
+        };
+        let result = detector.last_output();
+        found += detections.len();
+        serde_json::to_writer(&mut *out, &record(&detections, result, args.debug, &p.stem))?;
         writeln!(out)?;
         if let Some(dir) = &args.debug_png {
             let mut img = DebugImage::from_pair(pair.width, pair.height, &pair.on, &pair.off);
             for r in &result.rejected {
                 img.rejection(r);
             }
-            for d in &result.detections {
+            for d in &detections {
                 img.detection(d);
             }
             let path = dir.join(format!("{}_debug.png", p.stem));
@@ -135,7 +163,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
                 .context("--eval needs the ground truth beside each pair")?;
             score.add(
                 &truth,
-                &result.detections,
+                &detections,
                 result.times.total().as_secs_f64() * 1e6,
             );
         }
@@ -151,10 +179,11 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if args.eval {
         let s = score.summary();
         eprintln!(
-            "eval: {}/{} visible markers found ({:.2} %), {} wrong IDs, {} partly visible; corner error median {:.3} px, p95 {:.3} px, max {:.3} px, bias outwards {:+.4} px (standard error {:.4}); detector median {:.0} us/pair",
+            "eval: {}/{} visible markers found ({:.2} %; {} of them guided), {} wrong IDs, {} partly visible; corner error median {:.3} px, p95 {:.3} px, max {:.3} px, bias outwards {:+.4} px (standard error {:.4}); detector median {:.0} us/pair",
             s.found,
             s.visible,
             s.detected_pct,
+            s.guided,
             s.wrong_ids,
             s.partial,
             s.corner_median_px,

@@ -13,6 +13,7 @@ use retroloc_client::locate_eval::LocateScore;
 use retroloc_client::pairs::{PairPaths, list_pairs, load_pair};
 use retroloc_core::BuildingMap;
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
+use retroloc_core::locate::locate_pair;
 use retroloc_core::map::wxyz_from_rotation;
 use retroloc_core::pose::{DroppedMarker, Fix, NoFix, Solver, SolverConfig};
 use retroloc_core::track::{FixUse, TrackState, Tracker, TrackerConfig};
@@ -71,6 +72,10 @@ pub struct Args {
     /// `gamma`, else 2.2 (most cameras; 1.0 is a linear sensor).
     #[arg(long)]
     gamma: Option<f64>,
+    /// Do not look for the map's markers that did not read where the
+    /// first fix puts them (the guided search; on by default).
+    #[arg(long)]
+    no_guided: bool,
 }
 
 /// Each pair's time in seconds: numeric stems (strictly increasing) at
@@ -257,18 +262,26 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             GrayFrame::packed(&pair.on, w, h).with_context(|| format!("{}", p.on.display()))?;
         let off =
             GrayFrame::packed(&pair.off, w, h).with_context(|| format!("{}", p.off.display()))?;
-        let detections = &detector
-            .detect(&on, &off)
-            .with_context(|| format!("{}", p.on.display()))?
-            .detections;
+        let prior = tracker.as_ref().and_then(|t| t.predict(t_s));
+        let fix = locate_pair(
+            &mut detector,
+            &mut solver,
+            &map,
+            &camera,
+            &on,
+            &off,
+            prior.as_ref(),
+            None,
+            !args.no_guided,
+        )
+        .with_context(|| format!("{}", p.on.display()))?
+        .fix;
         let line = match tracker.as_mut() {
-            None => match solver.solve(&map, &camera, detections, None) {
-                Ok(fix) => fix_line(&map, &p.stem, &fix),
-                Err(why) => no_fix_line(&p.stem, &why),
+            None => match &fix {
+                Ok(fix) => fix_line(&map, &p.stem, fix),
+                Err(why) => no_fix_line(&p.stem, why),
             },
             Some(tracker) => {
-                let prior = tracker.predict(t_s);
-                let fix = solver.solve(&map, &camera, detections, prior.as_ref());
                 let state = tracker.update(t_s, fix.as_ref().ok());
                 tracked_line(&map, &p.stem, &fix, state.as_ref())
             }

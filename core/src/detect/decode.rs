@@ -42,6 +42,23 @@ impl SquareHomography {
         let v = self.0 * Vector3::new(s, t, 1.0);
         Vector2::new(v.x / v.z, v.y / v.z)
     }
+
+    /// The inverse mapping (ideal coordinates to marker fractions), as a
+    /// homography to be applied with [`SquareHomography::map_frac`].
+    pub fn inverse(&self) -> Option<Self> {
+        self.0.try_inverse().map(SquareHomography)
+    }
+
+    /// This homography applied to the point `q`, as a pair.
+    #[inline]
+    pub fn map_frac(&self, q: Vector2<f64>) -> (f64, f64) {
+        let m = &self.0;
+        let z = m[(2, 0)] * q.x + m[(2, 1)] * q.y + m[(2, 2)];
+        (
+            (m[(0, 0)] * q.x + m[(0, 1)] * q.y + m[(0, 2)]) / z,
+            (m[(1, 0)] * q.x + m[(1, 1)] * q.y + m[(1, 2)]) / z,
+        )
+    }
 }
 
 /// Parameters of the decode stage.

@@ -10,6 +10,7 @@ mod components;
 mod decode;
 mod edges;
 mod frame;
+mod guided;
 mod lens;
 mod linear;
 mod quad;
@@ -24,6 +25,7 @@ use std::time::{Duration, Instant};
 use nalgebra::Point2;
 
 pub use frame::GrayFrame;
+pub use guided::{GuidedFailure, Prediction};
 pub use lens::Lens;
 
 use crate::camera::CameraModel;
@@ -129,6 +131,22 @@ pub struct DetectorConfig {
     /// Least set-minus-blank level of a soft read, in noise sigmas.
     /// Default 4.
     pub soft_min_contrast: f64,
+    /// Least brightness of a guided fit ([`Detector::find_predicted`])
+    /// over its standard error: a matched fit of the whole pattern, so a
+    /// marker whose cells are too faint to read one by one still stands
+    /// far out of the noise. Lower accepts fainter markers, and an occluded
+    /// one sooner. Default 8.
+    pub guided_min_sigmas: f64,
+    /// Farthest a guided fit's corner may lie from the fix's prediction,
+    /// pixels. Default 1.5.
+    pub guided_max_shift_px: f64,
+    /// Largest mean squared residual of a guided fit over the marker, in
+    /// noise variances: more is something else there (a lamp's rim, a
+    /// glowing occluder). Default 3.
+    pub guided_max_chi2: f64,
+    /// Largest predicted side for a guided fit, pixels (its cost grows with
+    /// the area; larger markers read the usual way). Default 64.
+    pub guided_max_side_px: f64,
     /// Keep every dropped candidate with its reason in [`DetectOutput::rejected`].
     pub debug: bool,
 }
@@ -159,6 +177,10 @@ impl Default for DetectorConfig {
             soft_decode: true,
             min_separation: 30.0,
             soft_min_contrast: 4.0,
+            guided_min_sigmas: 8.0,
+            guided_max_shift_px: 1.5,
+            guided_max_chi2: 3.0,
+            guided_max_side_px: 64.0,
             debug: false,
         }
     }
@@ -213,6 +235,13 @@ pub enum RejectReason {
     Decode(DecodeFailure),
     /// It decoded to an ID the map does not hold.
     UnknownId(u64),
+    /// A map marker predicted here by a fix was not found by the guided fit.
+    Guided {
+        /// The predicted marker.
+        id: u64,
+        /// Why.
+        why: GuidedFailure,
+    },
 }
 
 impl std::fmt::Display for RejectReason {
@@ -243,6 +272,7 @@ impl std::fmt::Display for RejectReason {
                 }
             ),
             RejectReason::UnknownId(id) => write!(f, "id {id} is not in the map"),
+            RejectReason::Guided { id, why } => write!(f, "predicted id {id}: {why}"),
         }
     }
 }
@@ -284,6 +314,7 @@ pub struct Detector {
     threshold: ThresholdScratch,
     components: ComponentScratch,
     edges: EdgeScratch,
+    guided: guided::GuidedScratch,
     hull_in: Vec<Point2<f64>>,
     hull_out: Vec<Point2<f64>>,
     output: DetectOutput,
@@ -303,6 +334,7 @@ impl Detector {
             threshold: ThresholdScratch::default(),
             components: ComponentScratch::default(),
             edges: EdgeScratch::default(),
+            guided: guided::GuidedScratch::default(),
             hull_in: Vec::new(),
             hull_out: Vec::new(),
             output: DetectOutput::default(),
@@ -350,6 +382,12 @@ impl Detector {
     /// The configuration in use.
     pub fn config(&self) -> &DetectorConfig {
         &self.config
+    }
+
+    /// What the last [`Detector::detect`] found, with the rejections of
+    /// any [`Detector::find_predicted`] after it (debug mode).
+    pub fn last_output(&self) -> &DetectOutput {
+        &self.output
     }
 
     /// The (smoothed) difference image of the last call, row-major, packed.
@@ -720,6 +758,7 @@ impl Detector {
             corner_sigma_px,
             cells_px,
             score: read.margin,
+            guided: false,
         })
     }
 }

@@ -475,3 +475,109 @@ fn an_occluded_marker_is_not_read_softly_as_a_sparse_id() {
         out.detections
     );
 }
+
+/// A prediction of the shot's one marker, `id`, with each corner moved by
+/// `err` pixels (alternating directions).
+fn predicted(shot: &Shot, shape: &MarkerType, id: u64, err: f64) -> Prediction {
+    let offsets = [(1.0, -0.6), (-0.7, -1.0), (-1.0, 0.5), (0.6, 1.0)];
+    let mut corners_px = shot.corners;
+    for (c, (dx, dy)) in corners_px.iter_mut().zip(offsets) {
+        c.x += err * dx;
+        c.y += err * dy;
+    }
+    Prediction {
+        id,
+        shape: *shape,
+        cells: shape.encode(id).unwrap(),
+        corners_px,
+    }
+}
+
+/// `find_predicted` on a shot, with the detector's rejections.
+fn find(shot: &Shot, pred: &Prediction) -> (Vec<Detection>, Vec<Rejection>) {
+    let mut d = Detector::new(debug_config());
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    d.detect(&on, &off).unwrap();
+    let found = d
+        .find_predicted(&on, &off, std::slice::from_ref(pred))
+        .unwrap();
+    let rejected = d
+        .last_output()
+        .rejected
+        .iter()
+        .filter(|r| matches!(r.reason, RejectReason::Guided { .. }))
+        .cloned()
+        .collect();
+    (found, rejected)
+}
+
+/// A small marker so far and faint that neither a cell-by-cell nor a soft
+/// read finds it: cells of about a pixel, a few gray levels.
+fn faint_far_shot(id: u64, seed: u64) -> Shot {
+    let mut shot = render(&MarkerType::SMALL, id, 0.4, 0.6, 3.2, (0.0, 0.0), 1.0, seed);
+    dim(&mut shot, 0.08, 2.5, seed + 1);
+    shot
+}
+
+#[test]
+fn a_faint_marker_is_measured_where_a_fix_predicts_it() {
+    let id = 0b1010_0110_1001;
+    let shape = MarkerType::SMALL;
+    let shot = faint_far_shot(id, 21);
+    let map = small_map(&[id, 5, 900, 3000]);
+    let out = detect_output(&shot, debug_config(), Some(&map));
+    assert!(out.detections.is_empty(), "{:?}", out.detections);
+    let (found, rejected) = find(&shot, &predicted(&shot, &shape, id, 0.6));
+    assert_eq!(found.len(), 1, "{rejected:?}");
+    let det = &found[0];
+    assert!(det.guided);
+    assert_eq!(det.id, id);
+    for k in 0..4 {
+        // The prediction was 0.7 px off; the fit is within three of its
+        // own sigmas, which are those of a faint marker.
+        let (e, sigma) = (
+            (det.corners_px[k] - shot.corners[k]).norm(),
+            det.corner_sigma_px[k],
+        );
+        assert!(
+            e < 3.0 * sigma && e < 0.5,
+            "corner {k} off by {e:.3} px, sigma {sigma:.3}"
+        );
+        assert!(sigma > 0.05 && sigma < 0.4, "{:?}", det.corner_sigma_px);
+    }
+}
+
+#[test]
+fn a_prediction_where_nothing_is_finds_nothing() {
+    let id = 0b1010_0110_1001;
+    let shape = MarkerType::SMALL;
+    let mut shot = faint_far_shot(id, 22);
+    let pred = predicted(&shot, &shape, id, 0.0);
+    shot.on = shot.off.clone();
+    let (found, rejected) = find(&shot, &pred);
+    assert!(found.is_empty(), "{found:?}");
+    assert_eq!(rejected.len(), 1);
+}
+
+#[test]
+fn a_half_hidden_predicted_marker_is_dropped() {
+    let id = 0b1010_0110_1001;
+    let shape = MarkerType::SMALL;
+    let mut shot = render(&shape, id, 0.4, 0.6, 2.5, (0.0, 0.0), 1.0, 23);
+    let pred = predicted(&shot, &shape, id, 0.3);
+    // A dark occluder over the right half.
+    let [tl, tr, br, bl] = shot.corners;
+    let mid = 0.25 * (tl.x + tr.x + br.x + bl.x);
+    for y in 0..shot.h {
+        for x in 0..shot.w {
+            if x as f64 > mid {
+                let i = y * shot.w + x;
+                shot.on[i] = shot.off[i];
+            }
+        }
+    }
+    let (found, rejected) = find(&shot, &pred);
+    assert!(found.is_empty(), "{found:?}");
+    assert_eq!(rejected.len(), 1);
+}

@@ -260,6 +260,7 @@ pub fn observe(
             corner_sigma_px: [sigma_px; 4],
             cells_px,
             score: 1.0,
+            guided: false,
         });
     }
     out

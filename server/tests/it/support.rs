@@ -67,6 +67,7 @@ pub fn detect(p: &RenderedPair) -> Vec<DetectionRecord> {
             corners_px: d.corners_px.map(|p| [p.x, p.y]),
             score: d.score,
             corner_sigma_px: Some(d.corner_sigma_px),
+            guided: d.guided,
         })
         .collect()
 }

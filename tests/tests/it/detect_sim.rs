@@ -40,6 +40,59 @@ fn two_floor_scene() {
     assert!(s.detected_pct >= 80.0, "{s:?}");
 }
 
+/// The two-floor scene read alone and with the map-guided search, on the
+/// same pairs: (read, guided) summaries.
+fn two_floor_guided(frames: usize, seed: u64) -> (ScoreSummary, ScoreSummary) {
+    use retroloc_core::detect::GrayFrame;
+    use retroloc_core::locate::locate_pair;
+    use retroloc_core::pose::{Solver, SolverConfig};
+    let scene = Scene::builtin("two-floor").expect("built-in scene");
+    let mut detector = detector_for(&scene);
+    let mut solver = Solver::new(SolverConfig::default());
+    let (mut alone, mut guided) = (DetectionScore::default(), DetectionScore::default());
+    for i in 0..frames {
+        let pair = scene
+            .render_pair(i * 7 % scene.default_frames(), seed)
+            .expect("render");
+        let (w, h) = (pair.width as usize, pair.height as usize);
+        let on = GrayFrame::packed(&pair.on, w, h).expect("LED-on frame");
+        let off = GrayFrame::packed(&pair.off, w, h).expect("LED-off frame");
+        for (score, search) in [(&mut alone, false), (&mut guided, true)] {
+            let out = locate_pair(
+                &mut detector,
+                &mut solver,
+                &scene.map,
+                &scene.camera,
+                &on,
+                &off,
+                None,
+                None,
+                search,
+            )
+            .expect("locate");
+            score.add(&pair.truth, &out.detections, 0.0);
+        }
+    }
+    (alone.summary(), guided.summary())
+}
+
+#[test]
+fn the_guided_search_finds_the_markers_that_do_not_read() {
+    let (alone, guided) = two_floor_guided(12, 2);
+    eprintln!("alone {alone:?}\nguided {guided:?}");
+    assert_eq!(alone.guided, 0);
+    assert_eq!(guided.wrong_ids, 0);
+    assert_eq!(guided.partial, 0);
+    assert_eq!(guided.found, alone.found + guided.guided);
+    // 96.4 % with the search on 100 frames of seed 1 (82.3 % alone).
+    assert!(
+        guided.detected_pct >= alone.detected_pct + 8.0,
+        "{alone:?} {guided:?}"
+    );
+    // Guided corners are those of faint markers, but still sub-pixel.
+    assert!(guided.corner_p95_px <= 0.6, "{guided:?}");
+}
+
 #[test]
 fn hostile_scene() {
     let s = score("hostile", 12, 3);

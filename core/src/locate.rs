@@ -1,0 +1,160 @@
+//! One frame pair to one fix: detect, solve, look for the map's other
+//! markers where that fix says they are, and solve again with the ones
+//! found.
+//!
+//! The second step is the map-guided search of
+//! [`Detector::find_predicted`]: a marker far off axis whose cells are a
+//! pixel wide does not read, but from the markers that did, the fix knows
+//! where it is to a fraction of a pixel, and a fit of its whole known
+//! pattern measures its corners. When the first fix could not tell the two
+//! flip solutions apart, both are searched, and the one whose predicted
+//! markers are there wins.
+
+use nalgebra::{Isometry3, Point3};
+
+use crate::camera::CameraModel;
+use crate::detect::{Detector, GrayFrame, Prediction};
+use crate::detection::Detection;
+use crate::error::Result;
+use crate::map::BuildingMap;
+use crate::pose::{Ambiguity, Fix, NoFix, Solver, WarmStart};
+
+/// What [`locate_pair`] found in one pair.
+#[derive(Debug, Clone)]
+pub struct PairOutcome {
+    /// Every detection: those read, then those found by the guided search
+    /// (marked `guided`).
+    pub detections: Vec<Detection>,
+    /// The fix from all of them, or why there is none.
+    pub fix: std::result::Result<Fix, NoFix>,
+    /// How many detections the guided search added.
+    pub guided: usize,
+}
+
+/// The map's markers of floor `floor_index` that a camera at
+/// `floor_from_camera` sees wholly inside the image, from their reflective
+/// side, except those `skip` names: where it would see them.
+pub fn predict_markers(
+    map: &BuildingMap,
+    camera: &CameraModel,
+    floor_index: usize,
+    floor_from_camera: &Isometry3<f64>,
+    skip: &dyn Fn(u64) -> bool,
+) -> Vec<Prediction> {
+    let camera_from_floor = floor_from_camera.inverse();
+    let eye = floor_from_camera * Point3::origin();
+    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+    let mut out = Vec::new();
+    for m in &map.markers {
+        if m.floor_index != floor_index || skip(m.id) {
+            continue;
+        }
+        // The camera must be on the marker's reflective side (z > 0).
+        if (m.floor_from_marker.inverse() * eye).z <= 0.0 {
+            continue;
+        }
+        let mut corners_px = [nalgebra::Point2::origin(); 4];
+        let mut inside = true;
+        for (k, p) in map.corners_floor(m).iter().enumerate() {
+            match camera.project(&(camera_from_floor * p).coords) {
+                Some(px) if px.x >= 0.0 && px.y >= 0.0 && px.x <= w - 1.0 && px.y <= h - 1.0 => {
+                    corners_px[k] = px;
+                }
+                _ => {
+                    inside = false;
+                    break;
+                }
+            }
+        }
+        if inside {
+            out.push(Prediction {
+                id: m.id,
+                shape: *map.shape(m),
+                cells: m.cells,
+                corners_px,
+            });
+        }
+    }
+    out
+}
+
+/// Detects, solves, searches the map's other markers where the fix puts
+/// them (when `guided`), and solves again with them. `prior` and `warm`
+/// are passed to [`Solver::solve_warm`]. Fails only on frames that do not
+/// fit the detector (sizes).
+#[allow(clippy::too_many_arguments)]
+pub fn locate_pair(
+    detector: &mut Detector,
+    solver: &mut Solver,
+    map: &BuildingMap,
+    camera: &CameraModel,
+    on: &GrayFrame<'_>,
+    off: &GrayFrame<'_>,
+    prior: Option<&Isometry3<f64>>,
+    warm: Option<&WarmStart>,
+    guided: bool,
+) -> Result<PairOutcome> {
+    let mut detections = detector.detect(on, off)?.detections.clone();
+    let fix = solver.solve_warm(map, camera, &detections, prior, warm);
+    let first = match fix {
+        Ok(f) if guided => f,
+        other => {
+            return Ok(PairOutcome {
+                detections,
+                fix: other,
+                guided: 0,
+            });
+        }
+    };
+    // The poses to search from: the fix's, and its flip when the data
+    // could not choose.
+    let mut poses = vec![first.floor_from_camera];
+    if first.ambiguity == Ambiguity::Unresolved {
+        if let Some(alt) = &first.alternative {
+            poses.push(alt.floor_from_camera);
+        }
+    }
+    let read: Vec<u64> = detections.iter().map(|d| d.id).collect();
+    let mut best: Option<(Isometry3<f64>, Vec<Detection>)> = None;
+    for pose in poses {
+        let predicted = predict_markers(map, camera, first.floor_index, &pose, &|id| {
+            read.contains(&id)
+        });
+        if predicted.is_empty() {
+            continue;
+        }
+        let found = detector.find_predicted(on, off, &predicted)?;
+        if best.as_ref().is_none_or(|(_, b)| found.len() > b.len()) {
+            best = Some((pose, found));
+        }
+    }
+    let Some((pose, found)) = best.filter(|(_, f)| !f.is_empty()) else {
+        return Ok(PairOutcome {
+            detections,
+            fix: Ok(first),
+            guided: 0,
+        });
+    };
+    let added = found.len();
+    detections.extend(found);
+    let warm = WarmStart {
+        floor_index: first.floor_index,
+        floor_from_camera: pose,
+    };
+    match solver.solve_warm(map, camera, &detections, prior, Some(&warm)) {
+        Ok(fix) => Ok(PairOutcome {
+            detections,
+            fix: Ok(fix),
+            guided: added,
+        }),
+        // The first fix stands if the guided markers spoil the solve.
+        Err(_) => {
+            detections.truncate(detections.len() - added);
+            Ok(PairOutcome {
+                detections,
+                fix: Ok(first),
+                guided: 0,
+            })
+        }
+    }
+}
