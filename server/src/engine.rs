@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use nalgebra::{Matrix6, Point2};
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
+use retroloc_core::locate::locate_pair;
 use retroloc_core::map::wxyz_from_rotation;
 use retroloc_core::pose::{DropReason, Fix, NoFix, Solver, SolverConfig, WarmStart};
 use retroloc_core::track::{TrackState, Tracker, TrackerConfig};
@@ -117,14 +118,25 @@ impl Engine {
         }
     }
 
-    fn detections(
+    /// Solves one observation: the wearable's own detections, or a frame
+    /// pair run through the detector, the solve and the map-guided search
+    /// for the markers too faint to read (`retroloc_core::locate`).
+    fn solve_observation(
         &mut self,
         live: &LiveMap,
         camera: &CameraModel,
         obs: Observation,
-    ) -> Result<Vec<Detection>, ObservationError> {
+        prior: Option<&nalgebra::Isometry3<f64>>,
+        warm: Option<&WarmStart>,
+    ) -> Result<Result<Fix, NoFix>, ObservationError> {
+        let map = &*live.map;
         match obs.data {
-            ObservationData::Detections(r) => to_detections(&r),
+            ObservationData::Detections(r) => {
+                let detections = to_detections(&r)?;
+                Ok(self
+                    .solver
+                    .solve_warm(map, camera, &detections, prior, warm))
+            }
             ObservationData::Pair(p) => {
                 if (p.width, p.height) != (camera.width, camera.height) {
                     return Err(FrameError(format!(
@@ -143,17 +155,26 @@ impl Engine {
                     self.detector = Some((d, live.version, camera.clone()));
                 }
                 let Some((detector, _, _)) = self.detector.as_mut() else {
-                    return Ok(Vec::new());
+                    return Ok(Err(NoFix::NoDetections));
                 };
                 let (w, h) = (pair.width as usize, pair.height as usize);
                 let on = GrayFrame::packed(&pair.on, w, h)
                     .map_err(|e| FrameError(format!("pair: {e}")))?;
                 let off = GrayFrame::packed(&pair.off, w, h)
                     .map_err(|e| FrameError(format!("pair: {e}")))?;
-                let out = detector
-                    .detect(&on, &off)
-                    .map_err(|e| FrameError(format!("pair: {e}")))?;
-                Ok(out.detections.clone())
+                let out = locate_pair(
+                    detector,
+                    &mut self.solver,
+                    map,
+                    camera,
+                    &on,
+                    &off,
+                    prior,
+                    warm,
+                    true,
+                )
+                .map_err(|e| FrameError(format!("pair: {e}")))?;
+                Ok(out.fix)
             }
         }
     }
@@ -180,7 +201,6 @@ impl Engine {
             self.floors = map.floors.iter().map(|f| f.id.clone()).collect();
         }
         let (seq, capture_ms) = (obs.seq, obs.capture_ms);
-        let detections = self.detections(live, camera, obs)?;
         let t_s = capture_ms as f64 / 1000.0;
         let prior = self.tracker.as_ref().and_then(|t| t.predict(t_s));
         // The tracked pose starts the solve where it explains the data.
@@ -193,9 +213,7 @@ impl Engine {
                 floor_index,
                 floor_from_camera,
             });
-        let solved =
-            self.solver
-                .solve_warm(map, camera, &detections, prior.as_ref(), warm.as_ref());
+        let solved = self.solve_observation(live, camera, obs, prior.as_ref(), warm.as_ref())?;
         let mut out = FixOut::without_fix(&live.building, live.version, seq, capture_ms);
         match &solved {
             Ok(fix) => {

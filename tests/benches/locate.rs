@@ -2,12 +2,15 @@
 //! detection and pose solve of each pair alone (frames rendered once,
 //! outside the timed loop; file decoding not included), per pair; the
 //! throughput in pairs per second is the inverse of the median. Beside it,
-//! the solve alone on the same pairs' detections.
+//! the solve alone on the same pairs' detections. And on two-floor pairs,
+//! `locate_pair` with and without the map-guided search (the cost of
+//! finding the faint markers that do not read).
 
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_main};
 use retroloc_core::detect::GrayFrame;
+use retroloc_core::locate::locate_pair;
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_sim::Scene;
 use retroloc_tests::detector_for;
@@ -70,10 +73,67 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
+/// Two-floor pairs through `locate_pair`, the guided search off and on.
+fn bench_guided(c: &mut Criterion) {
+    let Some(scene) = Scene::builtin("two-floor") else {
+        return;
+    };
+    let pairs: Vec<_> = [5usize, 25, 45, 65, 85]
+        .iter()
+        .filter_map(|&i| scene.render_pair(i, 1).ok())
+        .collect();
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let frames: Vec<_> = pairs
+        .iter()
+        .filter_map(|p| {
+            Some((
+                GrayFrame::packed(&p.on, w, h).ok()?,
+                GrayFrame::packed(&p.off, w, h).ok()?,
+            ))
+        })
+        .collect();
+    let mut detector = detector_for(&scene);
+    let mut solver = Solver::new(SolverConfig::default());
+    let mut run = |on: &GrayFrame<'_>, off: &GrayFrame<'_>, guided: bool| -> usize {
+        locate_pair(
+            &mut detector,
+            &mut solver,
+            &scene.map,
+            &scene.camera,
+            on,
+            off,
+            None,
+            None,
+            guided,
+        )
+        .map_or(0, |o| o.detections.len())
+    };
+    let alone: Vec<usize> = frames.iter().map(|(on, off)| run(on, off, false)).collect();
+    let guided: Vec<usize> = frames.iter().map(|(on, off)| run(on, off, true)).collect();
+    eprintln!("locate: two-floor detections per pair, read {alone:?}, with the search {guided:?}");
+    let mut g = c.benchmark_group("locate");
+    g.throughput(Throughput::Elements(1));
+    for (name, on_off) in [
+        ("two_floor_pair_read_only", false),
+        ("two_floor_pair_guided", true),
+    ] {
+        g.bench_function(name, |b| {
+            let mut k = 0usize;
+            b.iter(|| {
+                let (on, off) = &frames[k % frames.len()];
+                k += 1;
+                run(black_box(on), black_box(off), on_off)
+            })
+        });
+    }
+    g.finish();
+}
+
 /// The benchmark group (what `criterion_group!` writes, documented).
 fn benches() {
     let mut c = Criterion::default().configure_from_args();
     bench(&mut c);
+    bench_guided(&mut c);
 }
 
 criterion_main!(benches);
