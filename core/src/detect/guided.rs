@@ -150,9 +150,9 @@ pub struct GuidedFit {
     pub sigmas: f64,
 }
 
-/// Sub-samples per pixel and axis of the rendered pattern (odd, so pixel
-/// centres fall on sub-samples).
-const SUPER: usize = 3;
+/// Sub-samples per pixel and axis of the rendered pattern.
+const SUPER: usize = 2;
+
 /// Parameters: 8 corner coordinates (ideal), then brightness plane (3) and
 /// background.
 const NP: usize = 12;
@@ -163,6 +163,12 @@ const MAX_ITERATIONS: usize = 10;
 /// Most fraction of the dark pixels inside the marker that may lie more
 /// than four noise sigmas off (noise alone: a few in 10^5).
 const MAX_CLUTTER: f64 = 0.02;
+/// A fit whose proposed step is under this (pixels) and lowers nothing has
+/// settled, whatever the age of its response.
+const SETTLED_PX: f64 = 0.02;
+/// The corners' total move (pixels) after which the template's response
+/// to them is rendered again.
+const JACOBIAN_MOVE_PX: f64 = 1.0;
 /// Blocks a side for the test of an evenly bright marker.
 const BLOCKS: usize = 4;
 /// A round moving no corner more than this (pixels) ends the fit.
@@ -397,11 +403,11 @@ impl GuidedScratch {
             }
         }
         // The template's response to each corner's move is rendered at the
-        // start, and again only after the corners moved a third of a pixel
-        // (it changes little over so short a move).
+        // start, and again only after the corners moved a pixel in all (it
+        // changes little over so short a move).
         let mut since_jacobian = f64::INFINITY;
         for _ in 0..MAX_ITERATIONS {
-            if since_jacobian > 0.3 {
+            if since_jacobian > JACOBIAN_MOVE_PX {
                 self.render_moves(&region, &pattern, &corners, eps, &kg)?;
                 since_jacobian = 0.0;
             }
@@ -410,6 +416,7 @@ impl GuidedScratch {
             // Levenberg–Marquardt: a step is taken only if it lowers the
             // residual (the rendered pattern is only piecewise smooth).
             let mut taken = None;
+            let mut first_step = f64::INFINITY;
             for _ in 0..6 {
                 let mut damped = normal;
                 for i in 0..NP {
@@ -429,6 +436,7 @@ impl GuidedScratch {
                     trial[k] += d;
                     most = most.max(d.norm() * px_per_ideal);
                 }
+                first_step = first_step.min(most);
                 self.render(&region, &pattern, &base_inv(&trial)?, &kg);
                 let trial_lin = self.fit_linear().ok_or(GuidedFailure::NoConvergence)?;
                 let trial_rss = self.rss(&trial_lin);
@@ -443,9 +451,16 @@ impl GuidedScratch {
                 }
             }
             let Some((trial, trial_lin, trial_rss, most)) = taken else {
-                // No step lowers the residual: at its minimum. Render the
-                // geometry kept for the checks below.
+                // The trials left `model` elsewhere: render the geometry
+                // kept.
                 self.render(&region, &pattern, &base_inv(&corners)?, &kg);
+                if since_jacobian > 0.0 && first_step > SETTLED_PX {
+                    // An old response may point the wrong way: once more
+                    // with a fresh one.
+                    since_jacobian = f64::INFINITY;
+                    continue;
+                }
+                // No step lowers the residual: at its minimum.
                 converged = true;
                 break;
             };
@@ -515,8 +530,8 @@ impl GuidedScratch {
     }
 
     /// The template's change per ideal unit as each corner coordinate of
-    /// `corners` moves by `eps`, into `moved`; `model` and `frac` are left
-    /// as rendered at `corners`.
+    /// `corners` moves by `eps`, into `moved`; `model` and `frac` must hold
+    /// the rendering at `corners`, and are left so.
     fn render_moves(
         &mut self,
         region: &Region,
@@ -531,7 +546,6 @@ impl GuidedScratch {
                 .ok_or(GuidedFailure::NoConvergence)
         };
         let n_px = region.w * region.h;
-        self.render(region, pattern, &inv_of(corners)?, kg);
         let base = std::mem::take(&mut self.model);
         let base_frac = std::mem::take(&mut self.frac);
         self.moved.resize(NG * n_px, 0.0);
@@ -600,7 +614,6 @@ impl GuidedScratch {
         self.st.extend(self.ideal.iter().map(|&q| inv.map_frac(q)));
         self.fine.clear();
         self.fine.resize(ew * eh, 0.0);
-        let half = (SUPER / 2) as f64;
         // Beyond a pixel's reach of the marker nothing is lit.
         let (ms, mt) = (
             2.0 * SUPER as f64 / pattern.ks,
@@ -628,9 +641,9 @@ impl GuidedScratch {
                 };
                 let mut cover = 0f32;
                 for b in 0..SUPER {
-                    let fy = (b as f64 - half) / SUPER as f64;
+                    let fy = (b as f64 + 0.5) / SUPER as f64 - 0.5;
                     for a in 0..SUPER {
-                        let fx = (a as f64 - half) / SUPER as f64;
+                        let fx = (a as f64 + 0.5) / SUPER as f64 - 0.5;
                         cover += pattern.at(s0 + sx * fx + sy * fy, t0 + tx * fx + ty * fy);
                     }
                 }
