@@ -169,6 +169,9 @@ const SETTLED_PX: f64 = 0.02;
 /// The corners' total move (pixels) after which the template's response
 /// to them is rendered again.
 const JACOBIAN_MOVE_PX: f64 = 1.0;
+/// Most relative deviation of a block's brightness from the fit (beyond
+/// four of its standard errors).
+const MAX_BLOCK_DEVIATION: f64 = 0.15;
 /// Blocks a side for the test of an evenly bright marker.
 const BLOCKS: usize = 4;
 /// A round moving no corner more than this (pixels) ends the fit.
@@ -830,7 +833,7 @@ impl GuidedScratch {
             }
             let ratio = num[q] / den[q];
             let se = noise / den[q].sqrt();
-            ((ratio - 1.0).abs() > (1.0 / 3.0f64).max(4.0 * se)).then_some(ratio)
+            ((ratio - 1.0).abs() > MAX_BLOCK_DEVIATION.max(4.0 * se)).then_some(ratio)
         })
     }
 }
