@@ -6,15 +6,21 @@
 //! cell to be read, and its thin ring breaks in the threshold; but the map
 //! knows its ID and cells, and a fix from the markers that did read knows
 //! where it is to a fraction of a pixel. Its whole image is then a known
-//! signal, and a matched fit measures it at an SNR many times a cell's:
-//! the four corners (8 parameters, Gauss–Newton with the template's
-//! response to each corner's move rendered), the brightness as a plane over
-//! the marker and the background. Accepted only when the marker stands far out of the noise,
-//! each quarter of it is as bright as the fit says (an occluder hides a
-//! part), the residual is the noise's, and the corners stayed near the
-//! prediction. This is what OpenCV's `refineDetectedMarkers` does for a
-//! board, with a fit of the whole pattern instead of a second
-//! thresholding.
+//! signal, and a matched fit measures it at an SNR many times a cell's.
+//! Levenberg–Marquardt fits the four corners (8 parameters, the template's
+//! response to each corner's move rendered), a brightness plane over the
+//! marker and the background. A fit is accepted only when:
+//!
+//! - the marker stands at least `min_sigmas` standard errors out of the
+//!   noise;
+//! - no light shows inside it where it has none (a lit cable, a brim);
+//! - each sixteenth of it is as bright as the fit, within 15 % and four of
+//!   its standard errors (a dark occluder over a part);
+//! - the residual where it is lit is the noise's;
+//! - no corner moved far from the prediction, and all lie in the image.
+//!
+//! This is what OpenCV's `refineDetectedMarkers` does for a board, with a
+//! fit of the whole pattern instead of a second thresholding.
 
 use nalgebra::{Point2, SMatrix, SVector, Vector2};
 
