@@ -38,7 +38,8 @@ pub struct Args {
     #[arg(long)]
     map: Option<PathBuf>,
     /// Write <stem>_debug.png here: the difference image with accepted
-    /// (green) and dropped (red, orange) candidates.
+    /// (green; cyan if found by the guided search) and dropped (red,
+    /// orange; magenta: predicted but not found) candidates.
     #[arg(long, value_name = "OUTDIR")]
     debug_png: Option<PathBuf>,
     /// Add every dropped candidate and its reason to the JSON lines.
