@@ -1,12 +1,16 @@
 //! Turns a captured pair into the message the server's session takes: a
 //! frame-pair message with both frames PNG-compressed (the server runs the
-//! detector), or the detections of the wearable's own detector (JSON).
+//! detector), or the detections of the wearable's own detector (JSON) —
+//! with the building's map, those that read and those the map-guided search
+//! found where a fix from them puts the markers too faint to read.
 
 use image::ImageEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use retroloc_core::CameraModel;
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
+use retroloc_core::locate::locate_pair;
 use retroloc_core::map::BuildingMap;
+use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::DetectionRecord;
 use retroloc_server::frames::{Encoding, PairMessage};
 use serde_json::json;
@@ -62,6 +66,8 @@ pub enum ObserveError {
 pub struct ObservationBuilder {
     mode: SendMode,
     detector: Detector,
+    /// With a map: the map, the camera and a solver for the guided search.
+    guide: Option<(BuildingMap, CameraModel, Solver)>,
     png: [Vec<u8>; 2],
     next_seq: u64,
 }
@@ -77,16 +83,24 @@ impl std::fmt::Debug for ObservationBuilder {
 
 impl ObservationBuilder {
     /// A builder for `mode`; the detector (detections mode) uses the camera
-    /// model, and the map's IDs when a map is given.
+    /// model, and when a map is given its IDs and the map-guided search.
     pub fn new(mode: SendMode, camera: &CameraModel, map: Option<&BuildingMap>) -> Self {
         let mut detector = Detector::new(DetectorConfig::default());
         detector.set_camera(Some(camera));
         if let Some(map) = map {
             detector.set_map(map);
         }
+        let guide = map.map(|m| {
+            (
+                m.clone(),
+                camera.clone(),
+                Solver::new(SolverConfig::default()),
+            )
+        });
         ObservationBuilder {
             mode,
             detector,
+            guide,
             png: [Vec::new(), Vec::new()],
             next_seq: 1,
         }
@@ -102,12 +116,25 @@ impl ObservationBuilder {
                 let (w, h) = (pair.on.width as usize, pair.on.height as usize);
                 let on = GrayFrame::packed(&pair.on.data, w, h)?;
                 let off = GrayFrame::packed(&pair.off.data, w, h)?;
-                let out = self.detector.detect(&on, &off)?;
-                let detections: Vec<DetectionRecord> = out
-                    .detections
-                    .iter()
-                    .map(DetectionRecord::from_detection)
-                    .collect();
+                let found = match self.guide.as_mut() {
+                    Some((map, camera, solver)) => {
+                        locate_pair(
+                            &mut self.detector,
+                            solver,
+                            map,
+                            camera,
+                            &on,
+                            &off,
+                            None,
+                            None,
+                            true,
+                        )?
+                        .detections
+                    }
+                    None => self.detector.detect(&on, &off)?.detections.clone(),
+                };
+                let detections: Vec<DetectionRecord> =
+                    found.iter().map(DetectionRecord::from_detection).collect();
                 OutgoingMessage::Text(
                     json!({
                         "type": "detections",
