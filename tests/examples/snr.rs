@@ -18,13 +18,18 @@
 //!   whole cell. Below about 2 a single cell is read wrongly more than one
 //!   time in six even by that oracle.
 //!
-//! It prints found / visible per bin of `d` and of the cell side; with
+//! It prints found / visible per bin of `d` (read alone, and with the
+//! map-guided search) and of the cell side, and the markers the read
+//! missed by their presence SNR (a matched filter with the marker's exact
+//! noise-free image, background-levelled, within 2 px of its quad); with
 //! `SNR_LIST` set, each missed marker with its `d` first.
 
 use std::collections::BTreeMap;
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
+use retroloc_core::locate::locate_pair;
+use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_sim::Scene;
 
 /// The homography taking `from[k]` to `to[k]`, k = 0..4.
@@ -87,19 +92,37 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     detector.set_camera(Some(&scene.camera));
     detector.set_map(&scene.map);
     // Bins: d in steps of 1 (last open), cell side in steps of 0.5 px.
-    let mut by_d: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
+    let mut by_d: BTreeMap<u32, (usize, usize, usize)> = BTreeMap::new();
+    let mut solver = Solver::new(SolverConfig::default());
+    let mut guided_found = 0usize;
     let mut by_side: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
-    let mut by_presence: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
+    let mut by_presence: BTreeMap<u32, (usize, usize, usize)> = BTreeMap::new();
     let (mut visible, mut found) = (0usize, 0usize);
     for index in 0..frames {
         let noisy = scene.render_pair(index, seed)?;
         let quiet = clean.render_pair(index, seed)?;
         let (w, h) = (noisy.width as usize, noisy.height as usize);
-        let out = detector.detect(
-            &GrayFrame::packed(&noisy.on, w, h)?,
-            &GrayFrame::packed(&noisy.off, w, h)?,
-        )?;
-        let detected: Vec<u64> = out.detections.iter().map(|d| d.id).collect();
+        let (on, off) = (
+            GrayFrame::packed(&noisy.on, w, h)?,
+            GrayFrame::packed(&noisy.off, w, h)?,
+        );
+        // Read alone, then with the map-guided search.
+        let mut run = |guided: bool| -> Result<Vec<u64>, retroloc_core::Error> {
+            let out = locate_pair(
+                &mut detector,
+                &mut solver,
+                &scene.map,
+                &scene.camera,
+                &on,
+                &off,
+                None,
+                None,
+                guided,
+            )?;
+            Ok(out.detections.iter().map(|d| d.id).collect())
+        };
+        let detected = run(false)?;
+        let with_search = run(true)?;
         let dn = signed_diff(&noisy.on, &noisy.off);
         let dc = signed_diff(&quiet.on, &quiet.off);
         for m in &noisy.truth.markers {
@@ -190,24 +213,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             around.sort_by(f64::total_cmp);
             let bg = around.get(around.len() / 2).copied().unwrap_or(0.0);
-            let (mut energy, mut px) = (0.0f64, 0usize);
+            let mut energy = 0.0f64;
             for y in by0..=by1 {
                 for x in bx0..=bx1 {
                     if inside(x as f64 + 0.5, y as f64 + 0.5, 2.0) {
                         energy += (dc[y * w + x] - bg).powi(2);
-                        px += 1;
                     }
                 }
             }
             let presence = energy.sqrt() / sigma.max(1e-9);
-            let _ = px;
             let others = detected.iter().filter(|&&i| i != m.id).count();
+            let searched = with_search.contains(&m.id);
+            guided_found += usize::from(searched);
             if !hit {
                 let e = by_presence
                     .entry((presence / 5.0).min(8.0) as u32)
                     .or_default();
                 e.0 += usize::from(others >= 1);
-                e.1 += 1;
+                e.1 += usize::from(searched);
+                e.2 += 1;
             }
             if !hit && std::env::var_os("SNR_LIST").is_some() {
                 println!(
@@ -219,27 +243,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             found += usize::from(hit);
             let e = by_d.entry(d.clamp(0.0, 12.0) as u32).or_default();
             e.0 += usize::from(hit);
-            e.1 += 1;
+            e.1 += usize::from(searched);
+            e.2 += 1;
             let e = by_side.entry((side * 2.0).min(12.0) as u32).or_default();
             e.0 += usize::from(hit);
             e.1 += 1;
         }
     }
-    println!("{name}, {frames} frames, seed {seed}: found {found} of {visible}");
-    println!("oracle cell SNR d = A * s / sigma: found / visible (cumulative visible)");
+    println!(
+        "{name}, {frames} frames, seed {seed}: read {found}, with the guided search {guided_found}, of {visible}"
+    );
+    println!(
+        "oracle cell SNR d = A * s / sigma: read / with the search / visible (cumulative visible)"
+    );
     let mut cum = 0;
-    for (k, (f, v)) in &by_d {
+    for (k, (f, g, v)) in &by_d {
         cum += v;
         let label = if *k >= 12 {
             ">=12".to_string()
         } else {
             format!("{k:>2}-{:<2}", k + 1)
         };
-        println!("  d {label}: {f:>5} / {v:<5} ({cum})");
+        println!("  d {label}: {f:>5} / {g:>5} / {v:<5} ({cum})");
     }
-    println!("missed markers by presence SNR (bins of 5): with another marker found / missed");
-    for (k, (o, v)) in &by_presence {
-        println!("  {:>3}-{:<3}: {o:>5} / {v}", k * 5, k * 5 + 5);
+    println!(
+        "markers the read missed, by presence SNR (bins of 5): another marker read / found by the search / missed"
+    );
+    for (k, (o, g, v)) in &by_presence {
+        println!("  {:>3}-{:<3}: {o:>5} / {g:>5} / {v}", k * 5, k * 5 + 5);
     }
     println!("cell side (px): found / visible");
     for (k, (f, v)) in &by_side {
