@@ -846,7 +846,8 @@ impl GuidedScratch {
 
 impl super::Detector {
     /// Looks for each predicted marker where it is predicted (see the
-    /// module docs): the ones found, as detections marked `guided`, with
+    /// module docs; at most `guided_max_markers` of them, nearest the
+    /// image centre first): the ones found, as detections marked `guided`, with
     /// their map ID and cells, fitted corners and corner sigmas, and the
     /// fit's brightness over its standard error (scaled to 0..1, 1 at
     /// twice the least) as the score. Fails only on frames of different
@@ -876,8 +877,22 @@ impl super::Detector {
             max_side_px: self.config.guided_max_side_px,
             psf_sigma_px: self.config.psf_sigma_px,
         };
+        // Nearest the image centre first (where the lens is best and the
+        // markers largest), at most `guided_max_markers`.
+        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        let off_centre = |p: &Prediction| {
+            let m = p
+                .corners_px
+                .iter()
+                .fold(Vector2::zeros(), |a, c| a + c.coords)
+                / 4.0;
+            (m.x - cx).powi(2) + (m.y - cy).powi(2)
+        };
+        let mut order: Vec<&Prediction> = predictions.iter().collect();
+        order.sort_by(|a, b| off_centre(a).total_cmp(&off_centre(b)));
+        order.truncate(self.config.guided_max_markers);
         let mut found = Vec::new();
-        for pred in predictions {
+        for pred in order {
             match self.guided.fit(pred, &img, &self.lens, &params) {
                 Ok(fit) => found.push(crate::detection::Detection {
                     id: pred.id,

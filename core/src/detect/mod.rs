@@ -147,6 +147,10 @@ pub struct DetectorConfig {
     /// Largest predicted side for a guided fit, pixels (its cost grows with
     /// the area; larger markers read the usual way). Default 64.
     pub guided_max_side_px: f64,
+    /// Most predicted markers fitted in one call (each costs about a
+    /// millisecond): a bound on a pair's time however dense the map. The
+    /// nearest to the image centre go first. Default 32.
+    pub guided_max_markers: usize,
     /// Keep every dropped candidate with its reason in [`DetectOutput::rejected`].
     pub debug: bool,
 }
@@ -181,6 +185,7 @@ impl Default for DetectorConfig {
             guided_max_shift_px: 1.5,
             guided_max_chi2: 3.0,
             guided_max_side_px: 64.0,
+            guided_max_markers: 32,
             debug: false,
         }
     }

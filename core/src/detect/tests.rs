@@ -581,3 +581,26 @@ fn a_half_hidden_predicted_marker_is_dropped() {
     assert!(found.is_empty(), "{found:?}");
     assert_eq!(rejected.len(), 1);
 }
+
+#[test]
+fn the_guided_search_fits_at_most_its_bound() {
+    let id = 0b1010_0110_1001;
+    let shape = MarkerType::SMALL;
+    let shot = faint_far_shot(id, 21);
+    let pred = predicted(&shot, &shape, id, 0.6);
+    let mut d = Detector::new(DetectorConfig {
+        guided_max_markers: 0,
+        ..debug_config()
+    });
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    d.detect(&on, &off).unwrap();
+    let found = d.find_predicted(&on, &off, &[pred.clone(), pred]).unwrap();
+    assert!(found.is_empty());
+    assert!(
+        d.last_output()
+            .rejected
+            .iter()
+            .all(|r| !matches!(r.reason, RejectReason::Guided { .. }))
+    );
+}
