@@ -588,10 +588,24 @@ impl GuidedScratch {
         let r = region.reach as i64;
         self.ideal.clear();
         for j in 0..eh as i64 {
+            // Along a row each pixel starts from an anchor a few pixels back
+            // (its Jacobian, then one Newton step: exact to ~1e-9), a new
+            // anchor every 4 pixels.
+            let mut anchor = None;
             for i in 0..ew as i64 {
                 let p = Point2::new((region.x0 - r + i) as f64, (region.y0 - r + j) as f64);
-                self.ideal
-                    .push(lens.to_ideal(p).ok_or(GuidedFailure::OutOfImage)?);
+                let q = match &anchor {
+                    Some((near, near_px, jac)) if i % 4 != 0 => {
+                        lens.to_ideal_near(p, *near, *near_px, jac)
+                    }
+                    _ => lens.to_ideal(p),
+                }
+                .ok_or(GuidedFailure::OutOfImage)?;
+                if i % 4 == 0 {
+                    let (near_px, jac) = lens.to_pixel_jacobian(q);
+                    anchor = Some((q, near_px, jac));
+                }
+                self.ideal.push(q);
             }
         }
         self.data.clear();
@@ -740,8 +754,8 @@ impl GuidedScratch {
             q[9] = b * (s - 0.5);
             q[10] = b * (t - 0.5);
             q[11] = 1.0;
-            n += q * q.transpose();
-            rhs += q * res;
+            n.ger(1.0, &q, &q, 1.0);
+            rhs.axpy(res, &q, 1.0);
         }
         (n, rhs)
     }
