@@ -7,7 +7,7 @@ use nalgebra::{Matrix3, Point2, SMatrix, SVector, Vector2, Vector3};
 
 use super::lens::Lens;
 use super::linear::{LinearDiff, round_i64};
-use crate::marker::{CellGrid, MarkerType};
+use crate::marker::{CellGrid, MAX_GRID, MarkerType};
 
 /// A plane homography from marker fractions `(s, t)` (s right, t down, the
 /// quad's corner 0 at (0, 0), corner 1 at (1, 0), corner 2 at (1, 1)) to
@@ -157,11 +157,12 @@ impl FramePlane {
         for i in 0..24 {
             dev[i] = (v[i] - first.at(at[i].0, at[i].1)).abs();
         }
-        let mut sorted: Vec<f32> = dev.iter().copied().filter(|d| d.is_finite()).collect();
-        if sorted.is_empty() {
+        let mut sorted = [0f32; 24];
+        let finite = finite_into(&dev, &mut sorted);
+        if finite.is_empty() {
             return flat;
         }
-        let limit = (median(&mut sorted) * 1.4826 * 2.5).max(1e-3);
+        let limit = (median(finite) * 1.4826 * 2.5).max(1e-3);
         let keep = |i: usize| v[i].is_finite() && dev[i] <= limit;
         let mut second = solve(&keep).unwrap_or(first);
         // Only a tilt the noise cannot explain is kept: each slope shrinks
@@ -228,6 +229,69 @@ fn median(v: &mut [f32]) -> f32 {
     *v.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
+/// The finite values of `v`, in order, copied to the front of `out`.
+fn finite_into<'o>(v: &[f32], out: &'o mut [f32]) -> &'o mut [f32] {
+    let mut len = 0;
+    for &x in v.iter().filter(|x| x.is_finite()) {
+        out[len] = x;
+        len += 1;
+    }
+    &mut out[..len]
+}
+
+/// The median absolute deviation of `v` from `level` (unscaled), through
+/// the scratch `dev` (at least as long as `v`).
+fn median_deviation(v: &[f32], level: f32, dev: &mut [f32]) -> f32 {
+    let dev = &mut dev[..v.len()];
+    for (d, &x) in dev.iter_mut().zip(v) {
+        *d = (x - level).abs();
+    }
+    median(dev)
+}
+
+/// Most gap samples of a grid: midpoints between horizontally, vertically
+/// and diagonally adjacent cells, `2 N (N - 1) + (N - 1)^2 < 3 N^2`.
+const MAX_GAPS: usize = 3 * (MAX_GRID * MAX_GRID) as usize;
+
+/// Samples of the band outside the frame ([`band_points`]).
+const BAND: usize = 16;
+
+/// Levels at marker points (metres), up to `CAP` of them, on the stack: a
+/// read's gap and band samples without an allocation each.
+struct Samples<const CAP: usize> {
+    levels: [f32; CAP],
+    at: [(f64, f64); CAP],
+    len: usize,
+}
+
+impl<const CAP: usize> Samples<CAP> {
+    fn new() -> Self {
+        Samples {
+            levels: [0.0; CAP],
+            at: [(0.0, 0.0); CAP],
+            len: 0,
+        }
+    }
+
+    fn push(&mut self, v: f32, x: f64, y: f64) {
+        self.levels[self.len] = v;
+        self.at[self.len] = (x, y);
+        self.len += 1;
+    }
+
+    fn levels(&self) -> &[f32] {
+        &self.levels[..self.len]
+    }
+
+    /// `(level, x, y)` per sample, in order.
+    fn iter(&self) -> impl Iterator<Item = (f32, f64, f64)> + '_ {
+        self.levels()
+            .iter()
+            .zip(&self.at)
+            .map(|(&v, &(x, y))| (v, x, y))
+    }
+}
+
 /// Sampling positions and levels of one quad against one marker shape.
 pub struct GridSampler<'a> {
     /// Homography of the quad.
@@ -278,11 +342,12 @@ impl GridSampler<'_> {
                 at[i] = (x / half, y / half);
             }
         }
-        let mut sorted: Vec<f32> = levels.iter().copied().filter(|v| v.is_finite()).collect();
-        if sorted.len() < 18 {
+        let mut sorted = [0f32; 24];
+        let finite = finite_into(&levels, &mut sorted);
+        if finite.len() < 18 {
             return Err(DecodeFailure::OutOfImage);
         }
-        let level = median(&mut sorted);
+        let level = median(finite);
         Ok(FrameSamples { levels, at, level })
     }
 
@@ -313,7 +378,11 @@ impl GridSampler<'_> {
         // Gaps: midpoints between horizontally, vertically and diagonally
         // adjacent cell centres.
         let p = s.pitch_m();
-        let mut gap_at: Vec<(f32, f64, f64)> = Vec::with_capacity(3 * (n * n) as usize);
+        // Larger grids are refused when a shape is validated.
+        if n > MAX_GRID {
+            return Err(DecodeFailure::CornerRule);
+        }
+        let mut gap_at = Samples::<MAX_GAPS>::new();
         let mut expected = 0usize;
         for r in 0..n {
             for c in 0..n {
@@ -321,7 +390,7 @@ impl GridSampler<'_> {
                 let mut push = |gx: f64, gy: f64| {
                     expected += 1;
                     if let Some(v) = self.sample_m(gx, gy) {
-                        gap_at.push((v, gx, gy));
+                        gap_at.push(v, gx, gy);
                     }
                 };
                 if c + 1 < n {
@@ -335,21 +404,25 @@ impl GridSampler<'_> {
                 }
             }
         }
-        if gap_at.is_empty() || 4 * gap_at.len() < 3 * expected {
+        if gap_at.len == 0 || 4 * gap_at.len < 3 * expected {
             return Err(DecodeFailure::OutOfImage);
         }
-        let gaps: Vec<f32> = gap_at.iter().map(|g| g.0).collect();
-        // The band just outside the frame must be dark too.
-        let outside: Vec<(f32, f64, f64)> = band_points(e, half + s.frame_m * 0.9)
-            .filter_map(|(x, y)| self.sample_m(x, y).map(|v| (v, x, y)))
-            .collect();
-        let mut sorted = gaps.clone();
-        let gap_level = median(&mut sorted);
-        let mut dev: Vec<f32> = gaps.iter().map(|g| (g - gap_level).abs()).collect();
-        let noise = (median(&mut dev) * 1.4826).max(0.5);
+        let gaps = gap_at.levels();
+        let mut scratch = [0f32; MAX_GAPS];
+        let sorted = &mut scratch[..gaps.len()];
+        sorted.copy_from_slice(gaps);
+        let gap_level = median(sorted);
+        let noise = (median_deviation(gaps, gap_level, &mut scratch) * 1.4826).max(0.5);
         let contrast = frame_level - gap_level;
         if contrast < params.min_contrast {
             return Err(DecodeFailure::LowContrast);
+        }
+        // The band just outside the frame must be dark too.
+        let mut outside = Samples::<BAND>::new();
+        for (x, y) in band_points(e, half + s.frame_m * 0.9) {
+            if let Some(v) = self.sample_m(x, y) {
+                outside.push(v, x, y);
+            }
         }
         // A set cell's expected level: the frame's, scaled by how much more
         // (or less) of its peak the blur takes from a square of the cell's
@@ -373,15 +446,15 @@ impl GridSampler<'_> {
         // around it. An interior lit above its surroundings is something in
         // front of it (a glowing hand, a brim) that hides its cells: they
         // would read blank, a wrong ID.
-        if outside.len() >= 8 {
-            let mut around: Vec<f32> = outside.iter().map(|o| o.0).collect();
-            let around = median(&mut around);
+        if outside.len >= 8 {
+            let mut around = outside.levels;
+            let around = median(&mut around[..outside.len]);
             if gap_level - around > 0.1 * contrast * ratio {
                 return Err(DecodeFailure::GapNotDark);
             }
         }
         let mut margin: f64 = 1.0;
-        for &(g, x, y) in gap_at.iter().chain(&outside) {
+        for (g, x, y) in gap_at.iter().chain(outside.iter()) {
             let (threshold, half_contrast) = local(x, y);
             if g >= threshold {
                 return Err(DecodeFailure::GapNotDark);
@@ -653,22 +726,24 @@ impl GridSampler<'_> {
         // what the same footprint reads between the cells (diagonal
         // midpoints, farthest from every cell).
         let p = s.pitch_m();
-        let mut gaps = Vec::with_capacity(((n - 1) * (n - 1)) as usize);
+        let (mut gaps, mut len) = ([0f32; 64], 0);
         for r in 0..n - 1 {
             for c in 0..n - 1 {
                 let [x, y] = s.cell_centre_m(r, c);
                 let (gx, gy) = (x + p / 2.0, y - p / 2.0);
                 if let Some(g) = self.area_mean(gx, gy, area) {
-                    gaps.push(g / gain(gx, gy));
+                    gaps[len] = g / gain(gx, gy);
+                    len += 1;
                 }
             }
         }
-        if gaps.len() < 2 {
+        if len < 2 {
             return Err(DecodeFailure::OutOfImage);
         }
-        let gap_level = median(&mut gaps);
-        let mut dev: Vec<f32> = gaps.iter().map(|g| (g - gap_level).abs()).collect();
-        let gap_sigma = f64::from(median(&mut dev)) * 1.4826;
+        let gaps = &mut gaps[..len];
+        let gap_level = median(gaps);
+        let mut dev = [0f32; 64];
+        let gap_sigma = f64::from(median_deviation(gaps, gap_level, &mut dev)) * 1.4826;
         let dof = (cells as f64 - 2.0).max(1.0);
         let sigma = (rss / dof).sqrt().max(gap_sigma).max(0.05);
         if (mu1 - mu0) / sigma < params.min_contrast_sigmas {
@@ -677,17 +752,21 @@ impl GridSampler<'_> {
         // The ceiling around the marker, read with the same footprint
         // beyond the frame's blur: its level, and the noise of a footprint
         // mean where nothing is in front of the marker.
-        let mut outside: Vec<f32> = band_points(e, half + s.frame_m * 0.9 + area)
-            .filter_map(|(x, y)| self.area_mean(x, y, area).map(|o| o / gain(x, y)))
-            .collect();
-        if outside.len() < 12 {
+        let (mut outside, mut len) = ([0f32; BAND], 0);
+        for (x, y) in band_points(e, half + s.frame_m * 0.9 + area) {
+            if let Some(o) = self.area_mean(x, y, area) {
+                outside[len] = o / gain(x, y);
+                len += 1;
+            }
+        }
+        if len < 12 {
             return Err(DecodeFailure::OutOfImage);
         }
-        let around = median(&mut outside);
-        let mut dev: Vec<f32> = outside.iter().map(|o| (o - around).abs()).collect();
+        let outside = &mut outside[..len];
+        let around = median(outside);
         let (around, out_sigma) = (
             f64::from(around),
-            (f64::from(median(&mut dev)) * 1.4826).max(0.05),
+            (f64::from(median_deviation(outside, around, &mut dev)) * 1.4826).max(0.05),
         );
         // The blank cells of a marker are as dark as the ceiling around
         // it; a glowing occluder in front of it lifts them, hiding cells.
