@@ -105,26 +105,36 @@ impl<'a> LinearDiff<'a> {
         self.lut
     }
 
-    /// Bilinear sample at a sub-pixel position (pixel centres are integers).
+    /// Bilinear sample at a sub-pixel position (pixel centres are integers),
+    /// or `None` if a pixel of the 2 x 2 neighbourhood lies outside the
+    /// image or is saturated in the LED-on frame.
+    #[inline]
     pub fn sample(&self, x: f64, y: f64) -> Option<f32> {
         let (xi, yi) = (floor_i64(x), floor_i64(y));
         let (ax, ay) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
-        // Inside the image (the common case): both rows read directly.
-        if let (Some((a0, b0)), Some((a1, b1))) = (self.rows(xi, yi, 2), self.rows(xi, yi + 1, 2)) {
-            if a0[0] == u8::MAX || a0[1] == u8::MAX || a1[0] == u8::MAX || a1[1] == u8::MAX {
-                return None;
-            }
-            let l = self.lut;
-            let v00 = l[a0[0] as usize] - l[b0[0] as usize];
-            let v10 = l[a0[1] as usize] - l[b0[1] as usize];
-            let v01 = l[a1[0] as usize] - l[b1[0] as usize];
-            let v11 = l[a1[1] as usize] - l[b1[1] as usize];
-            let top = v00 + (v10 - v00) * ax;
-            let bottom = v01 + (v11 - v01) * ax;
-            return Some(top + (bottom - top) * ay);
+        // One bounds check for the whole neighbourhood (frames are never
+        // empty, so `width - 1` does not wrap).
+        if xi < 0 || yi < 0 || xi as usize >= self.width() - 1 || yi as usize >= self.height() - 1 {
+            return None;
         }
-        // A corner of the 2 x 2 neighbourhood lies outside the image.
-        None
+        let (x0, y0) = (xi as usize, yi as usize);
+        let pair = |f: &GrayFrame<'a>, y: usize| -> [u8; 2] {
+            let r = f.row(y);
+            [r[x0], r[x0 + 1]]
+        };
+        let (a0, b0) = (pair(&self.on, y0), pair(&self.off, y0));
+        let (a1, b1) = (pair(&self.on, y0 + 1), pair(&self.off, y0 + 1));
+        if a0.contains(&u8::MAX) || a1.contains(&u8::MAX) {
+            return None;
+        }
+        let l = self.lut;
+        let v00 = l[a0[0] as usize] - l[b0[0] as usize];
+        let v10 = l[a0[1] as usize] - l[b0[1] as usize];
+        let v01 = l[a1[0] as usize] - l[b1[0] as usize];
+        let v11 = l[a1[1] as usize] - l[b1[1] as usize];
+        let top = v00 + (v10 - v00) * ax;
+        let bottom = v01 + (v11 - v01) * ax;
+        Some(top + (bottom - top) * ay)
     }
 }
 
