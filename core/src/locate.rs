@@ -9,6 +9,13 @@
 //! pattern measures its corners. When the first fix could not tell the two
 //! flip solutions apart, both are searched, and the one whose predicted
 //! markers are there wins.
+//!
+//! What it does not do: verify a faint marker's ID. At the signal-to-noise
+//! ratio the search is for, the cells are too small a part of the
+//! marker's light to tell one ID (or turn) from another; the fit confirms
+//! that *a* marker is where the fix says. So the search starts only from a
+//! fix on at least [`MIN_READ_MARKERS`] read markers, which the solver's
+//! consensus has checked against each other.
 
 use nalgebra::{Isometry3, Point3};
 
@@ -18,6 +25,9 @@ use crate::detection::Detection;
 use crate::error::Result;
 use crate::map::BuildingMap;
 use crate::pose::{Ambiguity, Fix, NoFix, Solver, WarmStart};
+
+/// Least read markers in the first fix for the guided search to start.
+pub const MIN_READ_MARKERS: usize = 2;
 
 /// What [`locate_pair`] found in one pair.
 #[derive(Debug, Clone)]
@@ -96,8 +106,13 @@ pub fn locate_pair(
 ) -> Result<PairOutcome> {
     let mut detections = detector.detect(on, off)?.detections.clone();
     let fix = solver.solve_warm(map, camera, &detections, prior, warm);
+    // The search trusts the fix it starts from: its markers are predicted
+    // there, and their IDs are the map's, not read. A fix on one read marker
+    // could be a misread that the search would then seem to confirm (on a
+    // regular grid of markers, a neighbour is where the misread puts it), so
+    // it needs at least two read markers that agree.
     let first = match fix {
-        Ok(f) if guided => f,
+        Ok(f) if guided && f.markers.len() >= MIN_READ_MARKERS => f,
         other => {
             return Ok(PairOutcome {
                 detections,

@@ -326,7 +326,16 @@ impl GuidedScratch {
         let side = (0..4)
             .map(|k| (c[(k + 1) % 4] - c[k]).norm())
             .fold(0.0, f64::max);
-        if side > params.max_side_px {
+        // Corners far outside the image (or not numbers) are nothing to fit,
+        // and would overflow the region's arithmetic.
+        let (iw, ih) = (img.width() as f64, img.height() as f64);
+        if !c
+            .iter()
+            .all(|p| p.x > -iw && p.y > -ih && p.x < 2.0 * iw && p.y < 2.0 * ih)
+        {
+            return Err(GuidedFailure::OutOfImage);
+        }
+        if side.is_nan() || side > params.max_side_px {
             return Err(GuidedFailure::TooLarge);
         }
         let blur = params.psf_sigma_px.max(0.3);
@@ -425,7 +434,7 @@ impl GuidedScratch {
             // Levenberg–Marquardt: a step is taken only if it lowers the
             // residual (the rendered pattern is only piecewise smooth).
             let mut taken = None;
-            let mut first_step = f64::INFINITY;
+            let mut least_step = f64::INFINITY;
             for _ in 0..6 {
                 let mut damped = normal;
                 for i in 0..NP {
@@ -445,7 +454,7 @@ impl GuidedScratch {
                     trial[k] += d;
                     most = most.max(d.norm() * px_per_ideal);
                 }
-                first_step = first_step.min(most);
+                least_step = least_step.min(most);
                 self.render(&region, &pattern, &base_inv(&trial)?, &kg);
                 let trial_lin = self.fit_linear().ok_or(GuidedFailure::NoConvergence)?;
                 let trial_rss = self.rss(&trial_lin);
@@ -463,7 +472,7 @@ impl GuidedScratch {
                 // The trials left `model` elsewhere: render the geometry
                 // kept.
                 self.render(&region, &pattern, &base_inv(&corners)?, &kg);
-                if since_jacobian > 0.0 && first_step > SETTLED_PX {
+                if since_jacobian > 0.0 && least_step > SETTLED_PX {
                     // An old response may point the wrong way: once more
                     // with a fresh one.
                     since_jacobian = f64::INFINITY;
@@ -489,7 +498,7 @@ impl GuidedScratch {
         let moved = (0..4)
             .map(|k| (corners[k] - predicted[k]).norm() * px_per_ideal)
             .fold(0.0, f64::max);
-        if moved > params.max_shift_px {
+        if moved.is_nan() || moved > params.max_shift_px {
             return Err(GuidedFailure::Moved { px: moved });
         }
         // Noise from the pixels the pattern does not reach (robust), the
@@ -499,17 +508,24 @@ impl GuidedScratch {
             chi2,
             clutter,
         } = self.noise_and_chi2(&lin);
-        if chi2 > params.max_chi2 {
+        if chi2.is_nan() || chi2 > params.max_chi2 {
             return Err(GuidedFailure::PoorFit { chi2 });
         }
         if clutter > MAX_CLUTTER {
             return Err(GuidedFailure::Clutter { fraction: clutter });
         }
+        // The noise is measured where the pattern is dark; where it is lit
+        // the residual may be larger (shot noise, a blur that is not quite
+        // the model's): the covariance takes the larger of the two.
         let cov = normal
             .try_inverse()
             .ok_or(GuidedFailure::NoConvergence)?
-            .scale(noise * noise);
-        let sigma_a = cov[(8, 8)].max(0.0).sqrt();
+            .scale(noise * noise * chi2.max(1.0));
+        // A covariance that is not positive on its diagonal is no measure.
+        if !(0..NP).all(|i| cov[(i, i)].is_finite() && cov[(i, i)] > 0.0) {
+            return Err(GuidedFailure::NoConvergence);
+        }
+        let sigma_a = cov[(8, 8)].sqrt();
         let sigmas = lin[0] / sigma_a.max(1e-12);
         if sigmas.is_nan() || sigmas < params.min_sigmas {
             return Err(GuidedFailure::Faint { sigmas });
@@ -522,7 +538,7 @@ impl GuidedScratch {
         for k in 0..4 {
             corners_px[k] = lens.to_pixel(corners[k]);
             let var = 0.5 * (cov[(2 * k, 2 * k)] + cov[(2 * k + 1, 2 * k + 1)]);
-            sigma_px[k] = (var.max(0.0).sqrt() * px_per_ideal).max(0.02);
+            sigma_px[k] = (var.sqrt() * px_per_ideal).max(0.02);
         }
         let (iw, ih) = (img.width() as f64, img.height() as f64);
         if !corners_px
@@ -826,9 +842,10 @@ impl GuidedScratch {
 
     /// The brightness of each of the marker's `BLOCKS x BLOCKS` blocks (in
     /// marker fractions) over the fit's; the first that is darker or
-    /// brighter than the fit by more than a third and four of its standard
-    /// errors (a hidden part; a faint marker's blocks are too noisy to
-    /// tell).
+    /// brighter than the fit by more than `MAX_BLOCK_DEVIATION` and four of
+    /// its standard errors (a hidden part). A block's standard error is
+    /// about 4 / `sigmas`, so a wholly hidden block is caught only above
+    /// about 16 sigmas: a fainter marker's blocks are too noisy to tell.
     fn uneven_block(&self, lin: &[f64; 4], noise: f64) -> Option<f64> {
         const B: usize = BLOCKS;
         let mut num = [0.0f64; B * B];
