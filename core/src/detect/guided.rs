@@ -90,6 +90,14 @@ pub enum GuidedFailure {
         /// Fraction of its dark pixels more than four sigmas off.
         fraction: f64,
     },
+    /// Its set cells are not as bright as its frame, or its blank cells
+    /// are lit: another ID, another turn, or no marker at all.
+    WrongPattern {
+        /// Set cells' brightness over the frame's.
+        set: f64,
+        /// Blank cells' brightness over the frame's.
+        blank: f64,
+    },
     /// A part of the marker is not as bright as the rest (occluded).
     Uneven {
         /// That part's brightness over the fit's.
@@ -123,6 +131,10 @@ impl std::fmt::Display for GuidedFailure {
                 f,
                 "{:.0} % of the predicted marker's dark pixels are lit",
                 fraction * 100.0
+            ),
+            GuidedFailure::WrongPattern { set, blank } => write!(
+                f,
+                "predicted cells do not match: set cells at {set:.2}, blank cells at {blank:.2} of the frame"
             ),
             GuidedFailure::Uneven { ratio } => {
                 write!(
@@ -178,6 +190,10 @@ const JACOBIAN_MOVE_PX: f64 = 1.0;
 /// Most relative deviation of a block's brightness from the fit (beyond
 /// four of its standard errors).
 const MAX_BLOCK_DEVIATION: f64 = 0.15;
+/// Most deviation of the set cells' brightness from the frame's, and of the
+/// blank cells' from zero, as a fraction of the frame's (beyond four of
+/// their standard errors).
+const MAX_PART_DEVIATION: f64 = 0.35;
 /// Blocks a side for the test of an evenly bright marker.
 const BLOCKS: usize = 4;
 /// A round moving no corner more than this (pixels) ends the fit.
@@ -187,7 +203,11 @@ const CONVERGED_PX: f64 = 5e-3;
 /// upright top-left corner): 1 on the frame and the set cells, 0 elsewhere,
 /// with edges ramped over one sub-sample so that the rendered image moves
 /// smoothly, not in sub-sample steps, as the corners move.
+#[derive(Clone, Copy)]
 struct Pattern {
+    /// Whether the frame is lit in this rendering (the parts are rendered
+    /// alone for the pattern test).
+    lit_frame: bool,
     frame: f64,
     /// Pitch and half cell, fractions.
     pitch: f64,
@@ -218,6 +238,7 @@ impl Pattern {
             }
         }
         Pattern {
+            lit_frame: true,
             frame: shape.frame_m / shape.edge_m,
             pitch: shape.pitch_m() / shape.edge_m,
             half_cell: shape.cell_m / shape.edge_m / 2.0,
@@ -237,7 +258,7 @@ impl Pattern {
         }
         let f = self.frame;
         let inner = ramp((s - f).min(1.0 - f - s) * ks) * ramp((t - f).min(1.0 - f - t) * kt);
-        let mut v = outer - inner;
+        let mut v = if self.lit_frame { outer - inner } else { 0.0 };
         if inner > 0.0 {
             let u = ((s - f) / self.pitch).max(0.0);
             let w = ((t - f) / self.pitch).max(0.0);
@@ -252,6 +273,28 @@ impl Pattern {
             }
         }
         v as f32
+    }
+}
+
+impl Pattern {
+    /// The same marker with only the frame (`lit_frame`) and the cells
+    /// `bits` lit.
+    fn part(&self, lit_frame: bool, bits: u64) -> Pattern {
+        Pattern {
+            lit_frame,
+            bits,
+            ..*self
+        }
+    }
+
+    /// Every cell of the grid, as bits.
+    fn all_cells(&self) -> u64 {
+        let cells = self.n * self.n;
+        if cells >= 64 {
+            u64::MAX
+        } else {
+            (1u64 << cells) - 1
+        }
     }
 }
 
@@ -533,6 +576,17 @@ impl GuidedScratch {
         if let Some(ratio) = self.uneven_block(&lin, noise) {
             return Err(GuidedFailure::Uneven { ratio });
         }
+        let inv = SquareHomography::from_corners(&corners)
+            .and_then(|h| h.inverse())
+            .ok_or(GuidedFailure::NoConvergence)?;
+        self.check_parts(
+            &region,
+            &pattern,
+            &inv,
+            &kg,
+            &lin,
+            noise * chi2.max(1.0).sqrt(),
+        )?;
         let mut corners_px = [Point2::origin(); 4];
         let mut sigma_px = [0.0; 4];
         for k in 0..4 {
@@ -774,6 +828,69 @@ impl GuidedScratch {
             rhs.axpy(res, &q, 1.0);
         }
         (n, rhs)
+    }
+
+    /// The pattern test: at the fitted corners the frame, the set cells and
+    /// the blank cells are rendered alone and their brightness fitted
+    /// together (the fit's brightness plane and background kept). The set
+    /// cells must be as bright as the frame and the blank ones dark, each
+    /// within `MAX_PART_DEVIATION` of the frame's brightness and four of
+    /// its standard errors: a lit square, another ID or another turn fail
+    /// it wherever the signal allows (a faint marker's cells are too small
+    /// a part of its light to tell: there the test cannot fail).
+    fn check_parts(
+        &mut self,
+        region: &Region,
+        pattern: &Pattern,
+        inv: &SquareHomography,
+        kg: &[f32],
+        lin: &[f64; 4],
+        noise: f64,
+    ) -> Result<(), GuidedFailure> {
+        let set = pattern.bits;
+        let blank = pattern.all_cells() & !set;
+        let parts = [
+            pattern.part(true, 0),
+            pattern.part(false, set),
+            pattern.part(false, blank),
+        ];
+        let mut models: [Vec<f32>; 3] = Default::default();
+        for (m, part) in models.iter_mut().zip(&parts) {
+            self.render(region, part, inv, kg);
+            m.clone_from(&self.model);
+        }
+        // Restore the whole pattern's rendering for whatever follows.
+        self.render(region, pattern, inv, kg);
+        let mut n = nalgebra::Matrix3::<f64>::zeros();
+        let mut r = nalgebra::Vector3::<f64>::zeros();
+        let [frame_m, set_m, blank_m] = &models;
+        for (i, (&(s, t), &y)) in self.frac.iter().zip(&self.data).enumerate() {
+            // The fitted plane's gain, relative to its mean.
+            let gain = (lin[0] + lin[1] * (s - 0.5) + lin[2] * (t - 0.5)) / lin[0];
+            let q = nalgebra::Vector3::new(
+                gain * f64::from(frame_m[i]),
+                gain * f64::from(set_m[i]),
+                gain * f64::from(blank_m[i]),
+            );
+            n += q * q.transpose();
+            r += q * (f64::from(y) - lin[3]);
+        }
+        let Some(inv_n) = n.try_inverse() else {
+            return Err(GuidedFailure::NoConvergence);
+        };
+        let a = inv_n * r;
+        let se = |k: usize| noise * inv_n[(k, k)].max(0.0).sqrt();
+        let frame = a[0];
+        let set_ok = set == 0 || (a[1] - frame).abs() <= MAX_PART_DEVIATION * frame + 4.0 * se(1);
+        let blank_ok = blank == 0 || a[2] <= MAX_PART_DEVIATION * frame + 4.0 * se(2);
+        if frame > 0.0 && set_ok && blank_ok {
+            Ok(())
+        } else {
+            Err(GuidedFailure::WrongPattern {
+                set: a[1] / frame,
+                blank: a[2] / frame,
+            })
+        }
     }
 
     /// Residual sum of squares of the rendered geometry with `lin`.

@@ -604,3 +604,63 @@ fn the_guided_search_fits_at_most_its_bound() {
             .all(|r| !matches!(r.reason, RejectReason::Guided { .. }))
     );
 }
+
+/// A small marker far away, brighter than [`faint_far_shot`]: its cells
+/// still too small to read one by one at a distance, but bright enough for
+/// the guided fit to tell its pattern.
+fn dim_far_shot(id: u64, gain: f64, seed: u64) -> Shot {
+    let mut shot = render(&MarkerType::SMALL, id, 0.4, 0.6, 3.2, (0.0, 0.0), 1.0, seed);
+    dim(&mut shot, gain, 2.5, seed + 1);
+    shot
+}
+
+#[test]
+fn the_guided_fit_refuses_another_id_or_turn_where_the_signal_tells() {
+    let id = 0b1010_0110_1001;
+    let other_id = 0b0101_1001_0110;
+    let shape = MarkerType::SMALL;
+    for gain in [0.15, 0.25] {
+        let shot = dim_far_shot(id, gain, 31);
+        let right = predicted(&shot, &shape, id, 0.3);
+        let (found, rejected) = find(&shot, &right);
+        assert_eq!(found.len(), 1, "gain {gain}: {rejected:?}");
+        let other = Prediction {
+            id: other_id,
+            cells: shape.encode(other_id).unwrap(),
+            ..right.clone()
+        };
+        let (found, _) = find(&shot, &other);
+        assert!(found.is_empty(), "gain {gain}: another ID accepted");
+        let mut turned = right.clone();
+        turned.corners_px.rotate_left(1);
+        let (found, _) = find(&shot, &turned);
+        assert!(found.is_empty(), "gain {gain}: a turned marker accepted");
+    }
+}
+
+#[test]
+fn lit_cells_where_the_map_has_none_fail_the_pattern_test() {
+    // The marker in the image has every data cell set; the map says a
+    // sparse ID is there: its blank cells are lit.
+    let shape = MarkerType::SMALL;
+    // Bright enough for the cells to count, too faint for the clutter test
+    // (blank cells lit, but few pixels 4 sigmas off).
+    let shot = dim_far_shot(4095, 0.15, 41);
+    let sparse = Prediction {
+        id: 1,
+        cells: shape.encode(1).unwrap(),
+        ..predicted(&shot, &shape, 4095, 0.3)
+    };
+    let (found, rejected) = find(&shot, &sparse);
+    assert!(found.is_empty(), "{found:?}");
+    assert!(
+        matches!(
+            rejected[0].reason,
+            RejectReason::Guided {
+                why: GuidedFailure::WrongPattern { .. },
+                ..
+            }
+        ),
+        "{rejected:?}"
+    );
+}
