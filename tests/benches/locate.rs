@@ -12,27 +12,38 @@ use criterion::{Criterion, Throughput, criterion_main};
 use retroloc_core::detect::GrayFrame;
 use retroloc_core::locate::locate_pair;
 use retroloc_core::pose::{Solver, SolverConfig};
-use retroloc_sim::Scene;
+use retroloc_sim::{RenderedPair, Scene};
 use retroloc_tests::detector_for;
 
-fn bench(c: &mut Criterion) {
-    let Some(scene) = Scene::builtin("paper") else {
-        return;
-    };
-    let pairs: Vec<_> = [5usize, 25, 45, 65, 85]
+/// A built-in scene and five of its pairs (seed 1), rendered once.
+fn scene_pairs(name: &str) -> Option<(Scene, Vec<RenderedPair>)> {
+    let scene = Scene::builtin(name)?;
+    let pairs = [5usize, 25, 45, 65, 85]
         .iter()
         .filter_map(|&i| scene.render_pair(i, 1).ok())
         .collect();
-    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
-    let frames: Vec<_> = pairs
+    Some((scene, pairs))
+}
+
+/// The pairs' frames, borrowed.
+fn frames_of(pairs: &[RenderedPair]) -> Vec<(GrayFrame<'_>, GrayFrame<'_>)> {
+    pairs
         .iter()
         .filter_map(|p| {
+            let (w, h) = (p.width as usize, p.height as usize);
             Some((
                 GrayFrame::packed(&p.on, w, h).ok()?,
                 GrayFrame::packed(&p.off, w, h).ok()?,
             ))
         })
-        .collect();
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let Some((scene, pairs)) = scene_pairs("paper") else {
+        return;
+    };
+    let frames = frames_of(&pairs);
     let mut detector = detector_for(&scene);
     let mut solver = Solver::new(SolverConfig::default());
     let mut locate = |on: &GrayFrame<'_>, off: &GrayFrame<'_>| -> usize {
@@ -75,23 +86,10 @@ fn bench(c: &mut Criterion) {
 
 /// Two-floor pairs through `locate_pair`, the guided search off and on.
 fn bench_guided(c: &mut Criterion) {
-    let Some(scene) = Scene::builtin("two-floor") else {
+    let Some((scene, pairs)) = scene_pairs("two-floor") else {
         return;
     };
-    let pairs: Vec<_> = [5usize, 25, 45, 65, 85]
-        .iter()
-        .filter_map(|&i| scene.render_pair(i, 1).ok())
-        .collect();
-    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
-    let frames: Vec<_> = pairs
-        .iter()
-        .filter_map(|p| {
-            Some((
-                GrayFrame::packed(&p.on, w, h).ok()?,
-                GrayFrame::packed(&p.off, w, h).ok()?,
-            ))
-        })
-        .collect();
+    let frames = frames_of(&pairs);
     let mut detector = detector_for(&scene);
     let mut solver = Solver::new(SolverConfig::default());
     let mut run = |on: &GrayFrame<'_>, off: &GrayFrame<'_>, guided: bool| -> usize {

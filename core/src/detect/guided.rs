@@ -340,6 +340,14 @@ impl Region {
     }
 }
 
+/// The mapping from ideal coordinates to the fractions of the marker whose
+/// corners are `corners` (the inverse of its square's homography).
+fn fraction_map(corners: &[Vector2<f64>; 4]) -> Result<SquareHomography, GuidedFailure> {
+    SquareHomography::from_corners(corners)
+        .and_then(|h| h.inverse())
+        .ok_or(GuidedFailure::NoConvergence)
+}
+
 /// Gaussian taps at pixel resolution, summing to 1: the optics' blur
 /// after the pixel's own box (which the sub-samples average), so that both
 /// together have `sigma_px`.
@@ -441,12 +449,7 @@ impl GuidedScratch {
         let kg = kernel(blur, reach);
         // Corner moves for the rendered derivatives: a twentieth of a pixel.
         let eps = 0.05 / px_per_ideal;
-        let base_inv = |c: &[Vector2<f64>; 4]| {
-            SquareHomography::from_corners(c)
-                .and_then(|h| h.inverse())
-                .ok_or(GuidedFailure::NoConvergence)
-        };
-        self.render(&region, &pattern, &base_inv(&corners)?, &kg);
+        self.render(&region, &pattern, &fraction_map(&corners)?, &kg);
         let mut lin = self.fit_linear().ok_or(GuidedFailure::NoConvergence)?;
         let mut rss = self.rss(&lin);
         let mut lambda = 1e-3;
@@ -498,7 +501,7 @@ impl GuidedScratch {
                     most = most.max(d.norm() * px_per_ideal);
                 }
                 least_step = least_step.min(most);
-                self.render(&region, &pattern, &base_inv(&trial)?, &kg);
+                self.render(&region, &pattern, &fraction_map(&trial)?, &kg);
                 let trial_lin = self.fit_linear().ok_or(GuidedFailure::NoConvergence)?;
                 let trial_rss = self.rss(&trial_lin);
                 if trial_rss < rss {
@@ -514,7 +517,7 @@ impl GuidedScratch {
             let Some((trial, trial_lin, trial_rss, most)) = taken else {
                 // The trials left `model` elsewhere: render the geometry
                 // kept.
-                self.render(&region, &pattern, &base_inv(&corners)?, &kg);
+                self.render(&region, &pattern, &fraction_map(&corners)?, &kg);
                 if since_jacobian > 0.0 && least_step > SETTLED_PX {
                     // An old response may point the wrong way: once more
                     // with a fresh one.
@@ -576,9 +579,7 @@ impl GuidedScratch {
         if let Some(ratio) = self.uneven_block(&lin, noise) {
             return Err(GuidedFailure::Uneven { ratio });
         }
-        let inv = SquareHomography::from_corners(&corners)
-            .and_then(|h| h.inverse())
-            .ok_or(GuidedFailure::NoConvergence)?;
+        let inv = fraction_map(&corners)?;
         self.check_parts(
             &region,
             &pattern,
@@ -619,11 +620,6 @@ impl GuidedScratch {
         eps: f64,
         kg: &[f32],
     ) -> Result<(), GuidedFailure> {
-        let inv_of = |c: &[Vector2<f64>; 4]| {
-            SquareHomography::from_corners(c)
-                .and_then(|h| h.inverse())
-                .ok_or(GuidedFailure::NoConvergence)
-        };
         let n_px = region.w * region.h;
         let base = std::mem::take(&mut self.model);
         let base_frac = std::mem::take(&mut self.frac);
@@ -635,7 +631,7 @@ impl GuidedScratch {
             } else {
                 c2[p / 2].y += eps;
             }
-            self.render(region, pattern, &inv_of(&c2)?, kg);
+            self.render(region, pattern, &fraction_map(&c2)?, kg);
             let col = &mut self.moved[p * n_px..(p + 1) * n_px];
             for ((m, &v), &b) in col.iter_mut().zip(&self.model).zip(&base) {
                 *m = (v - b) / eps as f32;
@@ -855,12 +851,11 @@ impl GuidedScratch {
             pattern.part(false, blank),
         ];
         let mut models: [Vec<f32>; 3] = Default::default();
+        // The geometry is the same for every part, so `frac` stays valid.
         for (m, part) in models.iter_mut().zip(&parts) {
             self.render(region, part, inv, kg);
-            m.clone_from(&self.model);
+            std::mem::swap(m, &mut self.model);
         }
-        // Restore the whole pattern's rendering for whatever follows.
-        self.render(region, pattern, inv, kg);
         let mut n = nalgebra::Matrix3::<f64>::zeros();
         let mut r = nalgebra::Vector3::<f64>::zeros();
         let [frame_m, set_m, blank_m] = &models;
