@@ -14,6 +14,10 @@ mod guided;
 mod lens;
 mod linear;
 mod quad;
+// The only module that allows `unsafe`: SSE2 intrinsics, each load bounded
+// by its slice (see its docs).
+#[allow(unsafe_code)]
+mod simd;
 mod threshold;
 
 #[cfg(test)]

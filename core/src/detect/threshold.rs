@@ -46,10 +46,8 @@ pub struct ThresholdScratch {
     row_lo: Vec<u8>,
     row_hi: Vec<u8>,
     row_bg: Vec<u8>,
-    /// Per-pixel threshold of the current tile row.
-    thr_px: Vec<u8>,
-    /// 0/1 foreground mask of the current row, padded to whole words.
-    mask: Vec<u8>,
+    /// Foreground bits of the current row, 64 pixels a word.
+    bits: Vec<u64>,
     /// Raw difference of the current row (smoothing only).
     raw: Vec<u8>,
     /// Ring of three rows of horizontal 3-sums (smoothing only).
@@ -60,6 +58,8 @@ pub struct ThresholdScratch {
     row_max: Vec<u8>,
     /// Column-wise sums of the current tile row.
     row_sum: Vec<u16>,
+    /// Per tile of the current tile row: the sum of its pixels.
+    red_u16: Vec<u16>,
     /// Per column: the last row read so far whose LED-on pixel there is
     /// saturated (saturation masking only).
     sat_last: Vec<i32>,
@@ -121,6 +121,7 @@ impl ThresholdScratch {
         self.row_max.resize(w, 0);
         self.row_sum.clear();
         self.row_sum.resize(w, 0);
+        self.red_u16.resize(w / TILE, 0);
         self.tile_mean.clear();
         self.tile_mean.resize(tiles, 0);
         self.raw.resize(w, 0);
@@ -224,23 +225,48 @@ impl ThresholdScratch {
     }
 
     /// After row `y` of a tile row's last row: the tile row's column-wise
-    /// extrema and sums reduced to one value per tile, and reset.
+    /// extrema and sums reduced to one value per tile, and reset. The
+    /// reduction over each tile's `TILE` columns is three elementwise passes
+    /// over shifted slices (pairs, fours, eights), which vectorize; a last
+    /// tile narrower than `TILE` is folded on its own.
     fn reduce_tiles(&mut self, y: usize, h: usize) {
         if (y + 1) % TILE == 0 || y + 1 == h {
             let t0 = (y / TILE) * self.tiles_x;
             let rows = (y % TILE + 1) as u32;
-            for (i, ((mn, mx), sm)) in self
-                .row_min
-                .chunks(TILE)
-                .zip(self.row_max.chunks(TILE))
-                .zip(self.row_sum.chunks(TILE))
-                .enumerate()
-            {
-                self.tile_min[t0 + i] = mn.iter().fold(u8::MAX, |m, &v| m.min(v));
-                self.tile_max[t0 + i] = mx.iter().fold(0, |m, &v| m.max(v));
-                let n = rows * sm.len() as u32;
-                let total: u32 = sm.iter().map(|&v| u32::from(v)).sum();
+            let w = self.row_min.len();
+            let full = w / TILE;
+            // Before the passes below, which overwrite the column values.
+            if full * TILE < w {
+                // The last, narrower tile.
+                let i = full;
+                let c = full * TILE..w;
+                self.tile_min[t0 + i] = self.row_min[c.clone()]
+                    .iter()
+                    .fold(u8::MAX, |m, &v| m.min(v));
+                self.tile_max[t0 + i] = self.row_max[c.clone()].iter().fold(0, |m, &v| m.max(v));
+                let n = rows * c.len() as u32;
+                let total: u32 = self.row_sum[c].iter().map(|&v| u32::from(v)).sum();
                 self.tile_mean[t0 + i] = total.div_ceil(n).min(255) as u8;
+            }
+            let whole = super::simd::reduce_tiles(
+                &self.row_min,
+                &self.row_max,
+                &self.row_sum,
+                &mut self.tile_min[t0..t0 + full],
+                &mut self.tile_max[t0..t0 + full],
+                &mut self.red_u16,
+            );
+            debug_assert_eq!(whole, full);
+            let n = rows * TILE as u32;
+            for (t, &total) in self.tile_mean[t0..t0 + full].iter_mut().zip(&self.red_u16) {
+                let total = u32::from(total);
+                // A whole tile (the common case) divides by a shift.
+                let mean = if n == (TILE * TILE) as u32 {
+                    (total + n - 1) >> (2 * TILE.trailing_zeros())
+                } else {
+                    total.div_ceil(n)
+                };
+                *t = mean.min(255) as u8;
             }
             self.row_min.fill(u8::MAX);
             self.row_max.fill(0);
@@ -318,8 +344,6 @@ impl ThresholdScratch {
         }
         self.runs.clear();
         self.row_start.clear();
-        self.thr_px.resize(width, u8::MAX);
-        self.mask.resize(width.div_ceil(8) * 8, 0);
         let margin = usize::from(params.saturation_margin);
         let any_sat = self.tile_saturated.iter().any(|&s| s);
         if any_sat {
@@ -330,98 +354,43 @@ impl ThresholdScratch {
                 self.read_saturated(on, ya);
             }
         }
+        self.bits.resize(width.div_ceil(64), 0);
         let mut active = false;
         for y in 0..height {
+            let tile_row = (y / TILE) * tx..(y / TILE + 1) * tx;
             if y % TILE == 0 {
-                // Thresholds spread to pixels once per tile row; a tile that
-                // holds nothing keeps 255, which no difference exceeds. A
-                // tile row holding nothing at all is not read.
-                let thr_row = &self.tile_thr[(y / TILE) * tx..(y / TILE + 1) * tx];
-                active = thr_row.iter().any(|&t| t != u8::MAX);
-                if active {
-                    for (t8, &t) in self.thr_px.chunks_mut(TILE).zip(thr_row) {
-                        t8.fill(t);
-                    }
-                }
+                // A tile that holds nothing has threshold 255, which no
+                // difference exceeds; a tile row holding nothing at all is
+                // not read.
+                active = self.tile_thr[tile_row.clone()]
+                    .iter()
+                    .any(|&t| t != u8::MAX);
             }
             self.row_start.push(self.runs.len() as u32);
+            if any_sat && y + margin < height {
+                self.read_saturated(on, y + margin);
+            }
             if !active {
-                if any_sat && y + margin < height {
-                    self.read_saturated(on, y + margin);
-                }
                 continue;
             }
             let row = &self.diff[y * width..(y + 1) * width];
-            for ((m, &d), &t) in self.mask.iter_mut().zip(row).zip(&self.thr_px) {
-                *m = u8::from(d > t);
-            }
-            if any_sat {
-                if y + margin < height {
-                    self.read_saturated(on, y + margin);
-                }
+            let thr_row = &self.tile_thr[tile_row];
+            let near_sat = any_sat && {
                 let (r0, r1) = (
                     y.saturating_sub(margin) / TILE,
                     (y + margin).min(height - 1) / TILE,
                 );
-                if (r0..=r1).any(|j| self.tile_saturated[j * tx..(j + 1) * tx].iter().any(|&s| s)) {
-                    self.mask_saturated(y, width, margin, r0, r1);
-                }
+                (r0..=r1).any(|j| self.tile_saturated[j * tx..(j + 1) * tx].iter().any(|&s| s))
+            };
+            super::simd::bits_above(row, thr_row, &mut self.bits);
+            if near_sat {
+                let (r0, r1) = (
+                    y.saturating_sub(margin) / TILE,
+                    (y + margin).min(height - 1) / TILE,
+                );
+                self.mask_saturated(y, width, margin, r0, r1);
             }
-            // Runs from the 0/1 mask, 64 pixels at a time: each word of
-            // eight 0/1 bytes packs into eight bits (one multiply), and the
-            // run ends are the bits' changes, found by counting zeros.
-            let mut open: Option<u16> = None;
-            for (bi, block) in self.mask.chunks(64).enumerate() {
-                let mut bits = 0u64;
-                for (wi, word) in block.chunks_exact(8).enumerate() {
-                    let v = u64::from_le_bytes([
-                        word[0], word[1], word[2], word[3], word[4], word[5], word[6], word[7],
-                    ]);
-                    bits |= (v.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * wi);
-                }
-                let valid = if block.len() >= 64 {
-                    u64::MAX
-                } else {
-                    (1u64 << block.len()) - 1
-                };
-                let base = bi * 64;
-                let mut pos = 0usize;
-                while pos < 64 {
-                    let from = u64::MAX << pos;
-                    match open {
-                        // The open run ends before the first clear bit.
-                        Some(x0) => {
-                            let z = !bits & valid & from;
-                            if z == 0 {
-                                break;
-                            }
-                            pos = z.trailing_zeros() as usize;
-                            self.runs.push(Run {
-                                y: y as u16,
-                                x0,
-                                x1: (base + pos - 1) as u16,
-                            });
-                            open = None;
-                        }
-                        // A run starts at the next set bit.
-                        None => {
-                            let b = bits & from;
-                            if b == 0 {
-                                break;
-                            }
-                            pos = b.trailing_zeros() as usize;
-                            open = Some((base + pos) as u16);
-                        }
-                    }
-                }
-            }
-            if let Some(x0) = open {
-                self.runs.push(Run {
-                    y: y as u16,
-                    x0,
-                    x1: (width - 1) as u16,
-                });
-            }
+            push_runs(y, width, &self.bits, &mut self.runs);
         }
         self.row_start.push(self.runs.len() as u32);
     }
@@ -442,7 +411,8 @@ impl ThresholdScratch {
         }
     }
 
-    /// Clears the mask of row `y` within `margin` of a saturated pixel.
+    /// Clears the foreground bits of row `y` within `margin` of a saturated
+    /// pixel.
     /// Only the columns of tiles with saturated pixels in the rows within
     /// `margin` (`r0..=r1` in tile rows) can be near one, so only they and
     /// their `margin` beside them are visited.
@@ -479,7 +449,7 @@ impl ThresholdScratch {
                     count += near(x + margin);
                 }
                 if count > 0 {
-                    self.mask[x] = 0;
+                    self.bits[x / 64] &= !(1u64 << (x % 64));
                 }
                 if x >= x0 + margin {
                     count -= near(x - margin);
@@ -507,6 +477,57 @@ fn across(v: &[u8], out: &mut [u8], f: impl Fn(u8, u8) -> u8) {
                 *o = f(f(l, c), r);
             }
         }
+    }
+}
+
+/// Appends the runs of set bits of row `y` (`width` pixels) in column
+/// order; the run ends are the bits' changes, found by counting zeros.
+fn push_runs(y: usize, width: usize, bits: &[u64], runs: &mut Vec<Run>) {
+    let mut open: Option<u16> = None;
+    for (bi, &word) in bits.iter().enumerate() {
+        let base = bi * 64;
+        let len = (width - base).min(64);
+        let valid = if len == 64 {
+            u64::MAX
+        } else {
+            (1u64 << len) - 1
+        };
+        let mut pos = 0usize;
+        while pos < 64 {
+            let from = u64::MAX << pos;
+            match open {
+                // The open run ends before the first clear bit.
+                Some(x0) => {
+                    let z = !word & valid & from;
+                    if z == 0 {
+                        break;
+                    }
+                    pos = z.trailing_zeros() as usize;
+                    runs.push(Run {
+                        y: y as u16,
+                        x0,
+                        x1: (base + pos - 1) as u16,
+                    });
+                    open = None;
+                }
+                // A run starts at the next set bit.
+                None => {
+                    let b = word & valid & from;
+                    if b == 0 {
+                        break;
+                    }
+                    pos = b.trailing_zeros() as usize;
+                    open = Some((base + pos) as u16);
+                }
+            }
+        }
+    }
+    if let Some(x0) = open {
+        runs.push(Run {
+            y: y as u16,
+            x0,
+            x1: (width - 1) as u16,
+        });
     }
 }
 
@@ -607,6 +628,43 @@ mod tests {
                 .map(|y| Run { y, x0: 5, x1: 29 })
                 .collect::<Vec<_>>()
         );
+    }
+
+    #[test]
+    fn tile_extrema_and_means_match_a_plain_fold() {
+        // Widths and heights that are and are not whole tiles; both the
+        // smoothed and the raw difference.
+        for (w, h) in [(64usize, 48usize), (61, 37), (7, 9), (8, 8), (130, 17)] {
+            let on: Vec<u8> = (0..w * h).map(|i| ((i * 37 + i / 7) % 256) as u8).collect();
+            let off: Vec<u8> = (0..w * h).map(|i| ((i * 11) % 97) as u8).collect();
+            let (fon, foff) = (
+                GrayFrame::packed(&on, w, h).unwrap(),
+                GrayFrame::packed(&off, w, h).unwrap(),
+            );
+            for smooth in [false, true] {
+                let mut s = ThresholdScratch::default();
+                s.difference(&fon, &foff, smooth);
+                for ty in 0..s.tiles_y {
+                    for tx in 0..s.tiles_x {
+                        let ys = ty * TILE..((ty + 1) * TILE).min(h);
+                        let xs = tx * TILE..((tx + 1) * TILE).min(w);
+                        let px: Vec<u8> = ys
+                            .flat_map(|y| xs.clone().map(move |x| (y, x)))
+                            .map(|(y, x)| s.diff[y * w + x])
+                            .collect();
+                        let t = ty * s.tiles_x + tx;
+                        let total: u32 = px.iter().map(|&v| u32::from(v)).sum();
+                        assert_eq!(s.tile_min[t], *px.iter().min().unwrap(), "{w}x{h} {t}");
+                        assert_eq!(s.tile_max[t], *px.iter().max().unwrap(), "{w}x{h} {t}");
+                        assert_eq!(
+                            u32::from(s.tile_mean[t]),
+                            total.div_ceil(px.len() as u32).min(255),
+                            "{w}x{h} {t}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]

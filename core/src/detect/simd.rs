@@ -1,0 +1,298 @@
+//! The one place with explicit SIMD: turning a row of the difference image
+//! into foreground bits against per-tile thresholds.
+//!
+//! Compilers cannot turn a byte comparison into a bit mask well on their
+//! own (there is no portable movemask), and the detector does it for every
+//! pixel of every frame. On x86-64 (whose baseline has SSE2, so nothing is
+//! detected at run time) 16 pixels take a max, a compare and a movemask;
+//! elsewhere a portable word-at-a-time version gives the same bits. Both are
+//! tested against the plain comparison.
+//!
+//! This module is the only one that allows `unsafe`: for the SSE2 intrinsics'
+//! unaligned loads, whose bounds the slice lengths check first.
+
+/// Tile edge the thresholds are given per, in pixels.
+const TILE: usize = 8;
+
+/// Bit `x % 64` of `bits[x / 64]` is set when `row[x] > thr[x / TILE]`.
+/// `bits` must hold `row.len().div_ceil(64)` words and `thr`
+/// `row.len().div_ceil(TILE)` thresholds; a threshold of 255 sets nothing.
+pub fn bits_above(row: &[u8], thr: &[u8], bits: &mut [u64]) {
+    assert!(bits.len() >= row.len().div_ceil(64) && thr.len() >= row.len().div_ceil(TILE));
+    let done = bits_above_vector(row, thr, bits);
+    // The pixels after the last whole 64: the plain comparison.
+    let tail = done * 64;
+    if tail < row.len() {
+        let mut word = 0u64;
+        for (k, &d) in row[tail..].iter().enumerate() {
+            word |= u64::from(d > thr[(tail + k) / TILE]) << k;
+        }
+        bits[done] = word;
+    }
+}
+
+/// Whole 64-pixel words of [`bits_above`] with SSE2; returns how many.
+#[cfg(target_arch = "x86_64")]
+fn bits_above_vector(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
+    use std::arch::x86_64::{
+        __m128i, _mm_cmpeq_epi8, _mm_loadu_si128, _mm_max_epu8, _mm_movemask_epi8, _mm_set_epi64x,
+    };
+    const ONES: u64 = 0x0101_0101_0101_0101;
+    let words = row.len() / 64;
+    for (w, (block, out)) in row.chunks_exact(64).zip(bits.iter_mut()).enumerate() {
+        let t = &thr[w * 8..w * 8 + 8];
+        let mut word = 0u64;
+        for (q, px) in block.chunks_exact(16).enumerate() {
+            let (t0, t1) = (u64::from(t[2 * q]) * ONES, u64::from(t[2 * q + 1]) * ONES);
+            // SAFETY: SSE2 is part of the x86-64 baseline, and `px` is a
+            // 16-byte slice, so the unaligned 16-byte load stays inside it.
+            let below_or_at = unsafe {
+                let d = _mm_loadu_si128(px.as_ptr().cast::<__m128i>());
+                let tv = _mm_set_epi64x(t1 as i64, t0 as i64);
+                // d <= t exactly where max(d, t) == t.
+                _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_max_epu8(d, tv), tv))
+            };
+            word |= u64::from(!below_or_at as u16) << (16 * q);
+        }
+        *out = word;
+    }
+    words
+}
+
+/// Whole 64-pixel words of [`bits_above`], a tile (8 bytes) at a time;
+/// returns how many.
+#[cfg(not(target_arch = "x86_64"))]
+fn bits_above_vector(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
+    let words = row.len() / 64;
+    for (w, (block, out)) in row.chunks_exact(64).zip(bits.iter_mut()).enumerate() {
+        let mut word = 0u64;
+        for (k, px) in block.chunks_exact(TILE).enumerate() {
+            let x = u64::from_le_bytes([px[0], px[1], px[2], px[3], px[4], px[5], px[6], px[7]]);
+            word |= gather_high_bits(bytes_above(x, thr[w * 8 + k])) << (8 * k);
+        }
+        *out = word;
+    }
+    words
+}
+
+/// Per byte of `x`, whether it exceeds `t`, as the byte's high bit, without
+/// carries between bytes and without branches: the low seven bits are
+/// compared by a subtraction whose borrow each byte's own high bit absorbs,
+/// and the high bits settle the rest.
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+fn bytes_above(x: u64, t: u8) -> u64 {
+    const HIGH: u64 = 0x8080_8080_8080_8080;
+    const ONES: u64 = 0x0101_0101_0101_0101;
+    // x > t is x >= u for u = t + 1; t = 255 (u = 256) is never exceeded.
+    let u = u64::from(t) + 1;
+    let none = 0u64.wrapping_sub(u >> 8);
+    // High bit per byte: low seven bits of x >= low seven bits of u.
+    let low_ge = ((x | HIGH) - (u & 0x7f) * ONES) & HIGH;
+    // u >= 128: both the high bit and the low bits must reach u's; else the
+    // high bit alone suffices.
+    let high_u = 0u64.wrapping_sub((u >> 7) & 1);
+    let ge = (high_u & x & low_ge) | (!high_u & (x | low_ge));
+    ge & HIGH & !none
+}
+
+/// Eight high bits, one per byte, gathered into the low byte (one multiply).
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+fn gather_high_bits(v: u64) -> u64 {
+    ((v >> 7).wrapping_mul(0x0102_0408_1020_4080)) >> 56
+}
+
+/// Per whole tile of `TILE` columns: the least and greatest of `mins` and
+/// `maxs` and the total of `sums` over its columns, written to
+/// `tile_min[i]`, `tile_max[i]` and `tile_sum[i]` for tile `i`. Returns the
+/// number of whole tiles (`mins.len() / TILE`); a narrower last tile is the
+/// caller's. Each column sum must be at most `TILE * 255` (a tile row's
+/// column), so that a tile's total fits 16 bits.
+pub fn reduce_tiles(
+    mins: &[u8],
+    maxs: &[u8],
+    sums: &[u16],
+    tile_min: &mut [u8],
+    tile_max: &mut [u8],
+    tile_sum: &mut [u16],
+) -> usize {
+    let whole = mins.len() / TILE;
+    assert!(maxs.len() >= whole * TILE && sums.len() >= whole * TILE);
+    assert!(tile_min.len() >= whole && tile_max.len() >= whole && tile_sum.len() >= whole);
+    reduce_tiles_vector(mins, maxs, sums, tile_min, tile_max, tile_sum, whole);
+    whole
+}
+
+/// [`reduce_tiles`] with SSE2: a 16-byte vector holds two tiles' columns;
+/// three shifts within each 64-bit half fold its eight bytes into its
+/// lowest; eight 16-bit sums fold by a multiply-add with ones and two
+/// shuffles.
+#[cfg(target_arch = "x86_64")]
+fn reduce_tiles_vector(
+    mins: &[u8],
+    maxs: &[u8],
+    sums: &[u16],
+    tile_min: &mut [u8],
+    tile_max: &mut [u8],
+    tile_sum: &mut [u16],
+    whole: usize,
+) {
+    use std::arch::x86_64::{
+        __m128i, _mm_add_epi32, _mm_cvtsi128_si32, _mm_extract_epi16, _mm_loadu_si128,
+        _mm_madd_epi16, _mm_max_epu8, _mm_min_epu8, _mm_set1_epi16, _mm_shuffle_epi32,
+        _mm_srli_epi64,
+    };
+    // SAFETY (all blocks below): SSE2 is part of the x86-64 baseline; each
+    // load reads 16 bytes from a slice of exactly 16 bytes.
+    #[inline(always)]
+    fn fold8(v: __m128i, f: impl Fn(__m128i, __m128i) -> __m128i) -> (u8, u8) {
+        let v = f(v, unsafe { _mm_srli_epi64(v, 8) });
+        let v = f(v, unsafe { _mm_srli_epi64(v, 16) });
+        let v = f(v, unsafe { _mm_srli_epi64(v, 32) });
+        let lo = unsafe { _mm_extract_epi16(v, 0) } as u8;
+        let hi = unsafe { _mm_extract_epi16(v, 4) } as u8;
+        (lo, hi)
+    }
+    let pairs = whole / 2;
+    for p in 0..pairs {
+        let c = p * 16..p * 16 + 16;
+        let (mn, mx) = unsafe {
+            (
+                _mm_loadu_si128(mins[c.clone()].as_ptr().cast::<__m128i>()),
+                _mm_loadu_si128(maxs[c].as_ptr().cast::<__m128i>()),
+            )
+        };
+        let (a, b) = fold8(mn, |x, y| unsafe { _mm_min_epu8(x, y) });
+        tile_min[2 * p] = a;
+        tile_min[2 * p + 1] = b;
+        let (a, b) = fold8(mx, |x, y| unsafe { _mm_max_epu8(x, y) });
+        tile_max[2 * p] = a;
+        tile_max[2 * p + 1] = b;
+    }
+    for (i, (cols, out)) in sums
+        .chunks_exact(TILE)
+        .zip(tile_sum.iter_mut())
+        .take(whole)
+        .enumerate()
+    {
+        let _ = i;
+        let total = unsafe {
+            let v = _mm_loadu_si128(cols.as_ptr().cast::<__m128i>());
+            // Column sums are at most 8 * 255, so they are positive as i16.
+            let s = _mm_madd_epi16(v, _mm_set1_epi16(1));
+            let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b01_00_11_10));
+            let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b10_11_00_01));
+            _mm_cvtsi128_si32(s)
+        };
+        *out = total as u16;
+    }
+    for i in pairs * 2..whole {
+        let c = i * TILE..(i + 1) * TILE;
+        tile_min[i] = mins[c.clone()].iter().fold(u8::MAX, |m, &v| m.min(v));
+        tile_max[i] = maxs[c].iter().fold(0, |m, &v| m.max(v));
+    }
+}
+
+/// [`reduce_tiles`] by plain folds.
+#[cfg(not(target_arch = "x86_64"))]
+fn reduce_tiles_vector(
+    mins: &[u8],
+    maxs: &[u8],
+    sums: &[u16],
+    tile_min: &mut [u8],
+    tile_max: &mut [u8],
+    tile_sum: &mut [u16],
+    whole: usize,
+) {
+    for i in 0..whole {
+        let c = i * TILE..(i + 1) * TILE;
+        tile_min[i] = mins[c.clone()].iter().fold(u8::MAX, |m, &v| m.min(v));
+        tile_max[i] = maxs[c.clone()].iter().fold(0, |m, &v| m.max(v));
+        tile_sum[i] = sums[c].iter().sum();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plain(row: &[u8], thr: &[u8]) -> Vec<u64> {
+        let mut bits = vec![0u64; row.len().div_ceil(64)];
+        for (x, &d) in row.iter().enumerate() {
+            bits[x / 64] |= u64::from(d > thr[x / TILE]) << (x % 64);
+        }
+        bits
+    }
+
+    #[test]
+    fn rows_give_the_bits_of_the_plain_comparison() {
+        for width in [0usize, 1, 7, 8, 63, 64, 65, 130, 640, 641] {
+            let row: Vec<u8> = (0..width).map(|x| ((x * 89 + x / 3) % 256) as u8).collect();
+            let thr: Vec<u8> = (0..width.div_ceil(TILE))
+                .map(|i| [0u8, 254, 255, 127, 128, 37, 200, 1][i % 8])
+                .collect();
+            let mut bits = vec![0xdead_beefu64; width.div_ceil(64)];
+            bits_above(&row, &thr, &mut bits);
+            assert_eq!(bits, plain(&row, &thr), "width {width}");
+        }
+    }
+
+    #[test]
+    fn every_byte_against_every_threshold() {
+        // All 256 values in a row of 256 pixels (each tile a shuffled run),
+        // against each threshold in turn.
+        let row: Vec<u8> = (0..=255u8).map(|v| v.wrapping_mul(167)).collect();
+        for t in 0..=u8::MAX {
+            let thr = vec![t; 32];
+            let mut bits = vec![0u64; 4];
+            bits_above(&row, &thr, &mut bits);
+            assert_eq!(bits, plain(&row, &thr), "threshold {t}");
+        }
+    }
+
+    #[test]
+    fn tile_reductions_match_plain_folds() {
+        for width in [0usize, 7, 8, 15, 16, 24, 640, 643] {
+            let mins: Vec<u8> = (0..width).map(|x| ((x * 131 + 7) % 256) as u8).collect();
+            let maxs: Vec<u8> = (0..width).map(|x| ((x * 71 + 3) % 256) as u8).collect();
+            let sums: Vec<u16> = (0..width).map(|x| ((x * 977) % 2041) as u16).collect();
+            let tiles = width / TILE;
+            let (mut a, mut b, mut c) = (vec![9u8; tiles], vec![9u8; tiles], vec![9u16; tiles]);
+            assert_eq!(
+                reduce_tiles(&mins, &maxs, &sums, &mut a, &mut b, &mut c),
+                tiles
+            );
+            for i in 0..tiles {
+                let r = i * TILE..(i + 1) * TILE;
+                assert_eq!(a[i], *mins[r.clone()].iter().min().unwrap_or(&0));
+                assert_eq!(b[i], *maxs[r.clone()].iter().max().unwrap_or(&0));
+                assert_eq!(c[i], sums[r].iter().sum::<u16>());
+            }
+        }
+        // The extremes of the sums.
+        let sums = vec![8 * 255u16; 16];
+        let mut c = vec![0u16; 2];
+        reduce_tiles(&[0; 16], &[0; 16], &sums, &mut [0; 2], &mut [0; 2], &mut c);
+        assert_eq!(c, vec![64 * 255; 2]);
+    }
+
+    #[test]
+    fn the_word_version_agrees_with_the_comparison() {
+        for t in 0..=u8::MAX {
+            for v in 0..=u8::MAX {
+                for lane in 0..8 {
+                    // The other lanes hold values that would borrow or carry
+                    // into this one if the lanes were not kept apart.
+                    let mut bytes = [0u8, 255, 127, 128, 1, 254, 0, 255];
+                    bytes[lane] = v;
+                    let got = bytes_above(u64::from_le_bytes(bytes), t);
+                    let want = bytes
+                        .iter()
+                        .enumerate()
+                        .fold(0u64, |m, (k, &b)| m | (u64::from(b > t) << k));
+                    assert_eq!(gather_high_bits(got), want, "lane {lane}: {v} > {t}");
+                    assert_eq!(got & !0x8080_8080_8080_8080, 0);
+                }
+            }
+        }
+    }
+}
