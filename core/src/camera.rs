@@ -104,8 +104,10 @@ impl Distortion {
         )
     }
 
-    /// The distorted point and the Jacobian of [`Self::distort`] at `p`.
-    #[inline]
+    /// The distorted point and the Jacobian of [`Self::distort`] at `p`
+    /// (always inlined: the detector's edge stage calls it twice a
+    /// scanline, and the call's spills cost about as much as its work).
+    #[inline(always)]
     pub fn distort_with_jacobian(&self, p: Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
         let (x, y) = (p.x, p.y);
         let r2 = x * x + y * y;

@@ -90,8 +90,8 @@ struct EdgePoint {
 pub struct EdgeScratch {
     points: Vec<EdgePoint>,
     residuals: Vec<f64>,
-    /// The residuals again, reordered to find their median.
-    sorted: Vec<f64>,
+    /// The residuals' bit patterns, reordered to find their median.
+    sorted: Vec<u64>,
 }
 
 /// Peak offset in (-0.5, 0.5) of three samples around a maximum: Gaussian
@@ -287,16 +287,11 @@ impl EdgeScratch {
         params: &EdgeParams,
         half_taps: usize,
     ) -> Result<Line, EdgeFailure> {
-        let (attempted, points) =
-            self.scan_side(a, b, thickness_px, window_px, img, lens, params, half_taps);
-        if points < 4 {
+        let scan = self.scan_side(a, b, thickness_px, window_px, img, lens, params, half_taps);
+        let Some(t) = scan.along_px.filter(|_| scan.points >= 4) else {
             return Err(EdgeFailure::TooFewPoints { side });
-        }
-        let inward_px = {
-            let (pa, pb) = (lens.to_pixel(a), lens.to_pixel(b));
-            let t = (pb - pa).normalize();
-            Vector2::new(-t.y, t.x)
         };
+        let (attempted, inward_px) = (scan.attempted, Vector2::new(-t.y, t.x));
         let line = self.fit_robust(inward_px, lens, a, b)?;
         let fraction = line.count as f64 / attempted.max(1) as f64;
         if fraction < params.min_inlier_fraction || line.count < 4 {
@@ -305,8 +300,7 @@ impl EdgeScratch {
         Ok(line)
     }
 
-    /// Collects edge points of the side from ideal `a` to ideal `b`; returns
-    /// (scanlines attempted, points found).
+    /// Collects edge points of the side from ideal `a` to ideal `b`.
     #[allow(clippy::too_many_arguments)]
     fn scan_side(
         &mut self,
@@ -318,13 +312,18 @@ impl EdgeScratch {
         lens: &Lens,
         params: &EdgeParams,
         half_taps: usize,
-    ) -> (usize, usize) {
+    ) -> SideScan {
         self.points.clear();
         let (pa, pb) = (lens.to_pixel(a), lens.to_pixel(b));
         let len_px = (pb - pa).norm();
         let margin = thickness_px + params.corner_margin_px;
+        let mut scan = SideScan {
+            attempted: 0,
+            points: 0,
+            along_px: None,
+        };
         if len_px < 2.0 * margin + 3.0 {
-            return (0, 0);
+            return scan;
         }
         // One scanline per pixel of length, at most `max_samples` a side.
         let samples = ((len_px - 2.0 * margin) as usize).clamp(3, params.max_samples.max(3));
@@ -342,7 +341,12 @@ impl EdgeScratch {
             // is tracked through the distortion.
             let q = a + (b - a) * f;
             let (p, jac) = lens.to_pixel_jacobian(q);
-            match scan_one(p, t_px, horizontal, r, half_taps, img, params) {
+            let scan = if horizontal {
+                scan_one::<true>(p, t_px, r, half_taps, img, params)
+            } else {
+                scan_one::<false>(p, t_px, r, half_taps, img, params)
+            };
+            match scan {
                 Scan::Point(pt, weight) => {
                     // The point lies a few pixels from `p` on the scanline:
                     // undistorted from `q` through the Jacobian there.
@@ -357,7 +361,7 @@ impl EdgeScratch {
         }
         let status = &status[..samples];
         let saturated = status.iter().filter(|&&v| v == 2).count();
-        let attempted = samples - saturated;
+        scan.attempted = samples - saturated;
         // A side whose points stop well short of a corner (hidden by an
         // occluder or the border) would put that corner at the end of a
         // long extrapolation: refuse it. Scanlines that crossed saturated
@@ -368,17 +372,17 @@ impl EdgeScratch {
             status.iter().position(|&v| v == 1),
             status.iter().rposition(|&v| v == 1),
         ) else {
-            return (attempted, 0);
+            return scan;
         };
         let unread = |range: &[u8]| range.iter().filter(|&&v| v == 0).count();
         let (before, after) = (unread(&status[..first]), unread(&status[last + 1..]));
         let explained = first + (samples - 1 - last) > before + after;
         let span_ok = !explained || 2 * (last + 1 - first) >= samples;
         if before <= reach && after <= reach && span_ok {
-            (attempted, self.points.len())
-        } else {
-            (attempted, 0)
+            scan.points = self.points.len();
+            scan.along_px = Some(t_px);
         }
+        scan
     }
 
     /// The side from ideal `a` to `b` moved onto the line through the last
@@ -409,6 +413,43 @@ impl EdgeScratch {
         (moved <= 8.0).then_some((a2, b2))
     }
 
+    /// The outlier limit of the residuals, px: three robust sigmas (1.4826
+    /// times their median), clamped to 0.25 .. 1. Where the clamp decides,
+    /// a count tells without finding the median: the limiting function is
+    /// monotone, so if more than half the residuals give the lower bound,
+    /// so does the median (and likewise the upper); otherwise the median
+    /// is found by selection, on the bit patterns: for values without a
+    /// sign bit (the residuals are magnitudes) their order as integers is
+    /// [`f64::total_cmp`]'s, and integers compare faster.
+    fn outlier_limit(&mut self) -> f64 {
+        let limit_of = |median: f64| (3.0 * (median * 1.4826)).clamp(0.25, 1.0);
+        let n = self.residuals.len();
+        let mid = n / 2;
+        let (mut low, mut high, mut odd) = (0, 0, 0);
+        for &r in &self.residuals {
+            let g = 3.0 * (r * 1.4826);
+            low += usize::from(g <= 0.25);
+            high += usize::from(g >= 1.0);
+            odd += usize::from(r.is_nan() || r.is_sign_negative());
+        }
+        if odd == 0 && low > mid {
+            return 0.25;
+        }
+        if odd == 0 && high >= n - mid {
+            return 1.0;
+        }
+        if odd > 0 {
+            let mut sorted = self.residuals.clone();
+            let (_, &mut median, _) = sorted.select_nth_unstable_by(mid, f64::total_cmp);
+            return limit_of(median);
+        }
+        self.sorted.clear();
+        self.sorted
+            .extend(self.residuals.iter().map(|r| r.to_bits()));
+        let (_, &mut median, _) = self.sorted.select_nth_unstable(mid);
+        limit_of(f64::from_bits(median))
+    }
+
     /// Fits the side's points, drops outliers (beyond 3 robust sigmas,
     /// within 0.25 to 1 px), and fits again.
     fn fit_robust(
@@ -435,12 +476,7 @@ impl EdgeScratch {
                 .iter()
                 .map(|p| (first.n.dot(&p.ideal) - first.d).abs() * scale),
         );
-        self.sorted.clear();
-        self.sorted.extend_from_slice(&self.residuals);
-        let mid = self.sorted.len() / 2;
-        let (_, &mut median, _) = self.sorted.select_nth_unstable_by(mid, f64::total_cmp);
-        let mad = median * 1.4826;
-        let limit = (3.0 * mad).clamp(0.25, 1.0);
+        let limit = self.outlier_limit();
         let mut k = 0;
         let residuals = &self.residuals;
         self.points.retain(|_| {
@@ -450,6 +486,17 @@ impl EdgeScratch {
         });
         fit_line(&self.points, inward).ok_or(EdgeFailure::Degenerate)
     }
+}
+
+/// What the scan of one side gave.
+struct SideScan {
+    /// Scanlines attempted (those through saturated pixels not counted).
+    attempted: usize,
+    /// Edge points kept (0 if they do not cover the side).
+    points: usize,
+    /// The unit direction of the side on screen, from its first corner to
+    /// its second, where points were kept.
+    along_px: Option<Vector2<f64>>,
 }
 
 /// What one scanline gave.
@@ -463,11 +510,13 @@ enum Scan {
 }
 
 /// One scanline through pixel position `p` across an edge running along
-/// `t_px`: the position of the steepest inward rise and its size.
-fn scan_one(
+/// `t_px`, down a column if `HORIZONTAL` (the edge runs more along x than
+/// y), else along a row: the position of the steepest inward rise and its
+/// size. (A side's scanlines all run one way: one copy for each, so neither
+/// computes the other's geometry.)
+fn scan_one<const HORIZONTAL: bool>(
     p: Point2<f64>,
     t_px: Vector2<f64>,
-    horizontal: bool,
     r: i64,
     half_taps: usize,
     img: &LinearDiff<'_>,
@@ -477,6 +526,7 @@ fn scan_one(
     let inward = Vector2::new(-t_px.y, t_px.x);
     // Scan along a column (horizontal edge) or a row (vertical edge),
     // stepping inwards.
+    let horizontal = HORIZONTAL;
     let (step_x, step_y) = if horizontal {
         (0i64, if inward.y >= 0.0 { 1 } else { -1 })
     } else {
@@ -584,7 +634,7 @@ fn scan_one(
 /// in the order of the checked reads); all pixels must lie in the image.
 /// False if one of the LED-on pixels is saturated.
 #[allow(clippy::too_many_arguments)]
-#[inline]
+#[inline(always)]
 fn read_window(
     img: &LinearDiff<'_>,
     x0: i64,
@@ -725,6 +775,31 @@ mod tests {
             let g = |x: f64| (-(x - true_off).powi(2) / (2.0 * 0.6f64.powi(2))).exp();
             let est = peak_offset(g(-1.0), g(0.0), g(1.0));
             assert!((est - true_off).abs() < 1e-9, "{true_off}: {est}");
+        }
+    }
+
+    #[test]
+    fn outlier_limit_is_that_of_the_median() {
+        // Residual sets whose median lies below, inside and above the
+        // clamp, odd and even counts, with ties: the limit must be the one
+        // from the median found by a plain selection.
+        let mut s = EdgeScratch::default();
+        let mut seed = 12345u64;
+        for n in 2..=40 {
+            for scale in [0.01, 0.05, 0.1, 0.2, 0.5, 2.0] {
+                s.residuals.clear();
+                for _ in 0..n {
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+                    s.residuals.push((u * 8.0).round() / 8.0 * scale);
+                }
+                let mut sorted = s.residuals.clone();
+                let (_, &mut m, _) = sorted.select_nth_unstable_by(n / 2, f64::total_cmp);
+                let want = (3.0 * (m * 1.4826)).clamp(0.25, 1.0);
+                assert_eq!(s.outlier_limit().to_bits(), want.to_bits(), "{n} {scale}");
+            }
         }
     }
 }
