@@ -8,8 +8,13 @@
 //! elsewhere a portable word-at-a-time version gives the same bits. Both are
 //! tested against the plain comparison.
 //!
+//! It also holds [`with_avx2`], which runs the whole-image difference pass
+//! compiled for AVX2 where the CPU has it (the same arithmetic, twice the
+//! lanes).
+//!
 //! This module is the only one that allows `unsafe`: for the SSE2 intrinsics'
-//! unaligned loads, whose bounds the slice lengths check first.
+//! unaligned loads, whose bounds the slice lengths check first, and for
+//! calling AVX2 code after checking that the CPU has it.
 
 /// Tile edge the thresholds are given per, in pixels.
 const TILE: usize = 8;

@@ -104,6 +104,27 @@ impl ThresholdScratch {
     /// the number of saturated pixels of the LED-on frame. Every inner loop
     /// runs over whole rows so that it vectorizes.
     pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            #[allow(unsafe_code)]
+            return unsafe { self.difference_avx2(on, off, smooth) };
+        }
+        self.difference_pass(on, off, smooth)
+    }
+
+    /// [`Self::difference`] compiled for AVX2: the same arithmetic with
+    /// twice the lanes.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn difference_avx2(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
+        self.difference_pass(on, off, smooth)
+    }
+
+    /// [`Self::difference`], inlined into the caller so that its loops are
+    /// compiled for the caller's instruction set.
+    #[inline(always)]
+    fn difference_pass(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
         let (w, h) = (on.width(), on.height());
         self.tiles_x = w.div_ceil(TILE);
         self.tiles_y = h.div_ceil(TILE);
@@ -165,6 +186,7 @@ impl ThresholdScratch {
     }
 
     /// Marks the tiles of row `y` holding saturated pixels; their count.
+    #[inline(always)]
     fn flag_saturated(&mut self, y: usize, a: &[u8]) -> usize {
         let t0 = (y / TILE) * self.tiles_x;
         let mut count = 0;
@@ -182,6 +204,7 @@ impl ThresholdScratch {
     /// Writes smoothed row `y` from the ring of horizontal sums and folds
     /// it into its tile row's extrema and sums in the same loop; the last
     /// row of a tile row reduces them to one value per tile.
+    #[inline(always)]
     fn smooth_row(&mut self, y: usize, w: usize, h: usize) {
         let (up, down) = (y.saturating_sub(1), (y + 1).min(h - 1));
         let ring = |r: usize| (r % 3) * w;
@@ -210,6 +233,7 @@ impl ThresholdScratch {
 
     /// Folds row `y` of the difference into its tile row's extrema; the
     /// last row of a tile row reduces them to one value per tile.
+    #[inline(always)]
     fn extrema_row(&mut self, y: usize, w: usize, h: usize) {
         let d = &self.diff[y * w..(y + 1) * w];
         for ((mn, mx), &v) in self.row_min.iter_mut().zip(self.row_max.iter_mut()).zip(d) {
@@ -229,6 +253,7 @@ impl ThresholdScratch {
     /// reduction over each tile's `TILE` columns is three elementwise passes
     /// over shifted slices (pairs, fours, eights), which vectorize; a last
     /// tile narrower than `TILE` is folded on its own.
+    #[inline(always)]
     fn reduce_tiles(&mut self, y: usize, h: usize) {
         if (y + 1) % TILE == 0 || y + 1 == h {
             let t0 = (y / TILE) * self.tiles_x;
@@ -539,6 +564,7 @@ fn fold(acc: &mut [u8], v: &[u8], f: impl Fn(u8, u8) -> u8) {
 }
 
 /// `out[x] = d[x-1] + d[x] + d[x+1]`, the ends repeated.
+#[inline(always)]
 fn horizontal_sum3(d: &[u8], out: &mut [u16]) {
     let n = d.len();
     if n < 2 {
