@@ -64,10 +64,16 @@ fn bits_above_vector(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
     words
 }
 
-/// Whole 64-pixel words of [`bits_above`], a tile (8 bytes) at a time;
-/// returns how many.
+/// Whole 64-pixel words of [`bits_above`] off x86-64: [`bits_above_words`].
 #[cfg(not(target_arch = "x86_64"))]
 fn bits_above_vector(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
+    bits_above_words(row, thr, bits)
+}
+
+/// Whole 64-pixel words of [`bits_above`], a tile (8 bytes) at a time,
+/// portably; returns how many.
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+fn bits_above_words(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
     let words = row.len() / 64;
     for (w, (block, out)) in row.chunks_exact(64).zip(bits.iter_mut()).enumerate() {
         let mut word = 0u64;
@@ -197,9 +203,23 @@ fn reduce_tiles_vector(
     }
 }
 
-/// [`reduce_tiles`] by plain folds.
+/// [`reduce_tiles`] off x86-64: [`reduce_tiles_plain`].
 #[cfg(not(target_arch = "x86_64"))]
 fn reduce_tiles_vector(
+    mins: &[u8],
+    maxs: &[u8],
+    sums: &[u16],
+    tile_min: &mut [u8],
+    tile_max: &mut [u8],
+    tile_sum: &mut [u16],
+    whole: usize,
+) {
+    reduce_tiles_plain(mins, maxs, sums, tile_min, tile_max, tile_sum, whole);
+}
+
+/// [`reduce_tiles`] by plain folds, portably.
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+fn reduce_tiles_plain(
     mins: &[u8],
     maxs: &[u8],
     sums: &[u16],
@@ -235,9 +255,15 @@ mod tests {
             let thr: Vec<u8> = (0..width.div_ceil(TILE))
                 .map(|i| [0u8, 254, 255, 127, 128, 37, 200, 1][i % 8])
                 .collect();
+            let want = plain(&row, &thr);
             let mut bits = vec![0xdead_beefu64; width.div_ceil(64)];
             bits_above(&row, &thr, &mut bits);
-            assert_eq!(bits, plain(&row, &thr), "width {width}");
+            assert_eq!(bits, want, "width {width}");
+            // The portable version, whatever this machine runs.
+            let mut words = vec![0u64; width.div_ceil(64)];
+            let whole = bits_above_words(&row, &thr, &mut words);
+            assert_eq!(whole, width / 64);
+            assert_eq!(words[..whole], want[..whole], "width {width}");
         }
     }
 
@@ -266,6 +292,10 @@ mod tests {
                 reduce_tiles(&mins, &maxs, &sums, &mut a, &mut b, &mut c),
                 tiles
             );
+            // The portable version gives the same, whatever this machine runs.
+            let (mut pa, mut pb, mut pc) = (vec![7u8; tiles], vec![7u8; tiles], vec![7u16; tiles]);
+            reduce_tiles_plain(&mins, &maxs, &sums, &mut pa, &mut pb, &mut pc, tiles);
+            assert_eq!((&pa, &pb, &pc), (&a, &b, &c));
             for i in 0..tiles {
                 let r = i * TILE..(i + 1) * TILE;
                 assert_eq!(a[i], *mins[r.clone()].iter().min().unwrap_or(&0));
