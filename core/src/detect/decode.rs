@@ -204,7 +204,18 @@ pub struct GridRead {
     pub noise: f32,
     /// Decision margin 0..1.
     pub margin: f64,
+    /// Pixel position of each cell's centre (index `r * N + c`), as the
+    /// read mapped it: the cell centroids start from these rather than
+    /// mapping them again.
+    pub centres_px: [Point2<f64>; CELLS],
+    /// Pixel position of the gap midpoint right of each cell (index
+    /// `r * N + c`, for `c + 1 < N`), as the hard read mapped it; `None`
+    /// after a soft read, which samples no such gap.
+    pub right_gaps_px: Option<[Point2<f64>; CELLS]>,
 }
+
+/// Most cells of a grid.
+const CELLS: usize = (MAX_GRID * MAX_GRID) as usize;
 
 /// The frame's midline samples of [`GridSampler::frame_midline`].
 struct FrameSamples {
@@ -384,17 +395,20 @@ impl GridSampler<'_> {
         }
         let mut gap_at = Samples::<MAX_GAPS>::new();
         let mut expected = 0usize;
+        let mut right_gaps_px = [Point2::origin(); CELLS];
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
                 let mut push = |gx: f64, gy: f64| {
                     expected += 1;
-                    if let Some(v) = self.sample_m(gx, gy) {
+                    let q = self.pixel_of(gx, gy);
+                    if let Some(v) = self.img.sample(q.x, q.y) {
                         gap_at.push(v, gx, gy);
                     }
+                    q
                 };
                 if c + 1 < n {
-                    push(x + p / 2.0, y);
+                    right_gaps_px[(r * n + c) as usize] = push(x + p / 2.0, y);
                 }
                 if r + 1 < n {
                     push(x, y - p / 2.0);
@@ -462,10 +476,18 @@ impl GridSampler<'_> {
             margin = margin.min(f64::from(threshold - g) / half_contrast);
         }
         let mut sampled = CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
+        let mut centres_px = [Point2::origin(); CELLS];
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
-                let v = self.sample_m(x, y).ok_or(DecodeFailure::OutOfImage)?;
+                // The middle cell's centre is mapped already.
+                let q = if (r, c) == (n / 2, n / 2) {
+                    centre
+                } else {
+                    self.pixel_of(x, y)
+                };
+                centres_px[(r * n + c) as usize] = q;
+                let v = self.img.sample(q.x, q.y).ok_or(DecodeFailure::OutOfImage)?;
                 let (threshold, half_contrast) = local(x, y);
                 sampled.set(r, c, v > threshold);
                 margin = margin.min(f64::from((v - threshold).abs()) / half_contrast);
@@ -481,6 +503,8 @@ impl GridSampler<'_> {
             gap_level,
             noise,
             margin,
+            centres_px,
+            right_gaps_px: Some(right_gaps_px),
         })
     }
 
@@ -489,13 +513,21 @@ impl GridSampler<'_> {
     /// is not where it should be.
     pub fn cell_centroid(&self, r: u32, c: u32, read: &GridRead) -> Option<(Point2<f64>, f64)> {
         let [x, y] = self.shape.cell_centre_m(r, c);
-        let centre = self.pixel_of(x, y);
+        let n = self.shape.grid;
+        let i = (r * n + c) as usize;
+        let centre = read.centres_px[i];
         // The window holds the cell's blurred image (half its size plus two
         // pixels of blur) and stays clear of its neighbours (within 0.8 of
         // half the pitch).
         let (p, half_cell) = (self.shape.pitch_m(), self.shape.cell_m / 2.0);
         let span = |dx: f64, dy: f64| (self.pixel_of(x + dx, y + dy) - centre).norm();
-        let reach = span(p / 2.0, 0.0).min(span(0.0, p / 2.0));
+        // The gap to the right is the read's own sample point (`y + 0.0`
+        // is `y`, up to the sign of a zero, which the fraction loses).
+        let right = match &read.right_gaps_px {
+            Some(g) if c + 1 < n => (g[i] - centre).norm(),
+            _ => span(p / 2.0, 0.0),
+        };
+        let reach = right.min(span(0.0, p / 2.0));
         let cell = span(half_cell, 0.0).max(span(0.0, half_cell));
         let hw = (cell + 2.0).min(reach * 0.8).floor().clamp(1.0, 12.0) as i64;
         let floor = read.gap_level + 0.25 * (read.frame_level - read.gap_level);
@@ -602,7 +634,11 @@ impl GridSampler<'_> {
     /// small a square the mapping through the homography and the lens is
     /// affine, so three points are mapped and the samples placed from them.
     fn area_mean(&self, x_m: f64, y_m: f64, half_m: f64) -> Option<f32> {
-        let c = self.pixel_of(x_m, y_m);
+        self.area_mean_at(self.pixel_of(x_m, y_m), x_m, y_m, half_m)
+    }
+
+    /// [`Self::area_mean`] with the point's pixel position `c` given.
+    fn area_mean_at(&self, c: Point2<f64>, x_m: f64, y_m: f64, half_m: f64) -> Option<f32> {
         let ex = self.pixel_of(x_m + half_m, y_m) - c;
         let ey = self.pixel_of(x_m, y_m + half_m) - c;
         let mut sum = 0f32;
@@ -651,11 +687,14 @@ impl GridSampler<'_> {
         let area = (s.cell_m / 2.0).max(0.3 * s.pitch_m().min(2.0 * s.cell_m));
         let mut v = [0f32; 64];
         let cells = (n * n) as usize;
+        let mut centres_px = [Point2::origin(); CELLS];
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
+                let q = self.pixel_of(x, y);
+                centres_px[(r * n + c) as usize] = q;
                 let a = self
-                    .area_mean(x, y, area)
+                    .area_mean_at(q, x, y, area)
                     .ok_or(DecodeFailure::OutOfImage)?;
                 v[(r * n + c) as usize] = a / gain(x, y);
             }
@@ -799,6 +838,8 @@ impl GridSampler<'_> {
                 gap_level: mu0 as f32,
                 noise: sigma as f32,
                 margin: (separation / (4.0 * params.min_separation)).min(1.0),
+                centres_px,
+                right_gaps_px: None,
             },
             decoded: crate::marker::Decoded { id, rotation: k },
             separation,
