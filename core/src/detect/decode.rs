@@ -128,29 +128,36 @@ impl FramePlane {
         self.a + self.b * x as f32 + self.c * y as f32
     }
 
+    /// The least-squares plane through the samples `keep` accepts (by
+    /// index), or `None` where their normal equations are singular.
+    fn solve(
+        v: &[f32; 24],
+        at: &[(f64, f64); 24],
+        keep: impl Fn(usize) -> bool,
+    ) -> Option<FramePlane> {
+        // Normal equations of a plane, 3 x 3.
+        let mut m = nalgebra::Matrix3::<f64>::zeros();
+        let mut r = nalgebra::Vector3::<f64>::zeros();
+        for i in (0..24).filter(|&i| keep(i)) {
+            let q = nalgebra::Vector3::new(1.0, at[i].0, at[i].1);
+            m += q * q.transpose();
+            r += q * f64::from(v[i]);
+        }
+        let x = m.lu().solve(&r)?;
+        Some(FramePlane {
+            a: x[0] as f32,
+            b: x[1] as f32,
+            c: x[2] as f32,
+        })
+    }
+
     fn fit(v: &[f32; 24], at: &[(f64, f64); 24], level: f32) -> FramePlane {
         let flat = FramePlane {
             a: level,
             b: 0.0,
             c: 0.0,
         };
-        let solve = |keep: &dyn Fn(usize) -> bool| -> Option<FramePlane> {
-            // Normal equations of a plane, 3 x 3.
-            let mut m = nalgebra::Matrix3::<f64>::zeros();
-            let mut r = nalgebra::Vector3::<f64>::zeros();
-            for i in (0..24).filter(|&i| keep(i)) {
-                let q = nalgebra::Vector3::new(1.0, at[i].0, at[i].1);
-                m += q * q.transpose();
-                r += q * f64::from(v[i]);
-            }
-            let x = m.lu().solve(&r)?;
-            Some(FramePlane {
-                a: x[0] as f32,
-                b: x[1] as f32,
-                c: x[2] as f32,
-            })
-        };
-        let Some(first) = solve(&|i| v[i].is_finite()) else {
+        let Some(first) = Self::solve(v, at, |i| v[i].is_finite()) else {
             return flat;
         };
         let mut dev = [0f32; 24];
@@ -164,7 +171,7 @@ impl FramePlane {
         }
         let limit = (median(finite) * 1.4826 * 2.5).max(1e-3);
         let keep = |i: usize| v[i].is_finite() && dev[i] <= limit;
-        let mut second = solve(&keep).unwrap_or(first);
+        let mut second = Self::solve(v, at, &keep).unwrap_or(first);
         // Only a tilt the noise cannot explain is kept: each slope shrinks
         // by twice its standard error (soft threshold).
         let (mut ss, mut sxx, mut syy, mut count) = (0f64, 0f64, 0f64, 0usize);

@@ -738,7 +738,7 @@ impl Detector {
         let corner = |i: usize| (i + 4 - usize::from(k)) % 4;
         let corners_px = [0, 1, 2, 3].map(|i| fit.corners_px[corner(i)]);
         let corner_sigma_px = [0, 1, 2, 3].map(|i| fit.sigma_px[corner(i)]);
-        let mut cells_px = Vec::new();
+        let mut cells_px = Vec::with_capacity(read.sampled.bits().count_ones() as usize);
         for r in 0..n {
             for c in 0..n {
                 if !read.sampled.get(r, c) {
