@@ -211,18 +211,31 @@ pub struct GridRead {
     pub noise: f32,
     /// Decision margin 0..1.
     pub margin: f64,
-    /// Pixel position of each cell's centre (index `r * N + c`), as the
-    /// read mapped it: the cell centroids start from these rather than
-    /// mapping them again.
-    pub centres_px: [Point2<f64>; CELLS],
-    /// Pixel position of the gap midpoint right of each cell (index
-    /// `r * N + c`, for `c + 1 < N`), as the hard read mapped it; `None`
-    /// after a soft read, which samples no such gap.
-    pub right_gaps_px: Option<[Point2<f64>; CELLS]>,
 }
 
 /// Most cells of a grid.
 const CELLS: usize = (MAX_GRID * MAX_GRID) as usize;
+
+/// Pixel positions a hard read ([`GridSampler::read`]) mapped, kept for
+/// the cell centroids of [`GridSampler::cell_centroid`] so that they are
+/// not mapped again. Outside the read's result, which stays small to move.
+#[derive(Debug, Clone)]
+pub struct ReadPoints {
+    /// Each cell's centre, index `r * N + c`.
+    pub centres_px: [Point2<f64>; CELLS],
+    /// The gap midpoint right of each cell, index `r * N + c` (for
+    /// `c + 1 < N`).
+    pub right_gaps_px: [Point2<f64>; CELLS],
+}
+
+impl Default for ReadPoints {
+    fn default() -> Self {
+        ReadPoints {
+            centres_px: [Point2::origin(); CELLS],
+            right_gaps_px: [Point2::origin(); CELLS],
+        }
+    }
+}
 
 /// The frame's midline samples of [`GridSampler::frame_midline`].
 struct FrameSamples {
@@ -371,7 +384,13 @@ impl GridSampler<'_> {
 
     /// Reads the grid: frame level from the frame's midline, gap level from
     /// between the cells, each cell against their midpoint.
-    pub fn read(&self, params: &DecodeParams) -> Result<GridRead, DecodeFailure> {
+    /// The pixel positions of the cell centres and of the gaps right of
+    /// them go to `points` (valid after a successful read).
+    pub fn read(
+        &self,
+        params: &DecodeParams,
+        points: &mut ReadPoints,
+    ) -> Result<GridRead, DecodeFailure> {
         let s = self.shape;
         let n = s.grid;
         let e = s.edge_m;
@@ -402,7 +421,7 @@ impl GridSampler<'_> {
         }
         let mut gap_at = Samples::<MAX_GAPS>::new();
         let mut expected = 0usize;
-        let mut right_gaps_px = [Point2::origin(); CELLS];
+        let right_gaps_px = &mut points.right_gaps_px;
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
@@ -483,7 +502,7 @@ impl GridSampler<'_> {
             margin = margin.min(f64::from(threshold - g) / half_contrast);
         }
         let mut sampled = CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
-        let mut centres_px = [Point2::origin(); CELLS];
+        let centres_px = &mut points.centres_px;
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
@@ -510,19 +529,27 @@ impl GridSampler<'_> {
             gap_level,
             noise,
             margin,
-            centres_px,
-            right_gaps_px: Some(right_gaps_px),
         })
     }
 
     /// The brightness-weighted centre of a cell's image around its
     /// predicted position, with a one-sigma uncertainty; `None` if the blob
-    /// is not where it should be.
-    pub fn cell_centroid(&self, r: u32, c: u32, read: &GridRead) -> Option<(Point2<f64>, f64)> {
+    /// is not where it should be. `points`: the positions the hard read
+    /// mapped (`None` after a soft read: they are mapped here).
+    pub fn cell_centroid(
+        &self,
+        r: u32,
+        c: u32,
+        read: &GridRead,
+        points: Option<&ReadPoints>,
+    ) -> Option<(Point2<f64>, f64)> {
         let [x, y] = self.shape.cell_centre_m(r, c);
         let n = self.shape.grid;
         let i = (r * n + c) as usize;
-        let centre = read.centres_px[i];
+        let centre = match points {
+            Some(pts) => pts.centres_px[i],
+            None => self.pixel_of(x, y),
+        };
         // The window holds the cell's blurred image (half its size plus two
         // pixels of blur) and stays clear of its neighbours (within 0.8 of
         // half the pitch).
@@ -530,8 +557,8 @@ impl GridSampler<'_> {
         let span = |dx: f64, dy: f64| (self.pixel_of(x + dx, y + dy) - centre).norm();
         // The gap to the right is the read's own sample point (`y + 0.0`
         // is `y`, up to the sign of a zero, which the fraction loses).
-        let right = match &read.right_gaps_px {
-            Some(g) if c + 1 < n => (g[i] - centre).norm(),
+        let right = match points {
+            Some(pts) if c + 1 < n => (pts.right_gaps_px[i] - centre).norm(),
             _ => span(p / 2.0, 0.0),
         };
         let reach = right.min(span(0.0, p / 2.0));
@@ -641,11 +668,7 @@ impl GridSampler<'_> {
     /// small a square the mapping through the homography and the lens is
     /// affine, so three points are mapped and the samples placed from them.
     fn area_mean(&self, x_m: f64, y_m: f64, half_m: f64) -> Option<f32> {
-        self.area_mean_at(self.pixel_of(x_m, y_m), x_m, y_m, half_m)
-    }
-
-    /// [`Self::area_mean`] with the point's pixel position `c` given.
-    fn area_mean_at(&self, c: Point2<f64>, x_m: f64, y_m: f64, half_m: f64) -> Option<f32> {
+        let c = self.pixel_of(x_m, y_m);
         let ex = self.pixel_of(x_m + half_m, y_m) - c;
         let ey = self.pixel_of(x_m, y_m + half_m) - c;
         let mut sum = 0f32;
@@ -694,14 +717,11 @@ impl GridSampler<'_> {
         let area = (s.cell_m / 2.0).max(0.3 * s.pitch_m().min(2.0 * s.cell_m));
         let mut v = [0f32; 64];
         let cells = (n * n) as usize;
-        let mut centres_px = [Point2::origin(); CELLS];
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
-                let q = self.pixel_of(x, y);
-                centres_px[(r * n + c) as usize] = q;
                 let a = self
-                    .area_mean_at(q, x, y, area)
+                    .area_mean(x, y, area)
                     .ok_or(DecodeFailure::OutOfImage)?;
                 v[(r * n + c) as usize] = a / gain(x, y);
             }
@@ -845,8 +865,6 @@ impl GridSampler<'_> {
                 gap_level: mu0 as f32,
                 noise: sigma as f32,
                 margin: (separation / (4.0 * params.min_separation)).min(1.0),
-                centres_px,
-                right_gaps_px: None,
             },
             decoded: crate::marker::Decoded { id, rotation: k },
             separation,

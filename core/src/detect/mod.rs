@@ -666,6 +666,10 @@ impl Detector {
         // The shape whose frame-to-edge ratio is nearest the quad's is read
         // first; a read whose ID the map gives that very shape settles it.
         let mut order = [0usize; MAX_SHAPES];
+        // The pixel positions of the current read and of the best one so
+        // far (two slots, swapped when the best changes).
+        let mut points = [decode::ReadPoints::default(), decode::ReadPoints::default()];
+        let (mut slot, mut best_slot) = (0usize, None);
         let shapes = self.shape_order(fit, thickness_px, &mut order);
         let rest = MAX_SHAPES..self.config.shapes.len().max(MAX_SHAPES);
         for si in order[..shapes].iter().copied().chain(rest) {
@@ -676,7 +680,7 @@ impl Detector {
                 img,
                 lens: &self.lens,
             };
-            let read = match sampler.read(&params) {
+            let read = match sampler.read(&params, &mut points[slot]) {
                 Ok(r) => r,
                 Err(e) => {
                     last_err = RejectReason::Decode(e);
@@ -708,6 +712,8 @@ impl Detector {
                 .is_none_or(|(r, ..)| (rank.0 && !r.0) || (rank.0 == r.0 && rank.1 > r.1))
             {
                 best = Some((rank, si, read, decoded));
+                best_slot = Some(slot);
+                slot = 1 - slot;
             }
             if rank.0 && self.valid_ids.is_some() {
                 break;
@@ -715,6 +721,7 @@ impl Detector {
         }
         let (si, read, decoded) = match best {
             Some((_, si, read, decoded)) => (si, read, decoded),
+            // A soft read leaves no points: best_slot stays None.
             None if self.config.soft_decode && !confident_unknown && !self.books.is_empty() => {
                 self.decode_soft(h, img).map_err(|e| match e {
                     // Nothing read better than the hard read's failure.
@@ -732,6 +739,7 @@ impl Detector {
             img,
             lens: &self.lens,
         };
+        let read_points = best_slot.map(|i| &points[i]);
         let k = decoded.rotation;
         let n = shape.grid;
         // Corner i of the upright marker is quad corner (i - k) mod 4.
@@ -744,7 +752,8 @@ impl Detector {
                 if !read.sampled.get(r, c) {
                     continue;
                 }
-                if let Some((centre_px, sigma_px)) = sampler.cell_centroid(r, c, &read) {
+                if let Some((centre_px, sigma_px)) = sampler.cell_centroid(r, c, &read, read_points)
+                {
                     // Sampled (r, c) turned clockwise k times.
                     let (mut ur, mut uc) = (r, c);
                     for _ in 0..k {
