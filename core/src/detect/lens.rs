@@ -149,7 +149,9 @@ impl Lens {
         }
     }
 
-    /// Pixel position of ideal coordinates.
+    /// Pixel position of ideal coordinates (inlined: the decode stage maps
+    /// about a hundred points a quad through it).
+    #[inline]
     pub fn to_pixel(&self, ideal: Vector2<f64>) -> Point2<f64> {
         match &self.camera {
             Some(cam) => cam.normalized_to_pixel(cam.dist.distort(ideal)),
