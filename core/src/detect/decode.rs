@@ -128,29 +128,36 @@ impl FramePlane {
         self.a + self.b * x as f32 + self.c * y as f32
     }
 
+    /// The least-squares plane through the samples `keep` accepts (by
+    /// index), or `None` where their normal equations are singular.
+    fn solve(
+        v: &[f32; 24],
+        at: &[(f64, f64); 24],
+        keep: impl Fn(usize) -> bool,
+    ) -> Option<FramePlane> {
+        // Normal equations of a plane, 3 x 3.
+        let mut m = nalgebra::Matrix3::<f64>::zeros();
+        let mut r = nalgebra::Vector3::<f64>::zeros();
+        for i in (0..24).filter(|&i| keep(i)) {
+            let q = nalgebra::Vector3::new(1.0, at[i].0, at[i].1);
+            m += q * q.transpose();
+            r += q * f64::from(v[i]);
+        }
+        let x = m.lu().solve(&r)?;
+        Some(FramePlane {
+            a: x[0] as f32,
+            b: x[1] as f32,
+            c: x[2] as f32,
+        })
+    }
+
     fn fit(v: &[f32; 24], at: &[(f64, f64); 24], level: f32) -> FramePlane {
         let flat = FramePlane {
             a: level,
             b: 0.0,
             c: 0.0,
         };
-        let solve = |keep: &dyn Fn(usize) -> bool| -> Option<FramePlane> {
-            // Normal equations of a plane, 3 x 3.
-            let mut m = nalgebra::Matrix3::<f64>::zeros();
-            let mut r = nalgebra::Vector3::<f64>::zeros();
-            for i in (0..24).filter(|&i| keep(i)) {
-                let q = nalgebra::Vector3::new(1.0, at[i].0, at[i].1);
-                m += q * q.transpose();
-                r += q * f64::from(v[i]);
-            }
-            let x = m.lu().solve(&r)?;
-            Some(FramePlane {
-                a: x[0] as f32,
-                b: x[1] as f32,
-                c: x[2] as f32,
-            })
-        };
-        let Some(first) = solve(&|i| v[i].is_finite()) else {
+        let Some(first) = Self::solve(v, at, |i| v[i].is_finite()) else {
             return flat;
         };
         let mut dev = [0f32; 24];
@@ -164,7 +171,7 @@ impl FramePlane {
         }
         let limit = (median(finite) * 1.4826 * 2.5).max(1e-3);
         let keep = |i: usize| v[i].is_finite() && dev[i] <= limit;
-        let mut second = solve(&keep).unwrap_or(first);
+        let mut second = Self::solve(v, at, keep).unwrap_or(first);
         // Only a tilt the noise cannot explain is kept: each slope shrinks
         // by twice its standard error (soft threshold).
         let (mut ss, mut sxx, mut syy, mut count) = (0f64, 0f64, 0f64, 0usize);
@@ -204,6 +211,30 @@ pub struct GridRead {
     pub noise: f32,
     /// Decision margin 0..1.
     pub margin: f64,
+}
+
+/// Most cells of a grid.
+const CELLS: usize = (MAX_GRID * MAX_GRID) as usize;
+
+/// Pixel positions a hard read ([`GridSampler::read`]) mapped, kept for
+/// the cell centroids of [`GridSampler::cell_centroid`] so that they are
+/// not mapped again. Outside the read's result, which stays small to move.
+#[derive(Debug, Clone)]
+pub struct ReadPoints {
+    /// Each cell's centre, index `r * N + c`.
+    pub centres_px: [Point2<f64>; CELLS],
+    /// The gap midpoint right of each cell, index `r * N + c` (for
+    /// `c + 1 < N`).
+    pub right_gaps_px: [Point2<f64>; CELLS],
+}
+
+impl Default for ReadPoints {
+    fn default() -> Self {
+        ReadPoints {
+            centres_px: [Point2::origin(); CELLS],
+            right_gaps_px: [Point2::origin(); CELLS],
+        }
+    }
 }
 
 /// The frame's midline samples of [`GridSampler::frame_midline`].
@@ -353,7 +384,13 @@ impl GridSampler<'_> {
 
     /// Reads the grid: frame level from the frame's midline, gap level from
     /// between the cells, each cell against their midpoint.
-    pub fn read(&self, params: &DecodeParams) -> Result<GridRead, DecodeFailure> {
+    /// The pixel positions of the cell centres and of the gaps right of
+    /// them go to `points` (valid after a successful read).
+    pub fn read(
+        &self,
+        params: &DecodeParams,
+        points: &mut ReadPoints,
+    ) -> Result<GridRead, DecodeFailure> {
         let s = self.shape;
         let n = s.grid;
         let e = s.edge_m;
@@ -384,17 +421,20 @@ impl GridSampler<'_> {
         }
         let mut gap_at = Samples::<MAX_GAPS>::new();
         let mut expected = 0usize;
+        let right_gaps_px = &mut points.right_gaps_px;
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
                 let mut push = |gx: f64, gy: f64| {
                     expected += 1;
-                    if let Some(v) = self.sample_m(gx, gy) {
+                    let q = self.pixel_of(gx, gy);
+                    if let Some(v) = self.img.sample(q.x, q.y) {
                         gap_at.push(v, gx, gy);
                     }
+                    q
                 };
                 if c + 1 < n {
-                    push(x + p / 2.0, y);
+                    right_gaps_px[(r * n + c) as usize] = push(x + p / 2.0, y);
                 }
                 if r + 1 < n {
                     push(x, y - p / 2.0);
@@ -462,10 +502,18 @@ impl GridSampler<'_> {
             margin = margin.min(f64::from(threshold - g) / half_contrast);
         }
         let mut sampled = CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
+        let centres_px = &mut points.centres_px;
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
-                let v = self.sample_m(x, y).ok_or(DecodeFailure::OutOfImage)?;
+                // The middle cell's centre is mapped already.
+                let q = if (r, c) == (n / 2, n / 2) {
+                    centre
+                } else {
+                    self.pixel_of(x, y)
+                };
+                centres_px[(r * n + c) as usize] = q;
+                let v = self.img.sample(q.x, q.y).ok_or(DecodeFailure::OutOfImage)?;
                 let (threshold, half_contrast) = local(x, y);
                 sampled.set(r, c, v > threshold);
                 margin = margin.min(f64::from((v - threshold).abs()) / half_contrast);
@@ -486,16 +534,34 @@ impl GridSampler<'_> {
 
     /// The brightness-weighted centre of a cell's image around its
     /// predicted position, with a one-sigma uncertainty; `None` if the blob
-    /// is not where it should be.
-    pub fn cell_centroid(&self, r: u32, c: u32, read: &GridRead) -> Option<(Point2<f64>, f64)> {
+    /// is not where it should be. `points`: the positions the hard read
+    /// mapped (`None` after a soft read: they are mapped here).
+    pub fn cell_centroid(
+        &self,
+        r: u32,
+        c: u32,
+        read: &GridRead,
+        points: Option<&ReadPoints>,
+    ) -> Option<(Point2<f64>, f64)> {
         let [x, y] = self.shape.cell_centre_m(r, c);
-        let centre = self.pixel_of(x, y);
+        let n = self.shape.grid;
+        let i = (r * n + c) as usize;
+        let centre = match points {
+            Some(pts) => pts.centres_px[i],
+            None => self.pixel_of(x, y),
+        };
         // The window holds the cell's blurred image (half its size plus two
         // pixels of blur) and stays clear of its neighbours (within 0.8 of
         // half the pitch).
         let (p, half_cell) = (self.shape.pitch_m(), self.shape.cell_m / 2.0);
         let span = |dx: f64, dy: f64| (self.pixel_of(x + dx, y + dy) - centre).norm();
-        let reach = span(p / 2.0, 0.0).min(span(0.0, p / 2.0));
+        // The gap to the right is the read's own sample point (`y + 0.0`
+        // is `y`, up to the sign of a zero, which the fraction loses).
+        let right = match points {
+            Some(pts) if c + 1 < n => (pts.right_gaps_px[i] - centre).norm(),
+            _ => span(p / 2.0, 0.0),
+        };
+        let reach = right.min(span(0.0, p / 2.0));
         let cell = span(half_cell, 0.0).max(span(0.0, half_cell));
         let hw = (cell + 2.0).min(reach * 0.8).floor().clamp(1.0, 12.0) as i64;
         let floor = read.gap_level + 0.25 * (read.frame_level - read.gap_level);
