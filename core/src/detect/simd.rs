@@ -1,20 +1,20 @@
-//! The one place with explicit SIMD: turning a row of the difference image
-//! into foreground bits against per-tile thresholds.
+//! The one place with explicit SIMD: a row of the difference image turned
+//! into foreground bits against per-tile thresholds, and a tile row's
+//! column extrema and sums folded into one value per tile.
 //!
 //! Compilers cannot turn a byte comparison into a bit mask well on their
-//! own (there is no portable movemask), and the detector does it for every
-//! pixel of every frame. On x86-64 (whose baseline has SSE2, so nothing is
-//! detected at run time) 16 pixels take a max, a compare and a movemask;
-//! elsewhere a portable word-at-a-time version gives the same bits. Both are
-//! tested against the plain comparison.
+//! own (there is no portable movemask), nor fold eight neighbouring lanes,
+//! and the detector does both for every pixel of every frame. On x86-64
+//! (whose baseline has SSE2, so nothing is detected at run time) 16 pixels
+//! take a max, a compare and a movemask, and a vector's two tiles fold by
+//! three shifts; elsewhere portable versions give the same results. All
+//! are compiled and tested on every machine against plain comparisons and
+//! folds.
 //!
-//! It also holds [`with_avx2`], which runs the whole-image difference pass
-//! compiled for AVX2 where the CPU has it (the same arithmetic, twice the
-//! lanes).
-//!
-//! This module is the only one that allows `unsafe`: for the SSE2 intrinsics'
-//! unaligned loads, whose bounds the slice lengths check first, and for
-//! calling AVX2 code after checking that the CPU has it.
+//! This module allows `unsafe` for the SSE2 intrinsics alone (their
+//! unaligned loads read 16-byte slices). The only other `unsafe` in the
+//! crate is the call into the AVX2 copy of the difference pass in
+//! `threshold.rs`, after checking that the CPU has AVX2.
 
 /// Tile edge the thresholds are given per, in pixels.
 const TILE: usize = 8;
