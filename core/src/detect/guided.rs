@@ -740,29 +740,37 @@ impl GuidedScratch {
             }
         }
         // Rows: blur along x at the region's columns, for every row of the
-        // extent; then columns at the region's rows.
-        let taps = kg.len();
-        let rad = taps / 2;
+        // extent; then columns at the region's rows. Each output adds its
+        // taps in order (tap by tap over a whole row, which vectorizes);
+        // a row of the extent with no light blurs to zeros.
+        let rad = kg.len() / 2;
         let (w, h) = (region.w, region.h);
         self.rows.clear();
         self.rows.resize(eh * w, 0.0);
-        for y in 0..eh {
-            let row = &self.fine[y * ew..(y + 1) * ew];
-            for x in 0..w {
-                let cx = x + region.reach;
-                let window = &row[cx - rad..=cx + rad];
-                self.rows[y * w + x] = window.iter().zip(kg).map(|(&v, &a)| v * a).sum();
+        for (row, out) in self
+            .fine
+            .chunks_exact(ew)
+            .zip(self.rows.chunks_exact_mut(w))
+        {
+            if row.iter().all(|&v| v == 0.0) {
+                continue;
+            }
+            let row = &row[region.reach - rad..];
+            for (t, &k) in kg.iter().enumerate() {
+                for (o, &v) in out.iter_mut().zip(&row[t..t + w]) {
+                    *o += v * k;
+                }
             }
         }
         self.model.clear();
-        for y in 0..h {
-            let cy = y + region.reach;
-            for x in 0..w {
-                let mut m = 0f32;
-                for (t, &k) in kg.iter().enumerate() {
-                    m += self.rows[(cy + t - rad) * w + x] * k;
+        self.model.resize(h * w, 0.0);
+        for (y, out) in self.model.chunks_exact_mut(w).enumerate() {
+            let top = y + region.reach - rad;
+            for (t, &k) in kg.iter().enumerate() {
+                let src = &self.rows[(top + t) * w..(top + t + 1) * w];
+                for (o, &v) in out.iter_mut().zip(src) {
+                    *o += v * k;
                 }
-                self.model.push(m);
             }
         }
         // Marker fractions of the region's pixel centres (for the
