@@ -318,6 +318,11 @@ pub struct GuidedScratch {
     moved: Vec<f32>,
     /// Marker fractions of each region pixel.
     frac: Vec<(f64, f64)>,
+    /// `model` and `frac` at the fit's current corners while trial steps
+    /// render.
+    kept_model: Vec<f32>,
+    /// See `kept_model`.
+    kept_frac: Vec<(f64, f64)>,
 }
 
 /// The fit's region: pixels `x0..=x1`, `y0..=y1`; the fine grid extends
@@ -481,6 +486,10 @@ impl GuidedScratch {
             // residual (the rendered pattern is only piecewise smooth).
             let mut taken = None;
             let mut least_step = f64::INFINITY;
+            // The rendering at `corners` is kept aside while the trials
+            // render.
+            std::mem::swap(&mut self.model, &mut self.kept_model);
+            std::mem::swap(&mut self.frac, &mut self.kept_frac);
             for _ in 0..6 {
                 let mut damped = normal;
                 for i in 0..NP {
@@ -515,9 +524,10 @@ impl GuidedScratch {
                 }
             }
             let Some((trial, trial_lin, trial_rss, most)) = taken else {
-                // The trials left `model` elsewhere: render the geometry
+                // The trials left `model` elsewhere: back to the geometry
                 // kept.
-                self.render(&region, &pattern, &fraction_map(&corners)?, &kg);
+                std::mem::swap(&mut self.model, &mut self.kept_model);
+                std::mem::swap(&mut self.frac, &mut self.kept_frac);
                 if since_jacobian > 0.0 && least_step > SETTLED_PX {
                     // An old response may point the wrong way: once more
                     // with a fresh one.
@@ -803,7 +813,10 @@ impl GuidedScratch {
     /// geometry and linear parameters `lin`: the corners through the
     /// rendered changes in `moved`, scaled by the local brightness.
     fn normal_equations(&self, lin: &[f64; 4]) -> (SMatrix<f64, NP, NP>, SVector<f64, NP>) {
-        let mut n = SMatrix::<f64, NP, NP>::zeros();
+        // The upper triangle only (row a, column b >= a), mirrored at the
+        // end: each entry is the same sum, in the same order, as a full
+        // outer product's.
+        let mut upper = [[0.0f64; NP]; NP];
         let mut rhs = SVector::<f64, NP>::zeros();
         let n_px = self.model.len();
         for i in 0..n_px {
@@ -820,7 +833,7 @@ impl GuidedScratch {
             }
             if !lit {
                 // Beyond the blurred pattern: only the background.
-                n[(11, 11)] += 1.0;
+                upper[11][11] += 1.0;
                 rhs[11] += res;
                 continue;
             }
@@ -828,9 +841,14 @@ impl GuidedScratch {
             q[9] = b * (s - 0.5);
             q[10] = b * (t - 0.5);
             q[11] = 1.0;
-            n.ger(1.0, &q, &q, 1.0);
+            for (a, row) in upper.iter_mut().enumerate() {
+                for (e, &qb) in row[a..].iter_mut().zip(&q.as_slice()[a..]) {
+                    *e += qb * q[a];
+                }
+            }
             rhs.axpy(res, &q, 1.0);
         }
+        let n = SMatrix::<f64, NP, NP>::from_fn(|a, b| upper[a.min(b)][a.max(b)]);
         (n, rhs)
     }
 
