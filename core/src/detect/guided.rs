@@ -631,8 +631,9 @@ impl GuidedScratch {
         kg: &[f32],
     ) -> Result<(), GuidedFailure> {
         let n_px = region.w * region.h;
-        let base = std::mem::take(&mut self.model);
-        let base_frac = std::mem::take(&mut self.frac);
+        // The rendering at `corners` waits in `kept_model` (free between
+        // the rounds' trials); `frac` is not touched.
+        std::mem::swap(&mut self.model, &mut self.kept_model);
         self.moved.resize(NG * n_px, 0.0);
         for p in 0..NG {
             let mut c2 = *corners;
@@ -641,14 +642,20 @@ impl GuidedScratch {
             } else {
                 c2[p / 2].y += eps;
             }
-            self.render(region, pattern, &fraction_map(&c2)?, kg);
+            let inv = match fraction_map(&c2) {
+                Ok(inv) => inv,
+                Err(e) => {
+                    std::mem::swap(&mut self.model, &mut self.kept_model);
+                    return Err(e);
+                }
+            };
+            self.render_pattern(region, pattern, &inv, kg);
             let col = &mut self.moved[p * n_px..(p + 1) * n_px];
-            for ((m, &v), &b) in col.iter_mut().zip(&self.model).zip(&base) {
+            for ((m, &v), &b) in col.iter_mut().zip(&self.model).zip(&self.kept_model) {
                 *m = (v - b) / eps as f32;
             }
         }
-        self.model = base;
-        self.frac = base_frac;
+        std::mem::swap(&mut self.model, &mut self.kept_model);
         Ok(())
     }
 
@@ -708,6 +715,28 @@ impl GuidedScratch {
     /// affine within a pixel, so only pixel centres are mapped), then the
     /// optics' Gaussian at pixel resolution.
     fn render(&mut self, region: &Region, pattern: &Pattern, inv: &SquareHomography, kg: &[f32]) {
+        self.render_pattern(region, pattern, inv, kg);
+        // Marker fractions of the region's pixel centres (for the
+        // brightness plane and the checks).
+        let ew = region.ext_w();
+        self.frac.clear();
+        let r = region.reach;
+        for y in 0..region.h {
+            for x in 0..region.w {
+                self.frac.push(self.st[(y + r) * ew + x + r]);
+            }
+        }
+    }
+
+    /// [`GuidedScratch::render`] into `model` alone (`frac` is left as it
+    /// was).
+    fn render_pattern(
+        &mut self,
+        region: &Region,
+        pattern: &Pattern,
+        inv: &SquareHomography,
+        kg: &[f32],
+    ) {
         let (ew, eh) = (region.ext_w(), region.ext_h());
         self.st.clear();
         self.st.extend(self.ideal.iter().map(|&q| inv.map_frac(q)));
@@ -783,28 +812,32 @@ impl GuidedScratch {
                 }
             }
         }
-        // Marker fractions of the region's pixel centres (for the
-        // brightness plane and the checks).
-        self.frac.clear();
-        let r = region.reach;
-        for y in 0..h {
-            for x in 0..w {
-                self.frac.push(self.st[(y + r) * ew + x + r]);
-            }
-        }
     }
 
     /// Brightness plane and background by linear least squares for the
     /// rendered geometry: `[a0, a_s, a_t, background]`.
     fn fit_linear(&self) -> Option<[f64; 4]> {
-        let mut m = SMatrix::<f64, 4, 4>::zeros();
+        // The upper triangle, mirrored: each entry the same sum in the same
+        // order as the outer products' `m += q q^T`.
+        let mut u = [0.0f64; 10];
         let mut r = SVector::<f64, 4>::zeros();
         for ((&b, &(s, t)), &y) in self.model.iter().zip(&self.frac).zip(&self.data) {
             let b = f64::from(b);
-            let q = SVector::<f64, 4>::new(b, b * (s - 0.5), b * (t - 0.5), 1.0);
-            m += q * q.transpose();
-            r += q * f64::from(y);
+            let q = [b, b * (s - 0.5), b * (t - 0.5), 1.0];
+            let mut k = 0;
+            for a in 0..4 {
+                for &qc in &q[a..] {
+                    u[k] += q[a] * qc;
+                    k += 1;
+                }
+            }
+            r += SVector::<f64, 4>::from(q) * f64::from(y);
         }
+        let upper = |a: usize, c: usize| {
+            let (a, c) = (a.min(c), a.max(c));
+            u[a * 4 - a * (a + 1) / 2 + c]
+        };
+        let m = SMatrix::<f64, 4, 4>::from_fn(upper);
         let x = m.lu().solve(&r)?;
         Some([x[0], x[1], x[2], x[3]])
     }
@@ -879,7 +912,7 @@ impl GuidedScratch {
         let mut models: [Vec<f32>; 3] = Default::default();
         // The geometry is the same for every part, so `frac` stays valid.
         for (m, part) in models.iter_mut().zip(&parts) {
-            self.render(region, part, inv, kg);
+            self.render_pattern(region, part, inv, kg);
             std::mem::swap(m, &mut self.model);
         }
         let mut n = nalgebra::Matrix3::<f64>::zeros();
