@@ -318,6 +318,11 @@ pub struct GuidedScratch {
     moved: Vec<f32>,
     /// Marker fractions of each region pixel.
     frac: Vec<(f64, f64)>,
+    /// `model` and `frac` at the fit's current corners while trial steps
+    /// render.
+    kept_model: Vec<f32>,
+    /// See `kept_model`.
+    kept_frac: Vec<(f64, f64)>,
 }
 
 /// The fit's region: pixels `x0..=x1`, `y0..=y1`; the fine grid extends
@@ -481,6 +486,10 @@ impl GuidedScratch {
             // residual (the rendered pattern is only piecewise smooth).
             let mut taken = None;
             let mut least_step = f64::INFINITY;
+            // The rendering at `corners` is kept aside while the trials
+            // render.
+            std::mem::swap(&mut self.model, &mut self.kept_model);
+            std::mem::swap(&mut self.frac, &mut self.kept_frac);
             for _ in 0..6 {
                 let mut damped = normal;
                 for i in 0..NP {
@@ -515,9 +524,10 @@ impl GuidedScratch {
                 }
             }
             let Some((trial, trial_lin, trial_rss, most)) = taken else {
-                // The trials left `model` elsewhere: render the geometry
+                // The trials left `model` elsewhere: back to the geometry
                 // kept.
-                self.render(&region, &pattern, &fraction_map(&corners)?, &kg);
+                std::mem::swap(&mut self.model, &mut self.kept_model);
+                std::mem::swap(&mut self.frac, &mut self.kept_frac);
                 if since_jacobian > 0.0 && least_step > SETTLED_PX {
                     // An old response may point the wrong way: once more
                     // with a fresh one.
@@ -621,8 +631,9 @@ impl GuidedScratch {
         kg: &[f32],
     ) -> Result<(), GuidedFailure> {
         let n_px = region.w * region.h;
-        let base = std::mem::take(&mut self.model);
-        let base_frac = std::mem::take(&mut self.frac);
+        // The rendering at `corners` waits in `kept_model` (free between
+        // the rounds' trials); `frac` is not touched.
+        std::mem::swap(&mut self.model, &mut self.kept_model);
         self.moved.resize(NG * n_px, 0.0);
         for p in 0..NG {
             let mut c2 = *corners;
@@ -631,14 +642,20 @@ impl GuidedScratch {
             } else {
                 c2[p / 2].y += eps;
             }
-            self.render(region, pattern, &fraction_map(&c2)?, kg);
+            let inv = match fraction_map(&c2) {
+                Ok(inv) => inv,
+                Err(e) => {
+                    std::mem::swap(&mut self.model, &mut self.kept_model);
+                    return Err(e);
+                }
+            };
+            self.render_pattern(region, pattern, &inv, kg);
             let col = &mut self.moved[p * n_px..(p + 1) * n_px];
-            for ((m, &v), &b) in col.iter_mut().zip(&self.model).zip(&base) {
+            for ((m, &v), &b) in col.iter_mut().zip(&self.model).zip(&self.kept_model) {
                 *m = (v - b) / eps as f32;
             }
         }
-        self.model = base;
-        self.frac = base_frac;
+        std::mem::swap(&mut self.model, &mut self.kept_model);
         Ok(())
     }
 
@@ -698,6 +715,28 @@ impl GuidedScratch {
     /// affine within a pixel, so only pixel centres are mapped), then the
     /// optics' Gaussian at pixel resolution.
     fn render(&mut self, region: &Region, pattern: &Pattern, inv: &SquareHomography, kg: &[f32]) {
+        self.render_pattern(region, pattern, inv, kg);
+        // Marker fractions of the region's pixel centres (for the
+        // brightness plane and the checks).
+        let ew = region.ext_w();
+        self.frac.clear();
+        let r = region.reach;
+        for y in 0..region.h {
+            for x in 0..region.w {
+                self.frac.push(self.st[(y + r) * ew + x + r]);
+            }
+        }
+    }
+
+    /// [`GuidedScratch::render`] into `model` alone (`frac` is left as it
+    /// was).
+    fn render_pattern(
+        &mut self,
+        region: &Region,
+        pattern: &Pattern,
+        inv: &SquareHomography,
+        kg: &[f32],
+    ) {
         let (ew, eh) = (region.ext_w(), region.ext_h());
         self.st.clear();
         self.st.extend(self.ideal.iter().map(|&q| inv.map_frac(q)));
@@ -740,38 +779,37 @@ impl GuidedScratch {
             }
         }
         // Rows: blur along x at the region's columns, for every row of the
-        // extent; then columns at the region's rows.
-        let taps = kg.len();
-        let rad = taps / 2;
+        // extent; then columns at the region's rows. Each output adds its
+        // taps in order (tap by tap over a whole row, which vectorizes);
+        // a row of the extent with no light blurs to zeros.
+        let rad = kg.len() / 2;
         let (w, h) = (region.w, region.h);
         self.rows.clear();
         self.rows.resize(eh * w, 0.0);
-        for y in 0..eh {
-            let row = &self.fine[y * ew..(y + 1) * ew];
-            for x in 0..w {
-                let cx = x + region.reach;
-                let window = &row[cx - rad..=cx + rad];
-                self.rows[y * w + x] = window.iter().zip(kg).map(|(&v, &a)| v * a).sum();
+        for (row, out) in self
+            .fine
+            .chunks_exact(ew)
+            .zip(self.rows.chunks_exact_mut(w))
+        {
+            if row.iter().all(|&v| v == 0.0) {
+                continue;
+            }
+            let row = &row[region.reach - rad..];
+            for (t, &k) in kg.iter().enumerate() {
+                for (o, &v) in out.iter_mut().zip(&row[t..t + w]) {
+                    *o += v * k;
+                }
             }
         }
         self.model.clear();
-        for y in 0..h {
-            let cy = y + region.reach;
-            for x in 0..w {
-                let mut m = 0f32;
-                for (t, &k) in kg.iter().enumerate() {
-                    m += self.rows[(cy + t - rad) * w + x] * k;
+        self.model.resize(h * w, 0.0);
+        for (y, out) in self.model.chunks_exact_mut(w).enumerate() {
+            let top = y + region.reach - rad;
+            for (t, &k) in kg.iter().enumerate() {
+                let src = &self.rows[(top + t) * w..(top + t + 1) * w];
+                for (o, &v) in out.iter_mut().zip(src) {
+                    *o += v * k;
                 }
-                self.model.push(m);
-            }
-        }
-        // Marker fractions of the region's pixel centres (for the
-        // brightness plane and the checks).
-        self.frac.clear();
-        let r = region.reach;
-        for y in 0..h {
-            for x in 0..w {
-                self.frac.push(self.st[(y + r) * ew + x + r]);
             }
         }
     }
@@ -779,14 +817,27 @@ impl GuidedScratch {
     /// Brightness plane and background by linear least squares for the
     /// rendered geometry: `[a0, a_s, a_t, background]`.
     fn fit_linear(&self) -> Option<[f64; 4]> {
-        let mut m = SMatrix::<f64, 4, 4>::zeros();
+        // The upper triangle, mirrored: each entry the same sum in the same
+        // order as the outer products' `m += q q^T`.
+        let mut u = [0.0f64; 10];
         let mut r = SVector::<f64, 4>::zeros();
         for ((&b, &(s, t)), &y) in self.model.iter().zip(&self.frac).zip(&self.data) {
             let b = f64::from(b);
-            let q = SVector::<f64, 4>::new(b, b * (s - 0.5), b * (t - 0.5), 1.0);
-            m += q * q.transpose();
-            r += q * f64::from(y);
+            let q = [b, b * (s - 0.5), b * (t - 0.5), 1.0];
+            let mut k = 0;
+            for a in 0..4 {
+                for &qc in &q[a..] {
+                    u[k] += q[a] * qc;
+                    k += 1;
+                }
+            }
+            r += SVector::<f64, 4>::from(q) * f64::from(y);
         }
+        let upper = |a: usize, c: usize| {
+            let (a, c) = (a.min(c), a.max(c));
+            u[a * 4 - a * (a + 1) / 2 + c]
+        };
+        let m = SMatrix::<f64, 4, 4>::from_fn(upper);
         let x = m.lu().solve(&r)?;
         Some([x[0], x[1], x[2], x[3]])
     }
@@ -795,7 +846,10 @@ impl GuidedScratch {
     /// geometry and linear parameters `lin`: the corners through the
     /// rendered changes in `moved`, scaled by the local brightness.
     fn normal_equations(&self, lin: &[f64; 4]) -> (SMatrix<f64, NP, NP>, SVector<f64, NP>) {
-        let mut n = SMatrix::<f64, NP, NP>::zeros();
+        // The upper triangle only (row a, column b >= a), mirrored at the
+        // end: each entry is the same sum, in the same order, as a full
+        // outer product's.
+        let mut upper = [[0.0f64; NP]; NP];
         let mut rhs = SVector::<f64, NP>::zeros();
         let n_px = self.model.len();
         for i in 0..n_px {
@@ -812,7 +866,7 @@ impl GuidedScratch {
             }
             if !lit {
                 // Beyond the blurred pattern: only the background.
-                n[(11, 11)] += 1.0;
+                upper[11][11] += 1.0;
                 rhs[11] += res;
                 continue;
             }
@@ -820,9 +874,14 @@ impl GuidedScratch {
             q[9] = b * (s - 0.5);
             q[10] = b * (t - 0.5);
             q[11] = 1.0;
-            n.ger(1.0, &q, &q, 1.0);
+            for (a, row) in upper.iter_mut().enumerate() {
+                for (e, &qb) in row[a..].iter_mut().zip(&q.as_slice()[a..]) {
+                    *e += qb * q[a];
+                }
+            }
             rhs.axpy(res, &q, 1.0);
         }
+        let n = SMatrix::<f64, NP, NP>::from_fn(|a, b| upper[a.min(b)][a.max(b)]);
         (n, rhs)
     }
 
@@ -853,7 +912,7 @@ impl GuidedScratch {
         let mut models: [Vec<f32>; 3] = Default::default();
         // The geometry is the same for every part, so `frac` stays valid.
         for (m, part) in models.iter_mut().zip(&parts) {
-            self.render(region, part, inv, kg);
+            self.render_pattern(region, part, inv, kg);
             std::mem::swap(m, &mut self.model);
         }
         let mut n = nalgebra::Matrix3::<f64>::zeros();
