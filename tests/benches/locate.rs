@@ -10,10 +10,9 @@ use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_main};
 use retroloc_core::detect::GrayFrame;
-use retroloc_core::locate::locate_pair;
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_sim::{RenderedPair, Scene};
-use retroloc_tests::detector_for;
+use retroloc_tests::{detector_for, locate_in_scene};
 
 /// A built-in scene and five of its pairs (seed 1), rendered once.
 fn scene_pairs(name: &str) -> Option<(Scene, Vec<RenderedPair>)> {
@@ -93,18 +92,8 @@ fn bench_guided(c: &mut Criterion) {
     let mut detector = detector_for(&scene);
     let mut solver = Solver::new(SolverConfig::default());
     let mut run = |on: &GrayFrame<'_>, off: &GrayFrame<'_>, guided: bool| -> usize {
-        locate_pair(
-            &mut detector,
-            &mut solver,
-            &scene.map,
-            &scene.camera,
-            on,
-            off,
-            None,
-            None,
-            guided,
-        )
-        .map_or(0, |o| o.detections.len())
+        locate_in_scene(&mut detector, &mut solver, &scene, on, off, guided)
+            .map_or(0, |o| o.detections.len())
     };
     let alone: Vec<usize> = frames.iter().map(|(on, off)| run(on, off, false)).collect();
     let guided: Vec<usize> = frames.iter().map(|(on, off)| run(on, off, true)).collect();

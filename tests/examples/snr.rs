@@ -28,9 +28,9 @@ use std::collections::BTreeMap;
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
-use retroloc_core::locate::locate_pair;
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_sim::Scene;
+use retroloc_tests::locate_in_scene;
 
 /// The homography taking `from[k]` to `to[k]`, k = 0..4.
 fn homography(from: &[[f64; 2]; 4], to: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> {
@@ -108,17 +108,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
         // Read alone, then with the map-guided search.
         let mut run = |guided: bool| -> Result<Vec<u64>, retroloc_core::Error> {
-            let out = locate_pair(
-                &mut detector,
-                &mut solver,
-                &scene.map,
-                &scene.camera,
-                &on,
-                &off,
-                None,
-                None,
-                guided,
-            )?;
+            let out = locate_in_scene(&mut detector, &mut solver, &scene, &on, &off, guided)?;
             Ok(out.detections.iter().map(|d| d.id).collect())
         };
         let detected = run(false)?;

@@ -488,8 +488,7 @@ impl GuidedScratch {
             let mut least_step = f64::INFINITY;
             // The rendering at `corners` is kept aside while the trials
             // render.
-            std::mem::swap(&mut self.model, &mut self.kept_model);
-            std::mem::swap(&mut self.frac, &mut self.kept_frac);
+            self.swap_kept();
             for _ in 0..6 {
                 let mut damped = normal;
                 for i in 0..NP {
@@ -526,8 +525,7 @@ impl GuidedScratch {
             let Some((trial, trial_lin, trial_rss, most)) = taken else {
                 // The trials left `model` elsewhere: back to the geometry
                 // kept.
-                std::mem::swap(&mut self.model, &mut self.kept_model);
-                std::mem::swap(&mut self.frac, &mut self.kept_frac);
+                self.swap_kept();
                 if since_jacobian > 0.0 && least_step > SETTLED_PX {
                     // An old response may point the wrong way: once more
                     // with a fresh one.
@@ -814,30 +812,31 @@ impl GuidedScratch {
         }
     }
 
+    /// Swaps the rendering (`model`, `frac`) with the one kept aside.
+    fn swap_kept(&mut self) {
+        std::mem::swap(&mut self.model, &mut self.kept_model);
+        std::mem::swap(&mut self.frac, &mut self.kept_frac);
+    }
+
     /// Brightness plane and background by linear least squares for the
     /// rendered geometry: `[a0, a_s, a_t, background]`.
     fn fit_linear(&self) -> Option<[f64; 4]> {
-        // The upper triangle, mirrored: each entry the same sum in the same
-        // order as the outer products' `m += q q^T`.
-        let mut u = [0.0f64; 10];
+        // The upper triangle (row a, column c >= a), mirrored, as in
+        // `normal_equations`: each entry the same sum in the same order as
+        // the outer products' `m += q q^T`.
+        let mut upper = [[0.0f64; 4]; 4];
         let mut r = SVector::<f64, 4>::zeros();
         for ((&b, &(s, t)), &y) in self.model.iter().zip(&self.frac).zip(&self.data) {
             let b = f64::from(b);
             let q = [b, b * (s - 0.5), b * (t - 0.5), 1.0];
-            let mut k = 0;
-            for a in 0..4 {
-                for &qc in &q[a..] {
-                    u[k] += q[a] * qc;
-                    k += 1;
+            for (a, row) in upper.iter_mut().enumerate() {
+                for (e, &qc) in row[a..].iter_mut().zip(&q[a..]) {
+                    *e += q[a] * qc;
                 }
             }
             r += SVector::<f64, 4>::from(q) * f64::from(y);
         }
-        let upper = |a: usize, c: usize| {
-            let (a, c) = (a.min(c), a.max(c));
-            u[a * 4 - a * (a + 1) / 2 + c]
-        };
-        let m = SMatrix::<f64, 4, 4>::from_fn(upper);
+        let m = SMatrix::<f64, 4, 4>::from_fn(|a, c| upper[a.min(c)][a.max(c)]);
         let x = m.lu().solve(&r)?;
         Some([x[0], x[1], x[2], x[3]])
     }

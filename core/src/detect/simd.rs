@@ -24,7 +24,10 @@ const TILE: usize = 8;
 /// `row.len().div_ceil(TILE)` thresholds; a threshold of 255 sets nothing.
 pub fn bits_above(row: &[u8], thr: &[u8], bits: &mut [u64]) {
     assert!(bits.len() >= row.len().div_ceil(64) && thr.len() >= row.len().div_ceil(TILE));
-    let done = bits_above_vector(row, thr, bits);
+    #[cfg(target_arch = "x86_64")]
+    let done = bits_above_sse2(row, thr, bits);
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = bits_above_words(row, thr, bits);
     // The pixels after the last whole 64: the plain comparison.
     let tail = done * 64;
     if tail < row.len() {
@@ -38,7 +41,7 @@ pub fn bits_above(row: &[u8], thr: &[u8], bits: &mut [u64]) {
 
 /// Whole 64-pixel words of [`bits_above`] with SSE2; returns how many.
 #[cfg(target_arch = "x86_64")]
-fn bits_above_vector(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
+fn bits_above_sse2(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
     use std::arch::x86_64::{
         __m128i, _mm_cmpeq_epi8, _mm_loadu_si128, _mm_max_epu8, _mm_movemask_epi8, _mm_set_epi64x,
     };
@@ -62,12 +65,6 @@ fn bits_above_vector(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
         *out = word;
     }
     words
-}
-
-/// Whole 64-pixel words of [`bits_above`] off x86-64: [`bits_above_words`].
-#[cfg(not(target_arch = "x86_64"))]
-fn bits_above_vector(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
-    bits_above_words(row, thr, bits)
 }
 
 /// Whole 64-pixel words of [`bits_above`], a tile (8 bytes) at a time,
@@ -129,24 +126,38 @@ pub fn reduce_tiles(
     let whole = mins.len() / TILE;
     assert!(maxs.len() >= whole * TILE && sums.len() >= whole * TILE);
     assert!(tile_min.len() >= whole && tile_max.len() >= whole && tile_sum.len() >= whole);
-    reduce_tiles_vector(mins, maxs, sums, tile_min, tile_max, tile_sum, whole);
+    #[cfg(target_arch = "x86_64")]
+    let done = reduce_tile_pairs_sse2(mins, maxs, sums, tile_min, tile_max, tile_sum, whole / 2);
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = 0;
+    // The tiles left (all of them off x86-64): plain folds.
+    let c = done * TILE..whole * TILE;
+    reduce_tiles_plain(
+        &mins[c.clone()],
+        &maxs[c.clone()],
+        &sums[c],
+        &mut tile_min[done..whole],
+        &mut tile_max[done..whole],
+        &mut tile_sum[done..whole],
+        whole - done,
+    );
     whole
 }
 
-/// [`reduce_tiles`] with SSE2: a 16-byte vector holds two tiles' columns;
-/// three shifts within each 64-bit half fold its eight bytes into its
-/// lowest; eight 16-bit sums fold by a multiply-add with ones and two
-/// shuffles.
+/// The first `2 * pairs` tiles of [`reduce_tiles`] with SSE2: a 16-byte
+/// vector holds two tiles' columns; three shifts within each 64-bit half
+/// fold its eight bytes into its lowest; eight 16-bit sums fold by a
+/// multiply-add with ones and two shuffles. Returns the tiles done.
 #[cfg(target_arch = "x86_64")]
-fn reduce_tiles_vector(
+fn reduce_tile_pairs_sse2(
     mins: &[u8],
     maxs: &[u8],
     sums: &[u16],
     tile_min: &mut [u8],
     tile_max: &mut [u8],
     tile_sum: &mut [u16],
-    whole: usize,
-) {
+    pairs: usize,
+) -> usize {
     use std::arch::x86_64::{
         __m128i, _mm_add_epi32, _mm_cvtsi128_si32, _mm_extract_epi16, _mm_loadu_si128,
         _mm_madd_epi16, _mm_max_epu8, _mm_min_epu8, _mm_set1_epi16, _mm_shuffle_epi32,
@@ -163,7 +174,6 @@ fn reduce_tiles_vector(
         let hi = unsafe { _mm_extract_epi16(v, 4) } as u8;
         (lo, hi)
     }
-    let pairs = whole / 2;
     for p in 0..pairs {
         let c = p * 16..p * 16 + 16;
         let (mn, mx) = unsafe {
@@ -179,13 +189,11 @@ fn reduce_tiles_vector(
         tile_max[2 * p] = a;
         tile_max[2 * p + 1] = b;
     }
-    for (i, (cols, out)) in sums
+    for (cols, out) in sums
         .chunks_exact(TILE)
         .zip(tile_sum.iter_mut())
-        .take(whole)
-        .enumerate()
+        .take(2 * pairs)
     {
-        let _ = i;
         let total = unsafe {
             let v = _mm_loadu_si128(cols.as_ptr().cast::<__m128i>());
             // Column sums are at most 8 * 255, so they are positive as i16.
@@ -196,29 +204,10 @@ fn reduce_tiles_vector(
         };
         *out = total as u16;
     }
-    for i in pairs * 2..whole {
-        let c = i * TILE..(i + 1) * TILE;
-        tile_min[i] = mins[c.clone()].iter().fold(u8::MAX, |m, &v| m.min(v));
-        tile_max[i] = maxs[c].iter().fold(0, |m, &v| m.max(v));
-    }
+    2 * pairs
 }
 
-/// [`reduce_tiles`] off x86-64: [`reduce_tiles_plain`].
-#[cfg(not(target_arch = "x86_64"))]
-fn reduce_tiles_vector(
-    mins: &[u8],
-    maxs: &[u8],
-    sums: &[u16],
-    tile_min: &mut [u8],
-    tile_max: &mut [u8],
-    tile_sum: &mut [u16],
-    whole: usize,
-) {
-    reduce_tiles_plain(mins, maxs, sums, tile_min, tile_max, tile_sum, whole);
-}
-
-/// [`reduce_tiles`] by plain folds, portably.
-#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+/// The first `whole` tiles of [`reduce_tiles`] by plain folds, portably.
 fn reduce_tiles_plain(
     mins: &[u8],
     maxs: &[u8],

@@ -259,8 +259,25 @@ impl ThresholdScratch {
             let t0 = (y / TILE) * self.tiles_x;
             let rows = (y % TILE + 1) as u32;
             let w = self.row_min.len();
-            let full = w / TILE;
-            // Before the passes below, which overwrite the column values.
+            let full = super::simd::reduce_tiles(
+                &self.row_min,
+                &self.row_max,
+                &self.row_sum,
+                &mut self.tile_min[t0..t0 + w / TILE],
+                &mut self.tile_max[t0..t0 + w / TILE],
+                &mut self.red_u16,
+            );
+            let n = rows * TILE as u32;
+            for (t, &total) in self.tile_mean[t0..t0 + full].iter_mut().zip(&self.red_u16) {
+                let total = u32::from(total);
+                // A whole tile (the common case) divides by a shift.
+                let mean = if n == (TILE * TILE) as u32 {
+                    (total + n - 1) >> (2 * TILE.trailing_zeros())
+                } else {
+                    total.div_ceil(n)
+                };
+                *t = mean.min(255) as u8;
+            }
             if full * TILE < w {
                 // The last, narrower tile.
                 let i = full;
@@ -272,26 +289,6 @@ impl ThresholdScratch {
                 let n = rows * c.len() as u32;
                 let total: u32 = self.row_sum[c].iter().map(|&v| u32::from(v)).sum();
                 self.tile_mean[t0 + i] = total.div_ceil(n).min(255) as u8;
-            }
-            let whole = super::simd::reduce_tiles(
-                &self.row_min,
-                &self.row_max,
-                &self.row_sum,
-                &mut self.tile_min[t0..t0 + full],
-                &mut self.tile_max[t0..t0 + full],
-                &mut self.red_u16,
-            );
-            debug_assert_eq!(whole, full);
-            let n = rows * TILE as u32;
-            for (t, &total) in self.tile_mean[t0..t0 + full].iter_mut().zip(&self.red_u16) {
-                let total = u32::from(total);
-                // A whole tile (the common case) divides by a shift.
-                let mean = if n == (TILE * TILE) as u32 {
-                    (total + n - 1) >> (2 * TILE.trailing_zeros())
-                } else {
-                    total.div_ceil(n)
-                };
-                *t = mean.min(255) as u8;
             }
             self.row_min.fill(u8::MAX);
             self.row_max.fill(0);
@@ -400,20 +397,16 @@ impl ThresholdScratch {
             }
             let row = &self.diff[y * width..(y + 1) * width];
             let thr_row = &self.tile_thr[tile_row];
-            let near_sat = any_sat && {
-                let (r0, r1) = (
-                    y.saturating_sub(margin) / TILE,
-                    (y + margin).min(height - 1) / TILE,
-                );
-                (r0..=r1).any(|j| self.tile_saturated[j * tx..(j + 1) * tx].iter().any(|&s| s))
-            };
             super::simd::bits_above(row, thr_row, &mut self.bits);
-            if near_sat {
+            if any_sat {
+                // The tile rows within `margin` of this row.
                 let (r0, r1) = (
                     y.saturating_sub(margin) / TILE,
                     (y + margin).min(height - 1) / TILE,
                 );
-                self.mask_saturated(y, width, margin, r0, r1);
+                if (r0..=r1).any(|j| self.tile_saturated[j * tx..(j + 1) * tx].iter().any(|&s| s)) {
+                    self.mask_saturated(y, width, margin, r0, r1);
+                }
             }
             push_runs(y, width, &self.bits, &mut self.runs);
         }

@@ -3,7 +3,7 @@
 
 use retroloc_client::evaluate::{DetectionScore, ScoreSummary};
 use retroloc_sim::Scene;
-use retroloc_tests::{detect, detector_for};
+use retroloc_tests::{detect, detector_for, locate_in_scene};
 
 fn score(scene_name: &str, frames: usize, seed: u64) -> ScoreSummary {
     let scene = Scene::builtin(scene_name).expect("built-in scene");
@@ -44,7 +44,6 @@ fn two_floor_scene() {
 /// same pairs: (read, guided) summaries.
 fn two_floor_guided(frames: usize, seed: u64) -> (ScoreSummary, ScoreSummary) {
     use retroloc_core::detect::GrayFrame;
-    use retroloc_core::locate::locate_pair;
     use retroloc_core::pose::{Solver, SolverConfig};
     let scene = Scene::builtin("two-floor").expect("built-in scene");
     let mut detector = detector_for(&scene);
@@ -58,18 +57,8 @@ fn two_floor_guided(frames: usize, seed: u64) -> (ScoreSummary, ScoreSummary) {
         let on = GrayFrame::packed(&pair.on, w, h).expect("LED-on frame");
         let off = GrayFrame::packed(&pair.off, w, h).expect("LED-off frame");
         for (score, search) in [(&mut alone, false), (&mut guided, true)] {
-            let out = locate_pair(
-                &mut detector,
-                &mut solver,
-                &scene.map,
-                &scene.camera,
-                &on,
-                &off,
-                None,
-                None,
-                search,
-            )
-            .expect("locate");
+            let out = locate_in_scene(&mut detector, &mut solver, &scene, &on, &off, search)
+                .expect("locate");
             score.add(&pair.truth, &out.detections, 0.0);
         }
     }
