@@ -37,6 +37,9 @@ pub struct ComponentScratch {
     stats: Vec<(u32, [u16; 4])>,
     /// Components found by the last call, large enough to be candidates.
     pub components: Vec<Component>,
+    /// Run lists of earlier calls' components, emptied, for reuse (no
+    /// allocation per candidate per frame).
+    spare_runs: Vec<Vec<u32>>,
 }
 
 fn find(parent: &mut [u32], mut i: u32) -> u32 {
@@ -69,25 +72,29 @@ impl ComponentScratch {
         let g = u32::from(gap);
         for y in 0..rows {
             let (cur_a, cur_b) = (row_start[y] as usize, row_start[y + 1] as usize);
-            // Runs of one row closer than the gap.
-            for i in cur_a + 1..cur_b {
-                if u32::from(runs[i].x0) <= u32::from(runs[i - 1].x1) + 1 + g {
-                    union(&mut self.parent, i as u32, (i - 1) as u32);
+            // Runs of one row closer than the gap (the runs of a row are
+            // maximal, so without a gap they never touch).
+            if gap > 0 {
+                for i in cur_a + 1..cur_b {
+                    if u32::from(runs[i].x0) <= u32::from(runs[i - 1].x1) + 1 + g {
+                        union(&mut self.parent, i as u32, (i - 1) as u32);
+                    }
                 }
             }
             // Runs of the rows above, up to `gap` rows between.
             for k in 1..=(1 + gap as usize).min(y) {
                 let (prev_a, prev_b) = (row_start[y - k] as usize, row_start[y - k + 1] as usize);
-                let mut j = prev_a;
-                for i in cur_a..cur_b {
-                    let r = runs[i];
+                let prev = &runs[prev_a..prev_b];
+                let mut j = 0;
+                for (i, r) in runs[cur_a..cur_b].iter().enumerate() {
+                    let (from, to) = (u32::from(r.x0), u32::from(r.x1) + 1 + g);
                     // Skip runs of that row that end left of this one.
-                    while j < prev_b && u32::from(runs[j].x1) + 1 + g < u32::from(r.x0) {
+                    while j < prev.len() && u32::from(prev[j].x1) + 1 + g < from {
                         j += 1;
                     }
                     let mut q = j;
-                    while q < prev_b && u32::from(runs[q].x0) <= u32::from(r.x1) + 1 + g {
-                        union(&mut self.parent, i as u32, q as u32);
+                    while q < prev.len() && u32::from(prev[q].x0) <= to {
+                        union(&mut self.parent, (cur_a + i) as u32, (prev_a + q) as u32);
                         q += 1;
                     }
                 }
@@ -100,8 +107,15 @@ impl ComponentScratch {
         self.slot.resize(n, u32::MAX);
         self.stats.clear();
         self.run_slot.clear();
-        for (i, &r) in runs.iter().enumerate() {
-            let root = find(&mut self.parent, i as u32) as usize;
+        // A run's parent never has a greater index (a union links the
+        // greater root under the lesser), so one pass in index order
+        // flattens every run onto its root: its parent's is final already.
+        for i in 0..n {
+            let p = self.parent[i] as usize;
+            self.parent[i] = self.parent[p];
+        }
+        for (&r, &root) in runs.iter().zip(&self.parent) {
+            let root = root as usize;
             let s = match self.slot[root] {
                 u32::MAX => {
                     self.slot[root] = self.stats.len() as u32;
@@ -119,7 +133,10 @@ impl ComponentScratch {
             bbox[3] = bbox[3].max(r.y);
         }
         // Slot -> index of its component, or u32::MAX if too small.
-        self.components.clear();
+        for mut c in self.components.drain(..) {
+            c.runs.clear();
+            self.spare_runs.push(c.runs);
+        }
         for (pixels, bbox) in &mut self.stats {
             let c = Component {
                 pixels: *pixels,
@@ -128,7 +145,8 @@ impl ComponentScratch {
             };
             if c.width() >= min_side && c.height() >= min_side {
                 *pixels = self.components.len() as u32;
-                self.components.push(c);
+                let runs = self.spare_runs.pop().unwrap_or_default();
+                self.components.push(Component { runs, ..c });
             } else {
                 *pixels = u32::MAX;
             }
