@@ -5,14 +5,15 @@
 //! Compilers cannot turn a byte comparison into a bit mask well on their
 //! own (there is no portable movemask), nor fold eight neighbouring lanes,
 //! and the detector does both for every pixel of every frame. On x86-64
-//! (whose baseline has SSE2, so nothing is detected at run time) 16 pixels
-//! take a max, a compare and a movemask, and a vector's two tiles fold by
-//! three shifts; elsewhere portable versions give the same results. All
-//! are compiled and tested on every machine against plain comparisons and
-//! folds.
+//! (whose baseline has SSE2) 16 pixels take a max, a compare and a
+//! movemask, or 32 where the CPU has AVX2 (detected at run time), and a
+//! vector's two tiles fold by three shifts; elsewhere portable versions
+//! give the same results. All are compiled and tested on every machine
+//! against plain comparisons and folds (the x86-64 ones on x86-64).
 //!
-//! This module allows `unsafe` for the SSE2 intrinsics alone (their
-//! unaligned loads read 16-byte slices). The only other `unsafe` in the
+//! This module allows `unsafe` for the SSE2 and AVX2 intrinsics alone
+//! (their unaligned loads read 16- and 32-byte slices, and the AVX2 copy is
+//! called only after checking the CPU). The only other `unsafe` in the
 //! crate is the call into the AVX2 copy of the difference pass in
 //! `threshold.rs`, after checking that the CPU has AVX2.
 
@@ -25,7 +26,12 @@ const TILE: usize = 8;
 pub fn bits_above(row: &[u8], thr: &[u8], bits: &mut [u64]) {
     assert!(bits.len() >= row.len().div_ceil(64) && thr.len() >= row.len().div_ceil(TILE));
     #[cfg(target_arch = "x86_64")]
-    let done = bits_above_sse2(row, thr, bits);
+    let done = if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        unsafe { bits_above_avx2(row, thr, bits) }
+    } else {
+        bits_above_sse2(row, thr, bits)
+    };
     #[cfg(not(target_arch = "x86_64"))]
     let done = bits_above_words(row, thr, bits);
     // The pixels after the last whole 64: the plain comparison.
@@ -63,6 +69,58 @@ fn bits_above_sse2(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
             word |= u64::from(!below_or_at as u16) << (16 * q);
         }
         *out = word;
+    }
+    words
+}
+
+/// Whole 64-pixel words of [`bits_above`] with AVX2; returns how many.
+/// A word's eight thresholds, broadcast, are spread over its pixels by one
+/// byte shuffle per 32 pixels, so a word takes two compares and two
+/// movemasks.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bits_above_avx2(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
+    use std::arch::x86_64::{
+        __m256i, _mm256_cmpeq_epi8, _mm256_loadu_si256, _mm256_max_epu8, _mm256_movemask_epi8,
+        _mm256_set1_epi64x, _mm256_setr_epi8, _mm256_shuffle_epi8,
+    };
+    // Byte k of each 128-bit lane takes threshold k / 8 (low half of the
+    // word) or 4 + k / 8 (high half), from the broadcast thresholds.
+    #[rustfmt::skip]
+    let (spread_lo, spread_hi) = (
+        _mm256_setr_epi8(
+            0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1,
+            2, 2, 2, 2, 2, 2, 2, 2, 3, 3, 3, 3, 3, 3, 3, 3,
+        ),
+        _mm256_setr_epi8(
+            4, 4, 4, 4, 4, 4, 4, 4, 5, 5, 5, 5, 5, 5, 5, 5,
+            6, 6, 6, 6, 6, 6, 6, 6, 7, 7, 7, 7, 7, 7, 7, 7,
+        ),
+    );
+    let words = row.len() / 64;
+    for (w, (block, out)) in row.chunks_exact(64).zip(bits.iter_mut()).enumerate() {
+        let t = &thr[w * 8..w * 8 + 8];
+        let t8 = u64::from_le_bytes([t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[7]]);
+        let tv = _mm256_set1_epi64x(t8 as i64);
+        let (t_lo, t_hi) = (
+            _mm256_shuffle_epi8(tv, spread_lo),
+            _mm256_shuffle_epi8(tv, spread_hi),
+        );
+        // SAFETY: `block` is 64 bytes, so both unaligned 32-byte loads stay
+        // inside it.
+        let (d_lo, d_hi) = unsafe {
+            (
+                _mm256_loadu_si256(block.as_ptr().cast::<__m256i>()),
+                _mm256_loadu_si256(block[32..].as_ptr().cast::<__m256i>()),
+            )
+        };
+        // d <= t exactly where max(d, t) == t.
+        let at_most_lo = _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(d_lo, t_lo), t_lo));
+        let at_most_hi = _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(d_hi, t_hi), t_hi));
+        *out = !(u64::from(at_most_lo as u32) | (u64::from(at_most_hi as u32) << 32));
     }
     words
 }
@@ -253,6 +311,13 @@ mod tests {
             let whole = bits_above_words(&row, &thr, &mut words);
             assert_eq!(whole, width / 64);
             assert_eq!(words[..whole], want[..whole], "width {width}");
+            // The SSE2 version, which AVX2 machines do not run otherwise.
+            #[cfg(target_arch = "x86_64")]
+            {
+                let mut words = vec![0u64; width.div_ceil(64)];
+                assert_eq!(bits_above_sse2(&row, &thr, &mut words), whole);
+                assert_eq!(words[..whole], want[..whole], "width {width}");
+            }
         }
     }
 
@@ -266,6 +331,12 @@ mod tests {
             let mut bits = vec![0u64; 4];
             bits_above(&row, &thr, &mut bits);
             assert_eq!(bits, plain(&row, &thr), "threshold {t}");
+            #[cfg(target_arch = "x86_64")]
+            {
+                let mut words = vec![0u64; 4];
+                bits_above_sse2(&row, &thr, &mut words);
+                assert_eq!(words, plain(&row, &thr), "SSE2, threshold {t}");
+            }
         }
     }
 
