@@ -499,48 +499,45 @@ fn across(v: &[u8], out: &mut [u8], f: impl Fn(u8, u8) -> u8) {
 }
 
 /// Appends the runs of set bits of row `y` (`width` pixels) in column
-/// order; the run ends are the bits' changes, found by counting zeros.
+/// order. A run starts where a bit is set and the one before it is not, and
+/// ends before the first clear bit after it: the changes between
+/// neighbouring bits, one XOR a word, are visited set bit by set bit, so an
+/// empty word costs a few instructions and a run two.
 fn push_runs(y: usize, width: usize, bits: &[u64], runs: &mut Vec<Run>) {
-    let mut open: Option<u16> = None;
+    // The bit before the current word (the row's first pixel has a clear
+    // one before it).
+    let mut carry = 0u64;
+    let mut x0 = 0u16;
     for (bi, &word) in bits.iter().enumerate() {
         let base = bi * 64;
+        if base >= width {
+            break;
+        }
         let len = (width - base).min(64);
-        let valid = if len == 64 {
-            u64::MAX
+        let word = if len == 64 {
+            word
         } else {
-            (1u64 << len) - 1
+            word & ((1u64 << len) - 1)
         };
-        let mut pos = 0usize;
-        while pos < 64 {
-            let from = u64::MAX << pos;
-            match open {
-                // The open run ends before the first clear bit.
-                Some(x0) => {
-                    let z = !word & valid & from;
-                    if z == 0 {
-                        break;
-                    }
-                    pos = z.trailing_zeros() as usize;
-                    runs.push(Run {
-                        y: y as u16,
-                        x0,
-                        x1: (base + pos - 1) as u16,
-                    });
-                    open = None;
-                }
-                // A run starts at the next set bit.
-                None => {
-                    let b = word & valid & from;
-                    if b == 0 {
-                        break;
-                    }
-                    pos = b.trailing_zeros() as usize;
-                    open = Some((base + pos) as u16);
-                }
+        let mut changes = word ^ ((word << 1) | carry);
+        while changes != 0 {
+            let pos = changes.trailing_zeros() as usize;
+            changes &= changes - 1;
+            if (word >> pos) & 1 == 1 {
+                x0 = (base + pos) as u16;
+            } else {
+                runs.push(Run {
+                    y: y as u16,
+                    x0,
+                    x1: (base + pos - 1) as u16,
+                });
             }
         }
+        // A partial last word was masked, so a run reaching the row's end
+        // closed at its first masked bit above.
+        carry = word >> 63;
     }
-    if let Some(x0) = open {
+    if carry == 1 {
         runs.push(Run {
             y: y as u16,
             x0,
@@ -684,6 +681,58 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn runs_are_the_stretches_of_set_bits() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        for width in [1usize, 2, 63, 64, 65, 127, 128, 129, 640, 641] {
+            for density in [1u64, 4, 8, 12, 15] {
+                let mut bits = vec![0u64; width.div_ceil(64)];
+                let mut set = vec![false; width];
+                for (x, s) in set.iter_mut().enumerate() {
+                    seed = seed
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    *s = (seed >> 60) < density;
+                    bits[x / 64] |= u64::from(*s) << (x % 64);
+                }
+                let mut want = Vec::new();
+                let mut x = 0;
+                while x < width {
+                    if set[x] {
+                        let x0 = x;
+                        while x < width && set[x] {
+                            x += 1;
+                        }
+                        want.push(Run {
+                            y: 3,
+                            x0: x0 as u16,
+                            x1: (x - 1) as u16,
+                        });
+                    } else {
+                        x += 1;
+                    }
+                }
+                let mut got = Vec::new();
+                push_runs(3, width, &bits, &mut got);
+                assert_eq!(got, want, "width {width}, density {density}");
+            }
+        }
+        // All set, all clear.
+        let mut got = Vec::new();
+        push_runs(0, 130, &[u64::MAX; 3], &mut got);
+        assert_eq!(
+            got,
+            vec![Run {
+                y: 0,
+                x0: 0,
+                x1: 129
+            }]
+        );
+        got.clear();
+        push_runs(0, 130, &[0; 3], &mut got);
+        assert!(got.is_empty());
     }
 
     #[test]
