@@ -51,14 +51,29 @@ pub fn hull(c: &Component, runs: &[Run], pts: &mut Vec<Point2<f64>>, out: &mut V
         out.extend_from_slice(pts);
         return;
     }
-    for &p in pts.iter() {
+    // Points come in pairs, (left, right) per level. The first chain runs
+    // down the right side, the second up the left: a middle level's left
+    // point lies left of its right point, so it is never a vertex of the
+    // right chain (and likewise), and each chain skips the other side's
+    // points. The coordinates are half-integers, so every cross product is
+    // exact and the hull, its start and its order are those of the chain
+    // over all points.
+    let last = pts.len() - 1;
+    let middle = |k: usize| k >= 2 && k < last - 1;
+    for (k, &p) in pts.iter().enumerate() {
+        if middle(k) && k % 2 == 0 {
+            continue;
+        }
         while out.len() >= 2 && cross(out[out.len() - 2], out[out.len() - 1], p) <= 0.0 {
             out.pop();
         }
         out.push(p);
     }
     let lower = out.len() + 1;
-    for &p in pts.iter().rev().skip(1) {
+    for (k, &p) in pts.iter().enumerate().rev().skip(1) {
+        if middle(k) && k % 2 == 1 {
+            continue;
+        }
         while out.len() >= lower && cross(out[out.len() - 2], out[out.len() - 1], p) <= 0.0 {
             out.pop();
         }
@@ -266,6 +281,73 @@ mod tests {
             .collect();
         let (q, _) = quad_corners(&sq).unwrap();
         assert!(uncut_corner(&q, &sq, 2.0).is_none());
+    }
+
+    /// Andrew's monotone chain over every point, as `hull` ran before it
+    /// skipped each chain's far side.
+    fn chain_over_all(pts: &[Point2<f64>]) -> Vec<Point2<f64>> {
+        let mut out: Vec<Point2<f64>> = Vec::new();
+        if pts.len() < 3 {
+            return pts.to_vec();
+        }
+        for &p in pts {
+            while out.len() >= 2 && cross(out[out.len() - 2], out[out.len() - 1], p) <= 0.0 {
+                out.pop();
+            }
+            out.push(p);
+        }
+        let lower = out.len() + 1;
+        for &p in pts.iter().rev().skip(1) {
+            while out.len() >= lower && cross(out[out.len() - 2], out[out.len() - 1], p) <= 0.0 {
+                out.pop();
+            }
+            out.push(p);
+        }
+        out.pop();
+        out
+    }
+
+    #[test]
+    fn the_hull_is_the_chain_over_all_row_ends() {
+        // Random blobs (several runs a row, rows of any width, some rows
+        // missing), their hull against the chain over every row end.
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = |m: u64| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 33) % m
+        };
+        for _ in 0..500 {
+            let rows = 1 + next(40) as u16;
+            let mut runs = Vec::new();
+            for y in 0..rows {
+                if next(8) == 0 {
+                    continue;
+                }
+                let mut x = next(30) as u16;
+                for _ in 0..1 + next(3) {
+                    let len = next(25) as u16;
+                    runs.push(Run {
+                        y,
+                        x0: x,
+                        x1: x + len,
+                    });
+                    x += len + 2 + next(10) as u16;
+                }
+            }
+            if runs.is_empty() {
+                continue;
+            }
+            let c = Component {
+                pixels: 0,
+                bbox: [0, 0, 0, 0],
+                runs: (0..runs.len() as u32).collect(),
+            };
+            let (mut pts, mut out) = (Vec::new(), Vec::new());
+            hull(&c, &runs, &mut pts, &mut out);
+            assert_eq!(out, chain_over_all(&pts), "{runs:?}");
+        }
     }
 
     #[test]
