@@ -26,6 +26,19 @@ pub fn round_i64(x: f64) -> i64 {
     t + i64::from(r >= 0.5) - i64::from(r <= -0.5)
 }
 
+/// The 2 x 2 pixels of `f` from `(x0, y0)` to `(x0 + 1, y0 + 1)`, in the
+/// order top-left, top-right, bottom-left, bottom-right; both must lie in
+/// the frame. One slice of the buffer spans the four, so one bounds check
+/// covers them (four `row` slices took four, each with its own overflow
+/// test).
+#[inline]
+fn square(f: &GrayFrame<'_>, x0: usize, y0: usize) -> [u8; 4] {
+    let stride = f.stride();
+    let start = y0 * stride + x0;
+    let span = &f.data()[start..start + stride + 2];
+    [span[0], span[1], span[stride], span[stride + 1]]
+}
+
 /// Gamma lookup plus the two frames: the linear difference at any pixel.
 #[derive(Debug, Clone, Copy)]
 pub struct LinearDiff<'a> {
@@ -118,20 +131,16 @@ impl<'a> LinearDiff<'a> {
             return None;
         }
         let (x0, y0) = (xi as usize, yi as usize);
-        let pair = |f: &GrayFrame<'a>, y: usize| -> [u8; 2] {
-            let r = f.row(y);
-            [r[x0], r[x0 + 1]]
-        };
-        let (a0, b0) = (pair(&self.on, y0), pair(&self.off, y0));
-        let (a1, b1) = (pair(&self.on, y0 + 1), pair(&self.off, y0 + 1));
-        if a0.contains(&u8::MAX) || a1.contains(&u8::MAX) {
+        let [a00, a10, a01, a11] = square(&self.on, x0, y0);
+        if [a00, a10, a01, a11].contains(&u8::MAX) {
             return None;
         }
+        let [b00, b10, b01, b11] = square(&self.off, x0, y0);
         let l = self.lut;
-        let v00 = l[a0[0] as usize] - l[b0[0] as usize];
-        let v10 = l[a0[1] as usize] - l[b0[1] as usize];
-        let v01 = l[a1[0] as usize] - l[b1[0] as usize];
-        let v11 = l[a1[1] as usize] - l[b1[1] as usize];
+        let v00 = l[a00 as usize] - l[b00 as usize];
+        let v10 = l[a10 as usize] - l[b10 as usize];
+        let v01 = l[a01 as usize] - l[b01 as usize];
+        let v11 = l[a11 as usize] - l[b11 as usize];
         let top = v00 + (v10 - v00) * ax;
         let bottom = v01 + (v11 - v01) * ax;
         Some(top + (bottom - top) * ay)
