@@ -254,10 +254,51 @@ fn band_points(e: f64, out: f64) -> impl Iterator<Item = (f64, f64)> {
 }
 
 /// The upper median (the element at `len / 2` in sorted order), by
-/// selection; reorders `v`.
+/// selection; may reorder `v`.
 fn median(v: &mut [f32]) -> f32 {
     let mid = v.len() / 2;
+    if v.len() <= RANK_SELECT_MAX {
+        if let Some(m) = rank_select(v, mid) {
+            return m;
+        }
+    }
     *v.select_nth_unstable_by(mid, f32::total_cmp).1
+}
+
+/// Most values [`rank_select`] takes (a read's gaps up to a 5 x 5 grid, its
+/// frame and band samples).
+const RANK_SELECT_MAX: usize = 64;
+
+/// An integer that orders as `x` does under `f32::total_cmp` (the same
+/// key that comparison computes), so equal keys are equal bits.
+#[inline]
+fn total_order_key(x: f32) -> i32 {
+    let bits = x.to_bits() as i32;
+    bits ^ (((bits >> 31) as u32) >> 1) as i32
+}
+
+/// The element of `v` (at most [`RANK_SELECT_MAX`] long) at index `k` of
+/// its `total_cmp` order: the value with at most `k` values below it and
+/// more than `k` at or below it, which is unique. Counting every value's
+/// rank is quadratic, but over so few it is a handful of vector compares
+/// a value and, unlike a quickselect, has no data-dependent branch but the
+/// one that stops it. `None` only if `v` is too long or `k` out of range.
+fn rank_select(v: &[f32], k: usize) -> Option<f32> {
+    let mut keys = [0i32; RANK_SELECT_MAX];
+    let keys = keys.get_mut(..v.len())?;
+    for (key, &x) in keys.iter_mut().zip(v) {
+        *key = total_order_key(x);
+    }
+    let keys = &*keys;
+    let at = keys.iter().position(|&candidate| {
+        let (mut below, mut at_or_below) = (0u32, 0u32);
+        for &other in keys {
+            below += u32::from(other < candidate);
+            at_or_below += u32::from(other <= candidate);
+        }
+        below as usize <= k && k < at_or_below as usize
+    })?;
+    Some(v[at])
 }
 
 /// The finite values of `v`, in order, copied to the front of `out`.
@@ -501,7 +542,11 @@ impl GridSampler<'_> {
             }
             margin = margin.min(f64::from(threshold - g) / half_contrast);
         }
-        let mut sampled = CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
+        // The grid's size is checked before any cell is read, as ever;
+        // the cells' bits are gathered without a branch each and set at
+        // once.
+        CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
+        let mut bits = 0u64;
         let centres_px = &mut points.centres_px;
         for r in 0..n {
             for c in 0..n {
@@ -515,10 +560,11 @@ impl GridSampler<'_> {
                 centres_px[(r * n + c) as usize] = q;
                 let v = self.img.sample(q.x, q.y).ok_or(DecodeFailure::OutOfImage)?;
                 let (threshold, half_contrast) = local(x, y);
-                sampled.set(r, c, v > threshold);
+                bits |= u64::from(v > threshold) << (r * n + c);
                 margin = margin.min(f64::from((v - threshold).abs()) / half_contrast);
             }
         }
+        let sampled = CellGrid::from_bits(n, bits).map_err(|_| DecodeFailure::CornerRule)?;
         let margin = margin.clamp(0.0, 1.0);
         if margin < params.min_margin {
             return Err(DecodeFailure::LowMargin);
@@ -567,37 +613,44 @@ impl GridSampler<'_> {
         let floor = read.gap_level + 0.25 * (read.frame_level - read.gap_level);
         let (cx, cy) = (round_i64(centre.x), round_i64(centre.y));
         // Sums over the pixels above the floor, positions relative to the
-        // window's centre: weights, weighted positions, and the count and
-        // squared positions of the pixels themselves (for the spread about
-        // the mean, without keeping them).
+        // window's centre: weights and weighted positions (f64), and the
+        // count and the sums of positions and squared positions of the
+        // pixels themselves (for the spread about the mean, without keeping
+        // them). Those are integers: summed as such, they are the very
+        // values the f64 sums held (every partial sum below 2^53 is exact).
         let (mut sw, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
-        let (mut n, mut s1x, mut s1y, mut s2) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        let (mut n, mut s1x, mut s1y, mut s2) = (0i64, 0i64, 0i64, 0i64);
         let lut = self.img.lut();
         let side = (2 * hw + 1) as usize;
         for dy in -hw..=hw {
-            // The whole window must lie inside the image, unsaturated.
+            // The whole window must lie inside the image, unsaturated: a
+            // saturated pixel is noted on the way through the row rather
+            // than searched for before it.
             let (on, off) = self.img.rows(cx - hw, cy + dy, side)?;
-            if on.contains(&u8::MAX) {
-                return None;
-            }
-            let (mut rw, mut rx, mut rn, mut r1x, mut r2x) =
-                (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            let mut saturated = false;
+            let (mut rw, mut rx) = (0.0f64, 0.0f64);
+            let (mut rn, mut r1x, mut r2x) = (0i64, 0i64, 0i64);
             for ((&a, &b), dx) in on.iter().zip(off).zip(-hw..=hw) {
+                saturated |= a == u8::MAX;
                 let v = lut[a as usize] - lut[b as usize];
                 let w = f64::from(v - floor).max(0.0);
-                if w > 0.0 {
-                    let dx = dx as f64;
-                    rw += w;
-                    rx += w * dx;
-                    rn += 1.0;
-                    r1x += dx;
-                    r2x += dx * dx;
-                }
+                // Without a branch (whether a pixel clears the floor is
+                // data, mispredicted at the blob's edges): a pixel below
+                // adds a zero weight, which leaves the f64 sums as they
+                // were (they never hold -0), and nothing to the counts.
+                let above = i64::from(w > 0.0);
+                rw += w;
+                rx += w * dx as f64;
+                rn += above;
+                r1x += above * dx;
+                r2x += above * dx * dx;
             }
-            let dy = dy as f64;
+            if saturated {
+                return None;
+            }
             sw += rw;
             sx += rx;
-            sy += rw * dy;
+            sy += rw * dy as f64;
             n += rn;
             s1x += r1x;
             s1y += rn * dy;
@@ -612,6 +665,7 @@ impl GridSampler<'_> {
             return None;
         }
         // Centroid noise: each pixel's noise moves it by (position - mean)/sum.
+        let (n, s1x, s1y, s2) = (n as f64, s1x as f64, s1y as f64, s2 as f64);
         let spread2 = (s2 - 2.0 * (mx * s1x + my * s1y) + n * (mx * mx + my * my)).max(0.0);
         let sigma = (f64::from(read.noise) * (spread2 / 2.0).sqrt() / sw).max(0.03);
         Some((m, sigma))
@@ -928,6 +982,37 @@ mod tests {
         let q = FramePlane::fit(&w, &at, 50.0);
         assert!(q.b.abs() < 1.0 && q.c.abs() < 1.0, "{q:?}");
         assert_eq!(q.a, 50.0);
+    }
+
+    #[test]
+    fn the_median_is_the_element_a_full_sort_puts_in_the_middle() {
+        // Ties, both zeros, infinities and a NaN, odd and even lengths,
+        // and lengths either side of the rank selection's limit.
+        let mut state = 12345u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 8
+        };
+        let specials = [0.0, -0.0, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 1.5];
+        for len in 1..=80usize {
+            for round in 0..20 {
+                let v: Vec<f32> = (0..len)
+                    .map(|_| {
+                        let r = next();
+                        if round % 4 == 0 && r % 5 == 0 {
+                            specials[(r / 5) as usize % specials.len()]
+                        } else {
+                            (r % 9) as f32 - 4.0 + if round % 2 == 0 { 0.25 } else { 0.0 }
+                        }
+                    })
+                    .collect();
+                let mut sorted = v.clone();
+                sorted.sort_by(f32::total_cmp);
+                let mut scratch = v.clone();
+                let m = median(&mut scratch);
+                assert_eq!(m.to_bits(), sorted[len / 2].to_bits(), "{v:?}");
+            }
+        }
     }
 
     #[test]
