@@ -78,11 +78,22 @@ impl Distortion {
     /// Radial factor and its derivative with respect to r^2.
     #[inline]
     fn radial(&self, r2: f64) -> (f64, f64) {
+        if self.is_rational() {
+            self.radial_of::<true>(r2)
+        } else {
+            self.radial_of::<false>(r2)
+        }
+    }
+
+    /// [`Self::radial`] for the model chosen at compile time, so that a loop
+    /// over many points holds no branch on it.
+    #[inline(always)]
+    fn radial_of<const RATIONAL: bool>(&self, r2: f64) -> (f64, f64) {
         let r4 = r2 * r2;
         let r6 = r4 * r2;
         let num = 1.0 + self.k1 * r2 + self.k2 * r4 + self.k3 * r6;
         let dnum = self.k1 + 2.0 * self.k2 * r2 + 3.0 * self.k3 * r4;
-        if !self.is_rational() {
+        if !RATIONAL {
             // The common polynomial model: no divisions (this runs for
             // every point of every projection and undistortion).
             return (num, dnum);
@@ -109,20 +120,67 @@ impl Distortion {
     /// scanline, and the call's spills cost about as much as its work).
     #[inline(always)]
     pub fn distort_with_jacobian(&self, p: Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
-        let (x, y) = (p.x, p.y);
+        let [dx, dy, j11, j12, j22] = self.distort_parts(p.x, p.y, |r2| self.radial(r2));
+        // The Jacobian is symmetric: both off-diagonal entries are the same
+        // expression.
+        (Vector2::new(dx, dy), Matrix2::new(j11, j12, j12, j22))
+    }
+
+    /// [`Self::distort_with_jacobian`] of every lane `i` of `x`, `y` (the
+    /// ideal points; all slices of one length): the distorted point into
+    /// `d[0][i]`, `d[1][i]`, the Jacobian's entries m11, m12 (= m21), m22
+    /// into `j[0][i]`, `j[1][i]`, `j[2][i]`. Each lane runs the scalar
+    /// function's operations in its order (bit-identical results); the
+    /// loop has no branch, so it vectorizes. Always inlined, so it is
+    /// compiled for the caller's instruction set.
+    #[inline(always)]
+    pub fn distort_with_jacobian_lanes(
+        &self,
+        x: &[f64],
+        y: &[f64],
+        d: [&mut [f64]; 2],
+        j: [&mut [f64]; 3],
+    ) {
+        if self.is_rational() {
+            self.distort_lanes_of::<true>(x, y, d, j);
+        } else {
+            self.distort_lanes_of::<false>(x, y, d, j);
+        }
+    }
+
+    /// [`Self::distort_with_jacobian_lanes`] for one model.
+    #[inline(always)]
+    fn distort_lanes_of<const RATIONAL: bool>(
+        &self,
+        x: &[f64],
+        y: &[f64],
+        [dx, dy]: [&mut [f64]; 2],
+        [j11, j12, j22]: [&mut [f64]; 3],
+    ) {
+        // One length for all, so the loop's bounds checks fold away.
+        let n = x.len();
+        let (y, dx, dy) = (&y[..n], &mut dx[..n], &mut dy[..n]);
+        let (j11, j12, j22) = (&mut j11[..n], &mut j12[..n], &mut j22[..n]);
+        for i in 0..n {
+            let [a, b, c, e, f] =
+                self.distort_parts(x[i], y[i], |r2| self.radial_of::<RATIONAL>(r2));
+            (dx[i], dy[i], j11[i], j12[i], j22[i]) = (a, b, c, e, f);
+        }
+    }
+
+    /// The arithmetic of [`Self::distort_with_jacobian`] at `(x, y)`, with
+    /// the radial factor from `radial`: `[x', y', m11, m12, m22]`.
+    #[inline(always)]
+    fn distort_parts(&self, x: f64, y: f64, radial: impl Fn(f64) -> (f64, f64)) -> [f64; 5] {
         let r2 = x * x + y * y;
-        let (k, dk) = self.radial(r2);
-        let d = Vector2::new(
+        let (k, dk) = radial(r2);
+        [
             x * k + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x),
             y * k + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y,
-        );
-        let j = Matrix2::new(
             k + 2.0 * x * x * dk + 2.0 * self.p1 * y + 6.0 * self.p2 * x,
             2.0 * x * y * dk + 2.0 * self.p1 * x + 2.0 * self.p2 * y,
-            2.0 * x * y * dk + 2.0 * self.p1 * x + 2.0 * self.p2 * y,
             k + 2.0 * y * y * dk + 6.0 * self.p1 * y + 2.0 * self.p2 * x,
-        );
-        (d, j)
+        ]
     }
 
     /// The largest ideal radius (r = |(x, y)|, up to `limit`) below which the

@@ -10,7 +10,7 @@
 
 use nalgebra::{Matrix2, Point2, Vector2};
 
-use super::lens::Lens;
+use super::lens::{BATCH, Lens, NearBatch};
 use super::linear::{LinearDiff, round_i64};
 
 /// A line `n . p = d` in ideal coordinates, `n` a unit normal pointing into
@@ -92,6 +92,37 @@ pub struct EdgeScratch {
     residuals: Vec<f64>,
     /// The residuals' bit patterns, reordered to find their median.
     sorted: Vec<u64>,
+    /// A side's scanlines in lanes: [`ScanLanes`].
+    lanes: Box<ScanLanes>,
+}
+
+/// A side's scanlines, one lane each, in the three phases of
+/// [`EdgeScratch::scan_side`].
+#[derive(Debug)]
+struct ScanLanes {
+    /// The points on the straight side (ideal), their pixels and the
+    /// distortion's Jacobian there; after the pixel reads, the lanes that
+    /// found an edge point packed at the front.
+    near: NearBatch,
+    /// Each scanline's origin pixel (x, y).
+    origin: [[i64; BATCH]; 2],
+    /// The packed lanes' edge points in pixels (x, y), their strength and
+    /// their scanline.
+    found_px: [[f64; BATCH]; 2],
+    found_weight: [f64; BATCH],
+    found_scanline: [u8; BATCH],
+}
+
+impl Default for ScanLanes {
+    fn default() -> Self {
+        ScanLanes {
+            near: NearBatch::default(),
+            origin: [[0; BATCH]; 2],
+            found_px: [[0.0; BATCH]; 2],
+            found_weight: [0.0; BATCH],
+            found_scanline: [0; BATCH],
+        }
+    }
 }
 
 /// Peak offset in (-0.5, 0.5) of three samples around a maximum: Gaussian
@@ -245,18 +276,19 @@ impl EdgeScratch {
                 let line = line?;
                 new_lines[side] = Some(line);
             }
-            let Some(l) = new_lines.iter().copied().collect::<Option<Vec<Line>>>() else {
+            let [Some(l0), Some(l1), Some(l2), Some(l3)] = new_lines else {
                 return Err(EdgeFailure::Degenerate);
             };
+            let l = [l0, l1, l2, l3];
             for k in 0..4 {
                 ideal[k] = intersect(&l[(k + 3) % 4], &l[k]).ok_or(EdgeFailure::Degenerate)?;
             }
             lines = new_lines;
         }
-        let Some(l) = lines.iter().copied().collect::<Option<Vec<Line>>>() else {
+        let [Some(l0), Some(l1), Some(l2), Some(l3)] = lines else {
             return Err(EdgeFailure::Degenerate);
         };
-        let lines = [l[0], l[1], l[2], l[3]];
+        let lines = [l0, l1, l2, l3];
         let mut sigma_px = [0.0; 4];
         let mut corners_px = [Point2::origin(); 4];
         for k in 0..4 {
@@ -333,32 +365,40 @@ impl EdgeScratch {
         // Per scanline: 0 no edge point, 1 a point, 2 the profile holds
         // saturated pixels (a lamp beside the frame: nothing to read, but
         // not a sign of an occluder).
-        let mut status = [0u8; 64];
+        let mut status = [0u8; BATCH];
         let samples = samples.min(status.len());
-        for (s, st) in status.iter_mut().take(samples).enumerate() {
+        let lanes = &mut *self.lanes;
+        // Follow the straight ideal line, so the curved image of the edge
+        // is tracked through the distortion: the scanlines' points on it,
+        // their pixels and Jacobians, lane by lane.
+        let [qx, qy] = &mut lanes.near.ideal;
+        for s in 0..samples {
             let f = (margin + (len_px - 2.0 * margin) * (s as f64 + 0.5) / samples as f64) / len_px;
-            // Follow the straight ideal line, so the curved image of the edge
-            // is tracked through the distortion.
-            let q = a + (b - a) * f;
-            let (p, jac) = lens.to_pixel_jacobian(q);
-            let scan = if horizontal {
-                scan_one::<true>(p, t_px, r, half_taps, img, params)
-            } else {
-                scan_one::<false>(p, t_px, r, half_taps, img, params)
-            };
-            match scan {
-                Scan::Point(pt, weight) => {
-                    // The point lies a few pixels from `p` on the scanline:
-                    // undistorted from `q` through the Jacobian there.
-                    if let Some(id) = lens.to_ideal_near(pt, q, p, &jac) {
-                        self.points.push(EdgePoint { ideal: id, weight });
-                        *st = 1;
-                    }
-                }
-                Scan::Saturated => *st = 2,
-                Scan::Nothing => {}
-            }
+            (qx[s], qy[s]) = (a.x + (b.x - a.x) * f, a.y + (b.y - a.y) * f);
         }
+        lens.to_pixel_jacobian_batch(&mut lanes.near, samples);
+        let found = if horizontal {
+            lanes.read_scanlines::<true>(samples, t_px, r, half_taps, img, params, &mut status)
+        } else {
+            lanes.read_scanlines::<false>(samples, t_px, r, half_taps, img, params, &mut status)
+        };
+        // The points lie a few pixels from their scanline's `p`:
+        // undistorted from its `q` through the Jacobian there.
+        let ScanLanes {
+            near,
+            found_px: [fx, fy],
+            found_weight,
+            found_scanline,
+            ..
+        } = lanes;
+        let points = &mut self.points;
+        lens.to_ideal_near_batch(near, &fx[..found], &fy[..found], |i, ideal| {
+            points.push(EdgePoint {
+                ideal,
+                weight: found_weight[i],
+            });
+            status[usize::from(found_scanline[i])] = 1;
+        });
         let status = &status[..samples];
         let saturated = status.iter().filter(|&&v| v == 2).count();
         scan.attempted = samples - saturated;
@@ -499,6 +539,51 @@ struct SideScan {
     along_px: Option<Vector2<f64>>,
 }
 
+impl ScanLanes {
+    /// Reads the first `samples` scanlines (the side running along `t_px`,
+    /// more along x than y if `HORIZONTAL`), their pixels and Jacobians in
+    /// `near`: marks those through saturated pixels in `status`, packs
+    /// those that found an edge point at the front of `near` and the
+    /// `found_*` lanes, and returns how many did.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn read_scanlines<const HORIZONTAL: bool>(
+        &mut self,
+        samples: usize,
+        t_px: Vector2<f64>,
+        r: i64,
+        half_taps: usize,
+        img: &LinearDiff<'_>,
+        params: &EdgeParams,
+        status: &mut [u8; BATCH],
+    ) -> usize {
+        let samples = samples.min(BATCH);
+        // The origins first, lane by lane, so that no scanline's reads wait
+        // on its own rounding and division.
+        let [px, py] = &self.near.px;
+        let [ox, oy] = &mut self.origin;
+        for s in 0..samples {
+            (ox[s], oy[s]) = scan_origin::<HORIZONTAL>(Point2::new(px[s], py[s]), t_px);
+        }
+        let mut found = 0;
+        for (s, st) in status.iter_mut().enumerate().take(samples) {
+            let origin = (self.origin[0][s], self.origin[1][s]);
+            match scan_one::<HORIZONTAL>(origin, t_px, r, half_taps, img, params) {
+                Scan::Point(pt, weight) => {
+                    self.near.move_lane(s, found);
+                    (self.found_px[0][found], self.found_px[1][found]) = (pt.x, pt.y);
+                    self.found_weight[found] = weight;
+                    self.found_scanline[found] = s as u8;
+                    found += 1;
+                }
+                Scan::Saturated => *st = 2,
+                Scan::Nothing => {}
+            }
+        }
+        found
+    }
+}
+
 /// What one scanline gave.
 enum Scan {
     /// The steepest inward rise: its position in pixels and its size.
@@ -509,13 +594,28 @@ enum Scan {
     Nothing,
 }
 
-/// One scanline through pixel position `p` across an edge running along
-/// `t_px`, down a column if `HORIZONTAL` (the edge runs more along x than
-/// y), else along a row: the position of the steepest inward rise and its
-/// size. (A side's scanlines all run one way: one copy for each, so neither
-/// computes the other's geometry.)
+/// The pixel a scanline through pixel position `p` across an edge running
+/// along `t_px` starts from (see [`scan_one`]): on the integer column (row)
+/// nearest `p`, the predicted crossing moved along the edge direction.
+#[inline(always)]
+fn scan_origin<const HORIZONTAL: bool>(p: Point2<f64>, t_px: Vector2<f64>) -> (i64, i64) {
+    let (cx, cy) = if HORIZONTAL {
+        let x = round_i64(p.x) as f64;
+        (x, p.y + (x - p.x) * t_px.y / t_px.x)
+    } else {
+        let y = round_i64(p.y) as f64;
+        (p.x + (y - p.y) * t_px.x / t_px.y, y)
+    };
+    (round_i64(cx), round_i64(cy))
+}
+
+/// One scanline from pixel `(x0, y0)` (from [`scan_origin`]) across an edge
+/// running along `t_px`, down a column if `HORIZONTAL` (the edge runs more
+/// along x than y), else along a row: the position of the steepest inward
+/// rise and its size. (A side's scanlines all run one way: one copy for
+/// each, so neither computes the other's geometry.)
 fn scan_one<const HORIZONTAL: bool>(
-    p: Point2<f64>,
+    (x0, y0): (i64, i64),
     t_px: Vector2<f64>,
     r: i64,
     half_taps: usize,
@@ -532,16 +632,6 @@ fn scan_one<const HORIZONTAL: bool>(
     } else {
         (if inward.x >= 0.0 { 1 } else { -1 }, 0i64)
     };
-    // The scanline through the integer column (row) nearest p, with the
-    // predicted crossing moved along the edge direction.
-    let (cx, cy) = if horizontal {
-        let x = round_i64(p.x) as f64;
-        (x, p.y + (x - p.x) * t_px.y / t_px.x)
-    } else {
-        let y = round_i64(p.y) as f64;
-        (p.x + (y - p.y) * t_px.x / t_px.y, y)
-    };
-    let (x0, y0) = (round_i64(cx), round_i64(cy));
     let n = (2 * r + 1) as usize;
     let mut vals = [0f32; 16];
     if n + 1 > vals.len() {

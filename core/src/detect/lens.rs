@@ -19,6 +19,66 @@ pub struct Lens {
     height: usize,
 }
 
+/// Most points a [`NearBatch`] holds (a side's scanlines).
+pub const BATCH: usize = 64;
+
+/// A batch of points known in ideal and pixel coordinates, with the
+/// distortion's Jacobian at each: [`Lens::to_pixel_jacobian`] and
+/// [`Lens::to_ideal_near`] for many points at once. One lane a point, in
+/// structure-of-arrays form, so that the lens arithmetic runs in branch-free
+/// loops that vectorize; each lane does the scalar functions' operations in
+/// their order, so the results are bit-identical to theirs.
+#[derive(Debug, Clone)]
+pub struct NearBatch {
+    /// Ideal coordinates, x then y.
+    pub ideal: [[f64; BATCH]; 2],
+    /// Pixel positions, x then y (from [`Lens::to_pixel_jacobian_batch`]).
+    pub px: [[f64; BATCH]; 2],
+    /// The Jacobian's entries m11, m12 (= m21), m22.
+    jac: [[f64; BATCH]; 3],
+    /// Scratch of [`Lens::to_ideal_near_batch`]: the Newton step's start,
+    /// its target, the distortion there and its Jacobian.
+    start: [[f64; BATCH]; 2],
+    target: [[f64; BATCH]; 2],
+    start_dist: [[f64; BATCH]; 2],
+    start_jac: [[f64; BATCH]; 3],
+    /// Per lane: bit 0 set if it falls back to [`Lens::to_ideal`], bit 1
+    /// if the Newton step's Jacobian is singular.
+    outcome: [u8; BATCH],
+}
+
+impl Default for NearBatch {
+    fn default() -> Self {
+        let lanes = [0.0; BATCH];
+        NearBatch {
+            ideal: [lanes; 2],
+            px: [lanes; 2],
+            jac: [lanes; 3],
+            start: [lanes; 2],
+            target: [lanes; 2],
+            start_dist: [lanes; 2],
+            start_jac: [lanes; 3],
+            outcome: [0; BATCH],
+        }
+    }
+}
+
+impl NearBatch {
+    /// Copies lane `from` (ideal, pixel, Jacobian) to lane `to`, to pack the
+    /// lanes still wanted at the front.
+    #[inline]
+    pub fn move_lane(&mut self, from: usize, to: usize) {
+        for a in self
+            .ideal
+            .iter_mut()
+            .chain(&mut self.px)
+            .chain(&mut self.jac)
+        {
+            a[to] = a[from];
+        }
+    }
+}
+
 /// `j^-1 e` for a 2 x 2 Jacobian, or `None` where it is singular.
 #[inline]
 fn solve2(j: &Matrix2<f64>, e: Vector2<f64>) -> Option<Vector2<f64>> {
@@ -149,6 +209,109 @@ impl Lens {
         }
     }
 
+    /// [`Self::to_pixel_jacobian`] of the first `n` lanes of `batch`: from
+    /// their ideal coordinates, their pixel positions and Jacobians. Always
+    /// inlined, so it is compiled for the caller's instruction set.
+    #[inline(always)]
+    pub fn to_pixel_jacobian_batch(&self, batch: &mut NearBatch, n: usize) {
+        let n = n.min(BATCH);
+        let [x, y] = &batch.ideal;
+        let [px, py] = &mut batch.px;
+        let [m11, m12, m22] = &mut batch.jac;
+        let Some(cam) = &self.camera else {
+            px[..n].copy_from_slice(&x[..n]);
+            py[..n].copy_from_slice(&y[..n]);
+            m11[..n].fill(1.0);
+            m12[..n].fill(0.0);
+            m22[..n].fill(1.0);
+            return;
+        };
+        cam.dist.distort_with_jacobian_lanes(
+            &x[..n],
+            &y[..n],
+            [&mut px[..], &mut py[..]],
+            [&mut m11[..], &mut m12[..], &mut m22[..]],
+        );
+        // CameraModel::normalized_to_pixel, lane-wise.
+        for (px, py) in px[..n].iter_mut().zip(&mut py[..n]) {
+            (*px, *py) = (cam.fx * *px + cam.cx, cam.fy * *py + cam.cy);
+        }
+    }
+
+    /// [`Self::to_ideal_near`] of pixel positions `px_x[i]`, `px_y[i]` from
+    /// lanes `i` of `batch` (filled by [`Self::to_pixel_jacobian_batch`]):
+    /// `found(i, ideal)` for each lane that maps, in lane order. The lanes
+    /// that take [`Self::to_ideal`] instead (far from theirs, or at a
+    /// singular Jacobian) are mapped by it one by one. Always inlined, so
+    /// it is compiled for the caller's instruction set.
+    #[inline(always)]
+    pub fn to_ideal_near_batch(
+        &self,
+        batch: &mut NearBatch,
+        px_x: &[f64],
+        px_y: &[f64],
+        mut found: impl FnMut(usize, Vector2<f64>),
+    ) {
+        let n = px_x.len().min(BATCH);
+        let (px_x, px_y) = (&px_x[..n], &px_y[..n]);
+        let Some(cam) = &self.camera else {
+            for i in 0..n {
+                found(i, Vector2::new(px_x[i], px_y[i]));
+            }
+            return;
+        };
+        // The linear step from the lane's point through its Jacobian
+        // (solve2 written out), and the Newton step's target.
+        let NearBatch {
+            ideal: [x, y],
+            px: [nx, ny],
+            jac: [m11, m12, m22],
+            start: [sx, sy],
+            target: [tx, ty],
+            start_dist: [dx, dy],
+            start_jac: [j11, j12, j22],
+            outcome,
+        } = batch;
+        for i in 0..n {
+            let (dpx, dpy) = (px_x[i] - nx[i], px_y[i] - ny[i]);
+            let far = dpx * dpx + dpy * dpy > 64.0;
+            let (ex, ey) = (dpx / cam.fx, dpy / cam.fy);
+            let det = m11[i] * m22[i] - m12[i] * m12[i];
+            let singular = det.abs() < 1e-12;
+            sx[i] = x[i] + (m22[i] * ex - m12[i] * ey) / det;
+            sy[i] = y[i] + (m11[i] * ey - m12[i] * ex) / det;
+            tx[i] = (px_x[i] - cam.cx) / cam.fx;
+            ty[i] = (px_y[i] - cam.cy) / cam.fy;
+            outcome[i] = u8::from(far | singular);
+        }
+        cam.dist.distort_with_jacobian_lanes(
+            &sx[..n],
+            &sy[..n],
+            [&mut dx[..], &mut dy[..]],
+            [&mut j11[..], &mut j12[..], &mut j22[..]],
+        );
+        // newton_step, lane-wise: the start less the Jacobian's solve of
+        // the error, into the start.
+        for i in 0..n {
+            let (ex, ey) = (dx[i] - tx[i], dy[i] - ty[i]);
+            let det = j11[i] * j22[i] - j12[i] * j12[i];
+            let singular = det.abs() < 1e-12;
+            sx[i] -= (j22[i] * ex - j12[i] * ey) / det;
+            sy[i] -= (j11[i] * ey - j12[i] * ex) / det;
+            outcome[i] |= 2 * u8::from(singular);
+        }
+        for i in 0..n {
+            let ideal = match outcome[i] {
+                0 => Some(Vector2::new(sx[i], sy[i])),
+                o if o & 1 == 1 => self.to_ideal(Point2::new(px_x[i], px_y[i])),
+                _ => None,
+            };
+            if let Some(ideal) = ideal {
+                found(i, ideal);
+            }
+        }
+    }
+
     /// Pixel position of ideal coordinates (inlined: the decode stage maps
     /// about a hundred points a quad through it).
     #[inline]
@@ -203,6 +366,56 @@ mod tests {
                 let c = lens.to_ideal_near(p, qi, qp, &j).unwrap();
                 assert!((c - b).norm() * 382.0 < 1e-5, "{u},{v} from {dx},{dy}");
             }
+        }
+    }
+
+    #[test]
+    fn batch_is_bit_identical_to_the_scalar_functions() {
+        let rational = crate::camera::Distortion::from_opencv(&[
+            -0.1, 0.02, 0.001, -0.0008, 0.0, 0.05, 0.001, 0.0,
+        ])
+        .unwrap();
+        let rational = CameraModel::new(640, 480, [400.0, 401.0, 320.2, 241.1], rational).unwrap();
+        for lens in [
+            Lens::pinhole(),
+            Lens::for_camera(&CameraModel::reference()),
+            Lens::for_camera(&rational),
+        ] {
+            // Points over the image, each read back from a pixel a few
+            // pixels away, some beyond the 8 px of the linear step.
+            let mut batch = NearBatch::default();
+            let (mut px, mut py) = (Vec::new(), Vec::new());
+            for i in 0..BATCH {
+                let p = Point2::new(5.0 + 9.7 * i as f64, 3.0 + 7.3 * i as f64);
+                let q = lens.to_ideal(p).unwrap();
+                (batch.ideal[0][i], batch.ideal[1][i]) = (q.x, q.y);
+                let off = if i % 7 == 3 {
+                    9.0
+                } else {
+                    0.37 * (i % 5) as f64
+                };
+                px.push(p.x + off);
+                py.push(p.y - 0.5 * off);
+            }
+            lens.to_pixel_jacobian_batch(&mut batch, BATCH);
+            let mut mapped = Vec::new();
+            lens.to_ideal_near_batch(&mut batch, &px, &py, |i, q| mapped.push((i, q)));
+            let mut want = Vec::new();
+            for i in 0..BATCH {
+                let q = Vector2::new(batch.ideal[0][i], batch.ideal[1][i]);
+                let (p, j) = lens.to_pixel_jacobian(q);
+                assert_eq!(p.x.to_bits(), batch.px[0][i].to_bits());
+                assert_eq!(p.y.to_bits(), batch.px[1][i].to_bits());
+                if let Some(c) = lens.to_ideal_near(Point2::new(px[i], py[i]), q, p, &j) {
+                    want.push((i, c));
+                }
+            }
+            let bits = |v: &[(usize, Vector2<f64>)]| {
+                v.iter()
+                    .map(|(i, q)| (*i, q.x.to_bits(), q.y.to_bits()))
+                    .collect::<Vec<_>>()
+            };
+            assert_eq!(bits(&mapped), bits(&want));
         }
     }
 }
