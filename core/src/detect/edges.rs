@@ -177,8 +177,14 @@ fn fit_line(points: &[EdgePoint], inward: Vector2<f64>) -> Option<Line> {
     if n.dot(&inward) < 0.0 {
         n = -n;
     }
-    let spread2 = points.iter().map(|p| (p.ideal - c).dot(&dir).powi(2)).sum();
-    let ss: f64 = points.iter().map(|p| (p.ideal - c).dot(&n).powi(2)).sum();
+    // The spread along the line and the squared residuals across it, in
+    // one pass (each sum still adds its terms in point order).
+    let (mut spread2, mut ss) = (0.0, 0.0);
+    for p in points {
+        let d = p.ideal - c;
+        spread2 += d.dot(&dir).powi(2);
+        ss += d.dot(&n).powi(2);
+    }
     let dof = (points.len() as f64 - 2.0).max(1.0);
     Some(Line {
         n,
@@ -599,14 +605,17 @@ enum Scan {
 /// nearest `p`, the predicted crossing moved along the edge direction.
 #[inline(always)]
 fn scan_origin<const HORIZONTAL: bool>(p: Point2<f64>, t_px: Vector2<f64>) -> (i64, i64) {
-    let (cx, cy) = if HORIZONTAL {
-        let x = round_i64(p.x) as f64;
-        (x, p.y + (x - p.x) * t_px.y / t_px.x)
+    // The nearest column (row) is already an integer: rounding it again
+    // as a float would give it back.
+    if HORIZONTAL {
+        let x0 = round_i64(p.x);
+        let x = x0 as f64;
+        (x0, round_i64(p.y + (x - p.x) * t_px.y / t_px.x))
     } else {
-        let y = round_i64(p.y) as f64;
-        (p.x + (y - p.y) * t_px.x / t_px.y, y)
-    };
-    (round_i64(cx), round_i64(cy))
+        let y0 = round_i64(p.y);
+        let y = y0 as f64;
+        (round_i64(p.x + (y - p.y) * t_px.x / t_px.y), y0)
+    }
 }
 
 /// One scanline from pixel `(x0, y0)` (from [`scan_origin`]) across an edge
@@ -803,8 +812,11 @@ fn locate_rise(
     }
     // The outer edge rises from the dark: where the outside is lit too (a
     // lamp's flicker or motion residue), the rise is not the frame's edge.
-    let outside = vals[lo..best].iter().fold(f32::MAX, |m, &v| m.min(v));
-    let outside_max = vals[lo..best].iter().fold(f32::MIN, |m, &v| m.max(v));
+    let (outside, outside_max) = vals[lo..best]
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(min, max), &v| {
+            (min.min(v), max.max(v))
+        });
     let inside = vals[best + 1];
     if outside_max - outside > 0.5 * (inside - outside) {
         return Scan::Nothing;

@@ -300,14 +300,15 @@ impl Lens {
             sy[i] -= (j11[i] * ey - j12[i] * ex) / det;
             outcome[i] |= 2 * u8::from(singular);
         }
+        // (No Option in between: built on the stack from two halves and
+        // read back whole, it stalled the store forwarding.)
         for i in 0..n {
-            let ideal = match outcome[i] {
-                0 => Some(Vector2::new(sx[i], sy[i])),
-                o if o & 1 == 1 => self.to_ideal(Point2::new(px_x[i], px_y[i])),
-                _ => None,
-            };
-            if let Some(ideal) = ideal {
-                found(i, ideal);
+            if outcome[i] == 0 {
+                found(i, Vector2::new(sx[i], sy[i]));
+            } else if outcome[i] & 1 == 1 {
+                if let Some(ideal) = self.to_ideal(Point2::new(px_x[i], px_y[i])) {
+                    found(i, ideal);
+                }
             }
         }
     }
