@@ -148,6 +148,40 @@ impl Distortion {
         }
     }
 
+    /// [`Self::distort`] of every lane `i` of `x`, `y` (all slices of one
+    /// length) into `dx[i]`, `dy[i]`, each lane with the scalar function's
+    /// operations in its order (bit-identical); branch-free, so the loop
+    /// vectorizes. Always inlined, so it is compiled for the caller's
+    /// instruction set.
+    #[inline(always)]
+    pub fn distort_lanes(&self, x: &[f64], y: &[f64], dx: &mut [f64], dy: &mut [f64]) {
+        if self.is_rational() {
+            self.distort_point_lanes_of::<true>(x, y, dx, dy);
+        } else {
+            self.distort_point_lanes_of::<false>(x, y, dx, dy);
+        }
+    }
+
+    /// [`Self::distort_lanes`] for one model.
+    #[inline(always)]
+    fn distort_point_lanes_of<const RATIONAL: bool>(
+        &self,
+        x: &[f64],
+        y: &[f64],
+        dx: &mut [f64],
+        dy: &mut [f64],
+    ) {
+        let n = x.len();
+        let (y, dx, dy) = (&y[..n], &mut dx[..n], &mut dy[..n]);
+        for i in 0..n {
+            let (x, y) = (x[i], y[i]);
+            let r2 = x * x + y * y;
+            let (k, _) = self.radial_of::<RATIONAL>(r2);
+            dx[i] = x * k + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x);
+            dy[i] = y * k + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y;
+        }
+    }
+
     /// [`Self::distort_with_jacobian_lanes`] for one model.
     #[inline(always)]
     fn distort_lanes_of<const RATIONAL: bool>(

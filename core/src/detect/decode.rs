@@ -43,6 +43,24 @@ impl SquareHomography {
         Vector2::new(v.x / v.z, v.y / v.z)
     }
 
+    /// [`Self::map`] of every lane `i` of `s`, `t` (all slices of one
+    /// length) into `x[i]`, `y[i]`: the same products and sums in the same
+    /// order as the matrix-vector product (column by column), so the
+    /// results are bit-identical, in a loop that vectorizes.
+    #[inline(always)]
+    fn map_lanes(&self, s: &[f64], t: &[f64], x: &mut [f64], y: &mut [f64]) {
+        let m = &self.0;
+        let n = s.len();
+        let (t, x, y) = (&t[..n], &mut x[..n], &mut y[..n]);
+        for i in 0..n {
+            let (s, t) = (s[i], t[i]);
+            let vx = m[(0, 0)] * s + m[(0, 1)] * t + m[(0, 2)] * 1.0;
+            let vy = m[(1, 0)] * s + m[(1, 1)] * t + m[(1, 2)] * 1.0;
+            let vz = m[(2, 0)] * s + m[(2, 1)] * t + m[(2, 2)] * 1.0;
+            (x[i], y[i]) = (vx / vz, vy / vz);
+        }
+    }
+
     /// The inverse mapping (ideal coordinates to marker fractions), as a
     /// homography to be applied with [`SquareHomography::map_frac`].
     pub fn inverse(&self) -> Option<Self> {
@@ -325,6 +343,10 @@ fn median_deviation(v: &[f32], level: f32, dev: &mut [f32]) -> f32 {
 /// and diagonally adjacent cells, `2 N (N - 1) + (N - 1)^2 < 3 N^2`.
 const MAX_GAPS: usize = 3 * (MAX_GRID * MAX_GRID) as usize;
 
+/// Most points [`GridSampler::pixels_of`] maps in one call.
+const LANES: usize = 64;
+const _: () = assert!(CELLS <= LANES && BAND <= LANES);
+
 /// Samples of the band outside the frame ([`band_points`]).
 const BAND: usize = 16;
 
@@ -388,9 +410,22 @@ impl GridSampler<'_> {
         self.lens.to_pixel(self.h.map(s, t))
     }
 
-    fn sample_m(&self, x_m: f64, y_m: f64) -> Option<f32> {
-        let p = self.pixel_of(x_m, y_m);
-        self.img.sample(p.x, p.y)
+    /// [`Self::pixel_of`] of up to [`LANES`] marker-frame points, lane by
+    /// lane (bit-identical): the points `(xm[i], ym[i])` to pixels
+    /// `(px[i], py[i])`.
+    fn pixels_of(&self, xm: &[f64], ym: &[f64], px: &mut [f64], py: &mut [f64]) {
+        let n = xm.len().min(LANES);
+        let (xm, ym) = (&xm[..n], &ym[..n]);
+        let (mut s, mut t) = ([0f64; LANES], [0f64; LANES]);
+        let e = self.shape.edge_m;
+        for i in 0..n {
+            // Self::frac_of, lane-wise.
+            (s[i], t[i]) = ((xm[i] + e / 2.0) / e, (e / 2.0 - ym[i]) / e);
+        }
+        let (mut ix, mut iy) = ([0f64; LANES], [0f64; LANES]);
+        self.h
+            .map_lanes(&s[..n], &t[..n], &mut ix[..n], &mut iy[..n]);
+        self.lens.to_pixel_lanes(&ix[..n], &iy[..n], px, py);
     }
 
     /// The frame's midline, 6 points a side away from the corners: each
@@ -403,16 +438,21 @@ impl GridSampler<'_> {
         let mid = half - s.frame_m / 2.0;
         let mut levels = [0f32; 24];
         let mut at = [(0.0f64, 0.0f64); 24];
+        let (mut xm, mut ym) = ([0f64; 24], [0f64; 24]);
         for k in 0..6usize {
             let u = -mid + 2.0 * mid * (k as f64 + 0.5) / 6.0;
             for (j, (x, y)) in [(u, mid), (mid, -u), (-u, -mid), (-mid, u)]
                 .into_iter()
                 .enumerate()
             {
-                let i = 4 * k + j;
-                levels[i] = self.sample_m(x, y).unwrap_or(f32::NAN);
-                at[i] = (x / half, y / half);
+                (xm[4 * k + j], ym[4 * k + j]) = (x, y);
             }
+        }
+        let (mut px, mut py) = ([0f64; 24], [0f64; 24]);
+        self.pixels_of(&xm, &ym, &mut px, &mut py);
+        for i in 0..24 {
+            levels[i] = self.img.sample(px[i], py[i]).unwrap_or(f32::NAN);
+            at[i] = (xm[i] / half, ym[i] / half);
         }
         let mut sorted = [0f32; 24];
         let finite = finite_into(&levels, &mut sorted);
@@ -461,28 +501,43 @@ impl GridSampler<'_> {
             return Err(DecodeFailure::CornerRule);
         }
         let mut gap_at = Samples::<MAX_GAPS>::new();
+        // The gap points in reading order (and, for a gap right of a cell,
+        // that cell's index), mapped to pixels all at once, then sampled.
+        let (mut gx, mut gy) = ([0f64; MAX_GAPS], [0f64; MAX_GAPS]);
+        let mut right_of = [usize::MAX; MAX_GAPS];
         let mut expected = 0usize;
-        let right_gaps_px = &mut points.right_gaps_px;
         for r in 0..n {
             for c in 0..n {
                 let [x, y] = s.cell_centre_m(r, c);
-                let mut push = |gx: f64, gy: f64| {
+                let mut push = |x: f64, y: f64, right: usize| {
+                    (gx[expected], gy[expected]) = (x, y);
+                    right_of[expected] = right;
                     expected += 1;
-                    let q = self.pixel_of(gx, gy);
-                    if let Some(v) = self.img.sample(q.x, q.y) {
-                        gap_at.push(v, gx, gy);
-                    }
-                    q
                 };
                 if c + 1 < n {
-                    right_gaps_px[(r * n + c) as usize] = push(x + p / 2.0, y);
+                    push(x + p / 2.0, y, (r * n + c) as usize);
                 }
                 if r + 1 < n {
-                    push(x, y - p / 2.0);
+                    push(x, y - p / 2.0, usize::MAX);
                 }
                 if r + 1 < n && c + 1 < n {
-                    push(x + p / 2.0, y - p / 2.0);
+                    push(x + p / 2.0, y - p / 2.0, usize::MAX);
                 }
+            }
+        }
+        let (mut px, mut py) = ([0f64; MAX_GAPS], [0f64; MAX_GAPS]);
+        for k in (0..expected).step_by(LANES) {
+            let m = (k + LANES).min(expected);
+            self.pixels_of(&gx[k..m], &gy[k..m], &mut px[k..m], &mut py[k..m]);
+        }
+        let right_gaps_px = &mut points.right_gaps_px;
+        for i in 0..expected {
+            let q = Point2::new(px[i], py[i]);
+            if let Some(v) = self.img.sample(q.x, q.y) {
+                gap_at.push(v, gx[i], gy[i]);
+            }
+            if right_of[i] != usize::MAX {
+                right_gaps_px[right_of[i]] = q;
             }
         }
         if gap_at.len == 0 || 4 * gap_at.len < 3 * expected {
@@ -500,9 +555,15 @@ impl GridSampler<'_> {
         }
         // The band just outside the frame must be dark too.
         let mut outside = Samples::<BAND>::new();
-        for (x, y) in band_points(e, half + s.frame_m * 0.9) {
-            if let Some(v) = self.sample_m(x, y) {
-                outside.push(v, x, y);
+        let (mut bx, mut by) = ([0f64; BAND], [0f64; BAND]);
+        for (i, (x, y)) in band_points(e, half + s.frame_m * 0.9).enumerate() {
+            (bx[i], by[i]) = (x, y);
+        }
+        let (mut px, mut py) = ([0f64; BAND], [0f64; BAND]);
+        self.pixels_of(&bx, &by, &mut px, &mut py);
+        for i in 0..BAND {
+            if let Some(v) = self.img.sample(px[i], py[i]) {
+                outside.push(v, bx[i], by[i]);
             }
         }
         // A set cell's expected level: the frame's, scaled by how much more
@@ -547,17 +608,25 @@ impl GridSampler<'_> {
         // once.
         CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
         let mut bits = 0u64;
+        // The cell centres, mapped all at once (the middle one again: the
+        // same bits as `centre`).
+        let cells = (n * n) as usize;
+        let (mut cx_m, mut cy_m) = ([0f64; CELLS], [0f64; CELLS]);
+        for r in 0..n {
+            for c in 0..n {
+                let i = (r * n + c) as usize;
+                [cx_m[i], cy_m[i]] = s.cell_centre_m(r, c);
+            }
+        }
+        let (mut px, mut py) = ([0f64; CELLS], [0f64; CELLS]);
+        self.pixels_of(&cx_m[..cells], &cy_m[..cells], &mut px, &mut py);
         let centres_px = &mut points.centres_px;
         for r in 0..n {
             for c in 0..n {
-                let [x, y] = s.cell_centre_m(r, c);
-                // The middle cell's centre is mapped already.
-                let q = if (r, c) == (n / 2, n / 2) {
-                    centre
-                } else {
-                    self.pixel_of(x, y)
-                };
-                centres_px[(r * n + c) as usize] = q;
+                let i = (r * n + c) as usize;
+                let (x, y) = (cx_m[i], cy_m[i]);
+                let q = Point2::new(px[i], py[i]);
+                centres_px[i] = q;
                 let v = self.img.sample(q.x, q.y).ok_or(DecodeFailure::OutOfImage)?;
                 let (threshold, half_contrast) = local(x, y);
                 bits |= u64::from(v > threshold) << (r * n + c);
@@ -1011,6 +1080,56 @@ mod tests {
                 let mut scratch = v.clone();
                 let m = median(&mut scratch);
                 assert_eq!(m.to_bits(), sorted[len / 2].to_bits(), "{v:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn grid_points_map_to_the_bits_of_pixel_of() {
+        use crate::camera::{CameraModel, Distortion};
+        use crate::detect::frame::GrayFrame;
+        let rational =
+            Distortion::from_opencv(&[-0.1, 0.02, 0.001, -0.0008, 0.0, 0.05, 0.001, 0.0]).unwrap();
+        let rational = CameraModel::new(640, 480, [400.0, 401.0, 320.2, 241.1], rational).unwrap();
+        let pixels = vec![0u8; 640 * 480];
+        let frame = GrayFrame::packed(&pixels, 640, 480).unwrap();
+        let lut = super::super::linear::linear_lut(2.2);
+        let img = LinearDiff::new(frame, frame, &lut);
+        let shape = MarkerType::LARGE;
+        for lens in [
+            Lens::pinhole(),
+            Lens::for_camera(&CameraModel::reference()),
+            Lens::for_camera(&rational),
+        ] {
+            // A quad seen obliquely, in ideal coordinates of the lens.
+            let corners =
+                [(100.0, 90.0), (300.0, 110.0), (290.0, 320.0), (95.0, 300.0)].map(|(x, y)| {
+                    lens.to_ideal(Point2::new(x, y))
+                        .unwrap_or(Vector2::new(x, y))
+                });
+            let h = SquareHomography::from_corners(&corners).unwrap();
+            let sampler = GridSampler {
+                h,
+                shape: &shape,
+                img: &img,
+                lens: &lens,
+            };
+            let e = shape.edge_m;
+            let (xm, ym): (Vec<f64>, Vec<f64>) = (0..LANES)
+                .map(|i| {
+                    let f = i as f64 / LANES as f64;
+                    (e * (f - 0.5) * 1.3, e * (0.37 - f * 0.9))
+                })
+                .unzip();
+            let (mut px, mut py) = ([0f64; LANES], [0f64; LANES]);
+            sampler.pixels_of(&xm, &ym, &mut px, &mut py);
+            for i in 0..LANES {
+                let want = sampler.pixel_of(xm[i], ym[i]);
+                assert_eq!(
+                    (px[i].to_bits(), py[i].to_bits()),
+                    (want.x.to_bits(), want.y.to_bits()),
+                    "point {i}"
+                );
             }
         }
     }

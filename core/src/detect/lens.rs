@@ -323,6 +323,26 @@ impl Lens {
         }
     }
 
+    /// [`Self::to_pixel`] of every lane `i` of `x`, `y` (all slices of one
+    /// length) into `px[i]`, `py[i]`, bit-identical, in loops that
+    /// vectorize. Always inlined, so it is compiled for the caller's
+    /// instruction set.
+    #[inline(always)]
+    pub fn to_pixel_lanes(&self, x: &[f64], y: &[f64], px: &mut [f64], py: &mut [f64]) {
+        let n = x.len();
+        let (y, px, py) = (&y[..n], &mut px[..n], &mut py[..n]);
+        let Some(cam) = &self.camera else {
+            px.copy_from_slice(x);
+            py.copy_from_slice(y);
+            return;
+        };
+        cam.dist.distort_lanes(x, y, px, py);
+        // CameraModel::normalized_to_pixel, lane-wise.
+        for (px, py) in px.iter_mut().zip(py.iter_mut()) {
+            (*px, *py) = (cam.fx * *px + cam.cx, cam.fy * *py + cam.cy);
+        }
+    }
+
     /// Pixels per ideal unit at an ideal point (the local magnification).
     pub fn local_scale(&self, ideal: Vector2<f64>) -> f64 {
         match &self.camera {
