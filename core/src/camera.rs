@@ -109,10 +109,19 @@ impl Distortion {
         let (x, y) = (p.x, p.y);
         let r2 = x * x + y * y;
         let (k, _) = self.radial(r2);
-        Vector2::new(
+        let [dx, dy] = self.distorted(x, y, r2, k);
+        Vector2::new(dx, dy)
+    }
+
+    /// The distorted point of `(x, y)` (with `r2 = x^2 + y^2`) from its
+    /// radial factor `k`: the one copy of the formula every distortion
+    /// function uses.
+    #[inline(always)]
+    fn distorted(&self, x: f64, y: f64, r2: f64, k: f64) -> [f64; 2] {
+        [
             x * k + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x),
             y * k + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y,
-        )
+        ]
     }
 
     /// The distorted point and the Jacobian of [`Self::distort`] at `p`
@@ -177,8 +186,7 @@ impl Distortion {
             let (x, y) = (x[i], y[i]);
             let r2 = x * x + y * y;
             let (k, _) = self.radial_of::<RATIONAL>(r2);
-            dx[i] = x * k + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x);
-            dy[i] = y * k + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y;
+            [dx[i], dy[i]] = self.distorted(x, y, r2, k);
         }
     }
 
@@ -208,9 +216,10 @@ impl Distortion {
     fn distort_parts(&self, x: f64, y: f64, radial: impl Fn(f64) -> (f64, f64)) -> [f64; 5] {
         let r2 = x * x + y * y;
         let (k, dk) = radial(r2);
+        let [dx, dy] = self.distorted(x, y, r2, k);
         [
-            x * k + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x),
-            y * k + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y,
+            dx,
+            dy,
             k + 2.0 * x * x * dk + 2.0 * self.p1 * y + 6.0 * self.p2 * x,
             2.0 * x * y * dk + 2.0 * self.p1 * x + 2.0 * self.p2 * y,
             k + 2.0 * y * y * dk + 6.0 * self.p1 * y + 2.0 * self.p2 * x,
@@ -371,6 +380,15 @@ impl CameraModel {
     /// Pixel of a distorted normalized point.
     pub fn normalized_to_pixel(&self, d: Vector2<f64>) -> Point2<f64> {
         Point2::new(self.fx * d.x + self.cx, self.fy * d.y + self.cy)
+    }
+
+    /// [`Self::normalized_to_pixel`] of every lane `i` of `x`, `y` (slices
+    /// of one length), in place.
+    #[inline(always)]
+    pub fn normalized_to_pixel_lanes(&self, x: &mut [f64], y: &mut [f64]) {
+        for (px, py) in x.iter_mut().zip(y.iter_mut()) {
+            (*px, *py) = (self.fx * *px + self.cx, self.fy * *py + self.cy);
+        }
     }
 
     /// Distorted normalized point of a pixel.

@@ -138,15 +138,15 @@ impl ComponentScratch {
             self.spare_runs.push(c.runs);
         }
         for (pixels, bbox) in &mut self.stats {
-            let c = Component {
+            let mut c = Component {
                 pixels: *pixels,
                 bbox: *bbox,
                 runs: Vec::new(),
             };
             if c.width() >= min_side && c.height() >= min_side {
                 *pixels = self.components.len() as u32;
-                let runs = self.spare_runs.pop().unwrap_or_default();
-                self.components.push(Component { runs, ..c });
+                c.runs = self.spare_runs.pop().unwrap_or_default();
+                self.components.push(c);
             } else {
                 *pixels = u32::MAX;
             }

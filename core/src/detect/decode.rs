@@ -343,9 +343,8 @@ fn median_deviation(v: &[f32], level: f32, dev: &mut [f32]) -> f32 {
 /// and diagonally adjacent cells, `2 N (N - 1) + (N - 1)^2 < 3 N^2`.
 const MAX_GAPS: usize = 3 * (MAX_GRID * MAX_GRID) as usize;
 
-/// Most points [`GridSampler::pixels_of`] maps in one call.
+/// Points [`GridSampler::pixels_of`] maps at a time.
 const LANES: usize = 64;
-const _: () = assert!(CELLS <= LANES && BAND <= LANES);
 
 /// Samples of the band outside the frame ([`band_points`]).
 const BAND: usize = 16;
@@ -410,22 +409,25 @@ impl GridSampler<'_> {
         self.lens.to_pixel(self.h.map(s, t))
     }
 
-    /// [`Self::pixel_of`] of up to [`LANES`] marker-frame points, lane by
-    /// lane (bit-identical): the points `(xm[i], ym[i])` to pixels
-    /// `(px[i], py[i])`.
+    /// [`Self::pixel_of`] of every marker-frame point `(xm[i], ym[i])`
+    /// into `(px[i], py[i])`, bit-identical, [`LANES`] at a time in loops
+    /// that vectorize.
     fn pixels_of(&self, xm: &[f64], ym: &[f64], px: &mut [f64], py: &mut [f64]) {
-        let n = xm.len().min(LANES);
-        let (xm, ym) = (&xm[..n], &ym[..n]);
-        let (mut s, mut t) = ([0f64; LANES], [0f64; LANES]);
         let e = self.shape.edge_m;
-        for i in 0..n {
-            // Self::frac_of, lane-wise.
-            (s[i], t[i]) = ((xm[i] + e / 2.0) / e, (e / 2.0 - ym[i]) / e);
+        for (k, xm) in xm.chunks(LANES).enumerate() {
+            let (n, at) = (xm.len(), k * LANES);
+            let ym = &ym[at..at + n];
+            let (mut s, mut t) = ([0f64; LANES], [0f64; LANES]);
+            for i in 0..n {
+                // Self::frac_of, lane-wise.
+                (s[i], t[i]) = ((xm[i] + e / 2.0) / e, (e / 2.0 - ym[i]) / e);
+            }
+            let (mut ix, mut iy) = ([0f64; LANES], [0f64; LANES]);
+            self.h
+                .map_lanes(&s[..n], &t[..n], &mut ix[..n], &mut iy[..n]);
+            self.lens
+                .to_pixel_lanes(&ix[..n], &iy[..n], &mut px[at..], &mut py[at..]);
         }
-        let (mut ix, mut iy) = ([0f64; LANES], [0f64; LANES]);
-        self.h
-            .map_lanes(&s[..n], &t[..n], &mut ix[..n], &mut iy[..n]);
-        self.lens.to_pixel_lanes(&ix[..n], &iy[..n], px, py);
     }
 
     /// The frame's midline, 6 points a side away from the corners: each
@@ -526,10 +528,7 @@ impl GridSampler<'_> {
             }
         }
         let (mut px, mut py) = ([0f64; MAX_GAPS], [0f64; MAX_GAPS]);
-        for k in (0..expected).step_by(LANES) {
-            let m = (k + LANES).min(expected);
-            self.pixels_of(&gx[k..m], &gy[k..m], &mut px[k..m], &mut py[k..m]);
-        }
+        self.pixels_of(&gx[..expected], &gy[..expected], &mut px, &mut py);
         let right_gaps_px = &mut points.right_gaps_px;
         for i in 0..expected {
             let q = Point2::new(px[i], py[i]);
@@ -569,8 +568,21 @@ impl GridSampler<'_> {
         // A set cell's expected level: the frame's, scaled by how much more
         // (or less) of its peak the blur takes from a square of the cell's
         // apparent size than from a bar of the frame's apparent width.
-        let [cx, cy] = s.cell_centre_m(n / 2, n / 2);
-        let centre = self.pixel_of(cx, cy);
+        // The cell centres, mapped all at once: the middle one gives the
+        // scale here, all of them are read below.
+        let cells = (n * n) as usize;
+        let (mut cx_m, mut cy_m) = ([0f64; CELLS], [0f64; CELLS]);
+        for r in 0..n {
+            for c in 0..n {
+                let i = (r * n + c) as usize;
+                [cx_m[i], cy_m[i]] = s.cell_centre_m(r, c);
+            }
+        }
+        let (mut cell_x, mut cell_y) = ([0f64; CELLS], [0f64; CELLS]);
+        self.pixels_of(&cx_m[..cells], &cy_m[..cells], &mut cell_x, &mut cell_y);
+        let middle = (n / 2 * n + n / 2) as usize;
+        let (cx, cy) = (cx_m[middle], cy_m[middle]);
+        let centre = Point2::new(cell_x[middle], cell_y[middle]);
         let size_px = |dx: f64, dy: f64| (self.pixel_of(cx + dx, cy + dy) - centre).norm();
         let cell_px = size_px(s.cell_m, 0.0).min(size_px(0.0, s.cell_m));
         let frame_px = (self.pixel_of(half, 0.0) - self.pixel_of(half - s.frame_m, 0.0))
@@ -608,24 +620,12 @@ impl GridSampler<'_> {
         // once.
         CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
         let mut bits = 0u64;
-        // The cell centres, mapped all at once (the middle one again: the
-        // same bits as `centre`).
-        let cells = (n * n) as usize;
-        let (mut cx_m, mut cy_m) = ([0f64; CELLS], [0f64; CELLS]);
-        for r in 0..n {
-            for c in 0..n {
-                let i = (r * n + c) as usize;
-                [cx_m[i], cy_m[i]] = s.cell_centre_m(r, c);
-            }
-        }
-        let (mut px, mut py) = ([0f64; CELLS], [0f64; CELLS]);
-        self.pixels_of(&cx_m[..cells], &cy_m[..cells], &mut px, &mut py);
         let centres_px = &mut points.centres_px;
         for r in 0..n {
             for c in 0..n {
                 let i = (r * n + c) as usize;
                 let (x, y) = (cx_m[i], cy_m[i]);
-                let q = Point2::new(px[i], py[i]);
+                let q = Point2::new(cell_x[i], cell_y[i]);
                 centres_px[i] = q;
                 let v = self.img.sample(q.x, q.y).ok_or(DecodeFailure::OutOfImage)?;
                 let (threshold, half_contrast) = local(x, y);
@@ -1115,15 +1115,17 @@ mod tests {
                 lens: &lens,
             };
             let e = shape.edge_m;
-            let (xm, ym): (Vec<f64>, Vec<f64>) = (0..LANES)
+            // More than one batch of lanes, the last one partial.
+            let count = 2 * LANES + 5;
+            let (xm, ym): (Vec<f64>, Vec<f64>) = (0..count)
                 .map(|i| {
-                    let f = i as f64 / LANES as f64;
+                    let f = i as f64 / count as f64;
                     (e * (f - 0.5) * 1.3, e * (0.37 - f * 0.9))
                 })
                 .unzip();
-            let (mut px, mut py) = ([0f64; LANES], [0f64; LANES]);
+            let (mut px, mut py) = (vec![0f64; count], vec![0f64; count]);
             sampler.pixels_of(&xm, &ym, &mut px, &mut py);
-            for i in 0..LANES {
+            for i in 0..count {
                 let want = sampler.pixel_of(xm[i], ym[i]);
                 assert_eq!(
                     (px[i].to_bits(), py[i].to_bits()),

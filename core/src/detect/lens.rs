@@ -232,10 +232,7 @@ impl Lens {
             [&mut px[..], &mut py[..]],
             [&mut m11[..], &mut m12[..], &mut m22[..]],
         );
-        // CameraModel::normalized_to_pixel, lane-wise.
-        for (px, py) in px[..n].iter_mut().zip(&mut py[..n]) {
-            (*px, *py) = (cam.fx * *px + cam.cx, cam.fy * *py + cam.cy);
-        }
+        cam.normalized_to_pixel_lanes(&mut px[..n], &mut py[..n]);
     }
 
     /// [`Self::to_ideal_near`] of pixel positions `px_x[i]`, `px_y[i]` from
@@ -337,10 +334,7 @@ impl Lens {
             return;
         };
         cam.dist.distort_lanes(x, y, px, py);
-        // CameraModel::normalized_to_pixel, lane-wise.
-        for (px, py) in px.iter_mut().zip(py.iter_mut()) {
-            (*px, *py) = (cam.fx * *px + cam.cx, cam.fy * *py + cam.cy);
-        }
+        cam.normalized_to_pixel_lanes(px, py);
     }
 
     /// Pixels per ideal unit at an ideal point (the local magnification).
