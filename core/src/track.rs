@@ -428,6 +428,7 @@ mod tests {
             corner_rms_px: 0.1,
             points: 4,
             sigma_scale: 1.0,
+            marker_shift_px: 0.0,
             zones: vec![],
             ambiguity: Ambiguity::Unique,
             alternative: None,

@@ -1,9 +1,10 @@
 //! The fix's uncertainty: the 6x6 covariance of the refined pose moved from
 //! the solver's parameters into the floor frame, scaled by the residuals
-//! when they show the a-priori sigmas too small, and the horizontal
-//! accuracy radius that follows.
+//! when they show the a-priori sigmas too small, widened by the shift
+//! common to each marker's points that the residuals show (a variance
+//! component), and the horizontal accuracy radius that follows.
 
-use nalgebra::{Isometry3, Matrix2, Matrix6};
+use nalgebra::{Isometry3, Matrix2, Matrix6, Vector2};
 
 /// Covariance in the floor frame, order `[tx, ty, tz, rx, ry, rz]` (camera
 /// centre in F, then a left rotation vector in F), from the Gauss–Newton
@@ -58,10 +59,91 @@ pub(crate) fn sigma_scale2(chi2: f64, residuals: usize) -> f64 {
     (chi2 / (residuals - 6) as f64).max(1.0)
 }
 
+/// Fewest markers from whose mean residuals [`variance_components`]
+/// estimates a shift: the pose absorbs 6 of their `2 M` components.
+pub(crate) const MIN_SHIFT_MARKERS: usize = 4;
+
+/// One marker's residuals (observed minus projected, px) under the solved
+/// pose, for [`variance_components`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct MarkerResiduals {
+    /// `sum_i w_i^2 r_i / sum_i w_i^2`.
+    pub mean: Vector2<f64>,
+    /// `sum_i w_i^2` (`w = 1 / sigma`).
+    pub w2_sum: f64,
+    /// `sum_i w_i^2 |r_i|^2`.
+    pub chi2: f64,
+    /// Number of points.
+    pub points: usize,
+    /// Variance per image axis (px^2) of the marker's shift that the
+    /// declared systematic errors already account for.
+    pub declared_var: f64,
+}
+
+/// The two variance components of a fix's residuals, as in a
+/// random-effects model: the scale squared of the point sigmas from the
+/// scatter of each marker's points about their mean (at least 1, as
+/// [`sigma_scale2`]), and the variance per image axis (px^2) of a shift
+/// common to all points of one marker and independent between markers.
+/// A marker's weighted mean residual holds its shift plus its points'
+/// noise (variance `scale2 / sum w^2` per axis), and the pose absorbs 6 of
+/// the `2 M` components; the excess over the noise, less what the declared
+/// errors already explain, is the shift. `None` with fewer than
+/// [`MIN_SHIFT_MARKERS`] markers or too few points to tell.
+pub(crate) fn variance_components(markers: &[MarkerResiduals]) -> Option<(f64, f64)> {
+    let m = markers.len();
+    let points: usize = markers.iter().map(|r| r.points).sum();
+    if m < MIN_SHIFT_MARKERS || points <= m {
+        return None;
+    }
+    let within: f64 = markers
+        .iter()
+        .map(|r| r.chi2 - r.w2_sum * r.mean.norm_squared())
+        .sum();
+    let scale2 = (within / (2 * (points - m)) as f64).max(1.0);
+    let excess: f64 = markers
+        .iter()
+        .map(|r| r.mean.norm_squared() - 2.0 * scale2 / r.w2_sum)
+        .sum();
+    let declared = markers.iter().map(|r| r.declared_var).sum::<f64>() / m as f64;
+    let shift = (excess / (2 * m - 6) as f64 - declared).max(0.0);
+    Some((scale2, shift))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    fn variance_components_split_within_and_between() {
+        let marker = |mean: [f64; 2], chi2: f64| MarkerResiduals {
+            mean: Vector2::new(mean[0], mean[1]),
+            w2_sum: 100.0,
+            chi2,
+            points: 9,
+            declared_var: 0.0,
+        };
+        // Three markers say nothing.
+        assert!(variance_components(&[marker([0.0, 0.0], 16.0); 3]).is_none());
+        // Means at zero: no shift; the scatter within (2 x 8 dof a marker)
+        // at twice the a-priori variance gives scale 2.
+        let (scale2, shift) = variance_components(&[marker([0.0, 0.0], 32.0); 5]).unwrap();
+        assert_eq!((scale2, shift), (2.0, 0.0));
+        // Means of 0.3 px per axis over noise of 0.1 px per axis: the
+        // excess 0.18 - 0.02 a marker over 2 * 5 - 6 components.
+        let m = marker([0.3, 0.3], 16.0 + 100.0 * 0.18);
+        let (scale2, shift) = variance_components(&[m; 5]).unwrap();
+        assert_eq!(scale2, 1.0);
+        assert!((shift - 5.0 * 0.16 / 4.0).abs() < 1e-12, "{shift}");
+        // What the declared errors explain is not counted again.
+        let declared = MarkerResiduals {
+            declared_var: 0.15,
+            ..m
+        };
+        let (_, shift) = variance_components(&[declared; 5]).unwrap();
+        assert!((shift - 0.05).abs() < 1e-12, "{shift}");
+    }
 
     #[test]
     fn radius_of_a_round_covariance() {

@@ -36,6 +36,10 @@ pub struct Fix {
     /// Factor by which the a-priori sigmas were scaled for the covariance
     /// (1 unless the residuals showed them too small).
     pub sigma_scale: f64,
+    /// One-sigma image shift common to each marker's points, as the
+    /// markers' mean residuals showed it, pixels (0 with fewer than four
+    /// markers, or when they showed none); the covariance includes it.
+    pub marker_shift_px: f64,
     /// IDs of the floor's zones that contain the position.
     pub zones: Vec<String>,
     /// How the pose ambiguity was settled.

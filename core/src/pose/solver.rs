@@ -17,7 +17,10 @@
 use nalgebra::{Isometry3, Matrix6, Point3, SMatrix, Translation3, Vector2, Vector6};
 
 use super::consensus::{MarkerStats, OutlierTest, Verdict, chi2_quantile, robust_scale2};
-use super::covariance::{floor_covariance, horizontal_radius_m, sigma_scale2};
+use super::covariance::{
+    MIN_SHIFT_MARKERS, MarkerResiduals, floor_covariance, horizontal_radius_m, sigma_scale2,
+    variance_components,
+};
 use super::fix::{Ambiguity, DropReason, DroppedMarker, Fix, FloorCount, NoFix, PoseCandidate};
 use super::ippe::{PlanePoint, ippe};
 use super::lm::{LmResult, refine};
@@ -92,6 +95,14 @@ pub struct SolverConfig {
     /// axis (default 2.4477: sqrt of the 95 % chi-square quantile in two
     /// dimensions, so at least 95 % of true positions fall inside).
     pub radius_sigma_factor: f64,
+    /// Whether the covariance includes each marker's common image shift as
+    /// the fix's own residuals estimate it (default true; needs at least
+    /// four markers). Errors shared by all points of one marker (blur and
+    /// edge bias that vary across the field, a print or mount slightly
+    /// off) do not average down over its points, so a covariance from
+    /// independent point sigmas alone is too small: on the two-floor scene
+    /// 86 % of true positions fell inside the 95 % radius without it.
+    pub marker_shift_from_residuals: bool,
 }
 
 impl Default for SolverConfig {
@@ -111,6 +122,7 @@ impl Default for SolverConfig {
             radius_sigma_factor: 2.4477,
             placement_sigma_m: 0.0,
             focal_sigma_rel: 0.0,
+            marker_shift_from_residuals: true,
         }
     }
 }
@@ -123,6 +135,19 @@ pub struct WarmStart {
     pub floor_index: usize,
     /// The predicted `floor_from_camera`.
     pub floor_from_camera: Isometry3<f64>,
+}
+
+/// The systematic part of a fix's covariance, from
+/// [`Solver::systematic_spread`].
+#[derive(Debug, Default)]
+struct Systematic {
+    /// `S` for [`floor_covariance`], `None` when nothing applies.
+    spread: Option<Matrix6<f64>>,
+    /// The point sigmas' scale squared from the scatter within markers,
+    /// when the shifts were estimated.
+    scale2: Option<f64>,
+    /// The markers' common image shift, one sigma per axis, pixels.
+    shift_px: f64,
 }
 
 /// One usable detection.
@@ -826,30 +851,42 @@ impl Solver {
         (chosen, Some((rest, rms)), how)
     }
 
-    /// The spread `S` of the systematic errors declared in the
-    /// configuration, at a pose, for [`floor_covariance`]: per marker of
-    /// `set`, its survey error (`B = sum_i J_i^T W_i A_i`, with
-    /// `A_i = d px_i / d p_floor = J_i[:, dt] R_cf`, three axes of
-    /// `placement_sigma_m`), and for the whole solve the focal scale
-    /// (`g = sum_i J_i^T W_i (px_i - c)`, since `d px / d ln f = px - c`).
-    /// `None` when nothing is declared.
+    /// The spread `S` of the systematic errors, at a pose, for
+    /// [`floor_covariance`]. Per marker of `set`: its survey error (`B =
+    /// sum_i J_i^T W_i A_i`, with `A_i = d px_i / d p_floor = J_i[:, dt]
+    /// R_cf`, three axes of `placement_sigma_m`) and its common image shift
+    /// (`C = sum_i J_i^T W_i`, since `d px_i / d shift = I`, two axes of the
+    /// sigma [`variance_components`] finds in the markers' residuals); for
+    /// the whole solve the focal scale (`g = sum_i J_i^T W_i (px_i - c)`,
+    /// since `d px / d ln f = px - c`).
     fn systematic_spread(
         &self,
         camera: &CameraModel,
         camera_from_floor: &Isometry3<f64>,
         set: &[usize],
-    ) -> Option<Matrix6<f64>> {
+    ) -> Systematic {
         let (placement, focal) = (self.config.placement_sigma_m, self.config.focal_sigma_rel);
-        if placement <= 0.0 && focal <= 0.0 {
-            return None;
+        let shift = self.config.marker_shift_from_residuals && set.len() >= MIN_SHIFT_MARKERS;
+        if placement <= 0.0 && focal <= 0.0 && !shift {
+            return Systematic::default();
         }
         let frame = Frame::new(camera_from_floor);
         let r_cf = camera_from_floor.rotation.to_rotation_matrix().into_inner();
         let mut spread = Matrix6::zeros();
         let mut focal_pull = Vector6::zeros();
+        let mut shift_pulls = Vec::with_capacity(set.len());
+        let mut residuals = Vec::with_capacity(set.len());
         for &i in set {
             let m = &self.markers[i];
             let mut b = SMatrix::<f64, 6, 3>::zeros();
+            let mut c = SMatrix::<f64, 6, 2>::zeros();
+            let mut r = MarkerResiduals {
+                mean: Vector2::zeros(),
+                w2_sum: 0.0,
+                chi2: 0.0,
+                points: 0,
+                declared_var: 0.0,
+            };
             for p in &self.points[m.start..m.start + m.len] {
                 let Some((px, j)) = project_with_jacobian(camera, &frame.in_camera(&p.p_floor))
                 else {
@@ -857,14 +894,42 @@ impl Solver {
                 };
                 let jm = SMatrix::<f64, 2, 6>::from_fn(|r, c| j[r][c]);
                 let w2 = p.weight * p.weight;
-                b += jm.transpose() * jm.fixed_view::<2, 3>(0, 0) * r_cf * w2;
-                focal_pull +=
-                    jm.transpose() * Vector2::new(px.x - camera.cx, px.y - camera.cy) * w2;
+                let j_dt = jm.fixed_view::<2, 3>(0, 0);
+                b += jm.transpose() * j_dt * r_cf * w2;
+                c += jm.transpose() * w2;
+                let from_centre = Vector2::new(px.x - camera.cx, px.y - camera.cy);
+                focal_pull += jm.transpose() * from_centre * w2;
+                let e = p.px - px;
+                r.mean += e * w2;
+                r.w2_sum += w2;
+                r.chi2 += e.norm_squared() * w2;
+                r.points += 1;
+                // Per axis: the survey error moves this point by `J_dt R_cf
+                // e` (|.|_F^2 = |J_dt|_F^2), the focal error by `(px - c)
+                // e_f`.
+                r.declared_var += (j_dt.norm_squared() * placement * placement
+                    + from_centre.norm_squared() * focal * focal)
+                    / 2.0;
             }
             spread += b * b.transpose() * (placement * placement);
+            if r.points > 0 {
+                r.mean /= r.w2_sum;
+                r.declared_var /= r.points as f64;
+                residuals.push(r);
+                shift_pulls.push(c);
+            }
         }
         spread += focal_pull * focal_pull.transpose() * (focal * focal);
-        Some(spread)
+        let components = shift.then(|| variance_components(&residuals)).flatten();
+        let (scale2, shift_var) = components.map_or((None, 0.0), |(s, v)| (Some(s), v));
+        for c in &shift_pulls {
+            spread += c * c.transpose() * shift_var;
+        }
+        Systematic {
+            spread: Some(spread),
+            scale2,
+            shift_px: shift_var.sqrt(),
+        }
     }
 
     /// The fix from the chosen solution.
@@ -891,12 +956,23 @@ impl Solver {
             sq_corners += self.corner_sq_px(camera, &frame, i);
             n_all += m.len;
         }
-        let scale2 = sigma_scale2(lm.chi2, 2 * n_all);
-        let spread = self.systematic_spread(camera, &lm.camera_from_floor, inliers);
-        let covariance = floor_covariance(&lm.hessian, &floor_from_camera, scale2, spread.as_ref())
-            .ok_or(NoFix::SolveFailed {
-                reason: "singular information matrix",
-            })?;
+        let systematic = self.systematic_spread(camera, &lm.camera_from_floor, inliers);
+        // With the shifts estimated, the point sigmas scale by the points'
+        // scatter about their marker's mean alone, so that what the shifts
+        // explain is not counted twice.
+        let scale2 = systematic
+            .scale2
+            .unwrap_or_else(|| sigma_scale2(lm.chi2, 2 * n_all));
+        let marker_shift_px = systematic.shift_px;
+        let covariance = floor_covariance(
+            &lm.hessian,
+            &floor_from_camera,
+            scale2,
+            systematic.spread.as_ref(),
+        )
+        .ok_or(NoFix::SolveFailed {
+            reason: "singular information matrix",
+        })?;
         let accuracy_radius_m = horizontal_radius_m(&covariance, self.config.radius_sigma_factor);
         let t = floor_from_camera.translation.vector;
         let zones = map
@@ -923,6 +999,7 @@ impl Solver {
             corner_rms_px: (sq_corners / (4 * inliers.len()).max(1) as f64).sqrt(),
             points: n_all,
             sigma_scale: scale2.sqrt(),
+            marker_shift_px,
             zones,
             ambiguity,
             alternative: alternative.map(|(a, rms_px)| PoseCandidate {
@@ -1349,9 +1426,67 @@ mod tests {
         };
         let declared = systematic_coverage(0.003, 0.0, told(0.003), 31);
         assert!((0.88..=0.995).contains(&declared), "coverage {declared}");
-        // Undeclared, the radius knows only the pixel noise.
+        // Undeclared, the markers' mean residuals still show the survey
+        // error (it moves each marker's points together).
         let undeclared = systematic_coverage(0.003, 0.0, told(0.0), 31);
-        assert!(undeclared < 0.6, "coverage {undeclared}");
+        assert!(
+            (0.85..=0.995).contains(&undeclared),
+            "coverage {undeclared}"
+        );
+        // Without that estimate the radius knows only the pixel noise.
+        let blind = SolverConfig {
+            marker_shift_from_residuals: false,
+            ..SolverConfig::default()
+        };
+        let blind = systematic_coverage(0.003, 0.0, blind, 31);
+        assert!(blind < 0.6, "coverage {blind}");
+    }
+
+    #[test]
+    fn marker_shifts_in_the_image_enter_the_radius() {
+        // Each marker's points shifted together by 0.15 px per axis (blur
+        // or edge bias that varies across the field), beside 0.1 px of
+        // independent noise per point that the sigmas state.
+        let coverage = |config: SolverConfig, seed| {
+            let (map, camera) = (paper_map(), CameraModel::reference());
+            let mut rng = Rng::new(seed);
+            let mut solver = Solver::new(config);
+            let (mut inside, mut n, mut shift_px) = (0, 0, 0.0);
+            while n < 200 {
+                let truth = random_pose(&mut rng);
+                let mut dets = observe(&map, &camera, 0, &truth, 0.1, 0.1, &mut rng);
+                if dets.len() < MIN_SHIFT_MARKERS {
+                    continue;
+                }
+                for d in &mut dets {
+                    let shift = Vector2::new(rng.gaussian(), rng.gaussian()) * 0.15;
+                    for c in &mut d.corners_px {
+                        *c += shift;
+                    }
+                    for c in &mut d.cells_px {
+                        c.centre_px += shift;
+                    }
+                }
+                let fix = solver.solve(&map, &camera, &dets, None).unwrap();
+                let d = fix.floor_from_camera.translation.vector - truth.translation.vector;
+                n += 1;
+                inside += usize::from(d.xy().norm() <= fix.accuracy_radius_m);
+                shift_px += fix.marker_shift_px / 200.0;
+            }
+            (inside as f64 / n as f64, shift_px)
+        };
+        let (honest, shift_px) = coverage(SolverConfig::default(), 41);
+        assert!((0.88..=0.995).contains(&honest), "coverage {honest}");
+        assert!(
+            (0.1..0.2).contains(&shift_px),
+            "estimated shift {shift_px} px"
+        );
+        let blind = SolverConfig {
+            marker_shift_from_residuals: false,
+            ..SolverConfig::default()
+        };
+        let (blind, _) = coverage(blind, 41);
+        assert!(blind < 0.8, "coverage {blind}");
     }
 
     #[test]
@@ -1364,7 +1499,12 @@ mod tests {
         // circle of the major axis covers more than 95 % of it.
         let declared = systematic_coverage(0.0, 0.01, told(0.01), 32);
         assert!((0.9..=0.999).contains(&declared), "coverage {declared}");
-        let undeclared = systematic_coverage(0.0, 0.01, told(0.0), 32);
+        let blind = |focal_sigma_rel| SolverConfig {
+            focal_sigma_rel,
+            marker_shift_from_residuals: false,
+            ..SolverConfig::default()
+        };
+        let undeclared = systematic_coverage(0.0, 0.01, blind(0.0), 32);
         assert!(undeclared < 0.6, "coverage {undeclared}");
         // Both at once, both declared.
         let both = SolverConfig {
