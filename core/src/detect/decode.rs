@@ -648,8 +648,9 @@ impl GridSampler<'_> {
     }
 
     /// The brightness-weighted centre of a cell's image around its
-    /// predicted position, with a one-sigma uncertainty; `None` if the blob
-    /// is not where it should be. `points`: the positions the hard read
+    /// predicted position, with the one-sigma uncertainty per axis that its
+    /// pixels' noise gives (the caller adds the centroid's model error);
+    /// `None` if the blob is not where it should be. `points`: the positions the hard read
     /// mapped (`None` after a soft read: they are mapped here).
     pub fn cell_centroid(
         &self,
@@ -736,8 +737,8 @@ impl GridSampler<'_> {
         // Centroid noise: each pixel's noise moves it by (position - mean)/sum.
         let (n, s1x, s1y, s2) = (n as f64, s1x as f64, s1y as f64, s2 as f64);
         let spread2 = (s2 - 2.0 * (mx * s1x + my * s1y) + n * (mx * mx + my * my)).max(0.0);
-        let sigma = (f64::from(read.noise) * (spread2 / 2.0).sqrt() / sw).max(0.03);
-        Some((m, sigma))
+        let noise = f64::from(read.noise) * (spread2 / 2.0).sqrt() / sw;
+        Some((m, noise))
     }
 }
 

@@ -69,6 +69,16 @@ pub struct DetectorConfig {
     /// Blur of optics plus pixel aperture, pixels (one sigma); sets the
     /// expected level of small cells. Default 0.8.
     pub psf_sigma_px: f64,
+    /// Error of a cell centre beyond its pixels' noise, pixels per axis (one
+    /// sigma), added in quadrature to each cell's noise sigma. A
+    /// brightness-weighted centroid of a blurred cell is not exactly the
+    /// image of the cell's centre (brightness falling off across it, the
+    /// window, the floor under it). Default 0.05: on the paper scene, where
+    /// the pixel noise moves a centroid by about 0.01 px, the cell centres
+    /// are off by 0.058 px (median, 2-D) against the truth
+    /// (`tests/examples/cells.rs`), 0.049 px per axis; a smaller sigma gave
+    /// them weight they do not have and pulled the pose off.
+    pub cell_model_sigma_px: f64,
     /// Smooth the difference (3 x 3 box) before thresholding: finds faint
     /// frames far off axis; costs one more pass. Sub-pixel work always reads
     /// the unsmoothed frames. Default on.
@@ -168,6 +178,7 @@ impl Default for DetectorConfig {
             min_value: 3,
             threshold_fraction: 0.4,
             psf_sigma_px: 0.8,
+            cell_model_sigma_px: 0.05,
             min_quad_coverage: 0.7,
             saturation_margin_px: 1,
             smooth: true,
@@ -752,8 +763,9 @@ impl Detector {
                 if !read.sampled.get(r, c) {
                     continue;
                 }
-                if let Some((centre_px, sigma_px)) = sampler.cell_centroid(r, c, &read, read_points)
+                if let Some((centre_px, noise_px)) = sampler.cell_centroid(r, c, &read, read_points)
                 {
+                    let sigma_px = noise_px.hypot(self.config.cell_model_sigma_px);
                     // Sampled (r, c) turned clockwise k times.
                     let (mut ur, mut uc) = (r, c);
                     for _ in 0..k {
