@@ -283,6 +283,331 @@ fn reduce_tiles_plain(
     }
 }
 
+/// Proof that the CPU has AVX2: made only by [`Avx2::detect`], it lets the
+/// AVX2 kernels of the smoothed difference be called without `unsafe`.
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy)]
+pub struct Avx2(());
+
+/// Pixels of one step of the smoothing kernel.
+#[cfg(target_arch = "x86_64")]
+const STEP: usize = 32;
+
+/// Length of a padded difference row of `width` pixels for
+/// [`Avx2::difference_row`] and [`Avx2::smooth_tile_row`]: the row one
+/// byte in, its ends repeated once on either side, and room for the last
+/// step's loads past the end.
+#[cfg(target_arch = "x86_64")]
+pub fn padded_len(width: usize) -> usize {
+    width.div_ceil(STEP) * STEP + 2
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Avx2 {
+    /// The token, where the CPU has AVX2.
+    pub fn detect() -> Option<Self> {
+        std::is_x86_feature_detected!("avx2").then_some(Avx2(()))
+    }
+
+    /// The saturating difference `on - off` into a padded row: `out[1 + x]`
+    /// for pixel `x`, `out[0]` and `out[width + 1]` repeating the first and
+    /// last pixel (the horizontal box then needs no edge cases); bytes after
+    /// those are left as they are. Returns the brightest pixel of `on`.
+    /// `out` must hold [`padded_len`]`(on.len())` bytes and `off` as many
+    /// pixels as `on`.
+    pub fn difference_row(self, on: &[u8], off: &[u8], out: &mut [u8]) -> u8 {
+        let w = on.len();
+        assert!(w > 0 && off.len() == w && out.len() >= padded_len(w));
+        // SAFETY: `self` proves the CPU has AVX2.
+        unsafe { difference_row_avx2(on, off, out) }
+    }
+
+    /// One tile row of the 3 x 3 box-smoothed difference and its tiles'
+    /// extrema and sums. `rows` are the padded difference rows (see
+    /// [`Self::difference_row`]) from the one above the tile row to the one
+    /// below it, the frame's first and last row standing in for those
+    /// outside it: `2 + n` rows for a tile row of `n` (1 ..= 8) rows, each
+    /// of [`padded_len`]`(width)` bytes at least. Writes the `n` smoothed
+    /// rows, `(sum * 7282) >> 16` of each pixel's nine-pixel sum, to `out`
+    /// (`n * width` bytes, packed), and per tile of the tile row (`tile_min`,
+    /// `tile_max` and `tile_sum` each `width.div_ceil(8)` long) its least
+    /// and greatest smoothed pixel and their total.
+    pub fn smooth_tile_row(
+        self,
+        rows: &[&[u8]],
+        width: usize,
+        out: &mut [u8],
+        tile_min: &mut [u8],
+        tile_max: &mut [u8],
+        tile_sum: &mut [u16],
+    ) {
+        let n = rows.len().wrapping_sub(2);
+        let tiles = width.div_ceil(TILE);
+        assert!((1..=TILE).contains(&n) && width > 0 && out.len() == n * width);
+        assert!(rows.iter().all(|r| r.len() >= padded_len(width)));
+        assert!(tile_min.len() >= tiles && tile_max.len() >= tiles && tile_sum.len() >= tiles);
+        // SAFETY: `self` proves the CPU has AVX2; the sizes are checked just
+        // above.
+        unsafe { smooth_tile_row_avx2(rows, width, out, tile_min, tile_max, tile_sum) }
+    }
+}
+
+/// [`Avx2::difference_row`], 32 pixels a step.
+///
+/// # Safety
+/// The CPU must have AVX2; `off` must be as long as `on` and `out` at least
+/// [`padded_len`]`(on.len())` bytes long.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn difference_row_avx2(on: &[u8], off: &[u8], out: &mut [u8]) -> u8 {
+    use std::arch::x86_64::{
+        __m256i, _mm256_loadu_si256, _mm256_max_epu8, _mm256_setzero_si256, _mm256_storeu_si256,
+        _mm256_subs_epu8,
+    };
+    let w = on.len();
+    let whole = w / STEP * STEP;
+    let mut top = _mm256_setzero_si256();
+    let dst = out[1..].as_mut_ptr();
+    for x in (0..whole).step_by(STEP) {
+        // SAFETY: x + 32 <= w, so both loads stay inside `on` and `off`, and
+        // the store ends at 1 + x + 32 <= w + 1 < padded_len(w).
+        unsafe {
+            let a = _mm256_loadu_si256(on.as_ptr().add(x).cast::<__m256i>());
+            let b = _mm256_loadu_si256(off.as_ptr().add(x).cast::<__m256i>());
+            // The brightest LED-on pixel per lane, and on - off clamped at 0.
+            top = _mm256_max_epu8(top, a);
+            _mm256_storeu_si256(dst.add(x).cast::<__m256i>(), _mm256_subs_epu8(a, b));
+        }
+    }
+    let mut lanes = [0u8; STEP];
+    // SAFETY: `lanes` is 32 bytes.
+    unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast::<__m256i>(), top) };
+    let mut top = lanes.iter().fold(0u8, |m, &v| m.max(v));
+    // The pixels after the last whole step.
+    for x in whole..w {
+        out[1 + x] = on[x].saturating_sub(off[x]);
+        top = top.max(on[x]);
+    }
+    out[0] = out[1];
+    out[w + 1] = out[w];
+    top
+}
+
+/// [`Avx2::smooth_tile_row`], a strip of 32 columns at a time, the rows of
+/// the tile row inside it: each row's horizontal 3-sums are made once (in
+/// 16-bit lanes, from three loads shifted by a pixel) and kept for the rows
+/// below it, so a smoothed row costs its own horizontal sums, two vertical
+/// adds and a multiply per 16 pixels, and the tile extrema and sums stay in
+/// registers until the strip's last row.
+///
+/// # Safety
+/// The CPU must have AVX2, and the sizes must be as
+/// [`Avx2::smooth_tile_row`] checks.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn smooth_tile_row_avx2(
+    rows: &[&[u8]],
+    width: usize,
+    out: &mut [u8],
+    tile_min: &mut [u8],
+    tile_max: &mut [u8],
+    tile_sum: &mut [u16],
+) {
+    let n = rows.len() - 2;
+    let mut src = [std::ptr::null::<u8>(); TILE + 2];
+    for (p, r) in src.iter_mut().zip(rows) {
+        *p = r.as_ptr();
+    }
+    let whole = width / STEP * STEP;
+    for x0 in (0..whole).step_by(STEP) {
+        // SAFETY: as this function's; x0 + 32 <= width.
+        unsafe {
+            smooth_strip::<false>(&src[..n + 2], x0, width, out, tile_min, tile_max, tile_sum)
+        };
+    }
+    if whole < width {
+        // SAFETY: as this function's; x0 < width.
+        unsafe {
+            smooth_strip::<true>(
+                &src[..n + 2],
+                whole,
+                width,
+                out,
+                tile_min,
+                tile_max,
+                tile_sum,
+            )
+        };
+    }
+}
+
+/// Columns `x0 .. x0 + 32` of [`smooth_tile_row_avx2`]; `TAIL` when fewer
+/// than 32 of them are inside the row: the ones past it are then left out
+/// of the tiles and not written.
+///
+/// # Safety
+/// As [`smooth_tile_row_avx2`]'s, `src` pointing at its rows; `x0` a
+/// multiple of 32 below `width`, and `x0 + 32 <= width` unless `TAIL`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn smooth_strip<const TAIL: bool>(
+    src: &[*const u8],
+    x0: usize,
+    width: usize,
+    out: &mut [u8],
+    tile_min: &mut [u8],
+    tile_max: &mut [u8],
+    tile_sum: &mut [u16],
+) {
+    use std::arch::x86_64::{
+        __m128i, __m256i, _mm_loadu_si128, _mm256_add_epi16, _mm256_and_si256, _mm256_cmpgt_epi8,
+        _mm256_cmpgt_epi16, _mm256_cvtepu8_epi16, _mm256_extract_epi8, _mm256_extract_epi32,
+        _mm256_hadd_epi32, _mm256_madd_epi16, _mm256_max_epu8, _mm256_min_epu8, _mm256_mulhi_epu16,
+        _mm256_or_si256, _mm256_packus_epi16, _mm256_permute4x64_epi64, _mm256_set1_epi8,
+        _mm256_set1_epi16, _mm256_setr_epi8, _mm256_setr_epi16, _mm256_setzero_si256,
+        _mm256_srli_epi64, _mm256_storeu_si256,
+    };
+    /// Horizontal 3-sums of padded row `p` at columns `x0 .. x0 + 32`, as
+    /// two vectors of sixteen 16-bit lanes: column x's pixels x - 1, x,
+    /// x + 1 sit at padded bytes x, x + 1, x + 2.
+    ///
+    /// # Safety
+    /// AVX2, and `p + x0 + 34` within the row.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn hsum3(p: *const u8, x0: usize) -> (__m256i, __m256i) {
+        // SAFETY: the caller's; each load reads 16 bytes, the last ending
+        // at x0 + 18 + 16.
+        unsafe {
+            let at = |k: usize| p.add(x0 + k).cast::<__m128i>();
+            let (l0, c0, r0) = (
+                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(0))),
+                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(1))),
+                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(2))),
+            );
+            let (l1, c1, r1) = (
+                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(16))),
+                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(17))),
+                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(18))),
+            );
+            (
+                _mm256_add_epi16(_mm256_add_epi16(l0, c0), r0),
+                _mm256_add_epi16(_mm256_add_epi16(l1, c1), r1),
+            )
+        }
+    }
+    let cols = (width - x0).min(STEP);
+    // The columns inside the row: 16-bit lanes of each half, and bytes.
+    let inside_lo = _mm256_cmpgt_epi16(
+        _mm256_set1_epi16(cols as i16),
+        _mm256_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+    );
+    let inside_hi = _mm256_cmpgt_epi16(
+        _mm256_set1_epi16(cols as i16),
+        _mm256_setr_epi16(
+            16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31,
+        ),
+    );
+    #[rustfmt::skip]
+    let outside = _mm256_cmpgt_epi8(
+        _mm256_setr_epi8(
+            0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15,
+            16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31,
+        ),
+        _mm256_set1_epi8(cols as i8 - 1),
+    );
+    // 7282 / 65536 is 1 / 9 to within the rounding the scalar code has.
+    let ninth = _mm256_set1_epi16(7282);
+    // Running column minima, maxima (bytes) and sums (16-bit, both halves).
+    let (mut mn, mut mx) = (_mm256_set1_epi8(-1), _mm256_setzero_si256());
+    let (mut sum_lo, mut sum_hi) = (_mm256_setzero_si256(), _mm256_setzero_si256());
+    // Horizontal sums of the row above and of the current row.
+    // SAFETY (all `hsum3` calls): every row holds padded_len(width) >=
+    // x0 + 34 bytes, as the caller checked.
+    let (mut above, mut here) = unsafe { (hsum3(src[0], x0), hsum3(src[1], x0)) };
+    for (r, &below_row) in src[2..].iter().enumerate() {
+        let below = unsafe { hsum3(below_row, x0) };
+        // The nine-pixel sums (at most 9 * 255, so 16 bits hold them), and
+        // (sum * 7282) >> 16, the high half of the 16 x 16-bit product.
+        let mut v_lo = _mm256_mulhi_epu16(
+            _mm256_add_epi16(_mm256_add_epi16(above.0, here.0), below.0),
+            ninth,
+        );
+        let mut v_hi = _mm256_mulhi_epu16(
+            _mm256_add_epi16(_mm256_add_epi16(above.1, here.1), below.1),
+            ninth,
+        );
+        if TAIL {
+            // Columns past the row add nothing and raise no maximum.
+            v_lo = _mm256_and_si256(v_lo, inside_lo);
+            v_hi = _mm256_and_si256(v_hi, inside_hi);
+        }
+        sum_lo = _mm256_add_epi16(sum_lo, v_lo);
+        sum_hi = _mm256_add_epi16(sum_hi, v_hi);
+        // Sixteen-bit lanes (all below 256) to bytes: the pack interleaves
+        // the halves by 64-bit quarters, the permute puts them back in
+        // column order.
+        let v = _mm256_permute4x64_epi64(_mm256_packus_epi16(v_lo, v_hi), 0b11_01_10_00);
+        mx = _mm256_max_epu8(mx, v);
+        mn = _mm256_min_epu8(mn, if TAIL { _mm256_or_si256(v, outside) } else { v });
+        let at = r * width + x0;
+        if TAIL {
+            let mut lanes = [0u8; STEP];
+            // SAFETY: `lanes` is 32 bytes.
+            unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast::<__m256i>(), v) };
+            out[at..at + cols].copy_from_slice(&lanes[..cols]);
+        } else {
+            // SAFETY: x0 + 32 <= width, so the store ends inside row r of
+            // `out` (n rows of `width`, as the caller checked).
+            unsafe { _mm256_storeu_si256(out.as_mut_ptr().add(at).cast::<__m256i>(), v) };
+        }
+        (above, here) = (here, below);
+    }
+    // Each 64-bit quarter is a tile's eight columns: three shifts fold them
+    // into its lowest byte.
+    let mn = _mm256_min_epu8(mn, _mm256_srli_epi64(mn, 8));
+    let mn = _mm256_min_epu8(mn, _mm256_srli_epi64(mn, 16));
+    let mn = _mm256_min_epu8(mn, _mm256_srli_epi64(mn, 32));
+    let mx = _mm256_max_epu8(mx, _mm256_srli_epi64(mx, 8));
+    let mx = _mm256_max_epu8(mx, _mm256_srli_epi64(mx, 16));
+    let mx = _mm256_max_epu8(mx, _mm256_srli_epi64(mx, 32));
+    // Tile totals (at most 64 * 255, positive as i16): pairs of columns by a
+    // multiply-add with ones, then two horizontal adds; lane k of the last
+    // holds tile [0, 2, 0, 2, 1, 3, 1, 3][k].
+    let ones = _mm256_set1_epi16(1);
+    let pairs = _mm256_hadd_epi32(
+        _mm256_madd_epi16(sum_lo, ones),
+        _mm256_madd_epi16(sum_hi, ones),
+    );
+    let totals = _mm256_hadd_epi32(pairs, pairs);
+    let t0 = x0 / TILE;
+    let tiles = cols.div_ceil(TILE);
+    let got_min = [
+        _mm256_extract_epi8::<0>(mn),
+        _mm256_extract_epi8::<8>(mn),
+        _mm256_extract_epi8::<16>(mn),
+        _mm256_extract_epi8::<24>(mn),
+    ];
+    let got_max = [
+        _mm256_extract_epi8::<0>(mx),
+        _mm256_extract_epi8::<8>(mx),
+        _mm256_extract_epi8::<16>(mx),
+        _mm256_extract_epi8::<24>(mx),
+    ];
+    let got_sum = [
+        _mm256_extract_epi32::<0>(totals),
+        _mm256_extract_epi32::<4>(totals),
+        _mm256_extract_epi32::<1>(totals),
+        _mm256_extract_epi32::<5>(totals),
+    ];
+    for k in 0..tiles {
+        tile_min[t0 + k] = got_min[k] as u8;
+        tile_max[t0 + k] = got_max[k] as u8;
+        tile_sum[t0 + k] = got_sum[k] as u16;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -368,6 +693,87 @@ mod tests {
         let mut c = vec![0u16; 2];
         reduce_tiles(&[0; 16], &[0; 16], &sums, &mut [0; 2], &mut [0; 2], &mut c);
         assert_eq!(c, vec![64 * 255; 2]);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_smoothing_kernels_match_plain_loops() {
+        let Some(avx2) = Avx2::detect() else {
+            eprintln!("no AVX2 here: the smoothing kernels are not run");
+            return;
+        };
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut byte = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let r = (seed >> 40) as u8;
+            // A fair share of the extremes.
+            match r % 8 {
+                0 => 255,
+                1 => 0,
+                _ => r,
+            }
+        };
+        for width in [1usize, 2, 7, 8, 31, 32, 33, 63, 65, 641] {
+            let lp = padded_len(width);
+            // Ten padded difference rows, each checked against the plain
+            // difference; the bytes past the row start as garbage.
+            let mut rows = vec![vec![0x5au8; lp]; TILE + 2];
+            let mut plain = vec![vec![0u8; width]; TILE + 2];
+            for (row, want) in rows.iter_mut().zip(plain.iter_mut()) {
+                let on: Vec<u8> = (0..width).map(|_| byte()).collect();
+                let off: Vec<u8> = (0..width).map(|_| byte()).collect();
+                let top = avx2.difference_row(&on, &off, row);
+                assert_eq!(top, *on.iter().max().unwrap(), "width {width}");
+                for (x, w) in want.iter_mut().enumerate() {
+                    *w = on[x].saturating_sub(off[x]);
+                }
+                assert_eq!(row[1..=width], want[..], "width {width}");
+                assert_eq!((row[0], row[width + 1]), (want[0], want[width - 1]));
+            }
+            for n in 1..=TILE {
+                let refs: Vec<&[u8]> = rows[..n + 2].iter().map(|r| &r[..]).collect();
+                let tiles = width.div_ceil(TILE);
+                let mut out = vec![0u8; n * width];
+                let (mut mn, mut mx, mut sm) =
+                    (vec![7u8; tiles], vec![7u8; tiles], vec![7u16; tiles]);
+                avx2.smooth_tile_row(&refs, width, &mut out, &mut mn, &mut mx, &mut sm);
+                // The plain 3 x 3 box, the row's ends repeated.
+                let at = |r: usize, x: isize| {
+                    u32::from(plain[r][x.clamp(0, width as isize - 1) as usize])
+                };
+                for r in 0..n {
+                    for x in 0..width {
+                        let sum: u32 = (r..r + 3)
+                            .flat_map(|rr| (-1..=1).map(move |dx| (rr, x as isize + dx)))
+                            .map(|(rr, xx)| at(rr, xx))
+                            .sum();
+                        assert_eq!(
+                            u32::from(out[r * width + x]),
+                            (sum * 7282) >> 16,
+                            "width {width}, {n} rows, ({x}, {r})"
+                        );
+                    }
+                }
+                for t in 0..tiles {
+                    let px: Vec<u8> = (0..n)
+                        .flat_map(|r| {
+                            let c = t * TILE..((t + 1) * TILE).min(width);
+                            out[r * width..(r + 1) * width][c].to_vec()
+                        })
+                        .collect();
+                    let case = format!("width {width}, {n} rows, tile {t}");
+                    assert_eq!(mn[t], *px.iter().min().unwrap(), "{case}");
+                    assert_eq!(mx[t], *px.iter().max().unwrap(), "{case}");
+                    assert_eq!(
+                        u32::from(sm[t]),
+                        px.iter().map(|&v| u32::from(v)).sum::<u32>(),
+                        "{case}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -52,6 +52,9 @@ pub struct ThresholdScratch {
     raw: Vec<u8>,
     /// Ring of three rows of horizontal 3-sums (smoothing only).
     hsum: Vec<u16>,
+    /// Ring of `RING` padded rows of the raw difference (the AVX2 smoothing
+    /// only; see `simd::Avx2::difference_row`).
+    ring: Vec<u8>,
     /// Column-wise minima of the current tile row.
     row_min: Vec<u8>,
     /// Column-wise maxima of the current tile row.
@@ -105,6 +108,10 @@ impl ThresholdScratch {
     /// runs over whole rows so that it vectorizes.
     pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
         #[cfg(target_arch = "x86_64")]
+        if let Some(avx2) = super::simd::Avx2::detect().filter(|_| smooth) {
+            return self.difference_smooth_avx2(avx2, on, off);
+        }
+        #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2, checked just above.
             #[allow(unsafe_code)]
@@ -119,6 +126,80 @@ impl ThresholdScratch {
     #[target_feature(enable = "avx2")]
     fn difference_avx2(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
         self.difference_pass(on, off, smooth)
+    }
+
+    /// [`Self::difference`] with smoothing, by the hand-written AVX2 kernels
+    /// of `simd`: a tile row at a time, its rows' raw differences (and the
+    /// rows just above and below) in a ring of padded rows, then the
+    /// smoothed tile row with its tiles' extrema and sums in one kernel
+    /// call. The same arithmetic as [`Self::difference_pass`], bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    fn difference_smooth_avx2(
+        &mut self,
+        avx2: super::simd::Avx2,
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+    ) -> usize {
+        /// Rows in the ring: a tile row needs the ten from the one above it
+        /// to the one below, and a power of two makes the slot a mask.
+        const RING: usize = 16;
+        let (w, h) = (on.width(), on.height());
+        let (tx, ty) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        (self.tiles_x, self.tiles_y) = (tx, ty);
+        // Every tile's extrema and mean, and every pixel, are written below.
+        self.diff.resize(w * h, 0);
+        self.tile_min.resize(tx * ty, 0);
+        self.tile_max.resize(tx * ty, 0);
+        self.tile_mean.resize(tx * ty, 0);
+        self.tile_saturated.clear();
+        self.tile_saturated.resize(tx * ty, false);
+        self.red_u16.resize(tx, 0);
+        let lp = super::simd::padded_len(w);
+        self.ring.resize(RING * lp, 0);
+        let slot = |y: usize| (y % RING) * lp..(y % RING + 1) * lp;
+        let mut saturated = 0usize;
+        // The first row whose difference is not in the ring yet.
+        let mut next = 0;
+        for j in 0..ty {
+            let (y0, y1) = (j * TILE, ((j + 1) * TILE).min(h));
+            // Rows y0 - 1 ..= y1, the frame's first and last standing in
+            // outside it.
+            let row_at = |k: usize| (y0 + k).saturating_sub(1).min(h - 1);
+            while next <= row_at(y1 - y0 + 1) {
+                let top =
+                    avx2.difference_row(on.row(next), off.row(next), &mut self.ring[slot(next)]);
+                if top == u8::MAX {
+                    saturated += self.flag_saturated(next, on.row(next));
+                }
+                next += 1;
+            }
+            let mut rows: [&[u8]; TILE + 2] = [&[]; TILE + 2];
+            for (k, r) in rows[..y1 - y0 + 2].iter_mut().enumerate() {
+                *r = &self.ring[slot(row_at(k))];
+            }
+            let t = j * tx..(j + 1) * tx;
+            avx2.smooth_tile_row(
+                &rows[..y1 - y0 + 2],
+                w,
+                &mut self.diff[y0 * w..y1 * w],
+                &mut self.tile_min[t.clone()],
+                &mut self.tile_max[t.clone()],
+                &mut self.red_u16,
+            );
+            // Means rounded up, as `reduce_tiles` has them.
+            let rows = (y1 - y0) as u32;
+            for (i, (m, &total)) in self.tile_mean[t].iter_mut().zip(&self.red_u16).enumerate() {
+                let (total, n) = (u32::from(total), rows * ((w - i * TILE).min(TILE)) as u32);
+                // A whole tile (the common case) divides by a shift.
+                let mean = if n == (TILE * TILE) as u32 {
+                    (total + n - 1) >> (2 * TILE.trailing_zeros())
+                } else {
+                    total.div_ceil(n)
+                };
+                *m = mean.min(255) as u8;
+            }
+        }
+        saturated
     }
 
     /// [`Self::difference`], inlined into the caller so that its loops are
@@ -680,6 +761,89 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// Random LED-on and LED-off frames of `w` x `h` with row stride
+    /// `stride`: mostly dim, some bright, about one LED-on pixel in 16
+    /// saturated, some LED-off pixels brighter than their LED-on ones.
+    fn random_pair(w: usize, h: usize, stride: usize, seed: &mut u64) -> (Vec<u8>, Vec<u8>) {
+        let len = stride * (h - 1) + w;
+        let mut next = || {
+            *seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (*seed >> 33) as u32
+        };
+        let mut on = vec![0u8; len];
+        let mut off = vec![0u8; len];
+        for (a, b) in on.iter_mut().zip(off.iter_mut()) {
+            let r = next();
+            *a = match r % 16 {
+                0 => 255,
+                1..=3 => (r >> 8) as u8 | 0x80,
+                _ => (r >> 8) as u8 & 0x3f,
+            };
+            *b = (r >> 16) as u8 & 0x7f;
+        }
+        (on, off)
+    }
+
+    #[test]
+    fn the_avx2_smoothing_matches_the_plain_pass() {
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 here: the smoothing kernels are not run");
+            return;
+        }
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        // One scratch for every size, so that left-over state would show.
+        let mut fast = ThresholdScratch::default();
+        for w in [1usize, 7, 8, 9, 31, 32, 33, 40, 65, 96, 641, 647] {
+            for h in [1usize, 2, 3, 8, 9, 16, 17] {
+                for pad in [0usize, 5] {
+                    let stride = w + pad;
+                    let (on, off) = random_pair(w, h, stride, &mut seed);
+                    let (fon, foff) = (
+                        GrayFrame::new(&on, w, h, stride).unwrap(),
+                        GrayFrame::new(&off, w, h, stride).unwrap(),
+                    );
+                    let mut plain = ThresholdScratch::default();
+                    let want = plain.difference_pass(&fon, &foff, true);
+                    let got = fast.difference(&fon, &foff, true);
+                    let case = format!("{w}x{h} stride {stride}");
+                    assert!(want > 0 || w * h < 100, "{case}: no saturated pixels");
+                    assert_eq!(got, want, "{case}: saturated count");
+                    assert_eq!((fast.tiles_x, fast.tiles_y), (plain.tiles_x, plain.tiles_y));
+                    assert_eq!(fast.diff, plain.diff, "{case}: smoothed image");
+                    assert_eq!(fast.tile_min, plain.tile_min, "{case}: tile minima");
+                    assert_eq!(fast.tile_max, plain.tile_max, "{case}: tile maxima");
+                    assert_eq!(fast.tile_mean, plain.tile_mean, "{case}: tile means");
+                    assert_eq!(
+                        fast.tile_saturated, plain.tile_saturated,
+                        "{case}: saturated tiles"
+                    );
+                }
+            }
+        }
+        // The extremes: all saturated (the largest sums), and all zero.
+        for v in [255u8, 0] {
+            let (w, h) = (37, 11);
+            let (on, off) = (vec![v; w * h], vec![0u8; w * h]);
+            let (fon, foff) = (
+                GrayFrame::packed(&on, w, h).unwrap(),
+                GrayFrame::packed(&off, w, h).unwrap(),
+            );
+            let mut plain = ThresholdScratch::default();
+            assert_eq!(
+                fast.difference(&fon, &foff, true),
+                plain.difference_pass(&fon, &foff, true)
+            );
+            assert_eq!(fast.diff, plain.diff);
+            assert!(fast.diff.iter().all(|&d| d == v));
+            assert_eq!(
+                (&fast.tile_min, &fast.tile_max, &fast.tile_mean),
+                (&plain.tile_min, &plain.tile_max, &plain.tile_mean)
+            );
         }
     }
 
