@@ -14,8 +14,8 @@ mod guided;
 mod lens;
 mod linear;
 mod quad;
-// The only module that allows `unsafe`: SSE2 intrinsics, each load bounded
-// by its slice (see its docs).
+// The only module that allows `unsafe`: SSE2 and AVX2 intrinsics, each load
+// bounded by its slice or by sizes checked first (see its docs).
 #[allow(unsafe_code)]
 mod simd;
 mod threshold;

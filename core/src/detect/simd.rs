@@ -1,6 +1,7 @@
 //! The one place with explicit SIMD: a row of the difference image turned
-//! into foreground bits against per-tile thresholds, and a tile row's
-//! column extrema and sums folded into one value per tile.
+//! into foreground bits against per-tile thresholds, a tile row's column
+//! extrema and sums folded into one value per tile, and (AVX2 only) the
+//! 3 x 3 box-smoothed difference with its tile extrema and sums.
 //!
 //! Compilers cannot turn a byte comparison into a bit mask well on their
 //! own (there is no portable movemask), nor fold eight neighbouring lanes,
@@ -11,9 +12,19 @@
 //! give the same results. All are compiled and tested on every machine
 //! against plain comparisons and folds (the x86-64 ones on x86-64).
 //!
+//! The smoothing kernels ([`Avx2`]) do by hand what the compiler would not
+//! find in `threshold.rs`'s plain pass: a tile row's 32-column strips with
+//! all eight rows' extrema and sums in registers, the horizontal 3-sums
+//! from two loads and a multiply-add, and the division by nine as a 16-bit
+//! high multiply. Their results are those of the plain pass bit for bit
+//! (tested against it and against a plain 3 x 3 box); the plain pass stays
+//! for CPUs without AVX2 and for the unsmoothed difference.
+//!
 //! This module allows `unsafe` for the SSE2 and AVX2 intrinsics alone
-//! (their unaligned loads read 16- and 32-byte slices, and the AVX2 copy is
-//! called only after checking the CPU). The only other `unsafe` in the
+//! (their unaligned loads and stores read and write 16- and 32-byte
+//! slices, or ranges their functions check before the first one, and the
+//! AVX2 code is called only after checking the CPU: by hand, or by holding
+//! an [`Avx2`], which only the check makes). The only other `unsafe` in the
 //! crate is the call into the AVX2 copy of the difference pass in
 //! `threshold.rs`, after checking that the CPU has AVX2.
 
@@ -394,11 +405,10 @@ unsafe fn difference_row_avx2(on: &[u8], off: &[u8], out: &mut [u8]) -> u8 {
 }
 
 /// [`Avx2::smooth_tile_row`], a strip of 32 columns at a time, the rows of
-/// the tile row inside it: each row's horizontal 3-sums are made once (in
-/// 16-bit lanes, from three loads shifted by a pixel) and kept for the rows
-/// below it, so a smoothed row costs its own horizontal sums, two vertical
-/// adds and a multiply per 16 pixels, and the tile extrema and sums stay in
-/// registers until the strip's last row.
+/// the tile row inside it. Each row's horizontal 3-sums are made once per
+/// strip and kept for the two rows below it (only the rows above and below
+/// the tile row are made twice, once for each tile row they border), and
+/// the tile extrema and sums stay in registers until the strip's last row.
 ///
 /// # Safety
 /// The CPU must have AVX2, and the sizes must be as
@@ -418,194 +428,200 @@ unsafe fn smooth_tile_row_avx2(
     for (p, r) in src.iter_mut().zip(rows) {
         *p = r.as_ptr();
     }
+    let tiles = &mut Tiles {
+        min: tile_min,
+        max: tile_max,
+        sum: tile_sum,
+    };
     let whole = width / STEP * STEP;
-    for x0 in (0..whole).step_by(STEP) {
-        // SAFETY: as this function's; x0 + 32 <= width.
-        unsafe {
-            smooth_strip::<false>(&src[..n + 2], x0, width, out, tile_min, tile_max, tile_sum)
-        };
-    }
-    if whole < width {
-        // SAFETY: as this function's; x0 < width.
-        unsafe {
-            smooth_strip::<true>(
-                &src[..n + 2],
-                whole,
-                width,
-                out,
-                tile_min,
-                tile_max,
-                tile_sum,
-            )
-        };
+    // SAFETY (all four): as this function's; x0 + 32 <= width in the loops,
+    // x0 < width after them.
+    if n == TILE {
+        // A whole tile row: eight rows, a constant count the compiler
+        // unrolls.
+        for x0 in (0..whole).step_by(STEP) {
+            unsafe { smooth_strip::<false, true>(&src, n, x0, width, out, tiles) };
+        }
+        if whole < width {
+            unsafe { smooth_strip::<true, true>(&src, n, whole, width, out, tiles) };
+        }
+    } else {
+        for x0 in (0..whole).step_by(STEP) {
+            unsafe { smooth_strip::<false, false>(&src, n, x0, width, out, tiles) };
+        }
+        if whole < width {
+            unsafe { smooth_strip::<true, false>(&src, n, whole, width, out, tiles) };
+        }
     }
 }
 
-/// Columns `x0 .. x0 + 32` of [`smooth_tile_row_avx2`]; `TAIL` when fewer
-/// than 32 of them are inside the row: the ones past it are then left out
-/// of the tiles and not written.
+/// The per-tile outputs of [`smooth_tile_row_avx2`].
+#[cfg(target_arch = "x86_64")]
+struct Tiles<'a> {
+    min: &'a mut [u8],
+    max: &'a mut [u8],
+    sum: &'a mut [u16],
+}
+
+/// Columns `x0 .. x0 + 32` of [`smooth_tile_row_avx2`] over `n` rows (`n`
+/// is 8 when `FULL`). With `TAIL` fewer than 32 of them are inside the row:
+/// the ones past it are then left out of the tiles and not written.
+///
+/// The horizontal sums come in two vectors of sixteen 16-bit lanes, lane k
+/// holding the sum at column `x0 + 2k` (even) or `x0 + 2k + 1` (odd): a
+/// multiply-add with ones sums neighbouring bytes in pairs, so two loads
+/// two bytes apart give all of them (see `hsum3`), and the smoothed even
+/// and odd pixels interleave again by a pack and a byte shuffle.
 ///
 /// # Safety
-/// As [`smooth_tile_row_avx2`]'s, `src` pointing at its rows; `x0` a
-/// multiple of 32 below `width`, and `x0 + 32 <= width` unless `TAIL`.
+/// As [`smooth_tile_row_avx2`]'s, `src[..n + 2]` pointing at its rows; `x0`
+/// a multiple of 32 below `width`, and `x0 + 32 <= width` unless `TAIL`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
-unsafe fn smooth_strip<const TAIL: bool>(
-    src: &[*const u8],
+unsafe fn smooth_strip<const TAIL: bool, const FULL: bool>(
+    src: &[*const u8; TILE + 2],
+    n: usize,
     x0: usize,
     width: usize,
     out: &mut [u8],
-    tile_min: &mut [u8],
-    tile_max: &mut [u8],
-    tile_sum: &mut [u16],
+    tiles: &mut Tiles<'_>,
 ) {
     use std::arch::x86_64::{
-        __m128i, __m256i, _mm_loadu_si128, _mm256_add_epi16, _mm256_and_si256, _mm256_cmpgt_epi8,
-        _mm256_cmpgt_epi16, _mm256_cvtepu8_epi16, _mm256_extract_epi8, _mm256_extract_epi32,
-        _mm256_hadd_epi32, _mm256_madd_epi16, _mm256_max_epu8, _mm256_min_epu8, _mm256_mulhi_epu16,
-        _mm256_or_si256, _mm256_packus_epi16, _mm256_permute4x64_epi64, _mm256_set1_epi8,
-        _mm256_set1_epi16, _mm256_setr_epi8, _mm256_setr_epi16, _mm256_setzero_si256,
-        _mm256_srli_epi64, _mm256_storeu_si256,
+        __m256i, _mm_cvtsi128_si64, _mm_extract_epi64, _mm_or_si128, _mm256_add_epi16,
+        _mm256_add_epi64, _mm256_and_si256, _mm256_andnot_si256, _mm256_blend_epi16,
+        _mm256_castsi256_si128, _mm256_cmpgt_epi8, _mm256_extracti128_si256, _mm256_loadu_si256,
+        _mm256_maddubs_epi16, _mm256_max_epu8, _mm256_min_epu8, _mm256_mulhi_epu16,
+        _mm256_or_si256, _mm256_packus_epi16, _mm256_sad_epu8, _mm256_set1_epi8, _mm256_set1_epi16,
+        _mm256_setr_epi8, _mm256_setzero_si256, _mm256_shuffle_epi8, _mm256_slli_epi64,
+        _mm256_srli_epi16, _mm256_srli_epi64, _mm256_storeu_si256,
     };
-    /// Horizontal 3-sums of padded row `p` at columns `x0 .. x0 + 32`, as
-    /// two vectors of sixteen 16-bit lanes: column x's pixels x - 1, x,
-    /// x + 1 sit at padded bytes x, x + 1, x + 2.
+    /// Horizontal 3-sums of padded row `p` at columns `x0 .. x0 + 32`:
+    /// (even columns, odd columns). Column x's pixels x - 1, x, x + 1 sit
+    /// at padded bytes x, x + 1, x + 2; with `a` the 32 bytes from x0 and
+    /// `b` those from x0 + 2, column x0 + 2k sums pair k of `a` and the low
+    /// byte of lane k of `b`, column x0 + 2k + 1 pair k of `b` and the high
+    /// byte of lane k of `a`.
     ///
     /// # Safety
     /// AVX2, and `p + x0 + 34` within the row.
     #[target_feature(enable = "avx2")]
     #[inline]
     unsafe fn hsum3(p: *const u8, x0: usize) -> (__m256i, __m256i) {
-        // SAFETY: the caller's; each load reads 16 bytes, the last ending
-        // at x0 + 18 + 16.
-        unsafe {
-            let at = |k: usize| p.add(x0 + k).cast::<__m128i>();
-            let (l0, c0, r0) = (
-                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(0))),
-                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(1))),
-                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(2))),
-            );
-            let (l1, c1, r1) = (
-                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(16))),
-                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(17))),
-                _mm256_cvtepu8_epi16(_mm_loadu_si128(at(18))),
-            );
+        // SAFETY: the caller's; the second load ends at x0 + 2 + 32.
+        let (a, b) = unsafe {
             (
-                _mm256_add_epi16(_mm256_add_epi16(l0, c0), r0),
-                _mm256_add_epi16(_mm256_add_epi16(l1, c1), r1),
+                _mm256_loadu_si256(p.add(x0).cast::<__m256i>()),
+                _mm256_loadu_si256(p.add(x0 + 2).cast::<__m256i>()),
             )
-        }
+        };
+        let ones = _mm256_set1_epi8(1);
+        let low = _mm256_set1_epi16(0xff);
+        (
+            _mm256_add_epi16(_mm256_maddubs_epi16(a, ones), _mm256_and_si256(b, low)),
+            _mm256_add_epi16(_mm256_maddubs_epi16(b, ones), _mm256_srli_epi16(a, 8)),
+        )
     }
-    let cols = (width - x0).min(STEP);
-    // The columns inside the row: 16-bit lanes of each half, and bytes.
-    let inside_lo = _mm256_cmpgt_epi16(
-        _mm256_set1_epi16(cols as i16),
-        _mm256_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
-    );
-    let inside_hi = _mm256_cmpgt_epi16(
-        _mm256_set1_epi16(cols as i16),
-        _mm256_setr_epi16(
-            16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31,
-        ),
-    );
+    let n = if FULL { TILE } else { n };
+    let cols = if TAIL { (width - x0).min(STEP) } else { STEP };
     #[rustfmt::skip]
-    let outside = _mm256_cmpgt_epi8(
+    let inside = _mm256_cmpgt_epi8(
+        _mm256_set1_epi8(cols as i8),
         _mm256_setr_epi8(
             0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15,
             16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31,
         ),
-        _mm256_set1_epi8(cols as i8 - 1),
     );
-    // 7282 / 65536 is 1 / 9 to within the rounding the scalar code has.
+    let outside = _mm256_andnot_si256(inside, _mm256_set1_epi8(-1));
+    #[rustfmt::skip]
+    let interleave = _mm256_setr_epi8(
+        0, 8, 1, 9, 2, 10, 3, 11, 4, 12, 5, 13, 6, 14, 7, 15,
+        0, 8, 1, 9, 2, 10, 3, 11, 4, 12, 5, 13, 6, 14, 7, 15,
+    );
+    // The plain pass's (sum * 7282) >> 16 (which is sum / 9 rounded down
+    // for every sum up to 9 * 255); the high half of the 16 x 16-bit
+    // product is exactly that.
     let ninth = _mm256_set1_epi16(7282);
-    // Running column minima, maxima (bytes) and sums (16-bit, both halves).
-    let (mut mn, mut mx) = (_mm256_set1_epi8(-1), _mm256_setzero_si256());
-    let (mut sum_lo, mut sum_hi) = (_mm256_setzero_si256(), _mm256_setzero_si256());
+    // Running column minima and maxima, and the tiles' running sums (one
+    // per 64-bit lane).
+    let (mut mn, mut mx, mut sum) = (
+        _mm256_set1_epi8(-1),
+        _mm256_setzero_si256(),
+        _mm256_setzero_si256(),
+    );
     // Horizontal sums of the row above and of the current row.
     // SAFETY (all `hsum3` calls): every row holds padded_len(width) >=
     // x0 + 34 bytes, as the caller checked.
     let (mut above, mut here) = unsafe { (hsum3(src[0], x0), hsum3(src[1], x0)) };
-    for (r, &below_row) in src[2..].iter().enumerate() {
-        let below = unsafe { hsum3(below_row, x0) };
+    for r in 0..n {
+        let below = unsafe { hsum3(src[r + 2], x0) };
         // The nine-pixel sums (at most 9 * 255, so 16 bits hold them), and
-        // (sum * 7282) >> 16, the high half of the 16 x 16-bit product.
-        let mut v_lo = _mm256_mulhi_epu16(
+        // (sum * 7282) >> 16.
+        let even = _mm256_mulhi_epu16(
             _mm256_add_epi16(_mm256_add_epi16(above.0, here.0), below.0),
             ninth,
         );
-        let mut v_hi = _mm256_mulhi_epu16(
+        let odd = _mm256_mulhi_epu16(
             _mm256_add_epi16(_mm256_add_epi16(above.1, here.1), below.1),
             ninth,
         );
-        if TAIL {
-            // Columns past the row add nothing and raise no maximum.
-            v_lo = _mm256_and_si256(v_lo, inside_lo);
-            v_hi = _mm256_and_si256(v_hi, inside_hi);
-        }
-        sum_lo = _mm256_add_epi16(sum_lo, v_lo);
-        sum_hi = _mm256_add_epi16(sum_hi, v_hi);
-        // Sixteen-bit lanes (all below 256) to bytes: the pack interleaves
-        // the halves by 64-bit quarters, the permute puts them back in
-        // column order.
-        let v = _mm256_permute4x64_epi64(_mm256_packus_epi16(v_lo, v_hi), 0b11_01_10_00);
-        mx = _mm256_max_epu8(mx, v);
-        mn = _mm256_min_epu8(mn, if TAIL { _mm256_or_si256(v, outside) } else { v });
+        // Both below 256, so packing keeps them: each 128-bit lane holds
+        // eight even pixels, then the eight odd ones between them, and a
+        // byte shuffle interleaves them into column order.
+        let mut v = _mm256_shuffle_epi8(_mm256_packus_epi16(even, odd), interleave);
         let at = r * width + x0;
         if TAIL {
             let mut lanes = [0u8; STEP];
             // SAFETY: `lanes` is 32 bytes.
             unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast::<__m256i>(), v) };
             out[at..at + cols].copy_from_slice(&lanes[..cols]);
+            // Columns past the row lower no minimum (OR 255), raise no
+            // maximum and add nothing (AND 0).
+            mn = _mm256_min_epu8(mn, _mm256_or_si256(v, outside));
+            v = _mm256_and_si256(v, inside);
         } else {
             // SAFETY: x0 + 32 <= width, so the store ends inside row r of
             // `out` (n rows of `width`, as the caller checked).
             unsafe { _mm256_storeu_si256(out.as_mut_ptr().add(at).cast::<__m256i>(), v) };
+            mn = _mm256_min_epu8(mn, v);
         }
+        mx = _mm256_max_epu8(mx, v);
+        // Each 64-bit lane is a tile's eight columns: their sum.
+        sum = _mm256_add_epi64(sum, _mm256_sad_epu8(v, _mm256_setzero_si256()));
         (above, here) = (here, below);
     }
-    // Each 64-bit quarter is a tile's eight columns: three shifts fold them
-    // into its lowest byte.
+    // Each 64-bit quarter is a tile: three shifts fold its minimum into
+    // its lowest byte and its maximum into its highest; its sum (at most
+    // 64 * 255) moves to bytes 2 and 3 of the quarter.
     let mn = _mm256_min_epu8(mn, _mm256_srli_epi64(mn, 8));
     let mn = _mm256_min_epu8(mn, _mm256_srli_epi64(mn, 16));
     let mn = _mm256_min_epu8(mn, _mm256_srli_epi64(mn, 32));
-    let mx = _mm256_max_epu8(mx, _mm256_srli_epi64(mx, 8));
-    let mx = _mm256_max_epu8(mx, _mm256_srli_epi64(mx, 16));
-    let mx = _mm256_max_epu8(mx, _mm256_srli_epi64(mx, 32));
-    // Tile totals (at most 64 * 255, positive as i16): pairs of columns by a
-    // multiply-add with ones, then two horizontal adds; lane k of the last
-    // holds tile [0, 2, 0, 2, 1, 3, 1, 3][k].
-    let ones = _mm256_set1_epi16(1);
-    let pairs = _mm256_hadd_epi32(
-        _mm256_madd_epi16(sum_lo, ones),
-        _mm256_madd_epi16(sum_hi, ones),
+    let mx = _mm256_max_epu8(mx, _mm256_slli_epi64(mx, 8));
+    let mx = _mm256_max_epu8(mx, _mm256_slli_epi64(mx, 16));
+    let mx = _mm256_max_epu8(mx, _mm256_slli_epi64(mx, 32));
+    let q = _mm256_blend_epi16(mn, _mm256_slli_epi64(sum, 16), 0b0010_0010);
+    let q = _mm256_blend_epi16(q, mx, 0b1000_1000);
+    // Gathered, tiles 0 and 1 from the low 128-bit lane, 2 and 3 from the
+    // high one: bytes 0..4 the minima, 4..8 the maxima, 8..16 the sums.
+    #[rustfmt::skip]
+    let gather = _mm256_setr_epi8(
+        0, 8, -1, -1, 7, 15, -1, -1, 2, 3, 10, 11, -1, -1, -1, -1,
+        -1, -1, 0, 8, -1, -1, 7, 15, -1, -1, -1, -1, 2, 3, 10, 11,
     );
-    let totals = _mm256_hadd_epi32(pairs, pairs);
-    let t0 = x0 / TILE;
-    let tiles = cols.div_ceil(TILE);
-    let got_min = [
-        _mm256_extract_epi8::<0>(mn),
-        _mm256_extract_epi8::<8>(mn),
-        _mm256_extract_epi8::<16>(mn),
-        _mm256_extract_epi8::<24>(mn),
+    let g = _mm256_shuffle_epi8(q, gather);
+    let g = _mm_or_si128(_mm256_castsi256_si128(g), _mm256_extracti128_si256(g, 1));
+    let (lo, hi) = (_mm_cvtsi128_si64(g) as u64, _mm_extract_epi64(g, 1) as u64);
+    let (t0, count) = (x0 / TILE, cols.div_ceil(TILE));
+    let (mins, maxs) = ((lo as u32).to_le_bytes(), ((lo >> 32) as u32).to_le_bytes());
+    let sums = [
+        hi as u16,
+        (hi >> 16) as u16,
+        (hi >> 32) as u16,
+        (hi >> 48) as u16,
     ];
-    let got_max = [
-        _mm256_extract_epi8::<0>(mx),
-        _mm256_extract_epi8::<8>(mx),
-        _mm256_extract_epi8::<16>(mx),
-        _mm256_extract_epi8::<24>(mx),
-    ];
-    let got_sum = [
-        _mm256_extract_epi32::<0>(totals),
-        _mm256_extract_epi32::<4>(totals),
-        _mm256_extract_epi32::<1>(totals),
-        _mm256_extract_epi32::<5>(totals),
-    ];
-    for k in 0..tiles {
-        tile_min[t0 + k] = got_min[k] as u8;
-        tile_max[t0 + k] = got_max[k] as u8;
-        tile_sum[t0 + k] = got_sum[k] as u16;
-    }
+    tiles.min[t0..t0 + count].copy_from_slice(&mins[..count]);
+    tiles.max[t0..t0 + count].copy_from_slice(&maxs[..count]);
+    tiles.sum[t0..t0 + count].copy_from_slice(&sums[..count]);
 }
 
 #[cfg(test)]

@@ -103,9 +103,11 @@ impl ThresholdScratch {
     /// Pass 1, one sweep over the frames: the difference, smoothed by a
     /// 3 x 3 box when `smooth` (it triples the signal-to-noise ratio of a
     /// faint frame a few pixels wide), the saturation flags and the tile
-    /// extrema. Three rows of horizontal sums live in a ring buffer. Returns
-    /// the number of saturated pixels of the LED-on frame. Every inner loop
-    /// runs over whole rows so that it vectorizes.
+    /// extrema. Returns the number of saturated pixels of the LED-on frame.
+    /// Smoothing on a CPU with AVX2 runs the hand-written kernels of `simd`
+    /// (`difference_smooth_avx2`); otherwise three rows of horizontal sums
+    /// live in a ring buffer and every inner loop runs over whole rows so
+    /// that it vectorizes. Both give the same output, bit for bit.
     pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
         #[cfg(target_arch = "x86_64")]
         if let Some(avx2) = super::simd::Avx2::detect().filter(|_| smooth) {
@@ -186,17 +188,18 @@ impl ThresholdScratch {
                 &mut self.tile_max[t.clone()],
                 &mut self.red_u16,
             );
-            // Means rounded up, as `reduce_tiles` has them.
-            let rows = (y1 - y0) as u32;
-            for (i, (m, &total)) in self.tile_mean[t].iter_mut().zip(&self.red_u16).enumerate() {
-                let (total, n) = (u32::from(total), rows * ((w - i * TILE).min(TILE)) as u32);
-                // A whole tile (the common case) divides by a shift.
-                let mean = if n == (TILE * TILE) as u32 {
-                    (total + n - 1) >> (2 * TILE.trailing_zeros())
-                } else {
-                    total.div_ceil(n)
-                };
-                *m = mean.min(255) as u8;
+            // Means rounded up, as `reduce_tiles` has them. Whole tiles of
+            // a whole tile row (the common case) divide by a shift (at most
+            // (64 * 255 + 63) >> 6 = 255); the others by their pixel count.
+            let rows = y1 - y0;
+            let fast = if rows == TILE { w / TILE } else { 0 };
+            let (means, sums) = (&mut self.tile_mean[t], &self.red_u16[..tx]);
+            for (m, &total) in means[..fast].iter_mut().zip(&sums[..fast]) {
+                *m = ((total + 63) >> 6) as u8;
+            }
+            for i in fast..tx {
+                let n = (rows * (w - i * TILE).min(TILE)) as u32;
+                means[i] = u32::from(sums[i]).div_ceil(n).min(255) as u8;
             }
         }
         saturated
