@@ -54,6 +54,7 @@ pub struct ThresholdScratch {
     hsum: Vec<u16>,
     /// Ring of `RING` padded rows of the raw difference (the AVX2 smoothing
     /// only; see `simd::Avx2::difference_row`).
+    #[cfg(target_arch = "x86_64")]
     ring: Vec<u8>,
     /// Column-wise minima of the current tile row.
     row_min: Vec<u8>,
@@ -770,6 +771,7 @@ mod tests {
     /// Random LED-on and LED-off frames of `w` x `h` with row stride
     /// `stride`: mostly dim, some bright, about one LED-on pixel in 16
     /// saturated, some LED-off pixels brighter than their LED-on ones.
+    #[cfg(target_arch = "x86_64")]
     fn random_pair(w: usize, h: usize, stride: usize, seed: &mut u64) -> (Vec<u8>, Vec<u8>) {
         let len = stride * (h - 1) + w;
         let mut next = || {
@@ -792,6 +794,7 @@ mod tests {
         (on, off)
     }
 
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn the_avx2_smoothing_matches_the_plain_pass() {
         if !std::is_x86_feature_detected!("avx2") {
