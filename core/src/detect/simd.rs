@@ -1,6 +1,7 @@
 //! The one place with explicit SIMD: a row of the difference image turned
-//! into foreground bits against per-tile thresholds, and a tile row's
-//! column extrema and sums folded into one value per tile.
+//! into foreground bits against per-tile thresholds, a tile row's column
+//! extrema and sums folded into one value per tile, and (AVX2 only) the
+//! 3 x 3 box-smoothed difference with its tile extrema and sums.
 //!
 //! Compilers cannot turn a byte comparison into a bit mask well on their
 //! own (there is no portable movemask), nor fold eight neighbouring lanes,
@@ -11,9 +12,19 @@
 //! give the same results. All are compiled and tested on every machine
 //! against plain comparisons and folds (the x86-64 ones on x86-64).
 //!
+//! The smoothing kernels ([`Avx2`]) do by hand what the compiler would not
+//! find in `threshold.rs`'s plain pass: a tile row's 32-column strips with
+//! all eight rows' extrema and sums in registers, the horizontal 3-sums
+//! from two loads and a multiply-add, and the division by nine as a 16-bit
+//! high multiply. Their results are those of the plain pass bit for bit
+//! (tested against it and against a plain 3 x 3 box); the plain pass stays
+//! for CPUs without AVX2 and for the unsmoothed difference.
+//!
 //! This module allows `unsafe` for the SSE2 and AVX2 intrinsics alone
-//! (their unaligned loads read 16- and 32-byte slices, and the AVX2 copy is
-//! called only after checking the CPU). The only other `unsafe` in the
+//! (their unaligned loads and stores read and write 16- and 32-byte
+//! slices, or ranges their functions check before the first one, and the
+//! AVX2 code is called only after checking the CPU: by hand, or by holding
+//! an [`Avx2`], which only the check makes). The only other `unsafe` in the
 //! crate is the call into the AVX2 copy of the difference pass in
 //! `threshold.rs`, after checking that the CPU has AVX2.
 
@@ -283,6 +294,336 @@ fn reduce_tiles_plain(
     }
 }
 
+/// Proof that the CPU has AVX2: made only by [`Avx2::detect`], it lets the
+/// AVX2 kernels of the smoothed difference be called without `unsafe`.
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy)]
+pub struct Avx2(());
+
+/// Pixels of one step of the smoothing kernel.
+#[cfg(target_arch = "x86_64")]
+const STEP: usize = 32;
+
+/// Length of a padded difference row of `width` pixels for
+/// [`Avx2::difference_row`] and [`Avx2::smooth_tile_row`]: the row one
+/// byte in, its ends repeated once on either side, and room for the last
+/// step's loads past the end.
+#[cfg(target_arch = "x86_64")]
+pub fn padded_len(width: usize) -> usize {
+    width.div_ceil(STEP) * STEP + 2
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Avx2 {
+    /// The token, where the CPU has AVX2.
+    pub fn detect() -> Option<Self> {
+        std::is_x86_feature_detected!("avx2").then_some(Avx2(()))
+    }
+
+    /// The saturating difference `on - off` into a padded row: `out[1 + x]`
+    /// for pixel `x`, `out[0]` and `out[width + 1]` repeating the first and
+    /// last pixel (the horizontal box then needs no edge cases); bytes after
+    /// those are left as they are. Returns the brightest pixel of `on`.
+    /// `out` must hold [`padded_len`]`(on.len())` bytes and `off` as many
+    /// pixels as `on`.
+    pub fn difference_row(self, on: &[u8], off: &[u8], out: &mut [u8]) -> u8 {
+        let w = on.len();
+        assert!(w > 0 && off.len() == w && out.len() >= padded_len(w));
+        // SAFETY: `self` proves the CPU has AVX2.
+        unsafe { difference_row_avx2(on, off, out) }
+    }
+
+    /// One tile row of the 3 x 3 box-smoothed difference and its tiles'
+    /// extrema and sums. `rows` are the padded difference rows (see
+    /// [`Self::difference_row`]) from the one above the tile row to the one
+    /// below it, the frame's first and last row standing in for those
+    /// outside it: `2 + n` rows for a tile row of `n` (1 ..= 8) rows, each
+    /// of [`padded_len`]`(width)` bytes at least. Writes the `n` smoothed
+    /// rows, `(sum * 7282) >> 16` of each pixel's nine-pixel sum, to `out`
+    /// (`n * width` bytes, packed), and per tile of the tile row (`tile_min`,
+    /// `tile_max` and `tile_sum` each `width.div_ceil(8)` long) its least
+    /// and greatest smoothed pixel and their total.
+    pub fn smooth_tile_row(
+        self,
+        rows: &[&[u8]],
+        width: usize,
+        out: &mut [u8],
+        tile_min: &mut [u8],
+        tile_max: &mut [u8],
+        tile_sum: &mut [u16],
+    ) {
+        let n = rows.len().wrapping_sub(2);
+        let tiles = width.div_ceil(TILE);
+        assert!((1..=TILE).contains(&n) && width > 0 && out.len() == n * width);
+        assert!(rows.iter().all(|r| r.len() >= padded_len(width)));
+        assert!(tile_min.len() >= tiles && tile_max.len() >= tiles && tile_sum.len() >= tiles);
+        // SAFETY: `self` proves the CPU has AVX2; the sizes are checked just
+        // above.
+        unsafe { smooth_tile_row_avx2(rows, width, out, tile_min, tile_max, tile_sum) }
+    }
+}
+
+/// [`Avx2::difference_row`], 32 pixels a step.
+///
+/// # Safety
+/// The CPU must have AVX2; `off` must be as long as `on` and `out` at least
+/// [`padded_len`]`(on.len())` bytes long.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn difference_row_avx2(on: &[u8], off: &[u8], out: &mut [u8]) -> u8 {
+    use std::arch::x86_64::{
+        __m256i, _mm256_loadu_si256, _mm256_max_epu8, _mm256_setzero_si256, _mm256_storeu_si256,
+        _mm256_subs_epu8,
+    };
+    let w = on.len();
+    let whole = w / STEP * STEP;
+    let mut top = _mm256_setzero_si256();
+    let dst = out[1..].as_mut_ptr();
+    for x in (0..whole).step_by(STEP) {
+        // SAFETY: x + 32 <= w, so both loads stay inside `on` and `off`, and
+        // the store ends at 1 + x + 32 <= w + 1 < padded_len(w).
+        unsafe {
+            let a = _mm256_loadu_si256(on.as_ptr().add(x).cast::<__m256i>());
+            let b = _mm256_loadu_si256(off.as_ptr().add(x).cast::<__m256i>());
+            // The brightest LED-on pixel per lane, and on - off clamped at 0.
+            top = _mm256_max_epu8(top, a);
+            _mm256_storeu_si256(dst.add(x).cast::<__m256i>(), _mm256_subs_epu8(a, b));
+        }
+    }
+    let mut lanes = [0u8; STEP];
+    // SAFETY: `lanes` is 32 bytes.
+    unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast::<__m256i>(), top) };
+    let mut top = lanes.iter().fold(0u8, |m, &v| m.max(v));
+    // The pixels after the last whole step.
+    for x in whole..w {
+        out[1 + x] = on[x].saturating_sub(off[x]);
+        top = top.max(on[x]);
+    }
+    out[0] = out[1];
+    out[w + 1] = out[w];
+    top
+}
+
+/// [`Avx2::smooth_tile_row`], a strip of 32 columns at a time, the rows of
+/// the tile row inside it. Each row's horizontal 3-sums are made once per
+/// strip and kept for the two rows below it (only the rows above and below
+/// the tile row are made twice, once for each tile row they border), and
+/// the tile extrema and sums stay in registers until the strip's last row.
+///
+/// # Safety
+/// The CPU must have AVX2, and the sizes must be as
+/// [`Avx2::smooth_tile_row`] checks.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn smooth_tile_row_avx2(
+    rows: &[&[u8]],
+    width: usize,
+    out: &mut [u8],
+    tile_min: &mut [u8],
+    tile_max: &mut [u8],
+    tile_sum: &mut [u16],
+) {
+    let n = rows.len() - 2;
+    let mut src = [std::ptr::null::<u8>(); TILE + 2];
+    for (p, r) in src.iter_mut().zip(rows) {
+        *p = r.as_ptr();
+    }
+    let tiles = &mut Tiles {
+        min: tile_min,
+        max: tile_max,
+        sum: tile_sum,
+    };
+    let whole = width / STEP * STEP;
+    // SAFETY (all four): as this function's; x0 + 32 <= width in the loops,
+    // x0 < width after them.
+    if n == TILE {
+        // A whole tile row: eight rows, a constant count the compiler
+        // unrolls.
+        for x0 in (0..whole).step_by(STEP) {
+            unsafe { smooth_strip::<false, true>(&src, n, x0, width, out, tiles) };
+        }
+        if whole < width {
+            unsafe { smooth_strip::<true, true>(&src, n, whole, width, out, tiles) };
+        }
+    } else {
+        for x0 in (0..whole).step_by(STEP) {
+            unsafe { smooth_strip::<false, false>(&src, n, x0, width, out, tiles) };
+        }
+        if whole < width {
+            unsafe { smooth_strip::<true, false>(&src, n, whole, width, out, tiles) };
+        }
+    }
+}
+
+/// The per-tile outputs of [`smooth_tile_row_avx2`].
+#[cfg(target_arch = "x86_64")]
+struct Tiles<'a> {
+    min: &'a mut [u8],
+    max: &'a mut [u8],
+    sum: &'a mut [u16],
+}
+
+/// Columns `x0 .. x0 + 32` of [`smooth_tile_row_avx2`] over `n` rows (`n`
+/// is 8 when `FULL`). With `TAIL` fewer than 32 of them are inside the row:
+/// the ones past it are then left out of the tiles and not written.
+///
+/// The horizontal sums come in two vectors of sixteen 16-bit lanes, lane k
+/// holding the sum at column `x0 + 2k` (even) or `x0 + 2k + 1` (odd): a
+/// multiply-add with ones sums neighbouring bytes in pairs, so two loads
+/// two bytes apart give all of them (see `hsum3`), and the smoothed even
+/// and odd pixels interleave again by a pack and a byte shuffle.
+///
+/// # Safety
+/// As [`smooth_tile_row_avx2`]'s, `src[..n + 2]` pointing at its rows; `x0`
+/// a multiple of 32 below `width`, and `x0 + 32 <= width` unless `TAIL`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn smooth_strip<const TAIL: bool, const FULL: bool>(
+    src: &[*const u8; TILE + 2],
+    n: usize,
+    x0: usize,
+    width: usize,
+    out: &mut [u8],
+    tiles: &mut Tiles<'_>,
+) {
+    use std::arch::x86_64::{
+        __m256i, _mm_cvtsi128_si64, _mm_extract_epi64, _mm_or_si128, _mm256_add_epi16,
+        _mm256_add_epi64, _mm256_and_si256, _mm256_andnot_si256, _mm256_blend_epi16,
+        _mm256_castsi256_si128, _mm256_cmpgt_epi8, _mm256_extracti128_si256, _mm256_loadu_si256,
+        _mm256_maddubs_epi16, _mm256_max_epu8, _mm256_min_epu8, _mm256_mulhi_epu16,
+        _mm256_or_si256, _mm256_packus_epi16, _mm256_sad_epu8, _mm256_set1_epi8, _mm256_set1_epi16,
+        _mm256_setr_epi8, _mm256_setzero_si256, _mm256_shuffle_epi8, _mm256_slli_epi64,
+        _mm256_srli_epi16, _mm256_srli_epi64, _mm256_storeu_si256,
+    };
+    /// Horizontal 3-sums of padded row `p` at columns `x0 .. x0 + 32`:
+    /// (even columns, odd columns). Column x's pixels x - 1, x, x + 1 sit
+    /// at padded bytes x, x + 1, x + 2; with `a` the 32 bytes from x0 and
+    /// `b` those from x0 + 2, column x0 + 2k sums pair k of `a` and the low
+    /// byte of lane k of `b`, column x0 + 2k + 1 pair k of `b` and the high
+    /// byte of lane k of `a`.
+    ///
+    /// # Safety
+    /// AVX2, and `p + x0 + 34` within the row.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn hsum3(p: *const u8, x0: usize) -> (__m256i, __m256i) {
+        // SAFETY: the caller's; the second load ends at x0 + 2 + 32.
+        let (a, b) = unsafe {
+            (
+                _mm256_loadu_si256(p.add(x0).cast::<__m256i>()),
+                _mm256_loadu_si256(p.add(x0 + 2).cast::<__m256i>()),
+            )
+        };
+        let ones = _mm256_set1_epi8(1);
+        let low = _mm256_set1_epi16(0xff);
+        (
+            _mm256_add_epi16(_mm256_maddubs_epi16(a, ones), _mm256_and_si256(b, low)),
+            _mm256_add_epi16(_mm256_maddubs_epi16(b, ones), _mm256_srli_epi16(a, 8)),
+        )
+    }
+    let n = if FULL { TILE } else { n };
+    let cols = if TAIL { (width - x0).min(STEP) } else { STEP };
+    #[rustfmt::skip]
+    let inside = _mm256_cmpgt_epi8(
+        _mm256_set1_epi8(cols as i8),
+        _mm256_setr_epi8(
+            0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15,
+            16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31,
+        ),
+    );
+    let outside = _mm256_andnot_si256(inside, _mm256_set1_epi8(-1));
+    #[rustfmt::skip]
+    let interleave = _mm256_setr_epi8(
+        0, 8, 1, 9, 2, 10, 3, 11, 4, 12, 5, 13, 6, 14, 7, 15,
+        0, 8, 1, 9, 2, 10, 3, 11, 4, 12, 5, 13, 6, 14, 7, 15,
+    );
+    // The plain pass's (sum * 7282) >> 16 (which is sum / 9 rounded down
+    // for every sum up to 9 * 255); the high half of the 16 x 16-bit
+    // product is exactly that.
+    let ninth = _mm256_set1_epi16(7282);
+    // Running column minima and maxima, and the tiles' running sums (one
+    // per 64-bit lane).
+    let (mut mn, mut mx, mut sum) = (
+        _mm256_set1_epi8(-1),
+        _mm256_setzero_si256(),
+        _mm256_setzero_si256(),
+    );
+    // Horizontal sums of the row above and of the current row.
+    // SAFETY (all `hsum3` calls): every row holds padded_len(width) >=
+    // x0 + 34 bytes, as the caller checked.
+    let (mut above, mut here) = unsafe { (hsum3(src[0], x0), hsum3(src[1], x0)) };
+    for r in 0..n {
+        let below = unsafe { hsum3(src[r + 2], x0) };
+        // The nine-pixel sums (at most 9 * 255, so 16 bits hold them), and
+        // (sum * 7282) >> 16.
+        let even = _mm256_mulhi_epu16(
+            _mm256_add_epi16(_mm256_add_epi16(above.0, here.0), below.0),
+            ninth,
+        );
+        let odd = _mm256_mulhi_epu16(
+            _mm256_add_epi16(_mm256_add_epi16(above.1, here.1), below.1),
+            ninth,
+        );
+        // Both below 256, so packing keeps them: each 128-bit lane holds
+        // eight even pixels, then the eight odd ones between them, and a
+        // byte shuffle interleaves them into column order.
+        let mut v = _mm256_shuffle_epi8(_mm256_packus_epi16(even, odd), interleave);
+        let at = r * width + x0;
+        if TAIL {
+            let mut lanes = [0u8; STEP];
+            // SAFETY: `lanes` is 32 bytes.
+            unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast::<__m256i>(), v) };
+            out[at..at + cols].copy_from_slice(&lanes[..cols]);
+            // Columns past the row lower no minimum (OR 255), raise no
+            // maximum and add nothing (AND 0).
+            mn = _mm256_min_epu8(mn, _mm256_or_si256(v, outside));
+            v = _mm256_and_si256(v, inside);
+        } else {
+            // SAFETY: x0 + 32 <= width, so the store ends inside row r of
+            // `out` (n rows of `width`, as the caller checked).
+            unsafe { _mm256_storeu_si256(out.as_mut_ptr().add(at).cast::<__m256i>(), v) };
+            mn = _mm256_min_epu8(mn, v);
+        }
+        mx = _mm256_max_epu8(mx, v);
+        // Each 64-bit lane is a tile's eight columns: their sum.
+        sum = _mm256_add_epi64(sum, _mm256_sad_epu8(v, _mm256_setzero_si256()));
+        (above, here) = (here, below);
+    }
+    // Each 64-bit quarter is a tile: three shifts fold its minimum into
+    // its lowest byte and its maximum into its highest; its sum (at most
+    // 64 * 255) moves to bytes 2 and 3 of the quarter.
+    let mn = _mm256_min_epu8(mn, _mm256_srli_epi64(mn, 8));
+    let mn = _mm256_min_epu8(mn, _mm256_srli_epi64(mn, 16));
+    let mn = _mm256_min_epu8(mn, _mm256_srli_epi64(mn, 32));
+    let mx = _mm256_max_epu8(mx, _mm256_slli_epi64(mx, 8));
+    let mx = _mm256_max_epu8(mx, _mm256_slli_epi64(mx, 16));
+    let mx = _mm256_max_epu8(mx, _mm256_slli_epi64(mx, 32));
+    let q = _mm256_blend_epi16(mn, _mm256_slli_epi64(sum, 16), 0b0010_0010);
+    let q = _mm256_blend_epi16(q, mx, 0b1000_1000);
+    // Gathered, tiles 0 and 1 from the low 128-bit lane, 2 and 3 from the
+    // high one: bytes 0..4 the minima, 4..8 the maxima, 8..16 the sums.
+    #[rustfmt::skip]
+    let gather = _mm256_setr_epi8(
+        0, 8, -1, -1, 7, 15, -1, -1, 2, 3, 10, 11, -1, -1, -1, -1,
+        -1, -1, 0, 8, -1, -1, 7, 15, -1, -1, -1, -1, 2, 3, 10, 11,
+    );
+    let g = _mm256_shuffle_epi8(q, gather);
+    let g = _mm_or_si128(_mm256_castsi256_si128(g), _mm256_extracti128_si256(g, 1));
+    let (lo, hi) = (_mm_cvtsi128_si64(g) as u64, _mm_extract_epi64(g, 1) as u64);
+    let (t0, count) = (x0 / TILE, cols.div_ceil(TILE));
+    let (mins, maxs) = ((lo as u32).to_le_bytes(), ((lo >> 32) as u32).to_le_bytes());
+    let sums = [
+        hi as u16,
+        (hi >> 16) as u16,
+        (hi >> 32) as u16,
+        (hi >> 48) as u16,
+    ];
+    tiles.min[t0..t0 + count].copy_from_slice(&mins[..count]);
+    tiles.max[t0..t0 + count].copy_from_slice(&maxs[..count]);
+    tiles.sum[t0..t0 + count].copy_from_slice(&sums[..count]);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -368,6 +709,87 @@ mod tests {
         let mut c = vec![0u16; 2];
         reduce_tiles(&[0; 16], &[0; 16], &sums, &mut [0; 2], &mut [0; 2], &mut c);
         assert_eq!(c, vec![64 * 255; 2]);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_smoothing_kernels_match_plain_loops() {
+        let Some(avx2) = Avx2::detect() else {
+            eprintln!("no AVX2 here: the smoothing kernels are not run");
+            return;
+        };
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut byte = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let r = (seed >> 40) as u8;
+            // A fair share of the extremes.
+            match r % 8 {
+                0 => 255,
+                1 => 0,
+                _ => r,
+            }
+        };
+        for width in [1usize, 2, 7, 8, 31, 32, 33, 63, 65, 641] {
+            let lp = padded_len(width);
+            // Ten padded difference rows, each checked against the plain
+            // difference; the bytes past the row start as garbage.
+            let mut rows = vec![vec![0x5au8; lp]; TILE + 2];
+            let mut plain = vec![vec![0u8; width]; TILE + 2];
+            for (row, want) in rows.iter_mut().zip(plain.iter_mut()) {
+                let on: Vec<u8> = (0..width).map(|_| byte()).collect();
+                let off: Vec<u8> = (0..width).map(|_| byte()).collect();
+                let top = avx2.difference_row(&on, &off, row);
+                assert_eq!(top, *on.iter().max().unwrap(), "width {width}");
+                for (x, w) in want.iter_mut().enumerate() {
+                    *w = on[x].saturating_sub(off[x]);
+                }
+                assert_eq!(row[1..=width], want[..], "width {width}");
+                assert_eq!((row[0], row[width + 1]), (want[0], want[width - 1]));
+            }
+            for n in 1..=TILE {
+                let refs: Vec<&[u8]> = rows[..n + 2].iter().map(|r| &r[..]).collect();
+                let tiles = width.div_ceil(TILE);
+                let mut out = vec![0u8; n * width];
+                let (mut mn, mut mx, mut sm) =
+                    (vec![7u8; tiles], vec![7u8; tiles], vec![7u16; tiles]);
+                avx2.smooth_tile_row(&refs, width, &mut out, &mut mn, &mut mx, &mut sm);
+                // The plain 3 x 3 box, the row's ends repeated.
+                let at = |r: usize, x: isize| {
+                    u32::from(plain[r][x.clamp(0, width as isize - 1) as usize])
+                };
+                for r in 0..n {
+                    for x in 0..width {
+                        let sum: u32 = (r..r + 3)
+                            .flat_map(|rr| (-1..=1).map(move |dx| (rr, x as isize + dx)))
+                            .map(|(rr, xx)| at(rr, xx))
+                            .sum();
+                        assert_eq!(
+                            u32::from(out[r * width + x]),
+                            (sum * 7282) >> 16,
+                            "width {width}, {n} rows, ({x}, {r})"
+                        );
+                    }
+                }
+                for t in 0..tiles {
+                    let px: Vec<u8> = (0..n)
+                        .flat_map(|r| {
+                            let c = t * TILE..((t + 1) * TILE).min(width);
+                            out[r * width..(r + 1) * width][c].to_vec()
+                        })
+                        .collect();
+                    let case = format!("width {width}, {n} rows, tile {t}");
+                    assert_eq!(mn[t], *px.iter().min().unwrap(), "{case}");
+                    assert_eq!(mx[t], *px.iter().max().unwrap(), "{case}");
+                    assert_eq!(
+                        u32::from(sm[t]),
+                        px.iter().map(|&v| u32::from(v)).sum::<u32>(),
+                        "{case}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
