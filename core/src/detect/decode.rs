@@ -255,6 +255,42 @@ impl Default for ReadPoints {
     }
 }
 
+/// The arrays a [`GridSampler::read`] fills, kept between reads so that
+/// they are not zeroed for every quad and shape (about 12 KB a read). Every
+/// slot a read uses it writes first.
+#[derive(Debug, Clone)]
+pub struct ReadScratch {
+    gap_at: Samples<MAX_GAPS>,
+    gap_x: [f64; MAX_GAPS],
+    gap_y: [f64; MAX_GAPS],
+    gap_px: [f64; MAX_GAPS],
+    gap_py: [f64; MAX_GAPS],
+    right_of: [usize; MAX_GAPS],
+    sorted: [f32; MAX_GAPS],
+    cell_xm: [f64; CELLS],
+    cell_ym: [f64; CELLS],
+    cell_px: [f64; CELLS],
+    cell_py: [f64; CELLS],
+}
+
+impl Default for ReadScratch {
+    fn default() -> Self {
+        ReadScratch {
+            gap_at: Samples::new(),
+            gap_x: [0.0; MAX_GAPS],
+            gap_y: [0.0; MAX_GAPS],
+            gap_px: [0.0; MAX_GAPS],
+            gap_py: [0.0; MAX_GAPS],
+            right_of: [usize::MAX; MAX_GAPS],
+            sorted: [0.0; MAX_GAPS],
+            cell_xm: [0.0; CELLS],
+            cell_ym: [0.0; CELLS],
+            cell_px: [0.0; CELLS],
+            cell_py: [0.0; CELLS],
+        }
+    }
+}
+
 /// The frame's midline samples of [`GridSampler::frame_midline`].
 struct FrameSamples {
     levels: [f32; 24],
@@ -351,6 +387,7 @@ const BAND: usize = 16;
 
 /// Levels at marker points (metres), up to `CAP` of them, on the stack: a
 /// read's gap and band samples without an allocation each.
+#[derive(Debug, Clone)]
 struct Samples<const CAP: usize> {
     levels: [f32; CAP],
     at: [(f64, f64); CAP],
@@ -364,6 +401,11 @@ impl<const CAP: usize> Samples<CAP> {
             at: [(0.0, 0.0); CAP],
             len: 0,
         }
+    }
+
+    /// Empties it; the slots are overwritten by the next pushes.
+    fn clear(&mut self) {
+        self.len = 0;
     }
 
     fn push(&mut self, v: f32, x: f64, y: f64) {
@@ -468,12 +510,27 @@ impl GridSampler<'_> {
     /// Reads the grid: frame level from the frame's midline, gap level from
     /// between the cells, each cell against their midpoint.
     /// The pixel positions of the cell centres and of the gaps right of
-    /// them go to `points` (valid after a successful read).
+    /// them go to `points` (valid after a successful read); `scratch` holds
+    /// the working arrays.
     pub fn read(
         &self,
         params: &DecodeParams,
         points: &mut ReadPoints,
+        scratch: &mut ReadScratch,
     ) -> Result<GridRead, DecodeFailure> {
+        let ReadScratch {
+            gap_at,
+            gap_x: gx,
+            gap_y: gy,
+            gap_px,
+            gap_py,
+            right_of,
+            sorted: scratch,
+            cell_xm: cx_m,
+            cell_ym: cy_m,
+            cell_px: cell_x,
+            cell_py: cell_y,
+        } = scratch;
         let s = self.shape;
         let n = s.grid;
         let e = s.edge_m;
@@ -502,11 +559,9 @@ impl GridSampler<'_> {
         if n > MAX_GRID {
             return Err(DecodeFailure::CornerRule);
         }
-        let mut gap_at = Samples::<MAX_GAPS>::new();
+        gap_at.clear();
         // The gap points in reading order (and, for a gap right of a cell,
         // that cell's index), mapped to pixels all at once, then sampled.
-        let (mut gx, mut gy) = ([0f64; MAX_GAPS], [0f64; MAX_GAPS]);
-        let mut right_of = [usize::MAX; MAX_GAPS];
         let mut expected = 0usize;
         for r in 0..n {
             for c in 0..n {
@@ -527,8 +582,8 @@ impl GridSampler<'_> {
                 }
             }
         }
-        let (mut px, mut py) = ([0f64; MAX_GAPS], [0f64; MAX_GAPS]);
-        self.pixels_of(&gx[..expected], &gy[..expected], &mut px, &mut py);
+        let (px, py) = (gap_px, gap_py);
+        self.pixels_of(&gx[..expected], &gy[..expected], px, py);
         let right_gaps_px = &mut points.right_gaps_px;
         for i in 0..expected {
             let q = Point2::new(px[i], py[i]);
@@ -543,11 +598,10 @@ impl GridSampler<'_> {
             return Err(DecodeFailure::OutOfImage);
         }
         let gaps = gap_at.levels();
-        let mut scratch = [0f32; MAX_GAPS];
         let sorted = &mut scratch[..gaps.len()];
         sorted.copy_from_slice(gaps);
         let gap_level = median(sorted);
-        let noise = (median_deviation(gaps, gap_level, &mut scratch) * 1.4826).max(0.5);
+        let noise = (median_deviation(gaps, gap_level, scratch) * 1.4826).max(0.5);
         let contrast = frame_level - gap_level;
         if contrast < params.min_contrast {
             return Err(DecodeFailure::LowContrast);
@@ -571,15 +625,13 @@ impl GridSampler<'_> {
         // The cell centres, mapped all at once: the middle one gives the
         // scale here, all of them are read below.
         let cells = (n * n) as usize;
-        let (mut cx_m, mut cy_m) = ([0f64; CELLS], [0f64; CELLS]);
         for r in 0..n {
             for c in 0..n {
                 let i = (r * n + c) as usize;
                 [cx_m[i], cy_m[i]] = s.cell_centre_m(r, c);
             }
         }
-        let (mut cell_x, mut cell_y) = ([0f64; CELLS], [0f64; CELLS]);
-        self.pixels_of(&cx_m[..cells], &cy_m[..cells], &mut cell_x, &mut cell_y);
+        self.pixels_of(&cx_m[..cells], &cy_m[..cells], cell_x, cell_y);
         let middle = (n / 2 * n + n / 2) as usize;
         let (cx, cy) = (cx_m[middle], cy_m[middle]);
         let centre = Point2::new(cell_x[middle], cell_y[middle]);

@@ -23,6 +23,7 @@ mod threshold;
 #[cfg(test)]
 mod tests;
 
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
@@ -337,7 +338,19 @@ pub struct Detector {
     guided: guided::GuidedScratch,
     hull_in: Vec<Point2<f64>>,
     hull_out: Vec<Point2<f64>>,
+    /// The decode's working arrays, reused across quads (a `RefCell`: the
+    /// decode runs while the frames borrow the detector).
+    decode_scratch: RefCell<Box<DecodeScratch>>,
     output: DetectOutput,
+}
+
+/// What [`Detector::decode`] fills for each quad: the grid read's arrays,
+/// and the pixel positions of the current read and of the best one so far
+/// (two slots, swapped when the best changes).
+#[derive(Default)]
+struct DecodeScratch {
+    read: decode::ReadScratch,
+    points: [decode::ReadPoints; 2],
 }
 
 impl Detector {
@@ -357,6 +370,7 @@ impl Detector {
             guided: guided::GuidedScratch::default(),
             hull_in: Vec::new(),
             hull_out: Vec::new(),
+            decode_scratch: RefCell::default(),
             output: DetectOutput::default(),
         }
     }
@@ -677,9 +691,11 @@ impl Detector {
         // The shape whose frame-to-edge ratio is nearest the quad's is read
         // first; a read whose ID the map gives that very shape settles it.
         let mut order = [0usize; MAX_SHAPES];
-        // The pixel positions of the current read and of the best one so
-        // far (two slots, swapped when the best changes).
-        let mut points = [decode::ReadPoints::default(), decode::ReadPoints::default()];
+        let mut guard = self.decode_scratch.borrow_mut();
+        let DecodeScratch {
+            read: scratch,
+            points,
+        } = &mut **guard;
         let (mut slot, mut best_slot) = (0usize, None);
         let shapes = self.shape_order(fit, thickness_px, &mut order);
         let rest = MAX_SHAPES..self.config.shapes.len().max(MAX_SHAPES);
@@ -691,7 +707,7 @@ impl Detector {
                 img,
                 lens: &self.lens,
             };
-            let read = match sampler.read(&params, &mut points[slot]) {
+            let read = match sampler.read(&params, &mut points[slot], scratch) {
                 Ok(r) => r,
                 Err(e) => {
                     last_err = RejectReason::Decode(e);
