@@ -111,12 +111,11 @@ impl ThresholdScratch {
     /// that it vectorizes. Both give the same output, bit for bit.
     pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
         #[cfg(target_arch = "x86_64")]
-        if let Some(avx2) = super::simd::Avx2::detect().filter(|_| smooth) {
-            return self.difference_smooth_avx2(avx2, on, off);
-        }
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2, checked just above.
+        if let Some(avx2) = super::simd::Avx2::detect() {
+            if smooth {
+                return self.difference_smooth_avx2(avx2, on, off);
+            }
+            // SAFETY: the CPU has AVX2: `avx2` exists.
             #[allow(unsafe_code)]
             return unsafe { self.difference_avx2(on, off, smooth) };
         }
@@ -189,18 +188,12 @@ impl ThresholdScratch {
                 &mut self.tile_max[t.clone()],
                 &mut self.red_u16,
             );
-            // Means rounded up, as `reduce_tiles` has them. Whole tiles of
-            // a whole tile row (the common case) divide by a shift (at most
-            // (64 * 255 + 63) >> 6 = 255); the others by their pixel count.
+            // Means rounded up, as `reduce_tiles` has them.
             let rows = y1 - y0;
-            let fast = if rows == TILE { w / TILE } else { 0 };
             let (means, sums) = (&mut self.tile_mean[t], &self.red_u16[..tx]);
-            for (m, &total) in means[..fast].iter_mut().zip(&sums[..fast]) {
-                *m = ((total + 63) >> 6) as u8;
-            }
-            for i in fast..tx {
+            for (i, (m, &total)) in means.iter_mut().zip(sums).enumerate() {
                 let n = (rows * (w - i * TILE).min(TILE)) as u32;
-                means[i] = u32::from(sums[i]).div_ceil(n).min(255) as u8;
+                *m = ceil_mean(u32::from(total), n);
             }
         }
         saturated
@@ -354,14 +347,7 @@ impl ThresholdScratch {
             );
             let n = rows * TILE as u32;
             for (t, &total) in self.tile_mean[t0..t0 + full].iter_mut().zip(&self.red_u16) {
-                let total = u32::from(total);
-                // A whole tile (the common case) divides by a shift.
-                let mean = if n == (TILE * TILE) as u32 {
-                    (total + n - 1) >> (2 * TILE.trailing_zeros())
-                } else {
-                    total.div_ceil(n)
-                };
-                *t = mean.min(255) as u8;
+                *t = ceil_mean(u32::from(total), n);
             }
             if full * TILE < w {
                 // The last, narrower tile.
@@ -373,7 +359,7 @@ impl ThresholdScratch {
                 self.tile_max[t0 + i] = self.row_max[c.clone()].iter().fold(0, |m, &v| m.max(v));
                 let n = rows * c.len() as u32;
                 let total: u32 = self.row_sum[c].iter().map(|&v| u32::from(v)).sum();
-                self.tile_mean[t0 + i] = total.div_ceil(n).min(255) as u8;
+                self.tile_mean[t0 + i] = ceil_mean(total, n);
             }
             self.row_min.fill(u8::MAX);
             self.row_max.fill(0);
@@ -560,6 +546,18 @@ impl ThresholdScratch {
             }
         }
     }
+}
+
+/// A tile's mean rounded up, from the total of its `n` pixels (at most
+/// 255); a whole tile (the common case) divides by a shift.
+#[inline(always)]
+fn ceil_mean(total: u32, n: u32) -> u8 {
+    let mean = if n == (TILE * TILE) as u32 {
+        (total + n - 1) >> (2 * TILE.trailing_zeros())
+    } else {
+        total.div_ceil(n)
+    };
+    mean.min(255) as u8
 }
 
 /// `out[i] = f(v[i - 1], v[i], v[i + 1])`, over the neighbours that exist.

@@ -874,7 +874,9 @@ impl Solver {
         let r_cf = camera_from_floor.rotation.to_rotation_matrix().into_inner();
         let mut spread = Matrix6::zeros();
         let mut focal_pull = Vector6::zeros();
-        let mut shift_pulls = Vec::with_capacity(set.len());
+        // sum_m C_m C_m^T, to be scaled by the shift's variance once all the
+        // markers' residuals have given it.
+        let mut shift_spread = Matrix6::zeros();
         let mut residuals = Vec::with_capacity(set.len());
         for &i in set {
             let m = &self.markers[i];
@@ -916,15 +918,13 @@ impl Solver {
                 r.mean /= r.w2_sum;
                 r.declared_var /= r.points as f64;
                 residuals.push(r);
-                shift_pulls.push(c);
+                shift_spread += c * c.transpose();
             }
         }
         spread += focal_pull * focal_pull.transpose() * (focal * focal);
         let components = shift.then(|| variance_components(&residuals)).flatten();
         let (scale2, shift_var) = components.map_or((None, 0.0), |(s, v)| (Some(s), v));
-        for c in &shift_pulls {
-            spread += c * c.transpose() * shift_var;
-        }
+        spread += shift_spread * shift_var;
         Systematic {
             spread: Some(spread),
             scale2,
