@@ -12,6 +12,8 @@ use nalgebra::{Matrix2, Point2, Vector2};
 
 use super::lens::{BATCH, Lens, NearBatch};
 use super::linear::{LinearDiff, round_i64};
+#[cfg(target_arch = "x86_64")]
+use super::simd::{Avx2, PROFILE_LEN, ProfileStarts, RISE_LANES};
 
 /// A line `n . p = d` in ideal coordinates, `n` a unit normal pointing into
 /// the marker.
@@ -571,19 +573,145 @@ impl ScanLanes {
         for s in 0..samples {
             (ox[s], oy[s]) = scan_origin::<HORIZONTAL>(Point2::new(px[s], py[s]), t_px);
         }
+        #[cfg(target_arch = "x86_64")]
+        if half_taps == 0 && 2 * r + 2 == PROFILE_LEN as i64 {
+            if let Some(avx2) = Avx2::detect() {
+                return self.read_scanlines_avx2::<HORIZONTAL>(
+                    avx2, samples, t_px, r, img, params, status,
+                );
+            }
+        }
+        self.read_scanlines_one_by_one::<HORIZONTAL>(
+            samples, t_px, r, half_taps, img, params, status,
+        )
+    }
+
+    /// [`Self::read_scanlines`] one scanline at a time, from the origins.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn read_scanlines_one_by_one<const HORIZONTAL: bool>(
+        &mut self,
+        samples: usize,
+        t_px: Vector2<f64>,
+        r: i64,
+        half_taps: usize,
+        img: &LinearDiff<'_>,
+        params: &EdgeParams,
+        status: &mut [u8; BATCH],
+    ) -> usize {
         let mut found = 0;
-        for (s, st) in status.iter_mut().enumerate().take(samples) {
+        for s in 0..samples {
             let origin = (self.origin[0][s], self.origin[1][s]);
-            match scan_one::<HORIZONTAL>(origin, t_px, r, half_taps, img, params) {
-                Scan::Point(pt, weight) => {
-                    self.near.move_lane(s, found);
-                    (self.found_px[0][found], self.found_px[1][found]) = (pt.x, pt.y);
-                    self.found_weight[found] = weight;
-                    self.found_scanline[found] = s as u8;
-                    found += 1;
+            let scan = scan_one::<HORIZONTAL>(origin, t_px, r, half_taps, img, params);
+            self.keep(s, scan, &mut found, status);
+        }
+        found
+    }
+
+    /// Files scanline `s`'s outcome: an edge point is packed into lane
+    /// `found` (which then moves on), saturation marked in `status`.
+    #[inline(always)]
+    fn keep(&mut self, s: usize, scan: Scan, found: &mut usize, status: &mut [u8; BATCH]) {
+        match scan {
+            Scan::Point(pt, weight) => {
+                let f = *found;
+                self.near.move_lane(s, f);
+                (self.found_px[0][f], self.found_px[1][f]) = (pt.x, pt.y);
+                self.found_weight[f] = weight;
+                self.found_scanline[f] = s as u8;
+                *found += 1;
+            }
+            Scan::Saturated => status[s] = 2,
+            Scan::Nothing => {}
+        }
+    }
+
+    /// [`Self::read_scanlines`] for single-pixel profiles of
+    /// [`PROFILE_LEN`] samples, eight scanlines at a time with AVX2
+    /// ([`Avx2::profile_rises`]: the same operations as [`scan_one`], so
+    /// the same points); a scanline whose window leaves the image is read
+    /// by [`scan_one`] alone.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(clippy::too_many_arguments, clippy::needless_range_loop)] // lanes index several arrays
+    #[inline(always)]
+    fn read_scanlines_avx2<const HORIZONTAL: bool>(
+        &mut self,
+        avx2: Avx2,
+        samples: usize,
+        t_px: Vector2<f64>,
+        r: i64,
+        img: &LinearDiff<'_>,
+        params: &EdgeParams,
+        status: &mut [u8; BATCH],
+    ) -> usize {
+        let (on, off) = img.frames();
+        let (on_data, off_data) = (on.data(), off.data());
+        let (on_s, off_s) = (on.stride() as i64, off.stride() as i64);
+        let step = scan_step::<HORIZONTAL>(t_px);
+        let (walk_on, walk_off) = (step.0 + step.1 * on_s, step.0 + step.1 * off_s);
+        // A lane's first pixel in a buffer, if every 4-byte word the
+        // gathers read from its samples lies inside it.
+        let start_in = |x0: i64, y0: i64, stride: i64, walk: i64, len: usize| {
+            let a = x0 + y0 * stride + (-r - 1) * walk;
+            let b = a + (PROFILE_LEN as i64 - 1) * walk;
+            (a.min(b) >= 0 && a.max(b) + 3 < len as i64 && len < i32::MAX as usize)
+                .then_some(a as i32)
+        };
+        let mut found = 0;
+        for c in (0..samples).step_by(RISE_LANES) {
+            let lanes = (samples - c).min(RISE_LANES);
+            let mut starts = ProfileStarts {
+                on_walk: walk_on as i32,
+                off_walk: walk_off as i32,
+                ..ProfileStarts::default()
+            };
+            let mut vector = [false; RISE_LANES];
+            let mut first = None;
+            for l in 0..lanes {
+                let (x0, y0) = (self.origin[0][c + l], self.origin[1][c + l]);
+                if !window_inside::<HORIZONTAL>((x0, y0), step, r, 0, img) {
+                    continue;
                 }
-                Scan::Saturated => *st = 2,
-                Scan::Nothing => {}
+                let (Some(a), Some(b)) = (
+                    start_in(x0, y0, on_s, walk_on, on_data.len()),
+                    start_in(x0, y0, off_s, walk_off, off_data.len()),
+                ) else {
+                    continue;
+                };
+                (starts.on_start[l], starts.off_start[l], vector[l]) = (a, b, true);
+                first.get_or_insert(l);
+            }
+            // Lanes read one by one borrow a vector lane's positions (their
+            // results are not used).
+            let rises = first.map(|f| {
+                for l in 0..RISE_LANES {
+                    if !vector[l] {
+                        (starts.on_start[l], starts.off_start[l]) =
+                            (starts.on_start[f], starts.off_start[f]);
+                    }
+                }
+                avx2.profile_rises(on_data, off_data, &starts, img.lut(), params.min_step)
+            });
+            for l in 0..lanes {
+                let s = c + l;
+                let origin = (self.origin[0][s], self.origin[1][s]);
+                let scan = match &rises {
+                    Some(rises) if vector[l] => match rises.status[l] {
+                        2 => Scan::Saturated,
+                        1 => rise_point(
+                            usize::from(rises.best[l]),
+                            rises.rise[l],
+                            rises.before[l],
+                            rises.after[l],
+                            r,
+                            origin,
+                            step,
+                        ),
+                        _ => Scan::Nothing,
+                    },
+                    _ => scan_one::<HORIZONTAL>(origin, t_px, r, 0, img, params),
+                };
+                self.keep(s, scan, &mut found, status);
             }
         }
         found
@@ -618,6 +746,40 @@ fn scan_origin<const HORIZONTAL: bool>(p: Point2<f64>, t_px: Vector2<f64>) -> (i
     }
 }
 
+/// The pixel step of a scanline across an edge running along `t_px`,
+/// inwards (the corners run clockwise on screen, so the inward normal is
+/// `(-t.y, t.x)`): down or up a column if `HORIZONTAL`, else along a row.
+#[inline(always)]
+fn scan_step<const HORIZONTAL: bool>(t_px: Vector2<f64>) -> (i64, i64) {
+    let inward = Vector2::new(-t_px.y, t_px.x);
+    if HORIZONTAL {
+        (0, if inward.y >= 0.0 { 1 } else { -1 })
+    } else {
+        (if inward.x >= 0.0 { 1 } else { -1 }, 0)
+    }
+}
+
+/// Whether the whole window of a scanline from `(x0, y0)` lies inside the
+/// image: its samples at offsets `-r - 1 ..= r` along `step`, each with
+/// `half` pixels either side across the scan.
+#[inline(always)]
+fn window_inside<const HORIZONTAL: bool>(
+    (x0, y0): (i64, i64),
+    (step_x, step_y): (i64, i64),
+    r: i64,
+    half: i64,
+    img: &LinearDiff<'_>,
+) -> bool {
+    let (x_lo, x_hi, y_lo, y_hi) = if HORIZONTAL {
+        let (a, b) = (y0 + step_y * (-r - 1), y0 + step_y * r);
+        (x0 - half, x0 + half, a.min(b), a.max(b))
+    } else {
+        let (a, b) = (x0 + step_x * (-r - 1), x0 + step_x * r);
+        (a.min(b), a.max(b), y0 - half, y0 + half)
+    };
+    img.contains(x_lo, y_lo) && img.contains(x_hi, y_hi)
+}
+
 /// One scanline from pixel `(x0, y0)` (from [`scan_origin`]) across an edge
 /// running along `t_px`, down a column if `HORIZONTAL` (the edge runs more
 /// along x than y), else along a row: the position of the steepest inward
@@ -631,16 +793,8 @@ fn scan_one<const HORIZONTAL: bool>(
     img: &LinearDiff<'_>,
     params: &EdgeParams,
 ) -> Scan {
-    // Inward normal on screen (corners run clockwise): (-t.y, t.x).
-    let inward = Vector2::new(-t_px.y, t_px.x);
-    // Scan along a column (horizontal edge) or a row (vertical edge),
-    // stepping inwards.
     let horizontal = HORIZONTAL;
-    let (step_x, step_y) = if horizontal {
-        (0i64, if inward.y >= 0.0 { 1 } else { -1 })
-    } else {
-        (if inward.x >= 0.0 { 1 } else { -1 }, 0i64)
-    };
+    let (step_x, step_y) = scan_step::<HORIZONTAL>(t_px);
     let n = (2 * r + 1) as usize;
     let mut vals = [0f32; 16];
     if n + 1 > vals.len() {
@@ -672,14 +826,7 @@ fn scan_one<const HORIZONTAL: bool>(
     };
     // The whole window inside the image (the common case): read it without
     // per-pixel bounds checks, the same values in the same order as below.
-    let (x_lo, x_hi, y_lo, y_hi) = if horizontal {
-        let (a, b) = (y0 + step_y * (-r - 1), y0 + step_y * r);
-        (x0 - half, x0 + half, a.min(b), a.max(b))
-    } else {
-        let (a, b) = (x0 + step_x * (-r - 1), x0 + step_x * r);
-        (a.min(b), a.max(b), y0 - half, y0 + half)
-    };
-    if img.contains(x_lo, y_lo) && img.contains(x_hi, y_hi) {
+    if window_inside::<HORIZONTAL>((x0, y0), (step_x, step_y), r, half, img) {
         if !read_window(
             img,
             x0,
@@ -821,16 +968,32 @@ fn locate_rise(
     if outside_max - outside > 0.5 * (inside - outside) {
         return Scan::Nothing;
     }
-    let dm = f64::from(vals[best] - vals[best - 1]);
-    let dp = f64::from(vals[best + 2] - vals[best + 1]);
-    let delta = peak_offset(dm, f64::from(best_d), dp);
+    let (before, after) = (vals[best] - vals[best - 1], vals[best + 2] - vals[best + 1]);
+    rise_point(best, best_d, before, after, r, (x0, y0), (step_x, step_y))
+}
+
+/// The edge point of a profile's steepest rise `rise` from sample `best`
+/// to `best + 1` (sample `i` at offset `i - r - 1` along the scan from
+/// `origin`), between the rises `before` and `after` it: the peak of the
+/// derivative located to a fraction of a sample.
+#[inline]
+fn rise_point(
+    best: usize,
+    rise: f32,
+    before: f32,
+    after: f32,
+    r: i64,
+    (x0, y0): (i64, i64),
+    (step_x, step_y): (i64, i64),
+) -> Scan {
+    let delta = peak_offset(f64::from(before), f64::from(rise), f64::from(after));
     // Position along the scan of the rise: between samples best and best+1.
     let along = (best as i64 - r - 1) as f64 + 0.5 + delta;
     let pt = Point2::new(
         x0 as f64 + step_x as f64 * along,
         y0 as f64 + step_y as f64 * along,
     );
-    Scan::Point(pt, f64::from(best_d))
+    Scan::Point(pt, f64::from(rise))
 }
 
 #[cfg(test)]
@@ -869,6 +1032,120 @@ mod tests {
             s.points.push(point(12.0 + 2.0 * f64::from(k), 25.0));
         }
         assert!(s.recentred(a, b, &lens).is_none());
+    }
+
+    /// Random frames with saturated pixels, flat and sloped patches and
+    /// steps, for comparing the scan paths.
+    fn test_frames(w: usize, h: usize, stride: usize, seed: &mut u64) -> (Vec<u8>, Vec<u8>) {
+        let mut next = || {
+            *seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (*seed >> 33) as u32
+        };
+        let (mut on, mut off) = (vec![0u8; stride * h], vec![0u8; stride * h]);
+        for y in 0..h {
+            for x in 0..w {
+                // Bright squares on a dark ground, noise, the odd lamp.
+                let lit = (x / 7 + y / 5) % 3 == 0;
+                let base = if lit { 150 } else { 20 };
+                let r = next();
+                on[y * stride + x] = if r % 97 == 0 {
+                    255
+                } else {
+                    (base + r % 40) as u8
+                };
+                off[y * stride + x] = (10 + (r >> 8) % 30) as u8;
+            }
+        }
+        (on, off)
+    }
+
+    #[test]
+    fn vector_scanlines_find_the_points_of_the_scalar_ones() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let Some(_) = Avx2::detect() else {
+                return;
+            };
+            let lut = super::super::linear::linear_lut(2.2);
+            let params = EdgeParams {
+                window_px: 3.0,
+                corner_margin_px: 1.5,
+                min_inlier_fraction: 0.6,
+                min_step: 2.0,
+                passes: 1,
+                max_samples: 32,
+                along_half_taps: 1,
+            };
+            let mut seed = 99u64;
+            let mut points = 0;
+            for (w, h, stride) in [(64usize, 48usize, 64usize), (37, 29, 41), (20, 9, 20)] {
+                let (on, off) = test_frames(w, h, stride, &mut seed);
+                let on_f = super::super::frame::GrayFrame::new(&on, w, h, stride).unwrap();
+                let off_f = super::super::frame::GrayFrame::new(&off, w, h, stride).unwrap();
+                let img = LinearDiff::new(on_f, off_f, &lut);
+                for trial in 0..300 {
+                    let angle = f64::from(trial) * 0.37;
+                    let t_px = Vector2::new(angle.cos(), angle.sin());
+                    let samples = 1 + trial as usize % BATCH;
+                    let mut a = ScanLanes::default();
+                    for s in 0..samples {
+                        // Origins inside, near and beyond the border.
+                        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+                        let u = (seed >> 40) as f64 / f64::from(1u32 << 24);
+                        let v = (seed >> 16 & 0xff_ffff) as f64 / f64::from(1u32 << 24);
+                        a.near.px[0][s] = -6.0 + u * (w as f64 + 12.0);
+                        a.near.px[1][s] = -6.0 + v * (h as f64 + 12.0);
+                    }
+                    let mut b = ScanLanes::default();
+                    b.near.px = a.near.px;
+                    let (mut st_a, mut st_b) = ([0u8; BATCH], [0u8; BATCH]);
+                    let horizontal = t_px.x.abs() >= t_px.y.abs();
+                    let avx2 = Avx2::detect().unwrap();
+                    let (fa, fb) = if horizontal {
+                        for s in 0..samples {
+                            let p = Point2::new(a.near.px[0][s], a.near.px[1][s]);
+                            (a.origin[0][s], a.origin[1][s]) = scan_origin::<true>(p, t_px);
+                        }
+                        b.origin = a.origin;
+                        (
+                            a.read_scanlines_avx2::<true>(
+                                avx2, samples, t_px, 3, &img, &params, &mut st_a,
+                            ),
+                            b.read_scanlines_one_by_one::<true>(
+                                samples, t_px, 3, 0, &img, &params, &mut st_b,
+                            ),
+                        )
+                    } else {
+                        for s in 0..samples {
+                            let p = Point2::new(a.near.px[0][s], a.near.px[1][s]);
+                            (a.origin[0][s], a.origin[1][s]) = scan_origin::<false>(p, t_px);
+                        }
+                        b.origin = a.origin;
+                        (
+                            a.read_scanlines_avx2::<false>(
+                                avx2, samples, t_px, 3, &img, &params, &mut st_a,
+                            ),
+                            b.read_scanlines_one_by_one::<false>(
+                                samples, t_px, 3, 0, &img, &params, &mut st_b,
+                            ),
+                        )
+                    };
+                    assert_eq!(fa, fb, "{w}x{h} trial {trial}");
+                    assert_eq!(st_a, st_b, "{w}x{h} trial {trial}");
+                    for i in 0..fa {
+                        assert_eq!(a.found_scanline[i], b.found_scanline[i]);
+                        assert_eq!(a.found_px[0][i].to_bits(), b.found_px[0][i].to_bits());
+                        assert_eq!(a.found_px[1][i].to_bits(), b.found_px[1][i].to_bits());
+                        assert_eq!(a.found_weight[i].to_bits(), b.found_weight[i].to_bits());
+                    }
+                    points += fa;
+                }
+            }
+            // The frames hold edges: the comparison saw points.
+            assert!(points > 500, "{points}");
+        }
     }
 
     #[test]

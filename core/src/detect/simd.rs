@@ -1,7 +1,9 @@
 //! The one place with explicit SIMD: a row of the difference image turned
 //! into foreground bits against per-tile thresholds, a tile row's column
 //! extrema and sums folded into one value per tile, and (AVX2 only) the
-//! 3 x 3 box-smoothed difference with its tile extrema and sums.
+//! 3 x 3 box-smoothed difference with its tile extrema and sums, and the
+//! edge stage's profiles eight scanlines at a time ([`Avx2::profile_rises`]:
+//! gathered pixels, the gamma table, the steepest rise and its checks).
 //!
 //! Compilers cannot turn a byte comparison into a bit mask well on their
 //! own (there is no portable movemask), nor fold eight neighbouring lanes,
@@ -622,6 +624,219 @@ unsafe fn smooth_strip<const TAIL: bool, const FULL: bool>(
     tiles.min[t0..t0 + count].copy_from_slice(&mins[..count]);
     tiles.max[t0..t0 + count].copy_from_slice(&maxs[..count]);
     tiles.sum[t0..t0 + count].copy_from_slice(&sums[..count]);
+}
+
+/// Samples of an edge profile the vector scan reads: a search window of
+/// three pixels either side of the predicted edge (the detector's default),
+/// `2 * 3 + 2` samples.
+pub const PROFILE_LEN: usize = 8;
+
+/// Scanlines one call of [`Avx2::profile_rises`] reads, one a lane.
+pub const RISE_LANES: usize = 8;
+
+/// What [`Avx2::profile_rises`] found on each scanline.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RiseLanes {
+    /// 0: no edge point; 1: a rise (the fields below hold it); 2: the
+    /// LED-on samples hold a saturated pixel.
+    pub status: [u8; RISE_LANES],
+    /// The sample `k` the steepest rise starts from (it runs to `k + 1`).
+    pub best: [u8; RISE_LANES],
+    /// That rise, `v[k + 1] - v[k]`.
+    pub rise: [f32; RISE_LANES],
+    /// The rise before it, `v[k] - v[k - 1]`.
+    pub before: [f32; RISE_LANES],
+    /// The rise after it, `v[k + 2] - v[k + 1]`.
+    pub after: [f32; RISE_LANES],
+}
+
+/// The buffer positions of one batch of profiles for
+/// [`Avx2::profile_rises`]: sample `j` of lane `l` is pixel
+/// `on_start[l] + j * on_walk` of the LED-on buffer and `off_start[l] + j *
+/// off_walk` of the LED-off one.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ProfileStarts {
+    /// Each lane's first LED-on pixel.
+    pub on_start: [i32; RISE_LANES],
+    /// Each lane's first LED-off pixel.
+    pub off_start: [i32; RISE_LANES],
+    /// Step from one sample to the next in the LED-on buffer.
+    pub on_walk: i32,
+    /// Step from one sample to the next in the LED-off buffer.
+    pub off_walk: i32,
+}
+
+impl ProfileStarts {
+    /// Whether every sample of every lane, and the three bytes after it
+    /// (a gather reads four), lies inside buffers of these lengths.
+    fn fits(&self, on_len: usize, off_len: usize) -> bool {
+        let fits = |start: i32, walk: i32, len: usize| {
+            let (a, b) = (i64::from(start), i64::from(start) + 7 * i64::from(walk));
+            a.min(b) >= 0 && a.max(b) + 3 < len as i64
+        };
+        (0..RISE_LANES).all(|l| {
+            fits(self.on_start[l], self.on_walk, on_len)
+                && fits(self.off_start[l], self.off_walk, off_len)
+        })
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Avx2 {
+    /// Eight edge profiles at once, a lane each: the linear difference
+    /// `v[j] = lut[on] - lut[off]` of their [`PROFILE_LEN`] samples, and
+    /// of each the search of the edge stage's `locate_rise` over the whole
+    /// profile — the steepest rise `v[k + 1] - v[k]` (the first of equal
+    /// ones), refused if it is below `min_step`, at either end, or where
+    /// the samples before it vary by more than half the step from their
+    /// least to `v[k + 1]` (a lit outside) — with the same operations, so
+    /// the same bits. A profile with a saturated LED-on sample is marked
+    /// so before anything else. Panics unless every sample lies inside the
+    /// buffers (with three bytes to spare) and they are shorter than
+    /// `i32::MAX`.
+    pub fn profile_rises(
+        self,
+        on: &[u8],
+        off: &[u8],
+        starts: &ProfileStarts,
+        lut: &[f32; 256],
+        min_step: f32,
+    ) -> RiseLanes {
+        assert!(on.len() < i32::MAX as usize && off.len() < i32::MAX as usize);
+        assert!(
+            starts.fits(on.len(), off.len()),
+            "profile outside the frames"
+        );
+        // SAFETY: `self` proves the CPU has AVX2, and every gathered
+        // 4-byte word lies inside its buffer (checked just above).
+        unsafe { profile_rises_avx2(on, off, starts, lut, min_step) }
+    }
+}
+
+/// [`Avx2::profile_rises`].
+///
+/// # Safety
+/// The CPU must have AVX2, and for every lane and sample the four bytes
+/// from the sample's position must lie inside its buffer.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn profile_rises_avx2(
+    on: &[u8],
+    off: &[u8],
+    starts: &ProfileStarts,
+    lut: &[f32; 256],
+    min_step: f32,
+) -> RiseLanes {
+    use std::arch::x86_64::{
+        __m256i, _CMP_GT_OQ, _CMP_LT_OQ, _mm256_add_epi32, _mm256_and_si256, _mm256_blendv_epi8,
+        _mm256_blendv_ps, _mm256_castps_si256, _mm256_castsi256_ps, _mm256_cmp_ps,
+        _mm256_cmpeq_epi32, _mm256_cmpgt_epi32, _mm256_i32gather_epi32, _mm256_i32gather_ps,
+        _mm256_loadu_si256, _mm256_max_ps, _mm256_min_ps, _mm256_mul_ps, _mm256_or_si256,
+        _mm256_set1_epi32, _mm256_set1_ps, _mm256_setzero_si256, _mm256_storeu_ps,
+        _mm256_storeu_si256, _mm256_sub_ps,
+    };
+    let byte = _mm256_set1_epi32(0xff);
+    // SAFETY: the starts are eight i32 each, 32 bytes.
+    let (mut i_on, mut i_off) = unsafe {
+        (
+            _mm256_loadu_si256(starts.on_start.as_ptr().cast::<__m256i>()),
+            _mm256_loadu_si256(starts.off_start.as_ptr().cast::<__m256i>()),
+        )
+    };
+    let (walk_on, walk_off) = (
+        _mm256_set1_epi32(starts.on_walk),
+        _mm256_set1_epi32(starts.off_walk),
+    );
+    let mut saturated = _mm256_setzero_si256();
+    let mut v = [_mm256_set1_ps(0.0); PROFILE_LEN];
+    for vj in &mut v {
+        // SAFETY: the caller guarantees four bytes from every lane's
+        // position inside the buffers; the table indices are bytes.
+        unsafe {
+            let a = _mm256_and_si256(_mm256_i32gather_epi32::<1>(on.as_ptr().cast(), i_on), byte);
+            let b = _mm256_and_si256(
+                _mm256_i32gather_epi32::<1>(off.as_ptr().cast(), i_off),
+                byte,
+            );
+            saturated = _mm256_or_si256(saturated, _mm256_cmpeq_epi32(a, byte));
+            *vj = _mm256_sub_ps(
+                _mm256_i32gather_ps::<4>(lut.as_ptr(), a),
+                _mm256_i32gather_ps::<4>(lut.as_ptr(), b),
+            );
+        }
+        i_on = _mm256_add_epi32(i_on, walk_on);
+        i_off = _mm256_add_epi32(i_off, walk_off);
+    }
+    // The rises between neighbours, d[k] between v[k] and v[k + 1], and the
+    // first steepest one.
+    let mut d = [_mm256_set1_ps(0.0); PROFILE_LEN - 1];
+    for k in 0..PROFILE_LEN - 1 {
+        d[k] = _mm256_sub_ps(v[k + 1], v[k]);
+    }
+    let (mut best_d, mut best) = (d[0], _mm256_setzero_si256());
+    for (k, &dk) in d.iter().enumerate().skip(1) {
+        let steeper = _mm256_cmp_ps::<_CMP_GT_OQ>(dk, best_d);
+        best_d = _mm256_blendv_ps(best_d, dk, steeper);
+        best = _mm256_blendv_epi8(
+            best,
+            _mm256_set1_epi32(k as i32),
+            _mm256_castps_si256(steeper),
+        );
+    }
+    // Per lane: the samples before the rise (their least and greatest),
+    // the one after it, and the rises either side of it.
+    let (mut least, mut most) = (_mm256_set1_ps(f32::MAX), _mm256_set1_ps(f32::MIN));
+    let (mut inside, mut before, mut after) = (v[0], d[0], d[0]);
+    for j in 0..PROFILE_LEN - 1 {
+        let jv = _mm256_set1_epi32(j as i32);
+        let is_before = _mm256_castsi256_ps(_mm256_cmpgt_epi32(best, jv));
+        least = _mm256_blendv_ps(least, _mm256_min_ps(least, v[j]), is_before);
+        most = _mm256_blendv_ps(most, _mm256_max_ps(most, v[j]), is_before);
+        // v[best + 1] is v[j + 1] where best == j; d[best - 1] is d[j]
+        // where best == j + 1, and d[best + 1] where best == j - 1.
+        let at = _mm256_castsi256_ps(_mm256_cmpeq_epi32(best, jv));
+        inside = _mm256_blendv_ps(inside, v[j + 1], at);
+        let ahead = _mm256_castsi256_ps(_mm256_cmpeq_epi32(best, _mm256_set1_epi32(j as i32 + 1)));
+        before = _mm256_blendv_ps(before, d[j], ahead);
+        let behind = _mm256_castsi256_ps(_mm256_cmpeq_epi32(best, _mm256_set1_epi32(j as i32 - 1)));
+        after = _mm256_blendv_ps(after, d[j], behind);
+    }
+    let weak = _mm256_cmp_ps::<_CMP_LT_OQ>(best_d, _mm256_set1_ps(min_step));
+    let lit_outside = _mm256_cmp_ps::<_CMP_GT_OQ>(
+        _mm256_sub_ps(most, least),
+        _mm256_mul_ps(_mm256_set1_ps(0.5), _mm256_sub_ps(inside, least)),
+    );
+    let mut out = RiseLanes::default();
+    let (mut best_i, mut weak_i, mut lit_i, mut sat_i) =
+        ([0i32; 8], [0i32; 8], [0i32; 8], [0i32; 8]);
+    // SAFETY: every array written is eight 4-byte lanes, 32 bytes.
+    unsafe {
+        _mm256_storeu_si256(best_i.as_mut_ptr().cast::<__m256i>(), best);
+        _mm256_storeu_si256(
+            weak_i.as_mut_ptr().cast::<__m256i>(),
+            _mm256_castps_si256(weak),
+        );
+        _mm256_storeu_si256(
+            lit_i.as_mut_ptr().cast::<__m256i>(),
+            _mm256_castps_si256(lit_outside),
+        );
+        _mm256_storeu_si256(sat_i.as_mut_ptr().cast::<__m256i>(), saturated);
+        _mm256_storeu_ps(out.rise.as_mut_ptr(), best_d);
+        _mm256_storeu_ps(out.before.as_mut_ptr(), before);
+        _mm256_storeu_ps(out.after.as_mut_ptr(), after);
+    }
+    for l in 0..RISE_LANES {
+        let k = best_i[l];
+        out.best[l] = k as u8;
+        out.status[l] = if sat_i[l] != 0 {
+            2
+        } else if weak_i[l] != 0 || k == 0 || k + 1 >= PROFILE_LEN as i32 - 1 || lit_i[l] != 0 {
+            0
+        } else {
+            1
+        };
+    }
+    out
 }
 
 #[cfg(test)]
