@@ -12,6 +12,7 @@ use nalgebra::{Matrix2, Point2, Vector2};
 
 use super::lens::{BATCH, Lens, NearBatch};
 use super::linear::{LinearDiff, round_i64};
+use super::simd::peak_offset;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{Avx2, PROFILE_LEN, ProfileStarts, RISE_LANES};
 
@@ -125,24 +126,6 @@ impl Default for ScanLanes {
             found_scanline: [0; BATCH],
         }
     }
-}
-
-/// Peak offset in (-0.5, 0.5) of three samples around a maximum: Gaussian
-/// interpolation when all are positive, parabolic otherwise.
-fn peak_offset(a: f64, b: f64, c: f64) -> f64 {
-    let off = if a > 0.0 && c > 0.0 {
-        // ln a - 2 ln b + ln c and ln a - ln c, with two logarithms.
-        let den = (a * c / (b * b)).ln();
-        if den < 0.0 {
-            0.5 * (a / c).ln() / den
-        } else {
-            0.0
-        }
-    } else {
-        let den = a - 2.0 * b + c;
-        if den < 0.0 { 0.5 * (a - c) / den } else { 0.0 }
-    };
-    off.clamp(-0.5, 0.5)
 }
 
 /// Weighted total-least-squares line through points, normal oriented like
@@ -701,8 +684,7 @@ impl ScanLanes {
                         1 => rise_point(
                             usize::from(rises.best[l]),
                             rises.rise[l],
-                            rises.before[l],
-                            rises.after[l],
+                            rises.offset[l],
                             r,
                             origin,
                             step,
@@ -969,26 +951,25 @@ fn locate_rise(
         return Scan::Nothing;
     }
     let (before, after) = (vals[best] - vals[best - 1], vals[best + 2] - vals[best + 1]);
-    rise_point(best, best_d, before, after, r, (x0, y0), (step_x, step_y))
+    let offset = peak_offset(before, best_d, after);
+    rise_point(best, best_d, offset, r, (x0, y0), (step_x, step_y))
 }
 
 /// The edge point of a profile's steepest rise `rise` from sample `best`
 /// to `best + 1` (sample `i` at offset `i - r - 1` along the scan from
-/// `origin`), between the rises `before` and `after` it: the peak of the
-/// derivative located to a fraction of a sample.
+/// `origin`), the derivative's peak `offset` samples from the rise's
+/// middle ([`peak_offset`]).
 #[inline]
 fn rise_point(
     best: usize,
     rise: f32,
-    before: f32,
-    after: f32,
+    offset: f32,
     r: i64,
     (x0, y0): (i64, i64),
     (step_x, step_y): (i64, i64),
 ) -> Scan {
-    let delta = peak_offset(f64::from(before), f64::from(rise), f64::from(after));
     // Position along the scan of the rise: between samples best and best+1.
-    let along = (best as i64 - r - 1) as f64 + 0.5 + delta;
+    let along = (best as i64 - r - 1) as f64 + 0.5 + f64::from(offset);
     let pt = Point2::new(
         x0 as f64 + step_x as f64 * along,
         y0 as f64 + step_y as f64 * along,
@@ -1150,11 +1131,23 @@ mod tests {
 
     #[test]
     fn gaussian_peak_offset_is_exact_for_gaussians() {
+        // Exact but for f32 rounding, at any height and width.
         for true_off in [-0.4, -0.13, 0.0, 0.21, 0.45] {
-            let g = |x: f64| (-(x - true_off).powi(2) / (2.0 * 0.6f64.powi(2))).exp();
-            let est = peak_offset(g(-1.0), g(0.0), g(1.0));
-            assert!((est - true_off).abs() < 1e-9, "{true_off}: {est}");
+            for (height, width) in [(1.0, 0.6), (200.0, 0.45), (0.01, 1.5)] {
+                let g = |x: f64| {
+                    (height * (-(x - true_off).powi(2) / (2.0 * f64::powi(width, 2))).exp()) as f32
+                };
+                let est = f64::from(peak_offset(g(-1.0), g(0.0), g(1.0)));
+                assert!(
+                    (est - true_off).abs() < 2e-6,
+                    "{true_off} {height} {width}: {est}"
+                );
+            }
         }
+        // A parabola where a sample is not positive; no peak, no offset.
+        assert!((peak_offset(-1.0, 4.0, 2.0) - 0.5 * -3.0 / -7.0).abs() < 1e-7);
+        assert_eq!(peak_offset(1.0, 1.0, 1.0), 0.0);
+        assert_eq!(peak_offset(1.0, 0.5, 1.0), 0.0);
     }
 
     #[test]

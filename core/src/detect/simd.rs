@@ -626,6 +626,56 @@ unsafe fn smooth_strip<const TAIL: bool, const FULL: bool>(
     tiles.sum[t0..t0 + count].copy_from_slice(&sums[..count]);
 }
 
+/// `ln 2` split so that `e * LN2_HI` is exact for exponents up to 2^9.
+const LN2_HI: f32 = 0.693_145_75;
+const LN2_LO: f32 = 1.428_606_8e-6;
+
+/// The natural logarithm of a positive normal `x`, to about 2e-7 of the
+/// larger of 1 and the result: `x = m 2^e` with `m` in `[sqrt 1/2, sqrt
+/// 2)`, and `ln m = 2 atanh s` with `s = (m - 1) / (m + 1)`, by its series
+/// to `s^9`. Written op for op like the lanes of its vector twin (used by
+/// [`Avx2::profile_rises`]), so both give the same bits (no FMA either
+/// side). Other inputs give a meaningless value, never a panic.
+#[inline]
+pub fn ln_f32(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let mut e = ((bits >> 23) & 0xff) as i32 - 127;
+    let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    // m in [1, 2): above sqrt 2 halve it (exact) and count one more.
+    if m > std::f32::consts::SQRT_2 {
+        m *= 0.5;
+        e += 1;
+    }
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let p = 2.0 + z * (0.666_666_7 + z * (0.4 + z * (0.285_714_3 + z * 0.222_222_22)));
+    let ef = e as f32;
+    ef * LN2_HI + (s * p + ef * LN2_LO)
+}
+
+/// Offset in `[-0.5, 0.5]` of the peak of three samples `a`, `b`, `c`
+/// around a maximum `b`: a Gaussian through them (a parabola through their
+/// logarithms) when all are positive, a parabola through them otherwise,
+/// 0 where the curve has no maximum. In f32 (the samples are f32, and its
+/// rounding, about 1e-7 of a sample, is far below their noise), with
+/// [`ln_f32`], so that the vector scan gives the same bits.
+#[inline]
+pub fn peak_offset(a: f32, b: f32, c: f32) -> f32 {
+    let off = if a > 0.0 && c > 0.0 {
+        // ln a - 2 ln b + ln c and ln a - ln c, with two logarithms.
+        let den = ln_f32(a * c / (b * b));
+        if den < 0.0 {
+            0.5 * ln_f32(a / c) / den
+        } else {
+            0.0
+        }
+    } else {
+        let den = a - 2.0 * b + c;
+        if den < 0.0 { 0.5 * (a - c) / den } else { 0.0 }
+    };
+    off.clamp(-0.5, 0.5)
+}
+
 /// Samples of an edge profile the vector scan reads: a search window of
 /// three pixels either side of the predicted edge (the detector's default),
 /// `2 * 3 + 2` samples.
@@ -644,10 +694,9 @@ pub struct RiseLanes {
     pub best: [u8; RISE_LANES],
     /// That rise, `v[k + 1] - v[k]`.
     pub rise: [f32; RISE_LANES],
-    /// The rise before it, `v[k] - v[k - 1]`.
-    pub before: [f32; RISE_LANES],
-    /// The rise after it, `v[k + 2] - v[k + 1]`.
-    pub after: [f32; RISE_LANES],
+    /// Where the derivative peaks, in samples from the middle of the rise:
+    /// [`peak_offset`] of the rises before, at and after it.
+    pub offset: [f32; RISE_LANES],
 }
 
 /// The buffer positions of one batch of profiles for
@@ -710,6 +759,34 @@ impl Avx2 {
         // SAFETY: `self` proves the CPU has AVX2, and every gathered
         // 4-byte word lies inside its buffer (checked just above).
         unsafe { profile_rises_avx2(on, off, starts, lut, min_step) }
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+impl Avx2 {
+    /// [`ln_f32`] of eight lanes by the vector code.
+    fn ln_lanes(self, x: [f32; 8]) -> [f32; 8] {
+        use std::arch::x86_64::{_mm256_loadu_ps, _mm256_storeu_ps};
+        let mut out = [0f32; 8];
+        // SAFETY: `self` proves AVX2; the arrays are 32 bytes.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), ln_ps(_mm256_loadu_ps(x.as_ptr()))) };
+        out
+    }
+
+    /// [`peak_offset`] of eight lanes by the vector code.
+    fn peak_offset_lanes(self, a: [f32; 8], b: [f32; 8], c: [f32; 8]) -> [f32; 8] {
+        use std::arch::x86_64::{_mm256_loadu_ps, _mm256_storeu_ps};
+        let mut out = [0f32; 8];
+        // SAFETY: `self` proves AVX2; the arrays are 32 bytes.
+        unsafe {
+            let (a, b, c) = (
+                _mm256_loadu_ps(a.as_ptr()),
+                _mm256_loadu_ps(b.as_ptr()),
+                _mm256_loadu_ps(c.as_ptr()),
+            );
+            _mm256_storeu_ps(out.as_mut_ptr(), peak_offset_ps(a, b, c));
+        }
+        out
     }
 }
 
@@ -801,6 +878,7 @@ unsafe fn profile_rises_avx2(
         let behind = _mm256_castsi256_ps(_mm256_cmpeq_epi32(best, _mm256_set1_epi32(j as i32 - 1)));
         after = _mm256_blendv_ps(after, d[j], behind);
     }
+    let offset = peak_offset_ps(before, best_d, after);
     let weak = _mm256_cmp_ps::<_CMP_LT_OQ>(best_d, _mm256_set1_ps(min_step));
     let lit_outside = _mm256_cmp_ps::<_CMP_GT_OQ>(
         _mm256_sub_ps(most, least),
@@ -822,8 +900,7 @@ unsafe fn profile_rises_avx2(
         );
         _mm256_storeu_si256(sat_i.as_mut_ptr().cast::<__m256i>(), saturated);
         _mm256_storeu_ps(out.rise.as_mut_ptr(), best_d);
-        _mm256_storeu_ps(out.before.as_mut_ptr(), before);
-        _mm256_storeu_ps(out.after.as_mut_ptr(), after);
+        _mm256_storeu_ps(out.offset.as_mut_ptr(), offset);
     }
     for l in 0..RISE_LANES {
         let k = best_i[l];
@@ -839,6 +916,74 @@ unsafe fn profile_rises_avx2(
     out
 }
 
+/// [`ln_f32`] on eight lanes, op for op.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn ln_ps(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::{
+        _CMP_GT_OQ, _mm256_add_ps, _mm256_and_si256, _mm256_blendv_ps, _mm256_castps_si256,
+        _mm256_castsi256_ps, _mm256_cmp_ps, _mm256_cvtepi32_ps, _mm256_div_ps, _mm256_mul_ps,
+        _mm256_or_si256, _mm256_set1_epi32, _mm256_set1_ps, _mm256_srli_epi32, _mm256_sub_epi32,
+        _mm256_sub_ps,
+    };
+    let bits = _mm256_castps_si256(x);
+    let e = _mm256_sub_epi32(
+        _mm256_and_si256(_mm256_srli_epi32::<23>(bits), _mm256_set1_epi32(0xff)),
+        _mm256_set1_epi32(127),
+    );
+    let m = _mm256_castsi256_ps(_mm256_or_si256(
+        _mm256_and_si256(bits, _mm256_set1_epi32(0x007f_ffff)),
+        _mm256_set1_epi32(0x3f80_0000),
+    ));
+    let big = _mm256_cmp_ps::<_CMP_GT_OQ>(m, _mm256_set1_ps(std::f32::consts::SQRT_2));
+    let m = _mm256_blendv_ps(m, _mm256_mul_ps(m, _mm256_set1_ps(0.5)), big);
+    // A true comparison is all ones, -1: subtracting it counts one more.
+    let e = _mm256_sub_epi32(e, _mm256_castps_si256(big));
+    let one = _mm256_set1_ps(1.0);
+    let s = _mm256_div_ps(_mm256_sub_ps(m, one), _mm256_add_ps(m, one));
+    let z = _mm256_mul_ps(s, s);
+    let c = |v: f32| _mm256_set1_ps(v);
+    let p = _mm256_add_ps(c(0.285_714_3), _mm256_mul_ps(z, c(0.222_222_22)));
+    let p = _mm256_add_ps(c(0.4), _mm256_mul_ps(z, p));
+    let p = _mm256_add_ps(c(0.666_666_7), _mm256_mul_ps(z, p));
+    let p = _mm256_add_ps(c(2.0), _mm256_mul_ps(z, p));
+    let ef = _mm256_cvtepi32_ps(e);
+    _mm256_add_ps(
+        _mm256_mul_ps(ef, c(LN2_HI)),
+        _mm256_add_ps(_mm256_mul_ps(s, p), _mm256_mul_ps(ef, c(LN2_LO))),
+    )
+}
+
+/// [`peak_offset`] on eight lanes, op for op (both branches computed, the
+/// lane's chosen).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn peak_offset_ps(
+    a: std::arch::x86_64::__m256,
+    b: std::arch::x86_64::__m256,
+    c: std::arch::x86_64::__m256,
+) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::{
+        _CMP_GT_OQ, _CMP_LT_OQ, _mm256_add_ps, _mm256_and_ps, _mm256_blendv_ps, _mm256_cmp_ps,
+        _mm256_div_ps, _mm256_max_ps, _mm256_min_ps, _mm256_mul_ps, _mm256_set1_ps,
+        _mm256_setzero_ps, _mm256_sub_ps,
+    };
+    let zero = _mm256_setzero_ps();
+    let half = _mm256_set1_ps(0.5);
+    let positive = _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_GT_OQ>(a, zero),
+        _mm256_cmp_ps::<_CMP_GT_OQ>(c, zero),
+    );
+    let den_g = ln_ps(_mm256_div_ps(_mm256_mul_ps(a, c), _mm256_mul_ps(b, b)));
+    let off_g = _mm256_div_ps(_mm256_mul_ps(half, ln_ps(_mm256_div_ps(a, c))), den_g);
+    let off_g = _mm256_blendv_ps(zero, off_g, _mm256_cmp_ps::<_CMP_LT_OQ>(den_g, zero));
+    let den_p = _mm256_add_ps(_mm256_sub_ps(a, _mm256_mul_ps(_mm256_set1_ps(2.0), b)), c);
+    let off_p = _mm256_div_ps(_mm256_mul_ps(half, _mm256_sub_ps(a, c)), den_p);
+    let off_p = _mm256_blendv_ps(zero, off_p, _mm256_cmp_ps::<_CMP_LT_OQ>(den_p, zero));
+    let off = _mm256_blendv_ps(off_p, off_g, positive);
+    _mm256_min_ps(_mm256_max_ps(off, _mm256_set1_ps(-0.5)), half)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -849,6 +994,44 @@ mod tests {
             bits[x / 64] |= u64::from(d > thr[x / TILE]) << (x % 64);
         }
         bits
+    }
+
+    #[test]
+    fn the_logarithm_is_accurate_and_its_lanes_agree() {
+        let mut seed = 7u64;
+        let mut worst = 0f64;
+        for i in 0..20_000 {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            // Over 1e-20 .. 1e20, and around 1 where the series is tested
+            // hardest.
+            let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+            let x = if i % 2 == 0 {
+                10f64.powf(-20.0 + 40.0 * u) as f32
+            } else {
+                (0.5 + u) as f32
+            };
+            let got = ln_f32(x);
+            // Against the exact value, in units of the larger of 1 and
+            // the result (f32 rounds a result of 40 to 4e-6).
+            let exact = f64::from(x).ln();
+            worst = worst.max((f64::from(got) - exact).abs() / exact.abs().max(1.0));
+            #[cfg(target_arch = "x86_64")]
+            if let Some(avx2) = Avx2::detect() {
+                let lanes = avx2.ln_lanes([x; 8]);
+                assert!(lanes.iter().all(|l| l.to_bits() == got.to_bits()), "{x}");
+                // And the peak offsets, over every branch.
+                let (a, b, c) = (x - 1.0, 1.0 + x * 0.5, 1.0 - x * 0.25);
+                let want = peak_offset(a, b, c);
+                let got = avx2.peak_offset_lanes([a; 8], [b; 8], [c; 8]);
+                assert!(
+                    got.iter().all(|l| l.to_bits() == want.to_bits()),
+                    "{a} {b} {c}"
+                );
+            }
+        }
+        assert!(worst < 2e-7, "{worst}");
     }
 
     #[test]
