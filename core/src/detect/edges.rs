@@ -129,31 +129,46 @@ impl Default for ScanLanes {
 }
 
 /// Weighted total-least-squares line through points, normal oriented like
-/// `inward`.
+/// `inward`. One pass gathers the weighted and the plain moments, about the
+/// first point (the points lie within a side's length of it, so the
+/// central moments lose nothing to cancellation that matters: the
+/// residuals across the line are some 1e-4 of the side, the moments exact
+/// to some 1e-16 of it); the centroid, the scatter and the two sums of
+/// squares (along and across the line) follow from them.
 fn fit_line(points: &[EdgePoint], inward: Vector2<f64>) -> Option<Line> {
-    let wsum: f64 = points.iter().map(|p| p.weight).sum();
-    if points.len() < 2 || wsum <= 0.0 {
+    let first = points.first()?.ideal;
+    // Weighted: sum w, w d, w d d^T; plain: sum d, d d^T; d = p - first.
+    let (mut w, mut wx, mut wy, mut wxx, mut wxy, mut wyy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in points {
+        let (dx, dy) = (p.ideal.x - first.x, p.ideal.y - first.y);
+        let (pw, pwx, pwy) = (p.weight, p.weight * dx, p.weight * dy);
+        w += pw;
+        wx += pwx;
+        wy += pwy;
+        wxx += pwx * dx;
+        wxy += pwx * dy;
+        wyy += pwy * dy;
+        sx += dx;
+        sy += dy;
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    if points.len() < 2 || w <= 0.0 {
         return None;
     }
-    let c = points
-        .iter()
-        .map(|p| p.ideal * p.weight)
-        .sum::<Vector2<f64>>()
-        / wsum;
-    let mut m = Matrix2::zeros();
-    for p in points {
-        let d = p.ideal - c;
-        m += d * d.transpose() * p.weight;
-    }
+    let (cx, cy) = (wx / w, wy / w);
+    // The weighted scatter about the centroid.
+    let (mxx, mxy, myy) = (wxx - wx * cx, wxy - wx * cy, wyy - wy * cy);
     // Closed-form eigen-decomposition of the symmetric 2 x 2 scatter.
-    let (sxx, sxy, syy) = (m[(0, 0)], m[(0, 1)], m[(1, 1)]);
-    let half_trace = 0.5 * (sxx + syy);
-    let disc = (0.25 * (sxx - syy).powi(2) + sxy * sxy).sqrt();
+    let half_trace = 0.5 * (mxx + myy);
+    let disc = (0.25 * (mxx - myy).powi(2) + mxy * mxy).sqrt();
     let l_max = half_trace + disc;
     // Direction: eigenvector of the largest eigenvalue.
-    let dir = if sxy.abs() > 1e-300 {
-        Vector2::new(l_max - syy, sxy).normalize()
-    } else if sxx >= syy {
+    let dir = if mxy.abs() > 1e-300 {
+        Vector2::new(l_max - myy, mxy).normalize()
+    } else if mxx >= myy {
         Vector2::new(1.0, 0.0)
     } else {
         Vector2::new(0.0, 1.0)
@@ -162,15 +177,17 @@ fn fit_line(points: &[EdgePoint], inward: Vector2<f64>) -> Option<Line> {
     if n.dot(&inward) < 0.0 {
         n = -n;
     }
-    // The spread along the line and the squared residuals across it, in
-    // one pass (each sum still adds its terms in point order).
-    let (mut spread2, mut ss) = (0.0, 0.0);
-    for p in points {
-        let d = p.ideal - c;
-        spread2 += d.dot(&dir).powi(2);
-        ss += d.dot(&n).powi(2);
-    }
-    let dof = (points.len() as f64 - 2.0).max(1.0);
+    // The plain scatter about the (weighted) centroid, and from it the
+    // sums of squares along the line and across it.
+    let k = points.len() as f64;
+    let uxx = sxx - 2.0 * cx * sx + k * cx * cx;
+    let uxy = sxy - cx * sy - cy * sx + k * cx * cy;
+    let uyy = syy - 2.0 * cy * sy + k * cy * cy;
+    let squares_along =
+        |v: Vector2<f64>| (v.x * v.x * uxx + 2.0 * v.x * v.y * uxy + v.y * v.y * uyy).max(0.0);
+    let (spread2, ss) = (squares_along(dir), squares_along(n));
+    let c = Vector2::new(first.x + cx, first.y + cy);
+    let dof = (k - 2.0).max(1.0);
     Some(Line {
         n,
         d: n.dot(&c),
@@ -1127,6 +1144,73 @@ mod tests {
             // The frames hold edges: the comparison saw points.
             assert!(points > 500, "{points}");
         }
+    }
+
+    #[test]
+    fn the_line_fit_matches_two_passes_over_the_points() {
+        // A side of 40 px at 400 px per unit, its points 0.05 px off the
+        // line at random, weights uneven; against the centroid, scatter and
+        // sums of squares taken the plain way.
+        let mut seed = 5u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for angle in [0.0f64, 0.3, 1.2, 2.9] {
+            let (t, nrm) = (
+                Vector2::new(angle.cos(), angle.sin()),
+                Vector2::new(-angle.sin(), angle.cos()),
+            );
+            let origin = Vector2::new(0.37, -0.21);
+            let points: Vec<EdgePoint> = (0..32)
+                .map(|k| EdgePoint {
+                    ideal: origin + t * (f64::from(k) * 0.1 / 32.0) + nrm * (rnd() * 0.1 / 400.0),
+                    weight: 10.0 + 20.0 * (rnd() + 0.5),
+                })
+                .collect();
+            let line = fit_line(&points, nrm).unwrap();
+            let w: f64 = points.iter().map(|p| p.weight).sum();
+            let c = points
+                .iter()
+                .map(|p| p.ideal * p.weight)
+                .sum::<Vector2<f64>>()
+                / w;
+            let dir = Vector2::new(line.n.y, -line.n.x);
+            let ss: f64 = points
+                .iter()
+                .map(|p| (p.ideal - c).dot(&line.n).powi(2))
+                .sum();
+            let spread2: f64 = points.iter().map(|p| (p.ideal - c).dot(&dir).powi(2)).sum();
+            assert!((line.centroid - c).norm() < 1e-15, "{angle}");
+            assert!(
+                line.n.dot(&t).abs() < 1e-3 && line.n.dot(&nrm) > 0.0,
+                "{angle}"
+            );
+            assert!((line.d - line.n.dot(&c)).abs() < 1e-15);
+            assert!(
+                (line.sigma - (ss / 30.0).sqrt()).abs() < 1e-6 * line.sigma,
+                "{angle}"
+            );
+            assert!((line.spread2 - spread2).abs() < 1e-9 * spread2, "{angle}");
+            // The direction is the scatter's major axis: no other direction
+            // has a smaller weighted sum of squares across it.
+            let across = |n: Vector2<f64>| -> f64 {
+                points
+                    .iter()
+                    .map(|p| p.weight * (p.ideal - c).dot(&n).powi(2))
+                    .sum()
+            };
+            for tilt in [-1e-3, 1e-3] {
+                let m = Vector2::new(
+                    line.n.x * f64::cos(tilt) - line.n.y * f64::sin(tilt),
+                    line.n.x * f64::sin(tilt) + line.n.y * f64::cos(tilt),
+                );
+                assert!(across(m) >= across(line.n), "{angle} {tilt}");
+            }
+        }
+        assert!(fit_line(&[], Vector2::new(0.0, 1.0)).is_none());
     }
 
     #[test]

@@ -68,6 +68,9 @@ impl NearBatch {
     /// lanes still wanted at the front.
     #[inline]
     pub fn move_lane(&mut self, from: usize, to: usize) {
+        if from == to {
+            return;
+        }
         for a in self
             .ideal
             .iter_mut()
