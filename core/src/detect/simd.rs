@@ -790,6 +790,75 @@ impl Avx2 {
     }
 }
 
+/// The [`PROFILE_LEN`] pixels of eight profiles from one buffer, a vector
+/// of lane values each: pixel `start[l] + j * walk` of `data` as lane `l`
+/// of vector `j`. Profiles along a row (`walk` of 1 or -1) take two 4-byte
+/// gathers a lane, each word holding four of its samples; others one a
+/// sample.
+///
+/// # Safety
+/// The CPU must have AVX2, and the four bytes from every sample's position
+/// must lie inside `data`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn gather_profile_bytes(
+    data: &[u8],
+    start: &[i32; RISE_LANES],
+    walk: i32,
+) -> [std::arch::x86_64::__m256i; PROFILE_LEN] {
+    use std::arch::x86_64::{
+        __m256i, _mm256_add_epi32, _mm256_and_si256, _mm256_i32gather_epi32, _mm256_loadu_si256,
+        _mm256_set1_epi32, _mm256_setzero_si256, _mm256_srlv_epi32,
+    };
+    let byte = _mm256_set1_epi32(0xff);
+    // SAFETY: `start` is eight i32, 32 bytes.
+    let first = unsafe { _mm256_loadu_si256(start.as_ptr().cast::<__m256i>()) };
+    let mut out = [_mm256_setzero_si256(); PROFILE_LEN];
+    let ptr = data.as_ptr().cast::<i32>();
+    let byte_of = |word: __m256i, k: i32| {
+        _mm256_and_si256(_mm256_srlv_epi32(word, _mm256_set1_epi32(8 * k)), byte)
+    };
+    if walk == 1 || walk == -1 {
+        // Along +x the word at sample 0 holds samples 0..4 in its bytes
+        // 0..4 and the one at sample 4 the rest; along -x the word ending
+        // at sample 0 holds samples 3..0 and the one ending at sample 4
+        // samples 7..4. Every word lies within the samples' span.
+        let (w0, w1) = if walk == 1 {
+            (first, _mm256_add_epi32(first, _mm256_set1_epi32(4)))
+        } else {
+            (
+                _mm256_add_epi32(first, _mm256_set1_epi32(-3)),
+                _mm256_add_epi32(first, _mm256_set1_epi32(-7)),
+            )
+        };
+        // SAFETY: both words lie inside the samples' span, which the
+        // caller guarantees inside `data`.
+        let (w0, w1) = unsafe {
+            (
+                _mm256_i32gather_epi32::<1>(ptr, w0),
+                _mm256_i32gather_epi32::<1>(ptr, w1),
+            )
+        };
+        for (j, o) in out.iter_mut().enumerate() {
+            let (word, k) = if j < 4 {
+                (w0, j as i32)
+            } else {
+                (w1, j as i32 - 4)
+            };
+            *o = byte_of(word, if walk == 1 { k } else { 3 - k });
+        }
+    } else {
+        let (mut at, step) = (first, _mm256_set1_epi32(walk));
+        for o in &mut out {
+            // SAFETY: the caller guarantees the four bytes from every
+            // sample's position inside `data`.
+            *o = _mm256_and_si256(unsafe { _mm256_i32gather_epi32::<1>(ptr, at) }, byte);
+            at = _mm256_add_epi32(at, step);
+        }
+    }
+    out
+}
+
 /// [`Avx2::profile_rises`].
 ///
 /// # Safety
@@ -805,44 +874,33 @@ unsafe fn profile_rises_avx2(
     min_step: f32,
 ) -> RiseLanes {
     use std::arch::x86_64::{
-        __m256i, _CMP_GT_OQ, _CMP_LT_OQ, _mm256_add_epi32, _mm256_and_si256, _mm256_blendv_epi8,
-        _mm256_blendv_ps, _mm256_castps_si256, _mm256_castsi256_ps, _mm256_cmp_ps,
-        _mm256_cmpeq_epi32, _mm256_cmpgt_epi32, _mm256_i32gather_epi32, _mm256_i32gather_ps,
-        _mm256_loadu_si256, _mm256_max_ps, _mm256_min_ps, _mm256_mul_ps, _mm256_or_si256,
+        __m256i, _CMP_GT_OQ, _CMP_LT_OQ, _mm256_blendv_epi8, _mm256_blendv_ps, _mm256_castps_si256,
+        _mm256_castsi256_ps, _mm256_cmp_ps, _mm256_cmpeq_epi32, _mm256_cmpgt_epi32,
+        _mm256_i32gather_ps, _mm256_max_ps, _mm256_min_ps, _mm256_mul_ps, _mm256_or_si256,
         _mm256_set1_epi32, _mm256_set1_ps, _mm256_setzero_si256, _mm256_storeu_ps,
         _mm256_storeu_si256, _mm256_sub_ps,
     };
     let byte = _mm256_set1_epi32(0xff);
-    // SAFETY: the starts are eight i32 each, 32 bytes.
-    let (mut i_on, mut i_off) = unsafe {
+    // SAFETY: the caller guarantees four bytes from every lane's sample
+    // positions inside the buffers.
+    let (on_px, off_px) = unsafe {
         (
-            _mm256_loadu_si256(starts.on_start.as_ptr().cast::<__m256i>()),
-            _mm256_loadu_si256(starts.off_start.as_ptr().cast::<__m256i>()),
+            gather_profile_bytes(on, &starts.on_start, starts.on_walk),
+            gather_profile_bytes(off, &starts.off_start, starts.off_walk),
         )
     };
-    let (walk_on, walk_off) = (
-        _mm256_set1_epi32(starts.on_walk),
-        _mm256_set1_epi32(starts.off_walk),
-    );
     let mut saturated = _mm256_setzero_si256();
     let mut v = [_mm256_set1_ps(0.0); PROFILE_LEN];
-    for vj in &mut v {
-        // SAFETY: the caller guarantees four bytes from every lane's
-        // position inside the buffers; the table indices are bytes.
-        unsafe {
-            let a = _mm256_and_si256(_mm256_i32gather_epi32::<1>(on.as_ptr().cast(), i_on), byte);
-            let b = _mm256_and_si256(
-                _mm256_i32gather_epi32::<1>(off.as_ptr().cast(), i_off),
-                byte,
-            );
-            saturated = _mm256_or_si256(saturated, _mm256_cmpeq_epi32(a, byte));
-            *vj = _mm256_sub_ps(
+    for (j, vj) in v.iter_mut().enumerate() {
+        let (a, b) = (on_px[j], off_px[j]);
+        saturated = _mm256_or_si256(saturated, _mm256_cmpeq_epi32(a, byte));
+        // SAFETY: the table indices are bytes, inside its 256 entries.
+        *vj = unsafe {
+            _mm256_sub_ps(
                 _mm256_i32gather_ps::<4>(lut.as_ptr(), a),
                 _mm256_i32gather_ps::<4>(lut.as_ptr(), b),
-            );
-        }
-        i_on = _mm256_add_epi32(i_on, walk_on);
-        i_off = _mm256_add_epi32(i_off, walk_off);
+            )
+        };
     }
     // The rises between neighbours, d[k] between v[k] and v[k + 1], and the
     // first steepest one.
