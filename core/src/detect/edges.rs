@@ -570,8 +570,17 @@ impl ScanLanes {
         // on its own rounding and division.
         let [px, py] = &self.near.px;
         let [ox, oy] = &mut self.origin;
-        for s in 0..samples {
-            (ox[s], oy[s]) = scan_origin::<HORIZONTAL>(Point2::new(px[s], py[s]), t_px);
+        #[cfg(target_arch = "x86_64")]
+        let done = Avx2::detect().map(|avx2| {
+            let (px, py) = (&px[..samples], &py[..samples]);
+            avx2.scan_origins(HORIZONTAL, px, py, [t_px.x, t_px.y], ox, oy);
+        });
+        #[cfg(not(target_arch = "x86_64"))]
+        let done: Option<()> = None;
+        if done.is_none() {
+            for s in 0..samples {
+                (ox[s], oy[s]) = scan_origin::<HORIZONTAL>(Point2::new(px[s], py[s]), t_px);
+            }
         }
         #[cfg(target_arch = "x86_64")]
         if half_taps == 0 && 2 * r + 2 == PROFILE_LEN as i64 {
@@ -1211,6 +1220,51 @@ mod tests {
             }
         }
         assert!(fit_line(&[], Vector2::new(0.0, 1.0)).is_none());
+    }
+
+    #[test]
+    fn vector_origins_are_the_scalar_ones() {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(avx2) = Avx2::detect() {
+            let mut seed = 17u64;
+            let mut rnd = || {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (seed >> 11) as f64 / (1u64 << 53) as f64
+            };
+            for trial in 0..400 {
+                let angle = rnd() * std::f64::consts::TAU;
+                let t = Vector2::new(angle.cos(), angle.sin());
+                let n = trial % 37;
+                let (mut px, mut py) = (vec![0.0; n], vec![0.0; n]);
+                for i in 0..n {
+                    // Halves exactly, either sign, far values, NaN.
+                    let pick = |u: f64, v: f64| match (u * 10.0) as u32 {
+                        0 => (v * 100.0).round() + 0.5,
+                        1 => -(v * 100.0).round() - 0.5,
+                        2 => 3e9 * (v - 0.5),
+                        3 if v < 0.1 => f64::NAN,
+                        _ => -20.0 + v * 700.0,
+                    };
+                    px[i] = pick(rnd(), rnd());
+                    py[i] = pick(rnd(), rnd());
+                }
+                for horizontal in [true, false] {
+                    let (mut ox, mut oy) = (vec![0i64; n], vec![0i64; n]);
+                    avx2.scan_origins(horizontal, &px, &py, [t.x, t.y], &mut ox, &mut oy);
+                    for i in 0..n {
+                        let p = Point2::new(px[i], py[i]);
+                        let want = if horizontal {
+                            scan_origin::<true>(p, t)
+                        } else {
+                            scan_origin::<false>(p, t)
+                        };
+                        assert_eq!((ox[i], oy[i]), want, "{p:?} {t:?} {horizontal}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

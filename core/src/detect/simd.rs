@@ -732,6 +732,30 @@ impl ProfileStarts {
 
 #[cfg(target_arch = "x86_64")]
 impl Avx2 {
+    /// The origins of scanlines across an edge running along `t`, one a
+    /// lane: for the pixel positions `(px[i], py[i])`, the nearest column
+    /// `x0` (if `horizontal`, the edge running more along x than y) and the
+    /// row `y0` nearest the edge's crossing of it, `py + (x0 - px) t.y /
+    /// t.x`, or the nearest row and the column nearest the crossing, each
+    /// rounded half away from zero. The same operations as the edge stage's
+    /// `scan_origin`, four lanes a step, so the same integers; a lane
+    /// beyond 2^30 pixels (or not a number) takes the scalar rounding.
+    #[allow(clippy::too_many_arguments)]
+    pub fn scan_origins(
+        self,
+        horizontal: bool,
+        px: &[f64],
+        py: &[f64],
+        t: [f64; 2],
+        ox: &mut [i64],
+        oy: &mut [i64],
+    ) {
+        let n = px.len();
+        assert!(py.len() == n && ox.len() >= n && oy.len() >= n);
+        // SAFETY: `self` proves the CPU has AVX2; the lengths are checked.
+        unsafe { scan_origins_avx2(horizontal, px, py, t, ox, oy) }
+    }
+
     /// Eight edge profiles at once, a lane each: the linear difference
     /// `v[j] = lut[on] - lut[off]` of their [`PROFILE_LEN`] samples, and
     /// of each the search of the edge stage's `locate_rise` over the whole
@@ -857,6 +881,100 @@ unsafe fn gather_profile_bytes(
         }
     }
     out
+}
+
+/// [`Avx2::scan_origins`].
+///
+/// # Safety
+/// The CPU must have AVX2; `py` as long as `px`, `ox` and `oy` at least.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn scan_origins_avx2(
+    horizontal: bool,
+    px: &[f64],
+    py: &[f64],
+    t: [f64; 2],
+    ox: &mut [i64],
+    oy: &mut [i64],
+) {
+    use super::linear::round_i64;
+    use std::arch::x86_64::{
+        __m128i, __m256d, _CMP_GE_OQ, _CMP_LE_OQ, _CMP_LT_OQ, _MM_FROUND_NO_EXC,
+        _MM_FROUND_TO_ZERO, _mm_storeu_si128, _mm256_add_pd, _mm256_and_pd, _mm256_andnot_pd,
+        _mm256_cmp_pd, _mm256_cvttpd_epi32, _mm256_div_pd, _mm256_loadu_pd, _mm256_movemask_pd,
+        _mm256_mul_pd, _mm256_round_pd, _mm256_set1_pd, _mm256_sub_pd,
+    };
+    // Along the edge's main direction the nearest integer; across it the
+    // crossing, `c + (a0 - a) * ta / tb`.
+    let (along, across, ta, tb) = if horizontal {
+        (px, py, t[1], t[0])
+    } else {
+        (py, px, t[0], t[1])
+    };
+    let n = px.len();
+    let one = _mm256_set1_pd(1.0);
+    let (half, neg_half) = (_mm256_set1_pd(0.5), _mm256_set1_pd(-0.5));
+    let limit = _mm256_set1_pd(f64::from(1u32 << 30));
+    let sign = _mm256_set1_pd(-0.0);
+    // `round_i64` of integral-valued doubles: trunc, then one more or less
+    // where the remainder reaches a half.
+    let round = |x: __m256d| {
+        let t = _mm256_round_pd::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(x);
+        let r = _mm256_sub_pd(x, t);
+        _mm256_sub_pd(
+            _mm256_add_pd(t, _mm256_and_pd(_mm256_cmp_pd::<_CMP_GE_OQ>(r, half), one)),
+            _mm256_and_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(r, neg_half), one),
+        )
+    };
+    let small = |x: __m256d| _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(sign, x), limit);
+    let (ta, tb) = (_mm256_set1_pd(ta), _mm256_set1_pd(tb));
+    let (out_along, out_across) = if horizontal { (ox, oy) } else { (oy, ox) };
+    let whole = n / 4 * 4;
+    for i in (0..whole).step_by(4) {
+        // SAFETY: i + 4 <= n, the length of `along` and `across`.
+        let (a, c) = unsafe {
+            (
+                _mm256_loadu_pd(along.as_ptr().add(i)),
+                _mm256_loadu_pd(across.as_ptr().add(i)),
+            )
+        };
+        let a0 = round(a);
+        let arg = _mm256_add_pd(
+            c,
+            _mm256_div_pd(_mm256_mul_pd(_mm256_sub_pd(a0, a), ta), tb),
+        );
+        let c0 = round(arg);
+        let fine = _mm256_movemask_pd(_mm256_and_pd(small(a), small(arg)));
+        let (mut ia, mut ic) = ([0i32; 4], [0i32; 4]);
+        // SAFETY: the arrays are 16 bytes.
+        unsafe {
+            _mm_storeu_si128(ia.as_mut_ptr().cast::<__m128i>(), _mm256_cvttpd_epi32(a0));
+            _mm_storeu_si128(ic.as_mut_ptr().cast::<__m128i>(), _mm256_cvttpd_epi32(c0));
+        }
+        for k in 0..4 {
+            if fine & (1 << k) != 0 {
+                out_along[i + k] = i64::from(ia[k]);
+                out_across[i + k] = i64::from(ic[k]);
+            } else {
+                let a0 = round_i64(along[i + k]);
+                out_along[i + k] = a0;
+                out_across[i + k] =
+                    round_i64(across[i + k] + (a0 as f64 - along[i + k]) * t_of(ta) / t_of(tb));
+            }
+        }
+    }
+    for i in whole..n {
+        let a0 = round_i64(along[i]);
+        out_along[i] = a0;
+        out_across[i] = round_i64(across[i] + (a0 as f64 - along[i]) * t_of(ta) / t_of(tb));
+    }
+}
+
+/// The value of a vector whose lanes hold one.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn t_of(v: std::arch::x86_64::__m256d) -> f64 {
+    std::arch::x86_64::_mm256_cvtsd_f64(v)
 }
 
 /// [`Avx2::profile_rises`].
