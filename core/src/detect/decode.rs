@@ -752,7 +752,12 @@ impl GridSampler<'_> {
             let mut saturated = false;
             let (mut rw, mut rx) = (0.0f64, 0.0f64);
             let (mut rn, mut r1x, mut r2x) = (0i64, 0i64, 0i64);
-            for ((&a, &b), dx) in on.iter().zip(off).zip(-hw..=hw) {
+            // The column offset runs from -hw as an integer and as an f64
+            // (`dx as f64`, exact: |dx| <= 12), stepped rather than taken
+            // from a `-hw..=hw` range zipped in (whose exhaustion test ran
+            // every pixel) and converted per pixel.
+            let (mut dx, mut dxf) = (-hw, -hw as f64);
+            for (&a, &b) in on.iter().zip(off) {
                 saturated |= a == u8::MAX;
                 let v = lut[a as usize] - lut[b as usize];
                 let w = f64::from(v - floor).max(0.0);
@@ -762,10 +767,12 @@ impl GridSampler<'_> {
                 // were (they never hold -0), and nothing to the counts.
                 let above = i64::from(w > 0.0);
                 rw += w;
-                rx += w * dx as f64;
+                rx += w * dxf;
                 rn += above;
                 r1x += above * dx;
                 r2x += above * dx * dx;
+                dx += 1;
+                dxf += 1.0;
             }
             if saturated {
                 return None;
