@@ -265,12 +265,14 @@ pub struct ReadScratch {
     gap_y: [f64; MAX_GAPS],
     gap_px: [f64; MAX_GAPS],
     gap_py: [f64; MAX_GAPS],
+    gap_v: [Option<f32>; MAX_GAPS],
     right_of: [usize; MAX_GAPS],
     sorted: [f32; MAX_GAPS],
     cell_xm: [f64; CELLS],
     cell_ym: [f64; CELLS],
     cell_px: [f64; CELLS],
     cell_py: [f64; CELLS],
+    cell_v: [Option<f32>; CELLS],
 }
 
 impl Default for ReadScratch {
@@ -281,12 +283,14 @@ impl Default for ReadScratch {
             gap_y: [0.0; MAX_GAPS],
             gap_px: [0.0; MAX_GAPS],
             gap_py: [0.0; MAX_GAPS],
+            gap_v: [None; MAX_GAPS],
             right_of: [usize::MAX; MAX_GAPS],
             sorted: [0.0; MAX_GAPS],
             cell_xm: [0.0; CELLS],
             cell_ym: [0.0; CELLS],
             cell_px: [0.0; CELLS],
             cell_py: [0.0; CELLS],
+            cell_v: [None; CELLS],
         }
     }
 }
@@ -494,8 +498,10 @@ impl GridSampler<'_> {
         }
         let (mut px, mut py) = ([0f64; 24], [0f64; 24]);
         self.pixels_of(&xm, &ym, &mut px, &mut py);
+        let mut sampled = [None; 24];
+        self.img.sample_lanes(&px, &py, &mut sampled);
         for i in 0..24 {
-            levels[i] = self.img.sample(px[i], py[i]).unwrap_or(f32::NAN);
+            levels[i] = sampled[i].unwrap_or(f32::NAN);
             at[i] = (xm[i] / half, ym[i] / half);
         }
         let mut sorted = [0f32; 24];
@@ -524,12 +530,14 @@ impl GridSampler<'_> {
             gap_y: gy,
             gap_px,
             gap_py,
+            gap_v,
             right_of,
             sorted: scratch,
             cell_xm: cx_m,
             cell_ym: cy_m,
             cell_px: cell_x,
             cell_py: cell_y,
+            cell_v,
         } = scratch;
         let s = self.shape;
         let n = s.grid;
@@ -585,9 +593,11 @@ impl GridSampler<'_> {
         let (px, py) = (gap_px, gap_py);
         self.pixels_of(&gx[..expected], &gy[..expected], px, py);
         let right_gaps_px = &mut points.right_gaps_px;
+        let sampled = &mut gap_v[..expected];
+        self.img.sample_lanes(px, py, sampled);
         for i in 0..expected {
             let q = Point2::new(px[i], py[i]);
-            if let Some(v) = self.img.sample(q.x, q.y) {
+            if let Some(v) = sampled[i] {
                 gap_at.push(v, gx[i], gy[i]);
             }
             if right_of[i] != usize::MAX {
@@ -614,8 +624,10 @@ impl GridSampler<'_> {
         }
         let (mut px, mut py) = ([0f64; BAND], [0f64; BAND]);
         self.pixels_of(&bx, &by, &mut px, &mut py);
+        let mut sampled = [None; BAND];
+        self.img.sample_lanes(&px, &py, &mut sampled);
         for i in 0..BAND {
-            if let Some(v) = self.img.sample(px[i], py[i]) {
+            if let Some(v) = sampled[i] {
                 outside.push(v, bx[i], by[i]);
             }
         }
@@ -632,6 +644,9 @@ impl GridSampler<'_> {
             }
         }
         self.pixels_of(&cx_m[..cells], &cy_m[..cells], cell_x, cell_y);
+        // Sampled here, read below (a sample has no side effect: the first
+        // cell outside the image still ends the read).
+        self.img.sample_lanes(cell_x, cell_y, &mut cell_v[..cells]);
         let middle = (n / 2 * n + n / 2) as usize;
         let (cx, cy) = (cx_m[middle], cy_m[middle]);
         let centre = Point2::new(cell_x[middle], cell_y[middle]);
@@ -679,7 +694,7 @@ impl GridSampler<'_> {
                 let (x, y) = (cx_m[i], cy_m[i]);
                 let q = Point2::new(cell_x[i], cell_y[i]);
                 centres_px[i] = q;
-                let v = self.img.sample(q.x, q.y).ok_or(DecodeFailure::OutOfImage)?;
+                let v = cell_v[i].ok_or(DecodeFailure::OutOfImage)?;
                 let (threshold, half_contrast) = local(x, y);
                 bits |= u64::from(v > threshold) << (r * n + c);
                 margin = margin.min(f64::from((v - threshold).abs()) / half_contrast);
