@@ -298,7 +298,7 @@ mod tests {
                 (h - 1) as f64 - 1e-12,
                 (w - 2) as f64,
             ];
-            let mut coord = |r: u32| {
+            let coord = |r: u32| {
                 if r % 5 == 0 {
                     specials[(r / 5) as usize % specials.len()]
                 } else {
