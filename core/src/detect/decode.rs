@@ -153,14 +153,26 @@ impl FramePlane {
         at: &[(f64, f64); 24],
         keep: impl Fn(usize) -> bool,
     ) -> Option<FramePlane> {
-        // Normal equations of a plane, 3 x 3.
-        let mut m = nalgebra::Matrix3::<f64>::zeros();
-        let mut r = nalgebra::Vector3::<f64>::zeros();
+        // Normal equations of a plane, 3 x 3: the sums of q q^T and q v for
+        // q = (1, x, y), element by element (the products by 1 are the
+        // factors themselves, x y is y x, and the matrix is symmetric).
+        let (mut n, mut sx, mut sy, mut sxx, mut sxy, mut syy) =
+            (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
+        let (mut sv, mut sxv, mut syv) = (0f64, 0f64, 0f64);
         for i in (0..24).filter(|&i| keep(i)) {
-            let q = nalgebra::Vector3::new(1.0, at[i].0, at[i].1);
-            m += q * q.transpose();
-            r += q * f64::from(v[i]);
+            let ((x, y), v) = (at[i], f64::from(v[i]));
+            n += 1.0;
+            sx += x;
+            sy += y;
+            sxx += x * x;
+            sxy += x * y;
+            syy += y * y;
+            sv += v;
+            sxv += x * v;
+            syv += y * v;
         }
+        let m = nalgebra::Matrix3::new(n, sx, sy, sx, sxx, sxy, sy, sxy, syy);
+        let r = nalgebra::Vector3::new(sv, sxv, syv);
         let x = m.lu().solve(&r)?;
         Some(FramePlane {
             a: x[0] as f32,
@@ -1181,6 +1193,72 @@ mod tests {
                 assert_eq!(rank_select(&v, len), None);
             }
         }
+    }
+
+    /// The plane's normal equations as nalgebra's `q q^T` and `q v` sums,
+    /// the way [`FramePlane::solve`] summed them before it summed the
+    /// elements itself.
+    fn solve_by_outer_products(
+        v: &[f32; 24],
+        at: &[(f64, f64); 24],
+        keep: impl Fn(usize) -> bool,
+    ) -> Option<FramePlane> {
+        let mut m = nalgebra::Matrix3::<f64>::zeros();
+        let mut r = nalgebra::Vector3::<f64>::zeros();
+        for i in (0..24).filter(|&i| keep(i)) {
+            let q = nalgebra::Vector3::new(1.0, at[i].0, at[i].1);
+            m += q * q.transpose();
+            r += q * f64::from(v[i]);
+        }
+        let x = m.lu().solve(&r)?;
+        Some(FramePlane {
+            a: x[0] as f32,
+            b: x[1] as f32,
+            c: x[2] as f32,
+        })
+    }
+
+    #[test]
+    fn the_plane_solve_sums_the_bits_of_the_outer_products() {
+        let mut state = 4242u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 8
+        };
+        let base = frame_places();
+        let bits = |p: Option<FramePlane>| p.map(|p| [p.a, p.b, p.c].map(f32::to_bits));
+        for round in 0..2000 {
+            let mut at = base;
+            let mut v = [0f32; 24];
+            for i in 0..24 {
+                let jitter = |r: u32| (f64::from(r % 20_001) - 10_000.0) * 1e-6;
+                at[i] = (at[i].0 + jitter(next()), at[i].1 + jitter(next()));
+                v[i] = (next() % 100_000) as f32 * 0.0031 + 20.0;
+                if round % 5 == 0 && next() % 6 == 0 {
+                    v[i] = f32::NAN;
+                }
+            }
+            let mask = u32::try_from(next() % (1 << 24)).unwrap()
+                | if round % 3 == 0 { 0xff_ffff } else { 0 };
+            let keep = |i: usize| v[i].is_finite() && (mask >> i) & 1 == 1;
+            assert_eq!(
+                bits(FramePlane::solve(&v, &at, keep)),
+                bits(solve_by_outer_products(&v, &at, keep)),
+                "round {round}"
+            );
+        }
+        // Too few samples for a plane: the same either way, and no sample
+        // at all is singular.
+        let v = [1f32; 24];
+        for count in 0..4 {
+            let keep = |i: usize| i < count;
+            assert_eq!(
+                bits(FramePlane::solve(&v, &base, keep)),
+                bits(solve_by_outer_products(&v, &base, keep)),
+                "{count} samples"
+            );
+        }
+        assert!(FramePlane::solve(&v, &base, |_| false).is_none());
     }
 
     #[test]
