@@ -43,17 +43,21 @@ impl SquareHomography {
         Vector2::new(v.x / v.z, v.y / v.z)
     }
 
-    /// [`Self::map`] of every lane `i` of `s`, `t` (all slices of one
-    /// length) into `x[i]`, `y[i]`: the same products and sums in the same
-    /// order as the matrix-vector product (column by column), so the
-    /// results are bit-identical, in a loop that vectorizes.
+    /// [`Self::map`] of the marker fractions of every lane `i` of `xm`,
+    /// `ym` (marker metres, all slices of one length; the fractions as
+    /// [`GridSampler::frac_of`] takes them for edge `e`) into `x[i]`,
+    /// `y[i]`: the same products and sums in the same order as the
+    /// matrix-vector product (column by column), so the results are
+    /// bit-identical, in a loop that vectorizes. The fractions are taken
+    /// lane by lane in the loop, not kept in arrays of their own (which
+    /// were zeroed for every batch).
     #[inline(always)]
-    fn map_lanes(&self, s: &[f64], t: &[f64], x: &mut [f64], y: &mut [f64]) {
+    fn map_lanes(&self, e: f64, xm: &[f64], ym: &[f64], x: &mut [f64], y: &mut [f64]) {
         let m = &self.0;
-        let n = s.len();
-        let (t, x, y) = (&t[..n], &mut x[..n], &mut y[..n]);
+        let n = xm.len();
+        let (ym, x, y) = (&ym[..n], &mut x[..n], &mut y[..n]);
         for i in 0..n {
-            let (s, t) = (s[i], t[i]);
+            let (s, t) = ((xm[i] + e / 2.0) / e, (e / 2.0 - ym[i]) / e);
             let vx = m[(0, 0)] * s + m[(0, 1)] * t + m[(0, 2)] * 1.0;
             let vy = m[(1, 0)] * s + m[(1, 1)] * t + m[(1, 2)] * 1.0;
             let vz = m[(2, 0)] * s + m[(2, 1)] * t + m[(2, 2)] * 1.0;
@@ -490,14 +494,8 @@ impl GridSampler<'_> {
         for (k, xm) in xm.chunks(LANES).enumerate() {
             let (n, at) = (xm.len(), k * LANES);
             let ym = &ym[at..at + n];
-            let (mut s, mut t) = ([0f64; LANES], [0f64; LANES]);
-            for i in 0..n {
-                // Self::frac_of, lane-wise.
-                (s[i], t[i]) = ((xm[i] + e / 2.0) / e, (e / 2.0 - ym[i]) / e);
-            }
             let (mut ix, mut iy) = ([0f64; LANES], [0f64; LANES]);
-            self.h
-                .map_lanes(&s[..n], &t[..n], &mut ix[..n], &mut iy[..n]);
+            self.h.map_lanes(e, xm, ym, &mut ix[..n], &mut iy[..n]);
             self.lens
                 .to_pixel_lanes(&ix[..n], &iy[..n], &mut px[at..], &mut py[at..]);
         }
