@@ -771,7 +771,10 @@ impl GridSampler<'_> {
         };
         let reach = right.min(span(0.0, p / 2.0));
         let cell = span(half_cell, 0.0).max(span(0.0, half_cell));
-        let hw = (cell + 2.0).min(reach * 0.8).floor().clamp(1.0, 12.0) as i64;
+        let hw = (cell + 2.0)
+            .min(reach * 0.8)
+            .floor()
+            .clamp(1.0, MAX_HW as f64) as i64;
         let floor = read.gap_level + 0.25 * (read.frame_level - read.gap_level);
         let (cx, cy) = (round_i64(centre.x), round_i64(centre.y));
         // Sums over the pixels above the floor, positions relative to the
@@ -781,9 +784,14 @@ impl GridSampler<'_> {
         // them). Those are integers: summed as such, they are the very
         // values the f64 sums held (every partial sum below 2^53 is exact).
         let (mut sw, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
-        let (mut n, mut s1x, mut s1y, mut s2) = (0i64, 0i64, 0i64, 0i64);
+        // The pixel sums of `dx` and `dx^2` go into one packed integer
+        // (see `COLUMN_PACKED`), the count per row with them.
+        let (mut packed, mut s1y, mut s2y) = (0i64, 0i64, 0i64);
         let lut = self.img.lut();
         let side = (2 * hw + 1) as usize;
+        // The window's columns in the tables (hw is 0 to 12).
+        let columns = (MAX_HW - hw) as usize..(MAX_HW + hw + 1) as usize;
+        let (column_dx, column_packed) = (&COLUMN_DX[columns.clone()], &COLUMN_PACKED[columns]);
         for dy in -hw..=hw {
             // The whole window must lie inside the image, unsaturated: a
             // saturated pixel is noted on the way through the row rather
@@ -791,13 +799,9 @@ impl GridSampler<'_> {
             let (on, off) = self.img.rows(cx - hw, cy + dy, side)?;
             let mut saturated = false;
             let (mut rw, mut rx) = (0.0f64, 0.0f64);
-            let (mut rn, mut r1x, mut r2x) = (0i64, 0i64, 0i64);
-            // The column offset runs from -hw as an integer and as an f64
-            // (`dx as f64`, exact: |dx| <= 12), stepped rather than taken
-            // from a `-hw..=hw` range zipped in (whose exhaustion test ran
-            // every pixel) and converted per pixel.
-            let (mut dx, mut dxf) = (-hw, -hw as f64);
-            for (&a, &b) in on.iter().zip(off) {
+            let mut row = 0i64;
+            for (((&a, &b), &dxf), &column) in on.iter().zip(off).zip(column_dx).zip(column_packed)
+            {
                 saturated |= a == u8::MAX;
                 let v = lut[a as usize] - lut[b as usize];
                 let w = f64::from(v - floor).max(0.0);
@@ -805,14 +809,10 @@ impl GridSampler<'_> {
                 // data, mispredicted at the blob's edges): a pixel below
                 // adds a zero weight, which leaves the f64 sums as they
                 // were (they never hold -0), and nothing to the counts.
-                let above = i64::from(w > 0.0);
+                let above = -i64::from(w > 0.0);
                 rw += w;
                 rx += w * dxf;
-                rn += above;
-                r1x += above * dx;
-                r2x += above * dx * dx;
-                dx += 1;
-                dxf += 1.0;
+                row += column & above;
             }
             if saturated {
                 return None;
@@ -820,11 +820,14 @@ impl GridSampler<'_> {
             sw += rw;
             sx += rx;
             sy += rw * dy as f64;
-            n += rn;
-            s1x += r1x;
+            let rn = row >> COUNT_SHIFT;
+            packed += row;
             s1y += rn * dy;
-            s2 += r2x + rn * dy * dy;
+            s2y += rn * dy * dy;
         }
+        let n = packed >> COUNT_SHIFT;
+        let s1x = (packed & FIELD) - DX_OFFSET * n;
+        let s2 = ((packed >> DX2_SHIFT) & FIELD) + s2y;
         if sw <= 0.0 {
             return None;
         }
@@ -840,6 +843,45 @@ impl GridSampler<'_> {
         Some((m, noise))
     }
 }
+
+/// Widest half window of [`GridSampler::cell_centroid`], pixels.
+const MAX_HW: i64 = 12;
+
+/// `dx as f64` for the window column `k` (`dx = k - MAX_HW`), exact.
+const COLUMN_DX: [f64; (2 * MAX_HW + 1) as usize] = {
+    let mut t = [0.0; (2 * MAX_HW + 1) as usize];
+    let mut k = 0;
+    while k < t.len() {
+        t[k] = (k as i64 - MAX_HW) as f64;
+        k += 1;
+    }
+    t
+};
+
+/// Where the fields of [`COLUMN_PACKED`] start: `dx + DX_OFFSET` at bit 0,
+/// `dx^2` at [`DX2_SHIFT`], 1 at [`COUNT_SHIFT`], each [`FIELD`] wide.
+const DX2_SHIFT: u32 = 21;
+const COUNT_SHIFT: u32 = 42;
+const FIELD: i64 = (1 << 21) - 1;
+/// Makes every `dx` field positive.
+const DX_OFFSET: i64 = 16;
+
+/// For the window column `k` (`dx = k - MAX_HW`): 1, `dx^2` and `dx +
+/// DX_OFFSET` packed, so one integer add per pixel sums the count and the
+/// pixels' `dx` and `dx^2`. The fields never carry into each other: over
+/// a whole window (at most 25 x 25 pixels) the count stays below 626, the
+/// `dx^2` sum below 25 * 1300 and the offset `dx` sum below 625 * 28, all
+/// under 2^21; the count field ends at bit 52. Integer sums, so exact.
+const COLUMN_PACKED: [i64; (2 * MAX_HW + 1) as usize] = {
+    let mut t = [0; (2 * MAX_HW + 1) as usize];
+    let mut k = 0;
+    while k < t.len() {
+        let dx = k as i64 - MAX_HW;
+        t[k] = (1 << COUNT_SHIFT) | (dx * dx) << DX2_SHIFT | (dx + DX_OFFSET);
+        k += 1;
+    }
+    t
+};
 
 /// The map's IDs of one shape, each as the bit masks (`r * N + c`) of the
 /// grid it would be sampled as in each of the four turns: `masks[k]` is the
@@ -1257,6 +1299,40 @@ mod tests {
             );
         }
         assert!(FramePlane::solve(&v, &base, |_| false).is_none());
+    }
+
+    #[test]
+    fn packed_column_sums_unpack_to_the_direct_sums() {
+        let mut state = 99u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 8
+        };
+        for hw in 0..=MAX_HW {
+            let columns = (MAX_HW - hw) as usize..(MAX_HW + hw + 1) as usize;
+            for round in 0..50 {
+                // Every pixel above the floor (the largest sums), or some.
+                let (mut packed, mut n, mut s1x, mut s2x) = (0i64, 0, 0, 0);
+                for _ in -hw..=hw {
+                    let mut row = 0i64;
+                    let mut rn = 0;
+                    for (k, &column) in columns.clone().zip(&COLUMN_PACKED[columns.clone()]) {
+                        let dx = k as i64 - MAX_HW;
+                        assert_eq!(COLUMN_DX[k], dx as f64);
+                        if round == 0 || next() % 3 == 0 {
+                            row += column;
+                            (rn, s1x, s2x) = (rn + 1, s1x + dx, s2x + dx * dx);
+                        }
+                    }
+                    assert_eq!(row >> COUNT_SHIFT, rn);
+                    n += rn;
+                    packed += row;
+                }
+                assert_eq!(packed >> COUNT_SHIFT, n, "hw {hw}");
+                assert_eq!((packed & FIELD) - DX_OFFSET * n, s1x, "hw {hw}");
+                assert_eq!((packed >> DX2_SHIFT) & FIELD, s2x, "hw {hw}");
+            }
+        }
     }
 
     #[test]
