@@ -877,7 +877,7 @@ const COLUMN_PACKED: [i64; (2 * MAX_HW + 1) as usize] = {
     let mut k = 0;
     while k < t.len() {
         let dx = k as i64 - MAX_HW;
-        t[k] = (1 << COUNT_SHIFT) | (dx * dx) << DX2_SHIFT | (dx + DX_OFFSET);
+        t[k] = (1 << COUNT_SHIFT) | ((dx * dx) << DX2_SHIFT) | (dx + DX_OFFSET);
         k += 1;
     }
     t
@@ -1278,8 +1278,7 @@ mod tests {
                     v[i] = f32::NAN;
                 }
             }
-            let mask = u32::try_from(next() % (1 << 24)).unwrap()
-                | if round % 3 == 0 { 0xff_ffff } else { 0 };
+            let mask = (next() % (1 << 24)) | if round % 3 == 0 { 0xff_ffff } else { 0 };
             let keep = |i: usize| v[i].is_finite() && (mask >> i) & 1 == 1;
             assert_eq!(
                 bits(FramePlane::solve(&v, &at, keep)),
