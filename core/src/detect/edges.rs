@@ -1043,6 +1043,7 @@ mod tests {
 
     /// Random frames with saturated pixels, flat and sloped patches and
     /// steps, for comparing the scan paths.
+    #[cfg(target_arch = "x86_64")]
     fn test_frames(w: usize, h: usize, stride: usize, seed: &mut u64) -> (Vec<u8>, Vec<u8>) {
         let mut next = || {
             *seed = seed

@@ -24,7 +24,9 @@
 //!
 //! This module allows `unsafe` for the SSE2 and AVX2 intrinsics alone
 //! (their unaligned loads and stores read and write 16- and 32-byte
-//! slices, or ranges their functions check before the first one, and the
+//! slices, or ranges their functions check before the first one; the edge
+//! profiles' gathers read 4-byte words whose every position
+//! `ProfileStarts::fits` checks inside the frame's buffer first; and the
 //! AVX2 code is called only after checking the CPU: by hand, or by holding
 //! an [`Avx2`], which only the check makes). The only other `unsafe` in the
 //! crate is the call into the AVX2 copy of the difference pass in
@@ -679,12 +681,15 @@ pub fn peak_offset(a: f32, b: f32, c: f32) -> f32 {
 /// Samples of an edge profile the vector scan reads: a search window of
 /// three pixels either side of the predicted edge (the detector's default),
 /// `2 * 3 + 2` samples.
+#[cfg(target_arch = "x86_64")]
 pub const PROFILE_LEN: usize = 8;
 
 /// Scanlines one call of [`Avx2::profile_rises`] reads, one a lane.
+#[cfg(target_arch = "x86_64")]
 pub const RISE_LANES: usize = 8;
 
 /// What [`Avx2::profile_rises`] found on each scanline.
+#[cfg(target_arch = "x86_64")]
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct RiseLanes {
     /// 0: no edge point; 1: a rise (the fields below hold it); 2: the
@@ -703,6 +708,7 @@ pub struct RiseLanes {
 /// [`Avx2::profile_rises`]: sample `j` of lane `l` is pixel
 /// `on_start[l] + j * on_walk` of the LED-on buffer and `off_start[l] + j *
 /// off_walk` of the LED-off one.
+#[cfg(target_arch = "x86_64")]
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ProfileStarts {
     /// Each lane's first LED-on pixel.
@@ -715,6 +721,7 @@ pub struct ProfileStarts {
     pub off_walk: i32,
 }
 
+#[cfg(target_arch = "x86_64")]
 impl ProfileStarts {
     /// Whether every sample of every lane, and the three bytes after it
     /// (a gather reads four), lies inside buffers of these lengths.
