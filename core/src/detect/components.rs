@@ -231,6 +231,70 @@ mod tests {
     }
 
     #[test]
+    fn components_are_those_of_a_flood_fill() {
+        // Random masks: every component (8-connected, found by a flood fill
+        // over pixels) in order of its first pixel, with its size and box.
+        let mut seed = 3u64;
+        for trial in 0..200 {
+            let (w, h) = (5 + trial % 23, 3 + trial % 11);
+            let density = [30u64, 45, 55, 70][trial % 4];
+            let mut mask = vec![false; w * h];
+            for m in &mut mask {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                *m = (seed >> 33) % 100 < density;
+            }
+            let rows: Vec<String> = (0..h)
+                .map(|y| {
+                    (0..w)
+                        .map(|x| if mask[y * w + x] { '#' } else { '.' })
+                        .collect()
+                })
+                .collect();
+            let rows: Vec<&str> = rows.iter().map(String::as_str).collect();
+            let (runs, starts) = runs_of(&rows);
+            let mut s = ComponentScratch::default();
+            s.label(&runs, &starts, 1, 0);
+            let mut seen = vec![false; w * h];
+            let mut want = Vec::new();
+            for start in 0..w * h {
+                if !mask[start] || seen[start] {
+                    continue;
+                }
+                let (mut pixels, mut bbox) = (0u32, [u16::MAX, u16::MAX, 0u16, 0u16]);
+                let mut stack = vec![start];
+                seen[start] = true;
+                while let Some(p) = stack.pop() {
+                    let (x, y) = ((p % w) as i64, (p / w) as i64);
+                    pixels += 1;
+                    bbox = [
+                        bbox[0].min(x as u16),
+                        bbox[1].min(y as u16),
+                        bbox[2].max(x as u16),
+                        bbox[3].max(y as u16),
+                    ];
+                    for (dx, dy) in (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (dx, dy))) {
+                        let (nx, ny) = (x + dx, y + dy);
+                        if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                            continue;
+                        }
+                        let q = ny as usize * w + nx as usize;
+                        if mask[q] && !seen[q] {
+                            seen[q] = true;
+                            stack.push(q);
+                        }
+                    }
+                }
+                want.push((pixels, bbox));
+            }
+            let got: Vec<(u32, [u16; 4])> =
+                s.components.iter().map(|c| (c.pixels, c.bbox)).collect();
+            assert_eq!(got, want, "trial {trial}");
+        }
+    }
+
+    #[test]
     fn u_shape_merges_late() {
         let (runs, starts) = runs_of(&["#...#", "#...#", "#####"]);
         let mut s = ComponentScratch::default();
