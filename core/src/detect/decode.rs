@@ -57,7 +57,7 @@ impl SquareHomography {
         let n = xm.len();
         let (ym, x, y) = (&ym[..n], &mut x[..n], &mut y[..n]);
         for i in 0..n {
-            let (s, t) = ((xm[i] + e / 2.0) / e, (e / 2.0 - ym[i]) / e);
+            let (s, t) = marker_fractions(e, xm[i], ym[i]);
             let vx = m[(0, 0)] * s + m[(0, 1)] * t + m[(0, 2)] * 1.0;
             let vy = m[(1, 0)] * s + m[(1, 1)] * t + m[(1, 2)] * 1.0;
             let vz = m[(2, 0)] * s + m[(2, 1)] * t + m[(2, 2)] * 1.0;
@@ -474,10 +474,16 @@ pub struct GridSampler<'a> {
     pub lens: &'a Lens,
 }
 
+/// The unit-square fractions `(s, t)` of a point `(x_m, y_m)` of a marker
+/// of edge `e` metres (its centre at the origin, y up; s right, t down).
+#[inline(always)]
+fn marker_fractions(e: f64, x_m: f64, y_m: f64) -> (f64, f64) {
+    ((x_m + e / 2.0) / e, (e / 2.0 - y_m) / e)
+}
+
 impl GridSampler<'_> {
     fn frac_of(&self, x_m: f64, y_m: f64) -> (f64, f64) {
-        let e = self.shape.edge_m;
-        ((x_m + e / 2.0) / e, (e / 2.0 - y_m) / e)
+        marker_fractions(self.shape.edge_m, x_m, y_m)
     }
 
     /// Pixel position of a marker-frame point (metres in M).

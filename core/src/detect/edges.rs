@@ -14,7 +14,7 @@ use super::lens::{BATCH, Lens, NearBatch};
 use super::linear::{LinearDiff, round_i64};
 use super::simd::peak_offset;
 #[cfg(target_arch = "x86_64")]
-use super::simd::{Avx2, PROFILE_LEN, ProfileStarts, RISE_LANES};
+use super::simd::{Avx2, PROFILE_LEN, ProfileStarts, RISE_LANES, profile_fits};
 
 /// A line `n . p = d` in ideal coordinates, `n` a unit normal pointing into
 /// the marker.
@@ -571,24 +571,20 @@ impl ScanLanes {
         let [px, py] = &self.near.px;
         let [ox, oy] = &mut self.origin;
         #[cfg(target_arch = "x86_64")]
-        let done = Avx2::detect().map(|avx2| {
+        if let Some(avx2) = Avx2::detect() {
             let (px, py) = (&px[..samples], &py[..samples]);
             avx2.scan_origins(HORIZONTAL, px, py, [t_px.x, t_px.y], ox, oy);
-        });
-        #[cfg(not(target_arch = "x86_64"))]
-        let done: Option<()> = None;
-        if done.is_none() {
-            for s in 0..samples {
-                (ox[s], oy[s]) = scan_origin::<HORIZONTAL>(Point2::new(px[s], py[s]), t_px);
-            }
-        }
-        #[cfg(target_arch = "x86_64")]
-        if half_taps == 0 && 2 * r + 2 == PROFILE_LEN as i64 {
-            if let Some(avx2) = Avx2::detect() {
+            if half_taps == 0 && 2 * r + 2 == PROFILE_LEN as i64 {
                 return self.read_scanlines_avx2::<HORIZONTAL>(
                     avx2, samples, t_px, r, img, params, status,
                 );
             }
+            return self.read_scanlines_one_by_one::<HORIZONTAL>(
+                samples, t_px, r, half_taps, img, params, status,
+            );
+        }
+        for s in 0..samples {
+            (ox[s], oy[s]) = scan_origin::<HORIZONTAL>(Point2::new(px[s], py[s]), t_px);
         }
         self.read_scanlines_one_by_one::<HORIZONTAL>(
             samples, t_px, r, half_taps, img, params, status,
@@ -655,6 +651,11 @@ impl ScanLanes {
     ) -> usize {
         let (on, off) = img.frames();
         let (on_data, off_data) = (on.data(), off.data());
+        // The gathers index the buffers with 32-bit offsets.
+        if on_data.len() >= i32::MAX as usize || off_data.len() >= i32::MAX as usize {
+            return self
+                .read_scanlines_one_by_one::<HORIZONTAL>(samples, t_px, r, 0, img, params, status);
+        }
         let (on_s, off_s) = (on.stride() as i64, off.stride() as i64);
         let step = scan_step::<HORIZONTAL>(t_px);
         let (walk_on, walk_off) = (step.0 + step.1 * on_s, step.0 + step.1 * off_s);
@@ -662,9 +663,7 @@ impl ScanLanes {
         // gathers read from its samples lies inside it.
         let start_in = |x0: i64, y0: i64, stride: i64, walk: i64, len: usize| {
             let a = x0 + y0 * stride + (-r - 1) * walk;
-            let b = a + (PROFILE_LEN as i64 - 1) * walk;
-            (a.min(b) >= 0 && a.max(b) + 3 < len as i64 && len < i32::MAX as usize)
-                .then_some(a as i32)
+            profile_fits(a, walk, len).then_some(a as i32)
         };
         let mut found = 0;
         for c in (0..samples).step_by(RISE_LANES) {
@@ -1069,6 +1068,32 @@ mod tests {
         (on, off)
     }
 
+    /// Lanes `a` and `b` (the same pixel positions) read by the vector and
+    /// by the one-by-one path, from the same origins: their counts and
+    /// statuses.
+    #[cfg(target_arch = "x86_64")]
+    fn both_paths<const HORIZONTAL: bool>(
+        avx2: Avx2,
+        a: &mut ScanLanes,
+        b: &mut ScanLanes,
+        samples: usize,
+        t_px: Vector2<f64>,
+        img: &LinearDiff<'_>,
+        params: &EdgeParams,
+    ) -> ((usize, [u8; BATCH]), (usize, [u8; BATCH])) {
+        for s in 0..samples {
+            let p = Point2::new(a.near.px[0][s], a.near.px[1][s]);
+            (a.origin[0][s], a.origin[1][s]) = scan_origin::<HORIZONTAL>(p, t_px);
+        }
+        b.origin = a.origin;
+        let (mut st_a, mut st_b) = ([0u8; BATCH], [0u8; BATCH]);
+        let fa =
+            a.read_scanlines_avx2::<HORIZONTAL>(avx2, samples, t_px, 3, img, params, &mut st_a);
+        let fb =
+            b.read_scanlines_one_by_one::<HORIZONTAL>(samples, t_px, 3, 0, img, params, &mut st_b);
+        ((fa, st_a), (fb, st_b))
+    }
+
     #[test]
     fn vector_scanlines_find_the_points_of_the_scalar_ones() {
         #[cfg(target_arch = "x86_64")]
@@ -1108,37 +1133,12 @@ mod tests {
                     }
                     let mut b = ScanLanes::default();
                     b.near.px = a.near.px;
-                    let (mut st_a, mut st_b) = ([0u8; BATCH], [0u8; BATCH]);
                     let horizontal = t_px.x.abs() >= t_px.y.abs();
                     let avx2 = Avx2::detect().unwrap();
-                    let (fa, fb) = if horizontal {
-                        for s in 0..samples {
-                            let p = Point2::new(a.near.px[0][s], a.near.px[1][s]);
-                            (a.origin[0][s], a.origin[1][s]) = scan_origin::<true>(p, t_px);
-                        }
-                        b.origin = a.origin;
-                        (
-                            a.read_scanlines_avx2::<true>(
-                                avx2, samples, t_px, 3, &img, &params, &mut st_a,
-                            ),
-                            b.read_scanlines_one_by_one::<true>(
-                                samples, t_px, 3, 0, &img, &params, &mut st_b,
-                            ),
-                        )
+                    let ((fa, st_a), (fb, st_b)) = if horizontal {
+                        both_paths::<true>(avx2, &mut a, &mut b, samples, t_px, &img, &params)
                     } else {
-                        for s in 0..samples {
-                            let p = Point2::new(a.near.px[0][s], a.near.px[1][s]);
-                            (a.origin[0][s], a.origin[1][s]) = scan_origin::<false>(p, t_px);
-                        }
-                        b.origin = a.origin;
-                        (
-                            a.read_scanlines_avx2::<false>(
-                                avx2, samples, t_px, 3, &img, &params, &mut st_a,
-                            ),
-                            b.read_scanlines_one_by_one::<false>(
-                                samples, t_px, 3, 0, &img, &params, &mut st_b,
-                            ),
-                        )
+                        both_paths::<false>(avx2, &mut a, &mut b, samples, t_px, &img, &params)
                     };
                     assert_eq!(fa, fb, "{w}x{h} trial {trial}");
                     assert_eq!(st_a, st_b, "{w}x{h} trial {trial}");

@@ -156,23 +156,22 @@ impl<'a> LinearDiff<'a> {
         let n = out.len();
         let (x, y) = (&x[..n], &y[..n]);
         let stride = self.on.stride();
-        if stride != self.off.stride() {
-            for i in 0..n {
-                out[i] = self.sample(x[i], y[i]);
-            }
-            return;
-        }
-        // Both frames trimmed to one length, so one range check covers
-        // both; `span` (the bytes from a square's top-left pixel to its
-        // bottom-right one) is at least 2, so its four indices need none.
-        let len = self.on.data().len().min(self.off.data().len());
-        let (on, off) = (&self.on.data()[..len], &self.off.data()[..len]);
-        let Some(span) = stride.checked_add(2) else {
+        // `span`: the bytes from a square's top-left pixel to its
+        // bottom-right one, at least 2, so its four indices need no check.
+        // Frames of unequal strides take `sample` point by point.
+        let Some(span) = stride
+            .checked_add(2)
+            .filter(|_| stride == self.off.stride())
+        else {
             for i in 0..n {
                 out[i] = self.sample(x[i], y[i]);
             }
             return;
         };
+        // Both frames trimmed to one length, so one range check covers
+        // both.
+        let len = self.on.data().len().min(self.off.data().len());
+        let (on, off) = (&self.on.data()[..len], &self.off.data()[..len]);
         let (w1, h1) = ((self.width() - 1) as f64, (self.height() - 1) as f64);
         let lut = self.lut;
         for i in 0..n {

@@ -721,18 +721,24 @@ pub struct ProfileStarts {
     pub off_walk: i32,
 }
 
+/// Whether a profile of [`PROFILE_LEN`] samples from buffer position
+/// `start`, `walk` apart, and the three bytes after each (a gather reads
+/// four) lie inside a buffer of `len` bytes.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub fn profile_fits(start: i64, walk: i64, len: usize) -> bool {
+    let end = start + (PROFILE_LEN as i64 - 1) * walk;
+    start.min(end) >= 0 && start.max(end) + 3 < len as i64
+}
+
 #[cfg(target_arch = "x86_64")]
 impl ProfileStarts {
-    /// Whether every sample of every lane, and the three bytes after it
-    /// (a gather reads four), lies inside buffers of these lengths.
+    /// Whether every lane's profile fits buffers of these lengths
+    /// ([`profile_fits`]).
     fn fits(&self, on_len: usize, off_len: usize) -> bool {
-        let fits = |start: i32, walk: i32, len: usize| {
-            let (a, b) = (i64::from(start), i64::from(start) + 7 * i64::from(walk));
-            a.min(b) >= 0 && a.max(b) + 3 < len as i64
-        };
         (0..RISE_LANES).all(|l| {
-            fits(self.on_start[l], self.on_walk, on_len)
-                && fits(self.off_start[l], self.off_walk, off_len)
+            profile_fits(self.on_start[l].into(), self.on_walk.into(), on_len)
+                && profile_fits(self.off_start[l].into(), self.off_walk.into(), off_len)
         })
     }
 }
@@ -913,10 +919,18 @@ unsafe fn scan_origins_avx2(
     };
     // Along the edge's main direction the nearest integer; across it the
     // crossing, `c + (a0 - a) * ta / tb`.
-    let (along, across, ta, tb) = if horizontal {
+    let (along, across, ta_s, tb_s) = if horizontal {
         (px, py, t[1], t[0])
     } else {
         (py, px, t[0], t[1])
+    };
+    // One lane the scalar way (`scan_origin`'s operations).
+    let scalar = |i: usize| {
+        let a0 = round_i64(along[i]);
+        (
+            a0,
+            round_i64(across[i] + (a0 as f64 - along[i]) * ta_s / tb_s),
+        )
     };
     let n = px.len();
     let one = _mm256_set1_pd(1.0);
@@ -934,7 +948,7 @@ unsafe fn scan_origins_avx2(
         )
     };
     let small = |x: __m256d| _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_andnot_pd(sign, x), limit);
-    let (ta, tb) = (_mm256_set1_pd(ta), _mm256_set1_pd(tb));
+    let (ta, tb) = (_mm256_set1_pd(ta_s), _mm256_set1_pd(tb_s));
     let (out_along, out_across) = if horizontal { (ox, oy) } else { (oy, ox) };
     let whole = n / 4 * 4;
     for i in (0..whole).step_by(4) {
@@ -963,25 +977,13 @@ unsafe fn scan_origins_avx2(
                 out_along[i + k] = i64::from(ia[k]);
                 out_across[i + k] = i64::from(ic[k]);
             } else {
-                let a0 = round_i64(along[i + k]);
-                out_along[i + k] = a0;
-                out_across[i + k] =
-                    round_i64(across[i + k] + (a0 as f64 - along[i + k]) * t_of(ta) / t_of(tb));
+                (out_along[i + k], out_across[i + k]) = scalar(i + k);
             }
         }
     }
     for i in whole..n {
-        let a0 = round_i64(along[i]);
-        out_along[i] = a0;
-        out_across[i] = round_i64(across[i] + (a0 as f64 - along[i]) * t_of(ta) / t_of(tb));
+        (out_along[i], out_across[i]) = scalar(i);
     }
-}
-
-/// The value of a vector whose lanes hold one.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn t_of(v: std::arch::x86_64::__m256d) -> f64 {
-    std::arch::x86_64::_mm256_cvtsd_f64(v)
 }
 
 /// [`Avx2::profile_rises`].
