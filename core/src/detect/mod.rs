@@ -336,7 +336,7 @@ pub struct Detector {
     components: ComponentScratch,
     edges: EdgeScratch,
     guided: guided::GuidedScratch,
-    hull_in: Vec<Point2<f64>>,
+    hull_in: quad::HullScratch,
     hull_out: Vec<Point2<f64>>,
     /// The decode's working arrays, reused across quads (a `RefCell`: the
     /// decode runs while the frames borrow the detector).
@@ -368,7 +368,7 @@ impl Detector {
             components: ComponentScratch::default(),
             edges: EdgeScratch::default(),
             guided: guided::GuidedScratch::default(),
-            hull_in: Vec::new(),
+            hull_in: quad::HullScratch::default(),
             hull_out: Vec::new(),
             decode_scratch: RefCell::default(),
             output: DetectOutput::default(),

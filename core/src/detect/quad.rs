@@ -12,74 +12,98 @@ fn cross(o: Point2<f64>, a: Point2<f64>, b: Point2<f64>) -> f64 {
     (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
 }
 
+/// Scratch of [`hull`]: its points in doubled integer coordinates (the
+/// pixel-boundary points are half-integers, so doubled they are exact
+/// integers and every cross product is exact in `i64`).
+#[derive(Debug, Default)]
+pub struct HullScratch {
+    /// Each level's leftmost and rightmost point, in (y, x) order.
+    pub levels: Vec<[i32; 2]>,
+    /// The chain under construction.
+    stack: Vec<[i32; 2]>,
+}
+
+fn cross2(o: [i32; 2], a: [i32; 2], b: [i32; 2]) -> i64 {
+    let d = |p: [i32; 2], q: [i32; 2]| (i64::from(p[0] - q[0]), i64::from(p[1] - q[1]));
+    let ((ax, ay), (bx, by)) = (d(a, o), d(b, o));
+    ax * by - ay * bx
+}
+
 /// Convex hull (Andrew's monotone chain) of the outer pixel corners of a
 /// component, from each row's leftmost and rightmost run ends. The runs come
 /// in row order, so the points come sorted by (y, x) and no sort is needed.
-pub fn hull(c: &Component, runs: &[Run], pts: &mut Vec<Point2<f64>>, out: &mut Vec<Point2<f64>>) {
+pub fn hull(c: &Component, runs: &[Run], scratch: &mut HullScratch, out: &mut Vec<Point2<f64>>) {
+    let pts = &mut scratch.levels;
     pts.clear();
     // Each row's ends give two points on the pixel boundary above it and
     // two below; rows come in order, so these levels never decrease. Only
     // the leftmost and rightmost point of a level can be a hull vertex
     // (points between them are collinear with them), so each level keeps
     // just those two: the points come out sorted by (y, x), without a sort.
-    let push = |pts: &mut Vec<Point2<f64>>, y: f64, l: f64, h: f64| {
-        let n = pts.len();
-        if n >= 2 && pts[n - 1].y == y {
-            pts[n - 2].x = pts[n - 2].x.min(l);
-            pts[n - 1].x = pts[n - 1].x.max(h);
-        } else {
-            pts.push(Point2::new(l, y));
-            pts.push(Point2::new(h, y));
+    // Coordinates are doubled: pixel x's left boundary x - 0.5 is 2x - 1.
+    let push = |pts: &mut Vec<[i32; 2]>, y: i32, l: i32, h: i32| match pts.last_chunk_mut::<2>() {
+        Some([left, right]) if right[1] == y => {
+            left[0] = left[0].min(l);
+            right[0] = right[0].max(h);
+        }
+        _ => {
+            pts.push([l, y]);
+            pts.push([h, y]);
         }
     };
-    let mut k = 0;
-    while k < c.runs.len() {
-        let y = runs[c.runs[k] as usize].y;
-        let (mut lo, mut hi) = (u16::MAX, 0u16);
-        while k < c.runs.len() && runs[c.runs[k] as usize].y == y {
-            let r = runs[c.runs[k] as usize];
+    let mut ids = c.runs.iter().map(|&i| runs[i as usize]).peekable();
+    while let Some(first) = ids.next() {
+        let (y, mut lo, mut hi) = (first.y, first.x0, first.x1);
+        while let Some(r) = ids.next_if(|r| r.y == y) {
             lo = lo.min(r.x0);
             hi = hi.max(r.x1);
-            k += 1;
         }
-        let (yf, l, h) = (f64::from(y), f64::from(lo) - 0.5, f64::from(hi) + 0.5);
-        push(pts, yf - 0.5, l, h);
-        push(pts, yf + 0.5, l, h);
+        let (y2, l, h) = (
+            2 * i32::from(y),
+            2 * i32::from(lo) - 1,
+            2 * i32::from(hi) + 1,
+        );
+        push(pts, y2 - 1, l, h);
+        push(pts, y2 + 1, l, h);
     }
     out.clear();
+    let half = |p: [i32; 2]| Point2::new(f64::from(p[0]) * 0.5, f64::from(p[1]) * 0.5);
     if pts.len() < 3 {
-        out.extend_from_slice(pts);
+        out.extend(pts.iter().map(|&p| half(p)));
         return;
     }
     // Points come in pairs, (left, right) per level. The first chain runs
     // down the right side, the second up the left: a middle level's left
     // point lies left of its right point, so it is never a vertex of the
     // right chain (and likewise), and each chain skips the other side's
-    // points. The coordinates are half-integers, so every cross product is
-    // exact and the hull, its start and its order are those of the chain
-    // over all points.
+    // points. Every cross product is exact, so the hull, its start and its
+    // order are those of the chain over all points.
+    let stack = &mut scratch.stack;
+    stack.clear();
     let last = pts.len() - 1;
     let middle = |k: usize| k >= 2 && k < last - 1;
+    let add = |stack: &mut Vec<[i32; 2]>, bottom: usize, p: [i32; 2]| {
+        while let [.., o, a] = stack[..] {
+            if stack.len() < bottom || cross2(o, a, p) > 0 {
+                break;
+            }
+            stack.pop();
+        }
+        stack.push(p);
+    };
     for (k, &p) in pts.iter().enumerate() {
-        if middle(k) && k % 2 == 0 {
-            continue;
+        if !(middle(k) && k % 2 == 0) {
+            add(stack, 2, p);
         }
-        while out.len() >= 2 && cross(out[out.len() - 2], out[out.len() - 1], p) <= 0.0 {
-            out.pop();
-        }
-        out.push(p);
     }
-    let lower = out.len() + 1;
+    let lower = stack.len() + 1;
     for (k, &p) in pts.iter().enumerate().rev().skip(1) {
-        if middle(k) && k % 2 == 1 {
-            continue;
+        if !(middle(k) && k % 2 == 1) {
+            add(stack, lower, p);
         }
-        while out.len() >= lower && cross(out[out.len() - 2], out[out.len() - 1], p) <= 0.0 {
-            out.pop();
-        }
-        out.push(p);
     }
-    out.pop();
+    stack.pop();
+    out.extend(stack.iter().map(|&p| half(p)));
 }
 
 fn tri_area(a: Point2<f64>, b: Point2<f64>, c: Point2<f64>) -> f64 {
@@ -344,8 +368,13 @@ mod tests {
                 bbox: [0, 0, 0, 0],
                 runs: (0..runs.len() as u32).collect(),
             };
-            let (mut pts, mut out) = (Vec::new(), Vec::new());
-            hull(&c, &runs, &mut pts, &mut out);
+            let (mut scratch, mut out) = (HullScratch::default(), Vec::new());
+            hull(&c, &runs, &mut scratch, &mut out);
+            let pts: Vec<Point2<f64>> = scratch
+                .levels
+                .iter()
+                .map(|p| Point2::new(f64::from(p[0]) / 2.0, f64::from(p[1]) / 2.0))
+                .collect();
             assert_eq!(out, chain_over_all(&pts), "{runs:?}");
         }
     }

@@ -71,6 +71,9 @@ pub struct ThresholdScratch {
     sat_near: Vec<u8>,
     /// Per tile: whether any pixel of the LED-on frame is saturated.
     pub tile_saturated: Vec<bool>,
+    /// Saturated pixels of the last LED-on frame (none: no tile is marked
+    /// in `tile_saturated`).
+    saturated_px: usize,
     /// Tiles across and down.
     pub tiles_x: usize,
     /// Tiles down.
@@ -110,6 +113,12 @@ impl ThresholdScratch {
     /// live in a ring buffer and every inner loop runs over whole rows so
     /// that it vectorizes. Both give the same output, bit for bit.
     pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
+        self.saturated_px = self.difference_any(on, off, smooth);
+        self.saturated_px
+    }
+
+    /// [`Self::difference`] by the fastest pass this CPU has.
+    fn difference_any(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
         #[cfg(target_arch = "x86_64")]
         if let Some(avx2) = super::simd::Avx2::detect() {
             if smooth {
@@ -438,7 +447,7 @@ impl ThresholdScratch {
         self.runs.clear();
         self.row_start.clear();
         let margin = usize::from(params.saturation_margin);
-        let any_sat = self.tile_saturated.iter().any(|&s| s);
+        let any_sat = self.saturated_px > 0;
         if any_sat {
             self.sat_last.clear();
             self.sat_last.resize(width, i32::MIN / 2);
