@@ -70,6 +70,14 @@ pub struct DetectorConfig {
     /// Blur of optics plus pixel aperture, pixels (one sigma); sets the
     /// expected level of small cells. Default 0.8.
     pub psf_sigma_px: f64,
+    /// How much wider than its frame a marker's thresholded ring looks,
+    /// pixels (the blur spreads it, and the threshold sits below half its
+    /// height). With several shapes, the one whose frame at the quad's size
+    /// plus this is nearest the ring's apparent width is read first; a
+    /// wrong value costs a second read, never a detection. Default 0.9 (on
+    /// `sim` renders of the paper, two-floor and hostile scenes, 0.3-1.2
+    /// pick the map's shape first for 98-100 % of markers).
+    pub ring_broadening_px: f64,
     /// Error of a cell centre beyond its pixels' noise, pixels per axis (one
     /// sigma), added in quadrature to each cell's noise sigma. A
     /// brightness-weighted centroid of a blurred cell is not exactly the
@@ -179,6 +187,7 @@ impl Default for DetectorConfig {
             min_value: 3,
             threshold_fraction: 0.4,
             psf_sigma_px: 0.8,
+            ring_broadening_px: 0.9,
             cell_model_sigma_px: 0.05,
             min_quad_coverage: 0.7,
             saturation_margin_px: 1,
@@ -666,7 +675,7 @@ impl Detector {
     }
 
     /// Decodes a refined quad against the candidate shapes, the one whose
-    /// frame-to-edge ratio is nearest the quad's first; with a map, a read
+    /// frame width best explains the quad's first; with a map, a read
     /// whose ID the map gives the shape just read ends the search (the
     /// other shapes could only rank by margin beside it).
     fn decode(
@@ -688,7 +697,7 @@ impl Detector {
         // not read softly into the nearest map ID.
         let mut confident_unknown = false;
         let mut best: Option<((bool, f64), usize, decode::GridRead, crate::marker::Decoded)> = None;
-        // The shape whose frame-to-edge ratio is nearest the quad's is read
+        // The shape whose frame width best explains the quad's is read
         // first; a read whose ID the map gives that very shape settles it.
         let mut order = [0usize; MAX_SHAPES];
         let mut guard = self.decode_scratch.borrow_mut();
@@ -815,9 +824,10 @@ const MAX_SHAPES: usize = 8;
 
 impl Detector {
     /// The configured shapes' indices into `order`, nearest first in the
-    /// ratio of the frame's width to the edge: the quad's apparent frame
-    /// thickness over its mean side against each shape's `frame_m / edge_m`
-    /// (in logarithm). Returns how many were written.
+    /// width of the frame: the quad's apparent frame thickness against each
+    /// shape's frame at the quad's mean side (`frame_m / edge_m` of it),
+    /// widened by [`DetectorConfig::ring_broadening_px`]. Returns how many
+    /// were written.
     fn shape_order(
         &self,
         fit: &edges::EdgeFit,
@@ -827,11 +837,11 @@ impl Detector {
         let n = self.config.shapes.len().min(MAX_SHAPES);
         let c = &fit.corners_px;
         let side = (0..4).map(|k| (c[(k + 1) % 4] - c[k]).norm()).sum::<f64>() / 4.0;
-        let seen = (thickness_px / side.max(1.0)).max(1e-6).ln();
         let mut key = [0f64; MAX_SHAPES];
         for (k, shape) in self.config.shapes.iter().take(n).enumerate() {
             order[k] = k;
-            key[k] = ((shape.frame_m / shape.edge_m).ln() - seen).abs();
+            let expected = shape.frame_m / shape.edge_m * side + self.config.ring_broadening_px;
+            key[k] = (thickness_px - expected).abs();
         }
         order[..n].sort_by(|&a, &b| key[a].total_cmp(&key[b]));
         n
