@@ -664,3 +664,59 @@ fn lit_cells_where_the_map_has_none_fail_the_pattern_test() {
         "{rejected:?}"
     );
 }
+
+/// The shape the detector reads first for the shot's one candidate, as
+/// an index into its configured shapes.
+fn first_shape_read(shot: &Shot, config: DetectorConfig) -> usize {
+    let mut d = Detector::new(config);
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    d.detect(&on, &off).unwrap();
+    let comps = d.components.components.clone();
+    let [comp] = &comps[..] else {
+        panic!("{} candidates", comps.len());
+    };
+    let (quad, thickness) = d.quad_of(comp, &on).unwrap();
+    let lut = d.lut;
+    let img = LinearDiff::new(on, off, &lut);
+    let c = &d.config;
+    let params = EdgeParams {
+        window_px: c.edge_window_px,
+        corner_margin_px: 1.5,
+        min_inlier_fraction: c.min_edge_fraction,
+        min_step: 2.0,
+        passes: c.edge_passes,
+        max_samples: c.edge_samples,
+        along_half_taps: c.edge_along_half_taps,
+    };
+    let fit = d
+        .edges
+        .refine(&quad, thickness, &img, &d.lens, &params)
+        .unwrap();
+    let mut order = [0usize; MAX_SHAPES];
+    d.shape_order(&fit, thickness, &mut order);
+    order[0]
+}
+
+#[test]
+fn the_shape_whose_frame_explains_the_ring_is_read_first() {
+    // The thresholded ring looks wider than its frame (blur): a large
+    // marker's thin frame must not pass for a small marker's.
+    let config = DetectorConfig::default;
+    let index = |s: &MarkerType| config().shapes.iter().position(|t| t == s).unwrap();
+    for (shape, z) in [
+        (MarkerType::LARGE, 1.2),
+        (MarkerType::LARGE, 2.0),
+        (MarkerType::SMALL, 0.8),
+        (MarkerType::SMALL, 1.3),
+    ] {
+        for (yaw, seed) in [(0.2, 1), (1.1, 2)] {
+            let shot = render(&shape, 40, yaw, 0.2, z, (0.0, 0.0), 1.0, seed);
+            assert_eq!(
+                first_shape_read(&shot, config()),
+                index(&shape),
+                "{shape:?} at {z} m, yaw {yaw}"
+            );
+        }
+    }
+}
