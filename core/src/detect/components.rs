@@ -52,22 +52,11 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
 }
 
 fn union(parent: &mut [u32], a: u32, b: u32) {
-    let ra = find(parent, a);
-    join(parent, ra, b);
-}
-
-/// Joins the set of root `root` with the set of `b`; returns the root of
-/// the union. The greater root goes under the lesser, so a root is always
-/// the least index of its set and a parent never has a greater index.
-#[inline(always)]
-fn join(parent: &mut [u32], root: u32, b: u32) -> u32 {
-    let rb = find(parent, b);
-    if rb == root {
-        return root;
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra != rb {
+        let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+        parent[hi as usize] = lo;
     }
-    let (lo, hi) = if root < rb { (root, rb) } else { (rb, root) };
-    parent[hi as usize] = lo;
-    lo
 }
 
 impl ComponentScratch {
@@ -92,9 +81,7 @@ impl ComponentScratch {
                     }
                 }
             }
-            // Runs of the rows above, up to `gap` rows between. A run's
-            // root is found once, before its first join, and carried along
-            // its joins.
+            // Runs of the rows above, up to `gap` rows between.
             for k in 1..=(1 + gap as usize).min(y) {
                 let (prev_a, prev_b) = (row_start[y - k] as usize, row_start[y - k + 1] as usize);
                 let prev = &runs[prev_a..prev_b];
@@ -105,16 +92,10 @@ impl ComponentScratch {
                     while j < prev.len() && u32::from(prev[j].x1) + 1 + g < from {
                         j += 1;
                     }
-                    let touching = prev[j..]
-                        .iter()
-                        .take_while(|p| u32::from(p.x0) <= to)
-                        .count();
-                    if touching == 0 {
-                        continue;
-                    }
-                    let mut root = find(&mut self.parent, (cur_a + i) as u32);
-                    for q in j..j + touching {
-                        root = join(&mut self.parent, root, (prev_a + q) as u32);
+                    let mut q = j;
+                    while q < prev.len() && u32::from(prev[q].x0) <= to {
+                        union(&mut self.parent, (cur_a + i) as u32, (prev_a + q) as u32);
+                        q += 1;
                     }
                 }
             }
@@ -122,26 +103,28 @@ impl ComponentScratch {
         // Per root, in order of first appearance: pixel count and bounding
         // box. Only the candidates large enough then gather their runs, so
         // the many specks of noise allocate nothing.
-        // A run's parent never has a greater index (a join links the
-        // greater root under the lesser), so one pass in index order
-        // flattens every run onto its root (its parent's is final already),
-        // and a root is the first run of its set to come: its slot is given
-        // there, before any other run of the set reads it.
-        self.slot.resize(n, 0);
+        self.slot.clear();
+        self.slot.resize(n, u32::MAX);
         self.stats.clear();
-        self.run_slot.resize(n, 0);
-        for (i, &r) in runs.iter().enumerate() {
-            let root = self.parent[self.parent[i] as usize];
-            self.parent[i] = root;
-            let s = if root as usize == i {
-                self.stats.push((0, [r.x0, r.y, r.x1, r.y]));
-                let s = (self.stats.len() - 1) as u32;
-                self.slot[i] = s;
-                s
-            } else {
-                self.slot[root as usize]
+        self.run_slot.clear();
+        // A run's parent never has a greater index (a union links the
+        // greater root under the lesser), so one pass in index order
+        // flattens every run onto its root: its parent's is final already.
+        for i in 0..n {
+            let p = self.parent[i] as usize;
+            self.parent[i] = self.parent[p];
+        }
+        for (&r, &root) in runs.iter().zip(&self.parent) {
+            let root = root as usize;
+            let s = match self.slot[root] {
+                u32::MAX => {
+                    self.slot[root] = self.stats.len() as u32;
+                    self.stats.push((0, [r.x0, r.y, r.x1, r.y]));
+                    self.slot[root]
+                }
+                s => s,
             };
-            self.run_slot[i] = s;
+            self.run_slot.push(s);
             let (pixels, bbox) = &mut self.stats[s as usize];
             *pixels += u32::from(r.x1 - r.x0) + 1;
             bbox[0] = bbox[0].min(r.x0);
