@@ -73,10 +73,13 @@ pub struct DetectorConfig {
     /// How much wider than its frame a marker's thresholded ring looks,
     /// pixels (the blur spreads it, and the threshold sits below half its
     /// height). With several shapes, the one whose frame at the quad's size
-    /// plus this is nearest the ring's apparent width is read first; a
-    /// wrong value costs a second read, never a detection. Default 0.9 (on
-    /// `sim` renders of the paper, two-floor and hostile scenes, 0.3-1.2
-    /// pick the map's shape first for 98-100 % of markers).
+    /// plus this is nearest the ring's apparent width is read first, and a
+    /// read whose ID the map gives that shape ends the search: a wrong
+    /// value mostly costs a second read. Default 0.9: on `sim` renders of
+    /// the paper, two-floor and hostile scenes it picks the map's shape
+    /// first for 100, 97 and 99 % of markers (0.8 to 1.1 for at least
+    /// 96 %; the old key, the ratio of width to side in logarithm, for 73,
+    /// 57 and 70 %, with the same detections).
     pub ring_broadening_px: f64,
     /// Error of a cell centre beyond its pixels' noise, pixels per axis (one
     /// sigma), added in quadrature to each cell's noise sigma. A
