@@ -348,7 +348,7 @@ pub struct Detector {
     components: ComponentScratch,
     edges: EdgeScratch,
     guided: guided::GuidedScratch,
-    hull_in: quad::HullScratch,
+    hull_scratch: quad::HullScratch,
     hull_out: Vec<Point2<f64>>,
     /// The decode's working arrays, reused across quads (a `RefCell`: the
     /// decode runs while the frames borrow the detector).
@@ -380,7 +380,7 @@ impl Detector {
             components: ComponentScratch::default(),
             edges: EdgeScratch::default(),
             guided: guided::GuidedScratch::default(),
-            hull_in: quad::HullScratch::default(),
+            hull_scratch: quad::HullScratch::default(),
             hull_out: Vec::new(),
             decode_scratch: RefCell::default(),
             output: DetectOutput::default(),
@@ -517,15 +517,7 @@ impl Detector {
                 }
             };
             let t = Instant::now();
-            let params = EdgeParams {
-                window_px: self.config.edge_window_px,
-                corner_margin_px: 1.5,
-                min_inlier_fraction: self.config.min_edge_fraction,
-                min_step: 2.0,
-                passes: self.config.edge_passes,
-                max_samples: self.config.edge_samples,
-                along_half_taps: self.config.edge_along_half_taps,
-            };
+            let params = self.edge_params();
             let mut fit = self
                 .edges
                 .refine(&quad, thickness, &img, &self.lens, &params);
@@ -628,7 +620,7 @@ impl Detector {
         quad::hull(
             comp,
             &self.threshold.runs,
-            &mut self.hull_in,
+            &mut self.hull_scratch,
             &mut self.hull_out,
         );
         let Some((q, area)) = quad::quad_corners(&self.hull_out) else {
@@ -665,6 +657,20 @@ impl Detector {
         let perimeter: f64 = (0..4).map(|k| (q[(k + 1) % 4] - q[k]).norm()).sum();
         let thickness = (f64::from(comp.pixels) / perimeter.max(1.0)).clamp(1.0, 20.0);
         Ok((q, thickness))
+    }
+
+    /// The edge stage's parameters from the configuration.
+    fn edge_params(&self) -> EdgeParams {
+        let c = &self.config;
+        EdgeParams {
+            window_px: c.edge_window_px,
+            corner_margin_px: 1.5,
+            min_inlier_fraction: c.min_edge_fraction,
+            min_step: 2.0,
+            passes: c.edge_passes,
+            max_samples: c.edge_samples,
+            along_half_taps: c.edge_along_half_taps,
+        }
     }
 
     /// Whether a tile within one tile of the bounding box holds saturated

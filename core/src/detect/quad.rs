@@ -23,6 +23,11 @@ pub struct HullScratch {
     stack: Vec<[i32; 2]>,
 }
 
+/// A point in doubled coordinates as pixel coordinates.
+fn halved(p: [i32; 2]) -> Point2<f64> {
+    Point2::new(f64::from(p[0]) * 0.5, f64::from(p[1]) * 0.5)
+}
+
 fn cross2(o: [i32; 2], a: [i32; 2], b: [i32; 2]) -> i64 {
     let d = |p: [i32; 2], q: [i32; 2]| (i64::from(p[0] - q[0]), i64::from(p[1] - q[1]));
     let ((ax, ay), (bx, by)) = (d(a, o), d(b, o));
@@ -67,9 +72,8 @@ pub fn hull(c: &Component, runs: &[Run], scratch: &mut HullScratch, out: &mut Ve
         push(pts, y2 + 1, l, h);
     }
     out.clear();
-    let half = |p: [i32; 2]| Point2::new(f64::from(p[0]) * 0.5, f64::from(p[1]) * 0.5);
     if pts.len() < 3 {
-        out.extend(pts.iter().map(|&p| half(p)));
+        out.extend(pts.iter().map(|&p| halved(p)));
         return;
     }
     // Points come in pairs, (left, right) per level. The first chain runs
@@ -103,7 +107,7 @@ pub fn hull(c: &Component, runs: &[Run], scratch: &mut HullScratch, out: &mut Ve
         }
     }
     stack.pop();
-    out.extend(stack.iter().map(|&p| half(p)));
+    out.extend(stack.iter().map(|&p| halved(p)));
 }
 
 fn tri_area(a: Point2<f64>, b: Point2<f64>, c: Point2<f64>) -> f64 {
@@ -370,11 +374,7 @@ mod tests {
             };
             let (mut scratch, mut out) = (HullScratch::default(), Vec::new());
             hull(&c, &runs, &mut scratch, &mut out);
-            let pts: Vec<Point2<f64>> = scratch
-                .levels
-                .iter()
-                .map(|p| Point2::new(f64::from(p[0]) / 2.0, f64::from(p[1]) / 2.0))
-                .collect();
+            let pts: Vec<Point2<f64>> = scratch.levels.iter().map(|&p| halved(p)).collect();
             assert_eq!(out, chain_over_all(&pts), "{runs:?}");
         }
     }

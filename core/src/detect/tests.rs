@@ -679,16 +679,7 @@ fn first_shape_read(shot: &Shot, config: DetectorConfig) -> usize {
     let (quad, thickness) = d.quad_of(comp, &on).unwrap();
     let lut = d.lut;
     let img = LinearDiff::new(on, off, &lut);
-    let c = &d.config;
-    let params = EdgeParams {
-        window_px: c.edge_window_px,
-        corner_margin_px: 1.5,
-        min_inlier_fraction: c.min_edge_fraction,
-        min_step: 2.0,
-        passes: c.edge_passes,
-        max_samples: c.edge_samples,
-        along_half_taps: c.edge_along_half_taps,
-    };
+    let params = d.edge_params();
     let fit = d
         .edges
         .refine(&quad, thickness, &img, &d.lens, &params)
