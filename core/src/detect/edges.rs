@@ -525,6 +525,12 @@ impl EdgeScratch {
                 .map(|p| (first.n.dot(&p.ideal) - first.d).abs() * scale),
         );
         let limit = self.outlier_limit();
+        // Nothing to drop (the common case on a clean edge): the second
+        // fit would see the same points in the same order, so it would be
+        // this one, bit for bit.
+        if self.residuals.iter().all(|&r| r <= limit) {
+            return Ok(first);
+        }
         let mut k = 0;
         let residuals = &self.residuals;
         self.points.retain(|_| {
