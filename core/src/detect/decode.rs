@@ -205,7 +205,14 @@ impl FramePlane {
         }
         let limit = (median(finite) * 1.4826 * 2.5).max(1e-3);
         let keep = |i: usize| v[i].is_finite() && dev[i] <= limit;
-        let mut second = Self::solve(v, at, keep).unwrap_or(first);
+        // With no sample dropped the second solve would sum the same
+        // samples in the same order: it would be the first, bit for bit.
+        let dropped = (0..24).any(|i| v[i].is_finite() && !keep(i));
+        let mut second = if dropped {
+            Self::solve(v, at, keep).unwrap_or(first)
+        } else {
+            first
+        };
         // Only a tilt the noise cannot explain is kept: each slope shrinks
         // by twice its standard error (soft threshold).
         let (mut ss, mut sxx, mut syy, mut count) = (0f64, 0f64, 0f64, 0usize);
