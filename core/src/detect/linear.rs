@@ -132,7 +132,7 @@ impl<'a> LinearDiff<'a> {
         }
         let (x0, y0) = (xi as usize, yi as usize);
         let [a00, a10, a01, a11] = square(&self.on, x0, y0);
-        if [a00, a10, a01, a11].contains(&u8::MAX) {
+        if any_saturated([a00, a10, a01, a11]) {
             return None;
         }
         let [b00, b10, b01, b11] = square(&self.off, x0, y0);
@@ -197,7 +197,7 @@ impl<'a> LinearDiff<'a> {
                 continue;
             };
             let a = [a[0], a[1], a[span - 2], a[span - 1]];
-            if a.contains(&u8::MAX) {
+            if any_saturated(a) {
                 out[i] = None;
                 continue;
             }
@@ -205,6 +205,14 @@ impl<'a> LinearDiff<'a> {
             out[i] = Some(blend(lut, a, b, ax, ay));
         }
     }
+}
+
+/// Whether any of four pixels is saturated: their maximum is 255 exactly
+/// when one of them is (`contains` on a byte array calls `memchr`, about
+/// fifteen instructions for four bytes).
+#[inline(always)]
+fn any_saturated(p: [u8; 4]) -> bool {
+    p[0].max(p[1]).max(p[2]).max(p[3]) == u8::MAX
 }
 
 /// The bilinear blend of [`LinearDiff::sample`]: the linear differences of
