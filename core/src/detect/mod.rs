@@ -95,6 +95,11 @@ pub struct DetectorConfig {
     /// frames far off axis; costs one more pass. Sub-pixel work always reads
     /// the unsmoothed frames. Default on.
     pub smooth: bool,
+    /// Where the segmentation (difference, thresholds, runs, components,
+    /// hull, ring and fill tests, frame thickness) runs. The edge stage and
+    /// the decode always read the full-resolution frames. Default
+    /// [`Segmentation::HalfMean`].
+    pub segmentation: Segmentation,
     /// Pixels within this distance of a saturated pixel of the LED-on frame
     /// are never foreground, so a lamp's rim and its flicker and motion
     /// residue do not merge with a marker beside it (the marker is then
@@ -181,6 +186,22 @@ pub struct DetectorConfig {
     pub debug: bool,
 }
 
+/// Resolution of the segmentation stages ([`DetectorConfig::segmentation`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Segmentation {
+    /// Every pixel, the difference smoothed when
+    /// [`DetectorConfig::smooth`].
+    Full,
+    /// Bins of 2 x 2 pixels, each the mean of its four differences (no
+    /// further smoothing): a quarter of the pixels to threshold, run and
+    /// label. Thresholds keep their tiles of 8 x 8 pixels, sizes
+    /// (`min_side_px`, `join_gap_px`, `saturation_margin_px`) are halved
+    /// rounding up, saturation is found at full resolution (a saturated
+    /// pixel marks its bin), and the quad and the frame thickness are
+    /// handed on in full-resolution pixels.
+    HalfMean,
+}
+
 impl Default for DetectorConfig {
     fn default() -> Self {
         DetectorConfig {
@@ -195,6 +216,7 @@ impl Default for DetectorConfig {
             min_quad_coverage: 0.7,
             saturation_margin_px: 1,
             smooth: true,
+            segmentation: Segmentation::HalfMean,
             min_side_px: 10,
             join_gap_px: 0,
             max_fill: 0.6,
@@ -354,6 +376,8 @@ pub struct Detector {
     /// decode runs while the frames borrow the detector).
     decode_scratch: RefCell<Box<DecodeScratch>>,
     output: DetectOutput,
+    /// Width and height of the last call's frames.
+    full_size: (usize, usize),
 }
 
 /// What [`Detector::decode`] fills for each quad: the grid read's arrays,
@@ -384,6 +408,7 @@ impl Detector {
             hull_out: Vec::new(),
             decode_scratch: RefCell::default(),
             output: DetectOutput::default(),
+            full_size: (0, 0),
         }
     }
 
@@ -436,15 +461,37 @@ impl Detector {
         &self.output
     }
 
-    /// The (smoothed) difference image of the last call, row-major, packed.
+    /// The difference image the last call segmented, row-major, packed, of
+    /// [`Self::difference_size`]: the (smoothed) frame-size difference, or
+    /// with [`Segmentation::HalfMean`] the half-resolution one (bin `(x, y)`
+    /// covering pixels `2x ..= 2x + 1`, `2y ..= 2y + 1`).
     pub fn difference_image(&self) -> &[u8] {
         &self.threshold.diff
     }
 
-    /// The foreground runs of the last call: `(row, first column, last
-    /// column)`, for drawing what the threshold kept.
+    /// Width and height of [`Self::difference_image`].
+    pub fn difference_size(&self) -> (usize, usize) {
+        self.threshold.size
+    }
+
+    /// The foreground runs of the last call in frame pixels: `(row, first
+    /// column, last column)`, for drawing what the threshold kept (at half
+    /// resolution each bin run is drawn as its two rows of pixels).
     pub fn foreground_runs(&self) -> impl Iterator<Item = (u16, u16, u16)> + '_ {
-        self.threshold.runs.iter().map(|r| (r.y, r.x0, r.x1))
+        let half = self.threshold.tile != threshold::TILE;
+        let (w, h) = self.full_size;
+        let last_x = w.saturating_sub(1) as u16;
+        self.threshold.runs.iter().flat_map(move |r| {
+            let rows = if half {
+                let y = 2 * r.y;
+                let n = if usize::from(y) + 1 < h { 2 } else { 1 };
+                (y..y + n, 2 * r.x0, (2 * r.x1 + 1).min(last_x))
+            } else {
+                (r.y..r.y + 1, r.x0, r.x1)
+            };
+            let (ys, x0, x1) = rows;
+            ys.map(move |y| (y, x0, x1))
+        })
     }
 
     /// Detects markers in a frame pair. Fails only if the two frames (or the
@@ -471,28 +518,38 @@ impl Detector {
         self.output.detections.clear();
         self.output.rejected.clear();
 
+        self.full_size = (w, h);
+        let half = self.config.segmentation != Segmentation::Full;
+        // Sizes in pixels of the segmentation's image.
+        let scaled = |v: u32| if half { v.div_ceil(2) } else { v };
         let t = Instant::now();
-        self.output.saturated_px = self.threshold.difference(on, off, self.config.smooth);
+        self.output.saturated_px = if half {
+            self.threshold.difference_half(on, off)
+        } else {
+            self.threshold.difference(on, off, self.config.smooth)
+        };
         times.difference = t.elapsed();
 
         let t = Instant::now();
-        self.threshold.binarize(
-            on,
-            ThresholdParams {
-                min_contrast: self.config.min_contrast,
-                min_value: self.config.min_value,
-                fraction_256: (self.config.threshold_fraction.clamp(0.0, 1.0) * 256.0) as u16,
-                saturation_margin: self.config.saturation_margin_px,
-            },
-        );
+        let params = ThresholdParams {
+            min_contrast: self.config.min_contrast,
+            min_value: self.config.min_value,
+            fraction_256: (self.config.threshold_fraction.clamp(0.0, 1.0) * 256.0) as u16,
+            saturation_margin: scaled(u32::from(self.config.saturation_margin_px)) as u8,
+        };
+        if half {
+            self.threshold.binarize_half(params);
+        } else {
+            self.threshold.binarize(on, params);
+        }
         times.threshold = t.elapsed();
 
         let t = Instant::now();
         self.components.label(
             &self.threshold.runs,
             &self.threshold.row_start,
-            self.config.min_side_px,
-            self.config.join_gap_px,
+            scaled(self.config.min_side_px),
+            scaled(u32::from(self.config.join_gap_px)) as u16,
         );
         times.components = t.elapsed();
 
@@ -508,7 +565,7 @@ impl Detector {
                 Err(reason) => {
                     if debug {
                         self.output.rejected.push(Rejection {
-                            bbox: comp.bbox,
+                            bbox: self.full_bbox(comp.bbox),
                             quad_px: None,
                             reason,
                         });
@@ -566,7 +623,7 @@ impl Detector {
                 Ok(f) if !f.corners_px.iter().all(|p| inside(p, w, h)) => {
                     if debug {
                         self.output.rejected.push(Rejection {
-                            bbox: comp.bbox,
+                            bbox: self.full_bbox(comp.bbox),
                             quad_px: Some(f.corners_px),
                             reason: RejectReason::TouchesBorder,
                         });
@@ -577,7 +634,7 @@ impl Detector {
                 Err(e) => {
                     if debug {
                         self.output.rejected.push(Rejection {
-                            bbox: comp.bbox,
+                            bbox: self.full_bbox(comp.bbox),
                             quad_px: Some(quad),
                             reason: RejectReason::Edge(e),
                         });
@@ -593,7 +650,7 @@ impl Detector {
                 Err(reason) => {
                     if debug {
                         self.output.rejected.push(Rejection {
-                            bbox: comp.bbox,
+                            bbox: self.full_bbox(comp.bbox),
                             quad_px: Some(fit.corners_px),
                             reason,
                         });
@@ -623,11 +680,23 @@ impl Detector {
             &mut self.hull_scratch,
             &mut self.hull_out,
         );
+        // At half resolution, bin x spans pixels 2x and 2x + 1, so its
+        // centre is pixel 2x + 0.5 and its boundary x - 0.5 pixel 2x - 0.5:
+        // the hull, and all from it, in full-resolution pixels.
+        let bin_px = if self.threshold.tile == threshold::TILE {
+            1.0
+        } else {
+            for p in &mut self.hull_out {
+                *p = Point2::new(2.0 * p.x + 0.5, 2.0 * p.y + 0.5);
+            }
+            4.0
+        };
+        let pixels = f64::from(comp.pixels) * bin_px;
         let Some((q, area)) = quad::quad_corners(&self.hull_out) else {
             return Err(RejectReason::NoQuad);
         };
         let hull_area = polygon_area(&self.hull_out);
-        let fill = f64::from(comp.pixels) / hull_area.max(1.0);
+        let fill = pixels / hull_area.max(1.0);
         if fill > self.config.max_fill {
             return Err(RejectReason::NotARing { fill });
         }
@@ -637,17 +706,18 @@ impl Detector {
         }
         // Saturation anywhere on the ring makes its edges unreliable.
         let tiles = &self.threshold;
-        let tx0 = usize::from(x0) / threshold::TILE;
-        let tx1 = usize::from(x1) / threshold::TILE;
-        let ty0 = usize::from(y0) / threshold::TILE;
-        let ty1 = usize::from(y1) / threshold::TILE;
+        let tile = tiles.tile;
+        let tx0 = usize::from(x0) / tile;
+        let tx1 = usize::from(x1) / tile;
+        let ty0 = usize::from(y0) / tile;
+        let ty1 = usize::from(y1) / tile;
         let any_sat_tile =
             (ty0..=ty1).any(|j| (tx0..=tx1).any(|i| tiles.tile_saturated[j * tiles.tiles_x + i]));
         if any_sat_tile {
             let runs = &self.threshold.runs;
             let sat = comp.runs.iter().any(|&r| {
                 let r = runs[r as usize];
-                (r.x0..=r.x1).any(|x| on.at(usize::from(x), usize::from(r.y)) == u8::MAX)
+                (r.x0..=r.x1).any(|x| tiles.saturated_at(on, usize::from(x), usize::from(r.y)))
             });
             if sat {
                 return Err(RejectReason::Saturated);
@@ -655,7 +725,7 @@ impl Detector {
         }
         let q = quad::order_quad(q);
         let perimeter: f64 = (0..4).map(|k| (q[(k + 1) % 4] - q[k]).norm()).sum();
-        let thickness = (f64::from(comp.pixels) / perimeter.max(1.0)).clamp(1.0, 20.0);
+        let thickness = (pixels / perimeter.max(1.0)).clamp(1.0, 20.0);
         Ok((q, thickness))
     }
 
@@ -673,11 +743,23 @@ impl Detector {
         }
     }
 
+    /// A bounding box of the segmentation's image in full-resolution
+    /// pixels: at half resolution, bin x covers pixels 2x and 2x + 1.
+    fn full_bbox(&self, bbox: [u16; 4]) -> [u16; 4] {
+        if self.threshold.tile == threshold::TILE {
+            return bbox;
+        }
+        let [x0, y0, x1, y1] = bbox;
+        let (w, h) = self.full_size;
+        let last = |v: u16, n: usize| (2 * usize::from(v) + 1).min(n.saturating_sub(1)) as u16;
+        [2 * x0, 2 * y0, last(x1, w), last(y1, h)]
+    }
+
     /// Whether a tile within one tile of the bounding box holds saturated
     /// pixels of the LED-on frame.
     fn near_saturation(&self, bbox: [u16; 4]) -> bool {
         let t = &self.threshold;
-        let [x0, y0, x1, y1] = bbox.map(|v| usize::from(v) / threshold::TILE);
+        let [x0, y0, x1, y1] = bbox.map(|v| usize::from(v) / t.tile);
         let (tx1, ty1) = ((x1 + 1).min(t.tiles_x - 1), (y1 + 1).min(t.tiles_y - 1));
         (y0.saturating_sub(1)..=ty1)
             .any(|j| (x0.saturating_sub(1)..=tx1).any(|i| t.tile_saturated[j * t.tiles_x + i]))

@@ -337,6 +337,22 @@ impl Avx2 {
         unsafe { difference_row_avx2(on, off, out) }
     }
 
+    /// One row of the half-resolution difference: `out[i]` is the mean of
+    /// `on - off` (each clamped at 0) over the 2 x 2 bin of full-resolution
+    /// columns `2i, 2i + 1` of the rows `on0`/`off0` and `on1`/`off1`,
+    /// rounded to nearest (`(sum + 2) >> 2`); a last bin of one column (odd
+    /// width) takes its column twice. Returns the brightest pixel of `on0`
+    /// and `on1`. All four rows must be equally long, `out` hold
+    /// `on0.len().div_ceil(2)` bins.
+    pub fn pool_rows(self, on0: &[u8], off0: &[u8], on1: &[u8], off1: &[u8], out: &mut [u8]) -> u8 {
+        let w = on0.len();
+        assert!(off0.len() == w && on1.len() == w && off1.len() == w);
+        assert!(out.len() >= w.div_ceil(2));
+        // SAFETY: `self` proves the CPU has AVX2; the sizes are checked just
+        // above.
+        unsafe { pool_rows_avx2(on0, off0, on1, off1, out) }
+    }
+
     /// One tile row of the 3 x 3 box-smoothed difference and its tiles'
     /// extrema and sums. `rows` are the padded difference rows (see
     /// [`Self::difference_row`]) from the one above the tile row to the one
@@ -365,6 +381,153 @@ impl Avx2 {
         // above.
         unsafe { smooth_tile_row_avx2(rows, width, out, tile_min, tile_max, tile_sum) }
     }
+}
+
+/// [`Avx2::pool_rows`], 64 columns (32 bins) a step: the two rows'
+/// differences, their column pairs summed by a multiply-add against ones,
+/// the rows added, rounded, shifted and packed back to bytes.
+///
+/// # Safety
+/// The CPU must have AVX2, and the sizes must be as [`Avx2::pool_rows`]
+/// checks.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn pool_rows_avx2(on0: &[u8], off0: &[u8], on1: &[u8], off1: &[u8], out: &mut [u8]) -> u8 {
+    use std::arch::x86_64::{
+        __m256i, _mm256_add_epi16, _mm256_loadu_si256, _mm256_maddubs_epi16, _mm256_max_epu8,
+        _mm256_packus_epi16, _mm256_permute4x64_epi64, _mm256_set1_epi8, _mm256_set1_epi16,
+        _mm256_setzero_si256, _mm256_srli_epi16, _mm256_storeu_si256, _mm256_subs_epu8,
+    };
+    const COLS: usize = 2 * STEP;
+    let w = on0.len();
+    let whole = w / COLS * COLS;
+    let ones = _mm256_set1_epi8(1);
+    let two = _mm256_set1_epi16(2);
+    let mut top = _mm256_setzero_si256();
+    let mut x = 0;
+    while x < whole {
+        // SAFETY: x + 64 <= w, so every load stays inside its row, and the
+        // store of bins x / 2 .. x / 2 + 32 inside `out` (w.div_ceil(2) long).
+        unsafe {
+            let p = |r: &[u8], k: usize| r.as_ptr().add(x + k).cast::<__m256i>();
+            let mut sums = [_mm256_setzero_si256(); 2];
+            for (h, s) in sums.iter_mut().enumerate() {
+                let k = h * STEP;
+                let (a0, a1) = (_mm256_loadu_si256(p(on0, k)), _mm256_loadu_si256(p(on1, k)));
+                top = _mm256_max_epu8(top, _mm256_max_epu8(a0, a1));
+                let d0 = _mm256_subs_epu8(a0, _mm256_loadu_si256(p(off0, k)));
+                let d1 = _mm256_subs_epu8(a1, _mm256_loadu_si256(p(off1, k)));
+                // Unsigned bytes times signed ones: the pair sums, at most
+                // 510, as 16-bit lanes.
+                let pairs = _mm256_add_epi16(
+                    _mm256_maddubs_epi16(d0, ones),
+                    _mm256_maddubs_epi16(d1, ones),
+                );
+                *s = _mm256_srli_epi16(_mm256_add_epi16(pairs, two), 2);
+            }
+            // The pack interleaves the 128-bit lanes: put them back in order.
+            let packed =
+                _mm256_permute4x64_epi64(_mm256_packus_epi16(sums[0], sums[1]), 0b11_01_10_00);
+            _mm256_storeu_si256(out.as_mut_ptr().add(x / 2).cast::<__m256i>(), packed);
+        }
+        x += COLS;
+    }
+    let mut lanes = [0u8; STEP];
+    // SAFETY: `lanes` is 32 bytes.
+    unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast::<__m256i>(), top) };
+    let top = lanes.iter().fold(0u8, |m, &v| m.max(v));
+    top.max(pool_tail(on0, off0, on1, off1, out, whole))
+}
+
+/// Bins of columns `from..` of [`Avx2::pool_rows`] (and of the portable
+/// pass), one at a time; `from` must be even. Returns the brightest LED-on
+/// pixel of those columns.
+pub fn pool_tail(
+    on0: &[u8],
+    off0: &[u8],
+    on1: &[u8],
+    off1: &[u8],
+    out: &mut [u8],
+    from: usize,
+) -> u8 {
+    let w = on0.len();
+    let mut top = 0u8;
+    let mut x = from;
+    while x < w {
+        let x1 = (x + 1).min(w - 1);
+        let d = |a: &[u8], b: &[u8], c: usize| u16::from(a[c].saturating_sub(b[c]));
+        let sum = d(on0, off0, x) + d(on0, off0, x1) + d(on1, off1, x) + d(on1, off1, x1);
+        out[x / 2] = ((sum + 2) >> 2) as u8;
+        top = top.max(on0[x]).max(on0[x1]).max(on1[x]).max(on1[x1]);
+        x += 2;
+    }
+    top
+}
+
+/// Bit `x % 64` of `bits[x / 64]` is set when `row[x] > thr[x]`: one
+/// threshold per pixel (the half-resolution pass, whose tiles are too
+/// narrow for [`bits_above`]). `thr` and `bits` must be as long as `row`
+/// and `row.len().div_ceil(64)`.
+pub fn bits_above_each(row: &[u8], thr: &[u8], bits: &mut [u64]) {
+    assert!(thr.len() >= row.len() && bits.len() >= row.len().div_ceil(64));
+    #[cfg(target_arch = "x86_64")]
+    let done = if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above; the sizes are
+        // checked above that.
+        unsafe { bits_above_each_avx2(row, thr, bits) }
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = 0;
+    for (w, out) in bits
+        .iter_mut()
+        .enumerate()
+        .take(row.len().div_ceil(64))
+        .skip(done)
+    {
+        let base = w * 64;
+        let end = (base + 64).min(row.len());
+        let mut word = 0u64;
+        for (k, (&d, &t)) in row[base..end].iter().zip(&thr[base..end]).enumerate() {
+            word |= u64::from(d > t) << k;
+        }
+        *out = word;
+    }
+}
+
+/// Whole 64-pixel words of [`bits_above_each`] with AVX2; returns how many.
+///
+/// # Safety
+/// The CPU must have AVX2, and `thr` must be at least as long as `row`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bits_above_each_avx2(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
+    use std::arch::x86_64::{
+        __m256i, _mm256_cmpeq_epi8, _mm256_loadu_si256, _mm256_max_epu8, _mm256_movemask_epi8,
+    };
+    let words = row.len() / 64;
+    for (w, out) in bits.iter_mut().enumerate().take(words) {
+        let x = w * 64;
+        // SAFETY: x + 64 <= row.len() <= thr.len(): every load stays inside.
+        let (at_most_lo, at_most_hi) = unsafe {
+            let p = |v: &[u8], k: usize| v.as_ptr().add(x + k).cast::<__m256i>();
+            let (d_lo, d_hi) = (
+                _mm256_loadu_si256(p(row, 0)),
+                _mm256_loadu_si256(p(row, 32)),
+            );
+            let (t_lo, t_hi) = (
+                _mm256_loadu_si256(p(thr, 0)),
+                _mm256_loadu_si256(p(thr, 32)),
+            );
+            (
+                _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(d_lo, t_lo), t_lo)),
+                _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(d_hi, t_hi), t_hi)),
+            )
+        };
+        *out = !(u64::from(at_most_lo as u32) | (u64::from(at_most_hi as u32) << 32));
+    }
+    words
 }
 
 /// [`Avx2::difference_row`], 32 pixels a step.

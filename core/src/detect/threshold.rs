@@ -12,6 +12,10 @@ use super::frame::GrayFrame;
 /// Tile edge in pixels.
 pub const TILE: usize = 8;
 
+/// Tile edge of the half-resolution pass, in bins of 2 x 2 pixels: the
+/// same `TILE` pixels of the frame, so the thresholds mean the same.
+pub const HALF_TILE: usize = TILE / 2;
+
 /// A horizontal run of foreground pixels `x0..=x1` on row `y`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Run {
@@ -82,6 +86,16 @@ pub struct ThresholdScratch {
     pub runs: Vec<Run>,
     /// Index into `runs` of the first run of each row, plus one final entry.
     pub row_start: Vec<u32>,
+    /// Tile edge of the last pass, in pixels of `diff`: `TILE` at full
+    /// resolution, `HALF_TILE` at half.
+    pub tile: usize,
+    /// Width and height of `diff` (the frame's, or half of it rounded up).
+    pub size: (usize, usize),
+    /// Half resolution only: 255 where any LED-on pixel of the bin is
+    /// saturated, else 0 (`size`, packed).
+    pub sat_bins: Vec<u8>,
+    /// Half resolution only: the current tile row's threshold per bin.
+    thr_px: Vec<u8>,
 }
 
 /// Threshold parameters.
@@ -113,8 +127,132 @@ impl ThresholdScratch {
     /// live in a ring buffer and every inner loop runs over whole rows so
     /// that it vectorizes. Both give the same output, bit for bit.
     pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
+        self.tile = TILE;
+        self.size = (on.width(), on.height());
         self.saturated_px = self.difference_any(on, off, smooth);
         self.saturated_px
+    }
+
+    /// Pass 1 at half resolution, one sweep over the frames: each 2 x 2 bin
+    /// of pixels becomes one pixel of `diff`, the mean of its `on - off`
+    /// (each clamped at 0) rounded to nearest (a last row or column of an
+    /// odd size repeats itself), with the tile extrema and means over
+    /// `HALF_TILE` x `HALF_TILE` bins (the frame's `TILE` x `TILE` pixels)
+    /// and the saturated pixels found at full resolution: each marks its
+    /// bin in `sat_bins` and its tile. No smoothing: the bin mean halves
+    /// the noise as the 3 x 3 box cuts it by three. Returns the number of
+    /// saturated pixels of the LED-on frame.
+    pub fn difference_half(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> usize {
+        let (w, h) = (on.width(), on.height());
+        let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
+        self.tile = HALF_TILE;
+        self.size = (w2, h2);
+        let (tx, ty) = (w2.div_ceil(HALF_TILE), h2.div_ceil(HALF_TILE));
+        (self.tiles_x, self.tiles_y) = (tx, ty);
+        self.diff.resize(w2 * h2, 0);
+        self.sat_bins.clear();
+        self.sat_bins.resize(w2 * h2, 0);
+        self.tile_min.resize(tx * ty, 0);
+        self.tile_max.resize(tx * ty, 0);
+        self.tile_mean.resize(tx * ty, 0);
+        self.tile_saturated.clear();
+        self.tile_saturated.resize(tx * ty, false);
+        self.row_min.clear();
+        self.row_min.resize(w2, u8::MAX);
+        self.row_max.clear();
+        self.row_max.resize(w2, 0);
+        self.row_sum.clear();
+        self.row_sum.resize(w2, 0);
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = super::simd::Avx2::detect();
+        let mut saturated = 0usize;
+        for y2 in 0..h2 {
+            let (r0, r1) = (2 * y2, (2 * y2 + 1).min(h - 1));
+            let (a0, b0, a1, b1) = (on.row(r0), off.row(r0), on.row(r1), off.row(r1));
+            let out = &mut self.diff[y2 * w2..(y2 + 1) * w2];
+            #[cfg(target_arch = "x86_64")]
+            let top = match avx2 {
+                Some(avx2) => avx2.pool_rows(a0, b0, a1, b1, out),
+                None => super::simd::pool_tail(a0, b0, a1, b1, out, 0),
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let top = super::simd::pool_tail(a0, b0, a1, b1, out, 0);
+            if top == u8::MAX {
+                saturated += self.flag_saturated_half(y2, a0);
+                if r1 != r0 {
+                    saturated += self.flag_saturated_half(y2, a1);
+                }
+            }
+            let d = &self.diff[y2 * w2..(y2 + 1) * w2];
+            fold(&mut self.row_min, d, u8::min);
+            fold(&mut self.row_max, d, u8::max);
+            // At most HALF_TILE rows of 255: fits 16 bits.
+            for (sm, &v) in self.row_sum.iter_mut().zip(d) {
+                *sm += u16::from(v);
+            }
+            if (y2 + 1) % HALF_TILE == 0 || y2 + 1 == h2 {
+                let t0 = (y2 / HALF_TILE) * tx;
+                let rows = (y2 % HALF_TILE + 1) as u32;
+                for (i, c) in (0..w2).step_by(HALF_TILE).enumerate() {
+                    let c = c..(c + HALF_TILE).min(w2);
+                    let n = rows * c.len() as u32;
+                    self.tile_min[t0 + i] = self.row_min[c.clone()]
+                        .iter()
+                        .fold(u8::MAX, |m, &v| m.min(v));
+                    self.tile_max[t0 + i] =
+                        self.row_max[c.clone()].iter().fold(0, |m, &v| m.max(v));
+                    let total: u32 = self.row_sum[c].iter().map(|&v| u32::from(v)).sum();
+                    self.tile_mean[t0 + i] = ceil_mean(total, n);
+                }
+                self.row_min.fill(u8::MAX);
+                self.row_max.fill(0);
+                self.row_sum.fill(0);
+            }
+        }
+        self.saturated_px = saturated;
+        saturated
+    }
+
+    /// Marks the bins (in `sat_bins`) and tiles of half-resolution row `y2`
+    /// holding saturated pixels of the full-resolution LED-on row `a`;
+    /// their count.
+    fn flag_saturated_half(&mut self, y2: usize, a: &[u8]) -> usize {
+        let w2 = self.size.0;
+        let t0 = (y2 / HALF_TILE) * self.tiles_x;
+        let bins = &mut self.sat_bins[y2 * w2..(y2 + 1) * w2];
+        let mut count = 0;
+        for (x, _) in a.iter().enumerate().filter(|&(_, &v)| v == u8::MAX) {
+            bins[x / 2] = u8::MAX;
+            self.tile_saturated[t0 + x / TILE] = true;
+            count += 1;
+        }
+        count
+    }
+
+    /// [`Self::binarize`] of the half-resolution difference, the saturated
+    /// bins standing in for the LED-on frame (`saturation_margin` in bins).
+    pub fn binarize_half(&mut self, params: ThresholdParams) {
+        let sat = std::mem::take(&mut self.sat_bins);
+        let (w2, h2) = self.size;
+        match GrayFrame::packed(&sat, w2, h2) {
+            Ok(bins) => self.binarize(&bins, params),
+            Err(_) => {
+                self.runs.clear();
+                self.row_start.clear();
+                self.row_start.push(0);
+            }
+        }
+        self.sat_bins = sat;
+    }
+
+    /// Whether pixel `(x, y)` of the last pass's `diff` holds a saturated
+    /// LED-on pixel (`on` is the LED-on frame, read at full resolution).
+    pub fn saturated_at(&self, on: &GrayFrame<'_>, x: usize, y: usize) -> bool {
+        if self.tile == TILE {
+            on.at(x, y) == u8::MAX
+        } else {
+            self.sat_bins[y * self.size.0 + x] == u8::MAX
+        }
     }
 
     /// [`Self::difference`] by the fastest pass this CPU has.
@@ -382,6 +520,7 @@ impl ThresholdScratch {
     pub fn binarize(&mut self, on: &GrayFrame<'_>, params: ThresholdParams) {
         let (width, height) = (on.width(), on.height());
         let (tx, ty) = (self.tiles_x, self.tiles_y);
+        let tile = self.tile;
         self.tile_thr.clear();
         self.tile_thr.resize(tx * ty, u8::MAX);
         // 3 x 3 neighbourhood extrema, separably: across, then down.
@@ -459,14 +598,25 @@ impl ThresholdScratch {
         self.bits.resize(width.div_ceil(64), 0);
         let mut active = false;
         for y in 0..height {
-            let tile_row = (y / TILE) * tx..(y / TILE + 1) * tx;
-            if y % TILE == 0 {
+            let tile_row = (y / tile) * tx..(y / tile + 1) * tx;
+            if y % tile == 0 {
                 // A tile that holds nothing has threshold 255, which no
                 // difference exceeds; a tile row holding nothing at all is
                 // not read.
                 active = self.tile_thr[tile_row.clone()]
                     .iter()
                     .any(|&t| t != u8::MAX);
+                if active && tile != TILE {
+                    // Half resolution: one threshold per bin.
+                    self.thr_px.resize(width, u8::MAX);
+                    for (px, &t) in self
+                        .thr_px
+                        .chunks_mut(tile)
+                        .zip(&self.tile_thr[tile_row.clone()])
+                    {
+                        px.fill(t);
+                    }
+                }
             }
             self.row_start.push(self.runs.len() as u32);
             if any_sat && y + margin < height {
@@ -476,13 +626,16 @@ impl ThresholdScratch {
                 continue;
             }
             let row = &self.diff[y * width..(y + 1) * width];
-            let thr_row = &self.tile_thr[tile_row];
-            super::simd::bits_above(row, thr_row, &mut self.bits);
+            if tile == TILE {
+                super::simd::bits_above(row, &self.tile_thr[tile_row], &mut self.bits);
+            } else {
+                super::simd::bits_above_each(row, &self.thr_px, &mut self.bits);
+            }
             if any_sat {
                 // The tile rows within `margin` of this row.
                 let (r0, r1) = (
-                    y.saturating_sub(margin) / TILE,
-                    (y + margin).min(height - 1) / TILE,
+                    y.saturating_sub(margin) / tile,
+                    (y + margin).min(height - 1) / tile,
                 );
                 if (r0..=r1).any(|j| self.tile_saturated[j * tx..(j + 1) * tx].iter().any(|&s| s)) {
                     self.mask_saturated(y, width, margin, r0, r1);
@@ -498,7 +651,7 @@ impl ThresholdScratch {
     /// Records the saturated pixels of row `y` of `on` in `sat_last`; rows
     /// of tiles without saturation are skipped unread.
     fn read_saturated(&mut self, on: &GrayFrame<'_>, y: usize) {
-        let t = (y / TILE) * self.tiles_x;
+        let t = (y / self.tile) * self.tiles_x;
         if !self.tile_saturated[t..t + self.tiles_x].iter().any(|&s| s) {
             return;
         }
@@ -529,7 +682,7 @@ impl ThresholdScratch {
             while e < tx && sat(e) {
                 e += 1;
             }
-            let (c0, c1) = (i * TILE, (e * TILE).min(width));
+            let (c0, c1) = (i * self.tile, (e * self.tile).min(width));
             i = e;
             for (n, &last) in self.sat_near[c0..c1].iter_mut().zip(&self.sat_last[c0..c1]) {
                 *n = u8::from(last >= top);
