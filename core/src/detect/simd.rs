@@ -1336,6 +1336,74 @@ fn peak_offset_ps(
 mod tests {
     use super::*;
 
+    #[test]
+    fn bits_above_each_matches_a_plain_comparison() {
+        let mut seed = 0x1234_5678_9abc_def1u64;
+        for len in [1usize, 5, 63, 64, 65, 128, 320, 321] {
+            let mut next = || {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (seed >> 56) as u8
+            };
+            let row: Vec<u8> = (0..len).map(|_| next()).collect();
+            let mut thr: Vec<u8> = (0..len).map(|_| next()).collect();
+            thr[0] = u8::MAX;
+            let mut want = vec![0u64; len.div_ceil(64)];
+            for (x, (&d, &t)) in row.iter().zip(&thr).enumerate() {
+                want[x / 64] |= u64::from(d > t) << (x % 64);
+            }
+            let mut got = vec![!0u64; len.div_ceil(64)];
+            bits_above_each(&row, &thr, &mut got);
+            assert_eq!(got, want, "length {len}");
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_pooling_matches_the_plain_one() {
+        let Some(avx2) = Avx2::detect() else {
+            eprintln!("no AVX2 here: the pooling kernel is not run");
+            return;
+        };
+        let mut seed = 0x0fed_cba9_8765_4321u64;
+        for w in [1usize, 2, 3, 63, 64, 65, 127, 128, 129, 640, 641] {
+            let mut next = || {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (seed >> 56) as u8
+            };
+            let mut rows: Vec<Vec<u8>> = (0..4).map(|_| (0..w).map(|_| next()).collect()).collect();
+            // The extremes: all saturated against nothing.
+            if w == 129 {
+                rows[0].fill(255);
+                rows[1].fill(0);
+                rows[2].fill(255);
+                rows[3].fill(0);
+            }
+            let (a0, b0, a1, b1) = (&rows[0], &rows[1], &rows[2], &rows[3]);
+            let mut want = vec![0u8; w.div_ceil(2)];
+            let want_top = pool_tail(a0, b0, a1, b1, &mut want, 0);
+            for (i, &v) in want.iter().enumerate() {
+                let cols = [2 * i, (2 * i + 1).min(w - 1)];
+                let sum: u32 = cols
+                    .iter()
+                    .map(|&c| {
+                        u32::from(a0[c].saturating_sub(b0[c]))
+                            + u32::from(a1[c].saturating_sub(b1[c]))
+                    })
+                    .sum();
+                assert_eq!(u32::from(v), (sum + 2) / 4, "width {w}, bin {i}");
+            }
+            let top = a0.iter().chain(a1.iter()).fold(0u8, |m, &v| m.max(v));
+            assert_eq!(want_top, top);
+            let mut got = vec![0u8; w.div_ceil(2)];
+            assert_eq!(avx2.pool_rows(a0, b0, a1, b1, &mut got), top, "width {w}");
+            assert_eq!(got, want, "width {w}");
+        }
+    }
+
     fn plain(row: &[u8], thr: &[u8]) -> Vec<u64> {
         let mut bits = vec![0u64; row.len().div_ceil(64)];
         for (x, &d) in row.iter().enumerate() {

@@ -96,6 +96,8 @@ pub struct ThresholdScratch {
     pub sat_bins: Vec<u8>,
     /// Half resolution only: the current tile row's threshold per bin.
     thr_px: Vec<u8>,
+    /// Half resolution only: the rows of `sat_bins` with marked bins.
+    sat_rows: Vec<usize>,
 }
 
 /// Threshold parameters.
@@ -143,15 +145,60 @@ impl ThresholdScratch {
     /// the noise as the 3 x 3 box cuts it by three. Returns the number of
     /// saturated pixels of the LED-on frame.
     pub fn difference_half(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(avx2) = super::simd::Avx2::detect() {
+            // SAFETY: the CPU has AVX2: `avx2` exists.
+            #[allow(unsafe_code)]
+            return unsafe { self.difference_half_avx2(avx2, on, off) };
+        }
+        self.difference_half_pass(on, off, |a0, b0, a1, b1, out| {
+            super::simd::pool_tail(a0, b0, a1, b1, out, 0)
+        })
+    }
+
+    /// [`Self::difference_half`] compiled for AVX2 (its folds then take 32
+    /// bins a step), its bins by `simd`'s pooling kernel.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn difference_half_avx2(
+        &mut self,
+        avx2: super::simd::Avx2,
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+    ) -> usize {
+        self.difference_half_pass(on, off, |a0, b0, a1, b1, out| {
+            avx2.pool_rows(a0, b0, a1, b1, out)
+        })
+    }
+
+    /// [`Self::difference_half`], inlined into the caller so that its loops
+    /// are compiled for the caller's instruction set; `pool` makes one row
+    /// of bins from two rows of each frame (as [`super::simd::pool_tail`])
+    /// and returns their brightest LED-on pixel.
+    #[inline(always)]
+    fn difference_half_pass(
+        &mut self,
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+        pool: impl Fn(&[u8], &[u8], &[u8], &[u8], &mut [u8]) -> u8,
+    ) -> usize {
         let (w, h) = (on.width(), on.height());
         let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
         self.tile = HALF_TILE;
-        self.size = (w2, h2);
         let (tx, ty) = (w2.div_ceil(HALF_TILE), h2.div_ceil(HALF_TILE));
         (self.tiles_x, self.tiles_y) = (tx, ty);
         self.diff.resize(w2 * h2, 0);
-        self.sat_bins.clear();
-        self.sat_bins.resize(w2 * h2, 0);
+        // Only the rows of bins marked last time need clearing.
+        if self.size != (w2, h2) || self.sat_bins.len() != w2 * h2 {
+            self.sat_bins.clear();
+            self.sat_bins.resize(w2 * h2, 0);
+            self.sat_rows.clear();
+        }
+        self.size = (w2, h2);
+        for &y2 in &self.sat_rows {
+            self.sat_bins[y2 * w2..(y2 + 1) * w2].fill(0);
+        }
+        self.sat_rows.clear();
         self.tile_min.resize(tx * ty, 0);
         self.tile_max.resize(tx * ty, 0);
         self.tile_mean.resize(tx * ty, 0);
@@ -163,29 +210,23 @@ impl ThresholdScratch {
         self.row_max.resize(w2, 0);
         self.row_sum.clear();
         self.row_sum.resize(w2, 0);
-        #[cfg(target_arch = "x86_64")]
-        let avx2 = super::simd::Avx2::detect();
         let mut saturated = 0usize;
         for y2 in 0..h2 {
             let (r0, r1) = (2 * y2, (2 * y2 + 1).min(h - 1));
             let (a0, b0, a1, b1) = (on.row(r0), off.row(r0), on.row(r1), off.row(r1));
             let out = &mut self.diff[y2 * w2..(y2 + 1) * w2];
-            #[cfg(target_arch = "x86_64")]
-            let top = match avx2 {
-                Some(avx2) => avx2.pool_rows(a0, b0, a1, b1, out),
-                None => super::simd::pool_tail(a0, b0, a1, b1, out, 0),
-            };
-            #[cfg(not(target_arch = "x86_64"))]
-            let top = super::simd::pool_tail(a0, b0, a1, b1, out, 0);
-            if top == u8::MAX {
+            if pool(a0, b0, a1, b1, out) == u8::MAX {
+                self.sat_rows.push(y2);
                 saturated += self.flag_saturated_half(y2, a0);
                 if r1 != r0 {
                     saturated += self.flag_saturated_half(y2, a1);
                 }
             }
             let d = &self.diff[y2 * w2..(y2 + 1) * w2];
-            fold(&mut self.row_min, d, u8::min);
-            fold(&mut self.row_max, d, u8::max);
+            for ((mn, mx), &v) in self.row_min.iter_mut().zip(self.row_max.iter_mut()).zip(d) {
+                *mn = (*mn).min(v);
+                *mx = (*mx).max(v);
+            }
             // At most HALF_TILE rows of 255: fits 16 bits.
             for (sm, &v) in self.row_sum.iter_mut().zip(d) {
                 *sm += u16::from(v);
@@ -193,16 +234,20 @@ impl ThresholdScratch {
             if (y2 + 1) % HALF_TILE == 0 || y2 + 1 == h2 {
                 let t0 = (y2 / HALF_TILE) * tx;
                 let rows = (y2 % HALF_TILE + 1) as u32;
-                for (i, c) in (0..w2).step_by(HALF_TILE).enumerate() {
-                    let c = c..(c + HALF_TILE).min(w2);
-                    let n = rows * c.len() as u32;
-                    self.tile_min[t0 + i] = self.row_min[c.clone()]
-                        .iter()
-                        .fold(u8::MAX, |m, &v| m.min(v));
-                    self.tile_max[t0 + i] =
-                        self.row_max[c.clone()].iter().fold(0, |m, &v| m.max(v));
-                    let total: u32 = self.row_sum[c].iter().map(|&v| u32::from(v)).sum();
-                    self.tile_mean[t0 + i] = ceil_mean(total, n);
+                let tiles = self
+                    .row_min
+                    .chunks(HALF_TILE)
+                    .zip(self.row_max.chunks(HALF_TILE));
+                let tiles = tiles.zip(self.row_sum.chunks(HALF_TILE));
+                let out = self.tile_min[t0..t0 + tx]
+                    .iter_mut()
+                    .zip(&mut self.tile_max[t0..t0 + tx]);
+                let out = out.zip(&mut self.tile_mean[t0..t0 + tx]);
+                for (((mn, mx), sm), ((tmn, tmx), tmean)) in tiles.zip(out) {
+                    *tmn = mn.iter().fold(u8::MAX, |m, &v| m.min(v));
+                    *tmx = mx.iter().fold(0, |m, &v| m.max(v));
+                    let total: u32 = sm.iter().map(|&v| u32::from(v)).sum();
+                    *tmean = ceil_mean(total, rows * mn.len() as u32);
                 }
                 self.row_min.fill(u8::MAX);
                 self.row_max.fill(0);
@@ -215,16 +260,30 @@ impl ThresholdScratch {
 
     /// Marks the bins (in `sat_bins`) and tiles of half-resolution row `y2`
     /// holding saturated pixels of the full-resolution LED-on row `a`;
-    /// their count.
+    /// their count. A tile's pixels are counted first (a loop that
+    /// vectorizes), and only a tile holding some is visited bin by bin.
+    #[inline(always)]
     fn flag_saturated_half(&mut self, y2: usize, a: &[u8]) -> usize {
         let w2 = self.size.0;
         let t0 = (y2 / HALF_TILE) * self.tiles_x;
         let bins = &mut self.sat_bins[y2 * w2..(y2 + 1) * w2];
         let mut count = 0;
-        for (x, _) in a.iter().enumerate().filter(|&(_, &v)| v == u8::MAX) {
-            bins[x / 2] = u8::MAX;
-            self.tile_saturated[t0 + x / TILE] = true;
-            count += 1;
+        let sats = &mut self.tile_saturated[t0..t0 + self.tiles_x];
+        for ((src, sat), bins) in a
+            .chunks(TILE)
+            .zip(sats.iter_mut())
+            .zip(bins.chunks_mut(HALF_TILE))
+        {
+            let s = src.iter().filter(|&&v| v == u8::MAX).count();
+            if s > 0 {
+                *sat = true;
+                count += s;
+                for (pair, bin) in src.chunks(2).zip(bins.iter_mut()) {
+                    if pair.contains(&u8::MAX) {
+                        *bin = u8::MAX;
+                    }
+                }
+            }
         }
         count
     }
@@ -608,13 +667,10 @@ impl ThresholdScratch {
                     .any(|&t| t != u8::MAX);
                 if active && tile != TILE {
                     // Half resolution: one threshold per bin.
-                    self.thr_px.resize(width, u8::MAX);
-                    for (px, &t) in self
-                        .thr_px
-                        .chunks_mut(tile)
-                        .zip(&self.tile_thr[tile_row.clone()])
-                    {
-                        px.fill(t);
+                    self.thr_px.resize(tx * HALF_TILE, u8::MAX);
+                    let thr = &self.tile_thr[tile_row.clone()];
+                    for (px, &t) in self.thr_px.chunks_exact_mut(HALF_TILE).zip(thr) {
+                        px.copy_from_slice(&[t; HALF_TILE]);
                     }
                 }
             }
@@ -923,6 +979,88 @@ mod tests {
                             "{w}x{h} {t}"
                         );
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_half_pass_bins_tiles_and_saturation_match_a_plain_fold() {
+        for (w, h) in [
+            (64usize, 48usize),
+            (61, 37),
+            (7, 9),
+            (8, 8),
+            (130, 17),
+            (1, 1),
+        ] {
+            let on: Vec<u8> = (0..w * h)
+                .map(|i| {
+                    if i % 29 == 3 {
+                        255
+                    } else {
+                        ((i * 37 + i / 7) % 256) as u8
+                    }
+                })
+                .collect();
+            let off: Vec<u8> = (0..w * h).map(|i| ((i * 11) % 97) as u8).collect();
+            let (fon, foff) = (
+                GrayFrame::packed(&on, w, h).unwrap(),
+                GrayFrame::packed(&off, w, h).unwrap(),
+            );
+            let mut s = ThresholdScratch::default();
+            let sat = s.difference_half(&fon, &foff);
+            assert_eq!(sat, on.iter().filter(|&&v| v == 255).count(), "{w}x{h}");
+            let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
+            assert_eq!(s.size, (w2, h2));
+            assert_eq!((s.tiles_x, s.tiles_y), (w.div_ceil(TILE), h.div_ceil(TILE)));
+            for y2 in 0..h2 {
+                for x2 in 0..w2 {
+                    let px = |x: usize, y: usize| (x.min(w - 1), y.min(h - 1));
+                    let bin = [
+                        px(2 * x2, 2 * y2),
+                        px(2 * x2 + 1, 2 * y2),
+                        px(2 * x2, 2 * y2 + 1),
+                        px(2 * x2 + 1, 2 * y2 + 1),
+                    ];
+                    let sum: u32 = bin
+                        .iter()
+                        .map(|&(x, y)| u32::from(on[y * w + x].saturating_sub(off[y * w + x])))
+                        .sum();
+                    assert_eq!(
+                        u32::from(s.diff[y2 * w2 + x2]),
+                        (sum + 2) / 4,
+                        "{w}x{h} bin {x2},{y2}"
+                    );
+                    let saturated = bin.iter().any(|&(x, y)| on[y * w + x] == 255);
+                    assert_eq!(
+                        s.saturated_at(&fon, x2, y2),
+                        saturated,
+                        "{w}x{h} bin {x2},{y2}"
+                    );
+                }
+            }
+            for ty in 0..s.tiles_y {
+                for tx in 0..s.tiles_x {
+                    let ys = ty * HALF_TILE..((ty + 1) * HALF_TILE).min(h2);
+                    let xs = tx * HALF_TILE..((tx + 1) * HALF_TILE).min(w2);
+                    let px: Vec<u8> = ys
+                        .flat_map(|y| xs.clone().map(move |x| (y, x)))
+                        .map(|(y, x)| s.diff[y * w2 + x])
+                        .collect();
+                    let t = ty * s.tiles_x + tx;
+                    let total: u32 = px.iter().map(|&v| u32::from(v)).sum();
+                    assert_eq!(s.tile_min[t], *px.iter().min().unwrap(), "{w}x{h} {t}");
+                    assert_eq!(s.tile_max[t], *px.iter().max().unwrap(), "{w}x{h} {t}");
+                    assert_eq!(
+                        u32::from(s.tile_mean[t]),
+                        total.div_ceil(px.len() as u32),
+                        "{w}x{h} {t}"
+                    );
+                    let any_sat = (ty * TILE..((ty + 1) * TILE).min(h)).any(|y| {
+                        (tx * TILE..((tx + 1) * TILE).min(w)).any(|x| on[y * w + x] == 255)
+                    });
+                    assert_eq!(s.tile_saturated[t], any_sat, "{w}x{h} {t}");
                 }
             }
         }
