@@ -98,6 +98,14 @@ pub struct ThresholdScratch {
     thr_px: Vec<u8>,
     /// Half resolution only: the rows of `sat_bins` with marked bins.
     sat_rows: Vec<usize>,
+    /// Half resolution only: the tile reduction's column pairs and fours
+    /// (see `reduce_half_tiles`).
+    pair_min: Vec<u8>,
+    four_min: Vec<u8>,
+    pair_max: Vec<u8>,
+    four_max: Vec<u8>,
+    pair_sum: Vec<u16>,
+    four_sum: Vec<u16>,
 }
 
 /// Threshold parameters.
@@ -234,21 +242,7 @@ impl ThresholdScratch {
             if (y2 + 1) % HALF_TILE == 0 || y2 + 1 == h2 {
                 let t0 = (y2 / HALF_TILE) * tx;
                 let rows = (y2 % HALF_TILE + 1) as u32;
-                let tiles = self
-                    .row_min
-                    .chunks(HALF_TILE)
-                    .zip(self.row_max.chunks(HALF_TILE));
-                let tiles = tiles.zip(self.row_sum.chunks(HALF_TILE));
-                let out = self.tile_min[t0..t0 + tx]
-                    .iter_mut()
-                    .zip(&mut self.tile_max[t0..t0 + tx]);
-                let out = out.zip(&mut self.tile_mean[t0..t0 + tx]);
-                for (((mn, mx), sm), ((tmn, tmx), tmean)) in tiles.zip(out) {
-                    *tmn = mn.iter().fold(u8::MAX, |m, &v| m.min(v));
-                    *tmx = mx.iter().fold(0, |m, &v| m.max(v));
-                    let total: u32 = sm.iter().map(|&v| u32::from(v)).sum();
-                    *tmean = ceil_mean(total, rows * mn.len() as u32);
-                }
+                self.reduce_half_tiles(t0, rows);
                 self.row_min.fill(u8::MAX);
                 self.row_max.fill(0);
                 self.row_sum.fill(0);
@@ -256,6 +250,51 @@ impl ThresholdScratch {
         }
         self.saturated_px = saturated;
         saturated
+    }
+
+    /// The half-resolution pass's tile row from `t0` on: its column-wise
+    /// extrema and sums (`rows` rows of them) reduced to one value per tile
+    /// of `HALF_TILE` columns. Neighbouring columns are folded by two
+    /// elementwise passes over shifted slices (pairs, then fours), which
+    /// vectorize, and each tile's value is then read at its first column.
+    #[inline(always)]
+    fn reduce_half_tiles(&mut self, t0: usize, rows: u32) {
+        let w2 = self.row_min.len();
+        let tx = self.tiles_x;
+        for v in [
+            &mut self.pair_min,
+            &mut self.four_min,
+            &mut self.pair_max,
+            &mut self.four_max,
+        ] {
+            v.resize(w2, 0);
+        }
+        self.pair_sum.resize(w2, 0);
+        self.four_sum.resize(w2, 0);
+        fold_shifted(&self.row_min, &mut self.pair_min, 1, u8::min);
+        fold_shifted(&self.pair_min, &mut self.four_min, 2, u8::min);
+        fold_shifted(&self.row_max, &mut self.pair_max, 1, u8::max);
+        fold_shifted(&self.pair_max, &mut self.four_max, 2, u8::max);
+        fold_shifted(&self.row_sum, &mut self.pair_sum, 1, |a, b| a + b);
+        fold_shifted(&self.pair_sum, &mut self.four_sum, 2, |a, b| a + b);
+        let whole = w2 / HALF_TILE;
+        for i in 0..whole {
+            let c = i * HALF_TILE;
+            self.tile_min[t0 + i] = self.four_min[c];
+            self.tile_max[t0 + i] = self.four_max[c];
+            self.tile_mean[t0 + i] =
+                ceil_mean(u32::from(self.four_sum[c]), rows * HALF_TILE as u32);
+        }
+        if whole < tx {
+            // The last, narrower tile.
+            let c = whole * HALF_TILE..w2;
+            self.tile_min[t0 + whole] = self.row_min[c.clone()]
+                .iter()
+                .fold(u8::MAX, |m, &v| m.min(v));
+            self.tile_max[t0 + whole] = self.row_max[c.clone()].iter().fold(0, |m, &v| m.max(v));
+            let total: u32 = self.row_sum[c.clone()].iter().map(|&v| u32::from(v)).sum();
+            self.tile_mean[t0 + whole] = ceil_mean(total, rows * c.len() as u32);
+        }
     }
 
     /// Marks the bins (in `sat_bins`) and tiles of half-resolution row `y2`
@@ -844,6 +883,16 @@ fn push_runs(y: usize, width: usize, bits: &[u64], runs: &mut Vec<Run>) {
             x0,
             x1: (width - 1) as u16,
         });
+    }
+}
+
+/// `out[i] = f(v[i], v[i + step])` where both exist (`out[i]` as it was
+/// elsewhere); elementwise over shifted slices, so that it vectorizes.
+#[inline(always)]
+fn fold_shifted<T: Copy>(v: &[T], out: &mut [T], step: usize, f: impl Fn(T, T) -> T) {
+    let n = v.len().saturating_sub(step);
+    for ((o, &a), &b) in out[..n].iter_mut().zip(&v[..n]).zip(&v[step..]) {
+        *o = f(a, b);
     }
 }
 
