@@ -1,3 +1,9 @@
+        // The bar and block of `pixels_next_to_saturation_are_not_foreground`
+        // at half resolution. Only bin row 5 (rows 10 and 11) is all bar:
+        // bin row 6 holds one bar row and bin 2 one bar column, so their
+        // mean, 95, is half the bar's and not above the threshold (95,
+        // halfway up). The bar is bins 3..=14 (columns 6..30), the block
+        // (columns 30..40) bins 15..=19.
 //! Difference and local threshold: one pass builds the (on - off) image and
 //! per-tile minima and maxima, a second turns the pixels above their tile's
 //! threshold into horizontal runs.
@@ -98,6 +104,10 @@ pub struct ThresholdScratch {
     thr_px: Vec<u8>,
     /// Half resolution only: the rows of `sat_bins` with marked bins.
     sat_rows: Vec<usize>,
+    /// Half resolution only: a row's saturated pixels, 64 a word, and the
+    /// thresholds (254 per tile) that find them.
+    sat_bits: Vec<u64>,
+    sat_thr: Vec<u8>,
     /// Half resolution only: the tile reduction's column pairs and fours
     /// (see `reduce_half_tiles`).
     pair_min: Vec<u8>,
@@ -299,29 +309,35 @@ impl ThresholdScratch {
 
     /// Marks the bins (in `sat_bins`) and tiles of half-resolution row `y2`
     /// holding saturated pixels of the full-resolution LED-on row `a`;
-    /// their count. A tile's pixels are counted first (a loop that
-    /// vectorizes), and only a tile holding some is visited bin by bin.
+    /// their count. The row's saturated pixels become bits first (one
+    /// compare per 32 pixels, as the foreground bits), so that only words
+    /// holding some are visited, and those bit by bit of their bin pairs.
     #[inline(always)]
     fn flag_saturated_half(&mut self, y2: usize, a: &[u8]) -> usize {
         let w2 = self.size.0;
+        self.sat_thr.resize(a.len().div_ceil(TILE), u8::MAX - 1);
+        self.sat_bits.resize(a.len().div_ceil(64), 0);
+        super::simd::bits_above(a, &self.sat_thr, &mut self.sat_bits);
         let t0 = (y2 / HALF_TILE) * self.tiles_x;
         let bins = &mut self.sat_bins[y2 * w2..(y2 + 1) * w2];
         let mut count = 0;
-        let sats = &mut self.tile_saturated[t0..t0 + self.tiles_x];
-        for ((src, sat), bins) in a
-            .chunks(TILE)
-            .zip(sats.iter_mut())
-            .zip(bins.chunks_mut(HALF_TILE))
-        {
-            let s = src.iter().filter(|&&v| v == u8::MAX).count();
-            if s > 0 {
-                *sat = true;
-                count += s;
-                for (pair, bin) in src.chunks(2).zip(bins.iter_mut()) {
-                    if pair.contains(&u8::MAX) {
-                        *bin = u8::MAX;
-                    }
+        for (k, &word) in self.sat_bits.iter().enumerate() {
+            if word == 0 {
+                continue;
+            }
+            count += word.count_ones() as usize;
+            // Each of the word's eight tiles.
+            for t in 0..8 {
+                if (word >> (8 * t)) & 0xff != 0 {
+                    self.tile_saturated[t0 + k * 8 + t] = true;
                 }
+            }
+            // A bit per bin: its pair's lower bit.
+            let mut pairs = (word | (word >> 1)) & 0x5555_5555_5555_5555;
+            while pairs != 0 {
+                let pos = pairs.trailing_zeros() as usize;
+                pairs &= pairs - 1;
+                bins[(k * 64 + pos) / 2] = u8::MAX;
             }
         }
         count
@@ -1113,6 +1129,45 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn half_resolution_runs_and_saturation_margin_are_in_bins() {
+        // The bar and block of `pixels_next_to_saturation_are_not_foreground`
+        // at half resolution: rows 10..13 are bins 5..=6, columns 5..30 bins
+        // 2..=14 (bin 2 holds columns 4 and 5: its mean, 95, is above the
+        // threshold), the block (columns 30..40) bins 15..=19.
+        let (w, h) = (48, 24);
+        let off = vec![10u8; w * h];
+        let mut on = off.clone();
+        for y in 10..13 {
+            for x in 5..30 {
+                on[y * w + x] = 200;
+            }
+        }
+        for y in 6..18 {
+            for x in 30..40 {
+                on[y * w + x] = 255;
+            }
+        }
+        let (fon, foff) = (
+            GrayFrame::packed(&on, w, h).unwrap(),
+            GrayFrame::packed(&off, w, h).unwrap(),
+        );
+        let mut s = ThresholdScratch::default();
+        assert_eq!(s.difference_half(&fon, &foff), 120);
+        let params = |margin| ThresholdParams {
+            min_contrast: 16,
+            min_value: 8,
+            fraction_256: 128,
+            saturation_margin: margin,
+        };
+        // A margin of one bin: the bar stops a bin short of the block.
+        s.binarize_half(params(1));
+        assert_eq!(s.runs, vec![Run { y: 5, x0: 3, x1: 13 }]);
+        // Without a margin only the saturated bins themselves go.
+        s.binarize_half(params(0));
+        assert_eq!(s.runs, vec![Run { y: 5, x0: 3, x1: 14 }]);
     }
 
     /// Random LED-on and LED-off frames of `w` x `h` with row stride
