@@ -61,6 +61,10 @@ pub struct Args {
     /// pattern; reported with "guided": true). This turns that off.
     #[arg(long)]
     no_guided: bool,
+    /// Segment (threshold and label) at full resolution instead of on 2 x 2
+    /// bins (the edges and the decode read full resolution either way).
+    #[arg(long)]
+    full_res_segmentation: bool,
 }
 
 fn record(detections: &[Detection], out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
@@ -101,6 +105,9 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         debug,
         ..DetectorConfig::default()
     };
+    if args.full_res_segmentation {
+        config.segmentation = retroloc_core::detect::Segmentation::Full;
+    }
     // Without a camera file the flag is the detector's own gamma.
     if let Some(g) = gamma {
         config.gamma = g as f32;
