@@ -409,15 +409,31 @@ fn far_tilted(map: &BuildingMap, id: u64) -> DetectOutput {
 #[test]
 fn a_thin_marker_far_off_axis_is_read_softly() {
     let id = 0b1010_0110_1001;
-    // Cell by cell it does not read (and without a map there is nothing
-    // to read softly against).
-    assert!(detect(&far_tilted_shot(id), DetectorConfig::default()).is_empty());
-    let out = far_tilted(&small_map(&[id, 5, 900, 3000]), id);
+    // At full resolution, cell by cell it does not read (and without a map
+    // there is nothing to read softly against). (With the half-resolution
+    // segmentation the first quad differs and the hard read succeeds, so
+    // the soft read would not be reached: the test pins the old one.)
+    let full = |c: DetectorConfig| DetectorConfig {
+        segmentation: super::Segmentation::Full,
+        ..c
+    };
+    assert!(detect(&far_tilted_shot(id), full(DetectorConfig::default())).is_empty());
+    let map = small_map(&[id, 5, 900, 3000]);
+    let out = detect_output(&far_tilted_shot(id), full(debug_config()), Some(&map));
     assert_eq!(
         out.detections.iter().map(|d| d.id).collect::<Vec<_>>(),
         vec![id],
         "{:?}",
         out.rejected
+    );
+    // At half resolution it is found, with a map or without, and never
+    // as another ID.
+    let half = detect(&far_tilted_shot(id), DetectorConfig::default());
+    assert!(half.iter().all(|d| d.id == id), "{half:?}");
+    let out = far_tilted(&map, id);
+    assert_eq!(
+        out.detections.iter().map(|d| d.id).collect::<Vec<_>>(),
+        vec![id]
     );
 }
 

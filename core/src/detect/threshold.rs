@@ -1,9 +1,9 @@
-        // The bar and block of `pixels_next_to_saturation_are_not_foreground`
-        // at half resolution. Only bin row 5 (rows 10 and 11) is all bar:
-        // bin row 6 holds one bar row and bin 2 one bar column, so their
-        // mean, 95, is half the bar's and not above the threshold (95,
-        // halfway up). The bar is bins 3..=14 (columns 6..30), the block
-        // (columns 30..40) bins 15..=19.
+// The bar and block of `pixels_next_to_saturation_are_not_foreground`
+// at half resolution. Only bin row 5 (rows 10 and 11) is all bar:
+// bin row 6 holds one bar row and bin 2 one bar column, so their
+// mean, 95, is half the bar's and not above the threshold (95,
+// halfway up). The bar is bins 3..=14 (columns 6..30), the block
+// (columns 30..40) bins 15..=19.
 //! Difference and local threshold: one pass builds the (on - off) image and
 //! per-tile minima and maxima, a second turns the pixels above their tile's
 //! threshold into horizontal runs.
@@ -906,7 +906,9 @@ fn push_runs(y: usize, width: usize, bits: &[u64], runs: &mut Vec<Run>) {
 /// elsewhere); elementwise over shifted slices, so that it vectorizes.
 #[inline(always)]
 fn fold_shifted<T: Copy>(v: &[T], out: &mut [T], step: usize, f: impl Fn(T, T) -> T) {
-    let n = v.len().saturating_sub(step);
+    let Some(n) = v.len().checked_sub(step) else {
+        return;
+    };
     for ((o, &a), &b) in out[..n].iter_mut().zip(&v[..n]).zip(&v[step..]) {
         *o = f(a, b);
     }
@@ -1164,10 +1166,24 @@ mod tests {
         };
         // A margin of one bin: the bar stops a bin short of the block.
         s.binarize_half(params(1));
-        assert_eq!(s.runs, vec![Run { y: 5, x0: 3, x1: 13 }]);
+        assert_eq!(
+            s.runs,
+            vec![Run {
+                y: 5,
+                x0: 3,
+                x1: 13
+            }]
+        );
         // Without a margin only the saturated bins themselves go.
         s.binarize_half(params(0));
-        assert_eq!(s.runs, vec![Run { y: 5, x0: 3, x1: 14 }]);
+        assert_eq!(
+            s.runs,
+            vec![Run {
+                y: 5,
+                x0: 3,
+                x1: 14
+            }]
+        );
     }
 
     /// Random LED-on and LED-off frames of `w` x `h` with row stride
