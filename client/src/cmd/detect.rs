@@ -65,6 +65,10 @@ pub struct Args {
     /// bins (the edges and the decode read full resolution either way).
     #[arg(long)]
     full_res_segmentation: bool,
+    /// Bins as the greatest of their four smoothed pixels, not their mean
+    /// (the half-resolution segmentation's variant 2).
+    #[arg(long)]
+    max_pool_segmentation: bool,
 }
 
 fn record(detections: &[Detection], out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
@@ -107,6 +111,8 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     };
     if args.full_res_segmentation {
         config.segmentation = retroloc_core::detect::Segmentation::Full;
+    } else if args.max_pool_segmentation {
+        config.segmentation = retroloc_core::detect::Segmentation::HalfMax;
     }
     // Without a camera file the flag is the detector's own gamma.
     if let Some(g) = gamma {

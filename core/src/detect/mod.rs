@@ -200,6 +200,10 @@ pub enum Segmentation {
     /// pixel marks its bin), and the quad and the frame thickness are
     /// handed on in full-resolution pixels.
     HalfMean,
+    /// As [`Segmentation::HalfMean`], but each bin the greatest of its four
+    /// pixels of the full-resolution difference smoothed by the 3 x 3 box
+    /// (variant 2: a thin frame keeps its peak; the smoothing is paid).
+    HalfMax,
 }
 
 impl Default for DetectorConfig {
@@ -523,10 +527,10 @@ impl Detector {
         // Sizes in pixels of the segmentation's image.
         let scaled = |v: u32| if half { v.div_ceil(2) } else { v };
         let t = Instant::now();
-        self.output.saturated_px = if half {
-            self.threshold.difference_half(on, off)
-        } else {
-            self.threshold.difference(on, off, self.config.smooth)
+        self.output.saturated_px = match self.config.segmentation {
+            Segmentation::HalfMean => self.threshold.difference_half(on, off),
+            Segmentation::HalfMax => self.threshold.difference_half_max(on, off),
+            Segmentation::Full => self.threshold.difference(on, off, self.config.smooth),
         };
         times.difference = t.elapsed();
 

@@ -104,6 +104,9 @@ pub struct ThresholdScratch {
     thr_px: Vec<u8>,
     /// Half resolution only: the rows of `sat_bins` with marked bins.
     sat_rows: Vec<usize>,
+    /// Variant 2 only: the buffer `diff` swaps with (the smoothed
+    /// full-resolution image, or the last call's bins).
+    spare: Vec<u8>,
     /// Half resolution only: a row's saturated pixels, 64 a word, and the
     /// thresholds (254 per tile) that find them.
     sat_bits: Vec<u64>,
@@ -169,9 +172,35 @@ impl ThresholdScratch {
             #[allow(unsafe_code)]
             return unsafe { self.difference_half_avx2(avx2, on, off) };
         }
-        self.difference_half_pass(on, off, |a0, b0, a1, b1, out| {
-            super::simd::pool_tail(a0, b0, a1, b1, out, 0)
+        self.difference_half_pass(on, |r0, r1, out| {
+            super::simd::pool_tail(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out, 0)
         })
+    }
+
+    /// [`Self::difference_half`] of variant 2 (`Segmentation::HalfMax`):
+    /// the full-resolution difference smoothed by the 3 x 3 box as in
+    /// [`Self::difference`], then each bin the greatest of its four
+    /// smoothed pixels (a thin frame keeps its peak), with the same tiles
+    /// and saturation flags as [`Self::difference_half`].
+    pub fn difference_half_max(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> usize {
+        let saturated = self.difference(on, off, true);
+        // The smoothed image moves aside; the bins go to the other buffer.
+        let full = std::mem::take(&mut self.diff);
+        self.diff = std::mem::take(&mut self.spare);
+        let w = on.width();
+        let pool = |r0: usize, r1: usize, out: &mut [u8]| {
+            let (s0, s1) = (&full[r0 * w..(r0 + 1) * w], &full[r1 * w..(r1 + 1) * w]);
+            let pairs = s0.chunks(2).zip(s1.chunks(2));
+            for (o, (p, q)) in out.iter_mut().zip(pairs) {
+                *o = p.iter().chain(q).fold(0, |m, &v| m.max(v));
+            }
+            let top = |r: usize| on.row(r).iter().fold(0u8, |m, &v| m.max(v));
+            top(r0).max(top(r1))
+        };
+        self.difference_half_pass(on, pool);
+        self.spare = full;
+        self.saturated_px = saturated;
+        saturated
     }
 
     /// [`Self::difference_half`] compiled for AVX2 (its folds then take 32
@@ -184,21 +213,21 @@ impl ThresholdScratch {
         on: &GrayFrame<'_>,
         off: &GrayFrame<'_>,
     ) -> usize {
-        self.difference_half_pass(on, off, |a0, b0, a1, b1, out| {
-            avx2.pool_rows(a0, b0, a1, b1, out)
+        self.difference_half_pass(on, |r0, r1, out| {
+            avx2.pool_rows(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out)
         })
     }
 
     /// [`Self::difference_half`], inlined into the caller so that its loops
-    /// are compiled for the caller's instruction set; `pool` makes one row
-    /// of bins from two rows of each frame (as [`super::simd::pool_tail`])
-    /// and returns their brightest LED-on pixel.
+    /// are compiled for the caller's instruction set; `pool(r0, r1, out)`
+    /// makes one row of bins from rows `r0` and `r1` (as
+    /// [`super::simd::pool_tail`]) and returns their brightest LED-on
+    /// pixel.
     #[inline(always)]
     fn difference_half_pass(
         &mut self,
         on: &GrayFrame<'_>,
-        off: &GrayFrame<'_>,
-        pool: impl Fn(&[u8], &[u8], &[u8], &[u8], &mut [u8]) -> u8,
+        pool: impl Fn(usize, usize, &mut [u8]) -> u8,
     ) -> usize {
         let (w, h) = (on.width(), on.height());
         let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
@@ -231,9 +260,9 @@ impl ThresholdScratch {
         let mut saturated = 0usize;
         for y2 in 0..h2 {
             let (r0, r1) = (2 * y2, (2 * y2 + 1).min(h - 1));
-            let (a0, b0, a1, b1) = (on.row(r0), off.row(r0), on.row(r1), off.row(r1));
+            let (a0, a1) = (on.row(r0), on.row(r1));
             let out = &mut self.diff[y2 * w2..(y2 + 1) * w2];
-            if pool(a0, b0, a1, b1, out) == u8::MAX {
+            if pool(r0, r1, out) == u8::MAX {
                 self.sat_rows.push(y2);
                 saturated += self.flag_saturated_half(y2, a0);
                 if r1 != r0 {
