@@ -61,6 +61,14 @@ pub struct Args {
     /// pattern; reported with "guided": true). This turns that off.
     #[arg(long)]
     no_guided: bool,
+    /// Segment (threshold and label) at full resolution instead of on 2 x 2
+    /// bins (the edges and the decode read full resolution either way).
+    #[arg(long)]
+    full_res_segmentation: bool,
+    /// Bins as the greatest of their four smoothed pixels, not their mean
+    /// (the half-resolution segmentation's variant 2).
+    #[arg(long)]
+    max_pool_segmentation: bool,
 }
 
 fn record(detections: &[Detection], out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
@@ -101,6 +109,11 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         debug,
         ..DetectorConfig::default()
     };
+    if args.full_res_segmentation {
+        config.segmentation = retroloc_core::detect::Segmentation::Full;
+    } else if args.max_pool_segmentation {
+        config.segmentation = retroloc_core::detect::Segmentation::HalfMax;
+    }
     // Without a camera file the flag is the detector's own gamma.
     if let Some(g) = gamma {
         config.gamma = g as f32;

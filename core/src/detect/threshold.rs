@@ -1,3 +1,9 @@
+// The bar and block of `pixels_next_to_saturation_are_not_foreground`
+// at half resolution. Only bin row 5 (rows 10 and 11) is all bar:
+// bin row 6 holds one bar row and bin 2 one bar column, so their
+// mean, 95, is half the bar's and not above the threshold (95,
+// halfway up). The bar is bins 3..=14 (columns 6..30), the block
+// (columns 30..40) bins 15..=19.
 //! Difference and local threshold: one pass builds the (on - off) image and
 //! per-tile minima and maxima, a second turns the pixels above their tile's
 //! threshold into horizontal runs.
@@ -11,6 +17,10 @@ use super::frame::GrayFrame;
 
 /// Tile edge in pixels.
 pub const TILE: usize = 8;
+
+/// Tile edge of the half-resolution pass, in bins of 2 x 2 pixels: the
+/// same `TILE` pixels of the frame, so the thresholds mean the same.
+pub const HALF_TILE: usize = TILE / 2;
 
 /// A horizontal run of foreground pixels `x0..=x1` on row `y`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -82,6 +92,33 @@ pub struct ThresholdScratch {
     pub runs: Vec<Run>,
     /// Index into `runs` of the first run of each row, plus one final entry.
     pub row_start: Vec<u32>,
+    /// Tile edge of the last pass, in pixels of `diff`: `TILE` at full
+    /// resolution, `HALF_TILE` at half.
+    pub tile: usize,
+    /// Width and height of `diff` (the frame's, or half of it rounded up).
+    pub size: (usize, usize),
+    /// Half resolution only: 255 where any LED-on pixel of the bin is
+    /// saturated, else 0 (`size`, packed).
+    pub sat_bins: Vec<u8>,
+    /// Half resolution only: the current tile row's threshold per bin.
+    thr_px: Vec<u8>,
+    /// Half resolution only: the rows of `sat_bins` with marked bins.
+    sat_rows: Vec<usize>,
+    /// Variant 2 only: the buffer `diff` swaps with (the smoothed
+    /// full-resolution image, or the last call's bins).
+    spare: Vec<u8>,
+    /// Half resolution only: a row's saturated pixels, 64 a word, and the
+    /// thresholds (254 per tile) that find them.
+    sat_bits: Vec<u64>,
+    sat_thr: Vec<u8>,
+    /// Half resolution only: the tile reduction's column pairs and fours
+    /// (see `reduce_half_tiles`).
+    pair_min: Vec<u8>,
+    four_min: Vec<u8>,
+    pair_max: Vec<u8>,
+    four_max: Vec<u8>,
+    pair_sum: Vec<u16>,
+    four_sum: Vec<u16>,
 }
 
 /// Threshold parameters.
@@ -113,8 +150,252 @@ impl ThresholdScratch {
     /// live in a ring buffer and every inner loop runs over whole rows so
     /// that it vectorizes. Both give the same output, bit for bit.
     pub fn difference(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>, smooth: bool) -> usize {
+        self.tile = TILE;
+        self.size = (on.width(), on.height());
         self.saturated_px = self.difference_any(on, off, smooth);
         self.saturated_px
+    }
+
+    /// Pass 1 at half resolution, one sweep over the frames: each 2 x 2 bin
+    /// of pixels becomes one pixel of `diff`, the mean of its `on - off`
+    /// (each clamped at 0) rounded to nearest (a last row or column of an
+    /// odd size repeats itself), with the tile extrema and means over
+    /// `HALF_TILE` x `HALF_TILE` bins (the frame's `TILE` x `TILE` pixels)
+    /// and the saturated pixels found at full resolution: each marks its
+    /// bin in `sat_bins` and its tile. No smoothing: the bin mean halves
+    /// the noise as the 3 x 3 box cuts it by three. Returns the number of
+    /// saturated pixels of the LED-on frame.
+    pub fn difference_half(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(avx2) = super::simd::Avx2::detect() {
+            // SAFETY: the CPU has AVX2: `avx2` exists.
+            #[allow(unsafe_code)]
+            return unsafe { self.difference_half_avx2(avx2, on, off) };
+        }
+        self.difference_half_pass(on, |r0, r1, out| {
+            super::simd::pool_tail(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out, 0)
+        })
+    }
+
+    /// [`Self::difference_half`] of variant 2 (`Segmentation::HalfMax`):
+    /// the full-resolution difference smoothed by the 3 x 3 box as in
+    /// [`Self::difference`], then each bin the greatest of its four
+    /// smoothed pixels (a thin frame keeps its peak), with the same tiles
+    /// and saturation flags as [`Self::difference_half`].
+    pub fn difference_half_max(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> usize {
+        let saturated = self.difference(on, off, true);
+        // The smoothed image moves aside; the bins go to the other buffer.
+        let full = std::mem::take(&mut self.diff);
+        self.diff = std::mem::take(&mut self.spare);
+        let w = on.width();
+        let pool = |r0: usize, r1: usize, out: &mut [u8]| {
+            let (s0, s1) = (&full[r0 * w..(r0 + 1) * w], &full[r1 * w..(r1 + 1) * w]);
+            let pairs = s0.chunks(2).zip(s1.chunks(2));
+            for (o, (p, q)) in out.iter_mut().zip(pairs) {
+                *o = p.iter().chain(q).fold(0, |m, &v| m.max(v));
+            }
+            let top = |r: usize| on.row(r).iter().fold(0u8, |m, &v| m.max(v));
+            top(r0).max(top(r1))
+        };
+        self.difference_half_pass(on, pool);
+        self.spare = full;
+        self.saturated_px = saturated;
+        saturated
+    }
+
+    /// [`Self::difference_half`] compiled for AVX2 (its folds then take 32
+    /// bins a step), its bins by `simd`'s pooling kernel.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn difference_half_avx2(
+        &mut self,
+        avx2: super::simd::Avx2,
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+    ) -> usize {
+        self.difference_half_pass(on, |r0, r1, out| {
+            avx2.pool_rows(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out)
+        })
+    }
+
+    /// [`Self::difference_half`], inlined into the caller so that its loops
+    /// are compiled for the caller's instruction set; `pool(r0, r1, out)`
+    /// makes one row of bins from rows `r0` and `r1` (as
+    /// [`super::simd::pool_tail`]) and returns their brightest LED-on
+    /// pixel.
+    #[inline(always)]
+    fn difference_half_pass(
+        &mut self,
+        on: &GrayFrame<'_>,
+        pool: impl Fn(usize, usize, &mut [u8]) -> u8,
+    ) -> usize {
+        let (w, h) = (on.width(), on.height());
+        let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
+        self.tile = HALF_TILE;
+        let (tx, ty) = (w2.div_ceil(HALF_TILE), h2.div_ceil(HALF_TILE));
+        (self.tiles_x, self.tiles_y) = (tx, ty);
+        self.diff.resize(w2 * h2, 0);
+        // Only the rows of bins marked last time need clearing.
+        if self.size != (w2, h2) || self.sat_bins.len() != w2 * h2 {
+            self.sat_bins.clear();
+            self.sat_bins.resize(w2 * h2, 0);
+            self.sat_rows.clear();
+        }
+        self.size = (w2, h2);
+        for &y2 in &self.sat_rows {
+            self.sat_bins[y2 * w2..(y2 + 1) * w2].fill(0);
+        }
+        self.sat_rows.clear();
+        self.tile_min.resize(tx * ty, 0);
+        self.tile_max.resize(tx * ty, 0);
+        self.tile_mean.resize(tx * ty, 0);
+        self.tile_saturated.clear();
+        self.tile_saturated.resize(tx * ty, false);
+        self.row_min.clear();
+        self.row_min.resize(w2, u8::MAX);
+        self.row_max.clear();
+        self.row_max.resize(w2, 0);
+        self.row_sum.clear();
+        self.row_sum.resize(w2, 0);
+        let mut saturated = 0usize;
+        for y2 in 0..h2 {
+            let (r0, r1) = (2 * y2, (2 * y2 + 1).min(h - 1));
+            let (a0, a1) = (on.row(r0), on.row(r1));
+            let out = &mut self.diff[y2 * w2..(y2 + 1) * w2];
+            if pool(r0, r1, out) == u8::MAX {
+                self.sat_rows.push(y2);
+                saturated += self.flag_saturated_half(y2, a0);
+                if r1 != r0 {
+                    saturated += self.flag_saturated_half(y2, a1);
+                }
+            }
+            let d = &self.diff[y2 * w2..(y2 + 1) * w2];
+            for ((mn, mx), &v) in self.row_min.iter_mut().zip(self.row_max.iter_mut()).zip(d) {
+                *mn = (*mn).min(v);
+                *mx = (*mx).max(v);
+            }
+            // At most HALF_TILE rows of 255: fits 16 bits.
+            for (sm, &v) in self.row_sum.iter_mut().zip(d) {
+                *sm += u16::from(v);
+            }
+            if (y2 + 1) % HALF_TILE == 0 || y2 + 1 == h2 {
+                let t0 = (y2 / HALF_TILE) * tx;
+                let rows = (y2 % HALF_TILE + 1) as u32;
+                self.reduce_half_tiles(t0, rows);
+                self.row_min.fill(u8::MAX);
+                self.row_max.fill(0);
+                self.row_sum.fill(0);
+            }
+        }
+        self.saturated_px = saturated;
+        saturated
+    }
+
+    /// The half-resolution pass's tile row from `t0` on: its column-wise
+    /// extrema and sums (`rows` rows of them) reduced to one value per tile
+    /// of `HALF_TILE` columns. Neighbouring columns are folded by two
+    /// elementwise passes over shifted slices (pairs, then fours), which
+    /// vectorize, and each tile's value is then read at its first column.
+    #[inline(always)]
+    fn reduce_half_tiles(&mut self, t0: usize, rows: u32) {
+        let w2 = self.row_min.len();
+        let tx = self.tiles_x;
+        for v in [
+            &mut self.pair_min,
+            &mut self.four_min,
+            &mut self.pair_max,
+            &mut self.four_max,
+        ] {
+            v.resize(w2, 0);
+        }
+        self.pair_sum.resize(w2, 0);
+        self.four_sum.resize(w2, 0);
+        fold_shifted(&self.row_min, &mut self.pair_min, 1, u8::min);
+        fold_shifted(&self.pair_min, &mut self.four_min, 2, u8::min);
+        fold_shifted(&self.row_max, &mut self.pair_max, 1, u8::max);
+        fold_shifted(&self.pair_max, &mut self.four_max, 2, u8::max);
+        fold_shifted(&self.row_sum, &mut self.pair_sum, 1, |a, b| a + b);
+        fold_shifted(&self.pair_sum, &mut self.four_sum, 2, |a, b| a + b);
+        let whole = w2 / HALF_TILE;
+        for i in 0..whole {
+            let c = i * HALF_TILE;
+            self.tile_min[t0 + i] = self.four_min[c];
+            self.tile_max[t0 + i] = self.four_max[c];
+            self.tile_mean[t0 + i] =
+                ceil_mean(u32::from(self.four_sum[c]), rows * HALF_TILE as u32);
+        }
+        if whole < tx {
+            // The last, narrower tile.
+            let c = whole * HALF_TILE..w2;
+            self.tile_min[t0 + whole] = self.row_min[c.clone()]
+                .iter()
+                .fold(u8::MAX, |m, &v| m.min(v));
+            self.tile_max[t0 + whole] = self.row_max[c.clone()].iter().fold(0, |m, &v| m.max(v));
+            let total: u32 = self.row_sum[c.clone()].iter().map(|&v| u32::from(v)).sum();
+            self.tile_mean[t0 + whole] = ceil_mean(total, rows * c.len() as u32);
+        }
+    }
+
+    /// Marks the bins (in `sat_bins`) and tiles of half-resolution row `y2`
+    /// holding saturated pixels of the full-resolution LED-on row `a`;
+    /// their count. The row's saturated pixels become bits first (one
+    /// compare per 32 pixels, as the foreground bits), so that only words
+    /// holding some are visited, and those bit by bit of their bin pairs.
+    #[inline(always)]
+    fn flag_saturated_half(&mut self, y2: usize, a: &[u8]) -> usize {
+        let w2 = self.size.0;
+        self.sat_thr.resize(a.len().div_ceil(TILE), u8::MAX - 1);
+        self.sat_bits.resize(a.len().div_ceil(64), 0);
+        super::simd::bits_above(a, &self.sat_thr, &mut self.sat_bits);
+        let t0 = (y2 / HALF_TILE) * self.tiles_x;
+        let bins = &mut self.sat_bins[y2 * w2..(y2 + 1) * w2];
+        let mut count = 0;
+        for (k, &word) in self.sat_bits.iter().enumerate() {
+            if word == 0 {
+                continue;
+            }
+            count += word.count_ones() as usize;
+            // Each of the word's eight tiles.
+            for t in 0..8 {
+                if (word >> (8 * t)) & 0xff != 0 {
+                    self.tile_saturated[t0 + k * 8 + t] = true;
+                }
+            }
+            // A bit per bin: its pair's lower bit.
+            let mut pairs = (word | (word >> 1)) & 0x5555_5555_5555_5555;
+            while pairs != 0 {
+                let pos = pairs.trailing_zeros() as usize;
+                pairs &= pairs - 1;
+                bins[(k * 64 + pos) / 2] = u8::MAX;
+            }
+        }
+        count
+    }
+
+    /// [`Self::binarize`] of the half-resolution difference, the saturated
+    /// bins standing in for the LED-on frame (`saturation_margin` in bins).
+    pub fn binarize_half(&mut self, params: ThresholdParams) {
+        let sat = std::mem::take(&mut self.sat_bins);
+        let (w2, h2) = self.size;
+        match GrayFrame::packed(&sat, w2, h2) {
+            Ok(bins) => self.binarize(&bins, params),
+            Err(_) => {
+                self.runs.clear();
+                self.row_start.clear();
+                self.row_start.push(0);
+            }
+        }
+        self.sat_bins = sat;
+    }
+
+    /// Whether pixel `(x, y)` of the last pass's `diff` holds a saturated
+    /// LED-on pixel (`on` is the LED-on frame, read at full resolution).
+    pub fn saturated_at(&self, on: &GrayFrame<'_>, x: usize, y: usize) -> bool {
+        if self.tile == TILE {
+            on.at(x, y) == u8::MAX
+        } else {
+            self.sat_bins[y * self.size.0 + x] == u8::MAX
+        }
     }
 
     /// [`Self::difference`] by the fastest pass this CPU has.
@@ -382,6 +663,7 @@ impl ThresholdScratch {
     pub fn binarize(&mut self, on: &GrayFrame<'_>, params: ThresholdParams) {
         let (width, height) = (on.width(), on.height());
         let (tx, ty) = (self.tiles_x, self.tiles_y);
+        let tile = self.tile;
         self.tile_thr.clear();
         self.tile_thr.resize(tx * ty, u8::MAX);
         // 3 x 3 neighbourhood extrema, separably: across, then down.
@@ -459,14 +741,22 @@ impl ThresholdScratch {
         self.bits.resize(width.div_ceil(64), 0);
         let mut active = false;
         for y in 0..height {
-            let tile_row = (y / TILE) * tx..(y / TILE + 1) * tx;
-            if y % TILE == 0 {
+            let tile_row = (y / tile) * tx..(y / tile + 1) * tx;
+            if y % tile == 0 {
                 // A tile that holds nothing has threshold 255, which no
                 // difference exceeds; a tile row holding nothing at all is
                 // not read.
                 active = self.tile_thr[tile_row.clone()]
                     .iter()
                     .any(|&t| t != u8::MAX);
+                if active && tile != TILE {
+                    // Half resolution: one threshold per bin.
+                    self.thr_px.resize(tx * HALF_TILE, u8::MAX);
+                    let thr = &self.tile_thr[tile_row.clone()];
+                    for (px, &t) in self.thr_px.chunks_exact_mut(HALF_TILE).zip(thr) {
+                        px.copy_from_slice(&[t; HALF_TILE]);
+                    }
+                }
             }
             self.row_start.push(self.runs.len() as u32);
             if any_sat && y + margin < height {
@@ -476,13 +766,16 @@ impl ThresholdScratch {
                 continue;
             }
             let row = &self.diff[y * width..(y + 1) * width];
-            let thr_row = &self.tile_thr[tile_row];
-            super::simd::bits_above(row, thr_row, &mut self.bits);
+            if tile == TILE {
+                super::simd::bits_above(row, &self.tile_thr[tile_row], &mut self.bits);
+            } else {
+                super::simd::bits_above_each(row, &self.thr_px, &mut self.bits);
+            }
             if any_sat {
                 // The tile rows within `margin` of this row.
                 let (r0, r1) = (
-                    y.saturating_sub(margin) / TILE,
-                    (y + margin).min(height - 1) / TILE,
+                    y.saturating_sub(margin) / tile,
+                    (y + margin).min(height - 1) / tile,
                 );
                 if (r0..=r1).any(|j| self.tile_saturated[j * tx..(j + 1) * tx].iter().any(|&s| s)) {
                     self.mask_saturated(y, width, margin, r0, r1);
@@ -498,7 +791,7 @@ impl ThresholdScratch {
     /// Records the saturated pixels of row `y` of `on` in `sat_last`; rows
     /// of tiles without saturation are skipped unread.
     fn read_saturated(&mut self, on: &GrayFrame<'_>, y: usize) {
-        let t = (y / TILE) * self.tiles_x;
+        let t = (y / self.tile) * self.tiles_x;
         if !self.tile_saturated[t..t + self.tiles_x].iter().any(|&s| s) {
             return;
         }
@@ -529,7 +822,7 @@ impl ThresholdScratch {
             while e < tx && sat(e) {
                 e += 1;
             }
-            let (c0, c1) = (i * TILE, (e * TILE).min(width));
+            let (c0, c1) = (i * self.tile, (e * self.tile).min(width));
             i = e;
             for (n, &last) in self.sat_near[c0..c1].iter_mut().zip(&self.sat_last[c0..c1]) {
                 *n = u8::from(last >= top);
@@ -635,6 +928,18 @@ fn push_runs(y: usize, width: usize, bits: &[u64], runs: &mut Vec<Run>) {
             x0,
             x1: (width - 1) as u16,
         });
+    }
+}
+
+/// `out[i] = f(v[i], v[i + step])` where both exist (`out[i]` as it was
+/// elsewhere); elementwise over shifted slices, so that it vectorizes.
+#[inline(always)]
+fn fold_shifted<T: Copy>(v: &[T], out: &mut [T], step: usize, f: impl Fn(T, T) -> T) {
+    let Some(n) = v.len().checked_sub(step) else {
+        return;
+    };
+    for ((o, &a), &b) in out[..n].iter_mut().zip(&v[..n]).zip(&v[step..]) {
+        *o = f(a, b);
     }
 }
 
@@ -773,6 +1078,141 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_half_pass_bins_tiles_and_saturation_match_a_plain_fold() {
+        for (w, h) in [
+            (64usize, 48usize),
+            (61, 37),
+            (7, 9),
+            (8, 8),
+            (130, 17),
+            (1, 1),
+        ] {
+            let on: Vec<u8> = (0..w * h)
+                .map(|i| {
+                    if i % 29 == 3 {
+                        255
+                    } else {
+                        ((i * 37 + i / 7) % 256) as u8
+                    }
+                })
+                .collect();
+            let off: Vec<u8> = (0..w * h).map(|i| ((i * 11) % 97) as u8).collect();
+            let (fon, foff) = (
+                GrayFrame::packed(&on, w, h).unwrap(),
+                GrayFrame::packed(&off, w, h).unwrap(),
+            );
+            let mut s = ThresholdScratch::default();
+            let sat = s.difference_half(&fon, &foff);
+            assert_eq!(sat, on.iter().filter(|&&v| v == 255).count(), "{w}x{h}");
+            let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
+            assert_eq!(s.size, (w2, h2));
+            assert_eq!((s.tiles_x, s.tiles_y), (w.div_ceil(TILE), h.div_ceil(TILE)));
+            for y2 in 0..h2 {
+                for x2 in 0..w2 {
+                    let px = |x: usize, y: usize| (x.min(w - 1), y.min(h - 1));
+                    let bin = [
+                        px(2 * x2, 2 * y2),
+                        px(2 * x2 + 1, 2 * y2),
+                        px(2 * x2, 2 * y2 + 1),
+                        px(2 * x2 + 1, 2 * y2 + 1),
+                    ];
+                    let sum: u32 = bin
+                        .iter()
+                        .map(|&(x, y)| u32::from(on[y * w + x].saturating_sub(off[y * w + x])))
+                        .sum();
+                    assert_eq!(
+                        u32::from(s.diff[y2 * w2 + x2]),
+                        (sum + 2) / 4,
+                        "{w}x{h} bin {x2},{y2}"
+                    );
+                    let saturated = bin.iter().any(|&(x, y)| on[y * w + x] == 255);
+                    assert_eq!(
+                        s.saturated_at(&fon, x2, y2),
+                        saturated,
+                        "{w}x{h} bin {x2},{y2}"
+                    );
+                }
+            }
+            for ty in 0..s.tiles_y {
+                for tx in 0..s.tiles_x {
+                    let ys = ty * HALF_TILE..((ty + 1) * HALF_TILE).min(h2);
+                    let xs = tx * HALF_TILE..((tx + 1) * HALF_TILE).min(w2);
+                    let px: Vec<u8> = ys
+                        .flat_map(|y| xs.clone().map(move |x| (y, x)))
+                        .map(|(y, x)| s.diff[y * w2 + x])
+                        .collect();
+                    let t = ty * s.tiles_x + tx;
+                    let total: u32 = px.iter().map(|&v| u32::from(v)).sum();
+                    assert_eq!(s.tile_min[t], *px.iter().min().unwrap(), "{w}x{h} {t}");
+                    assert_eq!(s.tile_max[t], *px.iter().max().unwrap(), "{w}x{h} {t}");
+                    assert_eq!(
+                        u32::from(s.tile_mean[t]),
+                        total.div_ceil(px.len() as u32),
+                        "{w}x{h} {t}"
+                    );
+                    let any_sat = (ty * TILE..((ty + 1) * TILE).min(h)).any(|y| {
+                        (tx * TILE..((tx + 1) * TILE).min(w)).any(|x| on[y * w + x] == 255)
+                    });
+                    assert_eq!(s.tile_saturated[t], any_sat, "{w}x{h} {t}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn half_resolution_runs_and_saturation_margin_are_in_bins() {
+        // The bar and block of `pixels_next_to_saturation_are_not_foreground`
+        // at half resolution: rows 10..13 are bins 5..=6, columns 5..30 bins
+        // 2..=14 (bin 2 holds columns 4 and 5: its mean, 95, is above the
+        // threshold), the block (columns 30..40) bins 15..=19.
+        let (w, h) = (48, 24);
+        let off = vec![10u8; w * h];
+        let mut on = off.clone();
+        for y in 10..13 {
+            for x in 5..30 {
+                on[y * w + x] = 200;
+            }
+        }
+        for y in 6..18 {
+            for x in 30..40 {
+                on[y * w + x] = 255;
+            }
+        }
+        let (fon, foff) = (
+            GrayFrame::packed(&on, w, h).unwrap(),
+            GrayFrame::packed(&off, w, h).unwrap(),
+        );
+        let mut s = ThresholdScratch::default();
+        assert_eq!(s.difference_half(&fon, &foff), 120);
+        let params = |margin| ThresholdParams {
+            min_contrast: 16,
+            min_value: 8,
+            fraction_256: 128,
+            saturation_margin: margin,
+        };
+        // A margin of one bin: the bar stops a bin short of the block.
+        s.binarize_half(params(1));
+        assert_eq!(
+            s.runs,
+            vec![Run {
+                y: 5,
+                x0: 3,
+                x1: 13
+            }]
+        );
+        // Without a margin only the saturated bins themselves go.
+        s.binarize_half(params(0));
+        assert_eq!(
+            s.runs,
+            vec![Run {
+                y: 5,
+                x0: 3,
+                x1: 14
+            }]
+        );
     }
 
     /// Random LED-on and LED-off frames of `w` x `h` with row stride
