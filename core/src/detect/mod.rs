@@ -195,9 +195,10 @@ pub enum Segmentation {
     /// Bins of 2 x 2 pixels, each the mean of its four differences (no
     /// further smoothing): a quarter of the pixels to threshold, run and
     /// label. Thresholds keep their tiles of 8 x 8 pixels, sizes
-    /// (`min_side_px`, `join_gap_px`, `saturation_margin_px`) are halved
-    /// rounding up, saturation is found at full resolution (a saturated
-    /// pixel marks its bin), and the quad and the frame thickness are
+    /// (`min_side_px`, `join_gap_px`) are halved rounding up, saturation
+    /// is found at full resolution and its margin kept in pixels (a bin
+    /// holding any pixel within `saturation_margin_px` of a saturated one
+    /// is never foreground), and the quad and the frame thickness are
     /// handed on in full-resolution pixels.
     HalfMean,
     /// As [`Segmentation::HalfMean`], but each bin the greatest of its four
@@ -528,8 +529,14 @@ impl Detector {
         let scaled = |v: u32| if half { v.div_ceil(2) } else { v };
         let t = Instant::now();
         self.output.saturated_px = match self.config.segmentation {
-            Segmentation::HalfMean => self.threshold.difference_half(on, off),
-            Segmentation::HalfMax => self.threshold.difference_half_max(on, off),
+            Segmentation::HalfMean => {
+                let margin = self.config.saturation_margin_px;
+                self.threshold.difference_half(on, off, margin)
+            }
+            Segmentation::HalfMax => {
+                let margin = self.config.saturation_margin_px;
+                self.threshold.difference_half_max(on, off, margin)
+            }
             Segmentation::Full => self.threshold.difference(on, off, self.config.smooth),
         };
         times.difference = t.elapsed();
@@ -539,7 +546,12 @@ impl Detector {
             min_contrast: self.config.min_contrast,
             min_value: self.config.min_value,
             fraction_256: (self.config.threshold_fraction.clamp(0.0, 1.0) * 256.0) as u16,
-            saturation_margin: scaled(u32::from(self.config.saturation_margin_px)) as u8,
+            // At half resolution the margin is in the marked bins already.
+            saturation_margin: if half {
+                0
+            } else {
+                self.config.saturation_margin_px
+            },
         };
         if half {
             self.threshold.binarize_half(params);

@@ -1,9 +1,3 @@
-// The bar and block of `pixels_next_to_saturation_are_not_foreground`
-// at half resolution. Only bin row 5 (rows 10 and 11) is all bar:
-// bin row 6 holds one bar row and bin 2 one bar column, so their
-// mean, 95, is half the bar's and not above the threshold (95,
-// halfway up). The bar is bins 3..=14 (columns 6..30), the block
-// (columns 30..40) bins 15..=19.
 //! Difference and local threshold: one pass builds the (on - off) image and
 //! per-tile minima and maxima, a second turns the pixels above their tile's
 //! threshold into horizontal runs.
@@ -111,6 +105,16 @@ pub struct ThresholdScratch {
     /// thresholds (254 per tile) that find them.
     sat_bits: Vec<u64>,
     sat_thr: Vec<u8>,
+    /// Half resolution only: `sat_bits` dilated along the row.
+    sat_dil: Vec<u64>,
+    /// Half resolution only: per bin, which of its pixels (bit `2 j + i`
+    /// for pixel `(2 x + i, 2 y + j)`) lie within the saturation margin.
+    sat_mask: Vec<u8>,
+    /// Half resolution only: the frame's height in pixels.
+    full_height: usize,
+    /// Half resolution only: the saturation margin of the last pass, in
+    /// full-resolution pixels.
+    sat_margin_px: usize,
     /// Half resolution only: the tile reduction's column pairs and fours
     /// (see `reduce_half_tiles`).
     pair_min: Vec<u8>,
@@ -161,20 +165,72 @@ impl ThresholdScratch {
     /// (each clamped at 0) rounded to nearest (a last row or column of an
     /// odd size repeats itself), with the tile extrema and means over
     /// `HALF_TILE` x `HALF_TILE` bins (the frame's `TILE` x `TILE` pixels)
-    /// and the saturated pixels found at full resolution: each marks its
-    /// bin in `sat_bins` and its tile. No smoothing: the bin mean halves
+    /// and the saturated pixels found at full resolution: each marks the
+    /// bins (in `sat_bins`) and tiles holding pixels within `margin_px` of
+    /// it (binarize them with no margin in bins). No smoothing: the bin mean halves
     /// the noise as the 3 x 3 box cuts it by three. Returns the number of
     /// saturated pixels of the LED-on frame.
-    pub fn difference_half(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> usize {
+    pub fn difference_half(
+        &mut self,
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+        margin_px: u8,
+    ) -> usize {
+        self.sat_margin_px = usize::from(margin_px);
         #[cfg(target_arch = "x86_64")]
-        if let Some(avx2) = super::simd::Avx2::detect() {
+        let saturated = if let Some(avx2) = super::simd::Avx2::detect() {
             // SAFETY: the CPU has AVX2: `avx2` exists.
             #[allow(unsafe_code)]
-            return unsafe { self.difference_half_avx2(avx2, on, off) };
-        }
-        self.difference_half_pass(on, |r0, r1, out| {
+            unsafe {
+                self.difference_half_avx2(avx2, on, off)
+            }
+        } else {
+            self.difference_half_pass(on, |r0, r1, out| {
+                super::simd::pool_tail(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out, 0)
+            })
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let saturated = self.difference_half_pass(on, |r0, r1, out| {
             super::simd::pool_tail(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out, 0)
-        })
+        });
+        self.remean_masked_bins(on, off);
+        saturated
+    }
+
+    /// Each bin partly within the saturation margin becomes the mean of
+    /// its pixels outside it (rounded to nearest, as the pool rounds): a
+    /// bin is left out of the foreground only when all its pixels are, so
+    /// the masked area is the full-resolution margin's, to the pixel, and
+    /// a ring beside a lamp keeps its pixels beyond the margin. The tile
+    /// statistics keep the pooled values, as at full resolution they keep
+    /// every pixel.
+    fn remean_masked_bins(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) {
+        let (w, h) = (on.width(), on.height());
+        let w2 = self.size.0;
+        for &y2 in &self.sat_rows {
+            let rows = [2 * y2, (2 * y2 + 1).min(h - 1)];
+            for x2 in 0..w2 {
+                let mask = self.sat_mask[y2 * w2 + x2];
+                if mask == 0 || self.sat_bins[y2 * w2 + x2] == u8::MAX {
+                    continue;
+                }
+                let cols = [2 * x2, (2 * x2 + 1).min(w - 1)];
+                let (mut sum, mut count) = (0u32, 0u32);
+                for (j, &y) in rows.iter().enumerate() {
+                    for (i, &x) in cols.iter().enumerate() {
+                        // A clamped pixel has its original's bit.
+                        let bit = 2 * (y - 2 * y2) + (x - 2 * x2);
+                        debug_assert!(i + 2 * j >= bit);
+                        if mask & (1 << bit) == 0 {
+                            sum += u32::from(on.at(x, y).saturating_sub(off.at(x, y)));
+                            count += 1;
+                        }
+                    }
+                }
+                // A clamped edge pixel counts twice, as in the pool.
+                self.diff[y2 * w2 + x2] = ((sum + count / 2) / count.max(1)) as u8;
+            }
+        }
     }
 
     /// [`Self::difference_half`] of variant 2 (`Segmentation::HalfMax`):
@@ -182,7 +238,13 @@ impl ThresholdScratch {
     /// [`Self::difference`], then each bin the greatest of its four
     /// smoothed pixels (a thin frame keeps its peak), with the same tiles
     /// and saturation flags as [`Self::difference_half`].
-    pub fn difference_half_max(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> usize {
+    pub fn difference_half_max(
+        &mut self,
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+        margin_px: u8,
+    ) -> usize {
+        self.sat_margin_px = usize::from(margin_px);
         let saturated = self.difference(on, off, true);
         // The smoothed image moves aside; the bins go to the other buffer.
         let full = std::mem::take(&mut self.diff);
@@ -232,6 +294,7 @@ impl ThresholdScratch {
         let (w, h) = (on.width(), on.height());
         let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
         self.tile = HALF_TILE;
+        self.full_height = h;
         let (tx, ty) = (w2.div_ceil(HALF_TILE), h2.div_ceil(HALF_TILE));
         (self.tiles_x, self.tiles_y) = (tx, ty);
         self.diff.resize(w2 * h2, 0);
@@ -239,11 +302,14 @@ impl ThresholdScratch {
         if self.size != (w2, h2) || self.sat_bins.len() != w2 * h2 {
             self.sat_bins.clear();
             self.sat_bins.resize(w2 * h2, 0);
+            self.sat_mask.clear();
+            self.sat_mask.resize(w2 * h2, 0);
             self.sat_rows.clear();
         }
         self.size = (w2, h2);
         for &y2 in &self.sat_rows {
             self.sat_bins[y2 * w2..(y2 + 1) * w2].fill(0);
+            self.sat_mask[y2 * w2..(y2 + 1) * w2].fill(0);
         }
         self.sat_rows.clear();
         self.tile_min.resize(tx * ty, 0);
@@ -263,10 +329,9 @@ impl ThresholdScratch {
             let (a0, a1) = (on.row(r0), on.row(r1));
             let out = &mut self.diff[y2 * w2..(y2 + 1) * w2];
             if pool(r0, r1, out) == u8::MAX {
-                self.sat_rows.push(y2);
-                saturated += self.flag_saturated_half(y2, a0);
+                saturated += self.flag_saturated_half(r0, a0);
                 if r1 != r0 {
-                    saturated += self.flag_saturated_half(y2, a1);
+                    saturated += self.flag_saturated_half(r1, a1);
                 }
             }
             let d = &self.diff[y2 * w2..(y2 + 1) * w2];
@@ -336,37 +401,80 @@ impl ThresholdScratch {
         }
     }
 
-    /// Marks the bins (in `sat_bins`) and tiles of half-resolution row `y2`
-    /// holding saturated pixels of the full-resolution LED-on row `a`;
-    /// their count. The row's saturated pixels become bits first (one
-    /// compare per 32 pixels, as the foreground bits), so that only words
-    /// holding some are visited, and those bit by bit of their bin pairs.
+    /// Marks the bins (in `sat_bins`) and tiles near the saturated pixels
+    /// of full-resolution LED-on row `r` (`a`); their count. A bin is
+    /// marked if any of its pixels lies within `sat_margin_px` (Chebyshev)
+    /// of a saturated pixel: the full-resolution margin, to the pixel, only
+    /// rounded out to whole bins (a margin of whole bins around each
+    /// saturated pixel's bin would mask six pixels for one, a ring's side
+    /// beside a lamp). The row's saturated pixels become bits first (one
+    /// compare per 32 pixels, as the foreground bits), are dilated along
+    /// the row a pixel a step, and mark the bin rows within the margin.
     #[inline(always)]
-    fn flag_saturated_half(&mut self, y2: usize, a: &[u8]) -> usize {
+    fn flag_saturated_half(&mut self, r: usize, a: &[u8]) -> usize {
         let w2 = self.size.0;
+        let margin = self.sat_margin_px;
         self.sat_thr.resize(a.len().div_ceil(TILE), u8::MAX - 1);
         self.sat_bits.resize(a.len().div_ceil(64), 0);
         super::simd::bits_above(a, &self.sat_thr, &mut self.sat_bits);
-        let t0 = (y2 / HALF_TILE) * self.tiles_x;
-        let bins = &mut self.sat_bins[y2 * w2..(y2 + 1) * w2];
-        let mut count = 0;
-        for (k, &word) in self.sat_bits.iter().enumerate() {
-            if word == 0 {
-                continue;
+        let count: usize = self.sat_bits.iter().map(|w| w.count_ones() as usize).sum();
+        if count == 0 {
+            return 0;
+        }
+        let words = self.sat_bits.len();
+        self.sat_dil.clear();
+        self.sat_dil.extend_from_slice(&self.sat_bits);
+        for _ in 0..margin {
+            // Each word with its neighbours' adjacent bits, as they were
+            // before this step.
+            let mut below = 0u64;
+            for k in 0..words {
+                let word = self.sat_dil[k];
+                let above = if k + 1 < words {
+                    self.sat_dil[k + 1] & 1
+                } else {
+                    0
+                };
+                self.sat_dil[k] = word | (word << 1) | below | (word >> 1) | (above << 63);
+                below = word >> 63;
             }
-            count += word.count_ones() as usize;
-            // Each of the word's eight tiles.
-            for t in 0..8 {
-                if (word >> (8 * t)) & 0xff != 0 {
-                    self.tile_saturated[t0 + k * 8 + t] = true;
+        }
+        // No bit for a pixel beyond the row's end.
+        let w = a.len();
+        if w % 64 != 0 {
+            self.sat_dil[words - 1] &= (1u64 << (w % 64)) - 1;
+        }
+        let (h, tx) = (self.full_height, self.tiles_x);
+        for y in r.saturating_sub(margin)..=(r + margin).min(h - 1) {
+            let y2 = y / 2;
+            // Rows come in order, so a row is recorded once.
+            if self.sat_rows.last().is_none_or(|&l| l < y2) {
+                self.sat_rows.push(y2);
+            }
+            // The bin's pixels: bit 2 j + i for pixel (2 x2 + i, 2 y2 + j);
+            // a last odd row or column is its bin's only one.
+            let (row_bit, full_rows) = (2 * (y % 2), if 2 * y2 + 1 < h { 0b11 } else { 0b01 });
+            let bins = &mut self.sat_bins[y2 * w2..(y2 + 1) * w2];
+            let masks = &mut self.sat_mask[y2 * w2..(y2 + 1) * w2];
+            let t0 = (y2 / HALF_TILE) * tx;
+            for (k, &word) in self.sat_dil.iter().enumerate() {
+                let mut bits = word;
+                while bits != 0 {
+                    let x = k * 64 + bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    let x2 = x / 2;
+                    masks[x2] |= 1 << (row_bit + x % 2);
+                    let cols = if 2 * x2 + 1 < w { 0b11 } else { 0b01 };
+                    let full = if full_rows == 0b11 {
+                        cols | (cols << 2)
+                    } else {
+                        cols
+                    };
+                    if masks[x2] == full {
+                        bins[x2] = u8::MAX;
+                        self.tile_saturated[t0 + x2 / HALF_TILE] = true;
+                    }
                 }
-            }
-            // A bit per bin: its pair's lower bit.
-            let mut pairs = (word | (word >> 1)) & 0x5555_5555_5555_5555;
-            while pairs != 0 {
-                let pos = pairs.trailing_zeros() as usize;
-                pairs &= pairs - 1;
-                bins[(k * 64 + pos) / 2] = u8::MAX;
             }
         }
         count
@@ -1105,69 +1213,94 @@ mod tests {
                 GrayFrame::packed(&off, w, h).unwrap(),
             );
             let mut s = ThresholdScratch::default();
-            let sat = s.difference_half(&fon, &foff);
-            assert_eq!(sat, on.iter().filter(|&&v| v == 255).count(), "{w}x{h}");
-            let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
-            assert_eq!(s.size, (w2, h2));
-            assert_eq!((s.tiles_x, s.tiles_y), (w.div_ceil(TILE), h.div_ceil(TILE)));
-            for y2 in 0..h2 {
-                for x2 in 0..w2 {
-                    let px = |x: usize, y: usize| (x.min(w - 1), y.min(h - 1));
-                    let bin = [
-                        px(2 * x2, 2 * y2),
-                        px(2 * x2 + 1, 2 * y2),
-                        px(2 * x2, 2 * y2 + 1),
-                        px(2 * x2 + 1, 2 * y2 + 1),
-                    ];
-                    let sum: u32 = bin
-                        .iter()
-                        .map(|&(x, y)| u32::from(on[y * w + x].saturating_sub(off[y * w + x])))
-                        .sum();
-                    assert_eq!(
-                        u32::from(s.diff[y2 * w2 + x2]),
-                        (sum + 2) / 4,
-                        "{w}x{h} bin {x2},{y2}"
-                    );
-                    let saturated = bin.iter().any(|&(x, y)| on[y * w + x] == 255);
-                    assert_eq!(
-                        s.saturated_at(&fon, x2, y2),
-                        saturated,
-                        "{w}x{h} bin {x2},{y2}"
-                    );
+            for margin in [1u8, 0, 2] {
+                let m = usize::from(margin);
+                let sat = s.difference_half(&fon, &foff, margin);
+                assert_eq!(sat, on.iter().filter(|&&v| v == 255).count(), "{w}x{h}");
+                // Within the margin (Chebyshev) of a saturated pixel.
+                let near = |x: usize, y: usize| {
+                    (y.saturating_sub(m)..=(y + m).min(h - 1)).any(|sy| {
+                        (x.saturating_sub(m)..=(x + m).min(w - 1)).any(|sx| on[sy * w + sx] == 255)
+                    })
+                };
+                let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
+                assert_eq!(s.size, (w2, h2));
+                // The bins as pooled, before the masked pixels are left out.
+                let mut pooled = vec![0u8; w2 * h2];
+                assert_eq!((s.tiles_x, s.tiles_y), (w.div_ceil(TILE), h.div_ceil(TILE)));
+                for y2 in 0..h2 {
+                    for x2 in 0..w2 {
+                        let px = |x: usize, y: usize| (x.min(w - 1), y.min(h - 1));
+                        let bin = [
+                            px(2 * x2, 2 * y2),
+                            px(2 * x2 + 1, 2 * y2),
+                            px(2 * x2, 2 * y2 + 1),
+                            px(2 * x2 + 1, 2 * y2 + 1),
+                        ];
+                        let d = |&(x, y): &(usize, usize)| {
+                            u32::from(on[y * w + x].saturating_sub(off[y * w + x]))
+                        };
+                        let sum: u32 = bin.iter().map(d).sum();
+                        pooled[y2 * w2 + x2] = ((sum + 2) / 4) as u8;
+                        // A partly masked bin: the mean of its other pixels (a
+                        // clamped pixel counted as often as it appears).
+                        let outside: Vec<u32> =
+                            bin.iter().filter(|&&(x, y)| !near(x, y)).map(d).collect();
+                        let n = outside.len() as u32;
+                        let expected = if n == 0 || n == 4 {
+                            (sum + 2) / 4
+                        } else {
+                            (outside.iter().sum::<u32>() + n / 2) / n
+                        };
+                        assert_eq!(
+                            u32::from(s.diff[y2 * w2 + x2]),
+                            expected,
+                            "{w}x{h} margin {m} bin {x2},{y2}"
+                        );
+                        let saturated = bin.iter().all(|&(x, y)| near(x, y));
+                        assert_eq!(
+                            s.saturated_at(&fon, x2, y2),
+                            saturated,
+                            "{w}x{h} margin {m} bin {x2},{y2}"
+                        );
+                    }
                 }
-            }
-            for ty in 0..s.tiles_y {
-                for tx in 0..s.tiles_x {
-                    let ys = ty * HALF_TILE..((ty + 1) * HALF_TILE).min(h2);
-                    let xs = tx * HALF_TILE..((tx + 1) * HALF_TILE).min(w2);
-                    let px: Vec<u8> = ys
-                        .flat_map(|y| xs.clone().map(move |x| (y, x)))
-                        .map(|(y, x)| s.diff[y * w2 + x])
-                        .collect();
-                    let t = ty * s.tiles_x + tx;
-                    let total: u32 = px.iter().map(|&v| u32::from(v)).sum();
-                    assert_eq!(s.tile_min[t], *px.iter().min().unwrap(), "{w}x{h} {t}");
-                    assert_eq!(s.tile_max[t], *px.iter().max().unwrap(), "{w}x{h} {t}");
-                    assert_eq!(
-                        u32::from(s.tile_mean[t]),
-                        total.div_ceil(px.len() as u32),
-                        "{w}x{h} {t}"
-                    );
-                    let any_sat = (ty * TILE..((ty + 1) * TILE).min(h)).any(|y| {
-                        (tx * TILE..((tx + 1) * TILE).min(w)).any(|x| on[y * w + x] == 255)
-                    });
-                    assert_eq!(s.tile_saturated[t], any_sat, "{w}x{h} {t}");
+                for ty in 0..s.tiles_y {
+                    for tx in 0..s.tiles_x {
+                        let ys = ty * HALF_TILE..((ty + 1) * HALF_TILE).min(h2);
+                        let xs = tx * HALF_TILE..((tx + 1) * HALF_TILE).min(w2);
+                        let px: Vec<u8> = ys
+                            .flat_map(|y| xs.clone().map(move |x| (y, x)))
+                            .map(|(y, x)| pooled[y * w2 + x])
+                            .collect();
+                        let t = ty * s.tiles_x + tx;
+                        let total: u32 = px.iter().map(|&v| u32::from(v)).sum();
+                        assert_eq!(s.tile_min[t], *px.iter().min().unwrap(), "{w}x{h} {t}");
+                        assert_eq!(s.tile_max[t], *px.iter().max().unwrap(), "{w}x{h} {t}");
+                        assert_eq!(
+                            u32::from(s.tile_mean[t]),
+                            total.div_ceil(px.len() as u32),
+                            "{w}x{h} {t}"
+                        );
+                        let any_sat = (ty * HALF_TILE..((ty + 1) * HALF_TILE).min(h2)).any(|y2| {
+                            (tx * HALF_TILE..((tx + 1) * HALF_TILE).min(w2))
+                                .any(|x2| s.saturated_at(&fon, x2, y2))
+                        });
+                        assert_eq!(s.tile_saturated[t], any_sat, "{w}x{h} margin {m} {t}");
+                    }
                 }
             }
         }
     }
 
     #[test]
-    fn half_resolution_runs_and_saturation_margin_are_in_bins() {
+    fn half_resolution_saturation_margin_is_in_pixels_rounded_out_to_bins() {
         // The bar and block of `pixels_next_to_saturation_are_not_foreground`
-        // at half resolution: rows 10..13 are bins 5..=6, columns 5..30 bins
-        // 2..=14 (bin 2 holds columns 4 and 5: its mean, 95, is above the
-        // threshold), the block (columns 30..40) bins 15..=19.
+        // at half resolution. Only bin row 5 (rows 10 and 11) is all bar:
+        // bin row 6 holds one bar row and bin 2 one bar column, so their
+        // mean, 95, is half the bar's and not above the threshold (95,
+        // halfway up). The bar is bins 3..=14 (columns 6..30), the block
+        // (columns 30..40) bins 15..=19.
         let (w, h) = (48, 24);
         let off = vec![10u8; w * h];
         let mut on = off.clone();
@@ -1186,33 +1319,30 @@ mod tests {
             GrayFrame::packed(&off, w, h).unwrap(),
         );
         let mut s = ThresholdScratch::default();
-        assert_eq!(s.difference_half(&fon, &foff), 120);
-        let params = |margin| ThresholdParams {
+        let params = ThresholdParams {
             min_contrast: 16,
             min_value: 8,
             fraction_256: 128,
-            saturation_margin: margin,
+            saturation_margin: 0,
         };
-        // A margin of one bin: the bar stops a bin short of the block.
-        s.binarize_half(params(1));
-        assert_eq!(
-            s.runs,
-            vec![Run {
-                y: 5,
-                x0: 3,
-                x1: 13
-            }]
-        );
-        // Without a margin only the saturated bins themselves go.
-        s.binarize_half(params(0));
-        assert_eq!(
-            s.runs,
-            vec![Run {
-                y: 5,
-                x0: 3,
-                x1: 14
-            }]
-        );
+        // The margin is in pixels: a bin goes only when all its pixels lie
+        // within it, and a bin partly within it is the mean of the others.
+        // One pixel (the default) reaches column 29, so bin 14 (columns 28
+        // and 29) reads column 28 alone and stays; two take bin 14 whole;
+        // three leave column 26 to bin 13, four take it.
+        for (margin, last) in [(1u8, 14u16), (0, 14), (2, 13), (3, 13), (4, 12)] {
+            assert_eq!(s.difference_half(&fon, &foff, margin), 120);
+            s.binarize_half(params);
+            assert_eq!(
+                s.runs,
+                vec![Run {
+                    y: 5,
+                    x0: 3,
+                    x1: last
+                }],
+                "margin {margin}"
+            );
+        }
     }
 
     /// Random LED-on and LED-off frames of `w` x `h` with row stride
