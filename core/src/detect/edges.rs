@@ -379,9 +379,12 @@ impl EdgeScratch {
         // Follow the straight ideal line, so the curved image of the edge
         // is tracked through the distortion: the scanlines' points on it,
         // their pixels and Jacobians, lane by lane.
+        // Scanline s at the fraction (margin + (s + 1/2) spacing) / length
+        // of the side, without a division a scanline.
         let [qx, qy] = &mut lanes.near.ideal;
+        let (spacing, per_px) = ((len_px - 2.0 * margin) / samples as f64, 1.0 / len_px);
         for s in 0..samples {
-            let f = (margin + (len_px - 2.0 * margin) * (s as f64 + 0.5) / samples as f64) / len_px;
+            let f = (margin + spacing * (s as f64 + 0.5)) * per_px;
             (qx[s], qy[s]) = (a.x + (b.x - a.x) * f, a.y + (b.y - a.y) * f);
         }
         lens.to_pixel_jacobian_batch(&mut lanes.near, samples);

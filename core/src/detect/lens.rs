@@ -82,14 +82,20 @@ impl NearBatch {
     }
 }
 
-/// `j^-1 e` for a 2 x 2 Jacobian, or `None` where it is singular.
+/// `j^-1 e` for a 2 x 2 Jacobian, or `None` where it is singular. One
+/// division (the determinant's reciprocal), as the batch's lanes take it:
+/// the edge stage maps a point a scanline through this twice.
 #[inline]
 fn solve2(j: &Matrix2<f64>, e: Vector2<f64>) -> Option<Vector2<f64>> {
     let det = j.m11 * j.m22 - j.m12 * j.m21;
     if det.abs() < 1e-12 {
         return None;
     }
-    Some(Vector2::new(j.m22 * e.x - j.m12 * e.y, j.m11 * e.y - j.m21 * e.x) / det)
+    let inv = 1.0 / det;
+    Some(Vector2::new(
+        (j.m22 * e.x - j.m12 * e.y) * inv,
+        (j.m11 * e.y - j.m21 * e.x) * inv,
+    ))
 }
 
 /// One Newton step of `distort(p) = target` (normalized coordinates) from
@@ -187,15 +193,18 @@ impl Lens {
             return Some(px.coords);
         };
         let dp = px - near_px;
+        // Reciprocals of the focal lengths, as the batch takes them.
+        let (ifx, ify) = (1.0 / cam.fx, 1.0 / cam.fy);
         let step = if dp.norm_squared() > 64.0 {
             None
         } else {
-            solve2(jac, Vector2::new(dp.x / cam.fx, dp.y / cam.fy))
+            solve2(jac, Vector2::new(dp.x * ifx, dp.y * ify))
         };
         let Some(step) = step else {
             return self.to_ideal(px);
         };
-        newton_step(cam, near + step, cam.pixel_to_normalized(px))
+        let target = Vector2::new((px.x - cam.cx) * ifx, (px.y - cam.cy) * ify);
+        newton_step(cam, near + step, target)
     }
 
     /// Pixel position of ideal coordinates and the distortion's Jacobian
@@ -272,16 +281,20 @@ impl Lens {
             start_jac: [j11, j12, j22],
             outcome,
         } = batch;
+        // One division a lane: the reciprocals of the focal lengths are
+        // taken once, and the determinant's once a lane.
+        let (ifx, ify) = (1.0 / cam.fx, 1.0 / cam.fy);
         for i in 0..n {
             let (dpx, dpy) = (px_x[i] - nx[i], px_y[i] - ny[i]);
             let far = dpx * dpx + dpy * dpy > 64.0;
-            let (ex, ey) = (dpx / cam.fx, dpy / cam.fy);
+            let (ex, ey) = (dpx * ifx, dpy * ify);
             let det = m11[i] * m22[i] - m12[i] * m12[i];
             let singular = det.abs() < 1e-12;
-            sx[i] = x[i] + (m22[i] * ex - m12[i] * ey) / det;
-            sy[i] = y[i] + (m11[i] * ey - m12[i] * ex) / det;
-            tx[i] = (px_x[i] - cam.cx) / cam.fx;
-            ty[i] = (px_y[i] - cam.cy) / cam.fy;
+            let inv = 1.0 / det;
+            sx[i] = x[i] + (m22[i] * ex - m12[i] * ey) * inv;
+            sy[i] = y[i] + (m11[i] * ey - m12[i] * ex) * inv;
+            tx[i] = (px_x[i] - cam.cx) * ifx;
+            ty[i] = (px_y[i] - cam.cy) * ify;
             outcome[i] = u8::from(far | singular);
         }
         cam.dist.distort_with_jacobian_lanes(
@@ -296,8 +309,9 @@ impl Lens {
             let (ex, ey) = (dx[i] - tx[i], dy[i] - ty[i]);
             let det = j11[i] * j22[i] - j12[i] * j12[i];
             let singular = det.abs() < 1e-12;
-            sx[i] -= (j22[i] * ex - j12[i] * ey) / det;
-            sy[i] -= (j11[i] * ey - j12[i] * ex) / det;
+            let inv = 1.0 / det;
+            sx[i] -= (j22[i] * ex - j12[i] * ey) * inv;
+            sy[i] -= (j11[i] * ey - j12[i] * ex) * inv;
             outcome[i] |= 2 * u8::from(singular);
         }
         // (No Option in between: built on the stack from two halves and

@@ -84,8 +84,10 @@ pub fn hull(c: &Component, runs: &[Run], scratch: &mut HullScratch, out: &mut Ve
     // order are those of the chain over all points.
     let stack = &mut scratch.stack;
     stack.clear();
+    // `pts.len()` is even, so `last` is odd: the right points of the
+    // middle levels are the odd indices 3..last - 1, the left ones the
+    // even indices 2..last - 1. Both chains visit only their own side.
     let last = pts.len() - 1;
-    let middle = |k: usize| k >= 2 && k < last - 1;
     let add = |stack: &mut Vec<[i32; 2]>, bottom: usize, p: [i32; 2]| {
         while let [.., o, a] = stack[..] {
             if stack.len() < bottom || cross2(o, a, p) > 0 {
@@ -95,17 +97,20 @@ pub fn hull(c: &Component, runs: &[Run], scratch: &mut HullScratch, out: &mut Ve
         }
         stack.push(p);
     };
-    for (k, &p) in pts.iter().enumerate() {
-        if !(middle(k) && k % 2 == 0) {
-            add(stack, 2, p);
-        }
+    add(stack, 2, pts[0]);
+    add(stack, 2, pts[1]);
+    for &p in pts[(last - 1).min(3)..last - 1].iter().step_by(2) {
+        add(stack, 2, p);
     }
+    add(stack, 2, pts[last - 1]);
+    add(stack, 2, pts[last]);
     let lower = stack.len() + 1;
-    for (k, &p) in pts.iter().enumerate().rev().skip(1) {
-        if !(middle(k) && k % 2 == 1) {
-            add(stack, lower, p);
-        }
+    add(stack, lower, pts[last - 1]);
+    for &p in pts[2..last - 1].iter().step_by(2).rev() {
+        add(stack, lower, p);
     }
+    add(stack, lower, pts[1]);
+    add(stack, lower, pts[0]);
     stack.pop();
     out.extend(stack.iter().map(|&p| halved(p)));
 }
