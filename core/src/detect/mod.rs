@@ -596,15 +596,25 @@ impl Detector {
                 .refine(&quad, thickness, &img, &self.lens, &params);
             // A lamp over a corner cuts it off the ring (its pixels are no
             // foreground): the quad then misses the hidden corner, and the
-            // two sides through it fail. Try once more with the corner where
-            // those sides, extended, meet.
-            if matches!(fit, Err(EdgeFailure::TooFewPoints { .. }))
-                && self.near_saturation(comp.bbox)
-            {
+            // two sides through it fail, or (when enough of their
+            // scanlines still find the edge) fit lines pulled towards the
+            // cut. Try once more with the corner where those sides,
+            // extended, meet, and keep that fit if the first failed or is
+            // less sharp at its worst corner.
+            let may_retry = matches!(fit, Ok(_) | Err(EdgeFailure::TooFewPoints { .. }));
+            if may_retry && self.near_saturation(comp.bbox) {
                 if let Some(q) = quad::uncut_corner(&quad, &self.hull_out, 2.5) {
                     let q = quad::order_quad(q);
                     if let Ok(f) = self.edges.refine(&q, thickness, &img, &self.lens, &params) {
-                        fit = Ok(f);
+                        let worst =
+                            |f: &edges::EdgeFit| f.sigma_px.iter().fold(0.0f64, |m, &s| m.max(s));
+                        let sharper = match &fit {
+                            Ok(first) => worst(&f) < worst(first),
+                            Err(_) => true,
+                        };
+                        if sharper {
+                            fit = Ok(f);
+                        }
                     }
                 }
             }

@@ -125,3 +125,31 @@ fn the_camera_files_gamma_linearizes_the_edges() {
         "{assumed:?} vs {told:?}"
     );
 }
+
+#[test]
+fn a_corner_under_a_lamp_rim_is_put_where_its_sides_meet() {
+    // Hostile frame 90, seed 1: a lamp's rim covers one corner of marker
+    // 458. The quad from the cut ring misses the corner, yet enough of
+    // both sides' scanlines find an edge for a first fit, its lines
+    // pulled towards the cut (4.3 px off). The sides extended to where
+    // they meet give the sharper fit, which is kept.
+    let scene = Scene::builtin("hostile").expect("built-in scene");
+    let mut detector = detector_for(&scene);
+    let pair = scene.render_pair(90, 1).expect("render");
+    let truth = pair
+        .truth
+        .markers
+        .iter()
+        .find(|m| m.id == 458)
+        .expect("marker 458 in view");
+    let out = detect(&mut detector, &pair).expect("detect");
+    let found = out
+        .detections
+        .iter()
+        .find(|d| d.id == 458)
+        .expect("marker 458 detected");
+    for (c, t) in found.corners_px.iter().zip(&truth.corners_px) {
+        let err = ((c.x - t[0]).powi(2) + (c.y - t[1]).powi(2)).sqrt();
+        assert!(err < 1.0, "corner {c:?} is {err:.2} px from {t:?}");
+    }
+}
