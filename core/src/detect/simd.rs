@@ -342,15 +342,26 @@ impl Avx2 {
     /// columns `2i, 2i + 1` of the rows `on0`/`off0` and `on1`/`off1`,
     /// rounded to nearest (`(sum + 2) >> 2`); a last bin of one column (odd
     /// width) takes its column twice. Returns the brightest pixel of `on0`
-    /// and `on1`. All four rows must be equally long, `out` hold
+    /// and `on1`, and folds the bins into `cols` (see [`BinColumns`]).
+    /// All four rows must be equally long, `out` and `cols`' slices hold
     /// `on0.len().div_ceil(2)` bins.
-    pub fn pool_rows(self, on0: &[u8], off0: &[u8], on1: &[u8], off1: &[u8], out: &mut [u8]) -> u8 {
+    pub fn pool_rows(
+        self,
+        on0: &[u8],
+        off0: &[u8],
+        on1: &[u8],
+        off1: &[u8],
+        out: &mut [u8],
+        cols: &mut BinColumns<'_>,
+    ) -> u8 {
         let w = on0.len();
+        let bins = w.div_ceil(2);
         assert!(off0.len() == w && on1.len() == w && off1.len() == w);
-        assert!(out.len() >= w.div_ceil(2));
+        assert!(out.len() >= bins);
+        assert!(cols.min.len() >= bins && cols.max.len() >= bins && cols.sum.len() >= bins);
         // SAFETY: `self` proves the CPU has AVX2; the sizes are checked just
         // above.
-        unsafe { pool_rows_avx2(on0, off0, on1, off1, out) }
+        unsafe { pool_rows_avx2(on0, off0, on1, off1, out, cols) }
     }
 
     /// One tile row of the 3 x 3 box-smoothed difference and its tiles'
@@ -383,20 +394,43 @@ impl Avx2 {
     }
 }
 
+/// The running column-wise extrema and sums of a tile row of bins, one
+/// entry a bin column, which [`Avx2::pool_rows`] and [`pool_tail`] fold
+/// each row of bins into as they write it (the tile statistics of the
+/// half-resolution pass, without a second sweep over the row).
+pub struct BinColumns<'a> {
+    /// Least bin so far, per column.
+    pub min: &'a mut [u8],
+    /// Greatest bin so far, per column.
+    pub max: &'a mut [u8],
+    /// Sum of the bins so far, per column (at most 257 rows of 255).
+    pub sum: &'a mut [u16],
+}
+
 /// [`Avx2::pool_rows`], 64 columns (32 bins) a step: the two rows'
 /// differences, their column pairs summed by a multiply-add against ones,
-/// the rows added, rounded, shifted and packed back to bytes.
+/// the rows added, rounded, shifted and packed back to bytes; the bins
+/// folded into the columns' extrema (bytes) and sums (the 16-bit bins
+/// before the pack, already in column order).
 ///
 /// # Safety
 /// The CPU must have AVX2, and the sizes must be as [`Avx2::pool_rows`]
 /// checks.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn pool_rows_avx2(on0: &[u8], off0: &[u8], on1: &[u8], off1: &[u8], out: &mut [u8]) -> u8 {
+unsafe fn pool_rows_avx2(
+    on0: &[u8],
+    off0: &[u8],
+    on1: &[u8],
+    off1: &[u8],
+    out: &mut [u8],
+    cols: &mut BinColumns<'_>,
+) -> u8 {
     use std::arch::x86_64::{
         __m256i, _mm256_add_epi16, _mm256_loadu_si256, _mm256_maddubs_epi16, _mm256_max_epu8,
-        _mm256_packus_epi16, _mm256_permute4x64_epi64, _mm256_set1_epi8, _mm256_set1_epi16,
-        _mm256_setzero_si256, _mm256_srli_epi16, _mm256_storeu_si256, _mm256_subs_epu8,
+        _mm256_min_epu8, _mm256_packus_epi16, _mm256_permute4x64_epi64, _mm256_set1_epi8,
+        _mm256_set1_epi16, _mm256_setzero_si256, _mm256_srli_epi16, _mm256_storeu_si256,
+        _mm256_subs_epu8,
     };
     const COLS: usize = 2 * STEP;
     let w = on0.len();
@@ -428,7 +462,18 @@ unsafe fn pool_rows_avx2(on0: &[u8], off0: &[u8], on1: &[u8], off1: &[u8], out: 
             // The pack interleaves the 128-bit lanes: put them back in order.
             let packed =
                 _mm256_permute4x64_epi64(_mm256_packus_epi16(sums[0], sums[1]), 0b11_01_10_00);
-            _mm256_storeu_si256(out.as_mut_ptr().add(x / 2).cast::<__m256i>(), packed);
+            let b = x / 2;
+            _mm256_storeu_si256(out.as_mut_ptr().add(b).cast::<__m256i>(), packed);
+            // The same bins into the columns: `cols`' slices are as long
+            // as `out` (checked by `pool_rows`).
+            let mn = cols.min.as_mut_ptr().add(b).cast::<__m256i>();
+            _mm256_storeu_si256(mn, _mm256_min_epu8(_mm256_loadu_si256(mn), packed));
+            let mx = cols.max.as_mut_ptr().add(b).cast::<__m256i>();
+            _mm256_storeu_si256(mx, _mm256_max_epu8(_mm256_loadu_si256(mx), packed));
+            for (h, &bins) in sums.iter().enumerate() {
+                let sm = cols.sum.as_mut_ptr().add(b + 16 * h).cast::<__m256i>();
+                _mm256_storeu_si256(sm, _mm256_add_epi16(_mm256_loadu_si256(sm), bins));
+            }
         }
         x += COLS;
     }
@@ -436,18 +481,19 @@ unsafe fn pool_rows_avx2(on0: &[u8], off0: &[u8], on1: &[u8], off1: &[u8], out: 
     // SAFETY: `lanes` is 32 bytes.
     unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast::<__m256i>(), top) };
     let top = lanes.iter().fold(0u8, |m, &v| m.max(v));
-    top.max(pool_tail(on0, off0, on1, off1, out, whole))
+    top.max(pool_tail(on0, off0, on1, off1, out, cols, whole))
 }
 
 /// Bins of columns `from..` of [`Avx2::pool_rows`] (and of the portable
-/// pass), one at a time; `from` must be even. Returns the brightest LED-on
-/// pixel of those columns.
+/// pass), one at a time, folded into `cols` as well; `from` must be even.
+/// Returns the brightest LED-on pixel of those columns.
 pub fn pool_tail(
     on0: &[u8],
     off0: &[u8],
     on1: &[u8],
     off1: &[u8],
     out: &mut [u8],
+    cols: &mut BinColumns<'_>,
     from: usize,
 ) -> u8 {
     let w = on0.len();
@@ -457,7 +503,11 @@ pub fn pool_tail(
         let x1 = (x + 1).min(w - 1);
         let d = |a: &[u8], b: &[u8], c: usize| u16::from(a[c].saturating_sub(b[c]));
         let sum = d(on0, off0, x) + d(on0, off0, x1) + d(on1, off1, x) + d(on1, off1, x1);
-        out[x / 2] = ((sum + 2) >> 2) as u8;
+        let (b, v) = (x / 2, ((sum + 2) >> 2) as u8);
+        out[b] = v;
+        cols.min[b] = cols.min[b].min(v);
+        cols.max[b] = cols.max[b].max(v);
+        cols.sum[b] += u16::from(v);
         top = top.max(on0[x]).max(on0[x1]).max(on1[x]).max(on1[x1]);
         x += 2;
     }
@@ -1383,8 +1433,20 @@ mod tests {
                 rows[3].fill(0);
             }
             let (a0, b0, a1, b1) = (&rows[0], &rows[1], &rows[2], &rows[3]);
-            let mut want = vec![0u8; w.div_ceil(2)];
-            let want_top = pool_tail(a0, b0, a1, b1, &mut want, 0);
+            let bins = w.div_ceil(2);
+            // Columns already holding a row, so that the fold shows.
+            let (mut mn, mut mx, mut sm) = (vec![0u8; bins], vec![0u8; bins], vec![0u16; bins]);
+            for i in 0..bins {
+                (mn[i], mx[i], sm[i]) = (next(), next(), u16::from(next()));
+            }
+            let (mut mn2, mut mx2, mut sm2) = (mn.clone(), mx.clone(), sm.clone());
+            let mut want = vec![0u8; bins];
+            let mut cols = BinColumns {
+                min: &mut mn,
+                max: &mut mx,
+                sum: &mut sm,
+            };
+            let want_top = pool_tail(a0, b0, a1, b1, &mut want, &mut cols, 0);
             for (i, &v) in want.iter().enumerate() {
                 let cols = [2 * i, (2 * i + 1).min(w - 1)];
                 let sum: u32 = cols
@@ -1395,12 +1457,25 @@ mod tests {
                     })
                     .sum();
                 assert_eq!(u32::from(v), (sum + 2) / 4, "width {w}, bin {i}");
+                assert_eq!(mn[i], mn2[i].min(v), "width {w}, bin {i}");
+                assert_eq!(mx[i], mx2[i].max(v), "width {w}, bin {i}");
+                assert_eq!(sm[i], sm2[i] + u16::from(v), "width {w}, bin {i}");
             }
             let top = a0.iter().chain(a1.iter()).fold(0u8, |m, &v| m.max(v));
             assert_eq!(want_top, top);
-            let mut got = vec![0u8; w.div_ceil(2)];
-            assert_eq!(avx2.pool_rows(a0, b0, a1, b1, &mut got), top, "width {w}");
+            let mut got = vec![0u8; bins];
+            let mut cols = BinColumns {
+                min: &mut mn2,
+                max: &mut mx2,
+                sum: &mut sm2,
+            };
+            assert_eq!(
+                avx2.pool_rows(a0, b0, a1, b1, &mut got, &mut cols),
+                top,
+                "width {w}"
+            );
             assert_eq!(got, want, "width {w}");
+            assert_eq!((mn2, mx2, sm2), (mn, mx, sm), "width {w}");
         }
     }
 

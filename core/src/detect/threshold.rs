@@ -8,6 +8,7 @@
 //! that all hold nothing are not read at all.
 
 use super::frame::GrayFrame;
+use super::simd::BinColumns;
 
 /// Tile edge in pixels.
 pub const TILE: usize = 8;
@@ -185,13 +186,29 @@ impl ThresholdScratch {
                 self.difference_half_avx2(avx2, on, off)
             }
         } else {
-            self.difference_half_pass(on, |r0, r1, out| {
-                super::simd::pool_tail(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out, 0)
+            self.difference_half_pass(on, |r0, r1, out, cols| {
+                super::simd::pool_tail(
+                    on.row(r0),
+                    off.row(r0),
+                    on.row(r1),
+                    off.row(r1),
+                    out,
+                    cols,
+                    0,
+                )
             })
         };
         #[cfg(not(target_arch = "x86_64"))]
-        let saturated = self.difference_half_pass(on, |r0, r1, out| {
-            super::simd::pool_tail(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out, 0)
+        let saturated = self.difference_half_pass(on, |r0, r1, out, cols| {
+            super::simd::pool_tail(
+                on.row(r0),
+                off.row(r0),
+                on.row(r1),
+                off.row(r1),
+                out,
+                cols,
+                0,
+            )
         });
         self.remean_masked_bins(on, off);
         saturated
@@ -250,11 +267,14 @@ impl ThresholdScratch {
         let full = std::mem::take(&mut self.diff);
         self.diff = std::mem::take(&mut self.spare);
         let w = on.width();
-        let pool = |r0: usize, r1: usize, out: &mut [u8]| {
+        let pool = |r0: usize, r1: usize, out: &mut [u8], cols: &mut BinColumns<'_>| {
             let (s0, s1) = (&full[r0 * w..(r0 + 1) * w], &full[r1 * w..(r1 + 1) * w]);
             let pairs = s0.chunks(2).zip(s1.chunks(2));
-            for (o, (p, q)) in out.iter_mut().zip(pairs) {
+            for (b, (o, (p, q))) in out.iter_mut().zip(pairs).enumerate() {
                 *o = p.iter().chain(q).fold(0, |m, &v| m.max(v));
+                cols.min[b] = cols.min[b].min(*o);
+                cols.max[b] = cols.max[b].max(*o);
+                cols.sum[b] += u16::from(*o);
             }
             let top = |r: usize| on.row(r).iter().fold(0u8, |m, &v| m.max(v));
             top(r0).max(top(r1))
@@ -266,7 +286,8 @@ impl ThresholdScratch {
     }
 
     /// [`Self::difference_half`] compiled for AVX2 (its folds then take 32
-    /// bins a step), its bins by `simd`'s pooling kernel.
+    /// bins a step), its bins and their column folds by `simd`'s pooling
+    /// kernel.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn difference_half_avx2(
@@ -275,21 +296,22 @@ impl ThresholdScratch {
         on: &GrayFrame<'_>,
         off: &GrayFrame<'_>,
     ) -> usize {
-        self.difference_half_pass(on, |r0, r1, out| {
-            avx2.pool_rows(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out)
+        self.difference_half_pass(on, |r0, r1, out, cols| {
+            avx2.pool_rows(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out, cols)
         })
     }
 
     /// [`Self::difference_half`], inlined into the caller so that its loops
-    /// are compiled for the caller's instruction set; `pool(r0, r1, out)`
-    /// makes one row of bins from rows `r0` and `r1` (as
-    /// [`super::simd::pool_tail`]) and returns their brightest LED-on
+    /// are compiled for the caller's instruction set; `pool(r0, r1, out,
+    /// cols)` makes one row of bins from rows `r0` and `r1` (as
+    /// [`super::simd::pool_tail`]), folds them into the tile row's columns
+    /// `cols`, and returns their brightest LED-on
     /// pixel.
     #[inline(always)]
     fn difference_half_pass(
         &mut self,
         on: &GrayFrame<'_>,
-        pool: impl Fn(usize, usize, &mut [u8]) -> u8,
+        pool: impl Fn(usize, usize, &mut [u8], &mut BinColumns<'_>) -> u8,
     ) -> usize {
         let (w, h) = (on.width(), on.height());
         let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
@@ -328,21 +350,20 @@ impl ThresholdScratch {
             let (r0, r1) = (2 * y2, (2 * y2 + 1).min(h - 1));
             let (a0, a1) = (on.row(r0), on.row(r1));
             let out = &mut self.diff[y2 * w2..(y2 + 1) * w2];
-            if pool(r0, r1, out) == u8::MAX {
+            // The bins and, in the same sweep, the tile row's column-wise
+            // extrema and sums (at most HALF_TILE rows of 255: 16 bits).
+            let mut cols = BinColumns {
+                min: &mut self.row_min,
+                max: &mut self.row_max,
+                sum: &mut self.row_sum,
+            };
+            if pool(r0, r1, out, &mut cols) == u8::MAX {
                 saturated += self.flag_saturated_half(r0, a0);
                 if r1 != r0 {
                     saturated += self.flag_saturated_half(r1, a1);
                 }
             }
-            let d = &self.diff[y2 * w2..(y2 + 1) * w2];
-            for ((mn, mx), &v) in self.row_min.iter_mut().zip(self.row_max.iter_mut()).zip(d) {
-                *mn = (*mn).min(v);
-                *mx = (*mx).max(v);
-            }
-            // At most HALF_TILE rows of 255: fits 16 bits.
-            for (sm, &v) in self.row_sum.iter_mut().zip(d) {
-                *sm += u16::from(v);
-            }
+
             if (y2 + 1) % HALF_TILE == 0 || y2 + 1 == h2 {
                 let t0 = (y2 / HALF_TILE) * tx;
                 let rows = (y2 % HALF_TILE + 1) as u32;
