@@ -3,7 +3,7 @@
 //! the checks of the gaps between cells, the ID and its margin, and the
 //! measured centres of the set cells.
 
-use nalgebra::{Matrix3, Point2, SMatrix, SVector, Vector2, Vector3};
+use nalgebra::{Matrix3, Point2, Vector2, Vector3};
 
 use super::lens::Lens;
 use super::linear::{LinearDiff, round_i64};
@@ -16,25 +16,35 @@ use crate::marker::{CellGrid, MAX_GRID, MarkerType};
 pub struct SquareHomography(Matrix3<f64>);
 
 impl SquareHomography {
-    /// The homography taking the unit square's corners to `corners`.
+    /// The homography taking the unit square's corners to `corners`
+    /// (`(0, 0)`, `(1, 0)`, `(1, 1)`, `(0, 1)` to corners 0 to 3), in closed
+    /// form (Heckbert's square-to-quad mapping: the two projective terms
+    /// from one 2 x 2 solve, the rest from the corners); `None` where the
+    /// corners are degenerate (three in a line).
     pub fn from_corners(corners: &[Vector2<f64>; 4]) -> Option<Self> {
-        let src = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)];
-        let mut a = SMatrix::<f64, 8, 8>::zeros();
-        let mut b = SVector::<f64, 8>::zeros();
-        for (i, (&(s, t), c)) in src.iter().zip(corners).enumerate() {
-            let (x, y) = (c.x, c.y);
-            let r = 2 * i;
-            a.row_mut(r)
-                .copy_from_slice(&[s, t, 1.0, 0.0, 0.0, 0.0, -s * x, -t * x]);
-            a.row_mut(r + 1)
-                .copy_from_slice(&[0.0, 0.0, 0.0, s, t, 1.0, -s * y, -t * y]);
-            b[r] = x;
-            b[r + 1] = y;
+        let [p0, p1, p2, p3] = corners;
+        let (d1, d2) = (p1 - p2, p3 - p2);
+        let d3 = p0 - p1 + p2 - p3;
+        let den = d1.x * d2.y - d2.x * d1.y;
+        if den == 0.0 || !den.is_finite() {
+            return None;
         }
-        let h = a.lu().solve(&b)?;
-        Some(SquareHomography(Matrix3::new(
-            h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0,
-        )))
+        let g = (d3.x * d2.y - d2.x * d3.y) / den;
+        let h = (d1.x * d3.y - d3.x * d1.y) / den;
+        let m = Matrix3::new(
+            p1.x - p0.x + g * p1.x,
+            p3.x - p0.x + h * p3.x,
+            p0.x,
+            p1.y - p0.y + g * p1.y,
+            p3.y - p0.y + h * p3.y,
+            p0.y,
+            g,
+            h,
+            1.0,
+        );
+        m.iter()
+            .all(|v| v.is_finite())
+            .then_some(SquareHomography(m))
     }
 
     /// Ideal coordinates of marker fractions `(s, t)`.
@@ -1153,6 +1163,42 @@ impl GridSampler<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_square_homography_takes_the_corners_and_the_centre_where_they_belong() {
+        // A projective map takes the square's corners to the quad's and
+        // its centre to where the quad's diagonals cross.
+        let quads = [
+            [(100.0, 90.0), (300.0, 110.0), (290.0, 320.0), (95.0, 300.0)],
+            [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)],
+            [(10.0, 10.0), (60.0, 12.0), (58.0, 40.0), (12.0, 38.0)],
+            [(-0.3, 0.1), (0.2, -0.25), (0.35, 0.3), (-0.2, 0.28)],
+        ];
+        for q in quads {
+            let c = q.map(|(x, y)| Vector2::new(x, y));
+            let h = SquareHomography::from_corners(&c).unwrap();
+            let scale = (c[2] - c[0]).norm();
+            for (k, (s, t)) in [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]
+                .into_iter()
+                .enumerate()
+            {
+                assert!(
+                    (h.map(s, t) - c[k]).norm() < 1e-12 * scale,
+                    "{q:?} corner {k}"
+                );
+            }
+            // Diagonals c0 + u (c2 - c0) and c1 + v (c3 - c1).
+            let (a, b) = (c[2] - c[0], c[3] - c[1]);
+            let r = c[1] - c[0];
+            let u = (r.x * b.y - r.y * b.x) / (a.x * b.y - a.y * b.x);
+            let cross = c[0] + a * u;
+            assert!((h.map(0.5, 0.5) - cross).norm() < 1e-12 * scale, "{q:?}");
+        }
+        // Three corners in a line: no homography.
+        let flat =
+            [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (3.0, 0.0)].map(|(x, y)| Vector2::new(x, y));
+        assert!(SquareHomography::from_corners(&flat).is_none());
+    }
 
     #[test]
     fn erf_matches_known_values() {
