@@ -50,7 +50,9 @@ impl SquareHomography {
     /// Ideal coordinates of marker fractions `(s, t)`.
     pub fn map(&self, s: f64, t: f64) -> Vector2<f64> {
         let v = self.0 * Vector3::new(s, t, 1.0);
-        Vector2::new(v.x / v.z, v.y / v.z)
+        // One division (as `map_lanes` takes it).
+        let w = 1.0 / v.z;
+        Vector2::new(v.x * w, v.y * w)
     }
 
     /// [`Self::map`] of the marker fractions of every lane `i` of `xm`,
@@ -71,7 +73,8 @@ impl SquareHomography {
             let vx = m[(0, 0)] * s + m[(0, 1)] * t + m[(0, 2)] * 1.0;
             let vy = m[(1, 0)] * s + m[(1, 1)] * t + m[(1, 2)] * 1.0;
             let vz = m[(2, 0)] * s + m[(2, 1)] * t + m[(2, 2)] * 1.0;
-            (x[i], y[i]) = (vx / vz, vy / vz);
+            let w = 1.0 / vz;
+            (x[i], y[i]) = (vx * w, vy * w);
         }
     }
 

@@ -573,9 +573,12 @@ impl Detector {
         let img = LinearDiff::new(*on, *off, &lut);
         let components = std::mem::take(&mut self.components.components);
         for comp in &components {
+            // One clock read a stage boundary: each stage ends where the
+            // next begins.
             let t = Instant::now();
             let quad = self.quad_of(comp, on);
-            times.quads += t.elapsed();
+            let edges_from = Instant::now();
+            times.quads += edges_from - t;
             let (quad, thickness) = match quad {
                 Ok(q) => q,
                 Err(reason) => {
@@ -589,7 +592,7 @@ impl Detector {
                     continue;
                 }
             };
-            let t = Instant::now();
+            let t = edges_from;
             let params = self.edge_params();
             let mut fit = self
                 .edges
@@ -644,7 +647,8 @@ impl Detector {
                     }
                 }
             }
-            times.edges += t.elapsed();
+            let decode_from = Instant::now();
+            times.edges += decode_from - t;
             let fit = match fit {
                 Ok(f) if !f.corners_px.iter().all(|p| inside(p, w, h)) => {
                     if debug {
@@ -668,7 +672,7 @@ impl Detector {
                     continue;
                 }
             };
-            let t = Instant::now();
+            let t = decode_from;
             let result = self.decode(&fit, thickness, &img);
             times.decode += t.elapsed();
             match result {
