@@ -63,7 +63,7 @@ pub struct Args {
     no_guided: bool,
     /// Segment (threshold and label) at full resolution instead of on 2 x 2
     /// bins (the edges and the decode read full resolution either way).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "max_pool_segmentation")]
     full_res_segmentation: bool,
     /// Bins as the greatest of their four smoothed pixels, not their mean
     /// (the half-resolution segmentation's variant 2).

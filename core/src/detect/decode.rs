@@ -19,8 +19,9 @@ impl SquareHomography {
     /// The homography taking the unit square's corners to `corners`
     /// (`(0, 0)`, `(1, 0)`, `(1, 1)`, `(0, 1)` to corners 0 to 3), in closed
     /// form (Heckbert's square-to-quad mapping: the two projective terms
-    /// from one 2 x 2 solve, the rest from the corners); `None` where the
-    /// corners are degenerate (three in a line).
+    /// from one 2 x 2 solve, the rest from the corners); `None` where no
+    /// homography maps the square onto them (corners 1, 2 and 3 in a line,
+    /// or a singular or non-finite result).
     pub fn from_corners(corners: &[Vector2<f64>; 4]) -> Option<Self> {
         let [p0, p1, p2, p3] = corners;
         let (d1, d2) = (p1 - p2, p3 - p2);
@@ -42,9 +43,8 @@ impl SquareHomography {
             h,
             1.0,
         );
-        m.iter()
-            .all(|v| v.is_finite())
-            .then_some(SquareHomography(m))
+        let det = m.determinant();
+        (det != 0.0 && det.is_finite()).then_some(SquareHomography(m))
     }
 
     /// Ideal coordinates of marker fractions `(s, t)`.

@@ -197,13 +197,15 @@ pub enum Segmentation {
     /// label. Thresholds keep their tiles of 8 x 8 pixels, sizes
     /// (`min_side_px`, `join_gap_px`) are halved rounding up, saturation
     /// is found at full resolution and its margin kept in pixels (a bin
-    /// holding any pixel within `saturation_margin_px` of a saturated one
-    /// is never foreground), and the quad and the frame thickness are
+    /// all of whose pixels lie within `saturation_margin_px` of a
+    /// saturated one is never foreground, a bin partly within it is the
+    /// mean of its other pixels), and the quad and the frame thickness are
     /// handed on in full-resolution pixels.
     HalfMean,
     /// As [`Segmentation::HalfMean`], but each bin the greatest of its four
     /// pixels of the full-resolution difference smoothed by the 3 x 3 box
-    /// (variant 2: a thin frame keeps its peak; the smoothing is paid).
+    /// (variant 2: a thin frame keeps its peak; the smoothing is paid); a
+    /// bin with any pixel within the saturation margin is masked.
     HalfMax,
 }
 
@@ -713,11 +715,15 @@ impl Detector {
         // At half resolution, bin x spans pixels 2x and 2x + 1, so its
         // centre is pixel 2x + 0.5 and its boundary x - 0.5 pixel 2x - 0.5:
         // the hull, and all from it, in full-resolution pixels.
+        // A last bin of an odd width or height holds one pixel column or
+        // row: the hull stops at the frame's edge.
         let bin_px = if self.threshold.tile == threshold::TILE {
             1.0
         } else {
+            let (w, h) = self.full_size;
+            let (right, bottom) = (w as f64 - 0.5, h as f64 - 0.5);
             for p in &mut self.hull_out {
-                *p = Point2::new(2.0 * p.x + 0.5, 2.0 * p.y + 0.5);
+                *p = Point2::new((2.0 * p.x + 0.5).min(right), (2.0 * p.y + 0.5).min(bottom));
             }
             4.0
         };

@@ -407,6 +407,16 @@ pub struct BinColumns<'a> {
     pub sum: &'a mut [u16],
 }
 
+impl BinColumns<'_> {
+    /// Folds bin value `v` into column `b`.
+    #[inline(always)]
+    pub fn fold(&mut self, b: usize, v: u8) {
+        self.min[b] = self.min[b].min(v);
+        self.max[b] = self.max[b].max(v);
+        self.sum[b] += u16::from(v);
+    }
+}
+
 /// [`Avx2::pool_rows`], 64 columns (32 bins) a step: the two rows'
 /// differences, their column pairs summed by a multiply-add against ones,
 /// the rows added, rounded, shifted and packed back to bytes; the bins
@@ -496,6 +506,7 @@ pub fn pool_tail(
     cols: &mut BinColumns<'_>,
     from: usize,
 ) -> u8 {
+    debug_assert!(from % 2 == 0, "a bin starts at an even column");
     let w = on0.len();
     let mut top = 0u8;
     let mut x = from;
@@ -505,9 +516,7 @@ pub fn pool_tail(
         let sum = d(on0, off0, x) + d(on0, off0, x1) + d(on1, off1, x) + d(on1, off1, x1);
         let (b, v) = (x / 2, ((sum + 2) >> 2) as u8);
         out[b] = v;
-        cols.min[b] = cols.min[b].min(v);
-        cols.max[b] = cols.max[b].max(v);
-        cols.sum[b] += u16::from(v);
+        cols.fold(b, v);
         top = top.max(on0[x]).max(on0[x1]).max(on1[x]).max(on1[x1]);
         x += 2;
     }

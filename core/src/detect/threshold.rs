@@ -74,7 +74,8 @@ pub struct ThresholdScratch {
     sat_last: Vec<i32>,
     /// 0/1 per column: a saturated pixel within the margin vertically.
     sat_near: Vec<u8>,
-    /// Per tile: whether any pixel of the LED-on frame is saturated.
+    /// Per tile: whether any pixel of the LED-on frame is saturated (at
+    /// half resolution also: whether any bin of it is masked).
     pub tile_saturated: Vec<bool>,
     /// Saturated pixels of the last LED-on frame (none: no tile is marked
     /// in `tile_saturated`).
@@ -92,8 +93,9 @@ pub struct ThresholdScratch {
     pub tile: usize,
     /// Width and height of `diff` (the frame's, or half of it rounded up).
     pub size: (usize, usize),
-    /// Half resolution only: 255 where any LED-on pixel of the bin is
-    /// saturated, else 0 (`size`, packed).
+    /// Half resolution only: 255 where every pixel of the bin lies within
+    /// the saturation margin of a saturated LED-on pixel (any pixel, for
+    /// `Segmentation::HalfMax`), else 0 (`size`, packed).
     pub sat_bins: Vec<u8>,
     /// Half resolution only: the current tile row's threshold per bin.
     thr_px: Vec<u8>,
@@ -166,9 +168,12 @@ impl ThresholdScratch {
     /// (each clamped at 0) rounded to nearest (a last row or column of an
     /// odd size repeats itself), with the tile extrema and means over
     /// `HALF_TILE` x `HALF_TILE` bins (the frame's `TILE` x `TILE` pixels)
-    /// and the saturated pixels found at full resolution: each marks the
-    /// bins (in `sat_bins`) and tiles holding pixels within `margin_px` of
-    /// it (binarize them with no margin in bins). No smoothing: the bin mean halves
+    /// and the saturated pixels found at full resolution, their margin of
+    /// `margin_px` kept in pixels: a bin all of whose pixels lie within it
+    /// is marked in `sat_bins` (binarize with no margin in bins), a bin
+    /// partly within it becomes the mean of its other pixels, and the
+    /// tiles of the saturated pixels and of the marked bins are flagged in
+    /// `tile_saturated`. No smoothing: the bin mean halves
     /// the noise as the 3 x 3 box cuts it by three. Returns the number of
     /// saturated pixels of the LED-on frame.
     pub fn difference_half(
@@ -272,14 +277,27 @@ impl ThresholdScratch {
             let pairs = s0.chunks(2).zip(s1.chunks(2));
             for (b, (o, (p, q))) in out.iter_mut().zip(pairs).enumerate() {
                 *o = p.iter().chain(q).fold(0, |m, &v| m.max(v));
-                cols.min[b] = cols.min[b].min(*o);
-                cols.max[b] = cols.max[b].max(*o);
-                cols.sum[b] += u16::from(*o);
+                cols.fold(b, *o);
             }
             let top = |r: usize| on.row(r).iter().fold(0u8, |m, &v| m.max(v));
             top(r0).max(top(r1))
         };
         self.difference_half_pass(on, pool);
+        // A bin's maximum would carry a masked pixel's smoothed value (the
+        // lamp's 255 within its 3 x 3 box): here any pixel within the
+        // margin masks the whole bin.
+        let w2 = self.size.0;
+        for &y2 in &self.sat_rows {
+            let row = y2 * w2..(y2 + 1) * w2;
+            for (bin, &mask) in self.sat_bins[row.clone()]
+                .iter_mut()
+                .zip(&self.sat_mask[row])
+            {
+                if mask != 0 {
+                    *bin = u8::MAX;
+                }
+            }
+        }
         self.spare = full;
         self.saturated_px = saturated;
         saturated
@@ -423,12 +441,14 @@ impl ThresholdScratch {
     }
 
     /// Marks the bins (in `sat_bins`) and tiles near the saturated pixels
-    /// of full-resolution LED-on row `r` (`a`); their count. A bin is
-    /// marked if any of its pixels lies within `sat_margin_px` (Chebyshev)
-    /// of a saturated pixel: the full-resolution margin, to the pixel, only
-    /// rounded out to whole bins (a margin of whole bins around each
-    /// saturated pixel's bin would mask six pixels for one, a ring's side
-    /// beside a lamp). The row's saturated pixels become bits first (one
+    /// of full-resolution LED-on row `r` (`a`); their count. Each bin
+    /// records in `sat_mask` which of its pixels lie within
+    /// `sat_margin_px` (Chebyshev) of a saturated pixel, and is marked in
+    /// `sat_bins` when all of them do: the full-resolution margin, to the
+    /// pixel (a margin of whole bins around each saturated pixel's bin
+    /// would mask six pixels for one, a ring's side beside a lamp). The
+    /// tiles of the saturated pixels and of the marked bins are flagged.
+    /// The row's saturated pixels become bits first (one
     /// compare per 32 pixels, as the foreground bits), are dilated along
     /// the row a pixel a step, and mark the bin rows within the margin.
     #[inline(always)]
@@ -441,6 +461,14 @@ impl ThresholdScratch {
         let count: usize = self.sat_bits.iter().map(|w| w.count_ones() as usize).sum();
         if count == 0 {
             return 0;
+        }
+        // The tiles holding the saturated pixels themselves (whatever the
+        // margin: `near_saturation` looks for them).
+        let t_row = (r / TILE) * self.tiles_x;
+        for (k, &word) in self.sat_bits.iter().enumerate() {
+            for t in (0..8).filter(|t| (word >> (8 * t)) & 0xff != 0) {
+                self.tile_saturated[t_row + k * 8 + t] = true;
+            }
         }
         let words = self.sat_bits.len();
         self.sat_dil.clear();
@@ -518,7 +546,9 @@ impl ThresholdScratch {
     }
 
     /// Whether pixel `(x, y)` of the last pass's `diff` holds a saturated
-    /// LED-on pixel (`on` is the LED-on frame, read at full resolution).
+    /// LED-on pixel (`on` is the LED-on frame, read at full resolution);
+    /// at half resolution, whether bin `(x, y)` is masked (all its pixels
+    /// within the saturation margin; any of them for `HalfMax`).
     pub fn saturated_at(&self, on: &GrayFrame<'_>, x: usize, y: usize) -> bool {
         if self.tile == TILE {
             on.at(x, y) == u8::MAX
@@ -1303,10 +1333,15 @@ mod tests {
                             total.div_ceil(px.len() as u32),
                             "{w}x{h} {t}"
                         );
-                        let any_sat = (ty * HALF_TILE..((ty + 1) * HALF_TILE).min(h2)).any(|y2| {
+                        // A saturated pixel in the tile, or a masked bin.
+                        let pixel = (ty * TILE..((ty + 1) * TILE).min(h)).any(|y| {
+                            (tx * TILE..((tx + 1) * TILE).min(w)).any(|x| on[y * w + x] == 255)
+                        });
+                        let bin = (ty * HALF_TILE..((ty + 1) * HALF_TILE).min(h2)).any(|y2| {
                             (tx * HALF_TILE..((tx + 1) * HALF_TILE).min(w2))
                                 .any(|x2| s.saturated_at(&fon, x2, y2))
                         });
+                        let any_sat = pixel || bin;
                         assert_eq!(s.tile_saturated[t], any_sat, "{w}x{h} margin {m} {t}");
                     }
                 }
@@ -1315,7 +1350,7 @@ mod tests {
     }
 
     #[test]
-    fn half_resolution_saturation_margin_is_in_pixels_rounded_out_to_bins() {
+    fn half_resolution_saturation_margin_is_in_pixels() {
         // The bar and block of `pixels_next_to_saturation_are_not_foreground`
         // at half resolution. Only bin row 5 (rows 10 and 11) is all bar:
         // bin row 6 holds one bar row and bin 2 one bar column, so their
@@ -1364,6 +1399,13 @@ mod tests {
                 "margin {margin}"
             );
         }
+        // Variant 2's bins are maxima of the smoothed difference, and bin
+        // 14's would carry the block through pixel 29's 3 x 3 box: a bin
+        // with any pixel in the margin goes whole there.
+        assert_eq!(s.difference_half_max(&fon, &foff, 1), 120);
+        s.binarize_half(params);
+        assert!(!s.runs.is_empty());
+        assert!(s.runs.iter().all(|r| r.x1 <= 13), "{:?}", s.runs);
     }
 
     /// Random LED-on and LED-off frames of `w` x `h` with row stride
