@@ -8,6 +8,7 @@ pub mod camera;
 pub mod detect;
 pub mod detection;
 pub mod error;
+mod homography;
 pub mod ids;
 pub mod locate;
 pub mod map;

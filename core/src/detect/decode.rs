@@ -17,32 +17,12 @@ pub struct SquareHomography(Matrix3<f64>);
 
 impl SquareHomography {
     /// The homography taking the unit square's corners to `corners`
-    /// (`(0, 0)`, `(1, 0)`, `(1, 1)`, `(0, 1)` to corners 0 to 3), in closed
-    /// form (Heckbert's square-to-quad mapping: the two projective terms
-    /// from one 2 x 2 solve, the rest from the corners); `None` where no
-    /// homography maps the square onto them (corners 1, 2 and 3 in a line,
-    /// or a singular or non-finite result).
+    /// (`(0, 0)`, `(1, 0)`, `(1, 1)`, `(0, 1)` to corners 0 to 3: the
+    /// crate's closed-form square-to-quad map); `None` where no homography
+    /// maps the square onto them (corners 1, 2 and 3 in a line, or a
+    /// singular or non-finite result).
     pub fn from_corners(corners: &[Vector2<f64>; 4]) -> Option<Self> {
-        let [p0, p1, p2, p3] = corners;
-        let (d1, d2) = (p1 - p2, p3 - p2);
-        let d3 = p0 - p1 + p2 - p3;
-        let den = d1.x * d2.y - d2.x * d1.y;
-        if den == 0.0 || !den.is_finite() {
-            return None;
-        }
-        let g = (d3.x * d2.y - d2.x * d3.y) / den;
-        let h = (d1.x * d3.y - d3.x * d1.y) / den;
-        let m = Matrix3::new(
-            p1.x - p0.x + g * p1.x,
-            p3.x - p0.x + h * p3.x,
-            p0.x,
-            p1.y - p0.y + g * p1.y,
-            p3.y - p0.y + h * p3.y,
-            p0.y,
-            g,
-            h,
-            1.0,
-        );
+        let m = crate::homography::square_to_quad(corners)?;
         let det = m.determinant();
         (det != 0.0 && det.is_finite()).then_some(SquareHomography(m))
     }

@@ -485,7 +485,7 @@ impl Detector {
     /// column, last column)`, for drawing what the threshold kept (at half
     /// resolution each bin run is drawn as its two rows of pixels).
     pub fn foreground_runs(&self) -> impl Iterator<Item = (u16, u16, u16)> + '_ {
-        let half = self.threshold.tile != threshold::TILE;
+        let half = self.threshold.half_resolution();
         let (w, h) = self.full_size;
         let last_x = w.saturating_sub(1) as u16;
         self.threshold.runs.iter().flat_map(move |r| {
@@ -717,7 +717,7 @@ impl Detector {
         // the hull, and all from it, in full-resolution pixels.
         // A last bin of an odd width or height holds one pixel column or
         // row: the hull stops at the frame's edge.
-        let bin_px = if self.threshold.tile == threshold::TILE {
+        let bin_px = if !self.threshold.half_resolution() {
             1.0
         } else {
             let (w, h) = self.full_size;
@@ -782,7 +782,7 @@ impl Detector {
     /// A bounding box of the segmentation's image in full-resolution
     /// pixels: at half resolution, bin x covers pixels 2x and 2x + 1.
     fn full_bbox(&self, bbox: [u16; 4]) -> [u16; 4] {
-        if self.threshold.tile == threshold::TILE {
+        if !self.threshold.half_resolution() {
             return bbox;
         }
         let [x0, y0, x1, y1] = bbox;

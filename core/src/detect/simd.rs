@@ -1395,16 +1395,19 @@ fn peak_offset_ps(
 mod tests {
     use super::*;
 
+    /// The next byte of a linear congruential sequence.
+    fn next_byte(seed: &mut u64) -> u8 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*seed >> 56) as u8
+    }
+
     #[test]
     fn bits_above_each_matches_a_plain_comparison() {
         let mut seed = 0x1234_5678_9abc_def1u64;
         for len in [1usize, 5, 63, 64, 65, 128, 320, 321] {
-            let mut next = || {
-                seed = seed
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                (seed >> 56) as u8
-            };
+            let mut next = || next_byte(&mut seed);
             let row: Vec<u8> = (0..len).map(|_| next()).collect();
             let mut thr: Vec<u8> = (0..len).map(|_| next()).collect();
             thr[0] = u8::MAX;
@@ -1427,12 +1430,7 @@ mod tests {
         };
         let mut seed = 0x0fed_cba9_8765_4321u64;
         for w in [1usize, 2, 3, 63, 64, 65, 127, 128, 129, 640, 641] {
-            let mut next = || {
-                seed = seed
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                (seed >> 56) as u8
-            };
+            let mut next = || next_byte(&mut seed);
             let mut rows: Vec<Vec<u8>> = (0..4).map(|_| (0..w).map(|_| next()).collect()).collect();
             // The extremes: all saturated against nothing.
             if w == 129 {

@@ -113,11 +113,7 @@ pub struct ThresholdScratch {
     /// Half resolution only: per bin, which of its pixels (bit `2 j + i`
     /// for pixel `(2 x + i, 2 y + j)`) lie within the saturation margin.
     sat_mask: Vec<u8>,
-    /// Half resolution only: the frame's height in pixels.
-    full_height: usize,
-    /// Half resolution only: the saturation margin of the last pass, in
-    /// full-resolution pixels.
-    sat_margin_px: usize,
+
     /// Half resolution only: the tile reduction's column pairs and fours
     /// (see `reduce_half_tiles`).
     pair_min: Vec<u8>,
@@ -182,29 +178,25 @@ impl ThresholdScratch {
         off: &GrayFrame<'_>,
         margin_px: u8,
     ) -> usize {
-        self.sat_margin_px = usize::from(margin_px);
+        let saturated = self.difference_half_any(on, off, usize::from(margin_px));
+        self.remean_masked_bins(on, off);
+        saturated
+    }
+
+    /// [`Self::difference_half`]'s pass by the fastest kernel this CPU has.
+    fn difference_half_any(
+        &mut self,
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+        margin: usize,
+    ) -> usize {
         #[cfg(target_arch = "x86_64")]
-        let saturated = if let Some(avx2) = super::simd::Avx2::detect() {
+        if let Some(avx2) = super::simd::Avx2::detect() {
             // SAFETY: the CPU has AVX2: `avx2` exists.
             #[allow(unsafe_code)]
-            unsafe {
-                self.difference_half_avx2(avx2, on, off)
-            }
-        } else {
-            self.difference_half_pass(on, |r0, r1, out, cols| {
-                super::simd::pool_tail(
-                    on.row(r0),
-                    off.row(r0),
-                    on.row(r1),
-                    off.row(r1),
-                    out,
-                    cols,
-                    0,
-                )
-            })
-        };
-        #[cfg(not(target_arch = "x86_64"))]
-        let saturated = self.difference_half_pass(on, |r0, r1, out, cols| {
+            return unsafe { self.difference_half_avx2(avx2, on, off, margin) };
+        }
+        self.difference_half_pass(on, margin, |r0, r1, out, cols| {
             super::simd::pool_tail(
                 on.row(r0),
                 off.row(r0),
@@ -214,9 +206,7 @@ impl ThresholdScratch {
                 cols,
                 0,
             )
-        });
-        self.remean_masked_bins(on, off);
-        saturated
+        })
     }
 
     /// Each bin partly within the saturation margin becomes the mean of
@@ -266,7 +256,6 @@ impl ThresholdScratch {
         off: &GrayFrame<'_>,
         margin_px: u8,
     ) -> usize {
-        self.sat_margin_px = usize::from(margin_px);
         let saturated = self.difference(on, off, true);
         // The smoothed image moves aside; the bins go to the other buffer.
         let full = std::mem::take(&mut self.diff);
@@ -282,7 +271,7 @@ impl ThresholdScratch {
             let top = |r: usize| on.row(r).iter().fold(0u8, |m, &v| m.max(v));
             top(r0).max(top(r1))
         };
-        self.difference_half_pass(on, pool);
+        self.difference_half_pass(on, usize::from(margin_px), pool);
         // A bin's maximum would carry a masked pixel's smoothed value (the
         // lamp's 255 within its 3 x 3 box): here any pixel within the
         // margin masks the whole bin.
@@ -313,8 +302,9 @@ impl ThresholdScratch {
         avx2: super::simd::Avx2,
         on: &GrayFrame<'_>,
         off: &GrayFrame<'_>,
+        margin: usize,
     ) -> usize {
-        self.difference_half_pass(on, |r0, r1, out, cols| {
+        self.difference_half_pass(on, margin, |r0, r1, out, cols| {
             avx2.pool_rows(on.row(r0), off.row(r0), on.row(r1), off.row(r1), out, cols)
         })
     }
@@ -324,17 +314,17 @@ impl ThresholdScratch {
     /// cols)` makes one row of bins from rows `r0` and `r1` (as
     /// [`super::simd::pool_tail`]), folds them into the tile row's columns
     /// `cols`, and returns their brightest LED-on
-    /// pixel.
+    /// pixel; `margin` is the saturation margin in pixels.
     #[inline(always)]
     fn difference_half_pass(
         &mut self,
         on: &GrayFrame<'_>,
+        margin: usize,
         pool: impl Fn(usize, usize, &mut [u8], &mut BinColumns<'_>) -> u8,
     ) -> usize {
         let (w, h) = (on.width(), on.height());
         let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
         self.tile = HALF_TILE;
-        self.full_height = h;
         let (tx, ty) = (w2.div_ceil(HALF_TILE), h2.div_ceil(HALF_TILE));
         (self.tiles_x, self.tiles_y) = (tx, ty);
         self.diff.resize(w2 * h2, 0);
@@ -376,9 +366,9 @@ impl ThresholdScratch {
                 sum: &mut self.row_sum,
             };
             if pool(r0, r1, out, &mut cols) == u8::MAX {
-                saturated += self.flag_saturated_half(r0, a0);
+                saturated += self.flag_saturated_half(r0, a0, h, margin);
                 if r1 != r0 {
-                    saturated += self.flag_saturated_half(r1, a1);
+                    saturated += self.flag_saturated_half(r1, a1, h, margin);
                 }
             }
 
@@ -429,21 +419,27 @@ impl ThresholdScratch {
                 ceil_mean(u32::from(self.four_sum[c]), rows * HALF_TILE as u32);
         }
         if whole < tx {
-            // The last, narrower tile.
-            let c = whole * HALF_TILE..w2;
-            self.tile_min[t0 + whole] = self.row_min[c.clone()]
-                .iter()
-                .fold(u8::MAX, |m, &v| m.min(v));
-            self.tile_max[t0 + whole] = self.row_max[c.clone()].iter().fold(0, |m, &v| m.max(v));
-            let total: u32 = self.row_sum[c.clone()].iter().map(|&v| u32::from(v)).sum();
-            self.tile_mean[t0 + whole] = ceil_mean(total, rows * c.len() as u32);
+            self.reduce_narrow_tile(t0 + whole, whole * HALF_TILE..w2, rows);
         }
     }
 
+    /// Tile `t` from the tile row's column-wise extrema and sums over
+    /// columns `c` (`rows` rows of them), column by column: a row's last,
+    /// narrower tile.
+    fn reduce_narrow_tile(&mut self, t: usize, c: std::ops::Range<usize>, rows: u32) {
+        self.tile_min[t] = self.row_min[c.clone()]
+            .iter()
+            .fold(u8::MAX, |m, &v| m.min(v));
+        self.tile_max[t] = self.row_max[c.clone()].iter().fold(0, |m, &v| m.max(v));
+        let n = rows * c.len() as u32;
+        let total: u32 = self.row_sum[c].iter().map(|&v| u32::from(v)).sum();
+        self.tile_mean[t] = ceil_mean(total, n);
+    }
+
     /// Marks the bins (in `sat_bins`) and tiles near the saturated pixels
-    /// of full-resolution LED-on row `r` (`a`); their count. Each bin
-    /// records in `sat_mask` which of its pixels lie within
-    /// `sat_margin_px` (Chebyshev) of a saturated pixel, and is marked in
+    /// of full-resolution LED-on row `r` (`a`) of a frame `h` rows high;
+    /// their count. Each bin records in `sat_mask` which of its pixels lie
+    /// within `margin` pixels (Chebyshev) of a saturated pixel, and is marked in
     /// `sat_bins` when all of them do: the full-resolution margin, to the
     /// pixel (a margin of whole bins around each saturated pixel's bin
     /// would mask six pixels for one, a ring's side beside a lamp). The
@@ -452,9 +448,8 @@ impl ThresholdScratch {
     /// compare per 32 pixels, as the foreground bits), are dilated along
     /// the row a pixel a step, and mark the bin rows within the margin.
     #[inline(always)]
-    fn flag_saturated_half(&mut self, r: usize, a: &[u8]) -> usize {
+    fn flag_saturated_half(&mut self, r: usize, a: &[u8], h: usize, margin: usize) -> usize {
         let w2 = self.size.0;
-        let margin = self.sat_margin_px;
         self.sat_thr.resize(a.len().div_ceil(TILE), u8::MAX - 1);
         self.sat_bits.resize(a.len().div_ceil(64), 0);
         super::simd::bits_above(a, &self.sat_thr, &mut self.sat_bits);
@@ -493,7 +488,7 @@ impl ThresholdScratch {
         if w % 64 != 0 {
             self.sat_dil[words - 1] &= (1u64 << (w % 64)) - 1;
         }
-        let (h, tx) = (self.full_height, self.tiles_x);
+        let tx = self.tiles_x;
         for y in r.saturating_sub(margin)..=(r + margin).min(h - 1) {
             let y2 = y / 2;
             // Rows come in order, so a row is recorded once.
@@ -550,11 +545,17 @@ impl ThresholdScratch {
     /// at half resolution, whether bin `(x, y)` is masked (all its pixels
     /// within the saturation margin; any of them for `HalfMax`).
     pub fn saturated_at(&self, on: &GrayFrame<'_>, x: usize, y: usize) -> bool {
-        if self.tile == TILE {
-            on.at(x, y) == u8::MAX
-        } else {
+        if self.half_resolution() {
             self.sat_bins[y * self.size.0 + x] == u8::MAX
+        } else {
+            on.at(x, y) == u8::MAX
         }
+    }
+
+    /// Whether the last pass segmented at half resolution (its `diff`,
+    /// tiles and runs in bins of 2 x 2 pixels).
+    pub fn half_resolution(&self) -> bool {
+        self.tile == HALF_TILE
     }
 
     /// [`Self::difference`] by the fastest pass this CPU has.
@@ -799,16 +800,7 @@ impl ThresholdScratch {
                 *t = ceil_mean(u32::from(total), n);
             }
             if full * TILE < w {
-                // The last, narrower tile.
-                let i = full;
-                let c = full * TILE..w;
-                self.tile_min[t0 + i] = self.row_min[c.clone()]
-                    .iter()
-                    .fold(u8::MAX, |m, &v| m.min(v));
-                self.tile_max[t0 + i] = self.row_max[c.clone()].iter().fold(0, |m, &v| m.max(v));
-                let n = rows * c.len() as u32;
-                let total: u32 = self.row_sum[c].iter().map(|&v| u32::from(v)).sum();
-                self.tile_mean[t0 + i] = ceil_mean(total, n);
+                self.reduce_narrow_tile(t0 + full, full * TILE..w, rows);
             }
             self.row_min.fill(u8::MAX);
             self.row_max.fill(0);
@@ -908,7 +900,7 @@ impl ThresholdScratch {
                 active = self.tile_thr[tile_row.clone()]
                     .iter()
                     .any(|&t| t != u8::MAX);
-                if active && tile != TILE {
+                if active && self.half_resolution() {
                     // Half resolution: one threshold per bin.
                     self.thr_px.resize(tx * HALF_TILE, u8::MAX);
                     let thr = &self.tile_thr[tile_row.clone()];
@@ -925,7 +917,7 @@ impl ThresholdScratch {
                 continue;
             }
             let row = &self.diff[y * width..(y + 1) * width];
-            if tile == TILE {
+            if !self.half_resolution() {
                 super::simd::bits_above(row, &self.tile_thr[tile_row], &mut self.bits);
             } else {
                 super::simd::bits_above_each(row, &self.thr_px, &mut self.bits);
@@ -1154,10 +1146,10 @@ mod tests {
         assert!(s.runs.is_empty());
     }
 
-    #[test]
-    fn pixels_next_to_saturation_are_not_foreground() {
-        // A bright bar whose right end meets a saturated block (a lamp whose
-        // LED-off image moved away, so the difference is high there too).
+    /// 48 x 24 frames: a bright bar (rows 10..13, columns 5..30) whose
+    /// right end meets a saturated block (rows 6..18, columns 30..40) on a
+    /// dim ground, and the LED-off frame (the ground alone).
+    fn bar_and_block() -> (usize, usize, Vec<u8>, Vec<u8>) {
         let (w, h) = (48, 24);
         let off = vec![10u8; w * h];
         let mut on = off.clone();
@@ -1171,6 +1163,14 @@ mod tests {
                 on[y * w + x] = 255;
             }
         }
+        (w, h, on, off)
+    }
+
+    #[test]
+    fn pixels_next_to_saturation_are_not_foreground() {
+        // A bright bar whose right end meets a saturated block (a lamp whose
+        // LED-off image moved away, so the difference is high there too).
+        let (w, h, on, off) = bar_and_block();
         let (fon, foff) = (
             GrayFrame::packed(&on, w, h).unwrap(),
             GrayFrame::packed(&off, w, h).unwrap(),
@@ -1357,19 +1357,7 @@ mod tests {
         // mean, 95, is half the bar's and not above the threshold (95,
         // halfway up). The bar is bins 3..=14 (columns 6..30), the block
         // (columns 30..40) bins 15..=19.
-        let (w, h) = (48, 24);
-        let off = vec![10u8; w * h];
-        let mut on = off.clone();
-        for y in 10..13 {
-            for x in 5..30 {
-                on[y * w + x] = 200;
-            }
-        }
-        for y in 6..18 {
-            for x in 30..40 {
-                on[y * w + x] = 255;
-            }
-        }
+        let (w, h, on, off) = bar_and_block();
         let (fon, foff) = (
             GrayFrame::packed(&on, w, h).unwrap(),
             GrayFrame::packed(&off, w, h).unwrap(),

@@ -6,6 +6,7 @@
 //! plane's origin gives the rotation up to the classic flip, and each
 //! rotation's translation follows by linear least squares.
 
+use crate::homography::square_to_quad;
 use nalgebra::{
     Isometry3, Matrix2, Matrix3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion,
     Vector2, Vector3,
@@ -152,47 +153,17 @@ fn homography(points: &[PlanePoint]) -> Option<Matrix3<f64>> {
 /// exact solve, without its 8 x 8 system (this runs for every detection
 /// the server solves). Scaled so that `h22 = 1`.
 fn homography4(points: &[PlanePoint]) -> Option<Matrix3<f64>> {
-    let q_plane = square_to_quad(points.iter().map(|p| p.plane_xy))?;
-    let q_image = square_to_quad(points.iter().map(|p| p.image_n))?;
+    let [a, b, c, d] = points.get(..4)? else {
+        return None;
+    };
+    let q_plane = square_to_quad(&[a.plane_xy, b.plane_xy, c.plane_xy, d.plane_xy])?;
+    let q_image = square_to_quad(&[a.image_n, b.image_n, c.image_n, d.image_n])?;
     let full = q_image * q_plane.try_inverse()?;
     let s = full[(2, 2)];
     if s.is_nan() || s.abs() <= 1e-300 || !full.iter().all(|x| x.is_finite()) {
         return None;
     }
     Some(full / s)
-}
-
-/// The projective map taking the unit square's corners (0,0), (1,0),
-/// (1,1), (0,1) to the four points in order; `None` if three of them are
-/// collinear.
-fn square_to_quad(mut pts: impl Iterator<Item = Vector2<f64>>) -> Option<Matrix3<f64>> {
-    let mut q = [Vector2::zeros(); 4];
-    for slot in &mut q {
-        *slot = pts.next()?;
-    }
-    let [p0, p1, p2, p3] = q;
-    let s = p0 - p1 + p2 - p3;
-    let d1 = p1 - p2;
-    let d2 = p3 - p2;
-    let det = d1.x * d2.y - d2.x * d1.y;
-    // Relative to the quad's size: collinear corners make it vanish.
-    let scale = (p1 - p0).norm_squared().max((p3 - p0).norm_squared());
-    if det.is_nan() || det.abs() <= 1e-12 * scale {
-        return None;
-    }
-    let g = (s.x * d2.y - d2.x * s.y) / det;
-    let h = (d1.x * s.y - s.x * d1.y) / det;
-    Some(Matrix3::new(
-        p1.x - p0.x + g * p1.x,
-        p3.x - p0.x + h * p3.x,
-        p0.x,
-        p1.y - p0.y + g * p1.y,
-        p3.y - p0.y + h * p3.y,
-        p0.y,
-        g,
-        h,
-        1.0,
-    ))
 }
 
 /// The two rotations of IPPE from the homography's Jacobian `j` at the
