@@ -1,6 +1,9 @@
 //! `pair_vga`: the detector on a 640 x 480 paper-scene pair with its
 //! markers, beside the floor of one plain read of both frames (a sum over
-//! every pixel), on one core.
+//! every pixel, at the speed memory gives: [`plain_read_sum`]), on one
+//! core. `read_floor_widening` is the floor the benchmark set until the
+//! thirteenth session, the same sum as an iterator of widening adds, which
+//! arithmetic bounds, not memory; it stays so older ratios can be related.
 
 #![allow(missing_docs)] // criterion_group! defines an undocumented function
 
@@ -9,7 +12,7 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use retroloc_core::detect::GrayFrame;
 use retroloc_sim::Scene;
-use retroloc_tests::detector_for;
+use retroloc_tests::{detector_for, plain_read_sum};
 
 fn bench(c: &mut Criterion) {
     let Some(scene) = Scene::builtin("paper") else {
@@ -43,6 +46,9 @@ fn bench(c: &mut Criterion) {
         })
     });
     g.bench_function("read_floor", |b| {
+        b.iter(|| plain_read_sum(black_box(&pair.on)) + plain_read_sum(black_box(&pair.off)))
+    });
+    g.bench_function("read_floor_widening", |b| {
         b.iter(|| {
             let (a, z) = (black_box(&pair.on), black_box(&pair.off));
             let s: u64 = a.iter().map(|&v| u64::from(v)).sum::<u64>()

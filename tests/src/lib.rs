@@ -49,3 +49,55 @@ pub fn locate_in_scene(
         guided,
     )
 }
+
+/// The sum of every byte of `bytes`, read as fast as this machine reads
+/// memory: the floor the `pair_vga` benchmark sets beside the detector. On
+/// x86-64 it is SSE2's `psadbw` (baseline there) summing 16 bytes an
+/// instruction; the compiler does not find that form for a plain iterator
+/// sum, whose widening adds take some five times as long as the reads and
+/// so would set the floor by arithmetic, not by memory. Elsewhere it is
+/// the iterator sum.
+pub fn plain_read_sum(bytes: &[u8]) -> u64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{
+            __m128i, _mm_add_epi64, _mm_loadu_si128, _mm_sad_epu8, _mm_setzero_si128,
+            _mm_storeu_si128,
+        };
+        let chunks = bytes.chunks_exact(16);
+        let tail: u64 = chunks.remainder().iter().map(|&v| u64::from(v)).sum();
+        let mut halves = [0u64; 2];
+        // SAFETY: SSE2 is part of every x86-64 target; each load reads the
+        // 16 bytes of one chunk and the store writes the 16 of `halves`,
+        // both unaligned.
+        #[allow(unsafe_code)]
+        unsafe {
+            let (zero, mut acc) = (_mm_setzero_si128(), _mm_setzero_si128());
+            for chunk in chunks {
+                let v = _mm_loadu_si128(chunk.as_ptr().cast::<__m128i>());
+                acc = _mm_add_epi64(acc, _mm_sad_epu8(v, zero));
+            }
+            _mm_storeu_si128(halves.as_mut_ptr().cast::<__m128i>(), acc);
+        }
+        halves[0] + halves[1] + tail
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        bytes.iter().map(|&v| u64::from(v)).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::plain_read_sum;
+
+    #[test]
+    fn the_plain_read_sums_every_byte_whatever_the_length() {
+        for len in [0, 1, 15, 16, 17, 33, 640 * 480 + 7] {
+            let bytes: Vec<u8> = (0..len).map(|i| (i * 7 % 256) as u8).collect();
+            let expected: u64 = bytes.iter().map(|&v| u64::from(v)).sum();
+            assert_eq!(plain_read_sum(&bytes), expected, "length {len}");
+        }
+        assert_eq!(plain_read_sum(&[255; 4096]), 255 * 4096);
+    }
+}
