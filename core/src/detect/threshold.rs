@@ -411,12 +411,19 @@ impl ThresholdScratch {
         fold_shifted(&self.row_sum, &mut self.pair_sum, 1, |a, b| a + b);
         fold_shifted(&self.pair_sum, &mut self.four_sum, 2, |a, b| a + b);
         let whole = w2 / HALF_TILE;
-        for i in 0..whole {
-            let c = i * HALF_TILE;
-            self.tile_min[t0 + i] = self.four_min[c];
-            self.tile_max[t0 + i] = self.four_max[c];
-            self.tile_mean[t0 + i] =
-                ceil_mean(u32::from(self.four_sum[c]), rows * HALF_TILE as u32);
+        let (tiles, n) = (t0..t0 + whole, rows * HALF_TILE as u32);
+        // Each tile's value at its first column, by zipped iterators (no
+        // bounds check a tile).
+        let firsts = |v: &[u8], out: &mut [u8]| {
+            for (t, &first) in out.iter_mut().zip(v.iter().step_by(HALF_TILE)) {
+                *t = first;
+            }
+        };
+        firsts(&self.four_min, &mut self.tile_min[tiles.clone()]);
+        firsts(&self.four_max, &mut self.tile_max[tiles.clone()]);
+        let sums = self.four_sum.iter().step_by(HALF_TILE).take(whole);
+        for (t, &total) in self.tile_mean[tiles].iter_mut().zip(sums) {
+            *t = ceil_mean(u32::from(total), n);
         }
         if whole < tx {
             self.reduce_narrow_tile(t0 + whole, whole * HALF_TILE..w2, rows);
@@ -1002,11 +1009,13 @@ impl ThresholdScratch {
 }
 
 /// A tile's mean rounded up, from the total of its `n` pixels (at most
-/// 255); a whole tile (the common case) divides by a shift.
+/// 255); a whole tile (the common case: 64 pixels, or 16 bins at half
+/// resolution) divides by a shift, not by a hardware division, which took
+/// a third of the half-resolution pass's time at one a tile.
 #[inline(always)]
 fn ceil_mean(total: u32, n: u32) -> u8 {
-    let mean = if n == (TILE * TILE) as u32 {
-        (total + n - 1) >> (2 * TILE.trailing_zeros())
+    let mean = if n.is_power_of_two() {
+        (total + n - 1) >> n.trailing_zeros()
     } else {
         total.div_ceil(n)
     };
