@@ -340,9 +340,67 @@ impl EdgeScratch {
         Ok(line)
     }
 
-    /// Collects edge points of the side from ideal `a` to ideal `b`.
+    /// Collects edge points of the side from ideal `a` to ideal `b`, by
+    /// [`Self::scan_side_body`] compiled for AVX2 where the CPU has it (its
+    /// lens arithmetic then takes four lanes a step, not two: the same
+    /// operations in the same order, so the same points).
     #[allow(clippy::too_many_arguments)]
     fn scan_side(
+        &mut self,
+        a: Vector2<f64>,
+        b: Vector2<f64>,
+        thickness_px: f64,
+        window_px: f64,
+        img: &LinearDiff<'_>,
+        lens: &Lens,
+        params: &EdgeParams,
+        half_taps: usize,
+    ) -> SideScan {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(avx2) = Avx2::detect() {
+            // SAFETY: the CPU has AVX2: `avx2` exists.
+            #[allow(unsafe_code)]
+            return unsafe {
+                self.scan_side_avx2(
+                    avx2,
+                    a,
+                    b,
+                    thickness_px,
+                    window_px,
+                    img,
+                    lens,
+                    params,
+                    half_taps,
+                )
+            };
+        }
+        self.scan_side_body(a, b, thickness_px, window_px, img, lens, params, half_taps)
+    }
+
+    /// [`Self::scan_side_body`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    fn scan_side_avx2(
+        &mut self,
+        _avx2: Avx2,
+        a: Vector2<f64>,
+        b: Vector2<f64>,
+        thickness_px: f64,
+        window_px: f64,
+        img: &LinearDiff<'_>,
+        lens: &Lens,
+        params: &EdgeParams,
+        half_taps: usize,
+    ) -> SideScan {
+        self.scan_side_body(a, b, thickness_px, window_px, img, lens, params, half_taps)
+    }
+
+    /// [`Self::scan_side`]'s work, inlined into it so that its loops are
+    /// compiled for the instruction set chosen there.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn scan_side_body(
         &mut self,
         a: Vector2<f64>,
         b: Vector2<f64>,
