@@ -864,24 +864,22 @@ impl ThresholdScratch {
                 fold(&mut self.row_bg, row(&self.nb_mean, jj, tx), u8::min);
             }
             let thr = &mut self.tile_thr[j * tx..(j + 1) * tx];
-            for (((t, &lo), &hi), &bg) in thr
-                .iter_mut()
-                .zip(&self.row_lo)
-                .zip(&self.row_hi)
-                .zip(&self.row_bg)
-            {
+            // One length for all, and the weak tiles' 255 set by a mask,
+            // not a branch, so that the loop vectorizes (with a branch the
+            // compiler skips the arithmetic of weak tiles, one at a time).
+            let n = thr.len().min(tx);
+            let (lo, hi, bg) = (&self.row_lo[..n], &self.row_hi[..n], &self.row_bg[..n]);
+            for (i, t) in thr[..n].iter_mut().enumerate() {
+                let (lo, hi, bg) = (lo[i], hi[i], bg[i]);
                 // Contrast and floor count from the local background (the
                 // diffuse ceiling under the LEDs, or the rectified noise),
                 // not from zero: a faint ring on the dark edge of the image
                 // still counts, a bright, grainy background needs more.
                 let floor = bg.saturating_add(params.min_value);
                 let range = u16::from(hi.saturating_sub(lo));
-                let mid = (u16::from(lo) + (range * params.fraction_256) / 256) as u8;
-                *t = if hi.saturating_sub(bg) >= params.min_contrast {
-                    mid.max(floor)
-                } else {
-                    u8::MAX
-                };
+                let mid = (u16::from(lo) + ((range * params.fraction_256) >> 8)) as u8;
+                let weak = u8::from(hi.saturating_sub(bg) < params.min_contrast);
+                *t = mid.max(floor) | 0u8.wrapping_sub(weak);
             }
         }
         self.runs.clear();
