@@ -494,8 +494,35 @@ impl GridSampler<'_> {
 
     /// [`Self::pixel_of`] of every marker-frame point `(xm[i], ym[i])`
     /// into `(px[i], py[i])`, bit-identical, [`LANES`] at a time in loops
-    /// that vectorize.
+    /// that vectorize, compiled for AVX2 where the CPU has it (four lanes a
+    /// step, not two; the same operations in the same order).
     fn pixels_of(&self, xm: &[f64], ym: &[f64], px: &mut [f64], py: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(avx2) = super::simd::Avx2::detect() {
+            // SAFETY: the CPU has AVX2: `avx2` exists.
+            #[allow(unsafe_code)]
+            return unsafe { self.pixels_of_avx2(avx2, xm, ym, px, py) };
+        }
+        self.pixels_of_body(xm, ym, px, py);
+    }
+
+    /// [`Self::pixels_of_body`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn pixels_of_avx2(
+        &self,
+        _avx2: super::simd::Avx2,
+        xm: &[f64],
+        ym: &[f64],
+        px: &mut [f64],
+        py: &mut [f64],
+    ) {
+        self.pixels_of_body(xm, ym, px, py);
+    }
+
+    /// [`Self::pixels_of`]'s work, inlined into it.
+    #[inline(always)]
+    fn pixels_of_body(&self, xm: &[f64], ym: &[f64], px: &mut [f64], py: &mut [f64]) {
         let e = self.shape.edge_m;
         for (k, xm) in xm.chunks(LANES).enumerate() {
             let (n, at) = (xm.len(), k * LANES);
