@@ -29,8 +29,10 @@
 //! `ProfileStarts::fits` checks inside the frame's buffer first; and the
 //! AVX2 code is called only after checking the CPU: by hand, or by holding
 //! an [`Avx2`], which only the check makes). The only other `unsafe` in the
-//! crate is the call into the AVX2 copy of the difference pass in
-//! `threshold.rs`, after checking that the CPU has AVX2.
+//! crate are the calls into the AVX2-compiled copies of the difference pass
+//! (`threshold.rs`), the edge stage's side scan (`edges.rs`) and the
+//! decode's marker-to-pixel mapping (`decode.rs`), each after checking that
+//! the CPU has AVX2.
 
 /// Tile edge the thresholds are given per, in pixels.
 const TILE: usize = 8;
