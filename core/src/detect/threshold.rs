@@ -113,7 +113,6 @@ pub struct ThresholdScratch {
     /// Half resolution only: per bin, which of its pixels (bit `2 j + i`
     /// for pixel `(2 x + i, 2 y + j)`) lie within the saturation margin.
     sat_mask: Vec<u8>,
-
     /// Half resolution only: the tile reduction's column pairs and fours
     /// (see `reduce_half_tiles`).
     pair_min: Vec<u8>,
@@ -371,7 +370,6 @@ impl ThresholdScratch {
                     saturated += self.flag_saturated_half(r1, a1, h, margin);
                 }
             }
-
             if (y2 + 1) % HALF_TILE == 0 || y2 + 1 == h2 {
                 let t0 = (y2 / HALF_TILE) * tx;
                 let rows = (y2 % HALF_TILE + 1) as u32;
