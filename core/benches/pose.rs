@@ -1,5 +1,6 @@
 //! The pose solve for one marker and for six markers of the paper scene
-//! (targets: at most 20 µs and 100 µs median in release).
+//! (targets: at most 20 µs and 100 µs median in release), the tracker's
+//! update, and the smoothing of a 400-pair recording (`locate --smooth`).
 //!
 //! Run: `cargo bench -p retroloc-core --bench pose`.
 
@@ -13,6 +14,7 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2};
 use retroloc_core::CameraModel;
 use retroloc_core::pose::testing::{Rng, camera_pose, observe, paper_map};
 use retroloc_core::pose::{PlanePoint, Solver, SolverConfig, WarmStart, ippe};
+use retroloc_core::smooth::{MeasuredPosition, Sample, SmootherConfig, smooth};
 use retroloc_core::track::{Tracker, TrackerConfig};
 
 fn bench_solve(c: &mut Criterion) {
@@ -95,5 +97,34 @@ fn bench_ippe(c: &mut Criterion) {
     c.bench_function("ippe_square", |b| b.iter(|| ippe(black_box(&points))));
 }
 
-criterion_group!(benches, bench_solve, bench_ippe);
+/// The whole smoothing of 400 pairs (27 s at 15 Hz) of a walk with fixes
+/// of 0.3 mm: the density search, the manoeuvre rounds and the final pass.
+fn bench_smooth(c: &mut Criterion) {
+    let mut rng = Rng::new(3);
+    let segment: Vec<Sample> = (0..400)
+        .map(|i| {
+            let t_s = f64::from(i) / 15.0;
+            let truth = nalgebra::Vector3::new(
+                0.015 * (2.0 * t_s).sin(),
+                0.42 * t_s,
+                1.5 + 0.012 * (4.4 * t_s).cos(),
+            );
+            let noise = nalgebra::Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian());
+            Sample {
+                t_s,
+                fix: Some(MeasuredPosition {
+                    position_m: truth + noise * 3e-4,
+                    covariance: nalgebra::Matrix3::identity() * 9e-8,
+                }),
+            }
+        })
+        .collect();
+    let segments = [segment];
+    let config = SmootherConfig::default();
+    c.bench_function("smooth_400_pairs", |b| {
+        b.iter(|| smooth(black_box(&segments), &config))
+    });
+}
+
+criterion_group!(benches, bench_solve, bench_ippe, bench_smooth);
 criterion_main!(benches);

@@ -14,6 +14,7 @@ pub mod locate;
 pub mod map;
 pub mod marker;
 pub mod pose;
+pub mod smooth;
 pub mod track;
 
 pub use camera::CameraModel;

@@ -397,7 +397,7 @@ fn floored(c: Matrix3<f64>, min_sigma: f64) -> Matrix3<f64> {
     c + Matrix3::identity() * (m2 * 1e-3)
 }
 
-fn horizontal_radius(p: &Matrix3<f64>, k: f64) -> f64 {
+pub(crate) fn horizontal_radius(p: &Matrix3<f64>, k: f64) -> f64 {
     let (a, b, d) = (p[(0, 0)], 0.5 * (p[(0, 1)] + p[(1, 0)]), p[(1, 1)]);
     let max_eig = 0.5 * (a + d) + (0.25 * (a - d) * (a - d) + b * b).sqrt();
     k * max_eig.max(0.0).sqrt()

@@ -16,6 +16,7 @@ use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
 use retroloc_core::locate::locate_pair;
 use retroloc_core::map::wxyz_from_rotation;
 use retroloc_core::pose::{DroppedMarker, Fix, NoFix, Solver, SolverConfig};
+use retroloc_core::smooth::{SmootherConfig, TrackedPair, smooth_recording};
 use retroloc_core::track::{FixUse, TrackState, Tracker, TrackerConfig};
 use retroloc_proto::LocateLine;
 use retroloc_proto::figures::round_decimals;
@@ -35,6 +36,15 @@ them) are at stem / --rate-hz seconds, so missing stems are gaps; other stems ar
 forward, marked \"coasted\" (and \"stale\" after a second without fixes), while the track \
 lives; a pair without fix and without track prints null fields and a reason.
 
+With --smooth (an extension; implies --track) the folder is a recording, and each position \
+leans on the pairs after it too: the track's accepted fixes are smoothed forward and \
+backward (a constant-acceleration Rauch-Tung-Striebel smoother whose jerk density per axis \
+is the one under which the fixes are most likely, reported on stderr). Pairs the track \
+coasted through between two fixes get interpolated positions. Orientation stays the track's, \
+and the accuracy radius is never below the track's (the fixes' errors are partly shared \
+between pairs: the markers' survey error, the calibration). \
+The lines are printed when the whole folder is read.
+
 Examples:
   retroloc locate --map out/paper/map.json --camera out/paper/camera.json out/paper
   retroloc locate --map out/paper/map.json --camera out/paper/camera.json out/paper --track --eval")]
@@ -50,6 +60,11 @@ pub struct Args {
     /// Treat the pairs as one user's stream and track it.
     #[arg(long)]
     track: bool,
+    /// Treat the folder as one user's recording: track it, then smooth
+    /// every position with the pairs before and after it (implies
+    /// --track).
+    #[arg(long)]
+    smooth: bool,
     /// Frame rate of the stream with --track, pairs per second.
     #[arg(long, default_value_t = 15.0)]
     rate_hz: f64,
@@ -221,6 +236,80 @@ fn tracked_line(
     line
 }
 
+/// A pair of a recording held back for `--smooth`.
+struct Recorded {
+    t_s: f64,
+    line: LocateLine,
+    state: Option<TrackState>,
+    fix: Option<Fix>,
+}
+
+/// Prints a line and scores it with `--eval`.
+fn emit(
+    args: &Args,
+    line: &LocateLine,
+    score: &mut LocateScore,
+    out: &mut dyn Write,
+) -> Result<()> {
+    serde_json::to_writer(&mut *out, line)?;
+    writeln!(out)?;
+    if args.eval {
+        score.add(
+            &read_truth(&args.dir, &line.frame)
+                .context("--eval needs the ground truth beside each pair")?,
+            line,
+        );
+    }
+    Ok(())
+}
+
+/// Replaces the tracked lines' positions (and their radius and zones) by
+/// the smoothed ones; returns what to add to the summary line. If the
+/// smoother refuses, the lines stay the track's and the summary says so.
+fn smooth_lines(map: &BuildingMap, recorded: &mut [Recorded]) -> String {
+    let pairs: Vec<TrackedPair<'_>> = recorded
+        .iter()
+        .map(|r| TrackedPair {
+            t_s: r.t_s,
+            state: r.state.as_ref(),
+            fix: r.fix.as_ref(),
+        })
+        .collect();
+    let sigmas = TrackerConfig::default().radius_sigma_factor;
+    let smoothing = match smooth_recording(&pairs, &SmootherConfig::default()) {
+        Ok(s) => s,
+        Err(e) => return format!("; not smoothed ({e}): the lines are the track's"),
+    };
+    let mut smoothed = 0usize;
+    for (r, p) in recorded.iter_mut().zip(&smoothing.positions) {
+        let (Some(p), Some(state)) = (p, &r.state) else {
+            continue;
+        };
+        let pose = Isometry3::from_parts(p.position_m.into(), state.floor_from_camera.rotation);
+        // The radius never shrinks below the track's: the fixes' errors
+        // are partly the same from pair to pair (the survey error of the
+        // markers in view, the calibration), and averaging pairs does not
+        // remove them, while the smoother's covariance assumes it does.
+        let radius_m = p.horizontal_radius_m(sigmas).max(state.accuracy_radius_m);
+        let fresh = pose_line(map, &r.line.frame, state.floor_index, &pose, radius_m);
+        r.line.position_m = fresh.position_m;
+        r.line.accuracy_m = fresh.accuracy_m;
+        r.line.zones = fresh.zones;
+        smoothed += 1;
+    }
+    if smoothing.likelihood_fixes == 0 {
+        return format!(
+            "; {smoothed} smoothed (no stretch of four fixes: the positions are the fixes)"
+        );
+    }
+    let [qx, qy, qz] = smoothing.jerk_psd;
+    format!(
+        "; {smoothed} smoothed (jerk density x {qx:.1e} y {qy:.1e} z {qz:.1e} m²/s⁵, from {} \
+         fixes; {} manoeuvres)",
+        smoothing.likelihood_fixes, smoothing.manoeuvres
+    )
+}
+
 /// Runs `retroloc locate`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0) {
@@ -247,7 +336,9 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         focal_sigma_rel: args.focal_sigma_pct / 100.0,
         ..SolverConfig::default()
     });
-    let mut tracker = args.track.then(|| Tracker::new(TrackerConfig::default()));
+    let mut tracker = (args.track || args.smooth).then(|| Tracker::new(TrackerConfig::default()));
+    // With --smooth the lines wait for the whole folder.
+    let mut recorded: Vec<Recorded> = Vec::new();
     let mut score = LocateScore::default();
     let bar = super::progress::progress_bar(
         pairs.len() as u64,
@@ -276,32 +367,40 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         )
         .with_context(|| format!("{}", p.on.display()))?
         .fix;
-        let line = match tracker.as_mut() {
+        let (line, state) = match tracker.as_mut() {
             None => match &fix {
-                Ok(fix) => fix_line(&map, &p.stem, fix),
-                Err(why) => no_fix_line(&p.stem, why),
+                Ok(fix) => (fix_line(&map, &p.stem, fix), None),
+                Err(why) => (no_fix_line(&p.stem, why), None),
             },
             Some(tracker) => {
                 let state = tracker.update(t_s, fix.as_ref().ok());
-                tracked_line(&map, &p.stem, &fix, state.as_ref())
+                (tracked_line(&map, &p.stem, &fix, state.as_ref()), state)
             }
         };
         fixes += usize::from(line.position_m.is_some() && !line.coasted);
-        serde_json::to_writer(&mut *out, &line)?;
-        writeln!(out)?;
-        if args.eval {
-            score.add(
-                &read_truth(&args.dir, &p.stem)
-                    .context("--eval needs the ground truth beside each pair")?,
-                &line,
-            );
+        if args.smooth {
+            recorded.push(Recorded {
+                t_s,
+                line,
+                state,
+                fix: fix.ok(),
+            });
+        } else {
+            emit(args, &line, &mut score, out)?;
         }
         bar.inc(1);
     }
     bar.finish_and_clear();
+    let mut smoothed_note = String::new();
+    if args.smooth {
+        smoothed_note = smooth_lines(&map, &mut recorded);
+        for r in &recorded {
+            emit(args, &r.line, &mut score, out)?;
+        }
+    }
     let secs = started.elapsed().as_secs_f64();
     eprintln!(
-        "{} pairs, {fixes} fixes, {:.1} pairs/s",
+        "{} pairs, {fixes} fixes, {:.1} pairs/s{smoothed_note}",
         pairs.len(),
         pairs.len() as f64 / secs.max(1e-9)
     );

@@ -11,6 +11,7 @@ use std::process::Command;
 
 use nalgebra::Isometry3;
 use retroloc_core::pose::{Fix, NoFix, Solver, SolverConfig};
+use retroloc_core::smooth::{SmootherConfig, TrackedPair, smooth_recording};
 use retroloc_core::track::{Tracker, TrackerConfig};
 use retroloc_proto::LocateLine;
 use retroloc_sim::{RenderedPair, RunOptions, Scene, write_run};
@@ -138,6 +139,59 @@ fn hostile_pairs_tracked_use_no_wrong_marker() {
     assert!(tracked < 0.003, "tracked max {tracked} m");
 }
 
+#[test]
+fn hostile_walk_smoothed_beats_its_fixes() {
+    let scene = Scene::builtin("hostile").expect("built-in scene");
+    let mut detector = detector_for(&scene);
+    let mut solver = Solver::new(SolverConfig::default());
+    let mut tracker = Tracker::new(TrackerConfig::default());
+    let mut rendered = Vec::new();
+    for i in 0..20 {
+        let pair = scene.render_pair(i, 5).expect("render");
+        let dets = detect(&mut detector, &pair)
+            .expect("detect")
+            .detections
+            .clone();
+        let t_s = i as f64 / 15.0;
+        let prior = tracker.predict(t_s);
+        let fix = solver
+            .solve(&scene.map, &scene.camera, &dets, prior.as_ref())
+            .ok();
+        let state = tracker.update(t_s, fix.as_ref());
+        rendered.push((t_s, pair, fix, state));
+    }
+    let pairs: Vec<TrackedPair<'_>> = rendered
+        .iter()
+        .map(|(t_s, _, fix, state)| TrackedPair {
+            t_s: *t_s,
+            state: state.as_ref(),
+            fix: fix.as_ref(),
+        })
+        .collect();
+    let out = smooth_recording(&pairs, &SmootherConfig::default()).expect("smooth");
+    let (mut raw, mut smoothed) = (Tally::default(), Tally::default());
+    for ((_, pair, fix, _), p) in rendered.iter().zip(&out.positions) {
+        let fix = fix.clone().ok_or(NoFix::NoDetections);
+        raw.add(pair, &fix, &scene);
+        let mut moved = fix.clone();
+        if let (Ok(f), Some(p)) = (&mut moved, p) {
+            f.floor_from_camera.translation.vector = p.position_m;
+        }
+        smoothed.add(pair, &moved, &scene);
+    }
+    eprintln!(
+        "hostile smoothed: jerk {:?} from {} fixes; raw {raw:?}; smoothed {smoothed:?}",
+        out.jerk_psd, out.likelihood_fixes
+    );
+    // Measured: 20 fixes, mean 0.33 -> 0.24 mm, max 0.66 -> 0.32 mm.
+    assert_eq!(smoothed.fixes, raw.fixes);
+    assert!(out.likelihood_fixes + 3 >= raw.fixes, "one stretch");
+    assert!(
+        smoothed.mean_pos_m() < raw.mean_pos_m() && smoothed.max_pos_m < raw.max_pos_m,
+        "raw {raw:?}, smoothed {smoothed:?}"
+    );
+}
+
 /// The `retroloc` binary of this build profile, built if needed (it is not
 /// a dependency of this package, so cargo does not build it for us).
 fn retroloc_bin() -> PathBuf {
@@ -177,7 +231,7 @@ fn locate_command_prints_one_line_per_pair_and_names_a_bad_map() {
     write_run(&scene, dir.path(), &opts, &mut |_, _| {}).expect("write run");
     let bin = retroloc_bin();
     let (map, camera) = (dir.path().join("map.json"), dir.path().join("camera.json"));
-    for track in [false, true] {
+    for mode in [None, Some("--track"), Some("--smooth")] {
         let mut cmd = Command::new(&bin);
         cmd.arg("locate")
             .arg("--map")
@@ -185,14 +239,19 @@ fn locate_command_prints_one_line_per_pair_and_names_a_bad_map() {
             .arg("--camera")
             .arg(&camera);
         cmd.arg(dir.path()).arg("--eval");
-        if track {
-            cmd.arg("--track");
-        }
+        cmd.args(mode);
         let out = cmd.output().expect("run retroloc");
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{stderr}");
         assert!(stderr.contains("3 pairs, 3 fixes"), "{stderr}");
         assert!(stderr.contains("right floor 100.00 %"), "{stderr}");
+        if mode == Some("--smooth") {
+            // Three fixes are too few to choose a jerk density from.
+            assert!(
+                stderr.contains("3 smoothed (no stretch of four fixes"),
+                "{stderr}"
+            );
+        }
         let lines: Vec<LocateLine> = String::from_utf8(out.stdout)
             .expect("utf-8")
             .lines()
