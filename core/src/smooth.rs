@@ -81,6 +81,16 @@ pub struct MeasuredPosition {
     pub covariance: Matrix3<f64>,
 }
 
+impl MeasuredPosition {
+    /// The position part of a fix.
+    pub fn of_fix(fix: &Fix) -> Self {
+        MeasuredPosition {
+            position_m: fix.floor_from_camera.translation.vector,
+            covariance: fix.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
+        }
+    }
+}
+
 /// One moment of a segment: its time and the fix taken there, if any (a
 /// moment without one is interpolated).
 #[derive(Debug, Clone, PartialEq)]
@@ -218,8 +228,8 @@ pub struct TrackedPair<'a> {
     pub t_s: f64,
     /// The live track's state after the pair, if a track lived.
     pub state: Option<&'a TrackState>,
-    /// The pair's own fix, if it had one.
-    pub fix: Option<&'a Fix>,
+    /// The position of the pair's own fix, if it had one.
+    pub fix: Option<&'a MeasuredPosition>,
 }
 
 /// A whole recording smoothed, pair by pair.
@@ -269,10 +279,7 @@ pub fn smooth_recording(
         let s = open.expect("a stretch is open");
         segments[s].push(Sample {
             t_s: pair.t_s,
-            fix: fix.map(|f| MeasuredPosition {
-                position_m: f.floor_from_camera.translation.vector,
-                covariance: f.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
-            }),
+            fix: fix.cloned(),
         });
         members[s].push(i);
     }
@@ -838,7 +845,7 @@ mod tests {
         let truth = |t| walk(t, 0.42, 0.012, 0.7);
         let mut noise = Noise(11);
         let mut tracker = Tracker::new(TrackerConfig::default());
-        let mut fixes: Vec<Option<Fix>> = Vec::new();
+        let mut fixes: Vec<Option<MeasuredPosition>> = Vec::new();
         let mut states = Vec::new();
         let mut times = Vec::new();
         for i in 0..150usize {
@@ -861,7 +868,7 @@ mod tests {
                 }
             };
             states.push(tracker.update(t_s, fix.as_ref()));
-            fixes.push(fix);
+            fixes.push(fix.as_ref().map(MeasuredPosition::of_fix));
             times.push(t_s);
         }
         assert!(matches!(
@@ -897,14 +904,7 @@ mod tests {
                 .as_ref()
                 .unwrap_or_else(|| panic!("pair {i}"));
             let t = truth(times[i]);
-            raw += (fixes[i]
-                .as_ref()
-                .unwrap()
-                .floor_from_camera
-                .translation
-                .vector
-                - t)
-                .norm();
+            raw += (fixes[i].as_ref().unwrap().position_m - t).norm();
             smoothed += (o.position_m - t).norm();
             n += 1.0;
         }

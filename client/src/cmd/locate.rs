@@ -16,7 +16,7 @@ use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
 use retroloc_core::locate::locate_pair;
 use retroloc_core::map::wxyz_from_rotation;
 use retroloc_core::pose::{DroppedMarker, Fix, NoFix, Solver, SolverConfig};
-use retroloc_core::smooth::{SmootherConfig, TrackedPair, smooth_recording};
+use retroloc_core::smooth::{MeasuredPosition, SmootherConfig, TrackedPair, smooth_recording};
 use retroloc_core::track::{FixUse, TrackState, Tracker, TrackerConfig};
 use retroloc_proto::LocateLine;
 use retroloc_proto::figures::round_decimals;
@@ -241,7 +241,7 @@ struct Recorded {
     t_s: f64,
     line: LocateLine,
     state: Option<TrackState>,
-    fix: Option<Fix>,
+    fix: Option<MeasuredPosition>,
 }
 
 /// Prints a line and scores it with `--eval`.
@@ -383,7 +383,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
                 t_s,
                 line,
                 state,
-                fix: fix.ok(),
+                fix: fix.as_ref().ok().map(MeasuredPosition::of_fix),
             });
         } else {
             emit(args, &line, &mut score, out)?;

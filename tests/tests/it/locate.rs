@@ -11,7 +11,7 @@ use std::process::Command;
 
 use nalgebra::Isometry3;
 use retroloc_core::pose::{Fix, NoFix, Solver, SolverConfig};
-use retroloc_core::smooth::{SmootherConfig, TrackedPair, smooth_recording};
+use retroloc_core::smooth::{MeasuredPosition, SmootherConfig, TrackedPair, smooth_recording};
 use retroloc_core::track::{Tracker, TrackerConfig};
 use retroloc_proto::LocateLine;
 use retroloc_sim::{RenderedPair, RunOptions, Scene, write_run};
@@ -158,19 +158,20 @@ fn hostile_walk_smoothed_beats_its_fixes() {
             .solve(&scene.map, &scene.camera, &dets, prior.as_ref())
             .ok();
         let state = tracker.update(t_s, fix.as_ref());
-        rendered.push((t_s, pair, fix, state));
+        let measured = fix.as_ref().map(MeasuredPosition::of_fix);
+        rendered.push((t_s, pair, fix, measured, state));
     }
     let pairs: Vec<TrackedPair<'_>> = rendered
         .iter()
-        .map(|(t_s, _, fix, state)| TrackedPair {
+        .map(|(t_s, _, _, measured, state)| TrackedPair {
             t_s: *t_s,
             state: state.as_ref(),
-            fix: fix.as_ref(),
+            fix: measured.as_ref(),
         })
         .collect();
     let out = smooth_recording(&pairs, &SmootherConfig::default()).expect("smooth");
     let (mut raw, mut smoothed) = (Tally::default(), Tally::default());
-    for ((_, pair, fix, _), p) in rendered.iter().zip(&out.positions) {
+    for ((_, pair, fix, _, _), p) in rendered.iter().zip(&out.positions) {
         let fix = fix.clone().ok_or(NoFix::NoDetections);
         raw.add(pair, &fix, &scene);
         let mut moved = fix.clone();
