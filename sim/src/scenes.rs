@@ -103,6 +103,7 @@ fn paper_walk(sway_m: f64, bob_m: f64, tilt_deg: f64, yaw_deg: f64) -> Trajector
         stride_m: 1.2,
         sway_m,
         bob_m,
+        surge_m: 0.0,
         tilt_deg,
         yaw_deg,
     })

@@ -62,6 +62,10 @@ pub struct Walk {
     /// Amplitude of the vertical bob (once per step), metres. Default 0.012.
     #[serde(default = "default_bob")]
     pub bob_m: f64,
+    /// Amplitude of the fore-aft surge (once per step: the head slows and
+    /// speeds up with each step), metres. Default 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub surge_m: f64,
     /// Amplitude of the head's roll and pitch, degrees. Default 3.
     #[serde(default = "default_tilt")]
     pub tilt_deg: f64,
@@ -70,6 +74,9 @@ pub struct Walk {
     pub yaw_deg: f64,
 }
 
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
 fn default_frames() -> usize {
     100
 }
@@ -182,7 +189,14 @@ impl Trajectory {
                 finite("to_m", &w.to_m)?;
                 finite(
                     "heading_deg",
-                    &[w.heading_deg, w.sway_m, w.bob_m, w.tilt_deg, w.yaw_deg],
+                    &[
+                        w.heading_deg,
+                        w.sway_m,
+                        w.bob_m,
+                        w.surge_m,
+                        w.tilt_deg,
+                        w.yaw_deg,
+                    ],
                 )?;
                 if w.frames == 0 {
                     return Err(("frames".into(), "must be at least 1".into()));
@@ -300,10 +314,15 @@ impl Walk {
             Vector3::y()
         };
         let lateral = Vector3::z().cross(&forward);
-        let position = from
+        let mut position = from
             + along * path
             + lateral * (self.sway_m * phase.sin())
             + Vector3::z() * (self.bob_m * (2.0 * phase).cos());
+        if self.surge_m != 0.0 {
+            // Along the path (on the way back too: an oscillation about the
+            // steady walk, once a step).
+            position += forward * (self.surge_m * (2.0 * phase).sin());
+        }
         let roll = self.tilt_deg.to_radians() * (phase + 0.3).sin();
         let pitch = self.tilt_deg.to_radians()
             * (0.5 * (2.0 * phase + 1.0).sin() + 0.5 * (0.37 * phase + 0.2).sin());
@@ -346,5 +365,50 @@ impl RandomPoses {
             floor_index: floor_index(&area.floor)?,
             floor_from_camera: Isometry3::from_parts(Translation3::new(x, y, z), rotation),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn walk(surge_m: f64) -> Walk {
+        Walk {
+            floor: "1F".into(),
+            from_m: [0.6, 0.2, 1.5],
+            to_m: [0.6, 3.0, 1.5],
+            frames: 31,
+            heading_deg: 0.0,
+            stride_m: 1.4,
+            sway_m: 0.03,
+            bob_m: 0.03,
+            surge_m,
+            tilt_deg: 6.0,
+            yaw_deg: 10.0,
+        }
+    }
+
+    #[test]
+    fn the_surge_moves_the_head_along_the_path_only() {
+        let (steady, surging) = (walk(0.0), walk(0.03));
+        let mut largest: f64 = 0.0;
+        for i in 0..100 {
+            let d = surging.pose(i).translation.vector - steady.pose(i).translation.vector;
+            assert!(d.x.abs() < 1e-12 && d.z.abs() < 1e-12, "frame {i}: {d:?}");
+            assert!(d.y.abs() <= 0.03 + 1e-12, "frame {i}: {d:?}");
+            assert_eq!(surging.pose(i).rotation, steady.pose(i).rotation);
+            largest = largest.max(d.y.abs());
+        }
+        assert!(largest > 0.025, "{largest}");
+    }
+
+    #[test]
+    fn a_walk_without_surge_reads_and_writes_as_before() {
+        let text = r#"{"floor": "1F", "from_m": [0, 0, 1.5], "to_m": [0, 1, 1.5]}"#;
+        let w: Walk = serde_json::from_str(text).unwrap();
+        assert_eq!(w.surge_m, 0.0);
+        assert!(!serde_json::to_string(&w).unwrap().contains("surge"));
+        let with: Walk = serde_json::from_str(&text.replace('}', r#", "surge_m": 0.02}"#)).unwrap();
+        assert_eq!(with.surge_m, 0.02);
     }
 }

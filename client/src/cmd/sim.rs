@@ -17,13 +17,14 @@ plus the map.json and camera.json a localizer should use (perturbed by --map-err
 Examples:
   retroloc sim paper out/paper --frames 20
   retroloc sim my-scene.json out/mine --seed 7 --map-error-mm 5
+  retroloc sim hostile --print-scene > my-scene.json
   retroloc sim --list")]
 pub struct Args {
     /// A built-in scene (see --list) or a scene file.
     #[arg(required_unless_present = "list")]
     scene: Option<String>,
     /// Directory to write into (created if needed).
-    #[arg(required_unless_present = "list")]
+    #[arg(required_unless_present_any = ["list", "print_scene"])]
     out_dir: Option<PathBuf>,
     /// Number of pairs [default: the scene's own].
     #[arg(long)]
@@ -42,6 +43,10 @@ pub struct Args {
     /// Print the names of the built-in scenes and exit.
     #[arg(long)]
     list: bool,
+    /// Print SCENE as a scene file (JSON, docs/SIM.md) and exit: a start
+    /// for a scene of your own.
+    #[arg(long)]
+    print_scene: bool,
 }
 
 /// Runs `retroloc sim`.
@@ -50,6 +55,15 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         for name in Scene::builtin_names() {
             writeln!(out, "{name}")?;
         }
+        return Ok(());
+    }
+    if args.print_scene {
+        let Some(scene_name) = &args.scene else {
+            bail!("--print-scene needs SCENE");
+        };
+        let file = Scene::load(scene_name)?.to_file();
+        serde_json::to_writer_pretty(&mut *out, &file)?;
+        writeln!(out)?;
         return Ok(());
     }
     let (Some(scene_name), Some(out_dir)) = (&args.scene, &args.out_dir) else {
