@@ -16,7 +16,7 @@
 //! fixes, so the smoother does not lag the head it follows. The fixes'
 //! own covariances are the measurement noise.
 
-use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, Vector3};
+use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 use thiserror::Error;
 
 use crate::pose::Fix;
@@ -55,6 +55,9 @@ pub struct SmootherConfig {
     pub manoeuvre_gate: f64,
     /// Rounds of choosing the density and marking manoeuvres (default 4).
     pub manoeuvre_rounds: usize,
+    /// The accuracy radius is this many sigmas of the horizontal major
+    /// axis (default 2.4477, the 95 % circle, as the tracker's).
+    pub radius_sigma_factor: f64,
 }
 
 impl Default for SmootherConfig {
@@ -68,6 +71,7 @@ impl Default for SmootherConfig {
             min_position_sigma_m: 1e-6,
             manoeuvre_gate: 10.83,
             manoeuvre_rounds: 4,
+            radius_sigma_factor: 2.4477,
         }
     }
 }
@@ -241,10 +245,31 @@ pub struct RecordingSmoothing {
     pub likelihood_fixes: usize,
     /// Steps marked as manoeuvres (see [`Smoothing`]).
     pub manoeuvres: usize,
-    /// Per pair: the smoothed position, or `None` where the pair keeps the
-    /// live track's (no track, a stale track, or before the first or
-    /// after the last fix of its stretch).
-    pub positions: Vec<Option<SmoothedPosition>>,
+    /// Per pair: the smoothed pose, or `None` where the pair keeps the live
+    /// track's (no track, a stale track, or before the first or after the
+    /// last fix of its stretch).
+    pub pairs: Vec<Option<SmoothedPair>>,
+}
+
+/// One pair of a recording, smoothed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SmoothedPair {
+    /// The smoothed position and its covariance (which takes the fixes'
+    /// errors as independent from pair to pair).
+    pub position: SmoothedPosition,
+    /// The orientation: the track's at a pair whose fix it took; between
+    /// two such pairs, a cubic curve from the one before to the one after
+    /// that keeps the turn rates at both ends.
+    pub rotation: UnitQuaternion<f64>,
+    /// 95 % horizontal radius, metres: the smoothed one, but never below
+    /// the track's at the pair's own fix, or, between fixes, below the
+    /// larger of the two fixes' either side. The fixes' errors are partly
+    /// the same from pair to pair (the survey error of the markers in
+    /// view, the calibration), and no averaging over pairs removes them.
+    pub accuracy_radius_m: f64,
+    /// No fix was taken at this pair: position and rotation are
+    /// interpolated.
+    pub interpolated: bool,
 }
 
 /// Smooths a recording that the live tracker ran over: cuts it into the
@@ -284,18 +309,98 @@ pub fn smooth_recording(
         members[s].push(i);
     }
     let smoothing = smooth(&segments, config)?;
-    let mut positions = vec![None; pairs.len()];
-    for (indices, smoothed) in members.iter().zip(smoothing.segments) {
-        for (&i, p) in indices.iter().zip(smoothed) {
-            positions[i] = p;
+    let mut out = vec![None; pairs.len()];
+    for ((indices, segment), smoothed) in members.iter().zip(&segments).zip(smoothing.segments) {
+        // Per member: the nearest member with a fix before and after it
+        // (itself, if it has one).
+        let fixed: Vec<bool> = segment.iter().map(|s| s.fix.is_some()).collect();
+        let mut before = vec![None; indices.len()];
+        let mut after = vec![None; indices.len()];
+        let mut last = None;
+        for k in 0..indices.len() {
+            if fixed[k] {
+                last = Some(k);
+            }
+            before[k] = last;
+        }
+        last = None;
+        for k in (0..indices.len()).rev() {
+            if fixed[k] {
+                last = Some(k);
+            }
+            after[k] = last;
+        }
+        for (k, position) in smoothed.into_iter().enumerate() {
+            let (Some(position), Some(b), Some(a)) = (position, before[k], after[k]) else {
+                continue;
+            };
+            let state_of = |m: usize| pairs[indices[m]].state.expect("a member has a track");
+            let (sb, sa) = (state_of(b), state_of(a));
+            let key = |m: usize| TimedRotation {
+                t_s: pairs[indices[m]].t_s,
+                rotation: state_of(m).floor_from_camera.rotation,
+            };
+            let rotation = if a == b {
+                sb.floor_from_camera.rotation
+            } else {
+                let earlier = b.checked_sub(1).and_then(|m| before[m]).map(key);
+                let later = after.get(a + 1).copied().flatten().map(key);
+                interpolate_rotation(earlier, key(b), key(a), later, pairs[indices[k]].t_s)
+            };
+            let floor_m = sb.accuracy_radius_m.max(sa.accuracy_radius_m);
+            out[indices[k]] = Some(SmoothedPair {
+                accuracy_radius_m: position
+                    .horizontal_radius_m(config.radius_sigma_factor)
+                    .max(floor_m),
+                position,
+                rotation,
+                interpolated: a != b,
+            });
         }
     }
     Ok(RecordingSmoothing {
         jerk_psd: smoothing.jerk_psd,
         likelihood_fixes: smoothing.likelihood_fixes,
         manoeuvres: smoothing.manoeuvres,
-        positions,
+        pairs: out,
     })
+}
+
+/// An orientation at a time.
+#[derive(Debug, Clone, Copy)]
+struct TimedRotation {
+    t_s: f64,
+    rotation: UnitQuaternion<f64>,
+}
+
+/// The orientation at `t_s` between the fixes `from` and `to`: a cubic
+/// Hermite curve in the rotation vectors about `from` (world frame), whose
+/// end rates are the turn rates to the fix before `from` and from `to` to
+/// the fix after it (the chord's rate where there is none). A head that
+/// turns at a steady rate is followed exactly; one whose turn rate changes
+/// (the tilt of each step) is followed far better than by the shortest arc.
+fn interpolate_rotation(
+    earlier: Option<TimedRotation>,
+    from: TimedRotation,
+    to: TimedRotation,
+    later: Option<TimedRotation>,
+    t_s: f64,
+) -> UnitQuaternion<f64> {
+    let span = to.t_s - from.t_s;
+    let chord = (to.rotation * from.rotation.inverse()).scaled_axis();
+    let rate = |a: TimedRotation, b: TimedRotation| {
+        (b.rotation * a.rotation.inverse()).scaled_axis() / (b.t_s - a.t_s)
+    };
+    let start_rate = earlier.map_or(chord / span, |e| rate(e, from));
+    let end_rate = later.map_or(chord / span, |l| rate(to, l));
+    let u = (t_s - from.t_s) / span;
+    let (u2, u3) = (u * u, u * u * u);
+    // Hermite basis: p0 = 0, p1 = chord, tangents scaled by the span.
+    let h10 = u3 - 2.0 * u2 + u;
+    let h01 = -2.0 * u3 + 3.0 * u2;
+    let h11 = u3 - u2;
+    let phi = chord * h01 + start_rate * (span * h10) + end_rate * (span * h11);
+    UnitQuaternion::from_scaled_axis(phi) * from.rotation
 }
 
 fn check_segment(si: usize, segment: &[Sample]) -> Result<(), SmoothError> {
@@ -889,20 +994,24 @@ mod tests {
             .collect();
         let out = smooth_recording(&pairs, &SmootherConfig::default()).unwrap();
         // The rejected pair is interpolated from its neighbours, not pulled
-        // towards the wrong fix.
-        let at_30 = out.positions[30].as_ref().expect("inside a stretch");
-        assert!((at_30.position_m - truth(times[30])).norm() < 1e-3);
+        // towards the wrong fix; its radius is at least its neighbours'.
+        let at_30 = out.pairs[30].as_ref().expect("inside a stretch");
+        assert!(at_30.interpolated);
+        assert!((at_30.position.position_m - truth(times[30])).norm() < 1e-3);
+        let neighbours = [29, 31].map(|i| states[i].as_ref().unwrap().accuracy_radius_m);
+        assert!(at_30.accuracy_radius_m >= neighbours[0].max(neighbours[1]));
         // The stale pairs keep the track's held position.
-        assert!(out.positions[80].is_none());
+        assert!(out.pairs[80].is_none());
         // Coasted but not yet stale pairs past the stretch's last fix too.
-        assert!(out.positions[60].is_none());
+        assert!(out.pairs[60].is_none());
         // Every fixed pair of every stretch is smoothed, and better than
         // the fixes on this smooth walk.
         let (mut raw, mut smoothed, mut n) = (0.0, 0.0, 0.0);
         for i in (0..150).filter(|&i| i != 30 && !(60..90).contains(&i)) {
-            let o = out.positions[i]
+            let o = &out.pairs[i]
                 .as_ref()
-                .unwrap_or_else(|| panic!("pair {i}"));
+                .unwrap_or_else(|| panic!("pair {i}"))
+                .position;
             let t = truth(times[i]);
             raw += (fixes[i].as_ref().unwrap().position_m - t).norm();
             smoothed += (o.position_m - t).norm();
@@ -915,6 +1024,75 @@ mod tests {
             raw / n * 1e3
         );
         assert!(out.likelihood_fixes > 100);
+    }
+
+    #[test]
+    fn a_gap_between_fixes_is_interpolated_in_position_and_orientation() {
+        use crate::track::{Tracker, TrackerConfig};
+        // Turning at 60°/s while walking, with a 6° roll at the gait's
+        // rhythm; pairs 20-27 see no marker.
+        let truth = |t: f64| {
+            nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::from(walk(t, 0.42, 0.012, 0.7)),
+                UnitQuaternion::from_euler_angles(
+                    6f64.to_radians() * (2.2 * t).sin(),
+                    0.0,
+                    (60.0 * t).to_radians(),
+                ),
+            )
+        };
+        let mut noise = Noise(5);
+        let mut tracker = Tracker::new(TrackerConfig::default());
+        let (mut states, mut fixes) = (Vec::new(), Vec::new());
+        for i in 0..45usize {
+            let t_s = i as f64 / RATE_HZ;
+            let fix = (!(20..28).contains(&i)).then(|| {
+                let p = truth(t_s).translation.vector
+                    + Vector3::new(noise.gauss(), noise.gauss(), noise.gauss()) * 3e-4;
+                let mut f = fix_at(p, 0, 3e-4);
+                f.floor_from_camera.rotation = truth(t_s).rotation;
+                f
+            });
+            states.push(tracker.update(t_s, fix.as_ref()));
+            fixes.push(fix.as_ref().map(MeasuredPosition::of_fix));
+        }
+        let pairs: Vec<TrackedPair<'_>> = (0..45)
+            .map(|i| TrackedPair {
+                t_s: i as f64 / RATE_HZ,
+                state: states[i].as_ref(),
+                fix: fixes[i].as_ref(),
+            })
+            .collect();
+        let out = smooth_recording(&pairs, &SmootherConfig::default()).unwrap();
+        let (mut worst, mut worst_arc) = (0.0f64, 0.0f64);
+        let ends = [19, 28].map(|i| states[i].as_ref().unwrap().floor_from_camera.rotation);
+        for i in 20..28 {
+            let t_s = i as f64 / RATE_HZ;
+            let p = out.pairs[i].as_ref().expect("between two fixes");
+            assert!(p.interpolated);
+            let pos_err = (p.position.position_m - truth(t_s).translation.vector).norm();
+            let rot_err = p.rotation.angle_to(&truth(t_s).rotation).to_degrees();
+            let coasted = states[i].as_ref().unwrap();
+            let coasted_rot = coasted
+                .floor_from_camera
+                .rotation
+                .angle_to(&truth(t_s).rotation);
+            assert!(pos_err < 1e-3, "pair {i}: {pos_err} m");
+            assert!(
+                rot_err < 0.25,
+                "pair {i}: {rot_err}° (the track's {coasted_rot} rad)"
+            );
+            // The shortest arc between the gap's ends, for comparison.
+            let arc = ends[0].slerp(&ends[1], (i - 19) as f64 / 9.0);
+            worst_arc = worst_arc.max(arc.angle_to(&truth(t_s).rotation).to_degrees());
+            worst = worst.max(rot_err);
+            assert!(p.accuracy_radius_m >= states[19].as_ref().unwrap().accuracy_radius_m);
+        }
+        assert!(
+            worst < worst_arc / 3.0,
+            "{worst}° against the arc's {worst_arc}°"
+        );
+        assert!(!out.pairs[19].as_ref().unwrap().interpolated);
     }
 
     #[test]

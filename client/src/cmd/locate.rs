@@ -40,9 +40,10 @@ With --smooth (an extension; implies --track) the folder is a recording, and eac
 leans on the pairs after it too: the track's accepted fixes are smoothed forward and \
 backward (a constant-acceleration Rauch-Tung-Striebel smoother whose jerk density per axis \
 is the one under which the fixes are most likely, reported on stderr). Pairs the track \
-coasted through between two fixes get interpolated positions. Orientation stays the track's, \
-and the accuracy radius is never below the track's (the fixes' errors are partly shared \
-between pairs: the markers' survey error, the calibration). \
+coasted through between two fixes get interpolated positions and orientations (still marked \
+\"coasted\"). Orientation at a fix stays the track's, and the accuracy radius is never below \
+the track's at the fix, or between fixes the larger of theirs (the fixes' errors are partly \
+shared between pairs: the markers' survey error, the calibration). \
 The lines are printed when the whole folder is read.
 
 Examples:
@@ -263,9 +264,9 @@ fn emit(
     Ok(())
 }
 
-/// Replaces the tracked lines' positions (and their radius and zones) by
-/// the smoothed ones; returns what to add to the summary line. If the
-/// smoother refuses, the lines stay the track's and the summary says so.
+/// Replaces the tracked lines' poses (and their radius and zones) by the
+/// smoothed ones; returns what to add to the summary line. If the smoother
+/// refuses, the lines stay the track's and the summary says so.
 fn smooth_lines(map: &BuildingMap, recorded: &mut [Recorded]) -> String {
     let pairs: Vec<TrackedPair<'_>> = recorded
         .iter()
@@ -275,24 +276,29 @@ fn smooth_lines(map: &BuildingMap, recorded: &mut [Recorded]) -> String {
             fix: r.fix.as_ref(),
         })
         .collect();
-    let sigmas = TrackerConfig::default().radius_sigma_factor;
-    let smoothing = match smooth_recording(&pairs, &SmootherConfig::default()) {
+    let config = SmootherConfig {
+        radius_sigma_factor: TrackerConfig::default().radius_sigma_factor,
+        ..SmootherConfig::default()
+    };
+    let smoothing = match smooth_recording(&pairs, &config) {
         Ok(s) => s,
         Err(e) => return format!("; not smoothed ({e}): the lines are the track's"),
     };
     let mut smoothed = 0usize;
-    for (r, p) in recorded.iter_mut().zip(&smoothing.positions) {
+    for (r, p) in recorded.iter_mut().zip(&smoothing.pairs) {
         let (Some(p), Some(state)) = (p, &r.state) else {
             continue;
         };
-        let pose = Isometry3::from_parts(p.position_m.into(), state.floor_from_camera.rotation);
-        // The radius never shrinks below the track's: the fixes' errors
-        // are partly the same from pair to pair (the survey error of the
-        // markers in view, the calibration), and averaging pairs does not
-        // remove them, while the smoother's covariance assumes it does.
-        let radius_m = p.horizontal_radius_m(sigmas).max(state.accuracy_radius_m);
-        let fresh = pose_line(map, &r.line.frame, state.floor_index, &pose, radius_m);
+        let pose = Isometry3::from_parts(p.position.position_m.into(), p.rotation);
+        let fresh = pose_line(
+            map,
+            &r.line.frame,
+            state.floor_index,
+            &pose,
+            p.accuracy_radius_m,
+        );
         r.line.position_m = fresh.position_m;
+        r.line.rotation_wxyz = fresh.rotation_wxyz;
         r.line.accuracy_m = fresh.accuracy_m;
         r.line.zones = fresh.zones;
         smoothed += 1;

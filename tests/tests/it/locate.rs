@@ -171,12 +171,12 @@ fn hostile_walk_smoothed_beats_its_fixes() {
         .collect();
     let out = smooth_recording(&pairs, &SmootherConfig::default()).expect("smooth");
     let (mut raw, mut smoothed) = (Tally::default(), Tally::default());
-    for ((_, pair, fix, _, _), p) in rendered.iter().zip(&out.positions) {
+    for ((_, pair, fix, _, _), p) in rendered.iter().zip(&out.pairs) {
         let fix = fix.clone().ok_or(NoFix::NoDetections);
         raw.add(pair, &fix, &scene);
         let mut moved = fix.clone();
         if let (Ok(f), Some(p)) = (&mut moved, p) {
-            f.floor_from_camera.translation.vector = p.position_m;
+            f.floor_from_camera.translation.vector = p.position.position_m;
         }
         smoothed.add(pair, &moved, &scene);
     }
