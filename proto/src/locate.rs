@@ -36,7 +36,9 @@ pub struct LocateLine {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub dropped: Vec<DroppedLine>,
     /// Extension (`--track`): the pose is the track's, carried forward
-    /// without a fix of this pair (none, or one the track rejected).
+    /// without a fix of this pair (none, or one the track rejected). With
+    /// `--smooth`, between two fixes of the track it is interpolated from
+    /// both sides instead.
     #[serde(default, skip_serializing_if = "is_false")]
     pub coasted: bool,
     /// Extension (`--track`): no fix accepted for a while; the position is

@@ -43,12 +43,14 @@ is the one under which the fixes are most likely, reported on stderr). Pairs the
 coasted through between two fixes get interpolated positions and orientations (still marked \
 \"coasted\"). Orientation at a fix stays the track's, and the accuracy radius is never below \
 the track's at the fix, or between fixes the larger of theirs (the fixes' errors are partly \
-shared between pairs: the markers' survey error, the calibration). \
-The lines are printed when the whole folder is read.
+shared between pairs: the markers' survey error, the calibration). Before a stretch's first \
+fix and after its last (coasting into a gap the track goes stale in) the lines stay the \
+track's. The lines are printed when the whole folder is read.
 
 Examples:
   retroloc locate --map out/paper/map.json --camera out/paper/camera.json out/paper
-  retroloc locate --map out/paper/map.json --camera out/paper/camera.json out/paper --track --eval")]
+  retroloc locate --map out/paper/map.json --camera out/paper/camera.json out/paper --track --eval
+  retroloc locate --map out/paper/map.json --camera out/paper/camera.json out/paper --smooth --eval")]
 pub struct Args {
     /// Folder of <stem>_on.png / <stem>_off.png pairs.
     dir: PathBuf,
@@ -303,15 +305,19 @@ fn smooth_lines(map: &BuildingMap, recorded: &mut [Recorded]) -> String {
         r.line.zones = fresh.zones;
         smoothed += 1;
     }
+    let failed = match smoothing.failed_stretches {
+        0 => String::new(),
+        n => format!(", {n} stretches left as the track's after a numerical failure"),
+    };
     if smoothing.likelihood_fixes == 0 {
         return format!(
-            "; {smoothed} smoothed (no stretch of four fixes: the positions are the fixes)"
+            "; {smoothed} smoothed (no stretch of four fixes: the positions are the fixes{failed})"
         );
     }
     let [qx, qy, qz] = smoothing.jerk_psd;
     format!(
         "; {smoothed} smoothed (jerk density x {qx:.1e} y {qy:.1e} z {qz:.1e} m²/s⁵, from {} \
-         fixes; {} manoeuvres)",
+         fixes; {} manoeuvres{failed})",
         smoothing.likelihood_fixes, smoothing.manoeuvres
     )
 }

@@ -16,11 +16,17 @@
 //! fixes, so the smoother does not lag the head it follows. The fixes'
 //! own covariances are the measurement noise.
 
-use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
+use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, Vector3};
 use thiserror::Error;
 
 use crate::pose::Fix;
-use crate::track::{FixUse, TrackState, horizontal_radius};
+use crate::track::horizontal_radius;
+
+mod recording;
+#[cfg(test)]
+mod test_walks;
+
+pub use recording::{RecordingSmoothing, SmoothedPair, TrackedPair, smooth_recording};
 
 /// State `[p, v, a]` of the camera centre (metres, m/s, m/s²), per axis.
 type State = SVector<f64, 9>;
@@ -134,6 +140,8 @@ pub struct Smoothing {
     /// Steps (one axis each) marked as manoeuvres: the motion model let go
     /// there.
     pub manoeuvres: usize,
+    /// Segments whose backward pass failed numerically: all `None`.
+    pub failed_segments: usize,
     /// Per segment, per sample: the smoothed position, or `None` for a
     /// sample before the segment's first fix or after its last (there the
     /// smoother could only extrapolate, which the live track does better).
@@ -161,12 +169,9 @@ pub enum SmoothError {
         /// Index of the sample within it.
         sample: usize,
     },
-    /// The backward pass met a covariance that is not positive definite.
-    #[error("segment {segment}: the filter's covariance lost its positive definiteness")]
-    Numerical {
-        /// Index of the segment.
-        segment: usize,
-    },
+    /// A tunable is out of its range.
+    #[error("smoother configuration: {0}")]
+    Config(&'static str),
 }
 
 /// Per sample of a segment, per axis: does the step into it let the motion
@@ -176,9 +181,12 @@ type Manoeuvres = Vec<[bool; 3]>;
 /// Smooths every segment of one user's recording; each segment is one
 /// continuous stretch of track on one floor. The jerk density of each axis
 /// is chosen over all segments together; then the fixes the chosen model
-/// cannot explain mark manoeuvres, and the density is chosen again without
-/// them, for a few rounds.
+/// cannot explain mark manoeuvres, and the density is chosen again with
+/// the model let go at those steps, for a few rounds. A segment whose
+/// backward pass fails (a covariance that lost its positive definiteness)
+/// gives `None` throughout and is counted, and the others are smoothed.
 pub fn smooth(segments: &[Vec<Sample>], config: &SmootherConfig) -> Result<Smoothing, SmoothError> {
+    check_config(config)?;
     for (si, segment) in segments.iter().enumerate() {
         check_segment(si, segment)?;
     }
@@ -193,9 +201,9 @@ pub fn smooth(segments: &[Vec<Sample>], config: &SmootherConfig) -> Result<Smoot
         let mut new = 0;
         for (segment, marks) in segments.iter().zip(manoeuvres.iter_mut()) {
             let pass = forward(segment, jerk_psd, true, config, marks);
-            for (mark, nis) in marks.iter_mut().zip(&pass.normalized_innovations) {
-                for (m, &n) in mark.iter_mut().zip(nis) {
-                    if n > config.manoeuvre_gate && !*m {
+            for (i, mark) in marks.iter_mut().enumerate() {
+                for (axis, m) in mark.iter_mut().enumerate() {
+                    if !*m && is_manoeuvre(&pass.normalized_innovations, i, axis, config) {
                         *m = true;
                         new += 1;
                     }
@@ -208,199 +216,61 @@ pub fn smooth(segments: &[Vec<Sample>], config: &SmootherConfig) -> Result<Smoot
         marked += new;
         (jerk_psd, likelihood_fixes) = most_likely_jerk_psd(segments, &manoeuvres, config);
     }
+    let mut failed_segments = 0;
     let segments = segments
         .iter()
         .zip(&manoeuvres)
-        .enumerate()
-        .map(|(si, (segment, marks))| {
-            smooth_segment(segment, jerk_psd, config, marks)
-                .ok_or(SmoothError::Numerical { segment: si })
+        .map(|(segment, marks)| {
+            smooth_segment(segment, jerk_psd, config, marks).unwrap_or_else(|| {
+                failed_segments += 1;
+                vec![None; segment.len()]
+            })
         })
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect();
     Ok(Smoothing {
         jerk_psd,
         likelihood_fixes,
         manoeuvres: marked,
+        failed_segments,
         segments,
     })
 }
 
-/// One pair of a tracked recording, as [`smooth_recording`] takes it.
-#[derive(Debug, Clone, Copy)]
-pub struct TrackedPair<'a> {
-    /// The pair's time, seconds (increasing over the recording).
-    pub t_s: f64,
-    /// The live track's state after the pair, if a track lived.
-    pub state: Option<&'a TrackState>,
-    /// The position of the pair's own fix, if it had one.
-    pub fix: Option<&'a MeasuredPosition>,
+/// Does the fix at sample `i` mark a manoeuvre on `axis`: does its
+/// innovation pass the gate? A lone bad fix that the track accepted passes
+/// it too, and is then followed (its pair keeps the fix, as the track
+/// does) rather than smoothed over. Asking the next fix to lean the same
+/// way was tried: where the chosen density is already large, the filter
+/// overshoots after a turn and the next innovation points back, so turns
+/// went unmarked (docs/ACCURACY.md).
+fn is_manoeuvre(z: &[[Option<f64>; 3]], i: usize, axis: usize, config: &SmootherConfig) -> bool {
+    z[i][axis].is_some_and(|zi| zi * zi > config.manoeuvre_gate)
 }
 
-/// A whole recording smoothed, pair by pair.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RecordingSmoothing {
-    /// The jerk spectral density chosen for x, y and z, m²/s⁵.
-    pub jerk_psd: [f64; 3],
-    /// Fixes whose innovations chose it (see [`Smoothing`]).
-    pub likelihood_fixes: usize,
-    /// Steps marked as manoeuvres (see [`Smoothing`]).
-    pub manoeuvres: usize,
-    /// Per pair: the smoothed pose, or `None` where the pair keeps the live
-    /// track's (no track, a stale track, or before the first or after the
-    /// last fix of its stretch).
-    pub pairs: Vec<Option<SmoothedPair>>,
-}
-
-/// One pair of a recording, smoothed.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SmoothedPair {
-    /// The smoothed position and its covariance (which takes the fixes'
-    /// errors as independent from pair to pair).
-    pub position: SmoothedPosition,
-    /// The orientation: the track's at a pair whose fix it took; between
-    /// two such pairs, a cubic curve from the one before to the one after
-    /// that keeps the turn rates at both ends.
-    pub rotation: UnitQuaternion<f64>,
-    /// 95 % horizontal radius, metres: the smoothed one, but never below
-    /// the track's at the pair's own fix, or, between fixes, below the
-    /// larger of the two fixes' either side. The fixes' errors are partly
-    /// the same from pair to pair (the survey error of the markers in
-    /// view, the calibration), and no averaging over pairs removes them.
-    pub accuracy_radius_m: f64,
-    /// No fix was taken at this pair: position and rotation are
-    /// interpolated.
-    pub interpolated: bool,
-}
-
-/// Smooths a recording that the live tracker ran over: cuts it into the
-/// track's stretches (a new one where the track starts or restarts, or
-/// changes floor; none where it is absent or stale), takes the fixes the
-/// track accepted as the measurements (a fix its gate rejected is left out,
-/// like a missed pair), and smooths every stretch.
-pub fn smooth_recording(
-    pairs: &[TrackedPair<'_>],
-    config: &SmootherConfig,
-) -> Result<RecordingSmoothing, SmoothError> {
-    let mut segments: Vec<Vec<Sample>> = Vec::new();
-    let mut members: Vec<Vec<usize>> = Vec::new();
-    let mut open: Option<usize> = None;
-    for (i, pair) in pairs.iter().enumerate() {
-        let Some(state) = pair.state.filter(|s| !s.stale) else {
-            open = None;
-            continue;
-        };
-        let taken = matches!(state.fix_use, FixUse::Started | FixUse::Accepted { .. });
-        let fix = pair.fix.filter(|_| taken);
-        let restarted = matches!(state.fix_use, FixUse::Started)
-            || open.is_some_and(|s| {
-                let first = members[s][0];
-                pairs[first].state.map(|f| f.floor_index) != Some(state.floor_index)
-            });
-        if restarted || open.is_none() {
-            segments.push(Vec::new());
-            members.push(Vec::new());
-            open = Some(segments.len() - 1);
-        }
-        let s = open.expect("a stretch is open");
-        segments[s].push(Sample {
-            t_s: pair.t_s,
-            fix: fix.cloned(),
-        });
-        members[s].push(i);
+fn check_config(config: &SmootherConfig) -> Result<(), SmoothError> {
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !(positive(config.jerk_psd_min) && positive(config.jerk_psd_max)) {
+        return Err(SmoothError::Config(
+            "jerk_psd_min and jerk_psd_max must be positive",
+        ));
     }
-    let smoothing = smooth(&segments, config)?;
-    let mut out = vec![None; pairs.len()];
-    for ((indices, segment), smoothed) in members.iter().zip(&segments).zip(smoothing.segments) {
-        // Per member: the nearest member with a fix before and after it
-        // (itself, if it has one).
-        let fixed: Vec<bool> = segment.iter().map(|s| s.fix.is_some()).collect();
-        let mut before = vec![None; indices.len()];
-        let mut after = vec![None; indices.len()];
-        let mut last = None;
-        for k in 0..indices.len() {
-            if fixed[k] {
-                last = Some(k);
-            }
-            before[k] = last;
-        }
-        last = None;
-        for k in (0..indices.len()).rev() {
-            if fixed[k] {
-                last = Some(k);
-            }
-            after[k] = last;
-        }
-        for (k, position) in smoothed.into_iter().enumerate() {
-            let (Some(position), Some(b), Some(a)) = (position, before[k], after[k]) else {
-                continue;
-            };
-            let state_of = |m: usize| pairs[indices[m]].state.expect("a member has a track");
-            let (sb, sa) = (state_of(b), state_of(a));
-            let key = |m: usize| TimedRotation {
-                t_s: pairs[indices[m]].t_s,
-                rotation: state_of(m).floor_from_camera.rotation,
-            };
-            let rotation = if a == b {
-                sb.floor_from_camera.rotation
-            } else {
-                let earlier = b.checked_sub(1).and_then(|m| before[m]).map(key);
-                let later = after.get(a + 1).copied().flatten().map(key);
-                interpolate_rotation(earlier, key(b), key(a), later, pairs[indices[k]].t_s)
-            };
-            let floor_m = sb.accuracy_radius_m.max(sa.accuracy_radius_m);
-            out[indices[k]] = Some(SmoothedPair {
-                accuracy_radius_m: position
-                    .horizontal_radius_m(config.radius_sigma_factor)
-                    .max(floor_m),
-                position,
-                rotation,
-                interpolated: a != b,
-            });
-        }
+    if config.jerk_psd_max < config.jerk_psd_min {
+        return Err(SmoothError::Config(
+            "jerk_psd_max must not be below jerk_psd_min",
+        ));
     }
-    Ok(RecordingSmoothing {
-        jerk_psd: smoothing.jerk_psd,
-        likelihood_fixes: smoothing.likelihood_fixes,
-        manoeuvres: smoothing.manoeuvres,
-        pairs: out,
-    })
-}
-
-/// An orientation at a time.
-#[derive(Debug, Clone, Copy)]
-struct TimedRotation {
-    t_s: f64,
-    rotation: UnitQuaternion<f64>,
-}
-
-/// The orientation at `t_s` between the fixes `from` and `to`: a cubic
-/// Hermite curve in the rotation vectors about `from` (world frame), whose
-/// end rates are the turn rates to the fix before `from` and from `to` to
-/// the fix after it (the chord's rate where there is none). A head that
-/// turns at a steady rate is followed exactly; one whose turn rate changes
-/// (the tilt of each step) is followed far better than by the shortest arc.
-fn interpolate_rotation(
-    earlier: Option<TimedRotation>,
-    from: TimedRotation,
-    to: TimedRotation,
-    later: Option<TimedRotation>,
-    t_s: f64,
-) -> UnitQuaternion<f64> {
-    let span = to.t_s - from.t_s;
-    let chord = (to.rotation * from.rotation.inverse()).scaled_axis();
-    let rate = |a: TimedRotation, b: TimedRotation| {
-        (b.rotation * a.rotation.inverse()).scaled_axis() / (b.t_s - a.t_s)
-    };
-    let start_rate = earlier.map_or(chord / span, |e| rate(e, from));
-    let end_rate = later.map_or(chord / span, |l| rate(to, l));
-    let u = (t_s - from.t_s) / span;
-    let (u2, u3) = (u * u, u * u * u);
-    // Hermite basis: p0 = 0, p1 = chord, tangents scaled by the span.
-    let h10 = u3 - 2.0 * u2 + u;
-    let h01 = -2.0 * u3 + 3.0 * u2;
-    let h11 = u3 - u2;
-    let phi = chord * h01 + start_rate * (span * h10) + end_rate * (span * h11);
-    UnitQuaternion::from_scaled_axis(phi) * from.rotation
+    let non_negative = |v: f64| v.is_finite() && v >= 0.0;
+    if !(non_negative(config.initial_speed_sigma_mps)
+        && non_negative(config.initial_acceleration_sigma_mps2)
+        && positive(config.min_position_sigma_m)
+        && non_negative(config.manoeuvre_gate)
+        && positive(config.radius_sigma_factor))
+    {
+        return Err(SmoothError::Config(
+            "sigmas, the manoeuvre gate and the radius factor must be finite, the last ones positive",
+        ));
+    }
+    Ok(())
 }
 
 fn check_segment(si: usize, segment: &[Sample]) -> Result<(), SmoothError> {
@@ -488,9 +358,9 @@ struct ForwardPass {
     log_likelihood: [f64; 3],
     /// Fixes whose innovations are in `log_likelihood`.
     scored_fixes: usize,
-    /// Per sample of the segment, per axis: the innovation squared over
-    /// its variance (0 where none was scored; scoring passes only).
-    normalized_innovations: Vec<[f64; 3]>,
+    /// Per sample of the segment, per axis: the innovation over its sigma
+    /// (`None` where none was scored; scoring passes only).
+    normalized_innovations: Vec<[Option<f64>; 3]>,
 }
 
 fn transition(dt: f64) -> StateCovariance {
@@ -564,7 +434,7 @@ fn forward(
         steps: Vec::new(),
         log_likelihood: [0.0; 3],
         scored_fixes: 0,
-        normalized_innovations: vec![[0.0; 3]; segment.len()],
+        normalized_innovations: vec![[None; 3]; segment.len()],
     };
     let Some(first) = segment.iter().position(|s| s.fix.is_some()) else {
         return pass;
@@ -614,7 +484,7 @@ fn forward(
                         let var = s[(axis, axis)];
                         let nis = innovation[axis] * innovation[axis] / var;
                         *ll -= 0.5 * ((2.0 * std::f64::consts::PI * var).ln() + nis);
-                        pass.normalized_innovations[i][axis] = nis;
+                        pass.normalized_innovations[i][axis] = Some(innovation[axis] / var.sqrt());
                     }
                 }
                 let k = p * h.transpose() * s_inv;
@@ -685,61 +555,8 @@ fn smooth_segment(
 
 #[cfg(test)]
 mod tests {
+    use super::test_walks::{Noise, RATE_HZ, samples, walk};
     use super::*;
-
-    /// A small deterministic generator (xorshift) with Gaussian draws.
-    struct Noise(u64);
-    impl Noise {
-        fn uniform(&mut self) -> f64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-        fn gauss(&mut self) -> f64 {
-            let (u, v) = (self.uniform().max(1e-300), self.uniform());
-            (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-        }
-    }
-
-    const RATE_HZ: f64 = 15.0;
-
-    /// A walk at `speed` m/s with a vertical bob of `bob_m` at `step_hz`
-    /// and a lateral sway of half that frequency.
-    fn walk(t: f64, speed: f64, bob_m: f64, step_hz: f64) -> Vector3<f64> {
-        let w = 2.0 * std::f64::consts::PI * step_hz;
-        Vector3::new(
-            0.03 * (0.5 * w * t).sin(),
-            speed * t,
-            1.5 + bob_m * (w * t).cos(),
-        )
-    }
-
-    /// Fixes of `truth` at 15 Hz with isotropic noise `sigma_m`, every
-    /// `skip`-th pair without a fix.
-    fn samples(
-        n: usize,
-        sigma_m: f64,
-        skip: Option<usize>,
-        truth: impl Fn(f64) -> Vector3<f64>,
-    ) -> Vec<Sample> {
-        let mut noise = Noise(0x9e37_79b9_7f4a_7c15);
-        (0..n)
-            .map(|i| {
-                let t_s = i as f64 / RATE_HZ;
-                let noisy = truth(t_s)
-                    + Vector3::new(noise.gauss(), noise.gauss(), noise.gauss()) * sigma_m;
-                let missing = skip.is_some_and(|k| i % k == k - 1);
-                Sample {
-                    t_s,
-                    fix: (!missing).then(|| MeasuredPosition {
-                        position_m: noisy,
-                        covariance: Matrix3::identity() * sigma_m * sigma_m,
-                    }),
-                }
-            })
-            .collect()
-    }
 
     fn errors(
         segment: &[Sample],
@@ -901,6 +718,11 @@ mod tests {
                 sample: 1
             }
         );
+        let config = SmootherConfig {
+            jerk_psd_max: 0.0,
+            ..SmootherConfig::default()
+        };
+        assert!(matches!(smooth(&[], &config), Err(SmoothError::Config(_))));
     }
 
     #[test]
@@ -918,181 +740,6 @@ mod tests {
         let out = smooth(&[segment, Vec::new()], &SmootherConfig::default()).unwrap();
         assert_eq!(out.segments, vec![vec![None, None], Vec::new()]);
         assert_eq!(out.likelihood_fixes, 0);
-    }
-
-    fn fix_at(position: Vector3<f64>, floor_index: usize, sigma_m: f64) -> Fix {
-        let mut covariance = nalgebra::Matrix6::zeros();
-        for i in 0..3 {
-            covariance[(i, i)] = sigma_m * sigma_m;
-            covariance[(i + 3, i + 3)] = 1e-6;
-        }
-        Fix {
-            floor_index,
-            floor_from_camera: nalgebra::Isometry3::translation(position.x, position.y, position.z),
-            covariance,
-            accuracy_radius_m: 2.45 * sigma_m,
-            markers: vec![1, 2, 3],
-            dropped: vec![],
-            rms_px: 0.1,
-            corner_rms_px: 0.1,
-            points: 12,
-            sigma_scale: 1.0,
-            marker_shift_px: 0.0,
-            zones: vec![],
-            ambiguity: crate::pose::Ambiguity::Unique,
-            alternative: None,
-        }
-    }
-
-    #[test]
-    fn a_recording_is_cut_where_the_track_is_and_rejected_fixes_are_left_out() {
-        use crate::track::{Tracker, TrackerConfig};
-        let truth = |t| walk(t, 0.42, 0.012, 0.7);
-        let mut noise = Noise(11);
-        let mut tracker = Tracker::new(TrackerConfig::default());
-        let mut fixes: Vec<Option<MeasuredPosition>> = Vec::new();
-        let mut states = Vec::new();
-        let mut times = Vec::new();
-        for i in 0..150usize {
-            let t_s = i as f64 / RATE_HZ;
-            let sigma = 3e-4;
-            let fix = match i {
-                // A wrong fix on one marker, 20 cm off: the gate rejects it.
-                30 => {
-                    let mut f = fix_at(truth(t_s) + Vector3::new(0.2, 0.0, 0.0), 0, sigma);
-                    f.markers = vec![9];
-                    Some(f)
-                }
-                // 2 s without a marker: the track goes stale.
-                60..90 => None,
-                // The second floor from pair 120 on: the track restarts.
-                _ => {
-                    let p = truth(t_s)
-                        + Vector3::new(noise.gauss(), noise.gauss(), noise.gauss()) * sigma;
-                    Some(fix_at(p, usize::from(i >= 120), sigma))
-                }
-            };
-            states.push(tracker.update(t_s, fix.as_ref()));
-            fixes.push(fix.as_ref().map(MeasuredPosition::of_fix));
-            times.push(t_s);
-        }
-        assert!(matches!(
-            states[30].as_ref().unwrap().fix_use,
-            FixUse::Rejected { .. }
-        ));
-        assert!(states[80].as_ref().unwrap().stale);
-        assert!(matches!(
-            states[120].as_ref().unwrap().fix_use,
-            FixUse::Started
-        ));
-        let pairs: Vec<TrackedPair<'_>> = (0..150)
-            .map(|i| TrackedPair {
-                t_s: times[i],
-                state: states[i].as_ref(),
-                fix: fixes[i].as_ref(),
-            })
-            .collect();
-        let out = smooth_recording(&pairs, &SmootherConfig::default()).unwrap();
-        // The rejected pair is interpolated from its neighbours, not pulled
-        // towards the wrong fix; its radius is at least its neighbours'.
-        let at_30 = out.pairs[30].as_ref().expect("inside a stretch");
-        assert!(at_30.interpolated);
-        assert!((at_30.position.position_m - truth(times[30])).norm() < 1e-3);
-        let neighbours = [29, 31].map(|i| states[i].as_ref().unwrap().accuracy_radius_m);
-        assert!(at_30.accuracy_radius_m >= neighbours[0].max(neighbours[1]));
-        // The stale pairs keep the track's held position.
-        assert!(out.pairs[80].is_none());
-        // Coasted but not yet stale pairs past the stretch's last fix too.
-        assert!(out.pairs[60].is_none());
-        // Every fixed pair of every stretch is smoothed, and better than
-        // the fixes on this smooth walk.
-        let (mut raw, mut smoothed, mut n) = (0.0, 0.0, 0.0);
-        for i in (0..150).filter(|&i| i != 30 && !(60..90).contains(&i)) {
-            let o = &out.pairs[i]
-                .as_ref()
-                .unwrap_or_else(|| panic!("pair {i}"))
-                .position;
-            let t = truth(times[i]);
-            raw += (fixes[i].as_ref().unwrap().position_m - t).norm();
-            smoothed += (o.position_m - t).norm();
-            n += 1.0;
-        }
-        assert!(
-            smoothed < 0.8 * raw,
-            "smoothed {} vs fixes {} mm",
-            smoothed / n * 1e3,
-            raw / n * 1e3
-        );
-        assert!(out.likelihood_fixes > 100);
-    }
-
-    #[test]
-    fn a_gap_between_fixes_is_interpolated_in_position_and_orientation() {
-        use crate::track::{Tracker, TrackerConfig};
-        // Turning at 60°/s while walking, with a 6° roll at the gait's
-        // rhythm; pairs 20-27 see no marker.
-        let truth = |t: f64| {
-            nalgebra::Isometry3::from_parts(
-                nalgebra::Translation3::from(walk(t, 0.42, 0.012, 0.7)),
-                UnitQuaternion::from_euler_angles(
-                    6f64.to_radians() * (2.2 * t).sin(),
-                    0.0,
-                    (60.0 * t).to_radians(),
-                ),
-            )
-        };
-        let mut noise = Noise(5);
-        let mut tracker = Tracker::new(TrackerConfig::default());
-        let (mut states, mut fixes) = (Vec::new(), Vec::new());
-        for i in 0..45usize {
-            let t_s = i as f64 / RATE_HZ;
-            let fix = (!(20..28).contains(&i)).then(|| {
-                let p = truth(t_s).translation.vector
-                    + Vector3::new(noise.gauss(), noise.gauss(), noise.gauss()) * 3e-4;
-                let mut f = fix_at(p, 0, 3e-4);
-                f.floor_from_camera.rotation = truth(t_s).rotation;
-                f
-            });
-            states.push(tracker.update(t_s, fix.as_ref()));
-            fixes.push(fix.as_ref().map(MeasuredPosition::of_fix));
-        }
-        let pairs: Vec<TrackedPair<'_>> = (0..45)
-            .map(|i| TrackedPair {
-                t_s: i as f64 / RATE_HZ,
-                state: states[i].as_ref(),
-                fix: fixes[i].as_ref(),
-            })
-            .collect();
-        let out = smooth_recording(&pairs, &SmootherConfig::default()).unwrap();
-        let (mut worst, mut worst_arc) = (0.0f64, 0.0f64);
-        let ends = [19, 28].map(|i| states[i].as_ref().unwrap().floor_from_camera.rotation);
-        for i in 20..28 {
-            let t_s = i as f64 / RATE_HZ;
-            let p = out.pairs[i].as_ref().expect("between two fixes");
-            assert!(p.interpolated);
-            let pos_err = (p.position.position_m - truth(t_s).translation.vector).norm();
-            let rot_err = p.rotation.angle_to(&truth(t_s).rotation).to_degrees();
-            let coasted = states[i].as_ref().unwrap();
-            let coasted_rot = coasted
-                .floor_from_camera
-                .rotation
-                .angle_to(&truth(t_s).rotation);
-            assert!(pos_err < 1e-3, "pair {i}: {pos_err} m");
-            assert!(
-                rot_err < 0.25,
-                "pair {i}: {rot_err}° (the track's {coasted_rot} rad)"
-            );
-            // The shortest arc between the gap's ends, for comparison.
-            let arc = ends[0].slerp(&ends[1], (i - 19) as f64 / 9.0);
-            worst_arc = worst_arc.max(arc.angle_to(&truth(t_s).rotation).to_degrees());
-            worst = worst.max(rot_err);
-            assert!(p.accuracy_radius_m >= states[19].as_ref().unwrap().accuracy_radius_m);
-        }
-        assert!(
-            worst < worst_arc / 3.0,
-            "{worst}° against the arc's {worst_arc}°"
-        );
-        assert!(!out.pairs[19].as_ref().unwrap().interpolated);
     }
 
     #[test]
