@@ -14,7 +14,13 @@
 //! walks smoothly gets a small density and much smoothing; one whose head
 //! bobs and turns gets a large one, and the smoothed positions follow the
 //! fixes, so the smoother does not lag the head it follows. The fixes'
-//! own covariances are the measurement noise.
+//! own covariances are the measurement noise. Where the chosen model
+//! cannot explain a fix (a turn on the spot, a stop), the step into it is
+//! marked as a manoeuvre and the model let go there.
+//!
+//! [`smooth`] works on bare segments of samples; [`smooth_recording`]
+//! (`recording.rs`) cuts a tracked recording into the track's stretches
+//! and gives every pair a whole pose.
 
 use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, Vector3};
 use thiserror::Error;

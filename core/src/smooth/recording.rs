@@ -23,12 +23,12 @@ pub struct TrackedPair<'a> {
 pub struct RecordingSmoothing {
     /// The jerk spectral density chosen for x, y and z, m²/s⁵.
     pub jerk_psd: [f64; 3],
-    /// Fixes whose innovations chose it (see [`Smoothing`]).
+    /// Fixes whose innovations chose it (see [`super::Smoothing`]).
     pub likelihood_fixes: usize,
-    /// Steps marked as manoeuvres (see [`Smoothing`]).
+    /// Steps marked as manoeuvres (see [`super::Smoothing`]).
     pub manoeuvres: usize,
     /// Stretches left unsmoothed after a numerical failure (see
-    /// [`Smoothing`]); their pairs are `None`.
+    /// [`super::Smoothing`]); their pairs are `None`.
     pub failed_stretches: usize,
     /// Per pair: the smoothed pose, or `None` where the pair keeps the live
     /// track's (no track, a stale track, or before the first or after the
@@ -66,6 +66,33 @@ pub fn smooth_recording(
     pairs: &[TrackedPair<'_>],
     config: &SmootherConfig,
 ) -> Result<RecordingSmoothing, SmoothError> {
+    let (segments, members) = stretches(pairs);
+    let smoothing = smooth(&segments, config)?;
+    let mut out = vec![None; pairs.len()];
+    for ((indices, segment), smoothed) in members.iter().zip(&segments).zip(smoothing.segments) {
+        let stretch = Stretch {
+            pairs,
+            indices,
+            fixed: segment.iter().map(|s| s.fix.is_some()).collect(),
+        };
+        for (k, position) in smoothed.into_iter().enumerate() {
+            if let Some(position) = position {
+                out[indices[k]] = stretch.pose(k, position, config);
+            }
+        }
+    }
+    Ok(RecordingSmoothing {
+        jerk_psd: smoothing.jerk_psd,
+        likelihood_fixes: smoothing.likelihood_fixes,
+        manoeuvres: smoothing.manoeuvres,
+        failed_stretches: smoothing.failed_segments,
+        pairs: out,
+    })
+}
+
+/// The track's stretches: for each, its samples (the accepted fixes'
+/// positions) and the indices of its pairs in the recording.
+fn stretches(pairs: &[TrackedPair<'_>]) -> (Vec<Vec<Sample>>, Vec<Vec<usize>>) {
     let mut segments: Vec<Vec<Sample>> = Vec::new();
     let mut members: Vec<Vec<usize>> = Vec::new();
     let mut open: Option<usize> = None;
@@ -75,7 +102,6 @@ pub fn smooth_recording(
             continue;
         };
         let taken = matches!(state.fix_use, FixUse::Started | FixUse::Accepted { .. });
-        let fix = pair.fix.filter(|_| taken);
         let restarted = matches!(state.fix_use, FixUse::Started)
             || open.is_some_and(|s| {
                 let first = members[s][0];
@@ -89,82 +115,95 @@ pub fn smooth_recording(
         let s = open.expect("a stretch is open");
         segments[s].push(Sample {
             t_s: pair.t_s,
-            fix: fix.cloned(),
+            fix: pair.fix.filter(|_| taken).cloned(),
         });
         members[s].push(i);
     }
-    let smoothing = smooth(&segments, config)?;
-    let mut out = vec![None; pairs.len()];
-    for ((indices, segment), smoothed) in members.iter().zip(&segments).zip(smoothing.segments) {
-        // Per member: the nearest member with a fix before and after it
-        // (itself, if it has one).
-        let fixed: Vec<bool> = segment.iter().map(|s| s.fix.is_some()).collect();
-        let mut before = vec![None; indices.len()];
-        let mut after = vec![None; indices.len()];
-        let mut last = None;
-        for k in 0..indices.len() {
-            if fixed[k] {
-                last = Some(k);
-            }
-            before[k] = last;
-        }
-        last = None;
-        for k in (0..indices.len()).rev() {
-            if fixed[k] {
-                last = Some(k);
-            }
-            after[k] = last;
-        }
-        for (k, position) in smoothed.into_iter().enumerate() {
-            let (Some(position), Some(b), Some(a)) = (position, before[k], after[k]) else {
-                continue;
-            };
-            let state_of = |m: usize| pairs[indices[m]].state.expect("a member has a track");
-            let (sb, sa) = (state_of(b), state_of(a));
-            let key = |m: usize| TimedRotation {
-                t_s: pairs[indices[m]].t_s,
-                rotation: state_of(m).floor_from_camera.rotation,
-            };
-            let rotation = if a == b {
-                sb.floor_from_camera.rotation
-            } else {
-                let turn_rate = |m: usize| {
-                    let earlier = m.checked_sub(1).and_then(|i| before[i]);
-                    let later = after.get(m + 1).copied().flatten();
-                    let neighbour = |n: Option<usize>| {
-                        n.map(|n| Neighbour {
-                            key: key(n),
-                            adjacent: n + 1 == m || m + 1 == n,
-                        })
-                    };
-                    turn_rate_at(neighbour(earlier), key(m), neighbour(later))
-                };
-                interpolate_rotation(
-                    key(b),
-                    key(a),
-                    turn_rate(b),
-                    turn_rate(a),
-                    pairs[indices[k]].t_s,
-                )
-            };
-            let floor_m = sb.accuracy_radius_m.max(sa.accuracy_radius_m);
-            out[indices[k]] = Some(SmoothedPair {
-                accuracy_radius_m: position
-                    .horizontal_radius_m(config.radius_sigma_factor)
-                    .max(floor_m),
-                position,
-                rotation,
-                interpolated: a != b,
-            });
+    (segments, members)
+}
+
+/// One stretch of the recording, for posing its smoothed pairs.
+struct Stretch<'r, 'a> {
+    pairs: &'r [TrackedPair<'a>],
+    /// The recording's index of each member.
+    indices: &'r [usize],
+    /// Each member took a fix.
+    fixed: Vec<bool>,
+}
+
+impl Stretch<'_, '_> {
+    /// The nearest member with a fix at or before `k`.
+    fn fix_at_or_before(&self, k: usize) -> Option<usize> {
+        (0..=k).rev().find(|&m| self.fixed[m])
+    }
+
+    /// The nearest member with a fix at or after `k`.
+    fn fix_at_or_after(&self, k: usize) -> Option<usize> {
+        (k..self.fixed.len()).find(|&m| self.fixed[m])
+    }
+
+    fn state(&self, m: usize) -> &TrackState {
+        self.pairs[self.indices[m]]
+            .state
+            .expect("a member has a track")
+    }
+
+    fn key(&self, m: usize) -> TimedRotation {
+        TimedRotation {
+            t_s: self.pairs[self.indices[m]].t_s,
+            rotation: self.state(m).floor_from_camera.rotation,
         }
     }
-    Ok(RecordingSmoothing {
-        jerk_psd: smoothing.jerk_psd,
-        likelihood_fixes: smoothing.likelihood_fixes,
-        manoeuvres: smoothing.manoeuvres,
-        failed_stretches: smoothing.failed_segments,
-        pairs: out,
-    })
+
+    /// The turn rate at member `m`, a fix, from the fixes either side.
+    fn turn_rate(&self, m: usize) -> Option<Vector3<f64>> {
+        let neighbour = |n: Option<usize>| {
+            n.map(|n| Neighbour {
+                key: self.key(n),
+                adjacent: n + 1 == m || m + 1 == n,
+            })
+        };
+        let earlier = m.checked_sub(1).and_then(|i| self.fix_at_or_before(i));
+        let later = (m + 1 < self.fixed.len())
+            .then(|| self.fix_at_or_after(m + 1))
+            .flatten();
+        turn_rate_at(neighbour(earlier), self.key(m), neighbour(later))
+    }
+
+    /// The pose of member `k` from its smoothed position; `None` outside
+    /// the stretch's first and last fix.
+    fn pose(
+        &self,
+        k: usize,
+        position: SmoothedPosition,
+        config: &SmootherConfig,
+    ) -> Option<SmoothedPair> {
+        let (b, a) = (self.fix_at_or_before(k)?, self.fix_at_or_after(k)?);
+        let rotation = if a == b {
+            self.state(b).floor_from_camera.rotation
+        } else {
+            let t_s = self.pairs[self.indices[k]].t_s;
+            interpolate_rotation(
+                self.key(b),
+                self.key(a),
+                self.turn_rate(b),
+                self.turn_rate(a),
+                t_s,
+            )
+        };
+        let floor_m = self
+            .state(b)
+            .accuracy_radius_m
+            .max(self.state(a).accuracy_radius_m);
+        Some(SmoothedPair {
+            accuracy_radius_m: position
+                .horizontal_radius_m(config.radius_sigma_factor)
+                .max(floor_m),
+            position,
+            rotation,
+            interpolated: a != b,
+        })
+    }
 }
 
 /// An orientation at a time.
