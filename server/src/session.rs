@@ -205,6 +205,7 @@ where
         building: h.building.clone(),
         user: h.user.clone(),
         map_version: live.as_ref().map(|l| l.version),
+        max_messages_per_s: Some(state.config().max_messages_per_s),
     };
     let mut shutdown = state.shutdown().subscribe();
     let mut deleted = h.hub.deleted.subscribe();

@@ -361,6 +361,10 @@ pub enum ServerOut {
         user: String,
         /// The map version in use (`null`: no map yet).
         map_version: Option<u64>,
+        /// Extension: the most observations a second this session takes;
+        /// more closes it (1008). A client paces itself below it.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        max_messages_per_s: Option<f64>,
     },
     /// A fix.
     Fix(std::sync::Arc<FixOut>),

@@ -31,6 +31,21 @@ pub const IN_FLIGHT: usize = 2;
 /// An unanswered observation older than this means the link is dead.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(5);
 
+/// The share of the server's announced rate limit the session sends at
+/// most: a margin for the clocks and the network bunching messages.
+const RATE_SHARE: f64 = 0.9;
+
+/// The least time between two observations under the server's announced
+/// limit (`None`, or not a positive number: no pacing).
+fn pacing_interval(max_messages_per_s: Option<f64>) -> Duration {
+    match max_messages_per_s {
+        Some(rate) if rate.is_finite() && rate > 0.0 => {
+            Duration::from_secs_f64(1.0 / (RATE_SHARE * rate))
+        }
+        _ => Duration::ZERO,
+    }
+}
+
 /// Where and as whom to connect.
 #[derive(Debug, Clone)]
 pub struct SessionConfig {
@@ -268,8 +283,13 @@ async fn connect_and_stream(
     }
     let mut in_flight: VecDeque<(u64, Instant)> = VecDeque::new();
     let mut welcomed = false;
+    // The server's announced rate limit, kept under: the earliest moment
+    // the next observation may go.
+    let mut min_interval = Duration::ZERO;
+    let mut next_send = tokio::time::Instant::now();
     loop {
-        let can_send = welcomed && in_flight.len() < IN_FLIGHT;
+        let paced = tokio::time::Instant::now() >= next_send;
+        let can_send = welcomed && in_flight.len() < IN_FLIGHT && paced;
         if welcomed && outbox.is_closed() && in_flight.is_empty() {
             let _ = tx.send(Message::Close(None)).await;
             return Ok(Ended::Done);
@@ -292,9 +312,11 @@ async fn connect_and_stream(
                     }
                     summary.sent += 1;
                     in_flight.push_back((seq, Instant::now()));
+                    next_send = tokio::time::Instant::now() + min_interval;
                 }
             }
             () = tokio::time::sleep(Duration::from_millis(500)) => {}
+            () = tokio::time::sleep_until(next_send), if welcomed && !paced => {}
             incoming = rx.next() => {
                 let message = match incoming {
                     None => return Ok(Ended::Lost("the server closed the connection".into())),
@@ -308,8 +330,9 @@ async fn connect_and_stream(
                             Err(e) => return Ok(Ended::Lost(format!("a server message is not understood: {e}"))),
                         };
                         match parsed {
-                            ServerOut::Welcome { session, map_version, .. } => {
+                            ServerOut::Welcome { session, map_version, max_messages_per_s, .. } => {
                                 welcomed = true;
+                                min_interval = pacing_interval(max_messages_per_s);
                                 // Anything waiting in the outbox can go now.
                                 outbox.notify.notify_one();
                                 let _ = events.send(SessionEvent::Connected { session, map_version });
@@ -456,6 +479,59 @@ mod tests {
         let err = run(&config, &outbox, &tx).await.expect_err("refused");
         assert!(err.to_string().contains("submit"), "{err}");
         server.stop().await.expect("stop");
+    }
+
+    #[test]
+    fn the_pace_is_nine_tenths_of_the_announced_limit() {
+        assert_eq!(pacing_interval(None), Duration::ZERO);
+        assert_eq!(pacing_interval(Some(0.0)), Duration::ZERO);
+        assert_eq!(pacing_interval(Some(f64::NAN)), Duration::ZERO);
+        let d = pacing_interval(Some(60.0)).as_secs_f64();
+        assert!((d - 1.0 / 54.0).abs() < 1e-9, "{d}");
+    }
+
+    /// A producer far faster than the server's limit: the session keeps
+    /// under the limit the welcome announces and is not closed for it.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_fast_producer_is_paced_under_the_servers_limit() {
+        let scene = retroloc_sim::Scene::builtin("paper").expect("paper");
+        let server = crate::demo::LocalServer::start_with(
+            "127.0.0.1:0".parse().expect("addr"),
+            &scene,
+            |c| c.max_messages_per_s = 10.0,
+        )
+        .await
+        .expect("server");
+        let mut config = config(&server.http_url());
+        config.building = server.building.clone();
+        config.token = server.submit_token.clone();
+        let outbox = std::sync::Arc::new(Outbox::default());
+        let producer = {
+            let outbox = std::sync::Arc::clone(&outbox);
+            tokio::spawn(async move {
+                let started = Instant::now();
+                let mut seq = 0;
+                while started.elapsed() < Duration::from_millis(2500) {
+                    seq += 1;
+                    outbox.put(Outgoing {
+                        message: OutgoingMessage::Text(format!(
+                            r#"{{"type": "detections", "seq": {seq}, "detections": []}}"#
+                        )),
+                        ..outgoing(seq)
+                    });
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                }
+                outbox.close();
+            })
+        };
+        let (tx, _rx) = mpsc::unbounded_channel();
+        let summary = run(&config, &outbox, &tx).await.expect("not refused");
+        producer.await.expect("producer");
+        server.stop().await.expect("stop");
+        // 9 a second for 2.5 s, and the first at once.
+        assert!((15..=27).contains(&summary.sent), "{summary:?}");
+        assert_eq!(summary.fixes, summary.sent, "{summary:?}");
+        assert!(outbox.replaced() > 1000, "the producer outran the session");
     }
 
     #[test]
