@@ -407,33 +407,8 @@ pub(crate) fn horizontal_radius(p: &Matrix3<f64>, k: f64) -> f64 {
 mod tests {
     use super::*;
     use crate::camera::CameraModel;
-    use crate::pose::testing::{Rng, camera_pose, observe, paper_map};
-    use crate::pose::{Ambiguity, Solver, SolverConfig};
-    use nalgebra::Matrix6;
-
-    fn fix_at(floor_from_camera: Isometry3<f64>, sigma_m: f64, sigma_rad: f64) -> Fix {
-        let mut covariance = Matrix6::zeros();
-        for i in 0..3 {
-            covariance[(i, i)] = sigma_m * sigma_m;
-            covariance[(i + 3, i + 3)] = sigma_rad * sigma_rad;
-        }
-        Fix {
-            floor_index: 0,
-            floor_from_camera,
-            covariance,
-            accuracy_radius_m: 2.45 * sigma_m,
-            markers: vec![1],
-            dropped: vec![],
-            rms_px: 0.1,
-            corner_rms_px: 0.1,
-            points: 4,
-            sigma_scale: 1.0,
-            marker_shift_px: 0.0,
-            zones: vec![],
-            ambiguity: Ambiguity::Unique,
-            alternative: None,
-        }
-    }
+    use crate::pose::testing::{Rng, camera_pose, observe, paper_map, synthetic_fix};
+    use crate::pose::{Solver, SolverConfig};
 
     /// A walking head: 1.2 m/s along a gentle curve, with a 2.5 cm vertical
     /// bob at 2 Hz and a slow yaw.
@@ -468,7 +443,7 @@ mod tests {
             let truth = walk(t, curved);
             let measured = noisy(&truth, sigma_m, 0.01, &mut rng);
             let state = tracker
-                .update(t, Some(&fix_at(measured, sigma_m, 0.01)))
+                .update(t, Some(&synthetic_fix(measured, sigma_m, 0.01)))
                 .unwrap();
             assert!(!matches!(state.fix_use, FixUse::Rejected { .. }), "t {t}");
             if k >= 15 {
@@ -509,13 +484,13 @@ mod tests {
         let mut tracker = Tracker::new(TrackerConfig::default());
         let mut t = 0.0;
         for _ in 0..20 {
-            tracker.update(t, Some(&fix_at(walk(t, false), 0.002, 0.01)));
+            tracker.update(t, Some(&synthetic_fix(walk(t, false), 0.002, 0.01)));
             t += 1.0 / 15.0;
         }
         let mut jumped = walk(t, false);
         jumped.translation.vector.x += 0.5;
         let s = tracker
-            .update(t, Some(&fix_at(jumped, 0.002, 0.01)))
+            .update(t, Some(&synthetic_fix(jumped, 0.002, 0.01)))
             .unwrap();
         assert!(matches!(s.fix_use, FixUse::Rejected { .. }));
         assert_eq!((s.consecutive_rejections, s.rejected_total), (1, 1));
@@ -526,7 +501,7 @@ mod tests {
         // Next good fix is accepted again.
         t += 1.0 / 15.0;
         let s = tracker
-            .update(t, Some(&fix_at(walk(t, false), 0.002, 0.01)))
+            .update(t, Some(&synthetic_fix(walk(t, false), 0.002, 0.01)))
             .unwrap();
         assert!(matches!(s.fix_use, FixUse::Accepted { .. }));
         assert_eq!(s.consecutive_rejections, 0);
@@ -535,7 +510,7 @@ mod tests {
         let mut last = None;
         for _ in 0..4 {
             t += 1.0 / 15.0;
-            last = tracker.update(t, Some(&fix_at(far, 0.002, 0.01)));
+            last = tracker.update(t, Some(&synthetic_fix(far, 0.002, 0.01)));
         }
         let s = last.unwrap();
         assert_eq!(s.fix_use, FixUse::Started);
@@ -543,7 +518,7 @@ mod tests {
         assert_eq!(s.rejected_total, 5);
         // A fix on another floor is rejected.
         t += 1.0 / 15.0;
-        let mut other = fix_at(far, 0.002, 0.01);
+        let mut other = synthetic_fix(far, 0.002, 0.01);
         other.floor_index = 1;
         let s = tracker.update(t, Some(&other)).unwrap();
         assert!(matches!(s.fix_use, FixUse::Rejected { .. }));
@@ -556,7 +531,8 @@ mod tests {
         // The same for a jump on the same floor; two markers are gated.
         for (markers, started) in [(vec![4, 5], false), (vec![4, 5, 6], true)] {
             t += 1.0 / 15.0;
-            let mut jump = fix_at(camera_pose([1.0, 1.0, 1.5], [0.0, 0.0, 0.0]), 0.002, 0.01);
+            let mut jump =
+                synthetic_fix(camera_pose([1.0, 1.0, 1.5], [0.0, 0.0, 0.0]), 0.002, 0.01);
             jump.floor_index = 1;
             jump.markers = markers;
             let s = tracker.update(t, Some(&jump)).unwrap();
@@ -571,7 +547,7 @@ mod tests {
         assert!(tracker.predict(0.0).is_none());
         let mut t = 0.0;
         for _ in 0..30 {
-            tracker.update(t, Some(&fix_at(walk(t, false), 0.002, 0.01)));
+            tracker.update(t, Some(&synthetic_fix(walk(t, false), 0.002, 0.01)));
             t += 1.0 / 15.0;
         }
         let last_fix_t = t - 1.0 / 15.0;
@@ -596,7 +572,7 @@ mod tests {
         assert!(prev_radius > 5.0);
         // A fix brings it back.
         let s = tracker
-            .update(t, Some(&fix_at(walk(t, false), 0.002, 0.01)))
+            .update(t, Some(&synthetic_fix(walk(t, false), 0.002, 0.01)))
             .unwrap();
         assert!(!s.stale);
         assert!(matches!(s.fix_use, FixUse::Accepted { .. }));
@@ -604,7 +580,7 @@ mod tests {
         // there at once instead of rejecting it.
         t += 2.0;
         assert!(tracker.update(t, None).unwrap().stale);
-        let mut upstairs = fix_at(walk(t, false), 0.002, 0.01);
+        let mut upstairs = synthetic_fix(walk(t, false), 0.002, 0.01);
         upstairs.floor_index = 1;
         let s = tracker.update(t, Some(&upstairs)).unwrap();
         assert_eq!(

@@ -1,16 +1,18 @@
 //! Synthetic scenes for the pose tests and benchmarks: the paper's ceiling
 //! layout, camera poses, noisy detections projected through the camera
-//! model, and a small deterministic random source (core has no `rand`).
+//! model, fixes without a solve (`synthetic_fix`), and a small
+//! deterministic random source (core has no `rand`).
 //!
 //! Not for production use: observations here are exact projections plus
 //! Gaussian noise, with no detector in the loop.
 
-use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix6, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 
 use crate::camera::CameraModel;
 use crate::detection::{CellObservation, Detection};
 use crate::map::{BuildingMap, Floor, NamedMarkerType, PlacedMarker, Zone, rotation_from_wxyz};
 use crate::marker::MarkerType;
+use crate::pose::{Ambiguity, Fix};
 
 /// SplitMix64 with Box–Muller normals: deterministic, seedable, no deps.
 #[derive(Debug, Clone)]
@@ -53,6 +55,33 @@ impl Rng {
         let (s, c) = (2.0 * std::f64::consts::PI * u2).sin_cos();
         self.spare = Some(r * s);
         r * c
+    }
+}
+
+/// A fix at `floor_from_camera` on floor 0 from one marker (ID 1), with
+/// isotropic position and rotation sigmas: for the tracker's and the
+/// smoother's tests, which need fixes but not a solve.
+pub fn synthetic_fix(floor_from_camera: Isometry3<f64>, sigma_m: f64, sigma_rad: f64) -> Fix {
+    let mut covariance = Matrix6::zeros();
+    for i in 0..3 {
+        covariance[(i, i)] = sigma_m * sigma_m;
+        covariance[(i + 3, i + 3)] = sigma_rad * sigma_rad;
+    }
+    Fix {
+        floor_index: 0,
+        floor_from_camera,
+        covariance,
+        accuracy_radius_m: 2.45 * sigma_m,
+        markers: vec![1],
+        dropped: vec![],
+        rms_px: 0.1,
+        corner_rms_px: 0.1,
+        points: 4,
+        sigma_scale: 1.0,
+        marker_shift_px: 0.0,
+        zones: vec![],
+        ambiguity: Ambiguity::Unique,
+        alternative: None,
     }
 }
 

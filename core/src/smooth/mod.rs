@@ -209,7 +209,7 @@ pub fn smooth(segments: &[Vec<Sample>], config: &SmootherConfig) -> Result<Smoot
             let pass = forward(segment, jerk_psd, true, config, marks);
             for (i, mark) in marks.iter_mut().enumerate() {
                 for (axis, m) in mark.iter_mut().enumerate() {
-                    if !*m && is_manoeuvre(&pass.normalized_innovations, i, axis, config) {
+                    if !*m && is_manoeuvre(pass.normalized_innovations[i][axis], config) {
                         *m = true;
                         new += 1;
                     }
@@ -242,15 +242,15 @@ pub fn smooth(segments: &[Vec<Sample>], config: &SmootherConfig) -> Result<Smoot
     })
 }
 
-/// Does the fix at sample `i` mark a manoeuvre on `axis`: does its
-/// innovation pass the gate? A lone bad fix that the track accepted passes
+/// Does a fix's normalized innovation on one axis mark a manoeuvre: does
+/// it pass the gate? A lone bad fix that the track accepted passes
 /// it too, and is then followed (its pair keeps the fix, as the track
 /// does) rather than smoothed over. Asking the next fix to lean the same
 /// way was tried: where the chosen density is already large, the filter
 /// overshoots after a turn and the next innovation points back, so turns
 /// went unmarked (docs/ACCURACY.md).
-fn is_manoeuvre(z: &[[Option<f64>; 3]], i: usize, axis: usize, config: &SmootherConfig) -> bool {
-    z[i][axis].is_some_and(|zi| zi * zi > config.manoeuvre_gate)
+fn is_manoeuvre(z: Option<f64>, config: &SmootherConfig) -> bool {
+    z.is_some_and(|z| z * z > config.manoeuvre_gate)
 }
 
 fn check_config(config: &SmootherConfig) -> Result<(), SmoothError> {
@@ -303,10 +303,11 @@ fn check_segment(si: usize, segment: &[Sample]) -> Result<(), SmoothError> {
     Ok(())
 }
 
-/// The candidate densities, log-spaced from `jerk_psd_min` to `jerk_psd_max`.
+/// The candidate densities, log-spaced from `jerk_psd_min` to `jerk_psd_max`
+/// (both positive and in order: `check_config`).
 fn jerk_psd_grid(config: &SmootherConfig) -> Vec<f64> {
-    let lo = config.jerk_psd_min.max(f64::MIN_POSITIVE).log10();
-    let hi = config.jerk_psd_max.max(config.jerk_psd_min).log10();
+    let lo = config.jerk_psd_min.log10();
+    let hi = config.jerk_psd_max.log10();
     let steps = ((hi - lo) * config.jerk_psd_steps_per_decade.max(1) as f64).ceil() as usize;
     (0..=steps)
         .map(|i| 10f64.powf(lo + (hi - lo) * i as f64 / steps.max(1) as f64))

@@ -4,8 +4,10 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::{MeasuredPosition, Sample};
 use crate::pose::Fix;
+use crate::pose::testing::synthetic_fix;
 
-/// A small deterministic generator (xorshift) with Gaussian draws.
+/// A small deterministic generator (xorshift) with Gaussian draws. Not
+/// `pose::testing::Rng`: these tests' bounds were set on these draws.
 pub(super) struct Noise(pub(super) u64);
 impl Noise {
     pub(super) fn uniform(&mut self) -> f64 {
@@ -59,27 +61,15 @@ pub(super) fn samples(
         .collect()
 }
 
-/// A fix at `position` with isotropic sigma `sigma_m` (three markers).
+/// A fix at `position` with isotropic sigma `sigma_m` on floor
+/// `floor_index`, from three markers (so a jump on them restarts the track).
 pub(super) fn fix_at(position: Vector3<f64>, floor_index: usize, sigma_m: f64) -> Fix {
-    let mut covariance = nalgebra::Matrix6::zeros();
-    for i in 0..3 {
-        covariance[(i, i)] = sigma_m * sigma_m;
-        covariance[(i + 3, i + 3)] = 1e-6;
-    }
-    Fix {
-        floor_index,
-        floor_from_camera: nalgebra::Isometry3::translation(position.x, position.y, position.z),
-        covariance,
-        accuracy_radius_m: 2.45 * sigma_m,
-        markers: vec![1, 2, 3],
-        dropped: vec![],
-        rms_px: 0.1,
-        corner_rms_px: 0.1,
-        points: 12,
-        sigma_scale: 1.0,
-        marker_shift_px: 0.0,
-        zones: vec![],
-        ambiguity: crate::pose::Ambiguity::Unique,
-        alternative: None,
-    }
+    let mut fix = synthetic_fix(
+        nalgebra::Isometry3::translation(position.x, position.y, position.z),
+        sigma_m,
+        1e-3,
+    );
+    fix.floor_index = floor_index;
+    fix.markers = vec![1, 2, 3];
+    fix
 }

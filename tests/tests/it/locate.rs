@@ -12,7 +12,7 @@ use std::process::Command;
 use nalgebra::Isometry3;
 use retroloc_core::pose::{Fix, NoFix, Solver, SolverConfig};
 use retroloc_core::smooth::{MeasuredPosition, SmootherConfig, TrackedPair, smooth_recording};
-use retroloc_core::track::{Tracker, TrackerConfig};
+use retroloc_core::track::{TrackState, Tracker, TrackerConfig};
 use retroloc_proto::LocateLine;
 use retroloc_sim::{RenderedPair, RunOptions, Scene, write_run};
 use retroloc_tests::{detect, detector_for};
@@ -107,25 +107,50 @@ fn two_floor_fixes_are_on_the_right_floor() {
     assert!(t.max_rot_deg < 0.12, "{t:?}");
 }
 
+/// One pair of a tracked walk.
+struct TrackedStep {
+    t_s: f64,
+    pair: RenderedPair,
+    fix: Result<Fix, NoFix>,
+    state: Option<TrackState>,
+}
+
+/// The pairs `frames` of a scene at 15 Hz as one user's stream: each
+/// solved with the track's prediction as its prior, then given to the
+/// track.
+fn tracked_walk(scene: &Scene, frames: std::ops::Range<usize>, seed: u64) -> Vec<TrackedStep> {
+    let mut detector = detector_for(scene);
+    let mut solver = Solver::new(SolverConfig::default());
+    let mut tracker = Tracker::new(TrackerConfig::default());
+    frames
+        .map(|i| {
+            let pair = scene.render_pair(i, seed).expect("render");
+            let dets = detect(&mut detector, &pair)
+                .expect("detect")
+                .detections
+                .clone();
+            let t_s = i as f64 / 15.0;
+            let prior = tracker.predict(t_s);
+            let fix = solver.solve(&scene.map, &scene.camera, &dets, prior.as_ref());
+            let state = tracker.update(t_s, fix.as_ref().ok());
+            TrackedStep {
+                t_s,
+                pair,
+                fix,
+                state,
+            }
+        })
+        .collect()
+}
+
 #[test]
 fn hostile_pairs_tracked_use_no_wrong_marker() {
     let scene = Scene::builtin("hostile").expect("built-in scene");
-    let mut detector = detector_for(&scene);
-    let mut solver = Solver::new(SolverConfig::default());
-    let mut tracker = Tracker::new(TrackerConfig::default());
     let (mut raw, mut tracked) = (Tally::default(), 0.0f64);
-    for i in 30..35 {
-        let pair = scene.render_pair(i, 3).expect("render");
-        let dets = detect(&mut detector, &pair)
-            .expect("detect")
-            .detections
-            .clone();
-        let t_s = i as f64 / 15.0;
-        let prior = tracker.predict(t_s);
-        let fix = solver.solve(&scene.map, &scene.camera, &dets, prior.as_ref());
-        raw.add(&pair, &fix, &scene);
-        if let Some(s) = tracker.update(t_s, fix.as_ref().ok()) {
-            tracked = tracked.max(errors(&s.floor_from_camera, &pair).0);
+    for step in tracked_walk(&scene, 30..35, 3) {
+        raw.add(&step.pair, &step.fix, &scene);
+        if let Some(s) = &step.state {
+            tracked = tracked.max(errors(&s.floor_from_camera, &step.pair).0);
         }
     }
     eprintln!("hostile tracked: raw {raw:?}, tracked max {tracked} m");
@@ -142,43 +167,29 @@ fn hostile_pairs_tracked_use_no_wrong_marker() {
 #[test]
 fn hostile_walk_smoothed_beats_its_fixes() {
     let scene = Scene::builtin("hostile").expect("built-in scene");
-    let mut detector = detector_for(&scene);
-    let mut solver = Solver::new(SolverConfig::default());
-    let mut tracker = Tracker::new(TrackerConfig::default());
-    let mut rendered = Vec::new();
-    for i in 0..20 {
-        let pair = scene.render_pair(i, 5).expect("render");
-        let dets = detect(&mut detector, &pair)
-            .expect("detect")
-            .detections
-            .clone();
-        let t_s = i as f64 / 15.0;
-        let prior = tracker.predict(t_s);
-        let fix = solver
-            .solve(&scene.map, &scene.camera, &dets, prior.as_ref())
-            .ok();
-        let state = tracker.update(t_s, fix.as_ref());
-        let measured = fix.as_ref().map(MeasuredPosition::of_fix);
-        rendered.push((t_s, pair, fix, measured, state));
-    }
-    let pairs: Vec<TrackedPair<'_>> = rendered
+    let walk = tracked_walk(&scene, 0..20, 5);
+    let measured: Vec<Option<MeasuredPosition>> = walk
         .iter()
-        .map(|(t_s, _, _, measured, state)| TrackedPair {
-            t_s: *t_s,
-            state: state.as_ref(),
-            fix: measured.as_ref(),
+        .map(|s| s.fix.as_ref().ok().map(MeasuredPosition::of_fix))
+        .collect();
+    let pairs: Vec<TrackedPair<'_>> = walk
+        .iter()
+        .zip(&measured)
+        .map(|(s, m)| TrackedPair {
+            t_s: s.t_s,
+            state: s.state.as_ref(),
+            fix: m.as_ref(),
         })
         .collect();
     let out = smooth_recording(&pairs, &SmootherConfig::default()).expect("smooth");
     let (mut raw, mut smoothed) = (Tally::default(), Tally::default());
-    for ((_, pair, fix, _, _), p) in rendered.iter().zip(&out.pairs) {
-        let fix = fix.clone().ok_or(NoFix::NoDetections);
-        raw.add(pair, &fix, &scene);
-        let mut moved = fix.clone();
+    for (step, p) in walk.iter().zip(&out.pairs) {
+        raw.add(&step.pair, &step.fix, &scene);
+        let mut moved = step.fix.clone();
         if let (Ok(f), Some(p)) = (&mut moved, p) {
             f.floor_from_camera.translation.vector = p.position.position_m;
         }
-        smoothed.add(pair, &moved, &scene);
+        smoothed.add(&step.pair, &moved, &scene);
     }
     eprintln!(
         "hostile smoothed: jerk {:?} from {} fixes; raw {raw:?}; smoothed {smoothed:?}",
