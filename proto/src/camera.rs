@@ -91,8 +91,16 @@ impl CameraFile {
 
 /// Parses a camera in any accepted form: `camera.json`, or OpenCV's
 /// calibration output (YAML, or JSON with `camera_matrix`). The error names
-/// the field at fault.
+/// the field at fault. Texts longer than
+/// [`crate::opencv::MAX_TEXT_BYTES`] are refused unread.
 pub fn parse_any_camera(text: &str) -> Result<CameraModel, String> {
+    let max = crate::opencv::MAX_TEXT_BYTES;
+    if text.len() > max {
+        return Err(format!(
+            "the camera file is {} bytes; at most {max} are read",
+            text.len()
+        ));
+    }
     if text.contains("camera_matrix") {
         return crate::opencv::parse_opencv_calibration(text).map_err(|e| e.to_string());
     }

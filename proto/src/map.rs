@@ -133,6 +133,25 @@ fn check_finite(path: &str, values: &[f64]) -> Result<(), MapError> {
     }
 }
 
+/// The farthest a coordinate of a building may be from its origin,
+/// metres (a campus is a few kilometres; beyond this, arithmetic on the
+/// coordinates loses the millimetres a fix is made of).
+pub const MAX_COORDINATE_M: f64 = 100_000.0;
+
+/// The most vertices a zone's polygon may have (its check is quadratic).
+pub const MAX_POLYGON_VERTICES: usize = 4096;
+
+fn check_coordinates(path: &str, values: &[f64]) -> Result<(), MapError> {
+    check_finite(path, values)?;
+    if values.iter().any(|v| v.abs() > MAX_COORDINATE_M) {
+        return fail(
+            path,
+            format!("must be within {MAX_COORDINATE_M} m of the building's origin"),
+        );
+    }
+    Ok(())
+}
+
 /// Whether segments ab and cd properly cross or touch.
 fn segments_intersect(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
     let orient = |p: [f64; 2], q: [f64; 2], r: [f64; 2]| {
@@ -151,8 +170,17 @@ fn validate_polygon(path: &str, poly: &[[f64; 2]]) -> Result<(), MapError> {
             format!("a polygon needs at least 3 vertices, got {}", poly.len()),
         );
     }
+    if poly.len() > MAX_POLYGON_VERTICES {
+        return fail(
+            path,
+            format!(
+                "a polygon may have at most {MAX_POLYGON_VERTICES} vertices, got {}",
+                poly.len()
+            ),
+        );
+    }
     for (i, p) in poly.iter().enumerate() {
-        check_finite(&format!("{path}[{i}]"), p)?;
+        check_coordinates(&format!("{path}[{i}]"), p)?;
     }
     let n = poly.len();
     for i in 0..n {
@@ -210,7 +238,7 @@ impl MapFile {
             if !floor_ids.insert(f.id.as_str()) {
                 return fail(format!("{fp}.id"), format!("duplicate floor id {:?}", f.id));
             }
-            check_finite(&format!("{fp}.elevation_m"), &[f.elevation_m])?;
+            check_coordinates(&format!("{fp}.elevation_m"), &[f.elevation_m])?;
             let mut zones = Vec::new();
             let mut zone_ids = HashSet::new();
             for (zi, z) in f.zones.iter().enumerate() {
@@ -242,7 +270,7 @@ impl MapFile {
                         format!("duplicate marker id {} (also at {prev})", m.id),
                     );
                 }
-                check_finite(&format!("{mp}.position_m"), &m.position_m)?;
+                check_coordinates(&format!("{mp}.position_m"), &m.position_m)?;
                 check_finite(&format!("{mp}.rotation_wxyz"), &m.rotation_wxyz)?;
                 let norm = m.rotation_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
                 if (norm - 1.0).abs() > 1e-3 {
@@ -429,6 +457,35 @@ mod tests {
         check_error(
             |v| v["floors"] = serde_json::json!([]),
             "floors: a building needs at least one floor",
+        );
+    }
+
+    #[test]
+    fn absurd_coordinates_and_huge_polygons_are_refused() {
+        check_error(
+            |v| v["floors"][0]["markers"][0]["position_m"] = serde_json::json!([1e300, 0, 2.7]),
+            "floors[0].markers[0].position_m: must be within 100000 m of the building's origin",
+        );
+        check_error(
+            |v| v["floors"][0]["elevation_m"] = 1e308.into(),
+            "floors[0].elevation_m: must be within 100000 m",
+        );
+        check_error(
+            |v| {
+                v["floors"][0]["zones"][0]["polygon_m"] =
+                    serde_json::json!([[0, 0], [2e5, 0], [0, 1]])
+            },
+            "floors[0].zones[0].polygon_m[1]: must be within",
+        );
+        let circle: Vec<[f64; 2]> = (0..5000)
+            .map(|i| {
+                let a = i as f64 * std::f64::consts::TAU / 5000.0;
+                [a.cos(), a.sin()]
+            })
+            .collect();
+        check_error(
+            |v| v["floors"][0]["zones"][0]["polygon_m"] = serde_json::json!(circle),
+            "floors[0].zones[0].polygon_m: a polygon may have at most 4096 vertices, got 5000",
         );
     }
 

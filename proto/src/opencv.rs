@@ -3,13 +3,22 @@
 //! (`%YAML:1.0`, `!!opencv-matrix`) and JSON forms that OpenCV's
 //! `FileStorage` writes, read into a [`CameraModel`].
 //!
-//! The YAML reader is small and hand-written for the subset OpenCV emits:
-//! block mappings by indentation, flow sequences and mappings (`[ ... ]`,
-//! `{ ... }`, possibly over several lines), scalars plain or quoted, `#`
-//! comments, tags (`!!opencv-matrix`) which it ignores. ROS-style files
-//! (the same keys, no tags, a flat `data` list) read as well.
+//! YAML is read by `yaml-rust2` (tags such as `!!opencv-matrix` are
+//! ignored); ROS-style files (the same keys, no tags, a flat `data` list)
+//! read as well. The text is outside input (a wearable's hello, an HTTP
+//! form), so every reader here works in time and memory linear in the
+//! text, under fixed limits: [`MAX_TEXT_BYTES`], [`MAX_DEPTH`],
+//! [`MAX_NODES`].
 
 use retroloc_core::camera::{CameraModel, Distortion};
+
+/// The longest calibration text read (OpenCV's files with per-view
+/// errors and extrinsics of a hundred views are some 20 KB).
+pub const MAX_TEXT_BYTES: usize = 256 << 10;
+/// The deepest nesting of collections read (OpenCV writes three).
+pub const MAX_DEPTH: usize = 16;
+/// The most values (scalars and collections) a document may hold.
+pub const MAX_NODES: usize = 50_000;
 
 /// Why a calibration file cannot be read.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -39,6 +48,19 @@ pub enum OpenCvError {
     /// The numbers describe no camera.
     #[error(transparent)]
     Camera(#[from] retroloc_core::Error),
+    /// The text is longer than [`MAX_TEXT_BYTES`].
+    #[error("the calibration file is {bytes} bytes; at most {MAX_TEXT_BYTES} are read")]
+    TooLong {
+        /// Its length.
+        bytes: usize,
+    },
+}
+
+fn check_length(text: &str) -> Result<(), OpenCvError> {
+    if text.len() > MAX_TEXT_BYTES {
+        return Err(OpenCvError::TooLong { bytes: text.len() });
+    }
+    Ok(())
 }
 
 /// Reads a calibration file in either form: JSON if its first non-blank
@@ -53,6 +75,7 @@ pub fn parse_opencv_calibration(text: &str) -> Result<CameraModel, OpenCvError> 
 
 /// Reads the YAML form (`%YAML:1.0` with `!!opencv-matrix` nodes).
 pub fn parse_opencv_yaml(text: &str) -> Result<CameraModel, OpenCvError> {
+    check_length(text)?;
     let root = yaml::parse(text)?;
     camera_from(&root)
 }
@@ -61,6 +84,9 @@ pub fn parse_opencv_yaml(text: &str) -> Result<CameraModel, OpenCvError> {
 /// "rows": 3, "cols": 3, "dt": "d", "data": [...]}, ...}`). Numbers written
 /// as OpenCV's YAML writes them (`0.`, `1.`) are tolerated.
 pub fn parse_opencv_json(text: &str) -> Result<CameraModel, OpenCvError> {
+    check_length(text)?;
+    // serde_json refuses nesting deeper than 128 levels, so the recursive
+    // conversion below is bounded too.
     let value: serde_json::Value = match serde_json::from_str(text) {
         Ok(v) => v,
         Err(first) => serde_json::from_str(&complete_trailing_dots(text)).map_err(|_| {
@@ -305,16 +331,17 @@ fn complete_trailing_dots(text: &str) -> String {
     out
 }
 
-/// The YAML subset that OpenCV's `FileStorage` writes.
+/// The YAML of calibration files, read with `yaml-rust2`'s event parser
+/// into a [`Node`] tree built without recursion, under the limits of
+/// [`MAX_TEXT_BYTES`], [`MAX_DEPTH`] and [`MAX_NODES`]. Aliases are refused
+/// (OpenCV never writes them, and expanding them is how a short text
+/// becomes a huge tree). OpenCV's non-standard `%YAML:1.0` directive line
+/// is read as the comment it means.
 mod yaml {
-    use super::{Node, OpenCvError};
+    use yaml_rust2::parser::{Event, Parser};
+    use yaml_rust2::scanner::Marker;
 
-    /// One meaningful line: number, indentation, text without comment.
-    struct Line {
-        no: usize,
-        indent: usize,
-        text: String,
-    }
+    use super::{MAX_DEPTH, MAX_NODES, Node, OpenCvError};
 
     fn syntax(line: usize, message: impl Into<String>) -> OpenCvError {
         OpenCvError::Syntax {
@@ -323,307 +350,82 @@ mod yaml {
         }
     }
 
-    /// Parses a document into its root mapping.
+    /// A collection being built.
+    enum Open {
+        Seq(Vec<Node>),
+        /// Entries so far, and the key waiting for its value.
+        Map(Vec<(String, Node)>, Option<String>),
+    }
+
+    /// Parses a document into its root node.
     pub(super) fn parse(text: &str) -> Result<Node, OpenCvError> {
-        let mut lines = Vec::new();
-        for (i, raw) in text.lines().enumerate() {
-            let no = i + 1;
-            if raw.starts_with('%') || raw.trim() == "---" || raw.trim() == "..." {
-                continue;
+        // `%YAML:1.0` is not a YAML 1.2 directive; blank it, keeping the
+        // line numbers of everything after it.
+        let text = match text.strip_prefix("%YAML:") {
+            Some(rest) => {
+                std::borrow::Cow::Owned(rest[rest.find('\n').unwrap_or(rest.len())..].to_string())
             }
-            let lead = &raw[..raw.len() - raw.trim_start().len()];
-            if lead.contains('\t') {
-                return Err(syntax(no, "tabs are not allowed for indentation"));
-            }
-            let stripped = strip_comment(raw);
-            let trimmed = stripped.trim_end();
-            if trimmed.trim().is_empty() {
-                continue;
-            }
-            let indent = trimmed.len() - trimmed.trim_start().len();
-            lines.push(Line {
-                no,
-                indent,
-                text: trimmed.trim_start().to_string(),
-            });
-        }
-        if lines.is_empty() {
-            return Err(syntax(1, "empty document"));
-        }
-        let mut pos = 0;
-        let indent = lines[0].indent;
-        let root = block(&lines, &mut pos, indent)?;
-        if let Some(l) = lines.get(pos) {
-            return Err(syntax(l.no, "unexpected indentation"));
-        }
-        Ok(root)
-    }
-
-    /// The text before a `#` comment (outside quotes, after a blank or at
-    /// the start).
-    fn strip_comment(line: &str) -> &str {
-        let mut quote: Option<char> = None;
-        let mut prev = ' ';
-        for (i, c) in line.char_indices() {
-            match quote {
-                Some(q) if c == q => quote = None,
-                Some(_) => {}
-                None if c == '"' || c == '\'' => quote = Some(c),
-                None if c == '#' && prev.is_whitespace() => return &line[..i],
-                None => {}
-            }
-            prev = c;
-        }
-        line
-    }
-
-    fn is_item(text: &str) -> bool {
-        text == "-" || text.starts_with("- ")
-    }
-
-    /// A block mapping or sequence whose entries sit at `indent`.
-    fn block(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Node, OpenCvError> {
-        if is_item(&lines[*pos].text) {
-            sequence(lines, pos, indent)
-        } else {
-            mapping(lines, pos, indent)
-        }
-    }
-
-    fn sequence(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Node, OpenCvError> {
-        let mut items = Vec::new();
-        while let Some(l) = lines.get(*pos) {
-            if l.indent != indent || !is_item(&l.text) {
-                break;
-            }
-            let rest = l.text[1..].trim_start();
-            let no = l.no;
-            *pos += 1;
-            if rest.contains(": ") || rest.ends_with(':') {
-                // A mapping item: its first entry is on the dash's line.
-                let inner = indent + (l.text.len() - rest.len());
-                let (key, value) = split_key(rest, no)?;
-                let mut entries = vec![(key, value_of(value, lines, pos, inner, no)?)];
-                if let Some(Node::Map(more)) = lines
-                    .get(*pos)
-                    .filter(|n| n.indent == inner && !is_item(&n.text))
-                    .map(|_| mapping(lines, pos, inner))
-                    .transpose()?
-                {
-                    entries.extend(more);
+            None => std::borrow::Cow::Borrowed(text),
+        };
+        let mut parser = Parser::new_from_str(&text);
+        let mut stack: Vec<Open> = Vec::new();
+        let mut nodes = 0usize;
+        loop {
+            let (event, mark) = parser
+                .next_token()
+                .map_err(|e| syntax(e.marker().line(), e.info().to_string()))?;
+            let line = |m: &Marker| m.line();
+            let done = match event {
+                Event::StreamEnd => return Err(syntax(line(&mark), "empty document")),
+                Event::Nothing | Event::StreamStart | Event::DocumentStart | Event::DocumentEnd => {
+                    None
                 }
-                items.push(Node::Map(entries));
-            } else {
-                items.push(value_of(rest, lines, pos, indent, no)?);
-            }
-        }
-        Ok(Node::Seq(items))
-    }
-
-    fn mapping(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Node, OpenCvError> {
-        let mut entries = Vec::new();
-        while let Some(l) = lines.get(*pos) {
-            if l.indent < indent {
-                break;
-            }
-            if l.indent > indent {
-                return Err(syntax(l.no, "unexpected indentation"));
-            }
-            if is_item(&l.text) {
-                break;
-            }
-            let no = l.no;
-            let (key, rest) = split_key(&l.text, no)?;
-            *pos += 1;
-            let value = value_of(rest, lines, pos, indent, no)?;
-            entries.push((key, value));
-        }
-        Ok(Node::Map(entries))
-    }
-
-    /// Splits `key: value` (the colon followed by a blank or the end).
-    fn split_key(text: &str, no: usize) -> Result<(String, &str), OpenCvError> {
-        let bytes = text.as_bytes();
-        let mut quote: Option<u8> = None;
-        for (i, &b) in bytes.iter().enumerate() {
-            match quote {
-                Some(q) if b == q => quote = None,
-                Some(_) => {}
-                None if b == b'"' || b == b'\'' => quote = Some(b),
-                None if b == b':' && bytes.get(i + 1).is_none_or(|n| *n == b' ') => {
-                    let key = unquote(text[..i].trim());
-                    return Ok((key, text[i + 1..].trim()));
+                Event::Alias(_) => {
+                    return Err(syntax(
+                        line(&mark),
+                        "aliases (`*name`) are not allowed in a calibration file",
+                    ));
                 }
-                None => {}
-            }
-        }
-        Err(syntax(no, format!("expected `key: value`, got {text:?}")))
-    }
-
-    /// The value after a key: a nested block, a flow collection (maybe over
-    /// several lines), or a scalar. Tags are dropped.
-    fn value_of(
-        rest: &str,
-        lines: &[Line],
-        pos: &mut usize,
-        indent: usize,
-        no: usize,
-    ) -> Result<Node, OpenCvError> {
-        let mut rest = rest.trim();
-        if rest.starts_with('!') {
-            rest = rest.split_once(' ').map_or("", |(_, r)| r.trim());
-        }
-        if rest.is_empty() {
-            return match lines.get(*pos) {
-                Some(n) if n.indent > indent || (n.indent == indent && is_item(&n.text)) => {
-                    let child = n.indent;
-                    block(lines, pos, child)
+                Event::SequenceStart(..) | Event::MappingStart(..) => {
+                    if stack.len() >= MAX_DEPTH {
+                        return Err(syntax(
+                            line(&mark),
+                            format!("nested deeper than {MAX_DEPTH} levels"),
+                        ));
+                    }
+                    stack.push(if matches!(event, Event::SequenceStart(..)) {
+                        Open::Seq(Vec::new())
+                    } else {
+                        Open::Map(Vec::new(), None)
+                    });
+                    None
                 }
-                _ => Ok(Node::Scalar(String::new())),
+                Event::SequenceEnd | Event::MappingEnd => match stack.pop() {
+                    Some(Open::Seq(items)) => Some(Node::Seq(items)),
+                    Some(Open::Map(entries, _)) => Some(Node::Map(entries)),
+                    None => return Err(syntax(line(&mark), "unbalanced collection")),
+                },
+                Event::Scalar(value, ..) => Some(Node::Scalar(value)),
             };
-        }
-        if rest.starts_with('[') || rest.starts_with('{') {
-            let mut text = rest.to_string();
-            while !balanced(&text) {
-                let Some(n) = lines.get(*pos) else {
-                    return Err(syntax(no, "unclosed flow collection"));
-                };
-                text.push(' ');
-                text.push_str(&n.text);
-                *pos += 1;
+            let Some(node) = done else { continue };
+            nodes += 1;
+            if nodes > MAX_NODES {
+                return Err(syntax(line(&mark), format!("more than {MAX_NODES} values")));
             }
-            let mut flow = Flow {
-                chars: text.chars().collect(),
-                at: 0,
-                no,
-            };
-            let node = flow.value()?;
-            flow.blanks();
-            if flow.at != flow.chars.len() {
-                return Err(syntax(no, "text after a flow collection"));
-            }
-            return Ok(node);
-        }
-        Ok(Node::Scalar(unquote(rest)))
-    }
-
-    fn balanced(text: &str) -> bool {
-        let mut depth = 0i32;
-        let mut quote: Option<char> = None;
-        for c in text.chars() {
-            match quote {
-                Some(q) if c == q => quote = None,
-                Some(_) => {}
-                None => match c {
-                    '"' | '\'' => quote = Some(c),
-                    '[' | '{' => depth += 1,
-                    ']' | '}' => depth -= 1,
-                    _ => {}
+            match stack.last_mut() {
+                // The root is complete: later documents are ignored.
+                None => return Ok(node),
+                Some(Open::Seq(items)) => items.push(node),
+                Some(Open::Map(entries, key)) => match key.take() {
+                    Some(k) => entries.push((k, node)),
+                    None => match node {
+                        Node::Scalar(k) => *key = Some(k),
+                        _ => {
+                            return Err(syntax(line(&mark), "a mapping key must be a plain value"));
+                        }
+                    },
                 },
             }
-        }
-        depth <= 0
-    }
-
-    fn unquote(s: &str) -> String {
-        let s = s.trim();
-        for q in ['"', '\''] {
-            if s.len() >= 2 && s.starts_with(q) && s.ends_with(q) {
-                return s[1..s.len() - 1].to_string();
-            }
-        }
-        s.to_string()
-    }
-
-    /// A flow collection `[a, b]`, `{k: v}`, nested.
-    struct Flow {
-        chars: Vec<char>,
-        at: usize,
-        no: usize,
-    }
-
-    impl Flow {
-        fn blanks(&mut self) {
-            while self.chars.get(self.at).is_some_and(|c| c.is_whitespace()) {
-                self.at += 1;
-            }
-        }
-
-        fn peek(&mut self) -> Option<char> {
-            self.blanks();
-            self.chars.get(self.at).copied()
-        }
-
-        fn value(&mut self) -> Result<Node, OpenCvError> {
-            match self.peek() {
-                Some('[') => {
-                    self.at += 1;
-                    let mut items = Vec::new();
-                    loop {
-                        if self.peek() == Some(']') {
-                            self.at += 1;
-                            return Ok(Node::Seq(items));
-                        }
-                        items.push(self.value()?);
-                        match self.peek() {
-                            Some(',') => self.at += 1,
-                            Some(']') => {}
-                            _ => return Err(syntax(self.no, "expected `,` or `]`")),
-                        }
-                    }
-                }
-                Some('{') => {
-                    self.at += 1;
-                    let mut entries = Vec::new();
-                    loop {
-                        if self.peek() == Some('}') {
-                            self.at += 1;
-                            return Ok(Node::Map(entries));
-                        }
-                        let key = self.scalar(true);
-                        if self.peek() != Some(':') {
-                            return Err(syntax(self.no, "expected `:` in a flow mapping"));
-                        }
-                        self.at += 1;
-                        let value = self.value()?;
-                        entries.push((key, value));
-                        match self.peek() {
-                            Some(',') => self.at += 1,
-                            Some('}') => {}
-                            _ => return Err(syntax(self.no, "expected `,` or `}`")),
-                        }
-                    }
-                }
-                Some(_) => Ok(Node::Scalar(self.scalar(false))),
-                None => Err(syntax(self.no, "unexpected end of a flow collection")),
-            }
-        }
-
-        /// A scalar up to `,`, `]`, `}` (and `:` for a key).
-        fn scalar(&mut self, key: bool) -> String {
-            self.blanks();
-            if let Some(q @ ('"' | '\'')) = self.chars.get(self.at).copied() {
-                self.at += 1;
-                let start = self.at;
-                while self.chars.get(self.at).is_some_and(|c| *c != q) {
-                    self.at += 1;
-                }
-                let s: String = self.chars[start..self.at].iter().collect();
-                self.at = (self.at + 1).min(self.chars.len());
-                return s;
-            }
-            let start = self.at;
-            while let Some(&c) = self.chars.get(self.at) {
-                if c == ',' || c == ']' || c == '}' || (key && c == ':') {
-                    break;
-                }
-                self.at += 1;
-            }
-            self.chars[start..self.at]
-                .iter()
-                .collect::<String>()
-                .trim()
-                .to_string()
         }
     }
 }
@@ -746,6 +548,40 @@ extrinsic_parameters: !!opencv-matrix
         assert!(e.to_string().starts_with("distortion_coefficients:"), "{e}");
     }
 
+    #[test]
+    fn hostile_yaml_is_refused_by_its_limits() {
+        // Nesting deeper than a stack could hold, as the first value.
+        let deep = format!("%YAML:1.0\ncamera_matrix: {}", "[".repeat(10_000));
+        check_error(&deep, "line 2: ");
+        let deep_blocks: String = (0..40)
+            .map(|i| format!("{}k{i}:\n", " ".repeat(i)))
+            .collect();
+        let e = parse_opencv_calibration(&format!("{deep_blocks}{}v: 1\n", " ".repeat(40)))
+            .unwrap_err();
+        assert!(e.to_string().contains("nested deeper than 16"), "{e}");
+        // Aliases would multiply a short text into a huge tree.
+        let laughs = "a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1]\nb: &b [*a, *a, *a, *a]\n";
+        let e = parse_opencv_calibration(laughs).unwrap_err();
+        assert!(e.to_string().contains("aliases"), "{e}");
+        // Long texts are refused unread; long lists stop at the value count.
+        let long = format!("{YAML}{}", "# padding\n".repeat(MAX_TEXT_BYTES / 10));
+        assert!(matches!(
+            parse_opencv_calibration(&long),
+            Err(OpenCvError::TooLong { .. })
+        ));
+        assert!(matches!(
+            parse_opencv_json(&format!("{{{}", " ".repeat(MAX_TEXT_BYTES))),
+            Err(OpenCvError::TooLong { .. })
+        ));
+        let many = format!("{YAML}extra: [{}0]\n", "0, ".repeat(MAX_NODES));
+        let e = parse_opencv_calibration(&many).unwrap_err();
+        assert!(e.to_string().contains("more than 50000 values"), "{e}");
+        // A file of many lines under the limits reads (in linear time:
+        // the old hand-written reader took a second on 20,000 lines).
+        let lines = format!("{YAML}per_view: [\n{}  0 ]\n", "  0.5,\n".repeat(30_000));
+        check_reference(&lines);
+    }
+
     #[track_caller]
     fn check_error(text: &str, starts: &str) {
         let e = parse_opencv_calibration(text).unwrap_err();
@@ -786,11 +622,8 @@ extrinsic_parameters: !!opencv-matrix
             &YAML.replace("-1.2000000000000000e-02 ]", ".Nan ]"),
             "distortion_coefficients.data[4]:",
         );
-        check_error(
-            &YAML.replace("   cols: 3\n", "  cols: 3\n"),
-            "line 14: unexpected indentation",
-        );
-        check_error(&YAML.replace("0., 1. ]", "0., 1. "), "line 16: unclosed");
+        check_error(&YAML.replace("   cols: 3\n", "  cols: 3\n"), "line 14: ");
+        check_error(&YAML.replace("0., 1. ]", "0., 1. "), "line 1");
         check_error(
             &JSON.replace("\"image_width\": 640,", "\"image_width\": 640"),
             "line",
