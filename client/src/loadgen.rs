@@ -39,6 +39,11 @@ use crate::demo::LocalServer;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 
+/// The server's default of connections per token.
+fn default_connections_per_token() -> usize {
+    Config::local(std::env::temp_dir()).max_connections_per_token
+}
+
 /// The building of the in-process server (and the default of a running
 /// one): its map must be the `paper` scene's.
 pub const BUILDING: &str = "paper-lab";
@@ -650,9 +655,12 @@ pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
                 .max_messages_per_s
                 .max(2.0 * config.rate_hz);
             let pool_size = config.pool_size;
+            // Every simulated wearable shares the one submit token.
+            let connections = config.wearables.max(default_connections_per_token());
             let s = LocalServer::start_with(SocketAddr::from(([127, 0, 0, 1], 0)), &scene, |c| {
                 c.max_messages_per_s = cap;
                 c.pool_size = pool_size;
+                c.max_connections_per_token = connections;
             })
             .await
             .map_err(|e| LoadgenError::Server(format!("{e:#}")))?;

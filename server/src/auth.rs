@@ -147,7 +147,8 @@ pub async fn authenticate(state: &AppState, secret: &str) -> Result<Principal, A
     }
 }
 
-/// Extractor: the authenticated caller (401 without a valid token).
+/// Extractor: the authenticated caller (401 without a valid token; 429
+/// when a building token is over its requests per second).
 #[derive(Debug, Clone)]
 pub struct Auth(pub Principal);
 
@@ -164,7 +165,9 @@ impl FromRequestParts<AppState> for Auth {
                     .into(),
             ));
         };
-        authenticate(state, &secret).await.map(Auth)
+        let principal = authenticate(state, &secret).await?;
+        state.requests().allow(&principal)?;
+        Ok(Auth(principal))
     }
 }
 

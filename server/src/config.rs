@@ -42,6 +42,36 @@ pub struct Config {
     /// as many); beyond it the connection is closed.
     #[arg(long, env = "RETROLOC_MAX_MESSAGES_PER_S", default_value_t = 60.0)]
     pub max_messages_per_s: f64,
+    /// Widest or tallest frame a camera may declare, pixels (hello, locate,
+    /// the building's camera); frames are refused before they are decoded.
+    #[arg(long, env = "RETROLOC_MAX_FRAME_SIDE", default_value_t = 4096)]
+    pub max_frame_side: u32,
+    /// Most pixels a camera's frame may have (width times height).
+    #[arg(long, env = "RETROLOC_MAX_FRAME_PIXELS", default_value_t = 4 << 20)]
+    pub max_frame_pixels: u64,
+    /// WebSocket sessions, feeds and SSE streams open at once on one
+    /// building token (connections still waiting for their hello count).
+    #[arg(
+        long,
+        env = "RETROLOC_MAX_CONNECTIONS_PER_TOKEN",
+        default_value_t = 256
+    )]
+    pub max_connections_per_token: usize,
+    /// HTTP requests per second one building token may make (bursts of
+    /// twice as many); beyond it, 429 with `Retry-After`. 0: no limit.
+    #[arg(long, env = "RETROLOC_MAX_REQUESTS_PER_S", default_value_t = 100.0)]
+    pub max_requests_per_s: f64,
+    /// Users whose current fix a building keeps; past it the oldest fixes
+    /// are forgotten first.
+    #[arg(
+        long,
+        env = "RETROLOC_MAX_USERS_PER_BUILDING",
+        default_value_t = 10_000
+    )]
+    pub max_users_per_building: usize,
+    /// Seconds a user's current fix is kept after it was made.
+    #[arg(long, env = "RETROLOC_USER_TTL_S", default_value_t = 3600)]
+    pub user_ttl_s: u64,
     /// How far the maps' marker positions may be off (the survey's one
     /// sigma per axis), millimetres; fixes' covariance and accuracy radius
     /// include it (0: the maps are taken as exact).
@@ -67,6 +97,12 @@ impl Config {
             max_message_bytes: 4 << 20,
             request_timeout_ms: 10_000,
             max_messages_per_s: 60.0,
+            max_frame_side: 4096,
+            max_frame_pixels: 4 << 20,
+            max_connections_per_token: 256,
+            max_requests_per_s: 100.0,
+            max_users_per_building: 10_000,
+            user_ttl_s: 3600,
             placement_sigma_mm: 0.0,
             focal_sigma_pct: 0.0,
         }
@@ -94,6 +130,7 @@ impl Config {
         for (flag, value) in [
             ("--placement-sigma-mm", self.placement_sigma_mm),
             ("--focal-sigma-pct", self.focal_sigma_pct),
+            ("--max-requests-per-s", self.max_requests_per_s),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(format!(
@@ -101,7 +138,38 @@ impl Config {
                 ));
             }
         }
+        if !(self.max_messages_per_s.is_finite() && self.max_messages_per_s > 0.0) {
+            return Err(format!(
+                "--max-messages-per-s must be a positive number, not {}",
+                self.max_messages_per_s
+            ));
+        }
+        for (flag, value) in [
+            ("--max-frame-side", u64::from(self.max_frame_side)),
+            ("--max-frame-pixels", self.max_frame_pixels),
+            (
+                "--max-connections-per-token",
+                self.max_connections_per_token as u64,
+            ),
+            (
+                "--max-users-per-building",
+                self.max_users_per_building as u64,
+            ),
+            ("--user-ttl-s", self.user_ttl_s),
+        ] {
+            if value == 0 {
+                return Err(format!("{flag} must be at least 1"));
+            }
+        }
         Ok(())
+    }
+
+    /// The frame-size limits of cameras.
+    pub fn frame_limits(&self) -> crate::limits::FrameLimits {
+        crate::limits::FrameLimits {
+            max_side: self.max_frame_side,
+            max_pixels: self.max_frame_pixels,
+        }
     }
 
     /// The pool size with 0 resolved to the number of cores.

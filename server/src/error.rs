@@ -37,6 +37,15 @@ pub enum AppError {
     /// The server is saturated: retry later.
     #[error("{0}")]
     Unavailable(String),
+    /// The caller is over one of its limits (requests per second,
+    /// connections per token): retry after the given wait.
+    #[error("{message}")]
+    TooManyRequests {
+        /// Which limit, and what it is.
+        message: String,
+        /// Seconds to wait (the `Retry-After` header).
+        retry_after_s: u64,
+    },
     /// A fault of the server: logged, never shown.
     #[error("internal error: {0}")]
     Internal(String),
@@ -54,6 +63,7 @@ impl AppError {
             AppError::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
             AppError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             AppError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            AppError::TooManyRequests { .. } => StatusCode::TOO_MANY_REQUESTS,
             AppError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -70,6 +80,7 @@ impl AppError {
             AppError::Unprocessable(_) => "unprocessable",
             AppError::PayloadTooLarge(_) => "payload_too_large",
             AppError::Unavailable(_) => "unavailable",
+            AppError::TooManyRequests { .. } => "too_many_requests",
             AppError::Internal(_) => "internal",
         }
     }
@@ -80,7 +91,7 @@ impl AppError {
 pub struct ErrorBody {
     /// Machine-readable kind: `bad_request`, `unauthorized`, `forbidden`,
     /// `not_found`, `conflict`, `unprocessable`, `payload_too_large`,
-    /// `unavailable`, `internal`.
+    /// `unavailable`, `too_many_requests`, `internal`.
     pub error: &'static str,
     /// What is wrong, naming the place (for 4xx); a generic text for 5xx.
     pub message: String,
@@ -100,7 +111,14 @@ impl IntoResponse for AppError {
             error: self.kind(),
             message,
         };
-        (self.status(), Json(body)).into_response()
+        let mut response = (self.status(), Json(body)).into_response();
+        if let AppError::TooManyRequests { retry_after_s, .. } = &self {
+            response.headers_mut().insert(
+                axum::http::header::RETRY_AFTER,
+                axum::http::HeaderValue::from(*retry_after_s),
+            );
+        }
+        response
     }
 }
 

@@ -13,22 +13,33 @@ use axum::response::sse::Event;
 use futures_util::{Sink, Stream, StreamExt};
 use tokio::sync::broadcast::error::RecvError;
 
+use crate::auth::Principal;
+use crate::limits::{ConnectionGuard, until_revoked};
 use crate::state::{AppState, BuildingHub};
 use crate::wire::ServerOut;
-use crate::wsio::{close, code, send, until_set};
+use crate::wsio::{close, code, read_fault, send, until_set};
 
-/// Runs one subscriber until it leaves, the building is deleted or the
-/// server shuts down.
-pub async fn run<W, R, E>(state: AppState, hub: Arc<BuildingHub>, mut sink: W, mut stream: R)
-where
+/// Runs one subscriber until it leaves, the building is deleted, its
+/// token is revoked or the server shuts down; `_slot` is its place among
+/// its token's connections.
+pub async fn run<W, R, E>(
+    state: AppState,
+    hub: Arc<BuildingHub>,
+    principal: Principal,
+    _slot: ConnectionGuard,
+    mut sink: W,
+    mut stream: R,
+) where
     W: Sink<Message> + Unpin,
     R: Stream<Item = Result<Message, E>> + Unpin,
+    E: Into<axum::Error>,
 {
     let _task = state.shutdown().task();
     let metrics = crate::metrics::global();
     metrics.subscribers(1);
     let mut shutdown = state.shutdown().subscribe();
     let mut deleted = hub.deleted.subscribe();
+    let mut revoked = state.revocations().watch();
     let mut rx = hub.feed.subscribe();
     loop {
         tokio::select! {
@@ -41,8 +52,19 @@ where
                 close(&mut sink, code::POLICY, "building deleted").await;
                 break;
             }
+            () = until_revoked(&principal, &mut revoked) => {
+                close(&mut sink, code::POLICY, "token revoked").await;
+                break;
+            }
             msg = stream.next() => match msg {
-                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                None | Some(Ok(Message::Close(_))) => break,
+                Some(Err(e)) => {
+                    let (c, reason) = read_fault(e);
+                    if c != code::NORMAL {
+                        close(&mut sink, c, &reason).await;
+                    }
+                    break;
+                }
                 Some(Ok(_)) => {}
             },
             fix = rx.recv() => {
@@ -64,16 +86,21 @@ where
 }
 
 /// The feed as a stream of Server-Sent Events: `fix` events (a fix's
-/// JSON) and `skipped` events (`{"count": n}`); it ends on shutdown or
-/// deletion of the building.
+/// JSON) and `skipped` events (`{"count": n}`); it ends on shutdown,
+/// deletion of the building or revocation of the token.
 pub fn events(
     state: &AppState,
     hub: &BuildingHub,
+    principal: Principal,
+    slot: ConnectionGuard,
 ) -> impl Stream<Item = Result<Event, Infallible>> + Send + use<> {
     let metrics = crate::metrics::global();
     metrics.subscribers(1);
     let guard = Subscriber {
         _task: state.shutdown().task(),
+        _slot: slot,
+        principal,
+        revoked: state.revocations().watch(),
     };
     let start = (
         hub.feed.subscribe(),
@@ -83,11 +110,12 @@ pub fn events(
     );
     futures_util::stream::unfold(
         start,
-        |(mut rx, mut shutdown, mut deleted, guard)| async move {
+        |(mut rx, mut shutdown, mut deleted, mut guard)| async move {
             let event = tokio::select! {
                 biased;
                 () = until_set(&mut shutdown) => return None,
                 () = until_set(&mut deleted) => return None,
+                () = until_revoked(&guard.principal, &mut guard.revoked) => return None,
                 fix = rx.recv() => match fix {
                     Ok(fix) => Event::default().event("fix").json_data(&*fix).ok()?,
                     Err(RecvError::Lagged(count)) => {
@@ -102,9 +130,13 @@ pub fn events(
     )
 }
 
-/// Counts an SSE subscriber while its stream lives.
+/// An SSE subscriber while its stream lives: counted, holding its
+/// connection place, watching its token.
 struct Subscriber {
     _task: crate::shutdown::TaskGuard,
+    _slot: ConnectionGuard,
+    principal: Principal,
+    revoked: tokio::sync::watch::Receiver<Arc<std::collections::HashSet<String>>>,
 }
 
 impl Drop for Subscriber {
@@ -143,8 +175,16 @@ mod tests {
                 Ok::<_, ()>(tx)
             },
         ));
-        let incoming = futures_util::stream::pending::<Result<Message, ()>>();
-        let task = tokio::spawn(run(state.clone(), Arc::clone(&hub), sink, incoming));
+        let incoming = futures_util::stream::pending::<Result<Message, axum::Error>>();
+        let slot = state.connections().acquire(&Principal::Admin).unwrap();
+        let task = tokio::spawn(run(
+            state.clone(),
+            Arc::clone(&hub),
+            Principal::Admin,
+            slot,
+            sink,
+            incoming,
+        ));
         while hub.feed.receiver_count() == 0 {
             tokio::task::yield_now().await;
         }

@@ -188,24 +188,39 @@ impl PairMessage {
 }
 
 /// Decodes a PNG or binary PGM file to 8-bit gray of the expected size.
+/// The size in the file's header is checked before any pixel is decoded,
+/// and the decoder may allocate no more than such a frame needs, so a
+/// small file that declares a huge image costs nothing.
 pub fn decode_frame(
     bytes: &[u8],
     which: &str,
     width: u32,
     height: u32,
 ) -> Result<Vec<u8>, FrameError> {
-    let img = image::load_from_memory(bytes).map_err(|e| {
+    let not_image = |e: image::ImageError| {
         FrameError(format!(
             "pair: {which} frame is not a PNG or PGM image: {e}"
         ))
-    })?;
-    if (img.width(), img.height()) != (width, height) {
+    };
+    let reader = || {
+        image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| not_image(image::ImageError::IoError(e)))
+    };
+    let (w, h) = reader()?.into_dimensions().map_err(not_image)?;
+    if (w, h) != (width, height) {
         return Err(FrameError(format!(
-            "pair: {which} frame is {}x{} but {width}x{height} was expected",
-            img.width(),
-            img.height()
+            "pair: {which} frame is {w}x{h} but {width}x{height} was expected"
         )));
     }
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(width);
+    limits.max_image_height = Some(height);
+    // Up to 8 bytes a pixel (16-bit RGBA), and the decoder's buffers.
+    limits.max_alloc = Some(u64::from(width) * u64::from(height) * 8 + (1 << 20));
+    let mut reader = reader()?;
+    reader.limits(limits);
+    let img = reader.decode().map_err(not_image)?;
     Ok(img.into_luma8().into_raw())
 }
 
@@ -233,6 +248,29 @@ mod tests {
                 .contains("raw 3x2")
         );
         assert!(PairMessage::parse(b"junk").unwrap_err().0.contains("RLP1"));
+    }
+
+    fn png(width: u32, height: u32) -> Vec<u8> {
+        let img = image::GrayImage::new(width, height);
+        let mut png = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .unwrap();
+        png
+    }
+
+    #[test]
+    fn a_frame_of_another_size_is_refused_before_decoding() {
+        // A 16000 x 16000 black PNG is about a megabyte but 256 MB decoded.
+        let big = png(16000, 16000);
+        assert!(big.len() < 2 << 20, "{}", big.len());
+        let e = decode_frame(&big, "LED-on", 640, 480).unwrap_err();
+        assert_eq!(
+            e.0,
+            "pair: LED-on frame is 16000x16000 but 640x480 was expected"
+        );
+        assert!(decode_frame(b"P5 2 2 255 abcd", "LED-off", 2, 2).is_ok());
+        let e = decode_frame(b"\x89PNG\r\n\x1a\njunk", "LED-off", 2, 2).unwrap_err();
+        assert!(e.0.starts_with("pair: LED-off frame is not a PNG"), "{e}");
     }
 
     #[test]

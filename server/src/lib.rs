@@ -13,6 +13,7 @@ pub mod engine;
 pub mod error;
 pub mod feed;
 pub mod frames;
+pub mod limits;
 pub mod metrics;
 pub mod pool;
 pub mod routes;
@@ -23,7 +24,7 @@ pub mod store;
 pub mod wire;
 pub mod wsio;
 
-use std::future::Future;
+use std::future::{Future, IntoFuture};
 use std::time::Duration;
 
 pub use config::Config;
@@ -35,8 +36,10 @@ pub use state::AppState;
 pub const DRAIN_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Serves `state` on `listener` until `signal` resolves; then closes every
-/// WebSocket session and feed with a close frame (1001) and waits for them
-/// (at most [`DRAIN_TIMEOUT`]).
+/// WebSocket session and feed with a close frame (1001) and waits for
+/// them and for the HTTP requests under way, at most [`DRAIN_TIMEOUT`]:
+/// a client that reads too slowly to finish (an SSE stream read a byte a
+/// second) is cut off then, so shutdown always ends.
 pub async fn serve(
     listener: tokio::net::TcpListener,
     state: AppState,
@@ -44,13 +47,28 @@ pub async fn serve(
 ) -> std::io::Result<()> {
     let shutdown = state.shutdown().clone();
     let trigger = shutdown.clone();
-    axum::serve(listener, app(state))
+    let server = axum::serve(listener, app(state))
         .with_graceful_shutdown(async move {
             signal.await;
             tracing::info!("shutting down: closing sessions");
             trigger.trigger();
         })
-        .await?;
+        .into_future();
+    let mut stopping = shutdown.subscribe();
+    let deadline = async move {
+        wsio::until_set(&mut stopping).await;
+        tokio::time::sleep(DRAIN_TIMEOUT).await;
+    };
+    tokio::select! {
+        served = server => served?,
+        () = deadline => {
+            tracing::warn!(
+                "connections still open {} s after the shutdown began: cut off",
+                DRAIN_TIMEOUT.as_secs()
+            );
+            return Ok(());
+        }
+    }
     shutdown.drain(DRAIN_TIMEOUT).await;
     Ok(())
 }

@@ -21,46 +21,15 @@ use retroloc_core::CameraModel;
 use crate::auth::Principal;
 use crate::engine::{Engine, LiveMap, Observation, ObservationData, ObservationError};
 use crate::frames::PairMessage;
+use crate::limits::{ConnectionGuard, RateLimit, until_revoked};
 use crate::pool::PoolError;
 use crate::state::{AppState, BuildingHub};
 use crate::store::{Role, now_ms};
-use crate::wire::{DetectionsIn, FixOut, HelloIn, ServerOut, SessionIn};
-use crate::wsio::{close, code, send, until_set};
+use crate::wire::{DetectionsIn, FixOut, HelloIn, ServerOut, SessionIn, check_user};
+use crate::wsio::{close, code, read_fault, send, until_set};
 
 /// How long a new connection may take to say hello.
 pub const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
-
-/// A token bucket: `rate` messages per second, bursts of `2 * rate`.
-#[derive(Debug, Clone)]
-pub struct RateLimit {
-    rate: f64,
-    tokens: f64,
-    last: Instant,
-}
-
-impl RateLimit {
-    /// A full bucket.
-    pub fn new(rate: f64) -> Self {
-        RateLimit {
-            rate,
-            tokens: 2.0 * rate,
-            last: Instant::now(),
-        }
-    }
-
-    /// Takes one token at `now`; `false` if the bucket is empty.
-    pub fn allow(&mut self, now: Instant) -> bool {
-        let dt = now.saturating_duration_since(self.last).as_secs_f64();
-        self.last = now;
-        self.tokens = (self.tokens + dt * self.rate).min(2.0 * self.rate);
-        if self.tokens >= 1.0 {
-            self.tokens -= 1.0;
-            true
-        } else {
-            false
-        }
-    }
-}
 
 type Job = Pin<
     Box<
@@ -89,11 +58,15 @@ async fn hello<R, E>(
 ) -> Result<Hello, (u16, String)>
 where
     R: Stream<Item = Result<Message, E>> + Unpin,
+    E: Into<axum::Error>,
 {
+    // One deadline for the hello, however many pings come before it.
+    let deadline = tokio::time::Instant::now() + HELLO_TIMEOUT;
     let first = loop {
-        match tokio::time::timeout(HELLO_TIMEOUT, stream.next()).await {
+        match tokio::time::timeout_at(deadline, stream.next()).await {
             Err(_) => return Err((code::POLICY, "no hello within 10 s".into())),
-            Ok(None | Some(Err(_)) | Some(Ok(Message::Close(_)))) => {
+            Ok(Some(Err(e))) => return Err(read_fault(e)),
+            Ok(None | Some(Ok(Message::Close(_)))) => {
                 return Err((code::NORMAL, "closed before hello".into()));
             }
             Ok(Some(Ok(Message::Text(t)))) => break t,
@@ -112,9 +85,7 @@ where
     else {
         return Err((code::PROTOCOL, "expected a hello message first".into()));
     };
-    if user.is_empty() || user.len() > 128 {
-        return Err((code::INVALID, "hello.user: must be 1 to 128 bytes".into()));
-    }
+    check_user(&user, "hello.user").map_err(|e| (code::INVALID, e))?;
     principal
         .require(&building, Some(Role::Submit))
         .map_err(|e| (code::POLICY, format!("hello.building: {e}")))?;
@@ -124,8 +95,11 @@ where
         .map_err(|e| (code::POLICY, format!("hello.building: {e}")))?;
     let camera = match camera {
         Some(c) => Arc::new(
-            c.to_model()
-                .map_err(|e| (code::INVALID, format!("hello.camera: {e}")))?,
+            state
+                .config()
+                .frame_limits()
+                .camera_from_file(&c, "hello.camera")
+                .map_err(|e| (code::INVALID, e))?,
         ),
         None => hub.default_camera().ok_or_else(|| {
             (
@@ -173,13 +147,21 @@ fn start(
     })
 }
 
-/// Runs one session until the peer leaves or a fault closes it.
-pub async fn run<W, R, E>(state: AppState, principal: Principal, mut sink: W, mut stream: R)
-where
+/// Runs one session until the peer leaves or a fault closes it; `_slot`
+/// is its place among its token's connections, given back at the end.
+pub async fn run<W, R, E>(
+    state: AppState,
+    principal: Principal,
+    _slot: ConnectionGuard,
+    mut sink: W,
+    mut stream: R,
+) where
     W: Sink<Message> + Unpin,
     R: Stream<Item = Result<Message, E>> + Unpin,
+    E: Into<axum::Error>,
 {
     let _task = state.shutdown().task();
+    let mut revoked = state.revocations().watch();
     let metrics = crate::metrics::global();
     let h = match hello(&state, &principal, &mut stream).await {
         Ok(h) => h,
@@ -234,6 +216,10 @@ where
                     (close_code, close_reason) = (code::POLICY, "building deleted".into());
                     break;
                 }
+                () = until_revoked(&principal, &mut revoked) => {
+                    (close_code, close_reason) = (code::POLICY, "token revoked".into());
+                    break;
+                }
                 changed = map_rx.changed() => {
                     if changed.is_err() {
                         break;
@@ -285,7 +271,11 @@ where
                 }
                 msg = stream.next() => {
                     let obs = match msg {
-                        None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                        None | Some(Ok(Message::Close(_))) => break,
+                        Some(Err(e)) => {
+                            (close_code, close_reason) = read_fault(e);
+                            break;
+                        }
                         Some(Ok(Message::Ping(_) | Message::Pong(_))) => continue,
                         Some(Ok(m)) => {
                             if !rate.allow(Instant::now()) {
@@ -384,7 +374,7 @@ mod tests {
     /// A session driven through channels: what the client sends in, what
     /// the server sends back out.
     async fn session() -> (
-        mpsc::Sender<Result<Message, ()>>,
+        mpsc::Sender<Result<Message, axum::Error>>,
         mpsc::Receiver<Message>,
         AppState,
     ) {
@@ -402,7 +392,7 @@ mod tests {
             .push_map("b".into(), MAP.into())
             .await
             .unwrap();
-        let (in_tx, in_rx) = mpsc::channel::<Result<Message, ()>>(16);
+        let (in_tx, in_rx) = mpsc::channel::<Result<Message, axum::Error>>(16);
         let (out_tx, out_rx) = mpsc::channel::<Message>(16);
         let sink = Box::pin(futures_util::sink::unfold(
             out_tx,
@@ -414,11 +404,12 @@ mod tests {
         let stream = Box::pin(futures_util::stream::unfold(in_rx, |mut rx| async move {
             rx.recv().await.map(|m| (m, rx))
         }));
-        tokio::spawn(run(state.clone(), Principal::Admin, sink, stream));
+        let slot = state.connections().acquire(&Principal::Admin).unwrap();
+        tokio::spawn(run(state.clone(), Principal::Admin, slot, sink, stream));
         (in_tx, out_rx, state)
     }
 
-    async fn text(tx: &mpsc::Sender<Result<Message, ()>>, v: Value) {
+    async fn text(tx: &mpsc::Sender<Result<Message, axum::Error>>, v: Value) {
         tx.send(Ok(Message::Text(v.to_string().into())))
             .await
             .unwrap();
@@ -487,14 +478,5 @@ mod tests {
                 .starts_with("hello.camera: required"),
             "{e}"
         );
-    }
-
-    #[test]
-    fn rate_limit_refills() {
-        let t0 = Instant::now();
-        let mut r = RateLimit::new(2.0);
-        assert!((0..4).all(|_| r.allow(t0)));
-        assert!(!r.allow(t0));
-        assert!(r.allow(t0 + Duration::from_millis(600)));
     }
 }

@@ -187,6 +187,21 @@ pub struct FixesOut {
     pub fixes: Vec<FixOut>,
 }
 
+/// The longest user ID, bytes.
+pub const MAX_USER_BYTES: usize = 128;
+
+/// Refuses a user ID that is empty or longer than [`MAX_USER_BYTES`],
+/// naming the place (`hello.user`, `body.user`, `query.user`).
+pub fn check_user(user: &str, place: &str) -> Result<(), String> {
+    if user.is_empty() || user.len() > MAX_USER_BYTES {
+        return Err(format!(
+            "{place}: must be 1 to {MAX_USER_BYTES} bytes, not {}",
+            user.len()
+        ));
+    }
+    Ok(())
+}
+
 /// The first message of a session.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -255,10 +270,16 @@ impl SessionIn {
                     Err(e) => e,
                 };
                 let path = e.path().to_string();
-                return Err(if path == "." {
-                    format!("message: {}", e.inner())
+                let inner = e.inner();
+                let what = if inner.is_syntax() || inner.is_eof() {
+                    format!("not JSON: {inner}")
                 } else {
-                    format!("message.{path}: {}", e.inner())
+                    inner.to_string()
+                };
+                return Err(if path == "." {
+                    format!("message: {what}")
+                } else {
+                    format!("message.{path}: {what}")
                 });
             }
         };

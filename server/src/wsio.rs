@@ -20,8 +20,34 @@ pub mod code {
     pub const INVALID: u16 = 1007;
     /// A policy refusal (auth, rate limit, building deleted).
     pub const POLICY: u16 = 1008;
+    /// A message larger than the server takes.
+    pub const TOO_BIG: u16 = 1009;
     /// A fault of the server.
     pub const INTERNAL: u16 = 1011;
+}
+
+/// The close a failed read deserves: 1009 for a message over the size
+/// limit, 1007 for a text message that is not UTF-8, 1002 for any other
+/// breach of RFC 6455 (an unmasked frame, a reserved opcode); 1000 (no
+/// close frame sent) when the connection itself is gone.
+pub fn read_fault(e: impl Into<axum::Error>) -> (u16, String) {
+    use tungstenite::Error as WsError;
+    let e: axum::Error = e.into();
+    match e.into_inner().downcast::<WsError>() {
+        Ok(e) => match *e {
+            WsError::Capacity(c) => (code::TOO_BIG, format!("message too big: {c}")),
+            WsError::Utf8(_) => (
+                code::INVALID,
+                "a text message that is not valid UTF-8".into(),
+            ),
+            WsError::Protocol(p) => (code::PROTOCOL, format!("protocol violation: {p}")),
+            WsError::ConnectionClosed | WsError::AlreadyClosed | WsError::Io(_) => {
+                (code::NORMAL, "connection lost".into())
+            }
+            other => (code::PROTOCOL, other.to_string()),
+        },
+        Err(other) => (code::PROTOCOL, other.to_string()),
+    }
 }
 
 /// Resolves once the flag is (or already was) set; never if its sender
@@ -75,6 +101,7 @@ where
             code::PROTOCOL => "ws_protocol",
             code::INVALID => "ws_invalid",
             code::POLICY => "ws_policy",
+            code::TOO_BIG => "ws_too_big",
             _ => "ws_internal",
         });
     }

@@ -4,7 +4,6 @@ use axum::Json;
 use axum::body::Bytes;
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
-use retroloc_proto::camera::parse_any_camera;
 use retroloc_proto::map::is_valid_building_id;
 
 use crate::auth::{Auth, hash_token, new_token};
@@ -89,8 +88,11 @@ pub async fn put_camera(
     p.require_admin()?;
     let text =
         std::str::from_utf8(&body).map_err(|_| AppError::BadRequest("camera: not UTF-8".into()))?;
-    let camera =
-        parse_any_camera(text).map_err(|e| AppError::Unprocessable(format!("camera: {e}")))?;
+    let camera = state
+        .config()
+        .frame_limits()
+        .camera_from_text(text, "camera")
+        .map_err(AppError::Unprocessable)?;
     state
         .store()
         .set_camera(building.clone(), Some(text.to_string()))
@@ -163,6 +165,12 @@ pub async fn delete_token(
     Path((building, id)): Path<(String, String)>,
 ) -> Result<StatusCode, AppError> {
     p.require_admin()?;
-    state.store().delete_token(building, id).await?;
+    state
+        .store()
+        .delete_token(building.clone(), id.clone())
+        .await?;
+    // Open sessions and feeds of the token close too.
+    state.revocations().revoke(&id);
+    tracing::info!(building = %building, token = %id, "token revoked");
     Ok(StatusCode::NO_CONTENT)
 }

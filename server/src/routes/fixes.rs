@@ -9,7 +9,8 @@ use crate::state::AppState;
 use crate::store::Role;
 use crate::wire::{FixOut, FixesOut};
 
-/// The current fix of every user of the building, by user.
+/// The current fix of every user of the building, by user (fixes older
+/// than the server's `--user-ttl-s` are forgotten).
 #[utoipa::path(get, path = "/v1/buildings/{building}/fixes", tag = "fixes",
     params(("building" = String, Path, description = "Building ID")),
     responses((status = 200, body = FixesOut), (status = 403, body = ErrorBody)))]
@@ -21,10 +22,8 @@ pub async fn all(
     p.require(&building, Some(Role::Read))?;
     let hub = state.hub(&building).await?;
     let mut fixes: Vec<FixOut> = hub
-        .current
-        .lock()
-        .map_err(|_| AppError::Internal("fix table lock poisoned".into()))?
-        .values()
+        .current_fixes()?
+        .iter()
         .map(|f| FixOut::clone(f))
         .collect();
     fixes.sort_by(|a, b| a.user.cmp(&b.user));
@@ -42,12 +41,7 @@ pub async fn one(
 ) -> Result<Json<FixOut>, AppError> {
     p.require(&building, Some(Role::Read))?;
     let hub = state.hub(&building).await?;
-    let fix = hub
-        .current
-        .lock()
-        .map_err(|_| AppError::Internal("fix table lock poisoned".into()))?
-        .get(&user)
-        .map(|f| FixOut::clone(f));
+    let fix = hub.current_fix(&user)?.map(|f| FixOut::clone(&f));
     fix.map(Json).ok_or_else(|| {
         AppError::NotFound(format!(
             "user \"{user}\" has no fix in building \"{building}\""

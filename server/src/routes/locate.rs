@@ -15,9 +15,10 @@ use crate::auth::Auth;
 use crate::engine::{Engine, LiveMap, Observation, ObservationData};
 use crate::error::{AppError, ErrorBody, parse_json};
 use crate::frames::{Encoding, PairMessage};
+use crate::limits::FrameLimits;
 use crate::state::{AppState, BuildingHub};
 use crate::store::{Role, now_ms};
-use crate::wire::{FixOut, LocateRequest};
+use crate::wire::{FixOut, LocateRequest, check_user};
 
 fn live_map(hub: &BuildingHub, building: &str) -> Result<Arc<LiveMap>, AppError> {
     hub.map
@@ -69,10 +70,16 @@ pub async fn locate(
     let req: LocateRequest = parse_json("body", &body)?;
     let hub = state.hub(&building).await?;
     let live = live_map(&hub, &building)?;
+    if let Some(user) = &req.user {
+        check_user(user, "body.user").map_err(AppError::BadRequest)?;
+    }
     let camera = match &req.camera {
         Some(c) => Arc::new(
-            c.to_model()
-                .map_err(|e| AppError::Unprocessable(format!("body.camera: {e}")))?,
+            state
+                .config()
+                .frame_limits()
+                .camera_from_file(c, "body.camera")
+                .map_err(AppError::Unprocessable)?,
         ),
         None => hub.default_camera().ok_or_else(|| {
             AppError::Unprocessable(
@@ -115,6 +122,9 @@ pub async fn locate_pair(
     req: Request,
 ) -> Result<Json<FixOut>, AppError> {
     p.require(&building, Some(Role::Submit))?;
+    if let Some(user) = &q.user {
+        check_user(user, "query.user").map_err(AppError::BadRequest)?;
+    }
     let hub = state.hub(&building).await?;
     let live = live_map(&hub, &building)?;
     let multipart = req
@@ -126,7 +136,7 @@ pub async fn locate_pair(
         let form = Multipart::from_request(req, &state)
             .await
             .map_err(|e| AppError::BadRequest(format!("form: {}", e.body_text())))?;
-        read_form(form, &hub).await?
+        read_form(form, &hub, state.config().frame_limits()).await?
     } else {
         let body = Bytes::from_request(req, &state)
             .await
@@ -158,6 +168,7 @@ fn default_camera(hub: &BuildingHub) -> Result<Arc<CameraModel>, AppError> {
 async fn read_form(
     mut form: Multipart,
     hub: &BuildingHub,
+    limits: FrameLimits,
 ) -> Result<(PairMessage, Arc<CameraModel>), AppError> {
     let (mut on, mut off, mut camera, mut capture_ms, mut seq) = (None, None, None, 0u64, 0u64);
     while let Some(field) = form
@@ -180,8 +191,9 @@ async fn read_form(
             "on" => on = Some(data.to_vec()),
             "off" => off = Some(data.to_vec()),
             "camera" => {
-                let c = retroloc_proto::camera::parse_any_camera(&text())
-                    .map_err(|e| AppError::Unprocessable(format!("form.camera: {e}")))?;
+                let c = limits
+                    .camera_from_text(&text(), "form.camera")
+                    .map_err(AppError::Unprocessable)?;
                 camera = Some(Arc::new(c));
             }
             "capture_ms" => capture_ms = number("capture_ms")?,

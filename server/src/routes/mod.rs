@@ -56,6 +56,12 @@ building tokens (role `submit` or `read`) act on their building only. WebSocket 
 )]
 pub struct ApiDoc;
 
+/// The span of a request: method and path, never the query (browsers
+/// carry their token there, `?token=`).
+fn request_span(req: &axum::http::Request<axum::body::Body>) -> tracing::Span {
+    tracing::debug_span!("request", method = %req.method(), path = %req.uri().path())
+}
+
 /// The router of the whole server over `state`.
 pub fn app(state: AppState) -> Router {
     let config = state.config();
@@ -112,6 +118,6 @@ pub fn app(state: AppState) -> Router {
             timeout,
         ))
         .layer(axum::middleware::map_response(crate::error::json_errors))
-        .layer(TraceLayer::new_for_http())
+        .layer(TraceLayer::new_for_http().make_span_with(request_span))
         .with_state(state)
 }

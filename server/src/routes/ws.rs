@@ -36,13 +36,15 @@ fn upgrade(
 /// Opens a wearable session (`submit` token of the building named in the
 /// hello). Messages: docs/PROTOCOL.md.
 #[utoipa::path(get, path = "/v1/session", tag = "websocket",
-    responses((status = 101, description = "WebSocket session"), (status = 401, body = ErrorBody)))]
+    responses((status = 101, description = "WebSocket session"), (status = 401, body = ErrorBody),
+        (status = 429, body = ErrorBody, description = "the token has the most connections open")))]
 pub async fn session(
     State(state): State<AppState>,
     Auth(p): Auth,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, AppError> {
     let ws = upgrade(ws)?;
+    let slot = state.connections().acquire(&p)?;
     let limit = state.config().max_message_bytes;
     Ok(ws
         .protocols([PROTOCOL])
@@ -51,7 +53,7 @@ pub async fn session(
         .max_frame_size(limit)
         .on_upgrade(move |socket| async move {
             let (sink, stream) = socket.split();
-            crate::session::run(state, p, sink, stream).await;
+            crate::session::run(state, p, slot, sink, stream).await;
         }))
 }
 
@@ -68,13 +70,14 @@ pub async fn feed(
     p.require(&building, Some(Role::Read))?;
     let ws = upgrade(ws)?;
     let hub = state.hub(&building).await?;
+    let slot = state.connections().acquire(&p)?;
     Ok(ws
         .protocols([PROTOCOL])
         .read_buffer_size(READ_BUFFER_BYTES)
         .max_message_size(64 << 10)
         .on_upgrade(move |socket| async move {
             let (sink, stream) = socket.split();
-            crate::feed::run(state, hub, sink, stream).await;
+            crate::feed::run(state, hub, p, slot, sink, stream).await;
         }))
 }
 
@@ -90,7 +93,8 @@ pub async fn events(
 ) -> Result<Response, AppError> {
     p.require(&building, Some(Role::Read))?;
     let hub = state.hub(&building).await?;
-    let stream = crate::feed::events(&state, &hub);
+    let slot = state.connections().acquire(&p)?;
+    let stream = crate::feed::events(&state, &hub, p, slot);
     Ok(Sse::new(stream)
         .keep_alive(KeepAlive::default())
         .into_response())
