@@ -38,6 +38,10 @@ pub struct Config {
     /// HTTP request timeout, milliseconds.
     #[arg(long, env = "RETROLOC_REQUEST_TIMEOUT_MS", default_value_t = 10_000)]
     pub request_timeout_ms: u64,
+    /// How long a new session may take to send its hello, milliseconds
+    /// (pings do not extend it).
+    #[arg(long, env = "RETROLOC_HELLO_TIMEOUT_MS", default_value_t = 10_000)]
+    pub hello_timeout_ms: u64,
     /// Messages per second a WebSocket connection may send (burst: twice
     /// as many); beyond it the connection is closed.
     #[arg(long, env = "RETROLOC_MAX_MESSAGES_PER_S", default_value_t = 60.0)]
@@ -97,6 +101,7 @@ impl Config {
             max_message_bytes: 4 << 20,
             request_timeout_ms: 10_000,
             max_messages_per_s: 60.0,
+            hello_timeout_ms: 10_000,
             max_frame_side: 4096,
             max_frame_pixels: 4 << 20,
             max_connections_per_token: 256,
@@ -156,6 +161,7 @@ impl Config {
                 self.max_users_per_building as u64,
             ),
             ("--user-ttl-s", self.user_ttl_s),
+            ("--hello-timeout-ms", self.hello_timeout_ms),
         ] {
             if value == 0 {
                 return Err(format!("{flag} must be at least 1"));

@@ -17,7 +17,7 @@ use crate::auth::Principal;
 use crate::limits::{ConnectionGuard, until_revoked};
 use crate::state::{AppState, BuildingHub};
 use crate::wire::ServerOut;
-use crate::wsio::{close, code, read_fault, send, until_set};
+use crate::wsio::{close, code, linger, read_fault, send, until_set};
 
 /// Runs one subscriber until it leaves, the building is deleted, its
 /// token is revoked or the server shuts down; `_slot` is its place among
@@ -62,6 +62,7 @@ pub async fn run<W, R, E>(
                     let (c, reason) = read_fault(e);
                     if c != code::NORMAL {
                         close(&mut sink, c, &reason).await;
+                        linger(&mut stream).await;
                     }
                     break;
                 }

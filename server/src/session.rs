@@ -26,10 +26,7 @@ use crate::pool::PoolError;
 use crate::state::{AppState, BuildingHub};
 use crate::store::{Role, now_ms};
 use crate::wire::{DetectionsIn, FixOut, HelloIn, ServerOut, SessionIn, check_user};
-use crate::wsio::{close, code, read_fault, send, until_set};
-
-/// How long a new connection may take to say hello.
-pub const HELLO_TIMEOUT: Duration = Duration::from_secs(10);
+use crate::wsio::{close, code, linger, read_fault, send, until_set};
 
 type Job = Pin<
     Box<
@@ -61,10 +58,16 @@ where
     E: Into<axum::Error>,
 {
     // One deadline for the hello, however many pings come before it.
-    let deadline = tokio::time::Instant::now() + HELLO_TIMEOUT;
+    let limit = Duration::from_millis(state.config().hello_timeout_ms);
+    let deadline = tokio::time::Instant::now() + limit;
     let first = loop {
         match tokio::time::timeout_at(deadline, stream.next()).await {
-            Err(_) => return Err((code::POLICY, "no hello within 10 s".into())),
+            Err(_) => {
+                return Err((
+                    code::POLICY,
+                    format!("no hello within {} ms", limit.as_millis()),
+                ));
+            }
             Ok(Some(Err(e))) => return Err(read_fault(e)),
             Ok(None | Some(Ok(Message::Close(_)))) => {
                 return Err((code::NORMAL, "closed before hello".into()));
@@ -169,6 +172,7 @@ pub async fn run<W, R, E>(
             if c != code::NORMAL {
                 tracing::info!(reason = %reason, "session refused");
                 close(&mut sink, c, &reason).await;
+                linger(&mut stream).await;
             }
             return;
         }
@@ -317,6 +321,9 @@ pub async fn run<W, R, E>(
     if close_code != code::NORMAL {
         tracing::info!(building = %h.building, user = %h.user, code = close_code, reason = %close_reason, "session closed");
         close(&mut sink, close_code, &close_reason).await;
+        if close_code != code::GOING_AWAY {
+            linger(&mut stream).await;
+        }
     } else {
         tracing::info!(building = %h.building, user = %h.user, "session ended");
     }

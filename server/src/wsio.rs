@@ -50,6 +50,35 @@ pub fn read_fault(e: impl Into<axum::Error>) -> (u16, String) {
     }
 }
 
+/// How long a connection closed for a fault is held open after its close
+/// frame, so that the client reads the frame before the socket goes.
+pub const LINGER: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// After a close frame: reads and drops what the client still sends until
+/// it answers the close or leaves, at most [`LINGER`]. Dropping a socket
+/// with unread bytes (the rest of an oversized message) resets the
+/// connection, and a reset discards the close frame on the client's side
+/// before it is read.
+pub async fn linger<R, E>(stream: &mut R)
+where
+    R: futures_util::Stream<Item = Result<Message, E>> + Unpin,
+{
+    use futures_util::StreamExt;
+    let deadline = tokio::time::Instant::now() + LINGER;
+    loop {
+        match tokio::time::timeout_at(deadline, stream.next()).await {
+            Err(_) | Ok(Some(Ok(Message::Close(_)))) => return,
+            // A reader stopped by the fault (the socket may still hold
+            // unread bytes): hold it for the while.
+            Ok(None | Some(Err(_))) => {
+                tokio::time::sleep_until(deadline).await;
+                return;
+            }
+            Ok(Some(Ok(_))) => {}
+        }
+    }
+}
+
 /// Resolves once the flag is (or already was) set; never if its sender
 /// is gone.
 pub async fn until_set(rx: &mut watch::Receiver<bool>) {

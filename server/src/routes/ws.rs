@@ -43,8 +43,8 @@ pub async fn session(
     Auth(p): Auth,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, AppError> {
-    let ws = upgrade(ws)?;
     let slot = state.connections().acquire(&p)?;
+    let ws = upgrade(ws)?;
     let limit = state.config().max_message_bytes;
     Ok(ws
         .protocols([PROTOCOL])
@@ -68,9 +68,9 @@ pub async fn feed(
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, AppError> {
     p.require(&building, Some(Role::Read))?;
+    let slot = state.connections().acquire(&p)?;
     let ws = upgrade(ws)?;
     let hub = state.hub(&building).await?;
-    let slot = state.connections().acquire(&p)?;
     Ok(ws
         .protocols([PROTOCOL])
         .read_buffer_size(READ_BUFFER_BYTES)

@@ -7,5 +7,6 @@
 
 mod api;
 mod durability;
+mod hostile;
 mod live;
 mod support;
