@@ -271,15 +271,14 @@ impl SessionIn {
                 };
                 let path = e.path().to_string();
                 let inner = e.inner();
-                let what = if inner.is_syntax() || inner.is_eof() {
-                    format!("not JSON: {inner}")
+                // Where the text stopped being JSON, the line and column
+                // say; a path would name a field that was never read.
+                return Err(if inner.is_syntax() || inner.is_eof() {
+                    format!("message: not JSON: {inner}")
+                } else if path == "." {
+                    format!("message: {inner}")
                 } else {
-                    inner.to_string()
-                };
-                return Err(if path == "." {
-                    format!("message: {what}")
-                } else {
-                    format!("message.{path}: {what}")
+                    format!("message.{path}: {inner}")
                 });
             }
         };
@@ -329,7 +328,7 @@ impl SessionIn {
 
 #[cfg(test)]
 mod tests {
-    use super::SessionIn;
+    use super::{SessionIn, check_user};
 
     #[track_caller]
     fn check_error(text: &str, expected: &str) {
@@ -337,6 +336,25 @@ mod tests {
             Err(e) => assert_eq!(e, expected),
             Ok(m) => panic!("accepted {m:?}"),
         }
+    }
+
+    #[test]
+    fn text_that_is_not_json_is_named_so() {
+        // As docs/PROTOCOL.md gives it.
+        check_error(
+            "not json",
+            "message: not JSON: expected ident at line 1 column 2",
+        );
+        check_error(
+            "{",
+            "message: not JSON: EOF while parsing an object at line 1 column 1",
+        );
+        assert!(check_user("alice", "hello.user").is_ok());
+        assert_eq!(
+            check_user(&"x".repeat(129), "body.user").unwrap_err(),
+            "body.user: must be 1 to 128 bytes, not 129"
+        );
+        assert!(check_user("", "query.user").is_err());
     }
 
     #[test]
