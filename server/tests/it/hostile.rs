@@ -192,7 +192,10 @@ async fn deep_and_long_yaml_cameras_are_refused_without_harm() {
     );
     for (status, text) in [one, two] {
         assert_eq!(status, 422, "{text}");
-        assert!(message_of(&text).contains("at most 262144 are read"), "{text}");
+        assert!(
+            message_of(&text).contains("at most 262144 are read"),
+            "{text}"
+        );
     }
     beside.check().await;
 }
@@ -248,7 +251,10 @@ async fn frames_and_cameras_over_the_limits_are_refused_before_decoding() {
         )
         .await;
         assert_eq!(status, 422, "{w}x{h}: {text}");
-        assert!(message_of(&text).contains("over this server's limits"), "{text}");
+        assert!(
+            message_of(&text).contains("over this server's limits"),
+            "{text}"
+        );
     }
     beside.check().await;
 }
@@ -322,19 +328,12 @@ async fn a_revoked_token_closes_its_open_session_feed_and_events() {
     let (submit_id, submit) = created("submit").await;
     let (read_id, read) = created("read").await;
     let mut s = session(srv.addr, &submit, "mallory").await;
-    let mut feed = ws(
-        srv.addr,
-        &format!("/v1/buildings/{BUILDING}/feed"),
-        &read,
-    )
-    .await;
+    let mut feed = ws(srv.addr, &format!("/v1/buildings/{BUILDING}/feed"), &read).await;
     let mut events = TcpStream::connect(srv.addr).await.unwrap();
     events
         .write_all(
-            format!(
-                "GET /v1/buildings/{BUILDING}/events?token={read} HTTP/1.1\r\nHost: x\r\n\r\n"
-            )
-            .as_bytes(),
+            format!("GET /v1/buildings/{BUILDING}/events?token={read} HTTP/1.1\r\nHost: x\r\n\r\n")
+                .as_bytes(),
         )
         .await
         .unwrap();
@@ -345,7 +344,11 @@ async fn a_revoked_token_closes_its_open_session_feed_and_events() {
         events.read_exact(&mut byte).await.unwrap();
         head.push(byte[0]);
     }
-    assert!(head.starts_with(b"HTTP/1.1 200"), "{}", String::from_utf8_lossy(&head));
+    assert!(
+        head.starts_with(b"HTTP/1.1 200"),
+        "{}",
+        String::from_utf8_lossy(&head)
+    );
     for id in [&submit_id, &read_id] {
         let (status, _) = call(
             &st,
@@ -460,7 +463,10 @@ async fn http_requests_per_token_are_rate_limited() {
     assert!(limited >= 20, "{limited} of 80 refused: {statuses:?}");
     let (status, text) = http(srv.addr, "GET", &path, Some(&a.read), "").await;
     if status == 429 {
-        assert!(message_of(&text).contains("20 requests per second"), "{text}");
+        assert!(
+            message_of(&text).contains("20 requests per second"),
+            "{text}"
+        );
     }
     // The admin is not limited.
     for _ in 0..50 {
@@ -480,7 +486,8 @@ async fn user_ids_are_bounded_and_the_fix_table_forgets_the_oldest() {
     let beside = Beside::start(srv.addr, &st).await;
     let detections = detect(&pair(0));
     let path = format!("/v1/buildings/{BUILDING}/locate");
-    let body = json!({"camera": camera_json(), "detections": detections, "user": "x".repeat(4 << 20)});
+    let body =
+        json!({"camera": camera_json(), "detections": detections, "user": "x".repeat(4 << 20)});
     let (status, text) = http(srv.addr, "POST", &path, Some(&a.submit), &body.to_string()).await;
     assert_eq!(status, 400, "{}", &text[..text.len().min(200)]);
     assert_eq!(
@@ -490,17 +497,25 @@ async fn user_ids_are_bounded_and_the_fix_table_forgets_the_oldest() {
     let (status, text) = http(
         srv.addr,
         "POST",
-        &format!("/v1/buildings/{BUILDING}/locate/pair?user={}", "y".repeat(200)),
+        &format!(
+            "/v1/buildings/{BUILDING}/locate/pair?user={}",
+            "y".repeat(200)
+        ),
         Some(&a.submit),
         "",
     )
     .await;
     assert_eq!(status, 400, "{text}");
-    assert!(message_of(&text).starts_with("query.user: must be 1 to 128"), "{text}");
+    assert!(
+        message_of(&text).starts_with("query.user: must be 1 to 128"),
+        "{text}"
+    );
     // 200 distinct users through a table of 50.
     for i in 0..200 {
-        let body = json!({"camera": camera_json(), "detections": detections, "user": format!("u{i}")});
-        let (status, text) = http(srv.addr, "POST", &path, Some(&a.submit), &body.to_string()).await;
+        let body =
+            json!({"camera": camera_json(), "detections": detections, "user": format!("u{i}")});
+        let (status, text) =
+            http(srv.addr, "POST", &path, Some(&a.submit), &body.to_string()).await;
         assert_eq!(status, 200, "{text}");
     }
     let (status, text) = http(
@@ -587,7 +602,11 @@ async fn raw_ws(addr: std::net::SocketAddr, token: &str) -> TcpStream {
         s.read_exact(&mut byte).await.unwrap();
         head.push(byte[0]);
     }
-    assert!(head.starts_with(b"HTTP/1.1 101"), "{}", String::from_utf8_lossy(&head));
+    assert!(
+        head.starts_with(b"HTTP/1.1 101"),
+        "{}",
+        String::from_utf8_lossy(&head)
+    );
     s
 }
 
@@ -614,9 +633,7 @@ async fn close_code(s: &mut TcpStream) -> Option<u16> {
             let mut payload = vec![0u8; len as usize];
             s.read_exact(&mut payload).await.ok()?;
             if h[0] & 0x0f == 0x8 {
-                return payload
-                    .get(..2)
-                    .map(|c| u16::from_be_bytes([c[0], c[1]]));
+                return payload.get(..2).map(|c| u16::from_be_bytes([c[0], c[1]]));
             }
         }
     };
@@ -632,24 +649,39 @@ async fn protocol_violations_get_a_close_frame_with_their_code() {
     let a = setup(&st).await;
     let srv = serve(&st).await;
     let beside = Beside::start(srv.addr, &st).await;
-    let hello = json!({"type": "hello", "building": BUILDING, "user": "raw", "camera": camera_json()})
-        .to_string();
+    let hello =
+        json!({"type": "hello", "building": BUILDING, "user": "raw", "camera": camera_json()})
+            .to_string();
     let cases: [(&str, Vec<u8>, u16); 4] = [
-        ("invalid UTF-8", frame(0x1, b"{\"type\": \"\xff\xfe\"}", false), 1007),
+        (
+            "invalid UTF-8",
+            frame(0x1, b"{\"type\": \"\xff\xfe\"}", false),
+            1007,
+        ),
         ("unmasked frame", frame(0x2, b"abc", true), 1002),
         ("reserved opcode", frame(0x3, b"abc", false), 1002),
-        ("oversized message", frame(0x2, &vec![0u8; 100 << 10], false), 1009),
+        (
+            "oversized message",
+            frame(0x2, &vec![0u8; 100 << 10], false),
+            1009,
+        ),
     ];
     for (what, bad, expected) in cases {
         let mut s = raw_ws(srv.addr, &a.submit).await;
-        s.write_all(&frame(0x1, hello.as_bytes(), false)).await.unwrap();
+        s.write_all(&frame(0x1, hello.as_bytes(), false))
+            .await
+            .unwrap();
         s.write_all(&bad).await.unwrap();
         assert_eq!(close_code(&mut s).await, Some(expected), "{what}");
     }
     // Before the hello, too.
     let mut s = raw_ws(srv.addr, &a.submit).await;
     s.write_all(&frame(0x3, b"x", false)).await.unwrap();
-    assert_eq!(close_code(&mut s).await, Some(1002), "reserved opcode first");
+    assert_eq!(
+        close_code(&mut s).await,
+        Some(1002),
+        "reserved opcode first"
+    );
     // Text that is not JSON is named as such.
     let mut s = ws(srv.addr, "/v1/session", &a.submit).await;
     s.send(Message::Text("not json".into())).await.unwrap();
@@ -657,7 +689,10 @@ async fn protocol_violations_get_a_close_frame_with_their_code() {
         panic!("no error message")
     };
     assert!(
-        e["message"].as_str().unwrap().starts_with("message: not JSON: "),
+        e["message"]
+            .as_str()
+            .unwrap()
+            .starts_with("message: not JSON: "),
         "{e}"
     );
     beside.check().await;
@@ -733,6 +768,9 @@ async fn a_token_in_the_query_is_never_logged() {
     .await;
     assert_eq!(status, axum::http::StatusCode::OK);
     let logged = String::from_utf8_lossy(&out.0.lock().unwrap()).to_string();
-    assert!(logged.contains("/fixes"), "the request was not logged: {logged}");
+    assert!(
+        logged.contains("/fixes"),
+        "the request was not logged: {logged}"
+    );
     assert!(!logged.contains(&a.read), "the token was logged: {logged}");
 }
