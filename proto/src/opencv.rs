@@ -237,14 +237,14 @@ fn matrix(root: &Node, field: &'static str) -> Result<(Vec<f64>, usize, usize), 
                 Some(_) => return Err(bad(path, "expected a list of numbers".into())),
                 None => return Err(bad(path, "missing".into())),
             };
-            if data.len() != rows * cols {
+            let needed = rows.checked_mul(cols).filter(|&n| n <= MAX_NODES);
+            if needed != Some(data.len()) {
                 return Err(bad(
                     path,
-                    format!(
-                        "{rows}x{cols} needs {} numbers, got {}",
-                        rows * cols,
-                        data.len()
-                    ),
+                    match needed {
+                        Some(n) => format!("{rows}x{cols} needs {n} numbers, got {}", data.len()),
+                        None => format!("{rows}x{cols} is larger than any calibration matrix"),
+                    },
                 ));
             }
             Ok((data, rows, cols))
@@ -546,6 +546,24 @@ extrinsic_parameters: !!opencv-matrix
         let tilt = zeros.replace("0., 0., 0. ]", "0., 0., 0.1 ]");
         let e = parse_opencv_calibration(&tilt).unwrap_err();
         assert!(e.to_string().starts_with("distortion_coefficients:"), "{e}");
+    }
+
+    /// Every input the fuzz targets found or were given as a crash
+    /// (`fuzz/crashes/`) is refused with an error, not a panic.
+    #[test]
+    fn the_fuzzers_crash_inputs_are_refused() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/crashes");
+        let mut seen = 0;
+        for target in std::fs::read_dir(&dir).unwrap() {
+            for file in std::fs::read_dir(target.unwrap().path()).unwrap() {
+                let bytes = std::fs::read(file.unwrap().path()).unwrap();
+                let text = String::from_utf8_lossy(&bytes);
+                assert!(crate::camera::parse_any_camera(&text).is_err());
+                assert!(crate::parse_map(&text).is_err());
+                seen += 1;
+            }
+        }
+        assert!(seen >= 2, "{seen} crash inputs in {}", dir.display());
     }
 
     #[test]
