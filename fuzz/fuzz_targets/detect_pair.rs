@@ -18,10 +18,16 @@ fuzz_target!(|data: &[u8]| {
     let body = &data[4..];
     let half = body.len() / 2;
     let (a, b) = body.split_at(half);
-    let (Ok(on), Ok(off)) = (GrayFrame::new(a, w, h, stride), GrayFrame::new(b, w, h, stride)) else {
+    let (Ok(on), Ok(off)) = (
+        GrayFrame::new(a, w, h, stride),
+        GrayFrame::new(b, w, h, stride),
+    ) else {
         return;
     };
-    let mut d = Detector::new(DetectorConfig { debug: true, ..DetectorConfig::default() });
+    let mut d = Detector::new(DetectorConfig {
+        debug: true,
+        ..DetectorConfig::default()
+    });
     if with_camera {
         // A camera of another size must give an error, not a panic.
         d.set_camera(Some(&CameraModel::reference()));
