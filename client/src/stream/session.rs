@@ -263,7 +263,11 @@ async fn connect_and_stream(
                 .as_ref()
                 .map(|b| String::from_utf8_lossy(b).into_owned())
                 .unwrap_or_default();
-            if status.is_client_error() {
+            // 429 (the token's connections or requests are over the
+            // server's limits, as when a fleet reconnects at once) and 408
+            // pass: they are retried with the back-off.
+            let transient = matches!(status.as_u16(), 408 | 429);
+            if status.is_client_error() && !transient {
                 return Err(SessionError::Refused(format!("{status}: {body}")));
             }
             return Ok(Ended::Lost(format!("{url}: {status}")));
@@ -456,6 +460,50 @@ mod tests {
         assert_eq!(summary.connections, 0);
         assert_eq!(waits.len(), 3, "{waits:?}");
         assert!(waits[0] < waits[1] && waits[1] < waits[2], "{waits:?}");
+    }
+
+    /// A server that says "too many" (429) is retried, not a refusal.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn too_many_connections_is_retried_with_the_back_off() {
+        let scene = retroloc_sim::Scene::builtin("paper").expect("paper");
+        let server = crate::demo::LocalServer::start_with(
+            "127.0.0.1:0".parse().expect("addr"),
+            &scene,
+            |c| c.max_connections_per_token = 1,
+        )
+        .await
+        .expect("server");
+        // The token's one connection is taken.
+        let url = format!(
+            "{}/v1/session?token={}",
+            server.ws_url(),
+            server.submit_token
+        );
+        let (_held, _) = tokio_tungstenite::connect_async(url).await.expect("first");
+        let mut config = config(&server.http_url());
+        config.building = server.building.clone();
+        config.token = server.submit_token.clone();
+        let outbox = std::sync::Arc::new(Outbox::default());
+        let (tx, mut rx) = mpsc::unbounded_channel();
+        let closer = std::sync::Arc::clone(&outbox);
+        let watcher = tokio::spawn(async move {
+            let mut reasons = Vec::new();
+            while let Some(event) = rx.recv().await {
+                if let SessionEvent::Disconnected { reason, .. } = event {
+                    reasons.push(reason);
+                    closer.close();
+                }
+            }
+            reasons
+        });
+        let summary = run(&config, &outbox, &tx).await.expect("not a refusal");
+        drop(tx);
+        let reasons = watcher.await.expect("watcher");
+        assert_eq!(summary.connections, 0);
+        assert!(
+            reasons.first().is_some_and(|r| r.contains("429")),
+            "{reasons:?}"
+        );
     }
 
     /// A token the server does not know is a refusal, not a retry.
