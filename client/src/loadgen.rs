@@ -519,9 +519,22 @@ type Socket =
 async fn open(plan: &Plan, index: usize) -> Result<Socket, String> {
     let config = WebSocketConfig::default().read_buffer_size(4 << 10);
     let url = format!("{}/v1/session?token={}", plan.url, plan.token);
-    let (mut ws, _) = tokio_tungstenite::connect_async_with_config(url, Some(config), true)
-        .await
-        .map_err(|e| format!("wearable {index}: connect: {e}"))?;
+    // A fleet connecting at once meets the server's per-token request
+    // rate: wait as its 429 says and try again (within OPEN_TIMEOUT).
+    let (mut ws, _) = loop {
+        match tokio_tungstenite::connect_async_with_config(url.as_str(), Some(config), true).await {
+            Ok(open) => break open,
+            Err(tokio_tungstenite::tungstenite::Error::Http(res)) if res.status() == 429 => {
+                let wait = res
+                    .headers()
+                    .get("retry-after")
+                    .and_then(|v| v.to_str().ok()?.parse::<u64>().ok())
+                    .unwrap_or(1);
+                tokio::time::sleep(Duration::from_secs(wait)).await;
+            }
+            Err(e) => return Err(format!("wearable {index}: connect: {e}")),
+        }
+    };
     let hello = serde_json::json!({
         "type": "hello", "building": plan.building, "user": format!("w{index}"),
         "camera": plan.hello_camera,
