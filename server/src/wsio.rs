@@ -40,6 +40,10 @@ pub fn read_fault(e: impl Into<axum::Error>) -> (u16, String) {
                 code::INVALID,
                 "a text message that is not valid UTF-8".into(),
             ),
+            // A peer gone without a close is gone, not at fault.
+            WsError::Protocol(tungstenite::error::ProtocolError::ResetWithoutClosingHandshake) => {
+                (code::NORMAL, "connection lost".into())
+            }
             WsError::Protocol(p) => (code::PROTOCOL, format!("protocol violation: {p}")),
             WsError::ConnectionClosed | WsError::AlreadyClosed | WsError::Io(_) => {
                 (code::NORMAL, "connection lost".into())
