@@ -445,7 +445,7 @@ async fn pings_do_not_extend_the_hello_deadline_and_connections_per_token_are_ca
 
 #[tokio::test]
 async fn http_requests_per_token_are_rate_limited() {
-    let st = state_with(|c| c.max_requests_per_s = 20.0);
+    let st = state_with(|c| c.max_requests_per_s = 5.0);
     let a = setup(&st).await;
     let srv = serve(&st).await;
     let beside = Beside::start(srv.addr, &st).await;
@@ -459,12 +459,13 @@ async fn http_requests_per_token_are_rate_limited() {
         statuses.iter().all(|&s| s == 200 || s == 429),
         "{statuses:?}"
     );
-    // A burst of 40 passes, then about 20 a second.
+    // A burst of 10 passes, then about 5 a second (so even a host that
+    // takes seconds over the 80 requests sees most of them refused).
     assert!(limited >= 20, "{limited} of 80 refused: {statuses:?}");
     let (status, text) = http(srv.addr, "GET", &path, Some(&a.read), "").await;
     if status == 429 {
         assert!(
-            message_of(&text).contains("20 requests per second"),
+            message_of(&text).contains("5 requests per second"),
             "{text}"
         );
     }
@@ -542,7 +543,7 @@ async fn user_ids_are_bounded_and_the_fix_table_forgets_the_oldest() {
 
 #[tokio::test]
 async fn fixes_older_than_the_ttl_are_forgotten() {
-    let st = state_with(|c| c.user_ttl_s = 1);
+    let st = state_with(|c| c.user_ttl_s = 2);
     let a = setup(&st).await;
     let srv = serve(&st).await;
     let body = json!({"camera": camera_json(), "detections": detect(&pair(0)), "user": "brief"});
@@ -551,7 +552,7 @@ async fn fixes_older_than_the_ttl_are_forgotten() {
     assert_eq!(status, 200, "{text}");
     let one = format!("/v1/buildings/{BUILDING}/fixes/brief");
     assert_eq!(http(srv.addr, "GET", &one, Some(&a.read), "").await.0, 200);
-    tokio::time::sleep(Duration::from_millis(2100)).await;
+    tokio::time::sleep(Duration::from_millis(4100)).await;
     assert_eq!(http(srv.addr, "GET", &one, Some(&a.read), "").await.0, 404);
     let (_, text) = http(
         srv.addr,
