@@ -115,37 +115,6 @@ fn png(width: u32, height: u32) -> Vec<u8> {
     out
 }
 
-/// A raw HTTP/1.1 request with any body and content type.
-async fn raw_http(
-    addr: std::net::SocketAddr,
-    method: &str,
-    path: &str,
-    token: &str,
-    content_type: &str,
-    body: &[u8],
-) -> (u16, String) {
-    let mut s = TcpStream::connect(addr).await.unwrap();
-    let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {token}\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
-        body.len()
-    );
-    s.write_all(head.as_bytes()).await.unwrap();
-    s.write_all(body).await.unwrap();
-    let mut out = Vec::new();
-    s.read_to_end(&mut out).await.unwrap();
-    let text = String::from_utf8_lossy(&out).to_string();
-    let status = text
-        .split(' ')
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let body = text
-        .split_once("\r\n\r\n")
-        .map(|(_, b)| b.to_string())
-        .unwrap_or_default();
-    (status, body)
-}
-
 fn message_of(body: &str) -> String {
     serde_json::from_str::<Value>(body)
         .ok()
@@ -164,17 +133,17 @@ async fn deep_and_long_yaml_cameras_are_refused_without_harm() {
     // 10,000 nested `[`: this overflowed the stack and aborted the process.
     let deep = format!("%YAML:1.0\ncamera_matrix: {}", "[".repeat(10_000));
     let (ct, body) = pair_form(&frame, &frame, &deep);
-    let (status, text) = raw_http(srv.addr, "POST", &path, &a.submit, &ct, &body).await;
+    let (status, text) = http_with(srv.addr, "POST", &path, Some(&a.submit), &ct, &body).await;
     assert_eq!(status, 422, "{text}");
     assert!(
         message_of(&text).starts_with("form.camera: line 2: "),
         "{text}"
     );
-    let (status, text) = raw_http(
+    let (status, text) = http_with(
         srv.addr,
         "PUT",
         &format!("/v1/buildings/{BUILDING}/camera"),
-        ADMIN,
+        Some(ADMIN),
         "application/x-yaml",
         deep.as_bytes(),
     )
@@ -187,8 +156,8 @@ async fn deep_and_long_yaml_cameras_are_refused_without_harm() {
     );
     let (ct, body) = pair_form(&frame, &frame, &long);
     let (one, two) = tokio::join!(
-        raw_http(srv.addr, "POST", &path, &a.submit, &ct, &body),
-        raw_http(srv.addr, "POST", &path, &a.submit, &ct, &body)
+        http_with(srv.addr, "POST", &path, Some(&a.submit), &ct, &body),
+        http_with(srv.addr, "POST", &path, Some(&a.submit), &ct, &body)
     );
     for (status, text) in [one, two] {
         assert_eq!(status, 422, "{text}");
@@ -225,11 +194,11 @@ async fn frames_and_cameras_over_the_limits_are_refused_before_decoding() {
     let bomb = png(16000, 16000);
     let camera = camera_json().to_string();
     let (ct, body) = pair_form(&bomb, &bomb, &camera);
-    let (status, text) = raw_http(
+    let (status, text) = http_with(
         srv.addr,
         "POST",
         &format!("/v1/buildings/{BUILDING}/locate/pair"),
-        &a.submit,
+        Some(&a.submit),
         &ct,
         &body,
     )
