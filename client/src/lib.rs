@@ -1,27 +1,16 @@
-//! retroloc-client: the library behind the `retroloc` command-line tool.
+//! retroloc-client: the wearable. A camera looking up at the ceiling
+//! ([`hw`]: V4L2 capture behind the `v4l` feature), its IR LEDs switched in
+//! step with the frames over a serial port ([`hw::serial`]), LED-on /
+//! LED-off pairing and the LED timing's calibration ([`capture`]), and the
+//! session with the server ([`stream`]: the wearable's own detector or
+//! compressed frame pairs, newest wins, reconnect). [`app`] is the
+//! `retroloc-wearable` binary's command line and main loop.
 //!
-//! Printable markers and sheets (SVG at true size), ID selection reports and
-//! file loading; the binary's subcommands are thin wrappers over these.
+//! It depends on `retroloc-core` and `retroloc-proto` for the detector and
+//! the wire types, and on nothing of the server or the simulator: a
+//! wearable is a small board on a helmet.
 
+pub mod app;
 pub mod capture;
-pub mod debug_draw;
-pub mod demo;
-pub mod error;
-pub mod evaluate;
-pub mod files;
 pub mod hw;
-pub mod id_choice;
-pub mod loadgen;
-pub mod locate_eval;
-pub mod mounting;
-pub mod numbers;
-pub mod pairs;
-pub mod sheet;
-pub mod sim_wearable;
 pub mod stream;
-pub mod svg_text;
-pub mod tile;
-
-pub use error::ClientError;
-pub use sheet::{Paper, SheetOptions};
-pub use tile::{Tile, TileStyle};

@@ -1,7 +1,7 @@
-//! Fuzzes frame files (PNG or binary PGM, FORMATS.md §5) as both sides
-//! decode them: the client's `pairs::decode_frame` (any size, 8- or 16-bit
-//! gray) and the server's `frames::decode_frame` with an expected size of
-//! 64x48 (multipart `on`/`off` files and encoded pair messages). A PNG input
+//! Fuzzes frame files (PNG or binary PGM, docs/FORMATS.md §5) through the
+//! one frame decoder, `retroloc_proto::frame::decode_gray`, as both sides
+//! call it: any size (frame folders) and an expected size of 64x48
+//! (multipart `on`/`off` files and encoded pair messages). A PNG input
 //! is decoded a second time with its chunk CRCs recomputed, so that
 //! mutations of the header and pixel data reach the decoder instead of
 //! stopping at the CRC check. Errors are fine; panics, aborts, timeouts and
@@ -11,8 +11,8 @@
 use libfuzzer_sys::fuzz_target;
 
 fn decode(data: &[u8]) {
-    let _ = retroloc_client::pairs::decode_frame(data);
-    let _ = retroloc_server::frames::decode_frame(data, "LED-on", 64, 48);
+    let _ = retroloc_proto::frame::decode_gray(data, None);
+    let _ = retroloc_proto::frame::decode_gray(data, Some((64, 48)));
 }
 
 /// `data` with every PNG chunk's CRC recomputed, if it is a PNG whose CRCs

@@ -9,9 +9,9 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
+use retroloc_proto::wire::{CreateBuilding, CreateToken, LocateRequest};
 use retroloc_server::engine::to_detections;
 use retroloc_server::error::parse_json;
-use retroloc_server::wire::{CreateBuilding, CreateToken, LocateRequest};
 
 fuzz_target!(|data: &[u8]| {
     let _ = parse_json::<CreateBuilding>("body", data);

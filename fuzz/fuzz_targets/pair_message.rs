@@ -8,7 +8,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use retroloc_server::frames::PairMessage;
+use retroloc_proto::wire::PairMessage;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(msg) = PairMessage::parse(data) {

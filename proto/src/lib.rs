@@ -7,10 +7,13 @@
 pub mod camera;
 pub mod detections;
 pub mod figures;
+pub mod files;
+pub mod frame;
 pub mod locate;
 pub mod map;
 pub mod opencv;
 pub mod truth;
+pub mod wire;
 
 pub use camera::CameraFile;
 pub use detections::{DetectionRecord, DetectionsLine};

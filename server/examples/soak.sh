@@ -5,7 +5,7 @@
 # attacks of examples/attack.rs mixed in, for S seconds; the server's RSS is
 # sampled every 10 s. Everything runs on 127.0.0.1.
 #
-#   cargo build --release -p retroloc-server -p retroloc-client --example attack
+#   cargo build --release -p retroloc-server -p retroloc-tools && cargo build --release -p retroloc-server --example attack
 #   server/examples/soak.sh [SECONDS=1800] [WEARABLES=1000] [OUT=/tmp/retroloc-soak]
 #
 # Prints the RSS at start and end, the loadgen's summary (p99, errors) and

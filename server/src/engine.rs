@@ -14,9 +14,9 @@ use retroloc_core::{BuildingMap, CameraModel, CellGrid, Detection};
 use retroloc_proto::DetectionRecord;
 use retroloc_proto::figures::{round_decimals, round_significant};
 
-use crate::frames::{FrameError, PairMessage};
+use retroloc_proto::wire::{PairError, PairMessage};
 use crate::store::now_ms;
-use crate::wire::{DroppedOut, FixOut, FloorOut, ZoneOut};
+use retroloc_proto::wire::{DroppedOut, FixOut, FloorOut, ZoneOut};
 
 /// A building's map as the sessions use it.
 #[derive(Debug, Clone)]
@@ -60,9 +60,24 @@ pub enum ObservationError {
         /// What is wrong.
         message: String,
     },
-    /// The frames are malformed or of the wrong size.
+    /// The pair message is malformed, or a frame does not decode.
     #[error("{0}")]
-    Frame(#[from] FrameError),
+    Pair(#[from] PairError),
+    /// The frames are not of the camera's size.
+    #[error("pair: frames are {width}x{height} but the camera is {camera_width}x{camera_height}")]
+    PairSize {
+        /// The frames' width.
+        width: u32,
+        /// The frames' height.
+        height: u32,
+        /// The camera's width.
+        camera_width: u32,
+        /// The camera's height.
+        camera_height: u32,
+    },
+    /// The detector refused the frames.
+    #[error("pair: {0}")]
+    Detector(#[from] retroloc_core::Error),
 }
 
 /// Converts wire detections to the solver's, checking each.
@@ -139,11 +154,12 @@ impl Engine {
             }
             ObservationData::Pair(p) => {
                 if (p.width, p.height) != (camera.width, camera.height) {
-                    return Err(FrameError(format!(
-                        "pair: frames are {}x{} but the camera is {}x{}",
-                        p.width, p.height, camera.width, camera.height
-                    ))
-                    .into());
+                    return Err(ObservationError::PairSize {
+                        width: p.width,
+                        height: p.height,
+                        camera_width: camera.width,
+                        camera_height: camera.height,
+                    });
                 }
                 let pair = p.decode()?;
                 let fresh =
@@ -158,10 +174,8 @@ impl Engine {
                     return Ok(Err(NoFix::NoDetections));
                 };
                 let (w, h) = (pair.width as usize, pair.height as usize);
-                let on = GrayFrame::packed(&pair.on, w, h)
-                    .map_err(|e| FrameError(format!("pair: {e}")))?;
-                let off = GrayFrame::packed(&pair.off, w, h)
-                    .map_err(|e| FrameError(format!("pair: {e}")))?;
+                let on = GrayFrame::packed(&pair.on, w, h)?;
+                let off = GrayFrame::packed(&pair.off, w, h)?;
                 let out = locate_pair(
                     detector,
                     &mut self.solver,
@@ -172,8 +186,7 @@ impl Engine {
                     prior,
                     warm,
                     true,
-                )
-                .map_err(|e| FrameError(format!("pair: {e}")))?;
+                )?;
                 Ok(out.fix)
             }
         }

@@ -4,7 +4,8 @@
 use axum::Json;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
-use serde::Serialize;
+pub use retroloc_proto::wire::ErrorBody;
+use retroloc_proto::wire::ErrorKind;
 
 use crate::store::StoreError;
 
@@ -68,38 +69,27 @@ impl AppError {
         }
     }
 
-    /// A short machine-readable kind (`"bad_request"`), also the metrics
-    /// label of errors by kind.
-    pub fn kind(&self) -> &'static str {
+    /// The machine-readable kind (`bad_request`), also the metrics label
+    /// of errors by kind.
+    pub fn kind(&self) -> ErrorKind {
         match self {
-            AppError::BadRequest(_) => "bad_request",
-            AppError::Unauthorized(_) => "unauthorized",
-            AppError::Forbidden(_) => "forbidden",
-            AppError::NotFound(_) => "not_found",
-            AppError::Conflict(_) => "conflict",
-            AppError::Unprocessable(_) => "unprocessable",
-            AppError::PayloadTooLarge(_) => "payload_too_large",
-            AppError::Unavailable(_) => "unavailable",
-            AppError::TooManyRequests { .. } => "too_many_requests",
-            AppError::Internal(_) => "internal",
+            AppError::BadRequest(_) => ErrorKind::BadRequest,
+            AppError::Unauthorized(_) => ErrorKind::Unauthorized,
+            AppError::Forbidden(_) => ErrorKind::Forbidden,
+            AppError::NotFound(_) => ErrorKind::NotFound,
+            AppError::Conflict(_) => ErrorKind::Conflict,
+            AppError::Unprocessable(_) => ErrorKind::Unprocessable,
+            AppError::PayloadTooLarge(_) => ErrorKind::PayloadTooLarge,
+            AppError::Unavailable(_) => ErrorKind::Unavailable,
+            AppError::TooManyRequests { .. } => ErrorKind::TooManyRequests,
+            AppError::Internal(_) => ErrorKind::Internal,
         }
     }
 }
 
-/// The JSON body of every error answer.
-#[derive(Debug, Serialize, utoipa::ToSchema)]
-pub struct ErrorBody {
-    /// Machine-readable kind: `bad_request`, `unauthorized`, `forbidden`,
-    /// `not_found`, `conflict`, `unprocessable`, `payload_too_large`,
-    /// `unavailable`, `too_many_requests`, `internal`.
-    pub error: &'static str,
-    /// What is wrong, naming the place (for 4xx); a generic text for 5xx.
-    pub message: String,
-}
-
 impl IntoResponse for AppError {
     fn into_response(self) -> Response {
-        crate::metrics::global().error(self.kind());
+        crate::metrics::global().error(self.kind().as_str());
         let message = match &self {
             AppError::Internal(detail) => {
                 tracing::error!(error = %detail, "internal error");
@@ -153,21 +143,8 @@ pub async fn json_errors(res: Response) -> Response {
     } else {
         text
     };
-    let error = match status {
-        StatusCode::BAD_REQUEST => "bad_request",
-        StatusCode::UNAUTHORIZED => "unauthorized",
-        StatusCode::FORBIDDEN => "forbidden",
-        StatusCode::NOT_FOUND => "not_found",
-        StatusCode::METHOD_NOT_ALLOWED => "method_not_allowed",
-        StatusCode::REQUEST_TIMEOUT => "timeout",
-        StatusCode::CONFLICT => "conflict",
-        StatusCode::PAYLOAD_TOO_LARGE => "payload_too_large",
-        StatusCode::UNSUPPORTED_MEDIA_TYPE => "unsupported_media_type",
-        StatusCode::UNPROCESSABLE_ENTITY => "unprocessable",
-        s if s.is_server_error() => "internal",
-        _ => "client_error",
-    };
-    crate::metrics::global().error(error);
+    let error = ErrorKind::of_status(status.as_u16());
+    crate::metrics::global().error(error.as_str());
     let message = if status.is_server_error() {
         "internal server error".to_string()
     } else {

@@ -12,7 +12,6 @@ pub mod config;
 pub mod engine;
 pub mod error;
 pub mod feed;
-pub mod frames;
 pub mod limits;
 pub mod metrics;
 pub mod pool;
@@ -21,7 +20,6 @@ pub mod session;
 pub mod shutdown;
 pub mod state;
 pub mod store;
-pub mod wire;
 pub mod wsio;
 
 use std::future::{Future, IntoFuture};

@@ -20,12 +20,12 @@ use retroloc_core::CameraModel;
 
 use crate::auth::Principal;
 use crate::engine::{Engine, LiveMap, Observation, ObservationData, ObservationError};
-use crate::frames::PairMessage;
+use retroloc_proto::wire::PairMessage;
 use crate::limits::{ConnectionGuard, RateLimit, until_revoked};
 use crate::pool::PoolError;
 use crate::state::{AppState, BuildingHub};
 use crate::store::{Role, now_ms};
-use crate::wire::{DetectionsIn, FixOut, HelloIn, ServerOut, SessionIn, check_user};
+use retroloc_proto::wire::{ClientMessage, Detections, FixOut, Hello, ServerMessage, check_user};
 use crate::wsio::{close, code, linger, read_fault, send, until_set};
 
 type Job = Pin<
@@ -40,7 +40,7 @@ type Job = Pin<
 >;
 
 /// The session after a valid hello.
-struct Hello {
+struct Greeted {
     building: String,
     user: String,
     hub: Arc<BuildingHub>,
@@ -52,7 +52,7 @@ async fn hello<R, E>(
     state: &AppState,
     principal: &Principal,
     stream: &mut R,
-) -> Result<Hello, (u16, String)>
+) -> Result<Greeted, (u16, String)>
 where
     R: Stream<Item = Result<Message, E>> + Unpin,
     E: Into<axum::Error>,
@@ -79,8 +79,8 @@ where
             Ok(Some(Ok(_))) => {}
         }
     };
-    let msg: SessionIn = parse_text(first.as_str()).map_err(|e| (code::INVALID, e))?;
-    let SessionIn::Hello(HelloIn {
+    let msg: ClientMessage = parse_text(first.as_str()).map_err(|e| (code::INVALID, e))?;
+    let ClientMessage::Hello(Hello {
         building,
         user,
         camera,
@@ -88,7 +88,7 @@ where
     else {
         return Err((code::PROTOCOL, "expected a hello message first".into()));
     };
-    check_user(&user, "hello.user").map_err(|e| (code::INVALID, e))?;
+    check_user(&user, "hello.user").map_err(|e| (code::INVALID, e.to_string()))?;
     principal
         .require(&building, Some(Role::Submit))
         .map_err(|e| (code::POLICY, format!("hello.building: {e}")))?;
@@ -111,7 +111,7 @@ where
             )
         })?,
     };
-    Ok(Hello {
+    Ok(Greeted {
         building,
         user,
         hub,
@@ -120,8 +120,8 @@ where
 }
 
 /// Parses a text message, naming the offending place.
-fn parse_text(text: &str) -> Result<SessionIn, String> {
-    SessionIn::parse(text)
+fn parse_text(text: &str) -> Result<ClientMessage, String> {
+    ClientMessage::parse(text).map_err(|e| e.to_string())
 }
 
 fn no_map_answer(building: &str, user: &str, obs: &Observation) -> FixOut {
@@ -186,7 +186,7 @@ pub async fn run<W, R, E>(
     tracing::info!(building = %h.building, user = %h.user, session = %session_id, "session opened");
     let mut map_rx = h.hub.map.subscribe();
     let mut live = map_rx.borrow_and_update().clone();
-    let welcome = ServerOut::Welcome {
+    let welcome = ServerMessage::Welcome {
         session: session_id.clone(),
         building: h.building.clone(),
         user: h.user.clone(),
@@ -230,7 +230,7 @@ pub async fn run<W, R, E>(
                     }
                     live = map_rx.borrow_and_update().clone();
                     if let Some(l) = &live {
-                        if !send(&mut sink, &ServerOut::Map { version: l.version }).await {
+                        if !send(&mut sink, &ServerMessage::Map { version: l.version }).await {
                             break;
                         }
                     }
@@ -265,7 +265,7 @@ pub async fn run<W, R, E>(
                     // current-fix table: no copies.
                     let fix = Arc::new(fix);
                     h.hub.publish(Arc::clone(&fix));
-                    if !send(&mut sink, &ServerOut::Fix(fix)).await {
+                    if !send(&mut sink, &ServerMessage::Fix(fix)).await {
                         break;
                     }
                     match (pending.take(), live.clone()) {
@@ -300,7 +300,7 @@ pub async fn run<W, R, E>(
                     };
                     metrics.observation();
                     let Some(l) = live.clone() else {
-                        if !send(&mut sink, &ServerOut::Fix(Arc::new(no_map_answer(&h.building, &h.user, &obs)))).await {
+                        if !send(&mut sink, &ServerMessage::Fix(Arc::new(no_map_answer(&h.building, &h.user, &obs)))).await {
                             break;
                         }
                         continue;
@@ -334,8 +334,8 @@ pub async fn run<W, R, E>(
 fn observation(m: Message) -> Result<Observation, (u16, String)> {
     match m {
         Message::Text(t) => match parse_text(t.as_str()).map_err(|e| (code::INVALID, e))? {
-            SessionIn::Hello(_) => Err((code::PROTOCOL, "hello sent twice".into())),
-            SessionIn::Detections(DetectionsIn {
+            ClientMessage::Hello(_) => Err((code::PROTOCOL, "hello sent twice".into())),
+            ClientMessage::Detections(Detections {
                 seq,
                 capture_ms,
                 detections,
@@ -365,7 +365,9 @@ fn observation(m: Message) -> Result<Observation, (u16, String)> {
 mod tests {
     use std::time::Duration;
 
-    use serde_json::{Value, json};
+    use retroloc_proto::CameraFile;
+    use retroloc_proto::wire::{ClientMessage, Detections, Hello};
+    use serde_json::Value;
     use tokio::sync::mpsc;
 
     use super::*;
@@ -416,10 +418,8 @@ mod tests {
         (in_tx, out_rx, state)
     }
 
-    async fn text(tx: &mpsc::Sender<Result<Message, axum::Error>>, v: Value) {
-        tx.send(Ok(Message::Text(v.to_string().into())))
-            .await
-            .unwrap();
+    async fn text(tx: &mpsc::Sender<Result<Message, axum::Error>>, text: &str) {
+        tx.send(Ok(Message::Text(text.into()))).await.unwrap();
     }
 
     async fn recv(rx: &mut mpsc::Receiver<Message>) -> Message {
@@ -439,29 +439,31 @@ mod tests {
     #[tokio::test]
     async fn hello_observation_fix_then_close_on_garbage() {
         let (tx, mut rx, _state) = session().await;
-        let camera: Value = serde_json::from_str(CAMERA).unwrap();
-        text(
-            &tx,
-            json!({"type": "hello", "building": "b", "user": "u", "camera": camera}),
-        )
-        .await;
+        let camera: CameraFile = serde_json::from_str(CAMERA).unwrap();
+        let hello = ClientMessage::Hello(Hello {
+            building: "b".into(),
+            user: "u".into(),
+            camera: Some(camera),
+        });
+        text(&tx, &hello.to_text()).await;
         let w = json_of(recv(&mut rx).await);
         assert_eq!(
             (w["type"].as_str(), w["map_version"].as_u64()),
             (Some("welcome"), Some(1))
         );
-        text(
-            &tx,
-            json!({"type": "detections", "seq": 5, "detections": []}),
-        )
-        .await;
+        let detections = ClientMessage::Detections(Detections {
+            seq: Some(5),
+            capture_ms: None,
+            detections: vec![],
+        });
+        text(&tx, &detections.to_text()).await;
         let f = json_of(recv(&mut rx).await);
         assert_eq!(
             (f["type"].as_str(), f["seq"].as_u64()),
             (Some("fix"), Some(5))
         );
         assert_eq!(f["reason"], "no markers detected");
-        text(&tx, json!({"type": "frobnicate"})).await;
+        text(&tx, r#"{"type": "frobnicate"}"#).await;
         let e = json_of(recv(&mut rx).await);
         assert_eq!(
             e["message"],
@@ -476,7 +478,12 @@ mod tests {
     #[tokio::test]
     async fn no_camera_anywhere_is_refused_at_hello() {
         let (tx, mut rx, _state) = session().await;
-        text(&tx, json!({"type": "hello", "building": "b", "user": "u"})).await;
+        let hello = ClientMessage::Hello(Hello {
+            building: "b".into(),
+            user: "u".into(),
+            camera: None,
+        });
+        text(&tx, &hello.to_text()).await;
         let e = json_of(recv(&mut rx).await);
         assert!(
             e["message"]

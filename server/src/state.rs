@@ -18,7 +18,7 @@ use crate::limits::{ConnectionLimiter, RequestLimiter, Revocations};
 use crate::pool::Pool;
 use crate::shutdown::Shutdown;
 use crate::store::{MapStore, now_ms};
-use crate::wire::FixOut;
+use retroloc_proto::wire::FixOut;
 
 /// Fixes a feed subscriber may lag behind before it skips ahead.
 pub const FEED_CAPACITY: usize = 256;

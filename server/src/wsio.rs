@@ -1,4 +1,4 @@
-//! Small helpers shared by the WebSocket tasks: send a [`ServerOut`] as a
+//! Small helpers shared by the WebSocket tasks: send a [`ServerMessage`] as a
 //! text message, close with a code and a reason (cut to the 123 bytes a
 //! close frame allows), after sending the full reason as an error message.
 
@@ -6,7 +6,7 @@ use axum::extract::ws::{CloseFrame, Message, Utf8Bytes};
 use futures_util::{Sink, SinkExt};
 use tokio::sync::watch;
 
-use crate::wire::ServerOut;
+use retroloc_proto::wire::ServerMessage;
 
 /// Close codes the server uses (RFC 6455 §7.4.1).
 pub mod code {
@@ -92,7 +92,7 @@ pub async fn until_set(rx: &mut watch::Receiver<bool>) {
 }
 
 /// Sends one message; `false` if the peer is gone.
-pub async fn send<W>(sink: &mut W, msg: &ServerOut) -> bool
+pub async fn send<W>(sink: &mut W, msg: &ServerMessage) -> bool
 where
     W: Sink<Message> + Unpin,
 {
@@ -125,7 +125,7 @@ where
     if code != code::NORMAL && code != code::GOING_AWAY {
         let _ = send(
             sink,
-            &ServerOut::Error {
+            &ServerMessage::Error {
                 message: reason.to_string(),
             },
         )

@@ -128,16 +128,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (cx0, cy0);
     if dir.is_dir() {
         let frames: usize = args.get(2).map_or(Ok(usize::MAX), |s| s.parse())?;
-        let camera = retroloc_client::files::read_camera(&dir.join("camera.json"))?;
-        let map = retroloc_client::files::read_map(&dir.join("map.json"))?;
+        let camera = retroloc_proto::files::read_camera(&dir.join("camera.json"))?;
+        let map = retroloc_proto::files::read_map(&dir.join("map.json"))?;
         (cx0, cy0) = (camera.cx, camera.cy);
         detector.set_camera(Some(&camera));
         detector.set_map(&map);
-        let list = retroloc_client::pairs::list_pairs(dir)?;
+        let list = retroloc_tools::pairs::list_pairs(dir)?;
         let dir = dir.to_path_buf();
         pairs = Box::new(list.into_iter().take(frames).map(move |p| {
-            let l = retroloc_client::pairs::load_pair(&p, None)?;
-            let truth = retroloc_client::files::read_truth(&dir, &p.stem)?;
+            let l = retroloc_tools::pairs::load_pair(&p, None)?;
+            let truth = retroloc_proto::files::read_truth(&dir, &p.stem)?;
             Ok(Pair {
                 name: p.stem.clone(),
                 width: l.width as usize,

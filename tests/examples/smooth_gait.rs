@@ -15,9 +15,9 @@
 use std::path::Path;
 
 use nalgebra::{Matrix3, Vector3};
-use retroloc_client::files::read_truth;
 use retroloc_core::smooth::{MeasuredPosition, Sample, SmootherConfig, smooth};
 use retroloc_proto::LocateLine;
+use retroloc_proto::files::read_truth;
 
 /// A walk along y at `speed` m/s, steps at `step_hz`: fore-aft surge of
 /// `surge_m`, lateral sway of `sway_m` (once a gait cycle) and vertical bob

@@ -1,13 +1,12 @@
 //! The capture side of the wearable: LED switching in step with the frames
 //! ([`schedule`]), its calibration ([`mod@calibrate`]), overlapping pairing
 //! ([`pairing`]), and the loop that ties them to a [`Camera`] and an
-//! [`Led`] ([`CaptureLoop`]). [`sim_rig`] is a simulated camera and LED
-//! that behave like the hardware.
+//! [`Led`] ([`CaptureLoop`]). A simulated camera and LED that behave like
+//! the hardware are `retroloc-tools`' `sim_rig`.
 
 pub mod calibrate;
 pub mod pairing;
 pub mod schedule;
-pub mod sim_rig;
 
 use std::time::Duration;
 
@@ -192,6 +191,3 @@ impl<C: Camera, L: Led> CaptureLoop<C, L> {
         Ok(())
     }
 }
-
-#[cfg(test)]
-mod tests;

@@ -4,16 +4,14 @@
 //! with the building's map, those that read and those the map-guided search
 //! found where a fix from them puts the markers too faint to read.
 
-use image::ImageEncoder;
-use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use retroloc_core::CameraModel;
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
 use retroloc_core::locate::locate_pair;
 use retroloc_core::map::BuildingMap;
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::DetectionRecord;
-use retroloc_server::frames::{Encoding, PairMessage};
-use serde_json::json;
+use retroloc_proto::frame::encode_png;
+use retroloc_proto::wire::{ClientMessage, Detections, Encoding, PairMessage};
 
 use crate::capture::PairRef;
 
@@ -58,8 +56,8 @@ pub enum ObserveError {
     #[error("detector: {0}")]
     Detect(#[from] retroloc_core::Error),
     /// PNG encoding failed.
-    #[error("PNG encoding: {0}")]
-    Png(#[from] image::ImageError),
+    #[error(transparent)]
+    Png(#[from] retroloc_proto::frame::EncodeError),
 }
 
 /// Builds observations from pairs; owns the detector and its buffers.
@@ -136,25 +134,17 @@ impl ObservationBuilder {
                 let detections: Vec<DetectionRecord> =
                     found.iter().map(DetectionRecord::from_detection).collect();
                 OutgoingMessage::Text(
-                    json!({
-                        "type": "detections",
-                        "seq": seq,
-                        "capture_ms": capture_ms,
-                        "detections": detections,
+                    ClientMessage::Detections(Detections {
+                        seq: Some(seq),
+                        capture_ms: Some(capture_ms),
+                        detections,
                     })
-                    .to_string(),
+                    .to_text(),
                 )
             }
             SendMode::Pairs => {
                 for (buf, frame) in self.png.iter_mut().zip([pair.on, pair.off]) {
-                    buf.clear();
-                    PngEncoder::new_with_quality(&mut *buf, CompressionType::Fast, FilterType::Sub)
-                        .write_image(
-                            &frame.data,
-                            frame.width,
-                            frame.height,
-                            image::ExtendedColorType::L8,
-                        )?;
+                    encode_png(&frame.data, frame.width, frame.height, buf)?;
                 }
                 let message = PairMessage {
                     capture_ms,

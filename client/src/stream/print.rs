@@ -2,7 +2,7 @@
 
 use nalgebra::Vector3;
 use retroloc_core::map::rotation_from_wxyz;
-use retroloc_server::wire::FixOut;
+use retroloc_proto::wire::FixOut;
 
 /// Heading of the camera's image x axis from the floor's x axis, degrees.
 pub fn yaw_deg(rotation_wxyz: [f64; 4]) -> f64 {

@@ -15,8 +15,7 @@ use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
 use retroloc_proto::CameraFile;
-use retroloc_server::wire::{FixOut, ServerOut};
-use serde_json::json;
+use retroloc_proto::wire::{ClientMessage, FixOut, Hello, ServerMessage};
 use tokio::sync::{Notify, mpsc};
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
@@ -276,13 +275,12 @@ async fn connect_and_stream(
     };
     summary.connections += 1;
     let (mut tx, mut rx) = ws.split();
-    let hello = json!({
-        "type": "hello",
-        "building": config.building,
-        "user": config.user,
-        "camera": config.camera,
+    let hello = ClientMessage::Hello(Hello {
+        building: config.building.clone(),
+        user: config.user.clone(),
+        camera: config.camera.clone(),
     });
-    if let Err(e) = tx.send(Message::Text(hello.to_string().into())).await {
+    if let Err(e) = tx.send(Message::Text(hello.to_text().into())).await {
         return Ok(Ended::Lost(format!("sending hello: {e}")));
     }
     let mut in_flight: VecDeque<(u64, Instant)> = VecDeque::new();
@@ -329,19 +327,19 @@ async fn connect_and_stream(
                 };
                 match message {
                     Message::Text(text) => {
-                        let parsed: ServerOut = match serde_json::from_str(&text) {
+                        let parsed = match ServerMessage::parse(&text) {
                             Ok(p) => p,
                             Err(e) => return Ok(Ended::Lost(format!("a server message is not understood: {e}"))),
                         };
                         match parsed {
-                            ServerOut::Welcome { session, map_version, max_messages_per_s, .. } => {
+                            ServerMessage::Welcome { session, map_version, max_messages_per_s, .. } => {
                                 welcomed = true;
                                 min_interval = pacing_interval(max_messages_per_s);
                                 // Anything waiting in the outbox can go now.
                                 outbox.notify.notify_one();
                                 let _ = events.send(SessionEvent::Connected { session, map_version });
                             }
-                            ServerOut::Fix(fix) => {
+                            ServerMessage::Fix(fix) => {
                                 summary.fixes += 1;
                                 let answered = fix.seq.unwrap_or(0);
                                 let mut latency = Duration::ZERO;
@@ -355,14 +353,14 @@ async fn connect_and_stream(
                                 outbox.notify.notify_one();
                                 let _ = events.send(SessionEvent::Fix { fix, latency });
                             }
-                            ServerOut::Map { version } => {
+                            ServerMessage::Map { version } => {
                                 let _ = events.send(SessionEvent::Map { version });
                             }
-                            ServerOut::Error { message } => {
+                            ServerMessage::Error { message } => {
                                 // The close frame follows; keep the full text.
                                 return Err(SessionError::Refused(message));
                             }
-                            ServerOut::Skipped { .. } => {}
+                            ServerMessage::Skipped { .. } => {}
                         }
                     }
                     Message::Close(frame) => {
@@ -462,73 +460,6 @@ mod tests {
         assert!(waits[0] < waits[1] && waits[1] < waits[2], "{waits:?}");
     }
 
-    /// A server that says "too many" (429) is retried, not a refusal.
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn too_many_connections_is_retried_with_the_back_off() {
-        let scene = retroloc_sim::Scene::builtin("paper").expect("paper");
-        let server = crate::demo::LocalServer::start_with(
-            "127.0.0.1:0".parse().expect("addr"),
-            &scene,
-            |c| c.max_connections_per_token = 1,
-        )
-        .await
-        .expect("server");
-        // The token's one connection is taken.
-        let url = format!(
-            "{}/v1/session?token={}",
-            server.ws_url(),
-            server.submit_token
-        );
-        let (_held, _) = tokio_tungstenite::connect_async(url).await.expect("first");
-        let mut config = config(&server.http_url());
-        config.building = server.building.clone();
-        config.token = server.submit_token.clone();
-        let outbox = std::sync::Arc::new(Outbox::default());
-        let (tx, mut rx) = mpsc::unbounded_channel();
-        let closer = std::sync::Arc::clone(&outbox);
-        let watcher = tokio::spawn(async move {
-            let mut reasons = Vec::new();
-            while let Some(event) = rx.recv().await {
-                if let SessionEvent::Disconnected { reason, .. } = event {
-                    reasons.push(reason);
-                    closer.close();
-                }
-            }
-            reasons
-        });
-        let summary = run(&config, &outbox, &tx).await.expect("not a refusal");
-        drop(tx);
-        let reasons = watcher.await.expect("watcher");
-        assert_eq!(summary.connections, 0);
-        assert!(
-            reasons.first().is_some_and(|r| r.contains("429")),
-            "{reasons:?}"
-        );
-    }
-
-    /// A token the server does not know is a refusal, not a retry.
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn an_unknown_token_is_refused_at_once() {
-        let scene = retroloc_sim::Scene::builtin("paper").expect("paper");
-        let server = crate::demo::LocalServer::start("127.0.0.1:0".parse().expect("addr"), &scene)
-            .await
-            .expect("server");
-        let mut config = config(&server.http_url());
-        config.building = server.building.clone();
-        config.token = "rlt_not_a_token".into();
-        let outbox = Outbox::default();
-        let (tx, _rx) = mpsc::unbounded_channel();
-        let err = run(&config, &outbox, &tx).await.expect_err("refused");
-        assert!(matches!(err, SessionError::Refused(_)), "{err}");
-        assert!(err.to_string().contains("401"), "{err}");
-        // A read token of the right building is refused too (wrong role).
-        config.token = server.read_token.clone();
-        outbox.put(outgoing(1));
-        let err = run(&config, &outbox, &tx).await.expect_err("refused");
-        assert!(err.to_string().contains("submit"), "{err}");
-        server.stop().await.expect("stop");
-    }
-
     #[test]
     fn the_pace_is_nine_tenths_of_the_announced_limit() {
         assert_eq!(pacing_interval(None), Duration::ZERO);
@@ -536,50 +467,6 @@ mod tests {
         assert_eq!(pacing_interval(Some(f64::NAN)), Duration::ZERO);
         let d = pacing_interval(Some(60.0)).as_secs_f64();
         assert!((d - 1.0 / 54.0).abs() < 1e-9, "{d}");
-    }
-
-    /// A producer far faster than the server's limit: the session keeps
-    /// under the limit the welcome announces and is not closed for it.
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_fast_producer_is_paced_under_the_servers_limit() {
-        let scene = retroloc_sim::Scene::builtin("paper").expect("paper");
-        let server = crate::demo::LocalServer::start_with(
-            "127.0.0.1:0".parse().expect("addr"),
-            &scene,
-            |c| c.max_messages_per_s = 10.0,
-        )
-        .await
-        .expect("server");
-        let mut config = config(&server.http_url());
-        config.building = server.building.clone();
-        config.token = server.submit_token.clone();
-        let outbox = std::sync::Arc::new(Outbox::default());
-        let producer = {
-            let outbox = std::sync::Arc::clone(&outbox);
-            tokio::spawn(async move {
-                let started = Instant::now();
-                let mut seq = 0;
-                while started.elapsed() < Duration::from_millis(2500) {
-                    seq += 1;
-                    outbox.put(Outgoing {
-                        message: OutgoingMessage::Text(format!(
-                            r#"{{"type": "detections", "seq": {seq}, "detections": []}}"#
-                        )),
-                        ..outgoing(seq)
-                    });
-                    tokio::time::sleep(Duration::from_millis(1)).await;
-                }
-                outbox.close();
-            })
-        };
-        let (tx, _rx) = mpsc::unbounded_channel();
-        let summary = run(&config, &outbox, &tx).await.expect("not refused");
-        producer.await.expect("producer");
-        server.stop().await.expect("stop");
-        // 9 a second for 2.5 s, and the first at once.
-        assert!((15..=27).contains(&summary.sent), "{summary:?}");
-        assert_eq!(summary.fixes, summary.sent, "{summary:?}");
-        assert!(outbox.replaced() > 1000, "the producer outran the session");
     }
 
     #[test]

@@ -1,16 +1,8 @@
-//! Integration tests of the `retroloc` binary: one test binary, one module
-//! per subcommand, the SVG read back with roxmltree and measured.
+//! Integration tests of the wearable library against real I/O.
 
 // All of this crate is test code; clippy's `allow-unwrap-in-tests` only
 // covers `#[test]` functions, not their helpers.
 #![allow(clippy::unwrap_used)]
 
-mod errors;
 #[cfg(target_os = "linux")]
 mod hw_serial;
-mod ids;
-mod loadgen;
-mod marker;
-mod sheet;
-mod sim;
-mod support;

@@ -9,8 +9,8 @@ use retroloc_proto::map::is_valid_building_id;
 use crate::auth::{Auth, hash_token, new_token};
 use crate::error::{AppError, ErrorBody, parse_json};
 use crate::state::AppState;
-use crate::store::{Building, TokenRecord, now_ms};
-use crate::wire::{CreateBuilding, CreateToken, TokenCreated};
+use crate::store::{TokenRecord, now_ms};
+use retroloc_proto::wire::{Building, CreateBuilding, CreateToken, TokenCreated, TokenInfo};
 
 /// Lists the buildings (admin).
 #[utoipa::path(get, path = "/v1/buildings", tag = "buildings",
@@ -20,7 +20,15 @@ pub async fn list(
     Auth(p): Auth,
 ) -> Result<Json<Vec<Building>>, AppError> {
     p.require_admin()?;
-    Ok(Json(state.store().list_buildings().await?))
+    Ok(Json(
+        state
+            .store()
+            .list_buildings()
+            .await?
+            .into_iter()
+            .map(Building::from)
+            .collect(),
+    ))
 }
 
 /// Creates a building (admin).
@@ -41,7 +49,7 @@ pub async fn create(
     }
     let b = state.store().create_building(req.id, req.name).await?;
     tracing::info!(building = %b.id, "building created");
-    Ok((StatusCode::CREATED, Json(b)))
+    Ok((StatusCode::CREATED, Json(b.into())))
 }
 
 /// One building (admin, or any token of the building).
@@ -54,7 +62,7 @@ pub async fn get(
     Path(building): Path<String>,
 ) -> Result<Json<Building>, AppError> {
     p.require(&building, None)?;
-    Ok(Json(state.store().building(building).await?))
+    Ok(Json(state.store().building(building).await?.into()))
 }
 
 /// Deletes a building with its maps and tokens; its sessions close (admin).
@@ -145,14 +153,22 @@ pub async fn create_token(
 /// Lists a building's tokens, without secrets (admin).
 #[utoipa::path(get, path = "/v1/buildings/{building}/tokens", tag = "tokens",
     params(("building" = String, Path, description = "Building ID")),
-    responses((status = 200, body = Vec<TokenRecord>)))]
+    responses((status = 200, body = Vec<TokenInfo>)))]
 pub async fn list_tokens(
     State(state): State<AppState>,
     Auth(p): Auth,
     Path(building): Path<String>,
-) -> Result<Json<Vec<TokenRecord>>, AppError> {
+) -> Result<Json<Vec<TokenInfo>>, AppError> {
     p.require_admin()?;
-    Ok(Json(state.store().tokens(building).await?))
+    Ok(Json(
+        state
+            .store()
+            .tokens(building)
+            .await?
+            .into_iter()
+            .map(TokenInfo::from)
+            .collect(),
+    ))
 }
 
 /// Revokes a token (admin).

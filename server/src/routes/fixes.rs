@@ -7,7 +7,7 @@ use crate::auth::Auth;
 use crate::error::{AppError, ErrorBody};
 use crate::state::AppState;
 use crate::store::Role;
-use crate::wire::{FixOut, FixesOut};
+use retroloc_proto::wire::{FixOut, FixesOut};
 
 /// The current fix of every user of the building, by user (fixes older
 /// than the server's `--user-ttl-s` are forgotten).

@@ -14,11 +14,11 @@ use serde::Deserialize;
 use crate::auth::Auth;
 use crate::engine::{Engine, LiveMap, Observation, ObservationData};
 use crate::error::{AppError, ErrorBody, parse_json};
-use crate::frames::{Encoding, PairMessage};
+use retroloc_proto::wire::{Encoding, PairMessage};
 use crate::limits::FrameLimits;
 use crate::state::{AppState, BuildingHub};
 use crate::store::{Role, now_ms};
-use crate::wire::{FixOut, LocateRequest, check_user};
+use retroloc_proto::wire::{FixOut, LocateRequest, check_user};
 
 fn live_map(hub: &BuildingHub, building: &str) -> Result<Arc<LiveMap>, AppError> {
     hub.map
@@ -71,7 +71,7 @@ pub async fn locate(
     let hub = state.hub(&building).await?;
     let live = live_map(&hub, &building)?;
     if let Some(user) = &req.user {
-        check_user(user, "body.user").map_err(AppError::BadRequest)?;
+        check_user(user, "body.user").map_err(|e| AppError::BadRequest(e.to_string()))?;
     }
     let camera = match &req.camera {
         Some(c) => Arc::new(
@@ -123,7 +123,7 @@ pub async fn locate_pair(
 ) -> Result<Json<FixOut>, AppError> {
     p.require(&building, Some(Role::Submit))?;
     if let Some(user) = &q.user {
-        check_user(user, "query.user").map_err(AppError::BadRequest)?;
+        check_user(user, "query.user").map_err(|e| AppError::BadRequest(e.to_string()))?;
     }
     let hub = state.hub(&building).await?;
     let live = live_map(&hub, &building)?;

@@ -10,7 +10,6 @@ mod sqlite;
 pub use sqlite::SqliteStore;
 
 use futures_util::future::BoxFuture;
-use serde::Serialize;
 
 /// A failure of the store.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -30,7 +29,7 @@ pub enum StoreError {
 pub type StoreResult<T> = Result<T, StoreError>;
 
 /// A building as stored.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Building {
     /// Identifier, `[a-z0-9][a-z0-9_-]{0,63}`.
     pub id: String,
@@ -42,21 +41,7 @@ pub struct Building {
     pub map_version: Option<u64>,
     /// The building's default camera (camera.json text), used when a
     /// wearable names none.
-    #[serde(skip)]
     pub camera_json: Option<String>,
-}
-
-/// One stored version of a building's map.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
-pub struct MapVersion {
-    /// The building.
-    pub building: String,
-    /// Version number: 1 for the first push, then one more per push.
-    pub version: u64,
-    /// When it was pushed, milliseconds since the epoch.
-    pub created_ms: u64,
-    /// Its size, bytes.
-    pub size_bytes: u64,
 }
 
 /// A stored map: its version and its `map.json` text as pushed.
@@ -68,42 +53,14 @@ pub struct StoredMap {
     pub body: String,
 }
 
-/// The role of a building-scoped token.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, utoipa::ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum Role {
-    /// Wearables: open sessions, locate.
-    Submit,
-    /// Services: read fixes and the live feed.
-    Read,
-}
-
-impl Role {
-    /// The role's name in the store.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Role::Submit => "submit",
-            Role::Read => "read",
-        }
-    }
-
-    /// The role of a stored name.
-    pub fn parse(s: &str) -> Option<Role> {
-        match s {
-            "submit" => Some(Role::Submit),
-            "read" => Some(Role::Read),
-            _ => None,
-        }
-    }
-}
+pub use retroloc_proto::wire::{MapVersion, Role};
 
 /// A building-scoped token as stored: never the secret, only its hash.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct TokenRecord {
     /// Public identifier of the token (for listing and revoking).
     pub id: String,
     /// SHA-256 of the secret, hex.
-    #[serde(skip)]
     pub hash: String,
     /// The building it is valid for.
     pub building: String,
@@ -113,6 +70,29 @@ pub struct TokenRecord {
     pub label: String,
     /// Creation time, milliseconds since the epoch.
     pub created_ms: u64,
+}
+
+impl From<Building> for retroloc_proto::wire::Building {
+    fn from(b: Building) -> Self {
+        retroloc_proto::wire::Building {
+            id: b.id,
+            name: b.name,
+            created_ms: b.created_ms,
+            map_version: b.map_version,
+        }
+    }
+}
+
+impl From<TokenRecord> for retroloc_proto::wire::TokenInfo {
+    fn from(t: TokenRecord) -> Self {
+        retroloc_proto::wire::TokenInfo {
+            id: t.id,
+            building: t.building,
+            role: t.role,
+            label: t.label,
+            created_ms: t.created_ms,
+        }
+    }
 }
 
 /// The storage of the server.

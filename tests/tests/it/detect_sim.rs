@@ -1,9 +1,9 @@
 //! The detector on simulator renders: detection rate, wrong IDs and corner
 //! accuracy against ground truth, for each built-in scene.
 
-use retroloc_client::evaluate::{DetectionScore, ScoreSummary};
 use retroloc_sim::Scene;
 use retroloc_tests::{detect, detector_for, locate_in_scene};
+use retroloc_tools::evaluate::{DetectionScore, ScoreSummary};
 
 fn score(scene_name: &str, frames: usize, seed: u64) -> ScoreSummary {
     let scene = Scene::builtin(scene_name).expect("built-in scene");

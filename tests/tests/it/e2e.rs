@@ -8,12 +8,12 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use retroloc_client::capture::LedTiming;
-use retroloc_client::capture::sim_rig::{Pacing, RigTiming, render_walk};
-use retroloc_client::demo::LocalServer;
-use retroloc_client::sim_wearable::{Accuracy, SimRunResult, SimWearable};
 use retroloc_client::stream::{SendMode, SessionConfig};
 use retroloc_proto::CameraFile;
 use retroloc_sim::Scene;
+use retroloc_tools::demo::LocalServer;
+use retroloc_tools::sim_rig::{Pacing, RigTiming, render_walk};
+use retroloc_tools::sim_wearable::{Accuracy, SimRunResult, SimWearable};
 
 async fn stream(mode: SendMode) -> (SimRunResult, Accuracy) {
     let scene = Arc::new(Scene::builtin("paper").expect("paper"));

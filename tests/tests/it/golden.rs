@@ -4,11 +4,11 @@
 
 use std::path::PathBuf;
 
-use retroloc_client::pairs::{PairPaths, load_pair};
 use retroloc_core::detect::GrayFrame;
 use retroloc_proto::GroundTruth;
 use retroloc_sim::{Scene, write_pair};
 use retroloc_tests::detector_for;
+use retroloc_tools::pairs::{PairPaths, load_pair};
 
 /// (scene, frame index, seed, stem) of each golden pair.
 const GOLDEN: [(&str, usize, u64, &str); 3] = [

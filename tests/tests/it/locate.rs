@@ -220,7 +220,7 @@ fn retroloc_bin() -> PathBuf {
             "build",
             "--quiet",
             "-p",
-            "retroloc-client",
+            "retroloc-tools",
             "--bin",
             "retroloc",
         ])

@@ -8,11 +8,11 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail};
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
+use retroloc_proto::wire::{CreateBuilding, CreateToken, Role, TokenCreated};
 use retroloc_proto::{CameraFile, MapFile};
 use retroloc_server::store::SqliteStore;
 use retroloc_server::{AppState, Config};
 use retroloc_sim::Scene;
-use serde_json::{Value, json};
 use tower::ServiceExt;
 
 /// A running in-process server with one building set up.
@@ -71,40 +71,45 @@ impl LocalServer {
         api.call(
             "POST",
             "/v1/buildings",
-            json!({"id": building, "name": scene.map.name}),
+            &CreateBuilding {
+                id: building.clone(),
+                name: scene.map.name.clone(),
+            },
         )
         .await?;
         api.call(
             "PUT",
             &format!("/v1/buildings/{building}/camera"),
-            serde_json::to_value(CameraFile::from_model(&scene.camera))?,
+            &CameraFile::from_model(&scene.camera),
         )
         .await?;
         api.call(
             "PUT",
             &format!("/v1/buildings/{building}/map"),
-            serde_json::to_value(MapFile::from_map(&scene.map))?,
+            &MapFile::from_map(&scene.map),
         )
         .await?;
-        let token = |role: &'static str| {
+        let token = |role: Role| {
             let api = &api;
             let building = &building;
             async move {
-                let v = api
+                let body = api
                     .call(
                         "POST",
                         &format!("/v1/buildings/{building}/tokens"),
-                        json!({"role": role, "label": format!("demo {role}")}),
+                        &CreateToken {
+                            role,
+                            label: format!("demo {}", role.as_str()),
+                        },
                     )
                     .await?;
-                v["token"]
-                    .as_str()
-                    .map(str::to_string)
-                    .context("the token answer has no token")
+                let created: TokenCreated =
+                    serde_json::from_slice(&body).context("the token answer")?;
+                anyhow::Ok(created.token)
             }
         };
-        let submit_token = token("submit").await?;
-        let read_token = token("read").await?;
+        let submit_token = token(Role::Submit).await?;
+        let read_token = token(Role::Read).await?;
         Ok(LocalServer {
             addr,
             building,
@@ -151,13 +156,19 @@ struct Api {
 }
 
 impl Api {
-    async fn call(&self, method: &str, path: &str, body: Value) -> Result<Value> {
+    /// Calls the API with a JSON body; the answer's bytes.
+    async fn call<B: serde::Serialize>(
+        &self,
+        method: &str,
+        path: &str,
+        body: &B,
+    ) -> Result<axum::body::Bytes> {
         let request = Request::builder()
             .method(method)
             .uri(path)
             .header(header::AUTHORIZATION, format!("Bearer {}", self.admin))
             .header(header::CONTENT_TYPE, "application/json")
-            .body(Body::from(body.to_string()))?;
+            .body(Body::from(serde_json::to_vec(body)?))?;
         let response = retroloc_server::app(self.state.clone())
             .oneshot(request)
             .await
@@ -170,6 +181,6 @@ impl Api {
                 String::from_utf8_lossy(&bytes)
             );
         }
-        Ok(serde_json::from_slice(&bytes).unwrap_or(Value::Null))
+        Ok(bytes)
     }
 }

@@ -4,6 +4,8 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use retroloc_proto::frame::{FrameError, decode_gray};
+
 /// A pair's files.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PairPaths {
@@ -40,21 +42,14 @@ pub enum PairError {
         /// The cause.
         source: std::io::Error,
     },
-    /// Not a readable PNG or PGM.
-    #[error("{path}: not a readable image: {message}")]
-    Decode {
+    /// Not a frame by the one rule of `retroloc_proto::frame` (a PNG or
+    /// binary PGM, 8- or 16-bit gray).
+    #[error("{path}: frame {source}")]
+    Frame {
         /// The file.
         path: PathBuf,
-        /// The decoder's words.
-        message: String,
-    },
-    /// A colour image where 8-bit grayscale is required.
-    #[error("{path}: expected an 8-bit grayscale image, got {color}")]
-    NotGray {
-        /// The file.
-        path: PathBuf,
-        /// Its colour type.
-        color: String,
+        /// Why.
+        source: FrameError,
     },
     /// A frame whose size is not the camera's.
     #[error("{path}: frame is {got_w}x{got_h} but the camera is {want_w}x{want_h}")]
@@ -138,45 +133,18 @@ pub fn list_pairs(dir: &Path) -> Result<Vec<PairPaths>, PairError> {
         .collect()
 }
 
-/// Decodes one 8-bit grayscale frame (16-bit grayscale is reduced to 8).
+/// Decodes one frame file to 8-bit gray (`retroloc_proto::frame`'s rule:
+/// 16-bit gray is reduced to 8 bits, colour is refused).
 pub fn load_frame(path: &Path) -> Result<(u32, u32, Vec<u8>), PairError> {
     let bytes = std::fs::read(path).map_err(|source| PairError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    decode_frame(&bytes).map_err(|e| match e {
-        FrameDecodeError::Decode(message) => PairError::Decode {
-            path: path.to_path_buf(),
-            message,
-        },
-        FrameDecodeError::NotGray(color) => PairError::NotGray {
-            path: path.to_path_buf(),
-            color,
-        },
-    })
-}
-
-/// Why bytes are not a frame.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum FrameDecodeError {
-    /// Not a PNG or PGM the decoder can read.
-    #[error("not a readable image: {0}")]
-    Decode(String),
-    /// A colour image.
-    #[error("expected an 8-bit grayscale image, got {0}")]
-    NotGray(String),
-}
-
-/// Decodes PNG or binary PGM bytes into an 8-bit grayscale frame.
-pub fn decode_frame(bytes: &[u8]) -> Result<(u32, u32, Vec<u8>), FrameDecodeError> {
-    let img =
-        image::load_from_memory(bytes).map_err(|e| FrameDecodeError::Decode(e.to_string()))?;
-    let (w, h) = (img.width(), img.height());
-    match img {
-        image::DynamicImage::ImageLuma8(g) => Ok((w, h, g.into_raw())),
-        image::DynamicImage::ImageLuma16(_) => Ok((w, h, img.to_luma8().into_raw())),
-        other => Err(FrameDecodeError::NotGray(format!("{:?}", other.color()))),
-    }
+    let frame = decode_gray(&bytes, None).map_err(|source| PairError::Frame {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok((frame.width, frame.height, frame.pixels))
 }
 
 /// Loads both frames of a pair, checking their sizes against each other and
@@ -259,13 +227,17 @@ mod tests {
         assert!(e.to_string().contains("is 4x3 but"), "{e}");
         std::fs::write(d.path().join("a_off.png"), b"not a png").unwrap();
         let e = load_pair(&pairs[0], None).unwrap_err();
-        assert!(e.to_string().contains("not a readable image"), "{e}");
+        assert!(
+            e.to_string().contains("frame is not a PNG or PGM image"),
+            "{e}"
+        );
         image::RgbImage::new(4, 3)
             .save(d.path().join("a_off.png"))
             .unwrap();
         let e = load_pair(&pairs[0], None).unwrap_err();
         assert!(
-            e.to_string().contains("expected an 8-bit grayscale image"),
+            e.to_string()
+                .contains("frame is RGB 8-bit, not 8- or 16-bit grayscale"),
             "{e}"
         );
     }

@@ -4,7 +4,7 @@
 use std::io::Write;
 
 use anyhow::{Context, Result, bail};
-use retroloc_client::loadgen::{self, LoadConfig, Mode, Target};
+use retroloc_tools::loadgen::{self, LoadConfig, Mode, Target};
 
 /// What the wearables send.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

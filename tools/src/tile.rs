@@ -11,7 +11,7 @@ use svg::Document;
 use svg::node::element::path::Data;
 use svg::node::element::{Group, Path, Rectangle, Title};
 
-use crate::error::ClientError;
+use crate::error::ToolError;
 use crate::numbers::{fmt_mm, mm_from_m, round_mm};
 use crate::svg_text::TextLine;
 
@@ -86,7 +86,7 @@ impl Tile {
         marker: NamedMarkerType,
         lines: Vec<String>,
         style: TileStyle,
-    ) -> Result<Self, ClientError> {
+    ) -> Result<Self, ToolError> {
         marker.shape.validate()?;
         let cells = marker.shape.encode(id)?;
         Ok(Tile {

@@ -6,8 +6,8 @@ use std::time::Duration;
 
 use retroloc_sim::{PoseLayers, Scene};
 
-use super::sim_rig::{Pacing, RigTiming, SimRig, calibrate_rig, render_walk};
-use super::*;
+use crate::sim_rig::{Pacing, RigTiming, SimRig, calibrate_rig, render_walk};
+use retroloc_client::capture::*;
 
 fn scene() -> Arc<Scene> {
     static SCENE: OnceLock<Arc<Scene>> = OnceLock::new();
@@ -23,7 +23,7 @@ fn poses() -> Arc<Vec<PoseLayers>> {
         .clone()
 }
 
-fn rig(latency_ms: f64) -> (sim_rig::SimCamera, sim_rig::SimLed) {
+fn rig(latency_ms: f64) -> (crate::sim_rig::SimCamera, crate::sim_rig::SimLed) {
     let timing = RigTiming {
         led_latency: Duration::from_secs_f64(latency_ms / 1e3),
         ..RigTiming::default()

@@ -1,24 +1,14 @@
-//! Errors of the client library: one enum with structured fields, so the
+//! Errors of the tools library: one enum with structured fields, so the
 //! binary can print one clear line naming the file and the fault.
 
 use std::io;
 use std::path::PathBuf;
 
-use retroloc_proto::MapError;
-
 use crate::numbers::fmt_mm;
 
-/// Everything that can go wrong in the client library.
+/// Everything that can go wrong in the tools library.
 #[derive(Debug, thiserror::Error)]
-pub enum ClientError {
-    /// A file could not be read.
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The operating system's reason.
-        source: io::Error,
-    },
+pub enum ToolError {
     /// A file could not be written.
     #[error("cannot write {}: {source}", path.display())]
     Write {
@@ -27,30 +17,9 @@ pub enum ClientError {
         /// The operating system's reason.
         source: io::Error,
     },
-    /// A map file that breaks a rule of FORMATS.md §4.
-    #[error("{}: {source}", path.display())]
-    Map {
-        /// The map file.
-        path: PathBuf,
-        /// Where in the map, and what is wrong.
-        source: MapError,
-    },
-    /// A ground-truth file (FORMATS.md §7) that is not one.
-    #[error("{}: not a ground-truth file: {source}", path.display())]
-    Truth {
-        /// The truth file.
-        path: PathBuf,
-        /// What the JSON reader found.
-        source: serde_json::Error,
-    },
-    /// A camera file that is not a valid camera.
-    #[error("{}: {message}", path.display())]
-    Camera {
-        /// The camera file.
-        path: PathBuf,
-        /// What is wrong.
-        message: String,
-    },
+    /// A file that cannot be read or is not what it should be.
+    #[error(transparent)]
+    File(#[from] retroloc_proto::files::FileError),
     /// A marker type or ID the pattern cannot represent.
     #[error(transparent)]
     Pattern(#[from] retroloc_core::Error),

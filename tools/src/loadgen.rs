@@ -20,19 +20,20 @@
 //!   server runs the detector.
 
 use std::collections::VecDeque;
-use std::fmt::Write as _;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
 use retroloc_core::pose::testing::{Rng, observe};
+use retroloc_proto::wire::{
+    ClientMessage, DetectionsPreencoded, Encoding, FixSummary, Hello, PairMessage,
+};
 use retroloc_proto::{CameraFile, DetectionRecord};
 use retroloc_server::Config;
 use retroloc_server::engine::{Engine, LiveMap, Observation, ObservationData};
-use retroloc_server::frames::{Encoding, PairMessage};
 use retroloc_server::store::now_ms;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tokio::sync::watch;
 
 use crate::demo::LocalServer;
@@ -269,7 +270,7 @@ struct Plan {
     url: String,
     token: String,
     building: String,
-    hello_camera: serde_json::Value,
+    hello_camera: CameraFile,
     payload: Payload,
     period: Duration,
     wearables: usize,
@@ -282,8 +283,8 @@ struct Plan {
 
 /// The prepared observations.
 enum Payload {
-    /// The detections array (JSON) of each frame of the walk.
-    Detections(Vec<String>),
+    /// The detections of each frame of the walk, serialized once.
+    Detections(Vec<Box<serde_json::value::RawValue>>),
     /// One encoded pair message; `seq` and `capture_ms` are patched.
     Pair(Vec<u8>),
 }
@@ -298,14 +299,12 @@ impl Plan {
                 let cycle = (2 * len).saturating_sub(2).max(1);
                 let k = (phase + n as usize) % cycle;
                 let i = if k < len { k } else { cycle - k };
-                let dets = &frames[i.min(len - 1)];
-                let mut s = String::with_capacity(dets.len() + 80);
-                let _ = write!(
-                    s,
-                    r#"{{"type":"detections","seq":{n},"capture_ms":{},"detections":{dets}}}"#,
-                    now_ms()
-                );
-                Message::Text(s.into())
+                let message = DetectionsPreencoded {
+                    seq: Some(n),
+                    capture_ms: Some(now_ms()),
+                    detections: &frames[i.min(len - 1)],
+                };
+                Message::Text(message.to_text().into())
             }
             Payload::Pair(bytes) => {
                 let mut b = bytes.clone();
@@ -315,21 +314,6 @@ impl Plan {
             }
         }
     }
-}
-
-/// The fields of a server message the generator reads.
-#[derive(Deserialize)]
-struct Incoming<'a> {
-    #[serde(rename = "type", borrow)]
-    kind: std::borrow::Cow<'a, str>,
-    #[serde(default)]
-    seq: Option<u64>,
-    #[serde(default)]
-    position_m: Option<serde::de::IgnoredAny>,
-    #[serde(default)]
-    observations_dropped: Option<u64>,
-    #[serde(default)]
-    message: Option<String>,
 }
 
 /// One wearable's tally.
@@ -416,7 +400,7 @@ async fn wearable(
             m = ws.next() => {
                 match m {
                     Some(Ok(Message::Text(t))) => {
-                        let Ok(msg) = serde_json::from_str::<Incoming>(t.as_str()) else {
+                        let Ok(msg) = serde_json::from_str::<FixSummary>(t.as_str()) else {
                             tally.error(format!("wearable {index}: unreadable message: {}", cut(t.as_str())));
                             continue;
                         };
@@ -535,16 +519,20 @@ async fn open(plan: &Plan, index: usize) -> Result<Socket, String> {
             Err(e) => return Err(format!("wearable {index}: connect: {e}")),
         }
     };
-    let hello = serde_json::json!({
-        "type": "hello", "building": plan.building, "user": format!("w{index}"),
-        "camera": plan.hello_camera,
+    let hello = ClientMessage::Hello(Hello {
+        building: plan.building.clone(),
+        user: format!("w{index}"),
+        camera: Some(plan.hello_camera.clone()),
     });
-    ws.send(Message::Text(hello.to_string().into()))
+    ws.send(Message::Text(hello.to_text().into()))
         .await
         .map_err(|e| format!("wearable {index}: hello: {e}"))?;
     loop {
         match ws.next().await {
-            Some(Ok(Message::Text(t))) if t.as_str().contains(r#""type":"welcome""#) => {
+            Some(Ok(Message::Text(t)))
+                if serde_json::from_str::<FixSummary>(t.as_str())
+                    .is_ok_and(|m| m.kind == "welcome") =>
+            {
                 return Ok(ws);
             }
             Some(Ok(Message::Text(t))) => {
@@ -577,7 +565,9 @@ fn paper() -> Result<retroloc_sim::Scene, LoadgenError> {
 
 /// The detections (as JSON arrays) of each frame of the scene's walk:
 /// the map's markers projected at the frame's pose, with noise.
-pub fn walk_detections(scene: &retroloc_sim::Scene) -> Result<Vec<String>, LoadgenError> {
+pub fn walk_detections(
+    scene: &retroloc_sim::Scene,
+) -> Result<Vec<Box<serde_json::value::RawValue>>, LoadgenError> {
     let mut rng = Rng::new(7);
     let mut frames = Vec::new();
     for i in 0..scene.default_frames().max(1) {
@@ -599,8 +589,10 @@ pub fn walk_detections(scene: &retroloc_sim::Scene) -> Result<Vec<String>, Loadg
         if records.is_empty() {
             continue;
         }
-        frames
-            .push(serde_json::to_string(&records).map_err(|e| LoadgenError::Scene(e.to_string()))?);
+        frames.push(
+            serde_json::value::to_raw_value(&records)
+                .map_err(|e| LoadgenError::Scene(e.to_string()))?,
+        );
     }
     if frames.is_empty() {
         return Err(LoadgenError::Scene("the walk sees no marker".into()));
@@ -651,8 +643,7 @@ pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
         Mode::Detections => Payload::Detections(walk_detections(&scene)?),
         Mode::Pairs => Payload::Pair(pair_message(&scene)?),
     };
-    let hello_camera = serde_json::to_value(CameraFile::from_model(&scene.camera))
-        .map_err(|e| LoadgenError::Scene(e.to_string()))?;
+    let hello_camera = CameraFile::from_model(&scene.camera);
     let (local, url, token, building) = match &config.target {
         Some(t) => {
             let url = t
@@ -776,7 +767,7 @@ pub fn solve_cost() -> Result<SolveCost, LoadgenError> {
     };
     let frames: Vec<Vec<DetectionRecord>> = walk_detections(&scene)?
         .iter()
-        .map(|s| serde_json::from_str(s))
+        .map(|s| serde_json::from_str(s.get()))
         .collect::<Result<_, _>>()
         .map_err(|e| LoadgenError::Scene(e.to_string()))?;
     let mut engine = Engine::new(true);

@@ -1,5 +1,5 @@
 //! A simulated wearable streaming to a server: the simulator's camera and
-//! LED ([`crate::capture::sim_rig`]) walking through a scene, the capture
+//! LED ([`crate::sim_rig`]) walking through a scene, the capture
 //! loop with its calibration, a session, and every fix scored against the
 //! simulator's ground truth. Used by `retroloc run --sim`, `retroloc demo`
 //! and the end-to-end tests.
@@ -11,14 +11,14 @@ use std::time::Duration;
 
 use nalgebra::Vector3;
 use retroloc_core::map::rotation_from_wxyz;
-use retroloc_server::wire::FixOut;
+use retroloc_proto::wire::FixOut;
 use retroloc_sim::{PoseLayers, Scene};
 
-use crate::capture::sim_rig::{Pacing, RigTiming, SimRig, SimWalk, calibrate_rig};
-use crate::capture::{Calibration, CaptureLoop};
-use crate::stream::observe::{ObservationBuilder, SendMode};
-use crate::stream::session::{SessionConfig, SessionEvent, SessionSummary};
-use crate::stream::wearable::{CaptureReport, RunError, run_wearable};
+use crate::sim_rig::{Pacing, RigTiming, SimRig, SimWalk, calibrate_rig};
+use retroloc_client::capture::{Calibration, CaptureLoop};
+use retroloc_client::stream::observe::{ObservationBuilder, SendMode};
+use retroloc_client::stream::session::{SessionConfig, SessionEvent, SessionSummary};
+use retroloc_client::stream::wearable::{CaptureReport, RunError, run_wearable};
 
 /// One simulated wearable.
 #[derive(Debug, Clone)]
@@ -129,7 +129,7 @@ impl SimWearable {
         // seq -> sequence of the LED-on frame, to find the truth of a fix.
         let on_frames: Arc<Mutex<HashMap<u64, u64>>> = Arc::default();
         let record = Arc::clone(&on_frames);
-        let on_observation = move |o: &crate::stream::Outgoing| {
+        let on_observation = move |o: &retroloc_client::stream::Outgoing| {
             let mut m = record.lock().unwrap_or_else(PoisonError::into_inner);
             m.insert(o.seq, o.on_sequence);
         };
@@ -151,7 +151,8 @@ impl SimWearable {
             }
             other => on_other(&other),
         };
-        let recalibrate: crate::stream::wearable::Recalibrate<_, _> = Box::new(calibrate_rig);
+        let recalibrate: retroloc_client::stream::wearable::Recalibrate<_, _> =
+            Box::new(calibrate_rig);
         let (capture, session_summary) = run_wearable(
             capture_loop,
             builder,

@@ -7,16 +7,16 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use retroloc_client::debug_draw::DebugImage;
-use retroloc_client::evaluate::DetectionScore;
-use retroloc_client::files::{read_camera, read_map, read_truth};
-use retroloc_client::pairs::{list_pairs, load_pair};
 use retroloc_core::Detection;
 use retroloc_core::detect::{DetectOutput, Detector, DetectorConfig, GrayFrame};
 use retroloc_core::locate::locate_pair;
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::detections::RejectedRecord;
 use retroloc_proto::{DetectionRecord, DetectionsLine};
+use retroloc_tools::debug_draw::DebugImage;
+use retroloc_tools::evaluate::DetectionScore;
+use retroloc_tools::files::{read_camera, read_map, read_truth};
+use retroloc_tools::pairs::{list_pairs, load_pair};
 
 /// Arguments of `retroloc detect`.
 #[derive(Debug, clap::Args)]

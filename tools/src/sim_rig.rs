@@ -22,8 +22,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use retroloc_sim::{ExposeScratch, LiveLight, PoseLayers, RayTable, Scene};
 
-use crate::capture::{CalibrateError, CalibrateOptions, Calibration, calibrate};
-use crate::hw::{Camera, Frame, HwError, Led};
+use retroloc_client::capture::{CalibrateError, CalibrateOptions, Calibration, calibrate};
+use retroloc_client::hw::{Camera, Frame, HwError, Led};
 
 /// How the simulated clock runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

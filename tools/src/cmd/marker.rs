@@ -5,11 +5,11 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
-use retroloc_client::files::write_svg;
-use retroloc_client::numbers::MM_PER_M;
-use retroloc_client::tile::{Tile, TileStyle, tile_document};
 use retroloc_core::MarkerType;
 use retroloc_core::map::NamedMarkerType;
+use retroloc_tools::files::write_svg;
+use retroloc_tools::numbers::MM_PER_M;
+use retroloc_tools::tile::{Tile, TileStyle, tile_document};
 
 /// The marker types of FORMATS.md §2.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -12,14 +12,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use futures_util::future::join_all;
-use retroloc_client::capture::sim_rig::{Pacing, RigTiming, poses_for_pass, render_walk};
-use retroloc_client::demo::LocalServer;
-use retroloc_client::sim_wearable::{Accuracy, ScoredFix, SimRunResult, SimWearable};
 use retroloc_client::stream::print::human_fix;
 use retroloc_client::stream::{SendMode, SessionConfig};
 use retroloc_proto::CameraFile;
 use retroloc_sim::Scene;
 use retroloc_sim::trajectory::Trajectory;
+use retroloc_tools::demo::LocalServer;
+use retroloc_tools::sim_rig::{Pacing, RigTiming, poses_for_pass, render_walk};
+use retroloc_tools::sim_wearable::{Accuracy, ScoredFix, SimRunResult, SimWearable};
 
 use super::progress::progress_bar;
 

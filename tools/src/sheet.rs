@@ -11,7 +11,7 @@ use svg::Document;
 use svg::node::element::path::Data;
 use svg::node::element::{Group, Path, Title};
 
-use crate::error::ClientError;
+use crate::error::ToolError;
 use crate::mounting::Mounting;
 use crate::numbers::{fmt_fixed, fmt_mm, round_mm};
 use crate::svg_text::TextLine;
@@ -162,7 +162,7 @@ fn placement_lines(map: &BuildingMap, m: &PlacedMarker) -> Vec<String> {
 }
 
 /// The printable area of a page: inside the margin, below the header.
-pub fn tile_area(opts: &SheetOptions) -> Result<Area, ClientError> {
+pub fn tile_area(opts: &SheetOptions) -> Result<Area, ToolError> {
     let (w, h) = opts.paper.size_mm();
     let area = Area {
         left_mm: opts.margin_mm,
@@ -174,7 +174,7 @@ pub fn tile_area(opts: &SheetOptions) -> Result<Area, ClientError> {
         || area.width_mm < SCALE_BAR_MM
         || area.height_mm <= 0.0
     {
-        return Err(ClientError::BadMargin {
+        return Err(ToolError::BadMargin {
             margin_mm: opts.margin_mm,
             paper: opts.paper.name().into(),
         });
@@ -184,7 +184,7 @@ pub fn tile_area(opts: &SheetOptions) -> Result<Area, ClientError> {
 
 /// The tiles of every marker of `map`, fitted to the printable area, in
 /// packing order (tallest first, then by floor and ID).
-pub fn map_tiles(map: &BuildingMap, opts: &SheetOptions) -> Result<Vec<Tile>, ClientError> {
+pub fn map_tiles(map: &BuildingMap, opts: &SheetOptions) -> Result<Vec<Tile>, ToolError> {
     let area = tile_area(opts)?;
     let mut tiles = Vec::with_capacity(map.markers.len());
     for m in &map.markers {
@@ -192,7 +192,7 @@ pub fn map_tiles(map: &BuildingMap, opts: &SheetOptions) -> Result<Vec<Tile>, Cl
         let tile = Tile::new(m.id, named, placement_lines(map, m), opts.style)?
             .with_data("floor", map.floor(m).id.as_str());
         let edge_mm = tile.edge_mm();
-        let too_big = |need_h_mm: f64| ClientError::TooBig {
+        let too_big = |need_h_mm: f64| ToolError::TooBig {
             id: m.id,
             type_name: tile.marker().name.clone(),
             edge_mm,
@@ -211,7 +211,7 @@ pub fn map_tiles(map: &BuildingMap, opts: &SheetOptions) -> Result<Vec<Tile>, Cl
         tiles.push((m.floor_index, fitted));
     }
     if tiles.is_empty() {
-        return Err(ClientError::NoMarkers);
+        return Err(ToolError::NoMarkers);
     }
     tiles.sort_by(|(fa, a), (fb, b)| {
         round_mm(b.height_mm())
@@ -312,7 +312,7 @@ fn header(map: &BuildingMap, opts: &SheetOptions, page: usize, pages: usize) -> 
 }
 
 /// The pages of a map's markers, as SVG documents of true paper size.
-pub fn sheet_pages(map: &BuildingMap, opts: &SheetOptions) -> Result<Vec<Document>, ClientError> {
+pub fn sheet_pages(map: &BuildingMap, opts: &SheetOptions) -> Result<Vec<Document>, ToolError> {
     let area = tile_area(opts)?;
     let tiles = map_tiles(map, opts)?;
     let sizes: Vec<(f64, f64)> = tiles
@@ -401,10 +401,7 @@ mod tests {
     fn margins_that_leave_nothing_are_refused() {
         let mut opts = SheetOptions::new(Paper::A4);
         opts.margin_mm = 100.0;
-        assert!(matches!(
-            tile_area(&opts),
-            Err(ClientError::BadMargin { .. })
-        ));
+        assert!(matches!(tile_area(&opts), Err(ToolError::BadMargin { .. })));
         opts.margin_mm = -1.0;
         assert!(tile_area(&opts).is_err());
     }

@@ -7,7 +7,7 @@ use retroloc_core::BuildingMap;
 use retroloc_core::ids::{ClosestPair, choose_far_apart, closest_pair};
 use retroloc_core::marker::{MAX_GRID, id_bits};
 
-use crate::error::ClientError;
+use crate::error::ToolError;
 
 /// A set of IDs chosen far apart, and what was asked for.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -42,7 +42,7 @@ pub fn choose(
     count: usize,
     min_distance: u32,
     max_scan: u64,
-) -> Result<Choice, ClientError> {
+) -> Result<Choice, ToolError> {
     let ids = choose_far_apart(grid, count, min_distance, max_scan)?;
     Ok(Choice {
         grid,
@@ -174,7 +174,7 @@ pub struct GridReport {
 
 /// Per grid size of the map (markers of every type with that grid can be
 /// taken for each other), its IDs and their closest pair, by grid size.
-pub fn check_map(map: &BuildingMap) -> Result<Vec<GridReport>, ClientError> {
+pub fn check_map(map: &BuildingMap) -> Result<Vec<GridReport>, ToolError> {
     let mut by_grid: BTreeMap<u32, Vec<u64>> = BTreeMap::new();
     for m in &map.markers {
         by_grid.entry(map.shape(m).grid).or_default().push(m.id);

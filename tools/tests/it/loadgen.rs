@@ -3,8 +3,8 @@
 //! summary adds up; never timings (speed is measured with the generator
 //! itself and criterion, see docs/PERFORMANCE.md).
 
-use retroloc_client::demo::LocalServer;
-use retroloc_client::loadgen::{self, LoadConfig, Mode, Summary, Target};
+use retroloc_tools::demo::LocalServer;
+use retroloc_tools::loadgen::{self, LoadConfig, Mode, Summary, Target};
 
 #[track_caller]
 fn check_consistent(s: &Summary) {

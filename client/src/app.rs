@@ -1,8 +1,8 @@
-//! `retroloc run`: the wearable. Captures frames, switches the LEDs in step
-//! (calibrating their timing first), pairs the frames, and streams the
-//! newest observation to the server's session, printing fixes as they come
-//! back. On hardware (a V4L2 camera and a serial-port LED driver) or on the
-//! simulator (`--sim SCENE`).
+//! The wearable application: its command line ([`WearableArgs`]) and main
+//! loop on hardware ([`run`]): calibrate the LED timing, capture and pair,
+//! stream the newest observation to the server's session, print the fixes.
+//! `retroloc run --sim` (in `retroloc-tools`) runs the same session on a
+//! simulated camera with the printing helpers here.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -10,115 +10,147 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use anyhow::{Context, Result};
-use retroloc_client::capture::sim_rig::{Pacing, RigTiming, render_walk};
-use retroloc_client::capture::{CalibrateOptions, CaptureLoop, LedTiming, calibrate};
-use retroloc_client::files::{read_camera, read_map};
-use retroloc_client::hw::{Camera, Led, LedCommand, LedMode, SerialLed, SerialLedOptions};
-use retroloc_client::sim_wearable::{Accuracy, SimWearable};
-use retroloc_client::stream::print::human_fix;
-use retroloc_client::stream::wearable::{CaptureReport, run_wearable};
-use retroloc_client::stream::{
-    ObservationBuilder, SendMode, SessionConfig, SessionEvent, SessionSummary,
-};
 use retroloc_core::CameraModel;
 use retroloc_core::camera::DEFAULT_GAMMA;
 use retroloc_core::map::BuildingMap;
 use retroloc_proto::CameraFile;
-use retroloc_server::wire::FixOut;
-use retroloc_sim::Scene;
+use retroloc_proto::files::{FileError, read_camera, read_map};
+use retroloc_proto::wire::FixOut;
 
-use super::progress::progress_bar;
+use crate::capture::{CalibrateError, CalibrateOptions, CaptureLoop, LedTiming, calibrate};
+use crate::hw::{Camera, HwError, Led, LedCommand, LedMode, SerialLed, SerialLedOptions};
+use crate::stream::print::human_fix;
+use crate::stream::wearable::{CaptureReport, RunError, run_wearable};
+use crate::stream::{ObservationBuilder, SendMode, SessionConfig, SessionEvent, SessionSummary};
 
-/// Arguments of `retroloc run`.
+/// Why the wearable stopped, for one line on stderr.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    /// The async runtime could not start.
+    #[error("cannot start the async runtime: {0}")]
+    Runtime(std::io::Error),
+    /// No camera calibration was given.
+    #[error("--camera is needed on hardware (the camera's calibration file)")]
+    NoCalibration,
+    /// A file could not be read.
+    #[error(transparent)]
+    File(#[from] FileError),
+    /// The camera or the LED driver failed.
+    #[error(transparent)]
+    Hardware(#[from] HwError),
+    /// The camera delivers frames of another size than its calibration's.
+    #[error(
+        "the camera delivers {width}x{height} frames but the calibration is for {calibrated_width}x{calibrated_height}"
+    )]
+    CameraSize {
+        /// Delivered width.
+        width: u32,
+        /// Delivered height.
+        height: u32,
+        /// The calibration's width.
+        calibrated_width: u32,
+        /// The calibration's height.
+        calibrated_height: u32,
+    },
+    /// This build cannot open a camera.
+    #[error(
+        "{device}: this build has no camera support; build with `--features v4l` (needs libclang: apt-get install libclang-dev), or use `retroloc run --sim SCENE`"
+    )]
+    NoCameraSupport {
+        /// The device asked for.
+        device: String,
+    },
+    /// The LED timing could not be measured.
+    #[error(transparent)]
+    Calibrate(#[from] CalibrateError),
+    /// `--settle` is neither `auto` nor a number.
+    #[error("--settle {0:?}: give `auto` or a number of frames")]
+    Settle(String),
+    /// The capture or the session failed.
+    #[error(transparent)]
+    Run(#[from] RunError),
+}
+
+/// What the wearable's functions answer.
+pub type Result<T, E = AppError> = std::result::Result<T, E>;
+
+/// The wearable's command line (`retroloc-wearable`, and `retroloc run`
+/// without `--sim`).
 #[derive(Debug, clap::Args)]
-pub struct Args {
+pub struct WearableArgs {
     /// The server (`http://host:port`, `ws://host:port`).
     #[arg(long, env = "RETROLOC_SERVER", default_value = "http://127.0.0.1:8700")]
-    server: String,
+    pub server: String,
     /// A `submit` token of the building.
     #[arg(long, env = "RETROLOC_TOKEN", hide_env_values = true)]
-    token: String,
+    pub token: String,
     /// The building's ID.
     #[arg(long)]
-    building: String,
+    pub building: String,
     /// The wearer's user name.
     #[arg(long, default_value = "wearer")]
-    user: String,
+    pub user: String,
     /// What to send: detections (the wearable runs the detector) or
     /// PNG-compressed frame pairs (the server does).
     #[arg(long, value_enum, default_value = "detections")]
-    mode: SendMode,
+    pub mode: SendMode,
     /// Print every fix as a JSON line (as the server sent it).
     #[arg(long)]
-    json: bool,
+    pub json: bool,
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long)]
-    seconds: Option<f64>,
+    pub seconds: Option<f64>,
     /// The camera calibration (camera.json or an OpenCV file); required on
-    /// hardware, the scene's camera with `--sim`.
+    /// hardware (with `retroloc run --sim`, the scene's camera).
     #[arg(long)]
-    camera: Option<PathBuf>,
+    pub camera: Option<PathBuf>,
     /// The building's map.json: the detector then reports only its IDs
     /// (detections mode).
     #[arg(long)]
-    map: Option<PathBuf>,
+    pub map: Option<PathBuf>,
     /// LED timing: `auto` measures it at start (and again if the sync is
     /// lost), or the number of settle frames to discard after each switch.
     #[arg(long, default_value = "auto")]
-    settle: String,
+    pub settle: String,
     /// With a fixed `--settle`: frames from a command to the first frame
     /// fully in the new state.
     #[arg(long, default_value_t = 1)]
-    delay: u32,
-
-    /// Render this scene's walk and stream it through a simulated camera
-    /// and LED instead of hardware (paper, two-floor, hostile, or a scene
-    /// file).
-    #[arg(long, value_name = "SCENE")]
-    sim: Option<String>,
-    /// With `--sim`: poses of the walk rendered (the walk goes back and
-    /// forth over them).
-    #[arg(long, default_value_t = 60)]
-    sim_poses: usize,
-    /// With `--sim`: the simulated LED's latency, milliseconds.
-    #[arg(long, default_value_t = 4.0)]
-    sim_led_latency_ms: f64,
+    pub delay: u32,
 
     /// The camera device (V4L2; needs the `v4l` build feature).
     #[arg(long, default_value = "/dev/video0")]
-    device: PathBuf,
+    pub device: PathBuf,
     /// Camera frames per second.
     #[arg(long, default_value_t = 30.0)]
-    fps: f64,
+    pub fps: f64,
     /// The serial port of the LED driver.
     #[arg(long, default_value = "/dev/ttyUSB0")]
-    serial: String,
+    pub serial: String,
     /// How the serial port switches the LEDs: the DTR line, the RTS line,
     /// or command strings (`--led-on`, `--led-off`).
     #[arg(long, default_value = "dtr")]
-    led_mode: LedMode,
+    pub led_mode: LedMode,
     /// Command mode: bytes that switch the LEDs on (escapes `\r`, `\n`,
     /// `\xNN`).
     #[arg(long)]
-    led_on: Option<LedCommand>,
+    pub led_on: Option<LedCommand>,
     /// Command mode: bytes that switch the LEDs off.
     #[arg(long)]
-    led_off: Option<LedCommand>,
+    pub led_off: Option<LedCommand>,
     /// Serial baud rate (command mode).
     #[arg(long, default_value_t = 9600)]
-    baud: u32,
+    pub baud: u32,
     /// The line or command logic is inverted (line low = LEDs on).
     #[arg(long)]
-    led_invert: bool,
+    pub led_invert: bool,
 }
 
-/// Runs the wearable.
-pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
+/// A multi-threaded runtime whose Ctrl-C sets the returned flag.
+pub fn runtime_with_stop() -> Result<(tokio::runtime::Runtime, Arc<AtomicBool>)> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
-        .context("cannot start the async runtime")?;
+        .map_err(AppError::Runtime)?;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = Arc::clone(&stop);
@@ -127,14 +159,18 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             stop.store(true, Ordering::Relaxed);
         });
     }
-    let duration = args.seconds.map(Duration::from_secs_f64);
-    match &args.sim {
-        Some(scene) => runtime.block_on(run_sim(args, scene, stop, duration, out)),
-        None => runtime.block_on(run_hardware(args, stop, duration, out)),
-    }
+    Ok((runtime, stop))
 }
 
-fn session_config(args: &Args, camera: &CameraModel) -> SessionConfig {
+/// Runs the wearable on its hardware until Ctrl-C or `--seconds`.
+pub fn run(args: &WearableArgs, out: &mut dyn Write) -> Result<()> {
+    let (runtime, stop) = runtime_with_stop()?;
+    let duration = args.seconds.map(Duration::from_secs_f64);
+    runtime.block_on(run_hardware(args, stop, duration, out))
+}
+
+/// The session settings of the command line, with this camera.
+pub fn session_config(args: &WearableArgs, camera: &CameraModel) -> SessionConfig {
     SessionConfig {
         server: args.server.clone(),
         token: args.token.clone(),
@@ -144,9 +180,10 @@ fn session_config(args: &Args, camera: &CameraModel) -> SessionConfig {
     }
 }
 
-fn print_fix(out: &mut dyn Write, json: bool, fix: &FixOut, extra: &str) {
+/// Prints a fix: its JSON line, or a line for a person with `extra` after it.
+pub fn print_fix(out: &mut dyn Write, json: bool, fix: &FixOut, extra: &str) {
     let line = if json {
-        serde_json::to_string(fix).unwrap_or_default()
+        fix.to_json()
     } else {
         format!("{}{extra}", human_fix(fix))
     };
@@ -154,7 +191,8 @@ fn print_fix(out: &mut dyn Write, json: bool, fix: &FixOut, extra: &str) {
     let _ = out.flush();
 }
 
-fn print_event(event: &SessionEvent) {
+/// Prints a session event other than a fix on stderr.
+pub fn print_event(event: &SessionEvent) {
     match event {
         SessionEvent::Connected {
             session,
@@ -174,7 +212,8 @@ fn print_event(event: &SessionEvent) {
     }
 }
 
-fn print_summary(report: &CaptureReport, session: &SessionSummary) {
+/// Prints the capture's and the session's counts on stderr.
+pub fn print_summary(report: &CaptureReport, session: &SessionSummary) {
     let s = &report.stats;
     eprintln!(
         "{} frames ({} lost, {} settle frames discarded, {} pairs refused as mislit), {} pairs in {:.1} s = {:.1} pairs/s; {} sent, {} fixes, {} connection(s), {} recalibration(s)",
@@ -192,96 +231,13 @@ fn print_summary(report: &CaptureReport, session: &SessionSummary) {
     );
 }
 
-async fn run_sim(
-    args: &Args,
-    scene_name: &str,
-    stop: Arc<AtomicBool>,
-    duration: Option<Duration>,
-    out: &mut dyn Write,
-) -> Result<()> {
-    let mut scene = Scene::load(scene_name)?;
-    if let Some(path) = &args.camera {
-        scene.camera = read_camera(path)?;
-    }
-    let scene = Arc::new(scene);
-    let poses = args.sim_poses.clamp(1, 5000);
-    let bar = progress_bar(
-        poses as u64,
-        "rendering the walk {bar:40} {pos}/{len} poses",
-    );
-    let render_scene = Arc::clone(&scene);
-    let bar_inner = bar.clone();
-    let layers = tokio::task::spawn_blocking(move || {
-        render_walk(&render_scene, poses, 1, |_| bar_inner.inc(1))
-    })
-    .await??;
-    bar.finish_and_clear();
-    let wearable = SimWearable {
-        scene: Arc::clone(&scene),
-        poses: Arc::new(layers),
-        timing: RigTiming {
-            fps: args.fps,
-            led_latency: Duration::from_secs_f64(args.sim_led_latency_ms.max(0.0) / 1e3),
-            ..RigTiming::default()
-        },
-        pacing: Pacing::RealTime,
-        seed: 1,
-        mode: args.mode,
-    };
-    let session = session_config(args, &scene.camera);
-    let json = args.json;
-    let result = wearable
-        .run(
-            &session,
-            stop,
-            duration,
-            |f| {
-                let extra = f.position_error_m.map_or_else(String::new, |e| {
-                    format!("  (true error {:.2} mm)", e * 1000.0)
-                });
-                print_fix(out, json, &f.fix, &extra);
-            },
-            print_event,
-        )
-        .await?;
-    let t = result.calibration.timing;
-    eprintln!(
-        "LED timing: delay {} frame(s), {} settle frame(s){}",
-        t.delay_frames,
-        t.settle_frames,
-        result
-            .calibration
-            .latency_us
-            .map_or_else(String::new, |(lo, hi)| format!(
-                ", latency {:.1}–{:.1} ms",
-                lo / 1e3,
-                hi / 1e3
-            ))
-    );
-    print_summary(&result.capture, &result.session);
-    let acc = Accuracy::of(&result.fixes);
-    eprintln!(
-        "against the truth: position error mean {:.2} mm, max {:.2} mm; orientation mean {:.3}°, max {:.3}°; latency p50 {:.1} ms, p99 {:.1} ms",
-        acc.position_mean_m * 1e3,
-        acc.position_max_m * 1e3,
-        acc.rotation_mean_deg,
-        acc.rotation_max_deg,
-        acc.latency_p50.as_secs_f64() * 1e3,
-        acc.latency_p99.as_secs_f64() * 1e3
-    );
-    Ok(())
-}
-
 async fn run_hardware(
-    args: &Args,
+    args: &WearableArgs,
     stop: Arc<AtomicBool>,
     duration: Option<Duration>,
     out: &mut dyn Write,
 ) -> Result<()> {
-    let camera_path = args
-        .camera
-        .as_ref()
-        .context("--camera is needed on hardware (the camera's calibration file)")?;
+    let camera_path = args.camera.as_ref().ok_or(AppError::NoCalibration)?;
     let camera_model = read_camera(camera_path)?;
     let map = args.map.as_deref().map(read_map).transpose()?;
     let led = open_led(args)?;
@@ -299,7 +255,7 @@ async fn run_hardware(
     .await
 }
 
-fn open_led(args: &Args) -> Result<SerialLed> {
+fn open_led(args: &WearableArgs) -> Result<SerialLed> {
     let mut options = SerialLedOptions::new(args.serial.clone(), args.led_mode);
     options.baud = args.baud;
     options.invert = args.led_invert;
@@ -313,8 +269,8 @@ fn open_led(args: &Args) -> Result<SerialLed> {
 }
 
 #[cfg(feature = "v4l")]
-fn open_camera(args: &Args, model: &CameraModel) -> Result<retroloc_client::hw::V4lCamera> {
-    use retroloc_client::hw::{V4lCamera, V4lOptions};
+fn open_camera(args: &WearableArgs, model: &CameraModel) -> Result<crate::hw::V4lCamera> {
+    use crate::hw::{V4lCamera, V4lOptions};
     let options = V4lOptions {
         device: args.device.clone(),
         width: model.width,
@@ -325,21 +281,22 @@ fn open_camera(args: &Args, model: &CameraModel) -> Result<retroloc_client::hw::
     let camera = V4lCamera::open(&options)?;
     eprintln!("camera: {}", camera.granted());
     let (w, h) = camera.size();
-    anyhow::ensure!(
-        (w, h) == (model.width, model.height),
-        "the camera delivers {w}x{h} frames but the calibration is for {}x{}",
-        model.width,
-        model.height
-    );
+    if (w, h) != (model.width, model.height) {
+        return Err(AppError::CameraSize {
+            width: w,
+            height: h,
+            calibrated_width: model.width,
+            calibrated_height: model.height,
+        });
+    }
     Ok(camera)
 }
 
 #[cfg(not(feature = "v4l"))]
-fn open_camera(args: &Args, _model: &CameraModel) -> Result<NoCamera> {
-    anyhow::bail!(
-        "{}: this build has no camera support; build with `--features v4l` (needs libclang: apt-get install libclang-dev), or use --sim SCENE",
-        args.device.display()
-    )
+fn open_camera(args: &WearableArgs, _model: &CameraModel) -> Result<NoCamera> {
+    Err(AppError::NoCameraSupport {
+        device: args.device.display().to_string(),
+    })
 }
 
 /// The camera of a build without the `v4l` feature: never opened.
@@ -354,11 +311,8 @@ impl Camera for NoCamera {
     fn frame_interval(&self) -> Duration {
         Duration::ZERO
     }
-    fn next_frame(
-        &mut self,
-        _frame: &mut retroloc_client::hw::Frame,
-    ) -> Result<(), retroloc_client::hw::HwError> {
-        Err(retroloc_client::hw::HwError::EndOfStream {
+    fn next_frame(&mut self, _frame: &mut crate::hw::Frame) -> Result<(), crate::hw::HwError> {
+        Err(crate::hw::HwError::EndOfStream {
             device: "none".into(),
         })
     }
@@ -366,7 +320,7 @@ impl Camera for NoCamera {
 
 #[allow(clippy::too_many_arguments)]
 async fn stream_devices<C: Camera + 'static, L: Led + 'static>(
-    args: &Args,
+    args: &WearableArgs,
     mut camera: C,
     mut led: L,
     camera_model: &CameraModel,
@@ -389,12 +343,10 @@ async fn stream_devices<C: Camera + 'static, L: Led + 'static>(
         );
         (c.timing, Some(c))
     } else {
-        let settle: u32 = args.settle.parse().with_context(|| {
-            format!(
-                "--settle {:?}: give `auto` or a number of frames",
-                args.settle
-            )
-        })?;
+        let settle: u32 = args
+            .settle
+            .parse()
+            .map_err(|_| AppError::Settle(args.settle.clone()))?;
         (
             LedTiming {
                 delay_frames: args.delay.max(1),
@@ -405,7 +357,7 @@ async fn stream_devices<C: Camera + 'static, L: Led + 'static>(
     };
     let capture_loop = CaptureLoop::new(camera, led, timing, calibration.as_ref());
     let builder = ObservationBuilder::new(args.mode, camera_model, map);
-    let recalibrate: retroloc_client::stream::wearable::Recalibrate<C, L> =
+    let recalibrate: crate::stream::wearable::Recalibrate<C, L> =
         Box::new(move |camera: &mut C, led: &mut L| calibrate(camera, led, &options, None, None));
     let session = session_config(args, camera_model);
     let json = args.json;

@@ -8,9 +8,6 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::Isometry3;
-use retroloc_client::files::{read_camera, read_map, read_truth};
-use retroloc_client::locate_eval::LocateScore;
-use retroloc_client::pairs::{PairPaths, list_pairs, load_pair};
 use retroloc_core::BuildingMap;
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
 use retroloc_core::locate::locate_pair;
@@ -21,6 +18,9 @@ use retroloc_core::track::{FixUse, TrackState, Tracker, TrackerConfig};
 use retroloc_proto::LocateLine;
 use retroloc_proto::figures::round_decimals;
 use retroloc_proto::locate::DroppedLine;
+use retroloc_tools::files::{read_camera, read_map, read_truth};
+use retroloc_tools::locate_eval::LocateScore;
+use retroloc_tools::pairs::{PairPaths, list_pairs, load_pair};
 
 /// Arguments of `retroloc locate`.
 #[derive(Debug, clap::Args)]

@@ -5,8 +5,8 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use retroloc_client::files::{page_paths, read_map, write_svg};
-use retroloc_client::sheet::{Paper, SheetOptions, sheet_pages};
+use retroloc_tools::files::{page_paths, read_map, write_svg};
+use retroloc_tools::sheet::{Paper, SheetOptions, sheet_pages};
 
 /// Paper sizes on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -5,8 +5,8 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use retroloc_client::files::read_map;
-use retroloc_client::id_choice::{self, Choice, GridReport};
+use retroloc_tools::files::read_map;
+use retroloc_tools::id_choice::{self, Choice, GridReport};
 use serde::Serialize;
 
 /// Arguments of `retroloc ids`.

@@ -1,5 +1,5 @@
-//! Frame pairs on the wire: the binary layout of a pair message (sessions
-//! and `POST .../locate/pair`) and the decoding of PNG / PGM frames.
+//! The binary frame-pair message, of sessions (binary frames) and of
+//! `POST /v1/buildings/{building}/locate/pair`.
 //!
 //! Layout (all integers little-endian):
 //!
@@ -14,6 +14,10 @@
 //! | 25 | 3 | reserved, 0 |
 //! | 28 | … | raw: LED-on then LED-off, `width * height` bytes each, row-major; encoded: `u32` length then the file, LED-on then LED-off |
 
+use std::fmt;
+
+use crate::frame::{FrameError, decode_gray};
+
 /// Magic of a pair message.
 pub const MAGIC: &[u8; 4] = b"RLP1";
 /// Size of the header.
@@ -26,6 +30,81 @@ pub enum Encoding {
     Raw,
     /// A PNG or binary PGM file each.
     Encoded,
+}
+
+/// One of the two frames of a pair.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Which {
+    /// The frame taken with the LEDs on.
+    On,
+    /// The frame taken with the LEDs off.
+    Off,
+}
+
+impl fmt::Display for Which {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Which::On => "LED-on",
+            Which::Off => "LED-off",
+        })
+    }
+}
+
+/// A malformed pair message, or a frame in it that does not decode.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PairError {
+    /// Too short, or without the magic.
+    #[error(
+        "pair: not a frame-pair message (needs the {HEADER_BYTES}-byte header starting with \"RLP1\")"
+    )]
+    NotPair,
+    /// A zero width or height.
+    #[error("pair: frame size {width}x{height} is empty")]
+    Empty {
+        /// The width given.
+        width: u32,
+        /// The height given.
+        height: u32,
+    },
+    /// Raw frames of the wrong length.
+    #[error("pair: two raw {width}x{height} frames are {expected} bytes, got {got}")]
+    RawLength {
+        /// Width.
+        width: u32,
+        /// Height.
+        height: u32,
+        /// `2 * width * height`.
+        expected: usize,
+        /// The bytes after the header.
+        got: usize,
+    },
+    /// An encoded frame without its length.
+    #[error("pair: {0} frame length missing")]
+    LengthMissing(Which),
+    /// An encoded frame longer than the rest of the message.
+    #[error("pair: {which} frame says {says} bytes but {remain} remain")]
+    Truncated {
+        /// The frame.
+        which: Which,
+        /// Its length as given.
+        says: usize,
+        /// The bytes left.
+        remain: usize,
+    },
+    /// Bytes after the LED-off frame.
+    #[error("pair: {0} bytes after the LED-off frame")]
+    Trailing(usize),
+    /// An encoding byte other than 0 and 1.
+    #[error("pair: unknown encoding {0} (0 raw, 1 PNG/PGM)")]
+    UnknownEncoding(u8),
+    /// A frame that does not decode (docs/FORMATS.md §5's rule).
+    #[error("pair: {which} frame {source}")]
+    Frame {
+        /// The frame.
+        which: Which,
+        /// Why.
+        source: FrameError,
+    },
 }
 
 /// A pair message, checked but not decoded.
@@ -60,11 +139,6 @@ pub struct GrayPair {
     pub off: Vec<u8>,
 }
 
-/// A malformed pair message or frame.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct FrameError(pub String);
-
 fn u16_at(b: &[u8], at: usize) -> u16 {
     u16::from_le_bytes([b[at], b[at + 1]])
 }
@@ -76,65 +150,56 @@ fn u64_at(b: &[u8], at: usize) -> u64 {
 }
 
 /// Splits a length-prefixed file off the front of `rest`.
-fn take_file<'a>(rest: &'a [u8], which: &str) -> Result<(&'a [u8], &'a [u8]), FrameError> {
+fn take_file(rest: &[u8], which: Which) -> Result<(&[u8], &[u8]), PairError> {
     if rest.len() < 4 {
-        return Err(FrameError(format!("pair: {which} frame length missing")));
+        return Err(PairError::LengthMissing(which));
     }
     let n = u32::from_le_bytes([rest[0], rest[1], rest[2], rest[3]]) as usize;
     let body = &rest[4..];
     if body.len() < n {
-        return Err(FrameError(format!(
-            "pair: {which} frame says {n} bytes but {} remain",
-            body.len()
-        )));
+        return Err(PairError::Truncated {
+            which,
+            says: n,
+            remain: body.len(),
+        });
     }
     Ok(body.split_at(n))
 }
 
 impl PairMessage {
     /// Checks the header and the lengths (cheap; no decoding).
-    pub fn parse(bytes: &[u8]) -> Result<Self, FrameError> {
+    pub fn parse(bytes: &[u8]) -> Result<Self, PairError> {
         if bytes.len() < HEADER_BYTES || &bytes[..4] != MAGIC {
-            return Err(FrameError(format!(
-                "pair: not a frame-pair message (needs the {HEADER_BYTES}-byte header starting with \"RLP1\")"
-            )));
+            return Err(PairError::NotPair);
         }
         let (width, height) = (u16_at(bytes, 20) as u32, u16_at(bytes, 22) as u32);
         if width == 0 || height == 0 {
-            return Err(FrameError(format!(
-                "pair: frame size {width}x{height} is empty"
-            )));
+            return Err(PairError::Empty { width, height });
         }
         let rest = &bytes[HEADER_BYTES..];
         let (encoding, on, off) = match bytes[24] {
             0 => {
                 let n = (width * height) as usize;
                 if rest.len() != 2 * n {
-                    return Err(FrameError(format!(
-                        "pair: two raw {width}x{height} frames are {} bytes, got {}",
-                        2 * n,
-                        rest.len()
-                    )));
+                    return Err(PairError::RawLength {
+                        width,
+                        height,
+                        expected: 2 * n,
+                        got: rest.len(),
+                    });
                 }
                 let (on, off) = rest.split_at(n);
                 (Encoding::Raw, on, off)
             }
             1 => {
-                let (on, rest) = take_file(rest, "LED-on")?;
-                let (off, rest) = take_file(rest, "LED-off")?;
+                let (on, rest) = take_file(rest, Which::On)?;
+                let (off, rest) = take_file(rest, Which::Off)?;
                 if !rest.is_empty() {
-                    return Err(FrameError(format!(
-                        "pair: {} bytes after the LED-off frame",
-                        rest.len()
-                    )));
+                    return Err(PairError::Trailing(rest.len()));
                 }
                 (Encoding::Encoded, on, off)
             }
-            e => {
-                return Err(FrameError(format!(
-                    "pair: unknown encoding {e} (0 raw, 1 PNG/PGM)"
-                )));
-            }
+            e => return Err(PairError::UnknownEncoding(e)),
         };
         Ok(PairMessage {
             capture_ms: u64_at(bytes, 4),
@@ -169,14 +234,19 @@ impl PairMessage {
         b
     }
 
-    /// Decodes the frames (CPU work: run it in the pool).
-    pub fn decode(self) -> Result<GrayPair, FrameError> {
+    /// Decodes the frames (CPU work: a server runs it in its pool). Each
+    /// encoded frame must be of the header's size, checked before it is
+    /// decoded.
+    pub fn decode(self) -> Result<GrayPair, PairError> {
+        let size = Some((self.width, self.height));
+        let decode = |bytes: &[u8], which| {
+            decode_gray(bytes, size)
+                .map(|f| f.pixels)
+                .map_err(|source| PairError::Frame { which, source })
+        };
         let (on, off) = match self.encoding {
             Encoding::Raw => (self.on, self.off),
-            Encoding::Encoded => (
-                decode_frame(&self.on, "LED-on", self.width, self.height)?,
-                decode_frame(&self.off, "LED-off", self.width, self.height)?,
-            ),
+            Encoding::Encoded => (decode(&self.on, Which::On)?, decode(&self.off, Which::Off)?),
         };
         Ok(GrayPair {
             width: self.width,
@@ -185,43 +255,6 @@ impl PairMessage {
             off,
         })
     }
-}
-
-/// Decodes a PNG or binary PGM file to 8-bit gray of the expected size.
-/// The size in the file's header is checked before any pixel is decoded,
-/// and the decoder may allocate no more than such a frame needs, so a
-/// small file that declares a huge image costs nothing.
-pub fn decode_frame(
-    bytes: &[u8],
-    which: &str,
-    width: u32,
-    height: u32,
-) -> Result<Vec<u8>, FrameError> {
-    let not_image = |e: image::ImageError| {
-        FrameError(format!(
-            "pair: {which} frame is not a PNG or PGM image: {e}"
-        ))
-    };
-    let reader = || {
-        image::ImageReader::new(std::io::Cursor::new(bytes))
-            .with_guessed_format()
-            .map_err(|e| not_image(image::ImageError::IoError(e)))
-    };
-    let (w, h) = reader()?.into_dimensions().map_err(not_image)?;
-    if (w, h) != (width, height) {
-        return Err(FrameError(format!(
-            "pair: {which} frame is {w}x{h} but {width}x{height} was expected"
-        )));
-    }
-    let mut limits = image::Limits::default();
-    limits.max_image_width = Some(width);
-    limits.max_image_height = Some(height);
-    // Up to 8 bytes a pixel (16-bit RGBA), and the decoder's buffers.
-    limits.max_alloc = Some(u64::from(width) * u64::from(height) * 8 + (1 << 20));
-    let mut reader = reader()?;
-    reader.limits(limits);
-    let img = reader.decode().map_err(not_image)?;
-    Ok(img.into_luma8().into_raw())
 }
 
 #[cfg(test)]
@@ -241,40 +274,22 @@ mod tests {
         };
         let b = m.to_bytes();
         assert_eq!(PairMessage::parse(&b).unwrap(), m);
-        assert!(
+        assert_eq!(
             PairMessage::parse(&b[..b.len() - 1])
                 .unwrap_err()
-                .0
-                .contains("raw 3x2")
+                .to_string(),
+            "pair: two raw 3x2 frames are 12 bytes, got 11"
         );
-        assert!(PairMessage::parse(b"junk").unwrap_err().0.contains("RLP1"));
-    }
-
-    fn png(width: u32, height: u32) -> Vec<u8> {
-        let img = image::GrayImage::new(width, height);
-        let mut png = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-            .unwrap();
-        png
+        assert!(
+            PairMessage::parse(b"junk")
+                .unwrap_err()
+                .to_string()
+                .contains("RLP1")
+        );
     }
 
     #[test]
-    fn a_frame_of_another_size_is_refused_before_decoding() {
-        // A 16000 x 16000 black PNG is about a megabyte but 256 MB decoded.
-        let big = png(16000, 16000);
-        assert!(big.len() < 2 << 20, "{}", big.len());
-        let e = decode_frame(&big, "LED-on", 640, 480).unwrap_err();
-        assert_eq!(
-            e.0,
-            "pair: LED-on frame is 16000x16000 but 640x480 was expected"
-        );
-        assert!(decode_frame(b"P5 2 2 255 abcd", "LED-off", 2, 2).is_ok());
-        let e = decode_frame(b"\x89PNG\r\n\x1a\njunk", "LED-off", 2, 2).unwrap_err();
-        assert!(e.0.starts_with("pair: LED-off frame is not a PNG"), "{e}");
-    }
-
-    #[test]
-    fn png_frames_decode() {
+    fn encoded_frames_round_trip_decode_and_name_the_frame() {
         let img = image::GrayImage::from_raw(3, 2, vec![0, 50, 100, 150, 200, 250]).unwrap();
         let mut png = Vec::new();
         img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
@@ -286,9 +301,28 @@ mod tests {
             height: 2,
             encoding: Encoding::Encoded,
             on: png.clone(),
-            off: png,
+            off: png.clone(),
         };
-        let pair = PairMessage::parse(&m.to_bytes()).unwrap().decode().unwrap();
-        assert_eq!(pair.on, vec![0, 50, 100, 150, 200, 250]);
+        let parsed = PairMessage::parse(&m.to_bytes()).unwrap();
+        assert_eq!(parsed, m);
+        assert_eq!(parsed.decode().unwrap().on, vec![0, 50, 100, 150, 200, 250]);
+        let wrong = PairMessage {
+            width: 4,
+            ..m.clone()
+        };
+        assert_eq!(
+            wrong.decode().unwrap_err().to_string(),
+            "pair: LED-on frame is 3x2 but 4x2 was expected"
+        );
+        let junk = PairMessage {
+            off: b"\x89PNG\r\n\x1a\njunk".to_vec(),
+            ..m
+        };
+        assert!(
+            junk.decode()
+                .unwrap_err()
+                .to_string()
+                .starts_with("pair: LED-off frame is not a PNG or PGM image"),
+        );
     }
 }

@@ -1,0 +1,33 @@
+//! The wire: every HTTP body and WebSocket message of docs/PROTOCOL.md, and
+//! the binary frame-pair layout, typed once for both sides.
+//!
+//! The server reads what wearables and services write and writes what they
+//! read with these same types, so a renamed field is a compile error on
+//! both sides, not a wearable that breaks at run time. Every type derives
+//! `Serialize` and `Deserialize`; with the `openapi` feature the HTTP
+//! bodies also derive `utoipa::ToSchema` (the wearable builds without it).
+//!
+//! - [`http`]: the JSON bodies of the HTTP API and its error body;
+//! - [`fix`]: a fix as every route and socket gives it, and the precision
+//!   its numbers are written with;
+//! - [`session`]: the messages of the session and feed sockets;
+//! - [`pair`]: the binary frame-pair message (`RLP1`).
+
+pub mod fix;
+pub mod http;
+pub mod pair;
+pub mod session;
+
+pub use fix::{DroppedOut, FixOut, FloorOut, ZoneOut};
+pub use http::{
+    Building, CreateBuilding, CreateToken, ErrorBody, ErrorKind, FixesOut, LocateRequest,
+    MapVersion, Role, TokenCreated, TokenInfo,
+};
+pub use pair::{Encoding, PairError, PairMessage};
+pub use session::{
+    ClientMessage, Detections, DetectionsPreencoded, FixSummary, Hello, MessageError,
+    ServerMessage, SkippedEvent, UserIdError, check_user,
+};
+
+#[cfg(test)]
+mod protocol_doc;
