@@ -11,6 +11,7 @@ pub mod error;
 mod homography;
 pub mod ids;
 pub mod locate;
+pub mod locator;
 pub mod map;
 pub mod marker;
 pub mod pose;

@@ -88,11 +88,31 @@ pub fn predict_markers(
     out
 }
 
+/// What [`locate_pair`] starts from, beyond the pair itself.
+#[derive(Debug, Clone, Copy)]
+pub struct LocateOptions<'a> {
+    /// A pose the camera is probably near (a track's prediction): the
+    /// solver prefers solutions close to it ([`Solver::solve_warm`]).
+    pub prior: Option<&'a Isometry3<f64>>,
+    /// A pose to start the solve from, on its floor (a track's state).
+    pub warm: Option<&'a WarmStart>,
+    /// Look for the map's markers that did not read where the first fix
+    /// puts them (the guided search).
+    pub guided: bool,
+}
+
+impl LocateOptions<'_> {
+    /// One pair on its own: no prior, no warm start, the guided search on.
+    pub const ALONE: LocateOptions<'static> = LocateOptions {
+        prior: None,
+        warm: None,
+        guided: true,
+    };
+}
+
 /// Detects, solves, searches the map's other markers where the fix puts
-/// them (when `guided`), and solves again with them. `prior` and `warm`
-/// are passed to [`Solver::solve_warm`]. Fails only on frames that do not
-/// fit the detector (sizes).
-#[allow(clippy::too_many_arguments)]
+/// them (when `options.guided`), and solves again with them. Fails only on
+/// frames that do not fit the detector (sizes).
 pub fn locate_pair(
     detector: &mut Detector,
     solver: &mut Solver,
@@ -100,10 +120,13 @@ pub fn locate_pair(
     camera: &CameraModel,
     on: &GrayFrame<'_>,
     off: &GrayFrame<'_>,
-    prior: Option<&Isometry3<f64>>,
-    warm: Option<&WarmStart>,
-    guided: bool,
+    options: &LocateOptions<'_>,
 ) -> Result<PairOutcome> {
+    let LocateOptions {
+        prior,
+        warm,
+        guided,
+    } = *options;
     let mut detections = detector.detect(on, off)?.detections.clone();
     let fix = solver.solve_warm(map, camera, &detections, prior, warm);
     // The search trusts the fix it starts from: its markers are predicted

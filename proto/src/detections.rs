@@ -3,7 +3,7 @@
 use retroloc_core::detection::Detection;
 use serde::{Deserialize, Serialize};
 
-use crate::figures::round_decimals;
+use crate::figures::{PIXEL_DECIMALS, round_decimals};
 
 /// One detected marker.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -32,11 +32,14 @@ impl DetectionRecord {
         DetectionRecord {
             id: d.id,
             grid: d.grid,
-            corners_px: d
-                .corners_px
-                .map(|p| [round_decimals(p.x, 3), round_decimals(p.y, 3)]),
+            corners_px: d.corners_px.map(|p| {
+                [
+                    round_decimals(p.x, PIXEL_DECIMALS),
+                    round_decimals(p.y, PIXEL_DECIMALS),
+                ]
+            }),
             score: round_decimals(d.score, 3),
-            corner_sigma_px: Some(d.corner_sigma_px.map(|v| round_decimals(v, 3))),
+            corner_sigma_px: Some(d.corner_sigma_px.map(|v| round_decimals(v, PIXEL_DECIMALS))),
             guided: d.guided,
         }
     }

@@ -2,6 +2,19 @@
 //! carries the digits it is worth and no more (finer ones are noise, and
 //! seventeen digits everywhere would triple the text to write and read).
 
+/// Decimals of a position or a length in metres: the micrometre.
+pub const METRE_DECIMALS: i32 = 6;
+/// Decimals of a quaternion component on the wire (about 1e-7 degrees).
+pub const QUATERNION_DECIMALS: i32 = 9;
+/// Decimals of a quaternion component in a `retroloc locate` line
+/// (docs/FORMATS.md §6; about 1e-6 degrees, well below any error).
+pub const LINE_QUATERNION_DECIMALS: i32 = 8;
+/// Decimals of a pixel figure (corners, reprojection RMS): the thousandth.
+pub const PIXEL_DECIMALS: i32 = 3;
+/// Significant digits of a covariance entry (its own uncertainty is far
+/// larger).
+pub const COVARIANCE_DIGITS: i32 = 4;
+
 /// `v` rounded to `decimals` decimals (pixels to the thousandth, metres to
 /// the micrometre, quaternion components to 1e-9, …).
 pub fn round_decimals(v: f64, decimals: i32) -> f64 {

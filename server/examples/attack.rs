@@ -57,6 +57,9 @@ use clap::Parser;
 use futures_util::{SinkExt, StreamExt};
 use image::ImageEncoder;
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
+use retroloc_proto::wire::{
+    ClientMessage, CreateBuilding, CreateToken, Detections, Hello, LocateRequest, Role,
+};
 use retroloc_proto::{CameraFile, DetectionRecord, MapFile};
 use retroloc_sim::Scene;
 use serde_json::{Value, json};
@@ -474,17 +477,42 @@ async fn poll_livez(addr: SocketAddr, mut stop: watch::Receiver<bool>) -> Livez 
 }
 
 /// A camera.json of a size, focal length half the width.
-fn camera_of(width: u64, height: u64) -> Value {
-    json!({"width": width, "height": height,
-           "fx": (width as f64 / 2.0).max(1.0), "fy": (width as f64 / 2.0).max(1.0),
-           "cx": width as f64 / 2.0, "cy": height as f64 / 2.0})
+fn camera_of(width: u32, height: u32) -> CameraFile {
+    CameraFile {
+        width,
+        height,
+        fx: (f64::from(width) / 2.0).max(1.0),
+        fy: (f64::from(width) / 2.0).max(1.0),
+        cx: f64::from(width) / 2.0,
+        cy: f64::from(height) / 2.0,
+        dist: None,
+        gamma: None,
+    }
+}
+
+/// The body of a locate request: the paper camera and the detections of
+/// rendered pair `pair`.
+fn locate_body(
+    fx: &Fixtures,
+    pair: usize,
+    capture_ms: Option<u64>,
+    user: Option<String>,
+) -> String {
+    // A request of these types always serializes (plain fields, no maps).
+    serde_json::to_string(&LocateRequest {
+        camera: Some(fx.camera.clone()),
+        detections: fx.detections[pair].clone(),
+        capture_ms,
+        user,
+    })
+    .unwrap_or_default()
 }
 
 /// `png_bomb` / `png_bomb_x2`: `sessions` sessions at once.
 async fn png_bomb(ctx: &Arc<Ctx>, sessions: usize) -> Result<Outcome> {
     let (on, off) = ctx.fx.bomb()?;
     let msg = pair_message(BOMB_SIDE as u16, BOMB_SIDE as u16, 1, on, off);
-    let camera = camera_of(u64::from(BOMB_SIDE), u64::from(BOMB_SIDE));
+    let camera = camera_of(BOMB_SIDE, BOMB_SIDE);
     let runs = (0..sessions).map(|i| {
         let (ctx, msg, camera) = (Arc::clone(ctx), msg.clone(), camera.clone());
         async move {
@@ -513,7 +541,7 @@ async fn png_bomb(ctx: &Arc<Ctx>, sessions: usize) -> Result<Outcome> {
 /// `png_mismatch`.
 async fn png_mismatch(ctx: &Arc<Ctx>) -> Result<Outcome> {
     let (on, off) = ctx.fx.bomb()?;
-    let camera = ctx.fx.camera.to_string();
+    let camera = serde_json::to_string(&ctx.fx.camera)?;
     let (ctype, body) = multipart(&[
         Part::file("on", "on.png", "image/png", on),
         Part::file("off", "off.png", "image/png", off),
@@ -534,14 +562,14 @@ async fn png_mismatch(ctx: &Arc<Ctx>) -> Result<Outcome> {
 /// `camera_huge`.
 async fn camera_huge(ctx: &Arc<Ctx>) -> Result<Outcome> {
     let mut parts = Vec::new();
-    for (w, h) in [(4_000_000_000u64, 1u64), (65_535, 65_535)] {
+    for (w, h) in [(4_000_000_000u32, 1u32), (65_535, 65_535)] {
         let r = http(
             ctx.addr,
             "PUT",
             &format!("/v1/buildings/{BUILDING}/camera"),
             Some(&ctx.admin),
             "application/json",
-            camera_of(w, h).to_string().as_bytes(),
+            serde_json::to_string(&camera_of(w, h))?.as_bytes(),
         )
         .await;
         parts.push(format!("{w}x{h}: {}", describe_http(&r)));
@@ -583,10 +611,7 @@ async fn sse_slow_shutdown(ctx: &Arc<Ctx>, proc: &mut ServerProc, busy: bool) ->
             let ctx = Arc::clone(ctx);
             let until = Instant::now() + Duration::from_secs(5);
             tokio::spawn(async move {
-                let body =
-                    json!({"camera": ctx.fx.camera, "detections": ctx.fx.detections[k % PAIRS],
-                                  "user": format!("busy-{k}")})
-                    .to_string();
+                let body = locate_body(&ctx.fx, k % PAIRS, None, Some(format!("busy-{k}")));
                 let mut c = KeepAlive::new(ctx.addr);
                 let mut seen = BTreeMap::<String, usize>::new();
                 while Instant::now() < until {
@@ -702,8 +727,8 @@ fn tcp_queue(local_port: u16, remote_port: u16) -> Option<(u64, u64)> {
 
 /// `revoked`.
 async fn revoked(ctx: &Arc<Ctx>) -> Result<Outcome> {
-    let sub = create_token(ctx.addr, &ctx.admin, "submit", "revoked-submit").await?;
-    let rd = create_token(ctx.addr, &ctx.admin, "read", "revoked-read").await?;
+    let sub = create_token(ctx.addr, &ctx.admin, Role::Submit, "revoked-submit").await?;
+    let rd = create_token(ctx.addr, &ctx.admin, Role::Read, "revoked-read").await?;
     let ws = session(ctx.addr, &sub.secret, "revoked-user", &ctx.fx.camera).await?;
     let feed = ws_connect(
         ctx.addr,
@@ -913,9 +938,7 @@ async fn sessions_per_token(ctx: &Arc<Ctx>) -> Result<Outcome> {
 
 /// `http_flood`.
 async fn http_flood(ctx: &Arc<Ctx>) -> Result<Outcome> {
-    let body = json!({"camera": ctx.fx.camera, "detections": ctx.fx.detections[0],
-                      "capture_ms": 1_000_000})
-    .to_string();
+    let body = locate_body(&ctx.fx, 0, Some(1_000_000), None);
     let deadline = Instant::now() + Duration::from_secs(5);
     let workers = (0..32).map(|_| {
         let (ctx, body) = (Arc::clone(ctx), body.clone());
@@ -953,9 +976,7 @@ async fn http_flood(ctx: &Arc<Ctx>) -> Result<Outcome> {
 
 /// `user_bloat`.
 async fn user_bloat(ctx: &Arc<Ctx>) -> Result<Outcome> {
-    let big = json!({"camera": ctx.fx.camera, "detections": ctx.fx.detections[0],
-                     "user": "u".repeat(4 << 20)})
-    .to_string();
+    let big = locate_body(&ctx.fx, 0, None, Some("u".repeat(4 << 20)));
     let r = http(
         ctx.addr,
         "POST",
@@ -979,9 +1000,7 @@ async fn user_bloat(ctx: &Arc<Ctx>) -> Result<Outcome> {
                     return seen;
                 }
                 let body =
-                    json!({"camera": ctx.fx.camera, "detections": ctx.fx.detections[i % PAIRS],
-                                  "user": format!("bloat-user-{i:05}")})
-                    .to_string();
+                    locate_body(&ctx.fx, i % PAIRS, None, Some(format!("bloat-user-{i:05}")));
                 let r = c
                     .request(
                         "POST",
@@ -1043,7 +1062,13 @@ async fn ws_violations(ctx: &Arc<Ctx>) -> Result<Outcome> {
         (
             "unmasked frame",
             0x1,
-            br#"{"type":"detections","detections":[]}"#.to_vec(),
+            ClientMessage::Detections(Detections {
+                seq: None,
+                capture_ms: None,
+                detections: vec![],
+            })
+            .to_text()
+            .into_bytes(),
             false,
         ),
         ("opcode 0x3", 0x3, b"x".to_vec(), true),
@@ -1064,9 +1089,8 @@ async fn ws_violations(ctx: &Arc<Ctx>) -> Result<Outcome> {
 /// server ended it.
 async fn violation(ctx: &Arc<Ctx>, opcode: u8, payload: &[u8], masked: bool) -> Result<String> {
     let mut ws = RawWs::connect(ctx.addr, "/v1/session", &ctx.submit.secret).await?;
-    let hello =
-        json!({"type": "hello", "building": BUILDING, "user": "raw", "camera": ctx.fx.camera});
-    ws.send(0x1, hello.to_string().as_bytes(), true).await?;
+    let hello = hello_text("raw", &ctx.fx.camera);
+    ws.send(0x1, hello.as_bytes(), true).await?;
     loop {
         match tokio::time::timeout(Duration::from_secs(10), ws.read_frame()).await {
             Ok(Ok(Some((0x1, t)))) if String::from_utf8_lossy(&t).contains("welcome") => break,
@@ -1356,9 +1380,11 @@ async fn setup_building(
         "/v1/buildings",
         Some(admin),
         "application/json",
-        json!({"id": BUILDING, "name": "Paper lab"})
-            .to_string()
-            .as_bytes(),
+        serde_json::to_string(&CreateBuilding {
+            id: BUILDING.into(),
+            name: "Paper lab".into(),
+        })?
+        .as_bytes(),
     )
     .await?;
     if r.status != 201 && r.status != 409 {
@@ -1369,9 +1395,9 @@ async fn setup_building(
         bail!("push map: HTTP {} {}", r.status, r.text());
     }
     Ok((
-        create_token(addr, admin, "submit", "attack-submit").await?,
-        create_token(addr, admin, "read", "attack-read").await?,
-        create_token(addr, admin, "submit", "beside").await?,
+        create_token(addr, admin, Role::Submit, "attack-submit").await?,
+        create_token(addr, admin, Role::Read, "attack-read").await?,
+        create_token(addr, admin, Role::Submit, "beside").await?,
     ))
 }
 
@@ -1387,18 +1413,27 @@ async fn put_map(addr: SocketAddr, admin: &str, map: &Value) -> Result<HttpRespo
     .await
 }
 
-async fn create_token(addr: SocketAddr, admin: &str, role: &str, label: &str) -> Result<Token> {
+async fn create_token(addr: SocketAddr, admin: &str, role: Role, label: &str) -> Result<Token> {
+    let body = serde_json::to_string(&CreateToken {
+        role,
+        label: label.into(),
+    })?;
     let r = http(
         addr,
         "POST",
         &format!("/v1/buildings/{BUILDING}/tokens"),
         Some(admin),
         "application/json",
-        json!({"role": role, "label": label}).to_string().as_bytes(),
+        body.as_bytes(),
     )
     .await?;
     if r.status != 201 {
-        bail!("create {role} token: HTTP {} {}", r.status, r.text());
+        bail!(
+            "create {} token: HTTP {} {}",
+            role.as_str(),
+            r.status,
+            r.text()
+        );
     }
     let v: Value = serde_json::from_slice(&r.body).context("token answer")?;
     match (v["id"].as_str(), v["token"].as_str()) {
@@ -1830,10 +1865,11 @@ fn pingpong(i: usize, n: usize) -> usize {
 type BombFrames = std::result::Result<(Vec<u8>, Vec<u8>), String>;
 
 struct Fixtures {
-    camera: Value,
+    camera: CameraFile,
+    /// The paper map.json, as a value the map attacks can bend.
     map: Value,
-    /// Detections of the rendered pairs, as JSON arrays.
-    detections: Vec<Value>,
+    /// Detections of the rendered pairs.
+    detections: Vec<Vec<DetectionRecord>>,
     /// Pair 0 as 640×480 PNGs.
     png_on: Vec<u8>,
     png_off: Vec<u8>,
@@ -1843,7 +1879,7 @@ struct Fixtures {
 impl Fixtures {
     fn build() -> Result<Self> {
         let scene = Scene::builtin("paper").ok_or_else(|| anyhow!("no paper scene"))?;
-        let camera = serde_json::to_value(CameraFile::from_model(&scene.camera))?;
+        let camera = CameraFile::from_model(&scene.camera);
         let map = serde_json::to_value(MapFile::from_map(&scene.map))?;
         let mut detections = Vec::new();
         let (mut png_on, mut png_off) = (Vec::new(), Vec::new());
@@ -1868,7 +1904,7 @@ impl Fixtures {
                     guided: d.guided,
                 })
                 .collect();
-            detections.push(serde_json::to_value(records)?);
+            detections.push(records);
             if i == 0 {
                 png_on = encode_png(
                     &p.on,
@@ -1895,9 +1931,12 @@ impl Fixtures {
     }
 
     fn detections_msg(&self, i: usize, seq: u64) -> String {
-        json!({"type": "detections", "seq": seq, "capture_ms": 1_000_000 + 67 * i as u64,
-               "detections": self.detections[i % self.detections.len()]})
-        .to_string()
+        ClientMessage::Detections(Detections {
+            seq: Some(seq),
+            capture_ms: Some(1_000_000 + 67 * i as u64),
+            detections: self.detections[i % self.detections.len()].clone(),
+        })
+        .to_text()
     }
 
     /// Two 16000×16000 PNGs, almost all black (a few bright squares in the
@@ -2246,11 +2285,21 @@ async fn ws_connect(addr: SocketAddr, path: &str, token: &str) -> Result<Ws> {
     }
 }
 
+/// The hello of `user` to the building with `camera`.
+fn hello_text(user: &str, camera: &CameraFile) -> String {
+    ClientMessage::Hello(Hello {
+        building: BUILDING.into(),
+        user: user.into(),
+        camera: Some(camera.clone()),
+    })
+    .to_text()
+}
+
 /// A session with hello done (welcome received).
-async fn session(addr: SocketAddr, token: &str, user: &str, camera: &Value) -> Result<Ws> {
+async fn session(addr: SocketAddr, token: &str, user: &str, camera: &CameraFile) -> Result<Ws> {
     let mut ws = ws_connect(addr, "/v1/session", token).await?;
-    let hello = json!({"type": "hello", "building": BUILDING, "user": user, "camera": camera});
-    ws.send(Message::Text(hello.to_string().into())).await?;
+    ws.send(Message::Text(hello_text(user, camera).into()))
+        .await?;
     loop {
         match tokio::time::timeout(Duration::from_secs(20), ws.next()).await {
             Err(_) => bail!("no welcome within 20 s"),
@@ -2513,8 +2562,9 @@ async fn soak(
         let ctx = if round == 1 {
             Arc::clone(&first)
         } else {
-            let s = create_token(addr, admin, "submit", &format!("soak-submit-{round}")).await?;
-            let r = create_token(addr, admin, "read", &format!("soak-read-{round}")).await?;
+            let s =
+                create_token(addr, admin, Role::Submit, &format!("soak-submit-{round}")).await?;
+            let r = create_token(addr, admin, Role::Read, &format!("soak-read-{round}")).await?;
             tokens = vec![s.clone(), r.clone()];
             mk_ctx(s, r)
         };

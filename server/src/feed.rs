@@ -16,8 +16,8 @@ use tokio::sync::broadcast::error::RecvError;
 use crate::auth::Principal;
 use crate::limits::{ConnectionGuard, until_revoked};
 use crate::state::{AppState, BuildingHub};
-use crate::wire::ServerOut;
 use crate::wsio::{close, code, linger, read_fault, send, until_set};
+use retroloc_proto::wire::{ServerMessage, SkippedEvent};
 
 /// Runs one subscriber until it leaves, the building is deleted, its
 /// token is revoked or the server shuts down; `_slot` is its place among
@@ -70,10 +70,10 @@ pub async fn run<W, R, E>(
             },
             fix = rx.recv() => {
                 let out = match fix {
-                    Ok(fix) => ServerOut::Fix(fix),
+                    Ok(fix) => ServerMessage::Fix(fix),
                     Err(RecvError::Lagged(count)) => {
                         metrics.feed_skipped(count);
-                        ServerOut::Skipped { count }
+                        ServerMessage::Skipped { count }
                     }
                     Err(RecvError::Closed) => break,
                 };
@@ -121,7 +121,7 @@ pub fn events(
                     Ok(fix) => Event::default().event("fix").json_data(&*fix).ok()?,
                     Err(RecvError::Lagged(count)) => {
                         crate::metrics::global().feed_skipped(count);
-                        Event::default().event("skipped").data(format!("{{\"count\":{count}}}"))
+                        Event::default().event("skipped").json_data(SkippedEvent { count }).ok()?
                     }
                     Err(RecvError::Closed) => return None,
                 },
@@ -153,7 +153,7 @@ mod tests {
     use super::*;
     use crate::state::FEED_CAPACITY;
     use crate::store::SqliteStore;
-    use crate::wire::FixOut;
+    use retroloc_proto::wire::FixOut;
 
     #[tokio::test]
     async fn lagging_subscriber_is_skipped_ahead_not_dropped() {
@@ -200,9 +200,9 @@ mod tests {
             else {
                 panic!("feed ended after {fixes} fixes and {skipped} skipped");
             };
-            match serde_json::from_str::<ServerOut>(t.as_str()).unwrap() {
-                ServerOut::Fix(_) => fixes += 1,
-                ServerOut::Skipped { count } => {
+            match serde_json::from_str::<ServerMessage>(t.as_str()).unwrap() {
+                ServerMessage::Fix(_) => fixes += 1,
+                ServerMessage::Skipped { count } => {
                     skipped += count;
                     notices += 1;
                 }

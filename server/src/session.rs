@@ -20,13 +20,13 @@ use retroloc_core::CameraModel;
 
 use crate::auth::Principal;
 use crate::engine::{Engine, LiveMap, Observation, ObservationData, ObservationError};
-use retroloc_proto::wire::PairMessage;
 use crate::limits::{ConnectionGuard, RateLimit, until_revoked};
 use crate::pool::PoolError;
 use crate::state::{AppState, BuildingHub};
 use crate::store::{Role, now_ms};
-use retroloc_proto::wire::{ClientMessage, Detections, FixOut, Hello, ServerMessage, check_user};
 use crate::wsio::{close, code, linger, read_fault, send, until_set};
+use retroloc_proto::wire::PairMessage;
+use retroloc_proto::wire::{ClientMessage, Detections, FixOut, Hello, ServerMessage, check_user};
 
 type Job = Pin<
     Box<

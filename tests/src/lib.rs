@@ -2,7 +2,7 @@
 //! sim scenes and running the detector on them.
 
 use retroloc_core::detect::{DetectOutput, Detector, DetectorConfig, GrayFrame};
-use retroloc_core::locate::{PairOutcome, locate_pair};
+use retroloc_core::locate::{LocateOptions, PairOutcome, locate_pair};
 use retroloc_core::pose::Solver;
 use retroloc_sim::{RenderedPair, Scene};
 
@@ -44,9 +44,10 @@ pub fn locate_in_scene(
         &scene.camera,
         on,
         off,
-        None,
-        None,
-        guided,
+        &LocateOptions {
+            guided,
+            ..LocateOptions::ALONE
+        },
     )
 }
 

@@ -6,7 +6,7 @@
 
 use retroloc_core::CameraModel;
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
-use retroloc_core::locate::locate_pair;
+use retroloc_core::locate::{LocateOptions, locate_pair};
 use retroloc_core::map::BuildingMap;
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::DetectionRecord;
@@ -123,9 +123,7 @@ impl ObservationBuilder {
                             camera,
                             &on,
                             &off,
-                            None,
-                            None,
-                            true,
+                            &LocateOptions::ALONE,
                         )?
                         .detections
                     }

@@ -1,6 +1,16 @@
 //! A fix as every route and socket gives it (docs/PROTOCOL.md, "The fix").
 
+use nalgebra::Matrix6;
+use retroloc_core::BuildingMap;
+use retroloc_core::map::wxyz_from_rotation;
+use retroloc_core::pose::{DropReason, DroppedMarker, Fix, NoFix};
+use retroloc_core::track::TrackState;
 use serde::{Deserialize, Serialize};
+
+use crate::figures::{
+    COVARIANCE_DIGITS, METRE_DECIMALS, PIXEL_DECIMALS, QUATERNION_DECIMALS, round_decimals,
+    round_significant,
+};
 
 /// The floor of a fix.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -125,4 +135,129 @@ impl FixOut {
             observations_dropped: None,
         }
     }
+}
+
+/// The conversion of the core's fixes and tracks to their wire form, with
+/// the precisions of `crate::figures`.
+impl FixOut {
+    /// Fills in what the observation's own solve gave: its markers, its
+    /// dropped detections and its RMS; or the reason there is no fix.
+    pub fn set_solve(&mut self, solve: &Result<Fix, NoFix>) {
+        match solve {
+            Ok(fix) => {
+                self.markers.clone_from(&fix.markers);
+                self.dropped = fix.dropped.iter().map(DroppedOut::of).collect();
+                self.rms_px = Some(round_decimals(fix.corner_rms_px, PIXEL_DECIMALS));
+            }
+            Err(no) => {
+                self.reason = Some(no.to_string());
+                self.dropped = match no {
+                    NoFix::NoKnownMarkers { dropped } | NoFix::Inconsistent { dropped, .. } => {
+                        dropped.iter().map(DroppedOut::of).collect()
+                    }
+                    _ => Vec::new(),
+                };
+            }
+        }
+    }
+
+    /// Fills in the pose of an observation solved alone.
+    pub fn set_fix(&mut self, map: &BuildingMap, fix: &Fix) {
+        self.set_pose(
+            map,
+            fix.floor_index,
+            &fix.floor_from_camera,
+            floor_confidence(fix),
+            fix.accuracy_radius_m,
+        );
+        self.covariance = Some(flat(&fix.covariance));
+    }
+
+    /// Fills in the pose of the track, whose floor the last fix gave with
+    /// `confidence` ([`floor_confidence`]).
+    pub fn set_tracked(&mut self, map: &BuildingMap, state: &TrackState, confidence: f64) {
+        self.set_pose(
+            map,
+            state.floor_index,
+            &state.floor_from_camera,
+            confidence,
+            state.accuracy_radius_m,
+        );
+        let mut cov = Matrix6::zeros();
+        cov.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&state.position_covariance);
+        cov.fixed_view_mut::<3, 3>(3, 3)
+            .copy_from(&state.rotation_covariance);
+        self.covariance = Some(flat(&cov));
+        self.stale = state.stale;
+        self.tracked = true;
+    }
+
+    fn set_pose(
+        &mut self,
+        map: &BuildingMap,
+        floor_index: usize,
+        floor_from_camera: &nalgebra::Isometry3<f64>,
+        confidence: f64,
+        accuracy_radius_m: f64,
+    ) {
+        let t = floor_from_camera.translation.vector;
+        let p = [t.x, t.y, t.z];
+        self.floor = map.floors.get(floor_index).map(|f| FloorOut {
+            id: f.id.clone(),
+            name: f.name.clone(),
+            ordinal: f.ordinal,
+            elevation_m: f.elevation_m,
+            confidence,
+        });
+        self.position_m = Some(p.map(|x| round_decimals(x, METRE_DECIMALS)));
+        self.rotation_wxyz = Some(
+            wxyz_from_rotation(&floor_from_camera.rotation)
+                .map(|x| round_decimals(x, QUATERNION_DECIMALS)),
+        );
+        self.zones = map.floors.get(floor_index).map_or_else(Vec::new, |f| {
+            f.zones
+                .iter()
+                .filter(|z| z.contains(p[0], p[1]))
+                .map(|z| ZoneOut {
+                    id: z.id.clone(),
+                    name: z.name.clone(),
+                })
+                .collect()
+        });
+        self.accuracy_radius_m = Some(round_decimals(accuracy_radius_m, METRE_DECIMALS));
+    }
+}
+
+impl DroppedOut {
+    /// The wire form of a detection the solve did not use.
+    pub fn of(d: &DroppedMarker) -> Self {
+        DroppedOut {
+            id: d.id,
+            reason: d.reason.to_string(),
+        }
+    }
+}
+
+/// The share of the known markers of an observation that lie on its fix's
+/// floor: the floor's `confidence`.
+pub fn floor_confidence(fix: &Fix) -> f64 {
+    let other = fix
+        .dropped
+        .iter()
+        .filter(|d| matches!(d.reason, DropReason::OtherFloor { .. }))
+        .count();
+    let used = fix.markers.len();
+    if used + other == 0 {
+        0.0
+    } else {
+        used as f64 / (used + other) as f64
+    }
+}
+
+/// The covariance row-major, each entry to [`COVARIANCE_DIGITS`].
+fn flat(m: &Matrix6<f64>) -> Vec<f64> {
+    (0..6)
+        .flat_map(|r| (0..6).map(move |c| round_significant(m[(r, c)], COVARIANCE_DIGITS)))
+        .collect()
 }

@@ -14,10 +14,10 @@ use serde::Deserialize;
 use crate::auth::Auth;
 use crate::engine::{Engine, LiveMap, Observation, ObservationData};
 use crate::error::{AppError, ErrorBody, parse_json};
-use retroloc_proto::wire::{Encoding, PairMessage};
 use crate::limits::FrameLimits;
 use crate::state::{AppState, BuildingHub};
 use crate::store::{Role, now_ms};
+use retroloc_proto::wire::{Encoding, PairMessage};
 use retroloc_proto::wire::{FixOut, LocateRequest, check_user};
 
 fn live_map(hub: &BuildingHub, building: &str) -> Result<Arc<LiveMap>, AppError> {

@@ -2,6 +2,7 @@
 //! every auth refusal, bad inputs, stateless locate, operations.
 
 use axum::http::StatusCode;
+use retroloc_proto::wire::{LocateRequest, Role};
 use serde_json::{Value, json};
 
 use crate::support::*;
@@ -67,7 +68,7 @@ async fn buildings_and_map_versions() {
             "POST",
             "/v1/buildings",
             Some(ADMIN),
-            Some(json!({"id": BUILDING}).to_string()),
+            Some(create_building(BUILDING)),
         )
         .await,
         StatusCode::CONFLICT,
@@ -79,7 +80,7 @@ async fn buildings_and_map_versions() {
             "POST",
             "/v1/buildings",
             Some(ADMIN),
-            Some(json!({"id": "Bad Id"}).to_string()),
+            Some(create_building("Bad Id")),
         )
         .await,
         StatusCode::UNPROCESSABLE_ENTITY,
@@ -160,13 +161,18 @@ async fn auth_refusals_across_buildings_and_roles() {
         "POST",
         "/v1/buildings",
         Some(ADMIN),
-        Some(json!({"id": "other"}).to_string()),
+        Some(create_building("other")),
     )
     .await;
-    let other_read = token(&st, "other", "read").await;
-    let other_submit = token(&st, "other", "submit").await;
+    let other_read = token(&st, "other", Role::Read).await;
+    let other_submit = token(&st, "other", Role::Submit).await;
     let b = BUILDING;
-    let locate = Some(json!({"detections": []}).to_string());
+    let locate = Some(to_json(&LocateRequest {
+        camera: None,
+        detections: vec![],
+        capture_ms: None,
+        user: None,
+    }));
     type Case<'a> = (&'a str, String, Option<&'a str>, Option<String>, StatusCode);
     let cases: Vec<Case> = vec![
         (
@@ -201,7 +207,7 @@ async fn auth_refusals_across_buildings_and_roles() {
             "POST",
             format!("/v1/buildings/{b}/tokens"),
             Some(&a.read),
-            Some("{\"role\":\"read\"}".into()),
+            Some(create_token(Role::Read)),
             StatusCode::FORBIDDEN,
         ),
         (
@@ -331,13 +337,18 @@ async fn stateless_locate_matches_truth() {
     let st = state();
     let a = setup(&st).await;
     let p = pair(0);
-    let body = json!({"camera": camera_json(), "detections": detect(&p), "capture_ms": 1000, "user": "walker"});
+    let body = LocateRequest {
+        camera: Some(camera()),
+        detections: detect(&p),
+        capture_ms: Some(1000),
+        user: Some("walker".into()),
+    };
     let (s, v) = call(
         &st,
         "POST",
         &format!("/v1/buildings/{BUILDING}/locate"),
         Some(&a.submit),
-        Some(body.to_string()),
+        Some(to_json(&body)),
     )
     .await;
     assert_eq!(s, StatusCode::OK, "{v}");
@@ -365,13 +376,19 @@ async fn stateless_locate_matches_truth() {
 
     // Bad inputs name the place.
     let path = format!("/v1/buildings/{BUILDING}/locate");
+    let no_detections = LocateRequest {
+        camera: None,
+        detections: vec![],
+        capture_ms: None,
+        user: None,
+    };
     check_error(
         call(
             &st,
             "POST",
             &path,
             Some(&a.submit),
-            Some(json!({"detections": [{"id": 1}]}).to_string()),
+            Some(r#"{"detections": [{"id": 1}]}"#.into()),
         )
         .await,
         StatusCode::BAD_REQUEST,
@@ -383,7 +400,7 @@ async fn stateless_locate_matches_truth() {
             "POST",
             &path,
             Some(&a.submit),
-            Some(json!({"detections": []}).to_string()),
+            Some(to_json(&no_detections)),
         )
         .await,
         StatusCode::UNPROCESSABLE_ENTITY,
@@ -394,7 +411,10 @@ async fn stateless_locate_matches_truth() {
         "POST",
         &path,
         Some(&a.submit),
-        Some(json!({"camera": camera_json(), "detections": []}).to_string()),
+        Some(to_json(&LocateRequest {
+            camera: Some(camera()),
+            ..no_detections.clone()
+        })),
     )
     .await;
     assert_eq!(s, StatusCode::OK);
@@ -411,17 +431,17 @@ async fn frame_pair_locate_with_default_camera() {
         "PUT",
         &format!("/v1/buildings/{BUILDING}/camera"),
         Some(ADMIN),
-        Some(camera_json().to_string()),
+        Some(camera_json()),
     )
     .await;
     assert_eq!(s, StatusCode::NO_CONTENT, "{v}");
     let p = pair(1);
-    let msg = retroloc_server::frames::PairMessage {
+    let msg = retroloc_proto::wire::PairMessage {
         capture_ms: 5,
         seq: 3,
         width: p.width,
         height: p.height,
-        encoding: retroloc_server::frames::Encoding::Raw,
+        encoding: retroloc_proto::wire::Encoding::Raw,
         on: p.on.clone(),
         off: p.off.clone(),
     };
@@ -492,7 +512,7 @@ async fn body_limit_is_enforced() {
         "POST",
         "/v1/buildings",
         Some(ADMIN),
-        Some(json!({"id": BUILDING}).to_string()),
+        Some(create_building(BUILDING)),
     )
     .await;
     let (s, _) = call(
@@ -535,7 +555,7 @@ async fn frame_pair_locate_as_multipart_png() {
         body.extend_from_slice(data);
         body.extend_from_slice(b"\r\n");
     };
-    part("camera", false, camera_json().to_string().as_bytes());
+    part("camera", false, camera_json().as_bytes());
     part("seq", false, b"42");
     part("on", true, &png(p.width, p.height, &p.on));
     part("off", true, &png(p.width, p.height, &p.off));

@@ -5,7 +5,8 @@ use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::process::{Child, Command, Stdio};
 
-use serde_json::{Value, json};
+use retroloc_proto::wire::Role;
+use serde_json::Value;
 
 use crate::support::*;
 
@@ -45,7 +46,7 @@ async fn push_survives_kill_9_and_sigterm_closes_sessions() {
         "POST",
         "/v1/buildings",
         Some(ADMIN),
-        &json!({"id": BUILDING}).to_string(),
+        &create_building(BUILDING),
     )
     .await;
     assert_eq!(s, 201);
@@ -63,7 +64,7 @@ async fn push_survives_kill_9_and_sigterm_closes_sessions() {
         "POST",
         &format!("/v1/buildings/{BUILDING}/tokens"),
         Some(ADMIN),
-        "{\"role\":\"submit\"}",
+        &create_token(Role::Submit),
     )
     .await;
     assert_eq!(s, 201, "{body}");

@@ -10,6 +10,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
+use retroloc_proto::CameraFile;
+use retroloc_proto::wire::{ClientMessage, Detections, Hello, LocateRequest, Role};
 use retroloc_server::{AppState, Config};
 use serde_json::{Value, json};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -40,8 +42,8 @@ struct Beside {
 
 impl Beside {
     async fn start(addr: std::net::SocketAddr, st: &AppState) -> Beside {
-        let token = token(st, BUILDING, "submit").await;
-        let detections: Vec<Value> = (0..4).map(|i| json!(detect(&pair(i)))).collect();
+        let token = token(st, BUILDING, Role::Submit).await;
+        let detections: Vec<_> = (0..4).map(|i| detect(&pair(i))).collect();
         let mut s = session(addr, &token, "beside").await;
         let stop = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&stop);
@@ -53,11 +55,12 @@ impl Beside {
                 tick.tick().await;
                 let i = (seq % 4) as usize;
                 let sent = Instant::now();
-                send_json(
-                    &mut s,
-                    json!({"type": "detections", "seq": seq, "detections": detections[i]}),
-                )
-                .await;
+                let m = ClientMessage::Detections(Detections {
+                    seq: Some(seq),
+                    capture_ms: None,
+                    detections: detections[i].clone(),
+                });
+                send(&mut s, &m).await;
                 let fix = next_of(&mut s, "fix").await;
                 assert_eq!(fix["seq"], seq, "{fix}");
                 assert!(fix["position_m"].is_array(), "no position: {fix}");
@@ -177,12 +180,22 @@ async fn frames_and_cameras_over_the_limits_are_refused_before_decoding() {
     let beside = Beside::start(srv.addr, &st).await;
     // A session that declares a 16000 x 16000 camera is refused at hello.
     let mut s = ws(srv.addr, "/v1/session", &a.submit).await;
-    let huge = json!({"width": 16000, "height": 16000, "fx": 9000.0, "fy": 9000.0, "cx": 8000.0, "cy": 8000.0});
-    send_json(
-        &mut s,
-        json!({"type": "hello", "building": BUILDING, "user": "bomb", "camera": huge}),
-    )
-    .await;
+    let huge = CameraFile {
+        width: 16000,
+        height: 16000,
+        fx: 9000.0,
+        fy: 9000.0,
+        cx: 8000.0,
+        cy: 8000.0,
+        dist: None,
+        gamma: None,
+    };
+    let hello = ClientMessage::Hello(Hello {
+        building: BUILDING.into(),
+        user: "bomb".into(),
+        camera: Some(huge),
+    });
+    send(&mut s, &hello).await;
     let (code, reason, _) = closed(&mut s).await;
     assert_eq!(code, 1007, "{reason}");
     assert!(
@@ -192,7 +205,7 @@ async fn frames_and_cameras_over_the_limits_are_refused_before_decoding() {
     // A 16000 x 16000 PNG pair sent for a 640 x 480 camera: refused from
     // its header (it was decoded in full first: +250 MiB, 0.5 s).
     let bomb = png(16000, 16000);
-    let camera = camera_json().to_string();
+    let camera = camera_json();
     let (ct, body) = pair_form(&bomb, &bomb, &camera);
     let (status, text) = http_with(
         srv.addr,
@@ -209,14 +222,23 @@ async fn frames_and_cameras_over_the_limits_are_refused_before_decoding() {
         "pair: LED-on frame is 16000x16000 but 640x480 was expected"
     );
     // Camera files no camera has.
-    for (w, h) in [(4_000_000_000u64, 1u64), (65535, 65535)] {
+    for (w, h) in [(4_000_000_000u32, 1u32), (65535, 65535)] {
+        let camera = CameraFile {
+            width: w,
+            height: h,
+            fx: 500.0,
+            fy: 500.0,
+            cx: 100.0,
+            cy: 100.0,
+            dist: None,
+            gamma: None,
+        };
         let (status, text) = http(
             srv.addr,
             "PUT",
             &format!("/v1/buildings/{BUILDING}/camera"),
             Some(ADMIN),
-            &json!({"width": w, "height": h, "fx": 500.0, "fy": 500.0, "cx": 100.0, "cy": 100.0})
-                .to_string(),
+            &to_json(&camera),
         )
         .await;
         assert_eq!(status, 422, "{w}x{h}: {text}");
@@ -251,7 +273,7 @@ async fn shutdown_ends_while_an_sse_client_reads_nothing() {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     // Enough events to fill both sockets' buffers.
-    let fix = Arc::new(retroloc_server::wire::FixOut::without_fix(
+    let fix = Arc::new(retroloc_proto::wire::FixOut::without_fix(
         BUILDING,
         1,
         Some(0),
@@ -276,16 +298,15 @@ async fn a_revoked_token_closes_its_open_session_feed_and_events() {
     let _a = setup(&st).await;
     let srv = serve(&st).await;
     let beside = Beside::start(srv.addr, &st).await;
-    let created = |role: &str| {
+    let created = |role: Role| {
         let st = st.clone();
-        let role = role.to_string();
         async move {
             let (_, v) = call(
                 &st,
                 "POST",
                 &format!("/v1/buildings/{BUILDING}/tokens"),
                 Some(ADMIN),
-                Some(json!({"role": role}).to_string()),
+                Some(create_token(role)),
             )
             .await;
             (
@@ -294,8 +315,8 @@ async fn a_revoked_token_closes_its_open_session_feed_and_events() {
             )
         }
     };
-    let (submit_id, submit) = created("submit").await;
-    let (read_id, read) = created("read").await;
+    let (submit_id, submit) = created(Role::Submit).await;
+    let (read_id, read) = created(Role::Read).await;
     let mut s = session(srv.addr, &submit, "mallory").await;
     let mut feed = ws(srv.addr, &format!("/v1/buildings/{BUILDING}/feed"), &read).await;
     let mut events = TcpStream::connect(srv.addr).await.unwrap();
@@ -456,9 +477,13 @@ async fn user_ids_are_bounded_and_the_fix_table_forgets_the_oldest() {
     let beside = Beside::start(srv.addr, &st).await;
     let detections = detect(&pair(0));
     let path = format!("/v1/buildings/{BUILDING}/locate");
-    let body =
-        json!({"camera": camera_json(), "detections": detections, "user": "x".repeat(4 << 20)});
-    let (status, text) = http(srv.addr, "POST", &path, Some(&a.submit), &body.to_string()).await;
+    let body = to_json(&LocateRequest {
+        camera: Some(camera()),
+        detections: detections.clone(),
+        capture_ms: None,
+        user: Some("x".repeat(4 << 20)),
+    });
+    let (status, text) = http(srv.addr, "POST", &path, Some(&a.submit), &body).await;
     assert_eq!(status, 400, "{}", &text[..text.len().min(200)]);
     assert_eq!(
         message_of(&text),
@@ -482,10 +507,13 @@ async fn user_ids_are_bounded_and_the_fix_table_forgets_the_oldest() {
     );
     // 200 distinct users through a table of 50.
     for i in 0..200 {
-        let body =
-            json!({"camera": camera_json(), "detections": detections, "user": format!("u{i}")});
-        let (status, text) =
-            http(srv.addr, "POST", &path, Some(&a.submit), &body.to_string()).await;
+        let body = to_json(&LocateRequest {
+            camera: Some(camera()),
+            detections: detections.clone(),
+            capture_ms: None,
+            user: Some(format!("u{i}")),
+        });
+        let (status, text) = http(srv.addr, "POST", &path, Some(&a.submit), &body).await;
         assert_eq!(status, 200, "{text}");
     }
     let (status, text) = http(
@@ -515,9 +543,14 @@ async fn fixes_older_than_the_ttl_are_forgotten() {
     let st = state_with(|c| c.user_ttl_s = 2);
     let a = setup(&st).await;
     let srv = serve(&st).await;
-    let body = json!({"camera": camera_json(), "detections": detect(&pair(0)), "user": "brief"});
+    let body = to_json(&LocateRequest {
+        camera: Some(camera()),
+        detections: detect(&pair(0)),
+        capture_ms: None,
+        user: Some("brief".into()),
+    });
     let path = format!("/v1/buildings/{BUILDING}/locate");
-    let (status, text) = http(srv.addr, "POST", &path, Some(&a.submit), &body.to_string()).await;
+    let (status, text) = http(srv.addr, "POST", &path, Some(&a.submit), &body).await;
     assert_eq!(status, 200, "{text}");
     let one = format!("/v1/buildings/{BUILDING}/fixes/brief");
     assert_eq!(http(srv.addr, "GET", &one, Some(&a.read), "").await.0, 200);
@@ -619,9 +652,7 @@ async fn protocol_violations_get_a_close_frame_with_their_code() {
     let a = setup(&st).await;
     let srv = serve(&st).await;
     let beside = Beside::start(srv.addr, &st).await;
-    let hello =
-        json!({"type": "hello", "building": BUILDING, "user": "raw", "camera": camera_json()})
-            .to_string();
+    let hello = hello("raw").to_text();
     let cases: [(&str, Vec<u8>, u16); 4] = [
         (
             "invalid UTF-8",

@@ -4,13 +4,22 @@
 //! shutdown closes every socket with a close frame.
 
 use futures_util::SinkExt;
+use retroloc_proto::wire::{ClientMessage, Detections, Role};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 
 use crate::support::*;
 
-fn detections_msg(i: usize, seq: u64) -> Value {
-    json!({"type": "detections", "seq": seq, "capture_ms": 1_000_000 + 67 * i as u64, "detections": detect(&pair(i))})
+fn detections(i: usize, seq: u64) -> Detections {
+    Detections {
+        seq: Some(seq),
+        capture_ms: Some(1_000_000 + 67 * i as u64),
+        detections: detect(&pair(i)),
+    }
+}
+
+fn detections_msg(i: usize, seq: u64) -> ClientMessage {
+    ClientMessage::Detections(detections(i, seq))
 }
 
 #[track_caller]
@@ -40,7 +49,7 @@ async fn stream_detections_follow_feed_and_map_push() {
     .await;
     let mut s = session(srv.addr, &a.submit, "alice").await;
     for i in 0..4 {
-        send_json(&mut s, detections_msg(i, i as u64)).await;
+        send(&mut s, &detections_msg(i, i as u64)).await;
         let fix = next_of(&mut s, "fix").await;
         assert_eq!(fix["seq"], i as u64);
         assert_eq!(fix["map_version"], 1);
@@ -63,7 +72,7 @@ async fn stream_detections_follow_feed_and_map_push() {
     assert_eq!(status, 201);
     let m = next_of(&mut s, "map").await;
     assert_eq!(m["version"], 2);
-    send_json(&mut s, detections_msg(4, 4)).await;
+    send(&mut s, &detections_msg(4, 4)).await;
     let fix = next_of(&mut s, "fix").await;
     assert_eq!(fix["map_version"], 2);
     check_fix(&fix, 4);
@@ -90,12 +99,12 @@ async fn stream_frame_pairs() {
     let mut s = session(srv.addr, &a.submit, "bob").await;
     for i in 0..2 {
         let p = pair(i);
-        let msg = retroloc_server::frames::PairMessage {
+        let msg = retroloc_proto::wire::PairMessage {
             capture_ms: 1_000_000 + 67 * i as u64,
             seq: 100 + i as u64,
             width: p.width,
             height: p.height,
-            encoding: retroloc_server::frames::Encoding::Raw,
+            encoding: retroloc_proto::wire::Encoding::Raw,
             on: p.on.clone(),
             off: p.off.clone(),
         };
@@ -114,11 +123,13 @@ async fn newest_observation_wins_and_drops_are_counted() {
     let a = setup(&st).await;
     let srv = serve(&st).await;
     let mut s = session(srv.addr, &a.submit, "carol").await;
-    let msg = detections_msg(0, 0);
+    let msg = detections(0, 0);
     for seq in 0..20u64 {
-        let mut m = msg.clone();
-        m["seq"] = json!(seq);
-        send_json(&mut s, m).await;
+        let m = ClientMessage::Detections(Detections {
+            seq: Some(seq),
+            ..msg.clone()
+        });
+        send(&mut s, &m).await;
     }
     let mut answered = 0;
     loop {
@@ -144,10 +155,10 @@ async fn bad_messages_close_only_their_session() {
         "POST",
         "/v1/buildings",
         Some(ADMIN),
-        Some(json!({"id": "other"}).to_string()),
+        Some(create_building("other")),
     )
     .await;
-    let other_submit = token(&st, "other", "submit").await;
+    let other_submit = token(&st, "other", Role::Submit).await;
     let srv = serve(&st).await;
     let mut good = session(srv.addr, &a.submit, "good").await;
 
@@ -167,13 +178,17 @@ async fn bad_messages_close_only_their_session() {
     assert!(reason.contains("RLP1"), "{reason}");
 
     let mut bad = session(srv.addr, &a.submit, "fields").await;
-    send_json(&mut bad, json!({"type": "detections", "detections": [{"id": 3, "grid": 4, "corners_px": [[0, 0]], "score": 1}]})).await;
+    send_text(
+        &mut bad,
+        r#"{"type": "detections", "detections": [{"id": 3, "grid": 4, "corners_px": [[0, 0]], "score": 1}]}"#,
+    )
+    .await;
     let (code, reason, _) = closed(&mut bad).await;
     assert_eq!(code, 1007);
     assert!(reason.contains("detections[0].corners_px"), "{reason}");
 
     let mut bad = ws(srv.addr, "/v1/session", &a.submit).await;
-    send_json(&mut bad, detections_msg(0, 0)).await;
+    send(&mut bad, &detections_msg(0, 0)).await;
     let (code, reason, _) = closed(&mut bad).await;
     assert_eq!(
         (code, reason.as_str()),
@@ -181,27 +196,19 @@ async fn bad_messages_close_only_their_session() {
     );
 
     let mut bad = ws(srv.addr, "/v1/session", &other_submit).await;
-    send_json(
-        &mut bad,
-        json!({"type": "hello", "building": BUILDING, "user": "x", "camera": camera_json()}),
-    )
-    .await;
+    send(&mut bad, &hello("x")).await;
     let (code, reason, _) = closed(&mut bad).await;
     assert_eq!(code, 1008);
     assert!(reason.contains("another building"), "{reason}");
 
     let mut bad = ws(srv.addr, "/v1/session", &a.read).await;
-    send_json(
-        &mut bad,
-        json!({"type": "hello", "building": BUILDING, "user": "x", "camera": camera_json()}),
-    )
-    .await;
+    send(&mut bad, &hello("x")).await;
     let (code, reason, _) = closed(&mut bad).await;
     assert_eq!(code, 1008);
     assert!(reason.contains("\"submit\" token"), "{reason}");
 
     // The good session never noticed.
-    send_json(&mut good, detections_msg(0, 1)).await;
+    send(&mut good, &detections_msg(0, 1)).await;
     check_fix(&next_of(&mut good, "fix").await, 0);
 }
 
@@ -217,9 +224,14 @@ async fn rate_cap_closes_the_flooding_connection() {
     let a = setup(&st).await;
     let srv = serve(&st).await;
     let mut s = session(srv.addr, &a.submit, "flood").await;
-    let m = json!({"type": "detections", "detections": []});
+    let m = ClientMessage::Detections(Detections {
+        seq: None,
+        capture_ms: None,
+        detections: vec![],
+    })
+    .to_text();
     for _ in 0..30 {
-        if s.send(Message::Text(m.to_string().into())).await.is_err() {
+        if s.send(Message::Text(m.clone().into())).await.is_err() {
             break;
         }
     }
@@ -265,7 +277,7 @@ async fn server_sent_events_carry_fixes() {
         seen.push_str(&String::from_utf8_lossy(&buf[..n]));
     }
     let mut s = session(srv.addr, &a.submit, "sse-user").await;
-    send_json(&mut s, detections_msg(0, 9)).await;
+    send(&mut s, &detections_msg(0, 9)).await;
     next_of(&mut s, "fix").await;
     while !seen.contains("event: fix") {
         let n = tokio::time::timeout(std::time::Duration::from_secs(10), tcp.read(&mut buf))

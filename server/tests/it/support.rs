@@ -8,11 +8,12 @@ use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use futures_util::{SinkExt, StreamExt};
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
+use retroloc_proto::wire::{ClientMessage, CreateBuilding, CreateToken, Hello, Role};
 use retroloc_proto::{CameraFile, DetectionRecord, MapFile};
 use retroloc_server::store::SqliteStore;
 use retroloc_server::{AppState, Config};
 use retroloc_sim::{RenderedPair, Scene};
-use serde_json::{Value, json};
+use serde_json::Value;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio_tungstenite::tungstenite::Message;
@@ -32,8 +33,36 @@ pub fn map_json() -> String {
     serde_json::to_string(&MapFile::from_map(&scene().map)).unwrap()
 }
 
-pub fn camera_json() -> Value {
-    serde_json::to_value(CameraFile::from_model(&scene().camera)).unwrap()
+/// The paper scene's camera.
+pub fn camera() -> CameraFile {
+    CameraFile::from_model(&scene().camera)
+}
+
+/// The paper scene's camera as a `camera.json` text.
+pub fn camera_json() -> String {
+    to_json(&camera())
+}
+
+/// A body or message of the wire as JSON text.
+pub fn to_json(value: &impl serde::Serialize) -> String {
+    serde_json::to_string(value).unwrap()
+}
+
+/// The hello of `user` to [`BUILDING`] with the paper camera.
+pub fn hello(user: &str) -> ClientMessage {
+    ClientMessage::Hello(Hello {
+        building: BUILDING.into(),
+        user: user.into(),
+        camera: Some(camera()),
+    })
+}
+
+/// The body that creates the building `id` (without a name).
+pub fn create_building(id: &str) -> String {
+    to_json(&CreateBuilding {
+        id: id.into(),
+        name: String::new(),
+    })
 }
 
 /// Rendered pairs of the paper walk, cached across tests.
@@ -118,13 +147,21 @@ pub struct Setup {
     pub read: String,
 }
 
-pub async fn token(state: &AppState, building: &str, role: &str) -> String {
+/// The body that creates a token of `role` (without a label).
+pub fn create_token(role: Role) -> String {
+    to_json(&CreateToken {
+        role,
+        label: String::new(),
+    })
+}
+
+pub async fn token(state: &AppState, building: &str, role: Role) -> String {
     let (s, v) = call(
         state,
         "POST",
         &format!("/v1/buildings/{building}/tokens"),
         Some(ADMIN),
-        Some(json!({"role": role}).to_string()),
+        Some(create_token(role)),
     )
     .await;
     assert_eq!(s, StatusCode::CREATED, "{v}");
@@ -137,7 +174,10 @@ pub async fn setup(state: &AppState) -> Setup {
         "POST",
         "/v1/buildings",
         Some(ADMIN),
-        Some(json!({"id": BUILDING, "name": "Paper"}).to_string()),
+        Some(to_json(&CreateBuilding {
+            id: BUILDING.into(),
+            name: "Paper".into(),
+        })),
     )
     .await;
     assert_eq!(s, StatusCode::CREATED, "{v}");
@@ -151,8 +191,8 @@ pub async fn setup(state: &AppState) -> Setup {
     .await;
     assert_eq!(s, StatusCode::CREATED, "{v}");
     Setup {
-        submit: token(state, BUILDING, "submit").await,
-        read: token(state, BUILDING, "read").await,
+        submit: token(state, BUILDING, Role::Submit).await,
+        read: token(state, BUILDING, Role::Read).await,
     }
 }
 
@@ -196,8 +236,14 @@ pub async fn ws(addr: SocketAddr, path: &str, token: &str) -> Ws {
     ws
 }
 
-pub async fn send_json(ws: &mut Ws, v: Value) {
-    ws.send(Message::Text(v.to_string().into())).await.unwrap();
+/// Sends a client message.
+pub async fn send(ws: &mut Ws, m: &ClientMessage) {
+    send_text(ws, m.to_text()).await;
+}
+
+/// Sends a text frame as is (for messages the types cannot write).
+pub async fn send_text(ws: &mut Ws, text: impl Into<String>) {
+    ws.send(Message::Text(text.into().into())).await.unwrap();
 }
 
 /// What the server sent next: a JSON message, or the close frame.
@@ -250,11 +296,7 @@ pub async fn closed(ws: &mut Ws) -> (u16, String, Vec<Value>) {
 /// A session with hello done.
 pub async fn session(addr: SocketAddr, token: &str, user: &str) -> Ws {
     let mut s = ws(addr, "/v1/session", token).await;
-    send_json(
-        &mut s,
-        json!({"type": "hello", "building": BUILDING, "user": user, "camera": camera_json()}),
-    )
-    .await;
+    send(&mut s, &hello(user)).await;
     let w = next_of(&mut s, "welcome").await;
     assert_eq!(w["user"], user);
     s

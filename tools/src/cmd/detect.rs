@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use retroloc_core::Detection;
 use retroloc_core::detect::{DetectOutput, Detector, DetectorConfig, GrayFrame};
-use retroloc_core::locate::locate_pair;
+use retroloc_core::locate::{LocateOptions, locate_pair};
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::detections::RejectedRecord;
 use retroloc_proto::{DetectionRecord, DetectionsLine};
@@ -148,9 +148,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
                     camera,
                     &on,
                     &off,
-                    None,
-                    None,
-                    true,
+                    &LocateOptions::ALONE,
                 )?
                 .detections
             }

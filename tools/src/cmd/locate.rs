@@ -9,14 +9,16 @@ use std::time::Instant;
 use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::Isometry3;
 use retroloc_core::BuildingMap;
-use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
-use retroloc_core::locate::locate_pair;
+use retroloc_core::detect::GrayFrame;
+use retroloc_core::locator::{Locator, LocatorConfig};
 use retroloc_core::map::wxyz_from_rotation;
-use retroloc_core::pose::{DroppedMarker, Fix, NoFix, Solver, SolverConfig};
+use retroloc_core::pose::{DroppedMarker, Fix, NoFix, SolverConfig};
 use retroloc_core::smooth::{MeasuredPosition, SmootherConfig, TrackedPair, smooth_recording};
-use retroloc_core::track::{FixUse, TrackState, Tracker, TrackerConfig};
+use retroloc_core::track::{FixUse, TrackState, TrackerConfig};
 use retroloc_proto::LocateLine;
-use retroloc_proto::figures::round_decimals;
+use retroloc_proto::figures::{
+    LINE_QUATERNION_DECIMALS, METRE_DECIMALS, PIXEL_DECIMALS, round_decimals,
+};
 use retroloc_proto::locate::DroppedLine;
 use retroloc_tools::files::{read_camera, read_map, read_truth};
 use retroloc_tools::locate_eval::LocateScore;
@@ -132,15 +134,17 @@ fn pose_line(
         frame: stem.to_string(),
         floor: floor.map(|f| f.id.clone()),
         position_m: Some([
-            round_decimals(t.x, 6),
-            round_decimals(t.y, 6),
-            round_decimals(t.z, 6),
+            round_decimals(t.x, METRE_DECIMALS),
+            round_decimals(t.y, METRE_DECIMALS),
+            round_decimals(t.z, METRE_DECIMALS),
         ]),
-        rotation_wxyz: Some(wxyz_from_rotation(&pose.rotation).map(|v| round_decimals(v, 8))),
+        rotation_wxyz: Some(
+            wxyz_from_rotation(&pose.rotation).map(|v| round_decimals(v, LINE_QUATERNION_DECIMALS)),
+        ),
         markers: Vec::new(),
         rms_px: None,
         reason: None,
-        accuracy_m: Some(round_decimals(accuracy_m, 6)),
+        accuracy_m: Some(round_decimals(accuracy_m, METRE_DECIMALS)),
         zones: floor.map_or_else(Vec::new, |f| {
             f.zones
                 .iter()
@@ -158,7 +162,7 @@ fn pose_line(
 fn fix_line(map: &BuildingMap, stem: &str, fix: &Fix) -> LocateLine {
     LocateLine {
         markers: fix.markers.clone(),
-        rms_px: Some(round_decimals(fix.corner_rms_px, 3)),
+        rms_px: Some(round_decimals(fix.corner_rms_px, PIXEL_DECIMALS)),
         dropped: dropped_lines(&fix.dropped),
         ..pose_line(
             map,
@@ -219,7 +223,7 @@ fn tracked_line(
     match (fix, s.fix_use) {
         (Ok(f), FixUse::Started | FixUse::Accepted { .. }) => {
             line.markers = f.markers.clone();
-            line.rms_px = Some(round_decimals(f.corner_rms_px, 3));
+            line.rms_px = Some(round_decimals(f.corner_rms_px, PIXEL_DECIMALS));
             line.dropped = dropped_lines(&f.dropped);
         }
         (Ok(f), _) => {
@@ -340,15 +344,16 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     let camera = super::with_gamma_flag(read_camera(&args.camera)?, gamma)?;
     let pairs = list_pairs(&args.dir)?;
     let times = pair_times(&pairs, args.rate_hz);
-    let mut detector = Detector::new(DetectorConfig::default());
-    detector.set_camera(Some(&camera));
-    detector.set_map(&map);
-    let mut solver = Solver::new(SolverConfig {
-        placement_sigma_m: args.placement_sigma_mm / 1000.0,
-        focal_sigma_rel: args.focal_sigma_pct / 100.0,
-        ..SolverConfig::default()
+    let mut locator = Locator::new(&LocatorConfig {
+        solver: SolverConfig {
+            placement_sigma_m: args.placement_sigma_mm / 1000.0,
+            focal_sigma_rel: args.focal_sigma_pct / 100.0,
+            ..SolverConfig::default()
+        },
+        tracker: (args.track || args.smooth).then(TrackerConfig::default),
+        no_guided: args.no_guided,
+        ..LocatorConfig::default()
     });
-    let mut tracker = (args.track || args.smooth).then(|| Tracker::new(TrackerConfig::default()));
     // With --smooth the lines wait for the whole folder.
     let mut recorded: Vec<Recorded> = Vec::new();
     let mut score = LocateScore::default();
@@ -365,28 +370,16 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             GrayFrame::packed(&pair.on, w, h).with_context(|| format!("{}", p.on.display()))?;
         let off =
             GrayFrame::packed(&pair.off, w, h).with_context(|| format!("{}", p.off.display()))?;
-        let prior = tracker.as_ref().and_then(|t| t.predict(t_s));
-        let fix = locate_pair(
-            &mut detector,
-            &mut solver,
-            &map,
-            &camera,
-            &on,
-            &off,
-            prior.as_ref(),
-            None,
-            !args.no_guided,
-        )
-        .with_context(|| format!("{}", p.on.display()))?
-        .fix;
-        let (line, state) = match tracker.as_mut() {
-            None => match &fix {
-                Ok(fix) => (fix_line(&map, &p.stem, fix), None),
-                Err(why) => (no_fix_line(&p.stem, why), None),
-            },
-            Some(tracker) => {
-                let state = tracker.update(t_s, fix.as_ref().ok());
-                (tracked_line(&map, &p.stem, &fix, state.as_ref()), state)
+        let located = locator
+            .locate_pair(&map, &camera, t_s, &on, &off)
+            .with_context(|| format!("{}", p.on.display()))?;
+        let (fix, state) = (located.fix, located.track);
+        let line = if locator.is_tracking() {
+            tracked_line(&map, &p.stem, &fix, state.as_ref())
+        } else {
+            match &fix {
+                Ok(fix) => fix_line(&map, &p.stem, fix),
+                Err(why) => no_fix_line(&p.stem, why),
             }
         };
         fixes += usize::from(line.position_m.is_some() && !line.coasted);
