@@ -20,6 +20,7 @@ use retroloc_proto::wire::FixOut;
 use crate::capture::{CalibrateError, CalibrateOptions, CaptureLoop, LedTiming, calibrate};
 use crate::hw::{Camera, HwError, Led, LedCommand, LedMode, SerialLed, SerialLedOptions};
 use crate::stream::print::human_fix;
+use crate::stream::local::{LocalTarget, run_local};
 use crate::stream::wearable::{CaptureReport, RunError, run_wearable};
 use crate::stream::{ObservationBuilder, SendMode, SessionConfig, SessionEvent, SessionSummary};
 
@@ -63,6 +64,9 @@ pub enum AppError {
     /// The LED timing could not be measured.
     #[error(transparent)]
     Calibrate(#[from] CalibrateError),
+    /// `--local` without `--map`.
+    #[error("--local needs --map (the building's map.json)")]
+    LocalNeedsMap,
     /// `--settle` is neither `auto` nor a number.
     #[error("--settle {0:?}: give `auto` or a number of frames")]
     Settle(String),
@@ -81,9 +85,9 @@ pub struct WearableArgs {
     /// The server (`http://host:port`, `ws://host:port`).
     #[arg(long, env = "RETROLOC_SERVER", default_value = "http://127.0.0.1:8700")]
     pub server: String,
-    /// A `submit` token of the building.
-    #[arg(long, env = "RETROLOC_TOKEN", hide_env_values = true)]
-    pub token: String,
+    /// A `submit` token of the building (not needed with `--local`).
+    #[arg(long, env = "RETROLOC_TOKEN", hide_env_values = true, required_unless_present = "local")]
+    pub token: Option<String>,
     /// The building's ID.
     #[arg(long)]
     pub building: String,
@@ -105,9 +109,13 @@ pub struct WearableArgs {
     #[arg(long)]
     pub camera: Option<PathBuf>,
     /// The building's map.json: the detector then reports only its IDs
-    /// (detections mode).
-    #[arg(long)]
+    /// (detections mode); required with `--local`.
+    #[arg(long, required_if_eq("local", "true"))]
     pub map: Option<PathBuf>,
+    /// Locate on the wearable itself with the tracked locator and the map,
+    /// without a server: print the fixes as a session would get them.
+    #[arg(long)]
+    pub local: bool,
     /// LED timing: `auto` measures it at start (and again if the sync is
     /// lost), or the number of settle frames to discard after each switch.
     #[arg(long, default_value = "auto")]
@@ -173,7 +181,7 @@ pub fn run(args: &WearableArgs, out: &mut dyn Write) -> Result<()> {
 pub fn session_config(args: &WearableArgs, camera: &CameraModel) -> SessionConfig {
     SessionConfig {
         server: args.server.clone(),
-        token: args.token.clone(),
+        token: args.token.clone().unwrap_or_default(),
         building: args.building.clone(),
         user: args.user.clone(),
         camera: Some(CameraFile::from_model(camera)),
@@ -355,12 +363,42 @@ async fn stream_devices<C: Camera + 'static, L: Led + 'static>(
             None,
         )
     };
-    let capture_loop = CaptureLoop::new(camera, led, timing, calibration.as_ref());
-    let builder = ObservationBuilder::new(args.mode, camera_model, map);
+    let mut capture_loop = CaptureLoop::new(camera, led, timing, calibration.as_ref());
     let recalibrate: crate::stream::wearable::Recalibrate<C, L> =
         Box::new(move |camera: &mut C, led: &mut L| calibrate(camera, led, &options, None, None));
-    let session = session_config(args, camera_model);
     let json = args.json;
+    if args.local {
+        let map = map.ok_or(AppError::LocalNeedsMap)?;
+        let target = LocalTarget {
+            user: &args.user,
+            map,
+            camera: camera_model,
+        };
+        let mut fixes = 0u64;
+        let report = run_local(
+            &mut capture_loop,
+            target,
+            &stop,
+            duration,
+            Some(recalibrate),
+            |fix| {
+                fixes += u64::from(fix.position_m.is_some());
+                print_fix(out, json, fix, "");
+            },
+        )
+        .map_err(RunError::from)?;
+        print_summary(
+            &report,
+            &SessionSummary {
+                sent: report.stats.pairs,
+                fixes,
+                connections: 0,
+            },
+        );
+        return Ok(());
+    }
+    let builder = ObservationBuilder::new(args.mode, camera_model, map);
+    let session = session_config(args, camera_model);
     let (report, summary) = run_wearable(
         capture_loop,
         builder,

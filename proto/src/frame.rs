@@ -66,6 +66,14 @@ pub fn encode_png(
     use image::ImageEncoder;
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     out.clear();
+    // The encoder asserts the length (a panic): check it first.
+    let expected = u64::from(width) * u64::from(height);
+    if pixels.len() as u64 != expected {
+        return Err(EncodeError(format!(
+            "{} bytes are not a {width}x{height} gray frame ({expected} bytes)",
+            pixels.len()
+        )));
+    }
     PngEncoder::new_with_quality(&mut *out, CompressionType::Fast, FilterType::Sub)
         .write_image(pixels, width, height, image::ExtendedColorType::L8)
         .map_err(|e| EncodeError(e.to_string()))

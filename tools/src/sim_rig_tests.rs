@@ -145,3 +145,43 @@ fn a_wrong_timing_is_caught_by_the_brightness_check() {
     assert_eq!(stats.pairs, 0, "{stats:?}");
     assert!(stats.mislabeled >= 15, "{stats:?}");
 }
+
+/// The wearable's local mode on the simulated rig: the tracked locator
+/// gives a tracked fix for the pairs of the walk, numbered in order, with
+/// no server.
+#[test]
+fn local_mode_locates_the_walk_on_the_wearable() {
+    use retroloc_client::stream::local::{LocalTarget, run_local};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let c = calibrated(4.0);
+    let (camera, led) = rig(4.0);
+    let mut capture = CaptureLoop::new(camera, led, c.timing, Some(&c));
+    let scene = scene();
+    let target = LocalTarget {
+        user: "wearer",
+        map: &scene.map,
+        camera: &scene.camera,
+    };
+    let stop = AtomicBool::new(false);
+    let mut fixes = Vec::new();
+    let report = run_local(&mut capture, target, &stop, None, None, |fix| {
+        fixes.push(fix.clone());
+        if fixes.len() == 30 {
+            stop.store(true, Ordering::Relaxed);
+        }
+    })
+    .expect("local run");
+    assert_eq!(report.stats.pairs, 30, "{report:?}");
+    assert_eq!(report.build_errors, 0);
+    let seqs: Vec<u64> = fixes.iter().filter_map(|f| f.seq).collect();
+    assert_eq!(seqs, (1..=30).collect::<Vec<u64>>());
+    let located: Vec<_> = fixes.iter().filter(|f| f.position_m.is_some()).collect();
+    assert!(located.len() >= 27, "{} of 30 located", located.len());
+    for f in located {
+        assert!(f.tracked && f.building == scene.map.building, "{f:?}");
+        assert_eq!(f.user.as_deref(), Some("wearer"));
+        let p = f.position_m.expect("position");
+        // The paper walk is under the ceiling, 1.4 to 1.7 m up.
+        assert!((1.0..2.0).contains(&p[2]), "{p:?}");
+    }
+}

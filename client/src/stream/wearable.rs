@@ -5,7 +5,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use crate::capture::{CalibrateError, Calibration, CaptureError, CaptureLoop, CaptureStats};
+use crate::capture::{
+    CalibrateError, Calibration, CaptureError, CaptureLoop, CaptureStats, PairRef,
+};
 use crate::hw::{Camera, Led};
 use crate::stream::observe::{ObservationBuilder, ObserveError, Outgoing};
 use crate::stream::session::Outbox;
@@ -45,19 +47,17 @@ pub enum WearableError {
 pub type Recalibrate<C, L> =
     Box<dyn FnMut(&mut C, &mut L) -> Result<Calibration, CalibrateError> + Send>;
 
-/// Captures pairs until `stop` is set or `duration` has passed, building
-/// each pair's observation and putting it in `outbox` (newest wins);
-/// `on_observation` sees each one first. A lost LED sync is recalibrated
-/// with `recalibrate` if given, else ends the run. The outbox is closed at
-/// the end.
-pub fn capture<C: Camera, L: Led>(
-    mut capture: CaptureLoop<C, L>,
-    mut builder: ObservationBuilder,
-    outbox: &Outbox,
+/// Captures pairs until `stop` is set or `duration` has passed, handing
+/// each to `on_pair`, which says whether it could use it (a `false` is
+/// counted in [`CaptureReport::build_errors`]). A lost LED sync is
+/// recalibrated with `recalibrate` if given, else ends the run. The LEDs
+/// are switched off at the end.
+pub fn drive<C: Camera, L: Led>(
+    capture: &mut CaptureLoop<C, L>,
     stop: &AtomicBool,
     duration: Option<Duration>,
     mut recalibrate: Option<Recalibrate<C, L>>,
-    mut on_observation: impl FnMut(&Outgoing),
+    mut on_pair: impl FnMut(&PairRef<'_>) -> bool,
 ) -> Result<CaptureReport, WearableError> {
     let started = Instant::now();
     let mut recalibrations = 0;
@@ -67,13 +67,11 @@ pub fn capture<C: Camera, L: Led>(
             break Ok(());
         }
         match capture.next_pair() {
-            Ok(pair) => match builder.build(&pair) {
-                Ok(observation) => {
-                    on_observation(&observation);
-                    outbox.put(observation);
+            Ok(pair) => {
+                if !on_pair(&pair) {
+                    build_errors += 1;
                 }
-                Err(ObserveError::Detect(_) | ObserveError::Png(_)) => build_errors += 1,
-            },
+            }
             Err(CaptureError::LostSync(n)) => match recalibrate.as_mut() {
                 Some(recalibrate) => {
                     let (camera, led) = capture.devices();
@@ -91,13 +89,44 @@ pub fn capture<C: Camera, L: Led>(
         }
     };
     let _ = capture.led_off();
-    outbox.close();
     result.map(|()| CaptureReport {
         stats: capture.stats().clone(),
         elapsed: started.elapsed(),
         recalibrations,
         build_errors,
     })
+}
+
+/// Captures pairs until `stop` is set or `duration` has passed, building
+/// each pair's observation and putting it in `outbox` (newest wins);
+/// `on_observation` sees each one first. A lost LED sync is recalibrated
+/// with `recalibrate` if given, else ends the run. The outbox is closed at
+/// the end.
+pub fn capture<C: Camera, L: Led>(
+    mut capture: CaptureLoop<C, L>,
+    mut builder: ObservationBuilder,
+    outbox: &Outbox,
+    stop: &AtomicBool,
+    duration: Option<Duration>,
+    recalibrate: Option<Recalibrate<C, L>>,
+    mut on_observation: impl FnMut(&Outgoing),
+) -> Result<CaptureReport, WearableError> {
+    let report = drive(
+        &mut capture,
+        stop,
+        duration,
+        recalibrate,
+        |pair| match builder.build(pair) {
+            Ok(observation) => {
+                on_observation(&observation);
+                outbox.put(observation);
+                true
+            }
+            Err(ObserveError::Detect(_) | ObserveError::Png(_)) => false,
+        },
+    );
+    outbox.close();
+    report
 }
 
 /// Runs [`capture`] on a new thread.

@@ -15,7 +15,8 @@
 //! - [`fix`]: what a solve returns ([`Fix`]) or why it could not ([`NoFix`]);
 //! - [`solver`]: the [`Solver`] that runs them, resolves the floor and the
 //!   zones;
-//! - [`testing`]: synthetic scenes for tests and benchmarks.
+//! - `testing` (with the `testing` feature, and in the crate's own tests):
+//!   synthetic scenes for tests, benchmarks and load generators.
 
 mod consensus;
 mod covariance;
@@ -25,6 +26,7 @@ mod lm;
 mod project;
 pub mod single;
 pub mod solver;
+#[cfg(any(test, feature = "testing"))]
 pub mod testing;
 
 pub use fix::{Ambiguity, DropReason, DroppedMarker, Fix, FloorCount, NoFix, PoseCandidate};

@@ -141,5 +141,11 @@ async fn a_fast_producer_is_paced_under_the_servers_limit() {
     // 9 a second for 2.5 s, and the first at once.
     assert!((15..=27).contains(&summary.sent), "{summary:?}");
     assert_eq!(summary.fixes, summary.sent, "{summary:?}");
-    assert!(outbox.replaced() > 1000, "the producer outran the session");
+    // The producer offered many times what was sent (the newest won), at
+    // whatever pace a busy host lets a 1 ms sleep run.
+    assert!(
+        outbox.replaced() > 3 * summary.sent,
+        "the producer did not outrun the session: {} replaced, {summary:?}",
+        outbox.replaced()
+    );
 }
