@@ -19,8 +19,8 @@ use retroloc_proto::wire::FixOut;
 
 use crate::capture::{CalibrateError, CalibrateOptions, CaptureLoop, LedTiming, calibrate};
 use crate::hw::{Camera, HwError, Led, LedCommand, LedMode, SerialLed, SerialLedOptions};
-use crate::stream::print::human_fix;
 use crate::stream::local::{LocalTarget, run_local};
+use crate::stream::print::human_fix;
 use crate::stream::wearable::{CaptureReport, RunError, run_wearable};
 use crate::stream::{ObservationBuilder, SendMode, SessionConfig, SessionEvent, SessionSummary};
 
@@ -86,11 +86,16 @@ pub struct WearableArgs {
     #[arg(long, env = "RETROLOC_SERVER", default_value = "http://127.0.0.1:8700")]
     pub server: String,
     /// A `submit` token of the building (not needed with `--local`).
-    #[arg(long, env = "RETROLOC_TOKEN", hide_env_values = true, required_unless_present = "local")]
+    #[arg(
+        long,
+        env = "RETROLOC_TOKEN",
+        hide_env_values = true,
+        required_unless_present = "local"
+    )]
     pub token: Option<String>,
-    /// The building's ID.
-    #[arg(long)]
-    pub building: String,
+    /// The building's ID (with `--local`, the map's).
+    #[arg(long, required_unless_present = "local")]
+    pub building: Option<String>,
     /// The wearer's user name.
     #[arg(long, default_value = "wearer")]
     pub user: String,
@@ -182,7 +187,7 @@ pub fn session_config(args: &WearableArgs, camera: &CameraModel) -> SessionConfi
     SessionConfig {
         server: args.server.clone(),
         token: args.token.clone().unwrap_or_default(),
-        building: args.building.clone(),
+        building: args.building.clone().unwrap_or_default(),
         user: args.user.clone(),
         camera: Some(CameraFile::from_model(camera)),
     }

@@ -90,13 +90,17 @@ pub fn run_local<C: Camera, L: Led>(
     mut on_fix: impl FnMut(&FixOut),
 ) -> Result<CaptureReport, WearableError> {
     let mut local = LocalLocator::new(target);
-    drive(capture_loop, stop, duration, recalibrate, |pair| {
-        match local.locate(pair) {
+    drive(
+        capture_loop,
+        stop,
+        duration,
+        recalibrate,
+        |pair| match local.locate(pair) {
             Some(fix) => {
                 on_fix(&fix);
                 true
             }
             None => false,
-        }
-    })
+        },
+    )
 }
