@@ -1061,14 +1061,7 @@ impl super::Detector {
         off: &super::GrayFrame<'_>,
         predictions: &[Prediction],
     ) -> crate::error::Result<Vec<crate::detection::Detection>> {
-        let (w, h) = (on.width(), on.height());
-        if (off.width(), off.height()) != (w, h) {
-            return Err(crate::error::Error::InvalidFrame(format!(
-                "LED-on frame is {w}x{h} but LED-off frame is {}x{}",
-                off.width(),
-                off.height()
-            )));
-        }
+        let (w, h) = super::pair_size(on, off)?;
         let lut = self.lut;
         let img = LinearDiff::new(*on, *off, &lut);
         let params = GuidedParams {
@@ -1105,22 +1098,15 @@ impl super::Detector {
                     score: (fit.sigmas / (2.0 * params.min_sigmas.max(1.0))).min(1.0),
                     guided: true,
                 }),
-                Err(reason) => {
-                    if self.config.debug {
-                        let c = &pred.corners_px;
-                        let px = |v: f64| v.clamp(0.0, f64::from(u16::MAX)) as u16;
-                        let (xs, ys) = (c.map(|p| p.x), c.map(|p| p.y));
-                        let lo = |v: [f64; 4]| px(v.into_iter().fold(f64::MAX, f64::min));
-                        let hi = |v: [f64; 4]| px(v.into_iter().fold(f64::MIN, f64::max));
-                        self.output.rejected.push(super::Rejection {
-                            bbox: [lo(xs), lo(ys), hi(xs), hi(ys)],
-                            quad_px: Some(*c),
-                            reason: super::RejectReason::Guided {
-                                id: pred.id,
-                                why: reason,
-                            },
-                        });
-                    }
+                Err(why) => {
+                    let c = &pred.corners_px;
+                    let px = |v: f64| v.clamp(0.0, f64::from(u16::MAX)) as u16;
+                    let (xs, ys) = (c.map(|p| p.x), c.map(|p| p.y));
+                    let lo = |v: [f64; 4]| px(v.into_iter().fold(f64::MAX, f64::min));
+                    let hi = |v: [f64; 4]| px(v.into_iter().fold(f64::MIN, f64::max));
+                    let bbox = [lo(xs), lo(ys), hi(xs), hi(ys)];
+                    let reason = super::RejectReason::Guided { id: pred.id, why };
+                    self.reject(bbox, Some(*c), reason);
                 }
             }
         }

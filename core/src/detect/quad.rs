@@ -12,6 +12,17 @@ fn cross(o: Point2<f64>, a: Point2<f64>, b: Point2<f64>) -> f64 {
     (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
 }
 
+/// The quad stage's scratch, reused across candidates: the hull's working
+/// points, and the hull itself (in full-resolution pixels once the stage
+/// has scaled it: the edge stage's corner retry reads it again).
+#[derive(Debug, Default)]
+pub struct QuadScratch {
+    /// The working points of [`hull`].
+    pub hull: HullScratch,
+    /// The last candidate's convex hull.
+    pub outline: Vec<Point2<f64>>,
+}
+
 /// Scratch of [`hull`]: its points in doubled integer coordinates (the
 /// pixel-boundary points are half-integers, so doubled they are exact
 /// integers and every cross product is exact in `i64`).

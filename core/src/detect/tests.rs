@@ -7,6 +7,8 @@ use nalgebra::{Matrix3, Point2, Rotation3, Vector3};
 use proptest::prelude::*;
 
 use super::*;
+use crate::detection::Detection;
+use crate::marker::MarkerType;
 
 struct Shot {
     on: Vec<u8>,
@@ -700,8 +702,8 @@ fn first_shape_read(shot: &Shot, config: DetectorConfig) -> usize {
         .edges
         .refine(&quad, thickness, &img, &d.lens, &params)
         .unwrap();
-    let mut order = [0usize; MAX_SHAPES];
-    d.shape_order(&fit, thickness, &mut order);
+    let mut order = [0usize; read::MAX_SHAPES];
+    d.decode_stage().0.shape_order(&fit, thickness, &mut order);
     order[0]
 }
 
