@@ -27,9 +27,7 @@ mod linear;
 mod output;
 mod quad;
 mod read;
-// The only module that allows `unsafe`: SSE2 and AVX2 intrinsics, each load
-// bounded by its slice or by sizes checked first (see its docs).
-#[allow(unsafe_code)]
+// SIMD kernels by instruction set; its docs list every `unsafe` in the crate.
 mod simd;
 mod threshold;
 
