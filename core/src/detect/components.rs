@@ -65,6 +65,14 @@ impl ComponentScratch {
     /// (across, down or diagonally) join, so a faint ring the threshold
     /// broke into pieces stays one candidate; 0 is plain 8-connectivity.
     pub fn label(&mut self, runs: &[Run], row_start: &[u32], min_side: u32, gap: u16) {
+        self.join_runs(runs, row_start, gap);
+        self.root_stats(runs);
+        self.gather(min_side);
+    }
+
+    /// Union-find over the runs: each run joined with those of its own row
+    /// and of the rows above that lie within `gap` pixels of it.
+    fn join_runs(&mut self, runs: &[Run], row_start: &[u32], gap: u16) {
         let n = runs.len();
         self.parent.clear();
         self.parent.extend(0..n as u32);
@@ -100,8 +108,13 @@ impl ComponentScratch {
                 }
             }
         }
-        // Per root, in order of first appearance: pixel count and bounding
-        // box. Only the candidates large enough then gather their runs, so
+    }
+
+    /// Per root, in order of first appearance: pixel count and bounding
+    /// box (`stats`), and each run's slot in them (`run_slot`).
+    fn root_stats(&mut self, runs: &[Run]) {
+        let n = runs.len();
+        // Only the candidates large enough then gather their runs, so
         // the many specks of noise allocate nothing.
         self.slot.clear();
         self.slot.resize(n, u32::MAX);
@@ -132,6 +145,12 @@ impl ComponentScratch {
             bbox[2] = bbox[2].max(r.x1);
             bbox[3] = bbox[3].max(r.y);
         }
+    }
+
+    /// The components large enough (at least `min_side` pixels on both
+    /// sides), each with its runs, their run lists reused from the last
+    /// call's.
+    fn gather(&mut self, min_side: u32) {
         // Slot -> index of its component, or u32::MAX if too small.
         for mut c in self.components.drain(..) {
             c.runs.clear();

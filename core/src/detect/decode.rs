@@ -582,33 +582,77 @@ impl GridSampler<'_> {
         points: &mut ReadPoints,
         scratch: &mut ReadScratch,
     ) -> Result<GridRead, DecodeFailure> {
-        let ReadScratch {
-            gap_at,
-            gap_x: gx,
-            gap_y: gy,
-            gap_px,
-            gap_py,
-            gap_v,
-            right_of,
-            sorted: scratch,
-            cell_xm: cx_m,
-            cell_ym: cy_m,
-            cell_px: cell_x,
-            cell_py: cell_y,
-            cell_v,
-        } = scratch;
         let s = self.shape;
         let n = s.grid;
         let e = s.edge_m;
         let half = e / 2.0;
+        let (frame_level, plane) = self.frame_plane(params)?;
+        // Larger grids are refused when a shape is validated.
+        if n > MAX_GRID {
+            return Err(DecodeFailure::CornerRule);
+        }
+        self.sample_gaps(scratch, &mut points.right_gaps_px)?;
+        let gaps = scratch.gap_at.levels();
+        let sorted = &mut scratch.sorted[..gaps.len()];
+        sorted.copy_from_slice(gaps);
+        let gap_level = median(sorted);
+        let noise = (median_deviation(gaps, gap_level, &mut scratch.sorted) * 1.4826).max(0.5);
+        let contrast = frame_level - gap_level;
+        if contrast < params.min_contrast {
+            return Err(DecodeFailure::LowContrast);
+        }
+        // The band just outside the frame must be dark too.
+        let outside = self.sample_band(half + s.frame_m * 0.9);
+        self.sample_cells(scratch);
+        let ratio = self.cell_level_ratio(scratch, params.psf_sigma_px);
+        // Threshold and half-contrast at a marker point, from the plane.
+        let local = |x: f64, y: f64| {
+            let c = (plane.at(x / half, y / half) - gap_level).max(0.5 * contrast) * ratio;
+            (gap_level + 0.5 * c, 0.5 * f64::from(c))
+        };
+        // Inside, between the cells, a marker is as dark as the ceiling
+        // around it. An interior lit above its surroundings is something in
+        // front of it (a glowing hand, a brim) that hides its cells: they
+        // would read blank, a wrong ID.
+        if outside.len >= 8 {
+            let mut around = outside.levels;
+            let around = median(&mut around[..outside.len]);
+            if gap_level - around > 0.1 * contrast * ratio {
+                return Err(DecodeFailure::GapNotDark);
+            }
+        }
+        let mut margin: f64 = 1.0;
+        for (g, x, y) in scratch.gap_at.iter().chain(outside.iter()) {
+            let (threshold, half_contrast) = local(x, y);
+            if g >= threshold {
+                return Err(DecodeFailure::GapNotDark);
+            }
+            margin = margin.min(f64::from(threshold - g) / half_contrast);
+        }
+        let (sampled, margin) = self.read_cells(scratch, &mut points.centres_px, &local, margin)?;
+        let margin = margin.clamp(0.0, 1.0);
+        if margin < params.min_margin {
+            return Err(DecodeFailure::LowMargin);
+        }
+        Ok(GridRead {
+            sampled,
+            frame_level,
+            gap_level,
+            noise,
+            margin,
+        })
+    }
+
+    /// The frame's level (the median of its midline) and, with
+    /// [`DecodeParams::frame_plane`], its plane over the marker: LED
+    /// fall-off and vignetting tilt the brightness across a marker far off
+    /// axis, so every cell is judged against the frame beside it.
+    fn frame_plane(&self, params: &DecodeParams) -> Result<(f32, FramePlane), DecodeFailure> {
         let FrameSamples {
             levels: frame,
             at: frame_at,
             level: frame_level,
         } = self.frame_midline()?;
-        // LED fall-off and vignetting tilt the brightness across a marker
-        // far off axis: the frame's level as a plane over the marker, so
-        // every cell is judged against the frame beside it.
         let plane = if params.frame_plane {
             FramePlane::fit(&frame, &frame_at, frame_level)
         } else {
@@ -618,16 +662,34 @@ impl GridSampler<'_> {
                 c: 0.0,
             }
         };
-        // Gaps: midpoints between horizontally, vertically and diagonally
-        // adjacent cell centres.
+        Ok((frame_level, plane))
+    }
+
+    /// The gaps: midpoints between horizontally, vertically and diagonally
+    /// adjacent cell centres, in reading order (and, for a gap right of a
+    /// cell, that cell's index), mapped to pixels all at once, then
+    /// sampled into `scratch.gap_at`; the pixel position of the gap right
+    /// of each cell into `right_gaps_px`. Fails unless three quarters of
+    /// them read.
+    fn sample_gaps(
+        &self,
+        scratch: &mut ReadScratch,
+        right_gaps_px: &mut [Point2<f64>; CELLS],
+    ) -> Result<(), DecodeFailure> {
+        let ReadScratch {
+            gap_at,
+            gap_x: gx,
+            gap_y: gy,
+            gap_px,
+            gap_py,
+            gap_v,
+            right_of,
+            ..
+        } = scratch;
+        let s = self.shape;
+        let n = s.grid;
         let p = s.pitch_m();
-        // Larger grids are refused when a shape is validated.
-        if n > MAX_GRID {
-            return Err(DecodeFailure::CornerRule);
-        }
         gap_at.clear();
-        // The gap points in reading order (and, for a gap right of a cell,
-        // that cell's index), mapped to pixels all at once, then sampled.
         let mut expected = 0usize;
         for r in 0..n {
             for c in 0..n {
@@ -650,7 +712,6 @@ impl GridSampler<'_> {
         }
         let (px, py) = (gap_px, gap_py);
         self.pixels_of(&gx[..expected], &gy[..expected], px, py);
-        let right_gaps_px = &mut points.right_gaps_px;
         let sampled = &mut gap_v[..expected];
         self.img.sample_lanes(px, py, sampled);
         for i in 0..expected {
@@ -665,19 +726,16 @@ impl GridSampler<'_> {
         if gap_at.len == 0 || 4 * gap_at.len < 3 * expected {
             return Err(DecodeFailure::OutOfImage);
         }
-        let gaps = gap_at.levels();
-        let sorted = &mut scratch[..gaps.len()];
-        sorted.copy_from_slice(gaps);
-        let gap_level = median(sorted);
-        let noise = (median_deviation(gaps, gap_level, scratch) * 1.4826).max(0.5);
-        let contrast = frame_level - gap_level;
-        if contrast < params.min_contrast {
-            return Err(DecodeFailure::LowContrast);
-        }
-        // The band just outside the frame must be dark too.
+        Ok(())
+    }
+
+    /// The band of [`band_points`] at `out_m` from the centre, sampled
+    /// (the points outside the image or saturated left out).
+    fn sample_band(&self, out_m: f64) -> Samples<BAND> {
+        let e = self.shape.edge_m;
         let mut outside = Samples::<BAND>::new();
         let (mut bx, mut by) = ([0f64; BAND], [0f64; BAND]);
-        for (i, (x, y)) in band_points(e, half + s.frame_m * 0.9).enumerate() {
+        for (i, (x, y)) in band_points(e, out_m).enumerate() {
             (bx[i], by[i]) = (x, y);
         }
         let (mut px, mut py) = ([0f64; BAND], [0f64; BAND]);
@@ -689,12 +747,24 @@ impl GridSampler<'_> {
                 outside.push(v, bx[i], by[i]);
             }
         }
-        // A set cell's expected level: the frame's, scaled by how much more
-        // (or less) of its peak the blur takes from a square of the cell's
-        // apparent size than from a bar of the frame's apparent width.
-        // The cell centres, mapped all at once: the middle one gives the
-        // scale here, all of them are read below.
+        outside
+    }
+
+    /// The cell centres into `scratch`: marker metres, pixels, all mapped
+    /// at once, and sampled (read by [`Self::read_cells`]: a sample has no
+    /// side effect, the first cell outside the image still ends the read).
+    fn sample_cells(&self, scratch: &mut ReadScratch) {
+        let s = self.shape;
+        let n = s.grid;
         let cells = (n * n) as usize;
+        let ReadScratch {
+            cell_xm: cx_m,
+            cell_ym: cy_m,
+            cell_px: cell_x,
+            cell_py: cell_y,
+            cell_v,
+            ..
+        } = scratch;
         for r in 0..n {
             for c in 0..n {
                 let i = (r * n + c) as usize;
@@ -702,74 +772,59 @@ impl GridSampler<'_> {
             }
         }
         self.pixels_of(&cx_m[..cells], &cy_m[..cells], cell_x, cell_y);
-        // Sampled here, read below (a sample has no side effect: the first
-        // cell outside the image still ends the read).
         self.img.sample_lanes(cell_x, cell_y, &mut cell_v[..cells]);
+    }
+
+    /// A set cell's expected level over the frame's: how much more (or
+    /// less) of its peak the blur takes from a square of the cell's
+    /// apparent size than from a bar of the frame's apparent width, both
+    /// measured at the middle cell (mapped by [`Self::sample_cells`]).
+    fn cell_level_ratio(&self, scratch: &ReadScratch, psf_sigma_px: f64) -> f32 {
+        let s = self.shape;
+        let n = s.grid;
+        let half = s.edge_m / 2.0;
         let middle = (n / 2 * n + n / 2) as usize;
-        let (cx, cy) = (cx_m[middle], cy_m[middle]);
-        let centre = Point2::new(cell_x[middle], cell_y[middle]);
+        let (cx, cy) = (scratch.cell_xm[middle], scratch.cell_ym[middle]);
+        let centre = Point2::new(scratch.cell_px[middle], scratch.cell_py[middle]);
         let size_px = |dx: f64, dy: f64| (self.pixel_of(cx + dx, cy + dy) - centre).norm();
         let cell_px = size_px(s.cell_m, 0.0).min(size_px(0.0, s.cell_m));
         let frame_px = (self.pixel_of(half, 0.0) - self.pixel_of(half - s.frame_m, 0.0))
             .norm()
             .min((self.pixel_of(0.0, half) - self.pixel_of(0.0, half - s.frame_m)).norm());
-        let sigma = params.psf_sigma_px;
+        let sigma = psf_sigma_px;
         let ratio = (bar_peak(cell_px, sigma).powi(2) / bar_peak(frame_px, sigma)).clamp(0.2, 1.5);
-        let ratio = ratio as f32;
-        // Threshold and half-contrast at a marker point, from the plane.
-        let local = |x: f64, y: f64| {
-            let c = (plane.at(x / half, y / half) - gap_level).max(0.5 * contrast) * ratio;
-            (gap_level + 0.5 * c, 0.5 * f64::from(c))
-        };
-        // Inside, between the cells, a marker is as dark as the ceiling
-        // around it. An interior lit above its surroundings is something in
-        // front of it (a glowing hand, a brim) that hides its cells: they
-        // would read blank, a wrong ID.
-        if outside.len >= 8 {
-            let mut around = outside.levels;
-            let around = median(&mut around[..outside.len]);
-            if gap_level - around > 0.1 * contrast * ratio {
-                return Err(DecodeFailure::GapNotDark);
-            }
-        }
-        let mut margin: f64 = 1.0;
-        for (g, x, y) in gap_at.iter().chain(outside.iter()) {
-            let (threshold, half_contrast) = local(x, y);
-            if g >= threshold {
-                return Err(DecodeFailure::GapNotDark);
-            }
-            margin = margin.min(f64::from(threshold - g) / half_contrast);
-        }
-        // The grid's size is checked before any cell is read, as ever;
-        // the cells' bits are gathered without a branch each and set at
-        // once.
+        ratio as f32
+    }
+
+    /// Each cell against the threshold `local` gives at its centre: the
+    /// grid as sampled and the least margin, from `margin` (the gaps'); the
+    /// cells' pixel positions into `centres_px`. The grid's size is checked
+    /// before any cell is read, as ever; the cells' bits are gathered
+    /// without a branch each and set at once.
+    fn read_cells(
+        &self,
+        scratch: &ReadScratch,
+        centres_px: &mut [Point2<f64>; CELLS],
+        local: &impl Fn(f64, f64) -> (f32, f64),
+        mut margin: f64,
+    ) -> Result<(CellGrid, f64), DecodeFailure> {
+        let n = self.shape.grid;
         CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
         let mut bits = 0u64;
-        let centres_px = &mut points.centres_px;
         for r in 0..n {
             for c in 0..n {
                 let i = (r * n + c) as usize;
-                let (x, y) = (cx_m[i], cy_m[i]);
-                let q = Point2::new(cell_x[i], cell_y[i]);
+                let (x, y) = (scratch.cell_xm[i], scratch.cell_ym[i]);
+                let q = Point2::new(scratch.cell_px[i], scratch.cell_py[i]);
                 centres_px[i] = q;
-                let v = cell_v[i].ok_or(DecodeFailure::OutOfImage)?;
+                let v = scratch.cell_v[i].ok_or(DecodeFailure::OutOfImage)?;
                 let (threshold, half_contrast) = local(x, y);
                 bits |= u64::from(v > threshold) << (r * n + c);
                 margin = margin.min(f64::from((v - threshold).abs()) / half_contrast);
             }
         }
         let sampled = CellGrid::from_bits(n, bits).map_err(|_| DecodeFailure::CornerRule)?;
-        let margin = margin.clamp(0.0, 1.0);
-        if margin < params.min_margin {
-            return Err(DecodeFailure::LowMargin);
-        }
-        Ok(GridRead {
-            sampled,
-            frame_level,
-            gap_level,
-            noise,
-            margin,
-        })
+        Ok((sampled, margin))
     }
 
     /// The brightness-weighted centre of a cell's image around its
@@ -810,6 +865,37 @@ impl GridSampler<'_> {
             .clamp(1.0, MAX_HW as f64) as i64;
         let floor = read.gap_level + 0.25 * (read.frame_level - read.gap_level);
         let (cx, cy) = (round_i64(centre.x), round_i64(centre.y));
+        let WindowSums {
+            sw,
+            sx,
+            sy,
+            packed,
+            s1y,
+            s2y,
+        } = self.window_sums(cx, cy, hw, floor)?;
+        let n = packed >> COUNT_SHIFT;
+        let s1x = (packed & FIELD) - DX_OFFSET * n;
+        let s2 = ((packed >> DX2_SHIFT) & FIELD) + s2y;
+        if sw <= 0.0 {
+            return None;
+        }
+        let (mx, my) = (sx / sw, sy / sw);
+        let m = Point2::new(cx as f64 + mx, cy as f64 + my);
+        if (m - centre).norm() > 0.75 {
+            return None;
+        }
+        // Centroid noise: each pixel's noise moves it by (position - mean)/sum.
+        let (n, s1x, s1y, s2) = (n as f64, s1x as f64, s1y as f64, s2 as f64);
+        let spread2 = (s2 - 2.0 * (mx * s1x + my * s1y) + n * (mx * mx + my * my)).max(0.0);
+        let noise = f64::from(read.noise) * (spread2 / 2.0).sqrt() / sw;
+        Some((m, noise))
+    }
+
+    /// The sums of [`Self::cell_centroid`] over the window of half-width
+    /// `hw` around pixel `(cx, cy)`, over the pixels above `floor`; `None`
+    /// unless the whole window lies inside the image, unsaturated.
+    #[inline(always)]
+    fn window_sums(&self, cx: i64, cy: i64, hw: i64, floor: f32) -> Option<WindowSums> {
         // Sums over the pixels above the floor, positions relative to the
         // window's centre: weights and weighted positions (f64), and the
         // count and the sums of positions and squared positions of the
@@ -858,23 +944,28 @@ impl GridSampler<'_> {
             s1y += rn * dy;
             s2y += rn * dy * dy;
         }
-        let n = packed >> COUNT_SHIFT;
-        let s1x = (packed & FIELD) - DX_OFFSET * n;
-        let s2 = ((packed >> DX2_SHIFT) & FIELD) + s2y;
-        if sw <= 0.0 {
-            return None;
-        }
-        let (mx, my) = (sx / sw, sy / sw);
-        let m = Point2::new(cx as f64 + mx, cy as f64 + my);
-        if (m - centre).norm() > 0.75 {
-            return None;
-        }
-        // Centroid noise: each pixel's noise moves it by (position - mean)/sum.
-        let (n, s1x, s1y, s2) = (n as f64, s1x as f64, s1y as f64, s2 as f64);
-        let spread2 = (s2 - 2.0 * (mx * s1x + my * s1y) + n * (mx * mx + my * my)).max(0.0);
-        let noise = f64::from(read.noise) * (spread2 / 2.0).sqrt() / sw;
-        Some((m, noise))
+        Some(WindowSums {
+            sw,
+            sx,
+            sy,
+            packed,
+            s1y,
+            s2y,
+        })
     }
+}
+
+/// The window sums of [`GridSampler::cell_centroid`]: weights and
+/// weighted positions (f64), and the count and the sums of positions and
+/// squared positions of the pixels above the floor, relative to the
+/// window's centre (integers: the `x` ones packed, see [`COLUMN_PACKED`]).
+struct WindowSums {
+    sw: f64,
+    sx: f64,
+    sy: f64,
+    packed: i64,
+    s1y: i64,
+    s2y: i64,
 }
 
 /// Widest half window of [`GridSampler::cell_centroid`], pixels.
@@ -1024,114 +1115,21 @@ impl GridSampler<'_> {
                 v[(r * n + c) as usize] = a / gain(x, y);
             }
         }
-        let total: f64 = v[..cells].iter().map(|&x| f64::from(x)).sum();
-        let total2: f64 = v[..cells].iter().map(|&x| f64::from(x).powi(2)).sum();
-        // Best and runner-up by residual sum of squares.
-        let (mut best, mut second) = ((f64::INFINITY, 0u64, 0u8, 0u64), f64::INFINITY);
-        for &(id, masks) in &book.entries {
-            for (k, &m) in masks.iter().enumerate() {
-                let (mut s1, mut n1) = (0f64, 0u32);
-                let mut bits = m;
-                while bits != 0 {
-                    let i = bits.trailing_zeros() as usize;
-                    s1 += f64::from(v[i]);
-                    n1 += 1;
-                    bits &= bits - 1;
-                }
-                let n0 = cells as u32 - n1;
-                // At least three set cells, so the set level rests on more
-                // than one or two of them: a marker whose cells are hidden
-                // (an occluder darkens them) leans towards IDs of few set
-                // cells, and those must read cell by cell.
-                if n1 < 3 || n0 == 0 {
-                    continue;
-                }
-                let s0 = total - s1;
-                if s1 / f64::from(n1) <= s0 / f64::from(n0) {
-                    continue;
-                }
-                let rss = total2 - s1 * s1 / f64::from(n1) - s0 * s0 / f64::from(n0);
-                if rss < best.0 {
-                    second = best.0;
-                    best = (rss, id, k as u8, m);
-                } else if rss < second {
-                    second = rss;
-                }
-            }
-        }
-        let (rss, id, k, mask) = best;
+        let v = &v[..cells];
+        let ((rss, id, k, mask), second) = best_two(v, book);
         if !rss.is_finite() {
             return Err(DecodeFailure::LowContrast);
         }
-        let n1 = mask.count_ones();
-        let n0 = cells as u32 - n1;
-        let (mut s1, mut s0) = (0f64, 0f64);
-        for (i, &x) in v[..cells].iter().enumerate() {
-            if mask >> i & 1 == 1 {
-                s1 += f64::from(x);
-            } else {
-                s0 += f64::from(x);
-            }
-        }
-        let (mu1, mu0) = (s1 / f64::from(n1), s0 / f64::from(n0));
-        // Every cell must lie on its hypothesis' side of the midway level:
-        // the soft read only settles cells too faint for a fixed margin, it
-        // never overrules a cell. So a marker the map lacks, one cell from
-        // a map ID, still does not read as that ID.
-        let midway = 0.5 * (mu0 + mu1);
-        let against = v[..cells]
-            .iter()
-            .enumerate()
-            .any(|(i, &x)| (mask >> i & 1 == 1) != (f64::from(x) > midway));
-        if against {
-            return Err(DecodeFailure::Ambiguous);
-        }
+        let (mu1, mu0) = two_levels(v, mask)?;
         // Noise of a footprint mean: the fit's own residual, but never below
-        // what the same footprint reads between the cells (diagonal
-        // midpoints, farthest from every cell).
-        let p = s.pitch_m();
-        let (mut gaps, mut len) = ([0f32; 64], 0);
-        for r in 0..n - 1 {
-            for c in 0..n - 1 {
-                let [x, y] = s.cell_centre_m(r, c);
-                let (gx, gy) = (x + p / 2.0, y - p / 2.0);
-                if let Some(g) = self.area_mean(gx, gy, area) {
-                    gaps[len] = g / gain(gx, gy);
-                    len += 1;
-                }
-            }
-        }
-        if len < 2 {
-            return Err(DecodeFailure::OutOfImage);
-        }
-        let gaps = &mut gaps[..len];
-        let gap_level = median(gaps);
-        let mut dev = [0f32; 64];
-        let gap_sigma = f64::from(median_deviation(gaps, gap_level, &mut dev)) * 1.4826;
+        // what the same footprint reads between the cells.
+        let gap_sigma = self.soft_gap_sigma(area, &gain)?;
         let dof = (cells as f64 - 2.0).max(1.0);
         let sigma = (rss / dof).sqrt().max(gap_sigma).max(0.05);
         if (mu1 - mu0) / sigma < params.min_contrast_sigmas {
             return Err(DecodeFailure::LowContrast);
         }
-        // The ceiling around the marker, read with the same footprint
-        // beyond the frame's blur: its level, and the noise of a footprint
-        // mean where nothing is in front of the marker.
-        let (mut outside, mut len) = ([0f32; BAND], 0);
-        for (x, y) in band_points(e, half + s.frame_m * 0.9 + area) {
-            if let Some(o) = self.area_mean(x, y, area) {
-                outside[len] = o / gain(x, y);
-                len += 1;
-            }
-        }
-        if len < 12 {
-            return Err(DecodeFailure::OutOfImage);
-        }
-        let outside = &mut outside[..len];
-        let around = median(outside);
-        let (around, out_sigma) = (
-            f64::from(around),
-            (f64::from(median_deviation(outside, around, &mut dev)) * 1.4826).max(0.05),
-        );
+        let (around, out_sigma) = self.soft_ceiling(half + s.frame_m * 0.9 + area, area, &gain)?;
         // The blank cells of a marker are as dark as the ceiling around
         // it; a glowing occluder in front of it lifts them, hiding cells.
         // Allowed: a tenth of the frame's contrast (as the cell-by-cell
@@ -1150,12 +1148,7 @@ impl GridSampler<'_> {
         if separation < params.min_separation {
             return Err(DecodeFailure::Ambiguous);
         }
-        let mut sampled = CellGrid::blank(n).map_err(|_| DecodeFailure::CornerRule)?;
-        for r in 0..n {
-            for c in 0..n {
-                sampled.set(r, c, mask >> (r * n + c) & 1 == 1);
-            }
-        }
+        let sampled = CellGrid::from_bits(n, mask).map_err(|_| DecodeFailure::CornerRule)?;
         Ok(SoftRead {
             read: GridRead {
                 sampled,
@@ -1168,6 +1161,137 @@ impl GridSampler<'_> {
             separation,
         })
     }
+
+    /// The noise of a footprint mean between the cells (diagonal
+    /// midpoints, farthest from every cell), levelled by `gain`: the
+    /// scaled median deviation of those means.
+    fn soft_gap_sigma(
+        &self,
+        area: f64,
+        gain: &impl Fn(f64, f64) -> f32,
+    ) -> Result<f64, DecodeFailure> {
+        let s = self.shape;
+        let n = s.grid;
+        let p = s.pitch_m();
+        let (mut gaps, mut len) = ([0f32; 64], 0);
+        for r in 0..n - 1 {
+            for c in 0..n - 1 {
+                let [x, y] = s.cell_centre_m(r, c);
+                let (gx, gy) = (x + p / 2.0, y - p / 2.0);
+                if let Some(g) = self.area_mean(gx, gy, area) {
+                    gaps[len] = g / gain(gx, gy);
+                    len += 1;
+                }
+            }
+        }
+        if len < 2 {
+            return Err(DecodeFailure::OutOfImage);
+        }
+        let gaps = &mut gaps[..len];
+        let gap_level = median(gaps);
+        let mut dev = [0f32; 64];
+        Ok(f64::from(median_deviation(gaps, gap_level, &mut dev)) * 1.4826)
+    }
+
+    /// The ceiling around the marker, read with the same footprint on the
+    /// band at `out_m` beyond the frame's blur: its level, and the noise of
+    /// a footprint mean where nothing is in front of the marker.
+    fn soft_ceiling(
+        &self,
+        out_m: f64,
+        area: f64,
+        gain: &impl Fn(f64, f64) -> f32,
+    ) -> Result<(f64, f64), DecodeFailure> {
+        let (mut outside, mut len) = ([0f32; BAND], 0);
+        for (x, y) in band_points(self.shape.edge_m, out_m) {
+            if let Some(o) = self.area_mean(x, y, area) {
+                outside[len] = o / gain(x, y);
+                len += 1;
+            }
+        }
+        if len < 12 {
+            return Err(DecodeFailure::OutOfImage);
+        }
+        let outside = &mut outside[..len];
+        let around = median(outside);
+        let mut dev = [0f32; 64];
+        Ok((
+            f64::from(around),
+            (f64::from(median_deviation(outside, around, &mut dev)) * 1.4826).max(0.05),
+        ))
+    }
+}
+
+/// The best and the runner-up (ID, turn) of `book` for the cell levels
+/// `v` by residual sum of squares of a two-level fit (the set and blank
+/// levels fitted per hypothesis): `(rss, id, turn, mask)` of the best, and
+/// the runner-up's rss (infinite where none fits).
+fn best_two(v: &[f32], book: &IdBook) -> ((f64, u64, u8, u64), f64) {
+    let cells = v.len();
+    let total: f64 = v.iter().map(|&x| f64::from(x)).sum();
+    let total2: f64 = v.iter().map(|&x| f64::from(x).powi(2)).sum();
+    let (mut best, mut second) = ((f64::INFINITY, 0u64, 0u8, 0u64), f64::INFINITY);
+    for &(id, masks) in &book.entries {
+        for (k, &m) in masks.iter().enumerate() {
+            let (mut s1, mut n1) = (0f64, 0u32);
+            let mut bits = m;
+            while bits != 0 {
+                let i = bits.trailing_zeros() as usize;
+                s1 += f64::from(v[i]);
+                n1 += 1;
+                bits &= bits - 1;
+            }
+            let n0 = cells as u32 - n1;
+            // At least three set cells, so the set level rests on more
+            // than one or two of them: a marker whose cells are hidden
+            // (an occluder darkens them) leans towards IDs of few set
+            // cells, and those must read cell by cell.
+            if n1 < 3 || n0 == 0 {
+                continue;
+            }
+            let s0 = total - s1;
+            if s1 / f64::from(n1) <= s0 / f64::from(n0) {
+                continue;
+            }
+            let rss = total2 - s1 * s1 / f64::from(n1) - s0 * s0 / f64::from(n0);
+            if rss < best.0 {
+                second = best.0;
+                best = (rss, id, k as u8, m);
+            } else if rss < second {
+                second = rss;
+            }
+        }
+    }
+    (best, second)
+}
+
+/// The set and blank levels `(mu1, mu0)` of the cell levels `v` under the
+/// hypothesis `mask`. Every cell must lie on its hypothesis' side of the
+/// midway level: the soft read only settles cells too faint for a fixed
+/// margin, it never overrules a cell. So a marker the map lacks, one cell
+/// from a map ID, still does not read as that ID.
+fn two_levels(v: &[f32], mask: u64) -> Result<(f64, f64), DecodeFailure> {
+    let cells = v.len();
+    let n1 = mask.count_ones();
+    let n0 = cells as u32 - n1;
+    let (mut s1, mut s0) = (0f64, 0f64);
+    for (i, &x) in v.iter().enumerate() {
+        if mask >> i & 1 == 1 {
+            s1 += f64::from(x);
+        } else {
+            s0 += f64::from(x);
+        }
+    }
+    let (mu1, mu0) = (s1 / f64::from(n1), s0 / f64::from(n0));
+    let midway = 0.5 * (mu0 + mu1);
+    let against = v
+        .iter()
+        .enumerate()
+        .any(|(i, &x)| (mask >> i & 1 == 1) != (f64::from(x) > midway));
+    if against {
+        return Err(DecodeFailure::Ambiguous);
+    }
+    Ok((mu1, mu0))
 }
 
 #[cfg(test)]

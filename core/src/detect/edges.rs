@@ -246,39 +246,24 @@ impl EdgeScratch {
                 // A faint side is tried again with scanlines averaged
                 // along the edge; a side that reads alone keeps its
                 // sharper points.
-                let mut line = Err(EdgeFailure::TooFewPoints { side });
-                for t in [0, params.along_half_taps] {
-                    line = self.fit_side(side, a, b, thickness_px, window, img, lens, params, t);
-                    if !matches!(line, Err(EdgeFailure::TooFewPoints { .. }))
-                        || params.along_half_taps == 0
-                    {
-                        break;
-                    }
-                }
+                let mut line =
+                    self.fit_side_or_averaged(side, a, b, thickness_px, window, img, lens, params);
                 // A quad from a ring the threshold broke may cut a corner
                 // off, so part of the side lies outside the search window:
                 // the points found fix the line, and the side is searched
                 // again along it.
                 if matches!(line, Err(EdgeFailure::TooFewPoints { .. })) && self.points.len() >= 6 {
                     if let Some((a2, b2)) = self.recentred(a, b, lens) {
-                        for t in [0, params.along_half_taps] {
-                            line = self.fit_side(
-                                side,
-                                a2,
-                                b2,
-                                thickness_px,
-                                window,
-                                img,
-                                lens,
-                                params,
-                                t,
-                            );
-                            if !matches!(line, Err(EdgeFailure::TooFewPoints { .. }))
-                                || params.along_half_taps == 0
-                            {
-                                break;
-                            }
-                        }
+                        line = self.fit_side_or_averaged(
+                            side,
+                            a2,
+                            b2,
+                            thickness_px,
+                            window,
+                            img,
+                            lens,
+                            params,
+                        );
                     }
                 }
                 let line = line?;
@@ -311,6 +296,32 @@ impl EdgeScratch {
             corners_ideal: ideal,
             sigma_px,
         })
+    }
+
+    /// [`Self::fit_side`] of the side from ideal `a` to ideal `b`, reading
+    /// each scanline alone, and if too few of them find the edge, once more
+    /// with `params.along_half_taps` samples averaged along it each side.
+    #[allow(clippy::too_many_arguments)]
+    fn fit_side_or_averaged(
+        &mut self,
+        side: usize,
+        a: Vector2<f64>,
+        b: Vector2<f64>,
+        thickness_px: f64,
+        window_px: f64,
+        img: &LinearDiff<'_>,
+        lens: &Lens,
+        params: &EdgeParams,
+    ) -> Result<Line, EdgeFailure> {
+        let mut line = Err(EdgeFailure::TooFewPoints { side });
+        for t in [0, params.along_half_taps] {
+            line = self.fit_side(side, a, b, thickness_px, window_px, img, lens, params, t);
+            if !matches!(line, Err(EdgeFailure::TooFewPoints { .. })) || params.along_half_taps == 0
+            {
+                break;
+            }
+        }
+        line
     }
 
     /// Scans and fits one side, from ideal `a` to ideal `b`.
@@ -469,25 +480,9 @@ impl EdgeScratch {
             status[usize::from(found_scanline[i])] = 1;
         });
         let status = &status[..samples];
-        let saturated = status.iter().filter(|&&v| v == 2).count();
-        scan.attempted = samples - saturated;
-        // A side whose points stop well short of a corner (hidden by an
-        // occluder or the border) would put that corner at the end of a
-        // long extrapolation: refuse it. Scanlines that crossed saturated
-        // pixels do not count against the side, but its points must then
-        // still cover half of it.
-        let reach = (samples as f64 * 0.34).ceil() as usize;
-        let (Some(first), Some(last)) = (
-            status.iter().position(|&v| v == 1),
-            status.iter().rposition(|&v| v == 1),
-        ) else {
-            return scan;
-        };
-        let unread = |range: &[u8]| range.iter().filter(|&&v| v == 0).count();
-        let (before, after) = (unread(&status[..first]), unread(&status[last + 1..]));
-        let explained = first + (samples - 1 - last) > before + after;
-        let span_ok = !explained || 2 * (last + 1 - first) >= samples;
-        if before <= reach && after <= reach && span_ok {
+        let (attempted, covered) = side_coverage(status);
+        scan.attempted = attempted;
+        if covered {
             scan.points = self.points.len();
             scan.along_px = Some(t_px);
         }
@@ -854,6 +849,32 @@ fn window_inside<const HORIZONTAL: bool>(
     img.contains(x_lo, y_lo) && img.contains(x_hi, y_hi)
 }
 
+/// Of a side's scanline statuses (0 no edge point, 1 a point, 2
+/// saturated): how many count as attempted (the saturated ones do not),
+/// and whether its points cover it. A side whose points stop well short of
+/// a corner (hidden by an occluder or the border) would put that corner at
+/// the end of a long extrapolation: refused. Scanlines that crossed
+/// saturated pixels do not count against the side, but its points must
+/// then still cover half of it.
+#[inline(always)]
+fn side_coverage(status: &[u8]) -> (usize, bool) {
+    let samples = status.len();
+    let saturated = status.iter().filter(|&&v| v == 2).count();
+    let attempted = samples - saturated;
+    let reach = (samples as f64 * 0.34).ceil() as usize;
+    let (Some(first), Some(last)) = (
+        status.iter().position(|&v| v == 1),
+        status.iter().rposition(|&v| v == 1),
+    ) else {
+        return (attempted, false);
+    };
+    let unread = |range: &[u8]| range.iter().filter(|&&v| v == 0).count();
+    let (before, after) = (unread(&status[..first]), unread(&status[last + 1..]));
+    let explained = first + (samples - 1 - last) > before + after;
+    let span_ok = !explained || 2 * (last + 1 - first) >= samples;
+    (attempted, before <= reach && after <= reach && span_ok)
+}
+
 /// One scanline from pixel `(x0, y0)` (from [`scan_origin`]) across an edge
 /// running along `t_px`, down a column if `HORIZONTAL` (the edge runs more
 /// along x than y), else along a row: the position of the steepest inward
@@ -874,30 +895,11 @@ fn scan_one<const HORIZONTAL: bool>(
     if n + 1 > vals.len() {
         return Scan::Nothing;
     }
-    // The profile may be cut by the image border at either end: keep the
-    // stretch around the predicted edge.
-    let centre = (r + 1) as usize;
-    let (mut lo, mut hi) = (centre, centre);
     // Each profile sample averages `2 half + 1` pixels along the edge (the
     // row of a column scan, the column of a row scan): for a straight edge
     // that is a symmetric blur of the profile across it, so the steepest
     // rise stays on the edge, and the noise falls by the root of the taps.
     let half = half_taps as i64;
-    let (px, py) = if horizontal { (1i64, 0i64) } else { (0, 1) };
-    let scale = 1.0 / (2 * half + 1) as f32;
-    let read = |x: i64, y: i64| -> Option<f32> {
-        if half == 0 {
-            return img.at(x, y);
-        }
-        let mut s = 0.0;
-        for j in -half..=half {
-            s += img.at(x + px * j, y + py * j)?;
-        }
-        Some(s * scale)
-    };
-    let inside = |x: i64, y: i64| {
-        img.contains(x - px * half, y - py * half) && img.contains(x + px * half, y + py * half)
-    };
     // The whole window inside the image (the common case): read it without
     // per-pixel bounds checks, the same values in the same order as below.
     if window_inside::<HORIZONTAL>((x0, y0), (step_x, step_y), r, half, img) {
@@ -916,6 +918,42 @@ fn scan_one<const HORIZONTAL: bool>(
         }
         return locate_rise(&vals, 0, n, r, x0, y0, step_x, step_y, params);
     }
+    scan_one_at_border::<HORIZONTAL>((x0, y0), (step_x, step_y), r, half, img, params, vals)
+}
+
+/// [`scan_one`] where its window leaves the image: the profile may be cut
+/// by the image border at either end, so the stretch around the predicted
+/// edge is kept, each pixel read with its bounds checked. `vals` has room
+/// for the whole window.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn scan_one_at_border<const HORIZONTAL: bool>(
+    (x0, y0): (i64, i64),
+    (step_x, step_y): (i64, i64),
+    r: i64,
+    half: i64,
+    img: &LinearDiff<'_>,
+    params: &EdgeParams,
+    mut vals: [f32; 16],
+) -> Scan {
+    let n = (2 * r + 1) as usize;
+    let centre = (r + 1) as usize;
+    let (mut lo, mut hi) = (centre, centre);
+    let (px, py) = if HORIZONTAL { (1i64, 0i64) } else { (0, 1) };
+    let scale = 1.0 / (2 * half + 1) as f32;
+    let read = |x: i64, y: i64| -> Option<f32> {
+        if half == 0 {
+            return img.at(x, y);
+        }
+        let mut s = 0.0;
+        for j in -half..=half {
+            s += img.at(x + px * j, y + py * j)?;
+        }
+        Some(s * scale)
+    };
+    let inside = |x: i64, y: i64| {
+        img.contains(x - px * half, y - py * half) && img.contains(x + px * half, y + py * half)
+    };
     vals[centre] = match read(x0, y0) {
         Some(v) => v,
         None if inside(x0, y0) => return Scan::Saturated,

@@ -369,6 +369,136 @@ fn kernel(sigma_px: f64, reach: usize) -> Vec<f32> {
     g.iter().map(|v| (v / sum) as f32).collect()
 }
 
+/// The fit's region from the predicted corners `c`: their box grown by the
+/// allowed move and three sigmas of blur, cut to the image; or why there is
+/// nothing to fit.
+fn fit_region(
+    c: &[Point2<f64>; 4],
+    img: &LinearDiff<'_>,
+    params: &GuidedParams,
+) -> Result<Region, GuidedFailure> {
+    let side = (0..4)
+        .map(|k| (c[(k + 1) % 4] - c[k]).norm())
+        .fold(0.0, f64::max);
+    // Corners far outside the image (or not numbers) are nothing to fit,
+    // and would overflow the region's arithmetic.
+    let (iw, ih) = (img.width() as f64, img.height() as f64);
+    if !c
+        .iter()
+        .all(|p| p.x > -iw && p.y > -ih && p.x < 2.0 * iw && p.y < 2.0 * ih)
+    {
+        return Err(GuidedFailure::OutOfImage);
+    }
+    if side.is_nan() || side > params.max_side_px {
+        return Err(GuidedFailure::TooLarge);
+    }
+    let blur = params.psf_sigma_px.max(0.3);
+    // Pixels that can hold the marker's light: its box grown by the
+    // allowed move and three sigmas of blur.
+    let grow = params.max_shift_px + 3.0 * blur + 1.0;
+    let (mut lo_x, mut lo_y, mut hi_x, mut hi_y) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for p in c {
+        lo_x = lo_x.min(p.x);
+        lo_y = lo_y.min(p.y);
+        hi_x = hi_x.max(p.x);
+        hi_y = hi_y.max(p.y);
+    }
+    let reach = (3.0 * blur).ceil() as usize + 1;
+    let region = Region {
+        x0: floor_i64(lo_x - grow),
+        y0: floor_i64(lo_y - grow),
+        w: (floor_i64(hi_x + grow) - floor_i64(lo_x - grow) + 1) as usize,
+        h: (floor_i64(hi_y + grow) - floor_i64(lo_y - grow) + 1) as usize,
+        reach,
+    };
+    // Only pixels of the image are data; light beyond its border is
+    // simply not seen (the corners themselves must lie inside).
+    let (iw, ih) = (img.width() as i64, img.height() as i64);
+    let x1 = (region.x0 + region.w as i64 - 1).min(iw - 1);
+    let y1 = (region.y0 + region.h as i64 - 1).min(ih - 1);
+    let region = Region {
+        x0: region.x0.max(0),
+        y0: region.y0.max(0),
+        ..region
+    };
+    if x1 < region.x0 + 2 || y1 < region.y0 + 2 {
+        return Err(GuidedFailure::OutOfImage);
+    }
+    Ok(Region {
+        w: (x1 - region.x0 + 1) as usize,
+        h: (y1 - region.y0 + 1) as usize,
+        ..region
+    })
+}
+
+/// Pixels per ideal unit near the marker whose ideal corners are
+/// `corners`, for steps and sigmas: the root of the lens's area scale at
+/// their centre, d pixel / d ideal there by central differences (the lens
+/// is smooth; the step is a few thousandths of the marker).
+fn pixels_per_ideal(lens: &Lens, corners: &[Vector2<f64>; 4]) -> f64 {
+    let centre = (corners[0] + corners[1] + corners[2] + corners[3]) / 4.0;
+    let eps = 1e-3 * (corners[2] - corners[0]).norm().max(1e-9);
+    let dx = Vector2::new(eps, 0.0);
+    let dy = Vector2::new(0.0, eps);
+    let cx = (lens.to_pixel(centre + dx) - lens.to_pixel(centre - dx)) / (2.0 * eps);
+    let cy = (lens.to_pixel(centre + dy) - lens.to_pixel(centre - dy)) / (2.0 * eps);
+    let lens_j = nalgebra::Matrix2::new(cx.x, cy.x, cx.y, cy.y);
+    (lens_j.determinant().abs()).sqrt().max(1e-9)
+}
+
+/// The fitted corners in pixels with their sigmas (from the covariance's
+/// corner blocks, at least 0.02 px), if all lie in the image.
+fn corners_in_pixels(
+    corners: &[Vector2<f64>; 4],
+    cov: &SMatrix<f64, NP, NP>,
+    px_per_ideal: f64,
+    img: &LinearDiff<'_>,
+    lens: &Lens,
+) -> Result<([Point2<f64>; 4], [f64; 4]), GuidedFailure> {
+    let mut corners_px = [Point2::origin(); 4];
+    let mut sigma_px = [0.0; 4];
+    for k in 0..4 {
+        corners_px[k] = lens.to_pixel(corners[k]);
+        let var = 0.5 * (cov[(2 * k, 2 * k)] + cov[(2 * k + 1, 2 * k + 1)]);
+        sigma_px[k] = (var.sqrt() * px_per_ideal).max(0.02);
+    }
+    let (iw, ih) = (img.width() as f64, img.height() as f64);
+    if !corners_px
+        .iter()
+        .all(|p| p.x >= 0.0 && p.y >= 0.0 && p.x <= iw - 1.0 && p.y <= ih - 1.0)
+    {
+        return Err(GuidedFailure::OutOfImage);
+    }
+    Ok((corners_px, sigma_px))
+}
+
+/// What one marker's fit renders with, fixed over its iterations.
+struct FitSetup {
+    /// The fit's pixels.
+    region: Region,
+    /// The marker's pattern.
+    pattern: Pattern,
+    /// The optics' blur taps ([`kernel`]).
+    kg: Vec<f32>,
+    /// Corner move for the rendered derivatives, ideal units (a twentieth
+    /// of a pixel).
+    eps: f64,
+    /// Pixels per ideal unit near the marker ([`pixels_per_ideal`]).
+    px_per_ideal: f64,
+}
+
+/// Where the fit converged: the corners (ideal), the linear parameters
+/// there, and the last normal matrix (for the covariance).
+struct Converged {
+    corners: [Vector2<f64>; 4],
+    lin: [f64; 4],
+    normal: SMatrix<f64, NP, NP>,
+}
+
+/// The step a round of the fit took: the corners, linear parameters and
+/// residual there, and its largest corner move in pixels.
+type Step = ([Vector2<f64>; 4], [f64; 4], f64, f64);
+
 impl GuidedScratch {
     /// Fits `pred` to the image; the measured corners or why not.
     pub fn fit(
@@ -379,149 +509,86 @@ impl GuidedScratch {
         params: &GuidedParams,
     ) -> Result<GuidedFit, GuidedFailure> {
         let c = &pred.corners_px;
-        let side = (0..4)
-            .map(|k| (c[(k + 1) % 4] - c[k]).norm())
-            .fold(0.0, f64::max);
-        // Corners far outside the image (or not numbers) are nothing to fit,
-        // and would overflow the region's arithmetic.
-        let (iw, ih) = (img.width() as f64, img.height() as f64);
-        if !c
-            .iter()
-            .all(|p| p.x > -iw && p.y > -ih && p.x < 2.0 * iw && p.y < 2.0 * ih)
-        {
-            return Err(GuidedFailure::OutOfImage);
-        }
-        if side.is_nan() || side > params.max_side_px {
-            return Err(GuidedFailure::TooLarge);
-        }
-        let blur = params.psf_sigma_px.max(0.3);
-        // Pixels that can hold the marker's light: its box grown by the
-        // allowed move and three sigmas of blur.
-        let grow = params.max_shift_px + 3.0 * blur + 1.0;
-        let (mut lo_x, mut lo_y, mut hi_x, mut hi_y) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for p in c {
-            lo_x = lo_x.min(p.x);
-            lo_y = lo_y.min(p.y);
-            hi_x = hi_x.max(p.x);
-            hi_y = hi_y.max(p.y);
-        }
-        let reach = (3.0 * blur).ceil() as usize + 1;
-        let region = Region {
-            x0: floor_i64(lo_x - grow),
-            y0: floor_i64(lo_y - grow),
-            w: (floor_i64(hi_x + grow) - floor_i64(lo_x - grow) + 1) as usize,
-            h: (floor_i64(hi_y + grow) - floor_i64(lo_y - grow) + 1) as usize,
-            reach,
-        };
-        // Only pixels of the image are data; light beyond its border is
-        // simply not seen (the corners themselves must lie inside).
-        let (iw, ih) = (img.width() as i64, img.height() as i64);
-        let x1 = (region.x0 + region.w as i64 - 1).min(iw - 1);
-        let y1 = (region.y0 + region.h as i64 - 1).min(ih - 1);
-        let region = Region {
-            x0: region.x0.max(0),
-            y0: region.y0.max(0),
-            ..region
-        };
-        if x1 < region.x0 + 2 || y1 < region.y0 + 2 {
-            return Err(GuidedFailure::OutOfImage);
-        }
-        let region = Region {
-            w: (x1 - region.x0 + 1) as usize,
-            h: (y1 - region.y0 + 1) as usize,
-            ..region
-        };
+        let region = fit_region(c, img, params)?;
         self.load(img, lens, &region)?;
         let mut corners = [Vector2::zeros(); 4];
         for (k, p) in c.iter().enumerate() {
             corners[k] = lens.to_ideal(*p).ok_or(GuidedFailure::OutOfImage)?;
         }
         let predicted = corners;
-        // Pixels per ideal unit near the marker, for steps and sigmas.
-        let centre = (corners[0] + corners[1] + corners[2] + corners[3]) / 4.0;
-        // d pixel / d ideal there, by central differences (the lens is
-        // smooth; the step is a few thousandths of the marker).
-        let eps = 1e-3 * (corners[2] - corners[0]).norm().max(1e-9);
-        let dx = Vector2::new(eps, 0.0);
-        let dy = Vector2::new(0.0, eps);
-        let cx = (lens.to_pixel(centre + dx) - lens.to_pixel(centre - dx)) / (2.0 * eps);
-        let cy = (lens.to_pixel(centre + dy) - lens.to_pixel(centre - dy)) / (2.0 * eps);
-        let lens_j = nalgebra::Matrix2::new(cx.x, cy.x, cx.y, cy.y);
-        let px_per_ideal = (lens_j.determinant().abs()).sqrt().max(1e-9);
+        let px_per_ideal = pixels_per_ideal(lens, &corners);
         let ks = 0.5 * ((c[1] - c[0]).norm() + (c[2] - c[3]).norm()) * SUPER as f64;
         let kt = 0.5 * ((c[3] - c[0]).norm() + (c[2] - c[1]).norm()) * SUPER as f64;
-        let pattern = Pattern::new(&pred.shape, &pred.cells, ks, kt);
-        let kg = kernel(blur, reach);
-        // Corner moves for the rendered derivatives: a twentieth of a pixel.
-        let eps = 0.05 / px_per_ideal;
-        self.render(&region, &pattern, &fraction_map(&corners)?, &kg);
-        let mut lin = self.fit_linear().ok_or(GuidedFailure::NoConvergence)?;
+        let blur = params.psf_sigma_px.max(0.3);
+        let setup = FitSetup {
+            region,
+            pattern: Pattern::new(&pred.shape, &pred.cells, ks, kt),
+            kg: kernel(blur, region.reach),
+            // Corner moves for the rendered derivatives: a twentieth of a
+            // pixel.
+            eps: 0.05 / px_per_ideal,
+            px_per_ideal,
+        };
+        self.render(
+            &setup.region,
+            &setup.pattern,
+            &fraction_map(&corners)?,
+            &setup.kg,
+        );
+        let lin = self.fit_linear().ok_or(GuidedFailure::NoConvergence)?;
+        self.check_presence(&lin, params)?;
+        let fit = self.converge(&setup, corners, lin)?;
+        self.accept(&setup, &fit, &predicted, img, lens, params)
+    }
+
+    /// A marker that is not there (hidden, or the fix wrong) is told from
+    /// the first rendering: its brightness over a lower bound of its
+    /// standard error, before any fitting.
+    fn check_presence(&self, lin: &[f64; 4], params: &GuidedParams) -> Result<(), GuidedFailure> {
+        let energy: f64 = self.model.iter().map(|&b| f64::from(b).powi(2)).sum();
+        let noise = self.noise_and_chi2(lin).noise;
+        let sigmas = lin[0] * energy.sqrt() / noise;
+        if sigmas.is_nan() || sigmas < 0.5 * params.min_sigmas {
+            return Err(GuidedFailure::Faint { sigmas });
+        }
+        Ok(())
+    }
+
+    /// Levenberg–Marquardt over the four corners from `corners`, the
+    /// rendering at them in `model` and `frac` and `lin` its linear fit.
+    /// The template's response to each corner's move is rendered at the
+    /// start, and again only after the corners moved a pixel in all (it
+    /// changes little over so short a move).
+    fn converge(
+        &mut self,
+        setup: &FitSetup,
+        mut corners: [Vector2<f64>; 4],
+        mut lin: [f64; 4],
+    ) -> Result<Converged, GuidedFailure> {
         let mut rss = self.rss(&lin);
         let mut lambda = 1e-3;
         let mut converged = false;
         let mut normal = SMatrix::<f64, NP, NP>::zeros();
-        // A marker that is not there (hidden, or the fix wrong) is told
-        // from the first rendering: its brightness over a lower bound of
-        // its standard error, before any fitting.
-        {
-            let energy: f64 = self.model.iter().map(|&b| f64::from(b).powi(2)).sum();
-            let noise = self.noise_and_chi2(&lin).noise;
-            let sigmas = lin[0] * energy.sqrt() / noise;
-            if sigmas.is_nan() || sigmas < 0.5 * params.min_sigmas {
-                return Err(GuidedFailure::Faint { sigmas });
-            }
-        }
-        // The template's response to each corner's move is rendered at the
-        // start, and again only after the corners moved a pixel in all (it
-        // changes little over so short a move).
         let mut since_jacobian = f64::INFINITY;
         for _ in 0..MAX_ITERATIONS {
             if since_jacobian > JACOBIAN_MOVE_PX {
-                self.render_moves(&region, &pattern, &corners, eps, &kg)?;
+                let FitSetup {
+                    region,
+                    pattern,
+                    kg,
+                    eps,
+                    ..
+                } = setup;
+                self.render_moves(region, pattern, &corners, *eps, kg)?;
                 since_jacobian = 0.0;
             }
             let (n, rhs) = self.normal_equations(&lin);
             normal = n;
-            // Levenberg–Marquardt: a step is taken only if it lowers the
-            // residual (the rendered pattern is only piecewise smooth).
-            let mut taken = None;
-            let mut least_step = f64::INFINITY;
             // The rendering at `corners` is kept aside while the trials
             // render.
             self.swap_kept();
-            for _ in 0..6 {
-                let mut damped = normal;
-                for i in 0..NP {
-                    damped[(i, i)] *= 1.0 + lambda;
-                }
-                let step = damped
-                    .lu()
-                    .solve(&rhs)
-                    .ok_or(GuidedFailure::NoConvergence)?;
-                let mut trial = corners;
-                let mut most = 0.0f64;
-                for k in 0..4 {
-                    let d = Vector2::new(step[2 * k], step[2 * k + 1]);
-                    // At most half a pixel a step.
-                    let len = d.norm() * px_per_ideal;
-                    let d = if len > 0.5 { d * (0.5 / len) } else { d };
-                    trial[k] += d;
-                    most = most.max(d.norm() * px_per_ideal);
-                }
-                least_step = least_step.min(most);
-                self.render(&region, &pattern, &fraction_map(&trial)?, &kg);
-                let trial_lin = self.fit_linear().ok_or(GuidedFailure::NoConvergence)?;
-                let trial_rss = self.rss(&trial_lin);
-                if trial_rss < rss {
-                    taken = Some((trial, trial_lin, trial_rss, most));
-                    lambda = (lambda / 3.0).max(1e-6);
-                    break;
-                }
-                lambda *= 4.0;
-                if most < CONVERGED_PX {
-                    break;
-                }
-            }
+            let (taken, least_step) =
+                self.try_steps(setup, &normal, &rhs, &corners, rss, &mut lambda)?;
             let Some((trial, trial_lin, trial_rss, most)) = taken else {
                 // The trials left `model` elsewhere: back to the geometry
                 // kept.
@@ -549,6 +616,86 @@ impl GuidedScratch {
         if !converged {
             return Err(GuidedFailure::NoConvergence);
         }
+        Ok(Converged {
+            corners,
+            lin,
+            normal,
+        })
+    }
+
+    /// One round's damped steps from `corners`: a step is taken only if it
+    /// lowers the residual below `rss` (the rendered pattern is only
+    /// piecewise smooth), the damping `lambda` raised after each refusal
+    /// and lowered after the step taken. Returns the step taken, if any,
+    /// and the least largest corner move tried, pixels.
+    fn try_steps(
+        &mut self,
+        setup: &FitSetup,
+        normal: &SMatrix<f64, NP, NP>,
+        rhs: &SVector<f64, NP>,
+        corners: &[Vector2<f64>; 4],
+        rss: f64,
+        lambda: &mut f64,
+    ) -> Result<(Option<Step>, f64), GuidedFailure> {
+        let px_per_ideal = setup.px_per_ideal;
+        let mut taken = None;
+        let mut least_step = f64::INFINITY;
+        for _ in 0..6 {
+            let mut damped = *normal;
+            for i in 0..NP {
+                damped[(i, i)] *= 1.0 + *lambda;
+            }
+            let step = damped.lu().solve(rhs).ok_or(GuidedFailure::NoConvergence)?;
+            let mut trial = *corners;
+            let mut most = 0.0f64;
+            for k in 0..4 {
+                let d = Vector2::new(step[2 * k], step[2 * k + 1]);
+                // At most half a pixel a step.
+                let len = d.norm() * px_per_ideal;
+                let d = if len > 0.5 { d * (0.5 / len) } else { d };
+                trial[k] += d;
+                most = most.max(d.norm() * px_per_ideal);
+            }
+            least_step = least_step.min(most);
+            self.render(
+                &setup.region,
+                &setup.pattern,
+                &fraction_map(&trial)?,
+                &setup.kg,
+            );
+            let trial_lin = self.fit_linear().ok_or(GuidedFailure::NoConvergence)?;
+            let trial_rss = self.rss(&trial_lin);
+            if trial_rss < rss {
+                taken = Some((trial, trial_lin, trial_rss, most));
+                *lambda = (*lambda / 3.0).max(1e-6);
+                break;
+            }
+            *lambda *= 4.0;
+            if most < CONVERGED_PX {
+                break;
+            }
+        }
+        Ok((taken, least_step))
+    }
+
+    /// The checks on a converged fit (shift from the prediction, residual,
+    /// clutter, brightness over its standard error, evenness, the parts)
+    /// and its corners in pixels with their sigmas.
+    fn accept(
+        &mut self,
+        setup: &FitSetup,
+        fit: &Converged,
+        predicted: &[Vector2<f64>; 4],
+        img: &LinearDiff<'_>,
+        lens: &Lens,
+        params: &GuidedParams,
+    ) -> Result<GuidedFit, GuidedFailure> {
+        let Converged {
+            corners,
+            lin,
+            normal,
+        } = fit;
+        let px_per_ideal = setup.px_per_ideal;
         let moved = (0..4)
             .map(|k| (corners[k] - predicted[k]).norm() * px_per_ideal)
             .fold(0.0, f64::max);
@@ -561,7 +708,7 @@ impl GuidedScratch {
             noise,
             chi2,
             clutter,
-        } = self.noise_and_chi2(&lin);
+        } = self.noise_and_chi2(lin);
         if chi2.is_nan() || chi2 > params.max_chi2 {
             return Err(GuidedFailure::PoorFit { chi2 });
         }
@@ -584,32 +731,18 @@ impl GuidedScratch {
         if sigmas.is_nan() || sigmas < params.min_sigmas {
             return Err(GuidedFailure::Faint { sigmas });
         }
-        if let Some(ratio) = self.uneven_block(&lin, noise) {
+        if let Some(ratio) = self.uneven_block(lin, noise) {
             return Err(GuidedFailure::Uneven { ratio });
         }
-        let inv = fraction_map(&corners)?;
-        self.check_parts(
-            &region,
-            &pattern,
-            &inv,
-            &kg,
-            &lin,
-            noise * chi2.max(1.0).sqrt(),
-        )?;
-        let mut corners_px = [Point2::origin(); 4];
-        let mut sigma_px = [0.0; 4];
-        for k in 0..4 {
-            corners_px[k] = lens.to_pixel(corners[k]);
-            let var = 0.5 * (cov[(2 * k, 2 * k)] + cov[(2 * k + 1, 2 * k + 1)]);
-            sigma_px[k] = (var.sqrt() * px_per_ideal).max(0.02);
-        }
-        let (iw, ih) = (img.width() as f64, img.height() as f64);
-        if !corners_px
-            .iter()
-            .all(|p| p.x >= 0.0 && p.y >= 0.0 && p.x <= iw - 1.0 && p.y <= ih - 1.0)
-        {
-            return Err(GuidedFailure::OutOfImage);
-        }
+        let inv = fraction_map(corners)?;
+        let FitSetup {
+            region,
+            pattern,
+            kg,
+            ..
+        } = setup;
+        self.check_parts(region, pattern, &inv, kg, lin, noise * chi2.max(1.0).sqrt())?;
+        let (corners_px, sigma_px) = corners_in_pixels(corners, &cov, px_per_ideal, img, lens)?;
         Ok(GuidedFit {
             corners_px,
             sigma_px,

@@ -144,16 +144,10 @@ impl Reader<'_> {
             // the shape read; the two types' cells sit at nearly the same
             // fractions of the edge, so a read with the other shape still
             // counts, ranked below a read with the map's own shape.
-            let shape_matches = match self.valid_ids {
-                Some(valid) => match valid.get(&decoded.id) {
-                    Some(&s) => s == si,
-                    None => {
-                        last_err = RejectReason::UnknownId(decoded.id);
-                        confident_unknown = true;
-                        continue;
-                    }
-                },
-                None => true,
+            let Some(shape_matches) = self.map_shape_is(decoded.id, si) else {
+                last_err = RejectReason::UnknownId(decoded.id);
+                confident_unknown = true;
+                continue;
             };
             let rank = (shape_matches, read.margin);
             if best
@@ -174,6 +168,15 @@ impl Reader<'_> {
                 .map(|((_, si, read, decoded), s)| (si, read, decoded, s)),
             last_err,
             confident_unknown,
+        }
+    }
+
+    /// Whether the map gives `id` the shape `si` (always, without a map);
+    /// `None` if the map lacks the ID.
+    fn map_shape_is(&self, id: u64, si: usize) -> Option<bool> {
+        match self.valid_ids {
+            Some(valid) => valid.get(&id).map(|&s| s == si),
+            None => Some(true),
         }
     }
 

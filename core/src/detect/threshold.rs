@@ -817,9 +817,15 @@ impl ThresholdScratch {
     /// the runs of pixels above them, saturated pixels of `on` and their
     /// surroundings left out.
     pub fn binarize(&mut self, on: &GrayFrame<'_>, params: ThresholdParams) {
-        let (width, height) = (on.width(), on.height());
+        self.tile_thresholds(params);
+        self.foreground_runs(on, params);
+    }
+
+    /// Each tile's threshold (`tile_thr`) from the extrema and means of its
+    /// 3 x 3 tile neighbourhood; 255 for a tile whose neighbourhood is too
+    /// weak to hold foreground.
+    fn tile_thresholds(&mut self, params: ThresholdParams) {
         let (tx, ty) = (self.tiles_x, self.tiles_y);
-        let tile = self.tile;
         self.tile_thr.clear();
         self.tile_thr.resize(tx * ty, u8::MAX);
         // 3 x 3 neighbourhood extrema, separably: across, then down.
@@ -880,6 +886,15 @@ impl ThresholdScratch {
                 *t = mid.max(floor) | 0u8.wrapping_sub(weak);
             }
         }
+    }
+
+    /// The foreground runs of every row against its tiles' thresholds,
+    /// pixels within the saturation margin masked; `row_start` indexes
+    /// them by row.
+    fn foreground_runs(&mut self, on: &GrayFrame<'_>, params: ThresholdParams) {
+        let (width, height) = (on.width(), on.height());
+        let tx = self.tiles_x;
+        let tile = self.tile;
         self.runs.clear();
         self.row_start.clear();
         let margin = usize::from(params.saturation_margin);

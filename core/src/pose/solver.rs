@@ -22,7 +22,7 @@ use super::covariance::{
     variance_components,
 };
 use super::fix::{Ambiguity, DropReason, DroppedMarker, Fix, FloorCount, NoFix, PoseCandidate};
-use super::ippe::{PlanePoint, ippe};
+use super::ippe::{PlanarPose, PlanePoint, ippe};
 use super::lm::{LmResult, refine};
 use super::project::{Frame, ObsPoint, project, project_with_jacobian, residuals};
 use crate::camera::CameraModel;
@@ -174,6 +174,85 @@ struct Consensus {
     outliers: Vec<(usize, DropReason)>,
 }
 
+/// Both IPPE poses of a marker's square from its corners alone (in the
+/// marker's plane, metres; and in pixels, undistorted here).
+fn square_poses(
+    camera: &CameraModel,
+    corners_m: &[[f64; 2]; 4],
+    corners_px: &[nalgebra::Point2<f64>; 4],
+) -> Result<[PlanarPose; 2], DropReason> {
+    let mut plane = [PlanePoint {
+        plane_xy: Vector2::zeros(),
+        image_n: Vector2::zeros(),
+    }; 4];
+    for (k, xy) in corners_m.iter().enumerate() {
+        plane[k] = PlanePoint {
+            plane_xy: Vector2::new(xy[0], xy[1]),
+            image_n: camera
+                .undistort_pixel(corners_px[k])
+                .ok_or(DropReason::OutsideLens)?,
+        };
+    }
+    ippe(&plane).ok_or(DropReason::Degenerate)
+}
+
+/// One round of the outlier loop: the worst failing inlier dropped, every
+/// passing outsider added back.
+fn next_inliers(verdicts: &[(usize, MarkerStats, Verdict)], inliers: &[usize]) -> Vec<usize> {
+    let worst = verdicts
+        .iter()
+        .filter(|(j, _, _)| inliers.contains(j))
+        .filter_map(|(j, _, v)| match v {
+            Verdict::Inlier => None,
+            Verdict::WrongSide => Some((*j, f64::INFINITY)),
+            Verdict::Outlier { excess, .. } => Some((*j, *excess)),
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1));
+    let mut next: Vec<usize> = verdicts
+        .iter()
+        .filter(|(j, _, v)| inliers.contains(j) || *v == Verdict::Inlier)
+        .map(|(j, _, _)| *j)
+        .collect();
+    if let Some((w, _)) = worst {
+        next.retain(|&j| j != w);
+    }
+    next
+}
+
+/// The final verdicts against the final pose: inliers stay unless the
+/// camera is behind them; the others are outliers with their figures.
+/// Returns the markers kept and the outliers.
+fn final_verdicts(
+    test: &OutlierTest,
+    stats: &[(usize, MarkerStats)],
+    scale2: f64,
+    inliers: &[usize],
+) -> (Vec<usize>, Vec<(usize, DropReason)>) {
+    let mut outliers = Vec::new();
+    let mut kept = Vec::new();
+    for &(j, s) in stats {
+        match test.verdict(&s, scale2) {
+            Verdict::WrongSide => outliers.push((j, DropReason::WrongSide)),
+            _ if inliers.contains(&j) => kept.push(j),
+            v => {
+                let threshold = match v {
+                    Verdict::Outlier { threshold, .. } => threshold,
+                    _ => chi2_quantile(s.dof(), test.confidence) * scale2,
+                };
+                outliers.push((
+                    j,
+                    DropReason::Outlier {
+                        rms_px: s.rms_px(),
+                        chi2: s.chi2,
+                        threshold,
+                    },
+                ));
+            }
+        }
+    }
+    (kept, outliers)
+}
+
 /// The pose solver. Owns its scratch space: create once, call
 /// [`Solver::solve`] for every frame pair.
 #[derive(Debug, Clone, Default)]
@@ -234,41 +313,15 @@ impl Solver {
         if detections.is_empty() {
             return Err(NoFix::NoDetections);
         }
-        self.points.clear();
-        self.markers.clear();
-        let mut dropped = Vec::new();
-        for det in detections {
-            if let Err(reason) = self.add_detection(map, camera, det) {
-                dropped.push(DroppedMarker { id: det.id, reason });
-            }
-        }
+        let mut dropped = self.add_detections(map, camera, detections);
         if self.markers.is_empty() {
             return Err(NoFix::NoKnownMarkers { dropped });
         }
-
-        // Floors, most markers first.
-        let mut floors: Vec<(usize, Vec<usize>)> = Vec::new();
-        for (i, m) in self.markers.iter().enumerate() {
-            match floors.iter_mut().find(|(f, _)| *f == m.floor_index) {
-                Some((_, v)) => v.push(i),
-                None => floors.push((m.floor_index, vec![i])),
-            }
-        }
-        floors.sort_by(|a, b| b.1.len().cmp(&a.1.len()).then(a.0.cmp(&b.0)));
-        let conflict = |s: &Solver| NoFix::FloorConflict {
-            floors: floors
-                .iter()
-                .map(|(f, v)| FloorCount {
-                    floor_index: *f,
-                    floor_id: map.floors.get(*f).map(|x| x.id.clone()).unwrap_or_default(),
-                    markers: v.iter().map(|&i| s.markers[i].id).collect(),
-                })
-                .collect(),
-        };
+        let floors = self.floors_by_size();
         let (floor_index, members) = (floors[0].0, floors[0].1.clone());
         let others: usize = floors[1..].iter().map(|(_, v)| v.len()).sum();
         if (members.len() as f64) < self.config.floor_majority_ratio * others as f64 {
-            return Err(conflict(self));
+            return Err(self.floor_conflict(map, &floors));
         }
 
         let warm = warm
@@ -284,28 +337,7 @@ impl Solver {
             });
         }
 
-        // Markers of other floors must be outliers against this pose.
-        let elevation = |f: usize| map.floors.get(f).map_or(0.0, |x| x.elevation_m);
-        for (other_floor, list) in &floors[1..] {
-            let shift =
-                Translation3::new(0.0, 0.0, elevation(*other_floor) - elevation(floor_index));
-            let pose = lm.camera_from_floor * shift;
-            for &i in list {
-                let s = self.stats(camera, &pose, i);
-                let scale2 = sigma_scale2(lm.chi2, self.point_count(&chosen.inliers) * 2);
-                if self.outlier_test().verdict(&s, scale2) == Verdict::Inlier {
-                    return Err(conflict(self));
-                }
-                dropped.push(DroppedMarker {
-                    id: self.markers[i].id,
-                    reason: DropReason::OtherFloor {
-                        floor_index: *other_floor,
-                        rms_px: s.rms_px(),
-                    },
-                });
-            }
-        }
-
+        self.drop_other_floors(map, camera, &floors, &lm, &chosen.inliers, &mut dropped)?;
         self.assemble(
             map,
             camera,
@@ -316,6 +348,88 @@ impl Solver {
             ambiguity,
             dropped,
         )
+    }
+
+    /// Starts a solve: the points and hypotheses of every usable detection;
+    /// the unusable ones, with why.
+    fn add_detections(
+        &mut self,
+        map: &BuildingMap,
+        camera: &CameraModel,
+        detections: &[Detection],
+    ) -> Vec<DroppedMarker> {
+        self.points.clear();
+        self.markers.clear();
+        let mut dropped = Vec::new();
+        for det in detections {
+            if let Err(reason) = self.add_detection(map, camera, det) {
+                dropped.push(DroppedMarker { id: det.id, reason });
+            }
+        }
+        dropped
+    }
+
+    /// The markers' floors, each with its markers, most markers first.
+    fn floors_by_size(&self) -> Vec<(usize, Vec<usize>)> {
+        let mut floors: Vec<(usize, Vec<usize>)> = Vec::new();
+        for (i, m) in self.markers.iter().enumerate() {
+            match floors.iter_mut().find(|(f, _)| *f == m.floor_index) {
+                Some((_, v)) => v.push(i),
+                None => floors.push((m.floor_index, vec![i])),
+            }
+        }
+        floors.sort_by(|a, b| b.1.len().cmp(&a.1.len()).then(a.0.cmp(&b.0)));
+        floors
+    }
+
+    /// The refusal of a solve whose markers disagree on the floor.
+    fn floor_conflict(&self, map: &BuildingMap, floors: &[(usize, Vec<usize>)]) -> NoFix {
+        NoFix::FloorConflict {
+            floors: floors
+                .iter()
+                .map(|(f, v)| FloorCount {
+                    floor_index: *f,
+                    floor_id: map.floors.get(*f).map(|x| x.id.clone()).unwrap_or_default(),
+                    markers: v.iter().map(|&i| self.markers[i].id).collect(),
+                })
+                .collect(),
+        }
+    }
+
+    /// Markers of other floors than the first of `floors` (the solved one)
+    /// must be outliers against the pose `lm` solved on `inliers`: each is
+    /// dropped, or the solve refused as a floor conflict if one fits.
+    fn drop_other_floors(
+        &self,
+        map: &BuildingMap,
+        camera: &CameraModel,
+        floors: &[(usize, Vec<usize>)],
+        lm: &LmResult,
+        inliers: &[usize],
+        dropped: &mut Vec<DroppedMarker>,
+    ) -> Result<(), NoFix> {
+        let floor_index = floors[0].0;
+        let elevation = |f: usize| map.floors.get(f).map_or(0.0, |x| x.elevation_m);
+        for (other_floor, list) in &floors[1..] {
+            let shift =
+                Translation3::new(0.0, 0.0, elevation(*other_floor) - elevation(floor_index));
+            let pose = lm.camera_from_floor * shift;
+            for &i in list {
+                let s = self.stats(camera, &pose, i);
+                let scale2 = sigma_scale2(lm.chi2, self.point_count(inliers) * 2);
+                if self.outlier_test().verdict(&s, scale2) == Verdict::Inlier {
+                    return Err(self.floor_conflict(map, floors));
+                }
+                dropped.push(DroppedMarker {
+                    id: self.markers[i].id,
+                    reason: DropReason::OtherFloor {
+                        floor_index: *other_floor,
+                        rms_px: s.rms_px(),
+                    },
+                });
+            }
+        }
+        Ok(())
     }
 
     /// Adds a detection's points and hypotheses, or says why it is unusable.
@@ -345,19 +459,7 @@ impl Solver {
         // solve, which uses every point; the cells' pixels need no
         // undistortion then.
         let corners_m = shape.corners_m();
-        let mut plane = [PlanePoint {
-            plane_xy: Vector2::zeros(),
-            image_n: Vector2::zeros(),
-        }; 4];
-        for (k, xy) in corners_m.iter().enumerate() {
-            plane[k] = PlanePoint {
-                plane_xy: Vector2::new(xy[0], xy[1]),
-                image_n: camera
-                    .undistort_pixel(det.corners_px[k])
-                    .ok_or(DropReason::OutsideLens)?,
-            };
-        }
-        let sols = ippe(&plane).ok_or(DropReason::Degenerate)?;
+        let sols = square_poses(camera, &corners_m, &det.corners_px)?;
         let start = self.points.len();
         let mut push = |xy: [f64; 2], px, s| {
             let p_floor = pm.floor_from_marker * Point3::new(xy[0], xy[1], 0.0);
@@ -675,24 +777,7 @@ impl Solver {
                 .iter()
                 .map(|(j, s)| (*j, *s, test.verdict(s, scale2)))
                 .collect();
-            // Drop the worst failing inlier; add back every passing outsider.
-            let worst = verdicts
-                .iter()
-                .filter(|(j, _, _)| inliers.contains(j))
-                .filter_map(|(j, _, v)| match v {
-                    Verdict::Inlier => None,
-                    Verdict::WrongSide => Some((*j, f64::INFINITY)),
-                    Verdict::Outlier { excess, .. } => Some((*j, *excess)),
-                })
-                .max_by(|a, b| a.1.total_cmp(&b.1));
-            let mut next: Vec<usize> = verdicts
-                .iter()
-                .filter(|(j, _, v)| inliers.contains(j) || *v == Verdict::Inlier)
-                .map(|(j, _, _)| *j)
-                .collect();
-            if let Some((w, _)) = worst {
-                next.retain(|&j| j != w);
-            }
+            let next = next_inliers(&verdicts, &inliers);
             if next == inliers || next.is_empty() {
                 last = Some((stats, scale2));
                 break;
@@ -709,28 +794,7 @@ impl Solver {
             Some(figures) => figures,
             None => self.stats_and_scale(camera, &lm.camera_from_floor, members, &inliers),
         };
-        let mut outliers = Vec::new();
-        let mut kept = Vec::new();
-        for &(j, s) in &stats {
-            match test.verdict(&s, scale2) {
-                Verdict::WrongSide => outliers.push((j, DropReason::WrongSide)),
-                _ if inliers.contains(&j) => kept.push(j),
-                v => {
-                    let threshold = match v {
-                        Verdict::Outlier { threshold, .. } => threshold,
-                        _ => chi2_quantile(s.dof(), test.confidence) * scale2,
-                    };
-                    outliers.push((
-                        j,
-                        DropReason::Outlier {
-                            rms_px: s.rms_px(),
-                            chi2: s.chi2,
-                            threshold,
-                        },
-                    ));
-                }
-            }
-        }
+        let (kept, outliers) = final_verdicts(&test, &stats, scale2, &inliers);
         if kept.is_empty() {
             return Err(NoFix::SolveFailed {
                 reason: "the camera is behind every marker at the solution",
@@ -760,46 +824,7 @@ impl Solver {
         prior: Option<&Isometry3<f64>>,
     ) -> (LmResult, Option<(LmResult, f64)>, Ambiguity) {
         let best_pose = best.camera_from_floor.inverse();
-        let best_frame = Frame::new(&best.camera_from_floor);
-        let corner_cost = |s: &Solver, frame: &Frame| -> f64 {
-            inliers
-                .iter()
-                .map(|&j| s.corner_sq_px(camera, frame, j))
-                .sum()
-        };
-        let best_cost = corner_cost(self, &best_frame);
-        let gate = 4.0 * best_cost + 4.0 * inliers.len() as f64 * 4.0; // 2 px per corner
-        // Each marker's flip partner: its hypothesis farther from the best
-        // pose, if it is distinct from it.
-        let mut alt: Option<(f64, Isometry3<f64>)> = None;
-        for &i in inliers {
-            let hs = self.markers[i].hypotheses;
-            let angle = |h: &Option<Isometry3<f64>>| {
-                h.map_or(-1.0, |h| {
-                    h.rotation.angle_to(&best.camera_from_floor.rotation)
-                })
-            };
-            let partner = if angle(&hs[0]) > angle(&hs[1]) {
-                hs[0]
-            } else {
-                hs[1]
-            };
-            let Some(h) = partner else {
-                continue;
-            };
-            let pose = h.inverse();
-            let distinct = pose.rotation.angle_to(&best_pose.rotation) > 0.5f64.to_radians()
-                || (pose.translation.vector - best_pose.translation.vector).norm() > 0.01;
-            if !distinct {
-                continue;
-            }
-            let limit = alt.as_ref().map_or(gate, |a| a.0.min(gate));
-            let cost = self.corner_cost_until(camera, &Frame::new(&h), inliers, limit, |sq| sq);
-            if cost <= gate && alt.as_ref().is_none_or(|a| cost < a.0) {
-                alt = Some((cost, h));
-            }
-        }
-        let Some((_, alt_start)) = alt else {
+        let Some(alt_start) = self.flip_partner(camera, &best, inliers) else {
             return (best, None, Ambiguity::Unique);
         };
         let Some(other) = self.refine_on(camera, &alt_start, inliers) else {
@@ -838,7 +863,69 @@ impl Solver {
                 }
             }
         };
-        let frame = Frame::new(&rest.camera_from_floor);
+        let rms = self.rms_px(camera, &rest.camera_from_floor, inliers);
+        (chosen, Some((rest, rms)), how)
+    }
+
+    /// The start of the other local solution: the flip partner (its
+    /// hypothesis farther from the best pose, if distinct from it) of the
+    /// marker whose partner explains the inliers' corners best, within a
+    /// gate of four times the best pose's cost plus 2 px per corner.
+    fn flip_partner(
+        &self,
+        camera: &CameraModel,
+        best: &LmResult,
+        inliers: &[usize],
+    ) -> Option<Isometry3<f64>> {
+        let best_pose = best.camera_from_floor.inverse();
+        let best_frame = Frame::new(&best.camera_from_floor);
+        let corner_cost = |s: &Solver, frame: &Frame| -> f64 {
+            inliers
+                .iter()
+                .map(|&j| s.corner_sq_px(camera, frame, j))
+                .sum()
+        };
+        let best_cost = corner_cost(self, &best_frame);
+        let gate = 4.0 * best_cost + 4.0 * inliers.len() as f64 * 4.0; // 2 px per corner
+        let mut alt: Option<(f64, Isometry3<f64>)> = None;
+        for &i in inliers {
+            let hs = self.markers[i].hypotheses;
+            let angle = |h: &Option<Isometry3<f64>>| {
+                h.map_or(-1.0, |h| {
+                    h.rotation.angle_to(&best.camera_from_floor.rotation)
+                })
+            };
+            let partner = if angle(&hs[0]) > angle(&hs[1]) {
+                hs[0]
+            } else {
+                hs[1]
+            };
+            let Some(h) = partner else {
+                continue;
+            };
+            let pose = h.inverse();
+            let distinct = pose.rotation.angle_to(&best_pose.rotation) > 0.5f64.to_radians()
+                || (pose.translation.vector - best_pose.translation.vector).norm() > 0.01;
+            if !distinct {
+                continue;
+            }
+            let limit = alt.as_ref().map_or(gate, |a| a.0.min(gate));
+            let cost = self.corner_cost_until(camera, &Frame::new(&h), inliers, limit, |sq| sq);
+            if cost <= gate && alt.as_ref().is_none_or(|a| cost < a.0) {
+                alt = Some((cost, h));
+            }
+        }
+        alt.map(|(_, h)| h)
+    }
+
+    /// The root mean square of the inliers' pixel residuals at a pose.
+    fn rms_px(
+        &self,
+        camera: &CameraModel,
+        camera_from_floor: &Isometry3<f64>,
+        inliers: &[usize],
+    ) -> f64 {
+        let frame = Frame::new(camera_from_floor);
         let sq: f64 = inliers
             .iter()
             .map(|&j| {
@@ -847,8 +934,7 @@ impl Solver {
                     .map_or(f64::INFINITY, |r| r.1)
             })
             .sum();
-        let rms = (sq / self.point_count(inliers).max(1) as f64).sqrt();
-        (chosen, Some((rest, rms)), how)
+        (sq / self.point_count(inliers).max(1) as f64).sqrt()
     }
 
     /// The spread `S` of the systematic errors, at a pose, for
