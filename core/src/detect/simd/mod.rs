@@ -34,12 +34,13 @@
 //!   of them elsewhere) by plain folds.
 //! - The AVX2-only kernels are methods of [`Avx2`], a token only
 //!   [`Avx2::detect`] makes (after the CPU check): the callers
-//!   (`threshold.rs`, `edges.rs`) take the kernel when they hold one and
+//!   (`threshold/`, `edges/`) take the kernel when they hold one and
 //!   their plain pass otherwise.
 //!
 //! # The kernels and the stages that use them
 //!
-//! - `threshold.rs`: on - off and per-tile extrema and means in one pass.
+//! - `threshold/` (`full.rs`, `half.rs`): on - off and per-tile extrema and
+//!   means in one pass.
 //!   Where the CPU has AVX2 the smoothed difference is [`avx2`]'s
 //!   hand-written kernels, a tile row at a time over a ring of padded
 //!   raw-difference rows ([`Avx2::difference_row`],
@@ -51,7 +52,7 @@
 //!   CPUs without AVX2. Foreground bits are [`bits_above`] (full
 //!   resolution, per-tile thresholds) and [`bits_above_each`] (half
 //!   resolution, per-bin thresholds).
-//! - `edges.rs`: a side's scanlines eight at a time
+//! - `edges/scanlines.rs`: a side's scanlines eight at a time
 //!   ([`Avx2::profile_rises`], [`Avx2::scan_origins`]); the scalar path (no
 //!   AVX2, or a window leaving the image) uses [`ln_f32`](scalar::ln_f32) and
 //!   [`peak_offset`], the f32 logarithm and peak offset whose scalar and
@@ -100,13 +101,13 @@
 //! token. The bodies are written to be inlined, so their plain lane loops
 //! vectorize four f64 lanes a step instead of baseline SSE2's two, with
 //! the same operations in the same order, hence the same results:
-//! - `threshold.rs` `ThresholdScratch::difference_half_any` (into
+//! - `threshold/half.rs` `ThresholdScratch::difference_half_any` (into
 //!   `difference_half_avx2`, the half-resolution pass) and
-//!   `ThresholdScratch::difference_any` (into `difference_avx2`, the
-//!   unsmoothed full-resolution pass);
-//! - `edges.rs` `EdgeScratch::scan_side` (into `scan_side_avx2`, a side's
-//!   scanlines);
-//! - `decode.rs` `GridSampler::pixels_of` (into `pixels_of_avx2`, the
+//!   `threshold/full.rs` `ThresholdScratch::difference_any` (into
+//!   `difference_avx2`, the unsmoothed full-resolution pass);
+//! - `edges/mod.rs` `EdgeScratch::scan_side` (into `scan_side_avx2`, a
+//!   side's scanlines);
+//! - `decode/mod.rs` `GridSampler::pixels_of` (into `pixels_of_avx2`, the
 //!   decode's marker-to-pixel mapping).
 
 #[cfg(target_arch = "x86_64")]
