@@ -7,13 +7,18 @@
 //! ID).
 //!
 //! A [`Detector`] owns all scratch space, one struct per stage, and
-//! reuses it across calls: after the first frames of a size, the stages
-//! allocate nothing but the detections they report. [`Detector::detect`] is a short driver: the three
-//! segmentation stages over the whole frame pair, then each candidate
-//! through [`Detector::candidate`] (`candidate.rs`), where the retries of
-//! the edge fit and the one rejection helper live; `read.rs` drives the
-//! decode over the candidate shapes. The map-guided search
-//! ([`Detector::find_predicted`]) is `guided.rs`'s.
+//! reuses it across calls, so that after the first frames of a size no
+//! stage's buffers grow again.
+//!
+//! [`Detector::detect`] is a short driver: the three segmentation stages
+//! over the whole frame pair (`threshold/`, `components.rs`), then each
+//! candidate through `Detector::candidate` (`candidate.rs`: the quad, the
+//! edge fit with its two retries, the decode, and `Detector::reject`, the
+//! one place a candidate is dropped with its reason). `read.rs` drives the
+//! decode over the candidate shapes (`decode/` reads one grid); `edges/`
+//! fits the sides, `quad.rs` the outline; `simd/` holds the SIMD kernels
+//! and lists every `unsafe` of the crate. The map-guided search
+//! ([`Detector::find_predicted`]) is `guided/`'s.
 
 mod candidate;
 mod components;

@@ -455,15 +455,7 @@ fn forward(
     for (i, sample) in segment.iter().enumerate().skip(first) {
         if i == first {
             let m = sample.fix.as_ref().expect("first fix");
-            x.fixed_rows_mut::<3>(0).copy_from(&m.position_m);
-            p.fixed_view_mut::<3, 3>(0, 0)
-                .copy_from(&measurement_noise(m, scoring, config));
-            let v2 = config.initial_speed_sigma_mps.powi(2);
-            let a2 = config.initial_acceleration_sigma_mps2.powi(2);
-            for k in 0..3 {
-                p[(k + 3, k + 3)] = v2;
-                p[(k + 6, k + 6)] = a2;
-            }
+            (x, p) = initial_state(m, scoring, config);
             fixes_seen = 1;
             if !scoring {
                 pass.steps.push(Step {
@@ -510,6 +502,28 @@ fn forward(
         }
     }
     pass
+}
+
+/// The filter's state at a segment's first fix: its position with the
+/// fix's covariance, at rest within the configured speed and acceleration
+/// sigmas.
+fn initial_state(
+    m: &MeasuredPosition,
+    scoring: bool,
+    config: &SmootherConfig,
+) -> (State, StateCovariance) {
+    let mut x = State::zeros();
+    let mut p = StateCovariance::zeros();
+    x.fixed_rows_mut::<3>(0).copy_from(&m.position_m);
+    p.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&measurement_noise(m, scoring, config));
+    let v2 = config.initial_speed_sigma_mps.powi(2);
+    let a2 = config.initial_acceleration_sigma_mps2.powi(2);
+    for k in 0..3 {
+        p[(k + 3, k + 3)] = v2;
+        p[(k + 6, k + 6)] = a2;
+    }
+    (x, p)
 }
 
 /// The density of the step into a sample: `jerk_psd_max` on the axes

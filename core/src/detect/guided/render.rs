@@ -247,6 +247,15 @@ impl GuidedScratch {
         inv: &SquareHomography,
         kg: &[f32],
     ) {
+        self.cover_fine_grid(region, pattern, inv);
+        self.blur_fine_grid(region, kg);
+    }
+
+    /// Each pixel of the region's fine grid (`fine`), the mean of its
+    /// `SUPER` x `SUPER` sub-samples of the pattern (their marker
+    /// fractions from the pixel's and its neighbours' through `inv`);
+    /// beyond a pixel's reach of the marker nothing is lit.
+    fn cover_fine_grid(&mut self, region: &Region, pattern: &Pattern, inv: &SquareHomography) {
         let (ew, eh) = (region.ext_w(), region.ext_h());
         self.st.clear();
         self.st.extend(self.ideal.iter().map(|&q| inv.map_frac(q)));
@@ -288,6 +297,12 @@ impl GuidedScratch {
                 self.fine[j * ew + i] = cover / (SUPER * SUPER) as f32;
             }
         }
+    }
+
+    /// The fine grid blurred by the taps `kg` into `model`, at the
+    /// region's pixels.
+    fn blur_fine_grid(&mut self, region: &Region, kg: &[f32]) {
+        let (ew, eh) = (region.ext_w(), region.ext_h());
         // Rows: blur along x at the region's columns, for every row of the
         // extent; then columns at the region's rows. Each output adds its
         // taps in order (tap by tap over a whole row, which vectorizes);
