@@ -4,7 +4,6 @@
 
 /// The upper median (the element at `len / 2` in sorted order), by
 /// selection; may reorder `v`.
-#[inline]
 pub(super) fn median(v: &mut [f32]) -> f32 {
     let mid = v.len() / 2;
     if v.len() <= RANK_SELECT_MAX {
@@ -67,7 +66,6 @@ pub(super) fn rank_select(v: &[f32], k: usize) -> Option<f32> {
 }
 
 /// The finite values of `v`, in order, copied to the front of `out`.
-#[inline]
 pub(super) fn finite_into<'o>(v: &[f32], out: &'o mut [f32]) -> &'o mut [f32] {
     let mut len = 0;
     for &x in v.iter().filter(|x| x.is_finite()) {
@@ -79,7 +77,6 @@ pub(super) fn finite_into<'o>(v: &[f32], out: &'o mut [f32]) -> &'o mut [f32] {
 
 /// The median absolute deviation of `v` from `level` (unscaled), through
 /// the scratch `dev` (at least as long as `v`).
-#[inline]
 pub(super) fn median_deviation(v: &[f32], level: f32, dev: &mut [f32]) -> f32 {
     let dev = &mut dev[..v.len()];
     for (d, &x) in dev.iter_mut().zip(v) {
