@@ -10,7 +10,7 @@
 //! neighbours (set cells, and the frame beyond the grid unless `NOFRAME` is
 //! set), and the projected cell's area centroid against its projected
 //! centre (perspective and lens). Used to set
-//! `DetectorConfig::cell_model_sigma_px`.
+//! `DecodeConfig::cell_model_sigma_px`.
 
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
 use retroloc_core::detect::GrayFrame;

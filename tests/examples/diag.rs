@@ -71,55 +71,55 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..DetectorConfig::default()
     };
     if let Some(v) = env("MIN_CONTRAST") {
-        config.min_contrast = v as u8;
+        config.segment.min_contrast = v as u8;
     }
     if let Some(v) = env("MIN_VALUE") {
-        config.min_value = v as u8;
+        config.segment.min_value = v as u8;
     }
     if let Some(v) = env("FRACTION") {
-        config.threshold_fraction = v;
+        config.segment.threshold_fraction = v;
     }
     if let Some(v) = env("MIN_MARGIN") {
-        config.min_margin = v;
+        config.decode.min_margin = v;
     }
     if let Some(v) = env("PSF") {
-        config.psf_sigma_px = v;
+        config.decode.psf_sigma_px = v;
     }
     if let Some(v) = env("WINDOW") {
-        config.edge_window_px = v;
+        config.edges.window_px = v;
     }
     if let Some(v) = env("PASSES") {
-        config.edge_passes = v as usize;
+        config.edges.passes = v as usize;
     }
     if let Some(v) = env("FRAC_EDGE") {
-        config.min_edge_fraction = v;
+        config.edges.min_fraction = v;
     }
     if let Some(v) = env("SMOOTH") {
-        config.smooth = v > 0.0;
+        config.segment.smooth = v > 0.0;
     }
     if let Some(v) = env("PLANE") {
-        config.frame_plane = v > 0.0;
+        config.decode.frame_plane = v > 0.0;
     }
     if let Some(v) = env("GAP") {
-        config.join_gap_px = v as u16;
+        config.segment.join_gap_px = v as u16;
     }
     if let Some(v) = env("TAPS") {
-        config.edge_along_half_taps = v as usize;
+        config.edges.along_half_taps = v as usize;
     }
     if let Some(v) = env("RELAXED_EDGE") {
-        config.relaxed_edge_fraction = v;
+        config.edges.relaxed_fraction = v;
     }
     if let Some(v) = env("MIN_SEP") {
-        config.min_separation = v;
+        config.decode.min_separation = v;
     }
     if let Some(v) = env("SOFT_CONTRAST") {
-        config.soft_min_contrast = v;
+        config.decode.soft_min_contrast = v;
     }
     if let Some(v) = env("SOFT") {
-        config.soft_decode = v > 0.0;
+        config.decode.soft = v > 0.0;
     }
     if let Some(v) = env("SAT_MARGIN") {
-        config.saturation_margin_px = v as u8;
+        config.segment.saturation_margin_px = v as u8;
     }
     let quiet = std::env::var_os("QUIET").is_some();
     let mut detector = Detector::new(config);

@@ -112,11 +112,11 @@ impl Detector {
         };
         let hull_area = polygon_area(&self.quad.outline);
         let fill = pixels / hull_area.max(1.0);
-        if fill > self.config.max_fill {
+        if fill > self.config.candidate.max_fill {
             return Err(RejectReason::NotARing { fill });
         }
         let coverage = area / hull_area.max(1.0);
-        if coverage < self.config.min_quad_coverage {
+        if coverage < self.config.candidate.min_quad_coverage {
             return Err(RejectReason::PoorQuad { coverage });
         }
         // Saturation anywhere on the ring makes its edges unreliable.
@@ -165,7 +165,7 @@ impl Detector {
         }
         if matches!(fit, Err(EdgeFailure::TooFewPoints { .. }))
             && self.valid_ids.is_some()
-            && self.config.relaxed_edge_fraction < self.config.min_edge_fraction
+            && self.config.edges.relaxed_fraction < self.config.edges.min_fraction
         {
             if let Some(f) = self.retry_relaxed(quad, thickness, img, &params) {
                 fit = Ok(f);
@@ -207,7 +207,7 @@ impl Detector {
     /// The edge retry for faint sides. A faint side far off axis loses
     /// scanlines to the noise: with a map (every read then checked against
     /// its IDs), once more needing only
-    /// [`super::DetectorConfig::relaxed_edge_fraction`] of them; the fit,
+    /// [`super::EdgeConfig::relaxed_fraction`] of them; the fit,
     /// if its corners stay within 3 px of the quad's and their sigmas
     /// within 0.5 px.
     fn retry_relaxed(
@@ -218,7 +218,7 @@ impl Detector {
         params: &EdgeParams,
     ) -> Option<EdgeFit> {
         let relaxed = EdgeParams {
-            min_inlier_fraction: self.config.relaxed_edge_fraction,
+            min_inlier_fraction: self.config.edges.relaxed_fraction,
             ..*params
         };
         let f = self
@@ -237,13 +237,13 @@ impl Detector {
     pub(super) fn edge_params(&self) -> EdgeParams {
         let c = &self.config;
         EdgeParams {
-            window_px: c.edge_window_px,
+            window_px: c.edges.window_px,
             corner_margin_px: 1.5,
-            min_inlier_fraction: c.min_edge_fraction,
+            min_inlier_fraction: c.edges.min_fraction,
             min_step: 2.0,
-            passes: c.edge_passes,
-            max_samples: c.edge_samples,
-            along_half_taps: c.edge_along_half_taps,
+            passes: c.edges.passes,
+            max_samples: c.edges.samples,
+            along_half_taps: c.edges.along_half_taps,
         }
     }
     /// Whether a tile within one tile of the bounding box holds saturated

@@ -3,7 +3,8 @@
 
 use crate::marker::MarkerType;
 
-/// Tunables of the detector. Every field documents its trade-off.
+/// Tunables of the detector, one struct per stage. Every field documents
+/// its trade-off.
 #[derive(Debug, Clone)]
 pub struct DetectorConfig {
     /// Marker shapes to look for. Default: the small and large types of
@@ -14,6 +15,23 @@ pub struct DetectorConfig {
     /// states its own. Sub-pixel work undoes it; a wrong value biases corners by a
     /// fraction of a pixel outwards (too low) or inwards (too high).
     pub gamma: f32,
+    /// Segmentation ([`SegmentConfig`]).
+    pub segment: SegmentConfig,
+    /// Candidates ([`CandidateConfig`]).
+    pub candidate: CandidateConfig,
+    /// Sub-pixel edges ([`EdgeConfig`]).
+    pub edges: EdgeConfig,
+    /// Decoding ([`DecodeConfig`]).
+    pub decode: DecodeConfig,
+    /// The map-guided search ([`GuidedConfig`]).
+    pub guided: GuidedConfig,
+    /// Keep every dropped candidate with its reason in [`DetectOutput::rejected`](super::DetectOutput::rejected).
+    pub debug: bool,
+}
+
+/// Segmentation: the difference image, its local threshold, and the foreground pieces joined into candidates.
+#[derive(Debug, Clone)]
+pub struct SegmentConfig {
     /// Least rise of the brightest pixel of a 24 x 24 px neighbourhood of
     /// the (smoothed) difference image above the neighbourhood's background
     /// (the least mean of its nine 8 x 8 tiles) for its pixels to be
@@ -26,6 +44,73 @@ pub struct DetectorConfig {
     /// and brightest difference (0..1). Lower keeps thin, faint frames in
     /// one piece; higher keeps cells apart from the frame. Default 0.4.
     pub threshold_fraction: f64,
+    /// Smooth the difference (3 x 3 box) before thresholding: finds faint
+    /// frames far off axis; costs one more pass. Sub-pixel work always reads
+    /// the unsmoothed frames. Default on.
+    pub smooth: bool,
+    /// Where the segmentation (difference, thresholds, runs, components,
+    /// hull, ring and fill tests, frame thickness) runs. The edge stage and
+    /// the decode always read the full-resolution frames. Default
+    /// [`Segmentation::HalfMean`].
+    pub segmentation: Segmentation,
+    /// Pixels within this distance of a saturated pixel of the LED-on frame
+    /// are never foreground, so a lamp's rim and its flicker and motion
+    /// residue do not merge with a marker beside it (the marker is then
+    /// judged on its own, its saturated part unread). Larger separates more
+    /// surely and eats more of a marker touching a lamp. Default 1.
+    pub saturation_margin_px: u8,
+    /// Foreground pieces up to this many pixels apart join into one
+    /// candidate: a faint, thin ring that the threshold broke stays whole.
+    /// More joins more noise to the rings. Default 0 (plain 8-connectivity).
+    pub join_gap_px: u16,
+}
+
+/// Candidates: which foreground components are worth a quad.
+#[derive(Debug, Clone)]
+pub struct CandidateConfig {
+    /// Least bounding box side of a candidate, pixels. Default 10: a small
+    /// marker whose frame is about 2 px wide is about 30 px across.
+    pub min_side_px: u32,
+    /// Most foreground fraction of a candidate's hull: rings are hollow,
+    /// lamps and sun patches are not. Default 0.6.
+    pub max_fill: f64,
+    /// Least fraction of a candidate's hull that its best quad covers.
+    /// Default 0.7.
+    pub min_quad_coverage: f64,
+}
+
+/// Sub-pixel edges: the scanlines across each side of a quad and the line fits to them.
+#[derive(Debug, Clone)]
+pub struct EdgeConfig {
+    /// Half-width of the edge search, pixels. Default 3.
+    pub window_px: f64,
+    /// Edge search passes: 2 re-centres the scanlines on the first fit
+    /// (slightly more robust on strongly curved edges, twice the cost).
+    /// Default 1.
+    pub passes: usize,
+    /// Most scanlines (edge points) a side: more averages noise down,
+    /// costs time. At most 64 are used. Default 32.
+    pub samples: usize,
+    /// Pixels averaged on each side of an edge scanline, along the edge:
+    /// 1 averages three neighbouring scanlines (noise down by the root of
+    /// 3, unbiased on straight edges, three times the reads); 0 reads the
+    /// scanline alone. Default 1.
+    pub along_half_taps: usize,
+    /// Least fraction of each side's scanlines with a good edge point;
+    /// guards against occluded and cut markers. Default 0.6.
+    pub min_fraction: f64,
+    /// With a map, a candidate whose sides fail `edges.min_fraction` is
+    /// tried once more needing only this fraction (faint sides far off axis
+    /// lose scanlines to the noise), kept if its corners stay within 3 px of
+    /// the quad's and their sigmas within 0.5 px; its read is then checked
+    /// against the map's IDs like any other. Default 0.45; at or above
+    /// `edges.min_fraction` there is no retry.
+    pub relaxed_fraction: f64,
+}
+
+/// Decoding: the cells read against the frame, hard and soft.
+#[derive(Debug, Clone)]
+pub struct DecodeConfig {
     /// Blur of optics plus pixel aperture, pixels (one sigma); sets the
     /// expected level of small cells. Default 0.8.
     pub psf_sigma_px: f64,
@@ -50,58 +135,6 @@ pub struct DetectorConfig {
     /// (`tests/examples/cells.rs`), 0.049 px per axis; a smaller sigma gave
     /// them weight they do not have and pulled the pose off.
     pub cell_model_sigma_px: f64,
-    /// Smooth the difference (3 x 3 box) before thresholding: finds faint
-    /// frames far off axis; costs one more pass. Sub-pixel work always reads
-    /// the unsmoothed frames. Default on.
-    pub smooth: bool,
-    /// Where the segmentation (difference, thresholds, runs, components,
-    /// hull, ring and fill tests, frame thickness) runs. The edge stage and
-    /// the decode always read the full-resolution frames. Default
-    /// [`Segmentation::HalfMean`].
-    pub segmentation: Segmentation,
-    /// Pixels within this distance of a saturated pixel of the LED-on frame
-    /// are never foreground, so a lamp's rim and its flicker and motion
-    /// residue do not merge with a marker beside it (the marker is then
-    /// judged on its own, its saturated part unread). Larger separates more
-    /// surely and eats more of a marker touching a lamp. Default 1.
-    pub saturation_margin_px: u8,
-    /// Least fraction of a candidate's hull that its best quad covers.
-    /// Default 0.7.
-    pub min_quad_coverage: f64,
-    /// Foreground pieces up to this many pixels apart join into one
-    /// candidate: a faint, thin ring that the threshold broke stays whole.
-    /// More joins more noise to the rings. Default 0 (plain 8-connectivity).
-    pub join_gap_px: u16,
-    /// Least bounding box side of a candidate, pixels. Default 10: a small
-    /// marker whose frame is about 2 px wide is about 30 px across.
-    pub min_side_px: u32,
-    /// Most foreground fraction of a candidate's hull: rings are hollow,
-    /// lamps and sun patches are not. Default 0.6.
-    pub max_fill: f64,
-    /// Half-width of the edge search, pixels. Default 3.
-    pub edge_window_px: f64,
-    /// Edge search passes: 2 re-centres the scanlines on the first fit
-    /// (slightly more robust on strongly curved edges, twice the cost).
-    /// Default 1.
-    pub edge_passes: usize,
-    /// Most scanlines (edge points) a side: more averages noise down,
-    /// costs time. At most 64 are used. Default 32.
-    pub edge_samples: usize,
-    /// Pixels averaged on each side of an edge scanline, along the edge:
-    /// 1 averages three neighbouring scanlines (noise down by the root of
-    /// 3, unbiased on straight edges, three times the reads); 0 reads the
-    /// scanline alone. Default 1.
-    pub edge_along_half_taps: usize,
-    /// Least fraction of each side's scanlines with a good edge point;
-    /// guards against occluded and cut markers. Default 0.6.
-    pub min_edge_fraction: f64,
-    /// With a map, a candidate whose sides fail `min_edge_fraction` is
-    /// tried once more needing only this fraction (faint sides far off axis
-    /// lose scanlines to the noise), kept if its corners stay within 3 px of
-    /// the quad's and their sigmas within 0.5 px; its read is then checked
-    /// against the map's IDs like any other. Default 0.45; at or above
-    /// `min_edge_fraction` there is no retry.
-    pub relaxed_edge_fraction: f64,
     /// Judge each cell and gap against the frame's brightness beside it (a
     /// plane fitted to the frame's samples, its tilt shrunk by twice its
     /// standard error) instead of the frame's median: LED fall-off and
@@ -113,7 +146,7 @@ pub struct DetectorConfig {
     /// px far off axis, blurred into their gaps) is read softly: each cell
     /// averaged over its footprint, then the best-fitting of the map's IDs
     /// and turns, if it stands clear of all others. Default on.
-    pub soft_decode: bool,
+    pub soft: bool,
     /// Least gain in squared residual, in noise variances, of the soft
     /// read's best (ID, turn) over the runner-up. Higher refuses more faint
     /// markers; lower risks a wrong ID. Default 30.
@@ -121,42 +154,45 @@ pub struct DetectorConfig {
     /// Least set-minus-blank level of a soft read, in noise sigmas.
     /// Default 4.
     pub soft_min_contrast: f64,
+}
+
+/// The map-guided search: the fit of a predicted marker's whole pattern.
+#[derive(Debug, Clone)]
+pub struct GuidedConfig {
     /// Least brightness of a guided fit ([`Detector::find_predicted`](super::Detector::find_predicted))
     /// over its standard error: a matched fit of the whole pattern, so a
     /// marker whose cells are too faint to read one by one still stands
     /// far out of the noise. Lower accepts fainter markers, and an occluded
     /// one sooner. Default 8.
-    pub guided_min_sigmas: f64,
+    pub min_sigmas: f64,
     /// Farthest a guided fit's corner may lie from the fix's prediction,
     /// pixels. Default 1.5.
-    pub guided_max_shift_px: f64,
+    pub max_shift_px: f64,
     /// Largest mean squared residual of a guided fit over the marker, in
     /// noise variances: more is something else there (a lamp's rim, a
     /// glowing occluder). Default 3.
-    pub guided_max_chi2: f64,
+    pub max_chi2: f64,
     /// Largest predicted side for a guided fit, pixels (its cost grows with
     /// the area; larger markers read the usual way). Default 64.
-    pub guided_max_side_px: f64,
+    pub max_side_px: f64,
     /// Most predicted markers fitted in one call (each costs about a
     /// millisecond): a bound on a pair's time however dense the map. The
     /// nearest to the image centre go first. Default 32.
-    pub guided_max_markers: usize,
-    /// Keep every dropped candidate with its reason in [`DetectOutput::rejected`](super::DetectOutput::rejected).
-    pub debug: bool,
+    pub max_markers: usize,
 }
 
-/// Resolution of the segmentation stages ([`DetectorConfig::segmentation`]).
+/// Resolution of the segmentation stages ([`SegmentConfig::segmentation`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Segmentation {
     /// Every pixel, the difference smoothed when
-    /// [`DetectorConfig::smooth`].
+    /// [`SegmentConfig::smooth`].
     Full,
     /// Bins of 2 x 2 pixels, each the mean of its four differences (no
     /// further smoothing): a quarter of the pixels to threshold, run and
     /// label. Thresholds keep their tiles of 8 x 8 pixels, sizes
-    /// (`min_side_px`, `join_gap_px`) are halved rounding up, saturation
+    /// (`candidate.min_side_px`, `segment.join_gap_px`) are halved rounding up, saturation
     /// is found at full resolution and its margin kept in pixels (a bin
-    /// all of whose pixels lie within `saturation_margin_px` of a
+    /// all of whose pixels lie within `segment.saturation_margin_px` of a
     /// saturated one is never foreground, a bin partly within it is the
     /// mean of its other pixels), and the quad and the frame thickness are
     /// handed on in full-resolution pixels.
@@ -173,36 +209,76 @@ impl Default for DetectorConfig {
         DetectorConfig {
             shapes: vec![MarkerType::SMALL, MarkerType::LARGE],
             gamma: crate::camera::DEFAULT_GAMMA as f32,
+            segment: SegmentConfig::default(),
+            candidate: CandidateConfig::default(),
+            edges: EdgeConfig::default(),
+            decode: DecodeConfig::default(),
+            guided: GuidedConfig::default(),
+            debug: false,
+        }
+    }
+}
+
+impl Default for SegmentConfig {
+    fn default() -> Self {
+        SegmentConfig {
             min_contrast: 6,
             min_value: 3,
             threshold_fraction: 0.4,
+            smooth: true,
+            segmentation: Segmentation::HalfMean,
+            saturation_margin_px: 1,
+            join_gap_px: 0,
+        }
+    }
+}
+
+impl Default for CandidateConfig {
+    fn default() -> Self {
+        CandidateConfig {
+            min_side_px: 10,
+            max_fill: 0.6,
+            min_quad_coverage: 0.7,
+        }
+    }
+}
+
+impl Default for EdgeConfig {
+    fn default() -> Self {
+        EdgeConfig {
+            window_px: 3.0,
+            passes: 1,
+            samples: 32,
+            along_half_taps: 1,
+            min_fraction: 0.6,
+            relaxed_fraction: 0.45,
+        }
+    }
+}
+
+impl Default for DecodeConfig {
+    fn default() -> Self {
+        DecodeConfig {
             psf_sigma_px: 0.8,
             ring_broadening_px: 0.9,
             cell_model_sigma_px: 0.05,
-            min_quad_coverage: 0.7,
-            saturation_margin_px: 1,
-            smooth: true,
-            segmentation: Segmentation::HalfMean,
-            min_side_px: 10,
-            join_gap_px: 0,
-            max_fill: 0.6,
-            edge_window_px: 3.0,
-            min_edge_fraction: 0.6,
-            edge_passes: 1,
-            edge_samples: 32,
-            edge_along_half_taps: 1,
-            relaxed_edge_fraction: 0.45,
             frame_plane: true,
             min_margin: 0.25,
-            soft_decode: true,
+            soft: true,
             min_separation: 30.0,
             soft_min_contrast: 4.0,
-            guided_min_sigmas: 8.0,
-            guided_max_shift_px: 1.5,
-            guided_max_chi2: 3.0,
-            guided_max_side_px: 64.0,
-            guided_max_markers: 32,
-            debug: false,
+        }
+    }
+}
+
+impl Default for GuidedConfig {
+    fn default() -> Self {
+        GuidedConfig {
+            min_sigmas: 8.0,
+            max_shift_px: 1.5,
+            max_chi2: 3.0,
+            max_side_px: 64.0,
+            max_markers: 32,
         }
     }
 }

@@ -42,7 +42,10 @@ mod tests;
 use std::collections::HashMap;
 use std::time::Instant;
 
-pub use config::{DetectorConfig, Segmentation};
+pub use config::{
+    CandidateConfig, DecodeConfig, DetectorConfig, EdgeConfig, GuidedConfig, SegmentConfig,
+    Segmentation,
+};
 pub use frame::GrayFrame;
 pub use guided::{GuidedFailure, Prediction};
 pub use lens::Lens;
@@ -233,31 +236,33 @@ impl Detector {
     /// resolution) and its tile extrema. Returns the saturated pixels of
     /// the LED-on frame.
     fn difference_stage(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> usize {
-        match self.config.segmentation {
+        match self.config.segment.segmentation {
             Segmentation::HalfMean => {
-                let margin = self.config.saturation_margin_px;
+                let margin = self.config.segment.saturation_margin_px;
                 self.threshold.difference_half(on, off, margin)
             }
             Segmentation::HalfMax => {
-                let margin = self.config.saturation_margin_px;
+                let margin = self.config.segment.saturation_margin_px;
                 self.threshold.difference_half_max(on, off, margin)
             }
-            Segmentation::Full => self.threshold.difference(on, off, self.config.smooth),
+            Segmentation::Full => self
+                .threshold
+                .difference(on, off, self.config.segment.smooth),
         }
     }
 
     /// The `threshold` stage: local thresholds and foreground runs.
     fn threshold_stage(&mut self, on: &GrayFrame<'_>) {
-        let half = self.config.segmentation != Segmentation::Full;
+        let half = self.config.segment.segmentation != Segmentation::Full;
         let params = ThresholdParams {
-            min_contrast: self.config.min_contrast,
-            min_value: self.config.min_value,
-            fraction_256: (self.config.threshold_fraction.clamp(0.0, 1.0) * 256.0) as u16,
+            min_contrast: self.config.segment.min_contrast,
+            min_value: self.config.segment.min_value,
+            fraction_256: (self.config.segment.threshold_fraction.clamp(0.0, 1.0) * 256.0) as u16,
             // At half resolution the margin is in the marked bins already.
             saturation_margin: if half {
                 0
             } else {
-                self.config.saturation_margin_px
+                self.config.segment.saturation_margin_px
             },
         };
         if half {
@@ -270,13 +275,13 @@ impl Detector {
     /// The `components` stage: the foreground runs' connected components,
     /// sizes in the segmentation's pixels.
     fn components_stage(&mut self) {
-        let half = self.config.segmentation != Segmentation::Full;
+        let half = self.config.segment.segmentation != Segmentation::Full;
         let scaled = |v: u32| if half { v.div_ceil(2) } else { v };
         self.components.label(
             &self.threshold.runs,
             &self.threshold.row_start,
-            scaled(self.config.min_side_px),
-            scaled(u32::from(self.config.join_gap_px)) as u16,
+            scaled(self.config.candidate.min_side_px),
+            scaled(u32::from(self.config.segment.join_gap_px)) as u16,
         );
     }
 

@@ -58,7 +58,7 @@ impl Reader<'_> {
     /// frame width best explains the quad's first; with a map, a read
     /// whose ID the map gives the shape just read ends the search (the
     /// other shapes could only rank by margin beside it). Without a hard
-    /// read, with a map and [`DetectorConfig::soft_decode`], a soft read.
+    /// read, with a map and [`DecodeConfig::soft`](super::DecodeConfig::soft), a soft read.
     pub fn decode(
         &self,
         scratch: &mut DecodeScratch,
@@ -72,7 +72,7 @@ impl Reader<'_> {
         let (si, read, decoded, best_slot) = match hard.best {
             Some((si, read, decoded, slot)) => (si, read, decoded, Some(slot)),
             // A soft read leaves no points: the slot is None.
-            None if self.config.soft_decode
+            None if self.config.decode.soft
                 && !hard.confident_unknown
                 && !self.books.is_empty() =>
             {
@@ -102,9 +102,9 @@ impl Reader<'_> {
     ) -> HardReads {
         let params = DecodeParams {
             min_contrast: 4.0,
-            min_margin: self.config.min_margin,
-            psf_sigma_px: self.config.psf_sigma_px,
-            frame_plane: self.config.frame_plane,
+            min_margin: self.config.decode.min_margin,
+            psf_sigma_px: self.config.decode.psf_sigma_px,
+            frame_plane: self.config.decode.frame_plane,
         };
         let mut last_err = RejectReason::Decode(DecodeFailure::CornerRule);
         // A clean read of an ID the map lacks is some other marker: it is
@@ -215,7 +215,7 @@ impl Reader<'_> {
                 }
                 if let Some((centre_px, noise_px)) = sampler.cell_centroid(r, c, read, read_points)
                 {
-                    let sigma_px = noise_px.hypot(self.config.cell_model_sigma_px);
+                    let sigma_px = noise_px.hypot(self.config.decode.cell_model_sigma_px);
                     // Sampled (r, c) turned clockwise k times.
                     let (mut ur, mut uc) = (r, c);
                     for _ in 0..k {
@@ -245,7 +245,7 @@ impl Reader<'_> {
     /// The configured shapes' indices into `order`, nearest first in the
     /// width of the frame: the quad's apparent frame thickness against each
     /// shape's frame at the quad's mean side (`frame_m / edge_m` of it),
-    /// widened by [`DetectorConfig::ring_broadening_px`]. Returns how many
+    /// widened by [`DecodeConfig::ring_broadening_px`](super::DecodeConfig::ring_broadening_px). Returns how many
     /// were written.
     pub fn shape_order(
         &self,
@@ -259,7 +259,8 @@ impl Reader<'_> {
         let mut key = [0f64; MAX_SHAPES];
         for (k, shape) in self.config.shapes.iter().take(n).enumerate() {
             order[k] = k;
-            let expected = shape.frame_m / shape.edge_m * side + self.config.ring_broadening_px;
+            let expected =
+                shape.frame_m / shape.edge_m * side + self.config.decode.ring_broadening_px;
             key[k] = (thickness_px - expected).abs();
         }
         order[..n].sort_by(|&a, &b| key[a].total_cmp(&key[b]));
@@ -274,8 +275,8 @@ impl Reader<'_> {
         img: &LinearDiff<'_>,
     ) -> Result<(usize, GridRead, Decoded), RejectReason> {
         let params = SoftParams {
-            min_separation: self.config.min_separation,
-            min_contrast_sigmas: self.config.soft_min_contrast,
+            min_separation: self.config.decode.min_separation,
+            min_contrast_sigmas: self.config.decode.soft_min_contrast,
         };
         let mut err = RejectReason::Decode(DecodeFailure::Ambiguous);
         let mut found: Option<(usize, SoftRead)> = None;

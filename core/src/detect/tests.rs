@@ -415,9 +415,9 @@ fn a_thin_marker_far_off_axis_is_read_softly() {
     // there is nothing to read softly against). (With the half-resolution
     // segmentation the first quad differs and the hard read succeeds, so
     // the soft read would not be reached: the test pins the old one.)
-    let full = |c: DetectorConfig| DetectorConfig {
-        segmentation: super::Segmentation::Full,
-        ..c
+    let full = |mut c: DetectorConfig| {
+        c.segment.segmentation = super::Segmentation::Full;
+        c
     };
     assert!(detect(&far_tilted_shot(id), full(DetectorConfig::default())).is_empty());
     let map = small_map(&[id, 5, 900, 3000]);
@@ -606,10 +606,9 @@ fn the_guided_search_fits_at_most_its_bound() {
     let shape = MarkerType::SMALL;
     let shot = faint_far_shot(id, 21);
     let pred = predicted(&shot, &shape, id, 0.6);
-    let mut d = Detector::new(DetectorConfig {
-        guided_max_markers: 0,
-        ..debug_config()
-    });
+    let mut config = debug_config();
+    config.guided.max_markers = 0;
+    let mut d = Detector::new(config);
     let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
     let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
     d.detect(&on, &off).unwrap();

@@ -110,9 +110,9 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         ..DetectorConfig::default()
     };
     if args.full_res_segmentation {
-        config.segmentation = retroloc_core::detect::Segmentation::Full;
+        config.segment.segmentation = retroloc_core::detect::Segmentation::Full;
     } else if args.max_pool_segmentation {
-        config.segmentation = retroloc_core::detect::Segmentation::HalfMax;
+        config.segment.segmentation = retroloc_core::detect::Segmentation::HalfMax;
     }
     // Without a camera file the flag is the detector's own gamma.
     if let Some(g) = gamma {

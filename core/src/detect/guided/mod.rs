@@ -647,7 +647,7 @@ impl GuidedScratch {
 
 impl super::Detector {
     /// Looks for each predicted marker where it is predicted (see the
-    /// module docs; at most `guided_max_markers` of them, nearest the
+    /// module docs; at most `guided.max_markers` of them, nearest the
     /// image centre first): the ones found, as detections marked `guided`, with
     /// their map ID and cells, fitted corners and corner sigmas, and the
     /// fit's brightness over its standard error (scaled to 0..1, 1 at
@@ -665,14 +665,14 @@ impl super::Detector {
         let lut = self.lut;
         let img = LinearDiff::new(*on, *off, &lut);
         let params = GuidedParams {
-            min_sigmas: self.config.guided_min_sigmas,
-            max_shift_px: self.config.guided_max_shift_px,
-            max_chi2: self.config.guided_max_chi2,
-            max_side_px: self.config.guided_max_side_px,
-            psf_sigma_px: self.config.psf_sigma_px,
+            min_sigmas: self.config.guided.min_sigmas,
+            max_shift_px: self.config.guided.max_shift_px,
+            max_chi2: self.config.guided.max_chi2,
+            max_side_px: self.config.guided.max_side_px,
+            psf_sigma_px: self.config.decode.psf_sigma_px,
         };
         // Nearest the image centre first (where the lens is best and the
-        // markers largest), at most `guided_max_markers`.
+        // markers largest), at most `guided.max_markers`.
         let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
         let off_centre = |p: &Prediction| {
             let m = p
@@ -684,7 +684,7 @@ impl super::Detector {
         };
         let mut order: Vec<&Prediction> = predictions.iter().collect();
         order.sort_by(|a, b| off_centre(a).total_cmp(&off_centre(b)));
-        order.truncate(self.config.guided_max_markers);
+        order.truncate(self.config.guided.max_markers);
         let mut found = Vec::new();
         for pred in order {
             match self.guided.fit(pred, &img, &self.lens, &params) {
