@@ -110,6 +110,42 @@ impl LocateOptions<'_> {
     };
 }
 
+/// The guided search from a first fix: the map's other markers of its floor
+/// looked for where the fix puts them, and where its flip puts them when
+/// the data could not choose; the pose whose predictions found the most,
+/// with what they found.
+fn search_predicted(
+    detector: &mut Detector,
+    map: &BuildingMap,
+    camera: &CameraModel,
+    on: &GrayFrame<'_>,
+    off: &GrayFrame<'_>,
+    first: &Fix,
+    read: &[Detection],
+) -> Result<Option<(Isometry3<f64>, Vec<Detection>)>> {
+    let mut poses = vec![first.floor_from_camera];
+    if first.ambiguity == Ambiguity::Unresolved {
+        if let Some(alt) = &first.alternative {
+            poses.push(alt.floor_from_camera);
+        }
+    }
+    let read: Vec<u64> = read.iter().map(|d| d.id).collect();
+    let mut best: Option<(Isometry3<f64>, Vec<Detection>)> = None;
+    for pose in poses {
+        let predicted = predict_markers(map, camera, first.floor_index, &pose, &|id| {
+            read.contains(&id)
+        });
+        if predicted.is_empty() {
+            continue;
+        }
+        let found = detector.find_predicted(on, off, &predicted)?;
+        if best.as_ref().is_none_or(|(_, b)| found.len() > b.len()) {
+            best = Some((pose, found));
+        }
+    }
+    Ok(best)
+}
+
 /// Detects, solves, searches the map's other markers where the fix puts
 /// them (when `options.guided`), and solves again with them. Fails only on
 /// frames that do not fit the detector (sizes).
@@ -144,28 +180,7 @@ pub fn locate_pair(
             });
         }
     };
-    // The poses to search from: the fix's, and its flip when the data
-    // could not choose.
-    let mut poses = vec![first.floor_from_camera];
-    if first.ambiguity == Ambiguity::Unresolved {
-        if let Some(alt) = &first.alternative {
-            poses.push(alt.floor_from_camera);
-        }
-    }
-    let read: Vec<u64> = detections.iter().map(|d| d.id).collect();
-    let mut best: Option<(Isometry3<f64>, Vec<Detection>)> = None;
-    for pose in poses {
-        let predicted = predict_markers(map, camera, first.floor_index, &pose, &|id| {
-            read.contains(&id)
-        });
-        if predicted.is_empty() {
-            continue;
-        }
-        let found = detector.find_predicted(on, off, &predicted)?;
-        if best.as_ref().is_none_or(|(_, b)| found.len() > b.len()) {
-            best = Some((pose, found));
-        }
-    }
+    let best = search_predicted(detector, map, camera, on, off, &first, &detections)?;
     let Some((pose, found)) = best.filter(|(_, f)| !f.is_empty()) else {
         return Ok(PairOutcome {
             detections,
