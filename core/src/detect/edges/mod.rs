@@ -331,8 +331,12 @@ impl EdgeScratch {
         line
     }
 
-    /// Scans and fits one side, from ideal `a` to ideal `b`.
+    /// Scans and fits one side, from ideal `a` to ideal `b`. Not inlined
+    /// (as when it had two call sites): inlined into
+    /// [`Self::fit_side_or_averaged`], its scalar scan's bulk costs that
+    /// loop about 500 instructions a side (callgrind, `pair_vga`).
     #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
     fn fit_side(
         &mut self,
         side: usize,
