@@ -5,7 +5,7 @@
 
 use super::{BinColumns, TILE};
 
-/// Whole 64-pixel words of [`bits_above`], a tile (8 bytes) at a time,
+/// Whole 64-pixel words of [`super::bits_above`], a tile (8 bytes) at a time,
 /// portably; returns how many.
 #[cfg_attr(target_arch = "x86_64", allow(dead_code))]
 pub(super) fn bits_above_words(row: &[u8], thr: &[u8], bits: &mut [u64]) -> usize {
@@ -47,7 +47,7 @@ pub(super) fn gather_high_bits(v: u64) -> u64 {
     ((v >> 7).wrapping_mul(0x0102_0408_1020_4080)) >> 56
 }
 
-/// The first `whole` tiles of [`reduce_tiles`] by plain folds, portably.
+/// The first `whole` tiles of [`super::reduce_tiles`] by plain folds, portably.
 pub(super) fn reduce_tiles_plain(
     mins: &[u8],
     maxs: &[u8],
@@ -65,7 +65,7 @@ pub(super) fn reduce_tiles_plain(
     }
 }
 
-/// Bins of columns `from..` of [`Avx2::pool_rows`] (and of the portable
+/// Bins of columns `from..` of [`Avx2::pool_rows`](super::Avx2::pool_rows) (and of the portable
 /// pass), one at a time, folded into `cols` as well; `from` must be even.
 /// Returns the brightest LED-on pixel of those columns.
 pub fn pool_tail(
@@ -102,7 +102,7 @@ pub(in crate::detect::simd) const LN2_LO: f32 = 1.428_606_8e-6;
 /// larger of 1 and the result: `x = m 2^e` with `m` in `[sqrt 1/2, sqrt
 /// 2)`, and `ln m = 2 atanh s` with `s = (m - 1) / (m + 1)`, by its series
 /// to `s^9`. Written op for op like the lanes of its vector twin (used by
-/// [`Avx2::profile_rises`]), so both give the same bits (no FMA either
+/// [`Avx2::profile_rises`](super::Avx2::profile_rises)), so both give the same bits (no FMA either
 /// side). Other inputs give a meaningless value, never a panic.
 #[inline]
 pub fn ln_f32(x: f32) -> f32 {
