@@ -45,6 +45,9 @@ pub struct Located {
     pub detections: Vec<Detection>,
     /// How many of them the guided search added.
     pub guided: usize,
+    /// The floor's confidence ([`Fix::floor_confidence`]) of this fix, or
+    /// of the last one while the track holds the pose without a fix.
+    pub floor_confidence: f64,
 }
 
 /// Detector, solver and tracker of one user, with their scratch space,
@@ -57,6 +60,7 @@ pub struct Locator {
     solver: Solver,
     tracker: Option<Tracker>,
     guided: bool,
+    floor_confidence: f64,
 }
 
 impl Locator {
@@ -68,6 +72,7 @@ impl Locator {
             solver: Solver::new(config.solver.clone()),
             tracker: config.tracker.clone().map(Tracker::new),
             guided: !config.no_guided,
+            floor_confidence: 1.0,
         }
     }
 
@@ -107,8 +112,11 @@ impl Locator {
         (prior, warm)
     }
 
-    /// Feeds the fix to the track.
+    /// Feeds the fix to the track, and keeps its floor's confidence.
     fn track(&mut self, t_s: f64, fix: &std::result::Result<Fix, NoFix>) -> Option<TrackState> {
+        if let Ok(fix) = fix {
+            self.floor_confidence = fix.floor_confidence();
+        }
         self.tracker
             .as_mut()
             .and_then(|t| t.update(t_s, fix.as_ref().ok()))
@@ -145,6 +153,7 @@ impl Locator {
             track,
             detections: out.detections,
             guided: out.guided,
+            floor_confidence: self.floor_confidence,
         })
     }
 
@@ -167,6 +176,7 @@ impl Locator {
             track,
             detections,
             guided: 0,
+            floor_confidence: self.floor_confidence,
         }
     }
 }

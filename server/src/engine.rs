@@ -14,7 +14,6 @@ use retroloc_proto::DetectionRecord;
 
 use crate::store::now_ms;
 use retroloc_proto::wire::FixOut;
-use retroloc_proto::wire::fix::floor_confidence;
 use retroloc_proto::wire::{PairError, PairMessage};
 
 /// A building's map as the sessions use it.
@@ -112,7 +111,6 @@ pub struct Engine {
     /// The map version and camera the locator's detector is built for.
     scene: Option<(u64, CameraModel)>,
     floors: Vec<String>,
-    last_confidence: f64,
 }
 
 impl Engine {
@@ -131,7 +129,6 @@ impl Engine {
             }),
             scene: None,
             floors: Vec::new(),
-            last_confidence: 1.0,
         }
     }
 
@@ -195,17 +192,7 @@ impl Engine {
         let (seq, capture_ms) = (obs.seq, obs.capture_ms);
         let located = self.locate(live, camera, obs)?;
         let mut out = FixOut::without_fix(&live.building, live.version, seq, capture_ms);
-        out.set_solve(&located.fix);
-        if let Ok(fix) = &located.fix {
-            self.last_confidence = floor_confidence(fix);
-        }
-        if self.locator.is_tracking() {
-            if let Some(state) = &located.track {
-                out.set_tracked(map, state, self.last_confidence);
-            }
-        } else if let Ok(fix) = &located.fix {
-            out.set_fix(map, fix);
-        }
+        out.set_located(map, &located, self.locator.is_tracking());
         out.answer_ms = now_ms();
         Ok(out)
     }

@@ -12,7 +12,6 @@ use retroloc_core::locator::{Locator, LocatorConfig};
 use retroloc_core::track::TrackerConfig;
 use retroloc_core::{BuildingMap, CameraModel};
 use retroloc_proto::wire::FixOut;
-use retroloc_proto::wire::fix::floor_confidence;
 
 use crate::capture::{CaptureLoop, PairRef};
 use crate::hw::{Camera, Led};
@@ -34,7 +33,6 @@ pub struct LocalLocator<'a> {
     target: LocalTarget<'a>,
     locator: Locator,
     seq: u64,
-    last_confidence: f64,
 }
 
 impl<'a> LocalLocator<'a> {
@@ -47,7 +45,6 @@ impl<'a> LocalLocator<'a> {
                 ..LocatorConfig::default()
             }),
             seq: 0,
-            last_confidence: 1.0,
         }
     }
 
@@ -67,13 +64,7 @@ impl<'a> LocalLocator<'a> {
         self.seq += 1;
         let mut out = FixOut::without_fix(&t.map.building, 0, Some(self.seq), capture_ms);
         out.user = Some(t.user.to_string());
-        out.set_solve(&located.fix);
-        if let Ok(fix) = &located.fix {
-            self.last_confidence = floor_confidence(fix);
-        }
-        if let Some(state) = &located.track {
-            out.set_tracked(t.map, state, self.last_confidence);
-        }
+        out.set_located(t.map, &located, true);
         Some(out)
     }
 }

@@ -50,6 +50,22 @@ pub struct Fix {
 }
 
 impl Fix {
+    /// The share of the observation's known markers that lie on the fix's
+    /// floor (the floor's confidence, 0 to 1).
+    pub fn floor_confidence(&self) -> f64 {
+        let other = self
+            .dropped
+            .iter()
+            .filter(|d| matches!(d.reason, DropReason::OtherFloor { .. }))
+            .count();
+        let used = self.markers.len();
+        if used + other == 0 {
+            0.0
+        } else {
+            used as f64 / (used + other) as f64
+        }
+    }
+
     /// The camera centre in the floor frame, metres.
     pub fn position_m(&self) -> [f64; 3] {
         let t = self.floor_from_camera.translation.vector;

@@ -2,8 +2,9 @@
 
 use nalgebra::Matrix6;
 use retroloc_core::BuildingMap;
+use retroloc_core::locator::Located;
 use retroloc_core::map::wxyz_from_rotation;
-use retroloc_core::pose::{DropReason, DroppedMarker, Fix, NoFix};
+use retroloc_core::pose::{DroppedMarker, Fix, NoFix};
 use retroloc_core::track::TrackState;
 use serde::{Deserialize, Serialize};
 
@@ -140,6 +141,20 @@ impl FixOut {
 /// The conversion of the core's fixes and tracks to their wire form, with
 /// the precisions of `crate::figures`.
 impl FixOut {
+    /// Fills in what a locator gave for one observation: its own solve,
+    /// and the pose: the track's when `tracking` (none once the track is
+    /// lost), else the fix's.
+    pub fn set_located(&mut self, map: &BuildingMap, located: &Located, tracking: bool) {
+        self.set_solve(&located.fix);
+        if tracking {
+            if let Some(state) = &located.track {
+                self.set_tracked(map, state, located.floor_confidence);
+            }
+        } else if let Ok(fix) = &located.fix {
+            self.set_fix(map, fix);
+        }
+    }
+
     /// Fills in what the observation's own solve gave: its markers, its
     /// dropped detections and its RMS; or the reason there is no fix.
     pub fn set_solve(&mut self, solve: &Result<Fix, NoFix>) {
@@ -167,14 +182,14 @@ impl FixOut {
             map,
             fix.floor_index,
             &fix.floor_from_camera,
-            floor_confidence(fix),
+            fix.floor_confidence(),
             fix.accuracy_radius_m,
         );
         self.covariance = Some(flat(&fix.covariance));
     }
 
     /// Fills in the pose of the track, whose floor the last fix gave with
-    /// `confidence` ([`floor_confidence`]).
+    /// `confidence` ([`Fix::floor_confidence`]).
     pub fn set_tracked(&mut self, map: &BuildingMap, state: &TrackState, confidence: f64) {
         self.set_pose(
             map,
@@ -236,22 +251,6 @@ impl DroppedOut {
             id: d.id,
             reason: d.reason.to_string(),
         }
-    }
-}
-
-/// The share of the known markers of an observation that lie on its fix's
-/// floor: the floor's `confidence`.
-pub fn floor_confidence(fix: &Fix) -> f64 {
-    let other = fix
-        .dropped
-        .iter()
-        .filter(|d| matches!(d.reason, DropReason::OtherFloor { .. }))
-        .count();
-    let used = fix.markers.len();
-    if used + other == 0 {
-        0.0
-    } else {
-        used as f64 / (used + other) as f64
     }
 }
 
