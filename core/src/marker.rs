@@ -209,19 +209,31 @@ impl CellGrid {
 
     /// The canonical grid of `id` on an `n x n` marker.
     pub fn encode(n: u32, id: u64) -> Result<Self> {
-        let mut g = Self::blank(n)?;
+        let blank = Self::blank(n)?;
         let bits = id_bits(n);
         let max = (1u64 << bits) - 1;
         if id > max {
             return Err(Error::IdOutOfRange { id, grid: n, max });
         }
-        g.set(0, 0, true);
+        // The orientation cell, then the ID's bits into the data cells in
+        // `data_cells` order (row-major, corners skipped), set directly:
+        // the server encodes every detection a wearable sends.
+        let mut grid = 1u64;
         let mut k = bits;
-        for (r, c) in data_cells(n) {
-            k -= 1;
-            g.set(r, c, (id >> k) & 1 == 1);
+        let m = n - 1;
+        for r in 0..n {
+            for c in 0..n {
+                if (r == 0 || r == m) && (c == 0 || c == m) {
+                    continue;
+                }
+                k -= 1;
+                grid |= ((id >> k) & 1) << (r * n + c);
+            }
         }
-        Ok(g)
+        Ok(CellGrid {
+            bits: grid,
+            ..blank
+        })
     }
 
     /// A grid from its raw bits (bit `r * n + c` is cell `(r, c)`).
@@ -335,6 +347,23 @@ pub fn data_cells(n: u32) -> impl Iterator<Item = (u32, u32)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn encode_puts_the_bits_in_data_cells_order() {
+        for n in MIN_GRID..=MAX_GRID {
+            let max = (1u64 << id_bits(n)) - 1;
+            for id in [0, 1, 0b1011 & max, max, 0x5a5a_5a5a_5a5a & max] {
+                let mut g = CellGrid::blank(n).unwrap();
+                g.set(0, 0, true);
+                let mut k = id_bits(n);
+                for (r, c) in data_cells(n) {
+                    k -= 1;
+                    g.set(r, c, (id >> k) & 1 == 1);
+                }
+                assert_eq!(CellGrid::encode(n, id).unwrap(), g, "n {n} id {id}");
+            }
+        }
+    }
 
     /// Builds a grid from rows of `#` (set) and `.` (blank).
     fn grid(rows: &[&str]) -> CellGrid {

@@ -11,6 +11,9 @@ pub(crate) struct MarkerStats {
     pub chi2: f64,
     /// Plain squared pixel error sum.
     pub sq_px: f64,
+    /// Plain squared pixel error sum of its four corners alone (infinite
+    /// if a corner does not project).
+    pub corner_sq_px: f64,
     /// Number of points.
     pub points: usize,
     /// Whether the pose puts the camera behind the marker's reflective face.
@@ -56,19 +59,36 @@ pub(crate) enum Verdict {
 /// The parameters of the test.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct OutlierTest {
-    /// Probability of keeping a consistent marker (the chi-square quantile).
-    pub confidence: f64,
     /// A marker whose RMS is below this is never an outlier, pixels.
     pub min_rms_px: f64,
+    /// The standard normal quantile of the confidence, for the chi-square
+    /// quantiles (computed once, not per marker).
+    z: f64,
 }
 
 impl OutlierTest {
+    /// The test that keeps a consistent marker with probability
+    /// `confidence` (the chi-square quantile) and never drops one whose RMS
+    /// is below `min_rms_px`.
+    pub fn new(confidence: f64, min_rms_px: f64) -> Self {
+        OutlierTest {
+            min_rms_px,
+            z: inverse_normal_cdf(confidence),
+        }
+    }
+
+    /// The chi-square quantile of the confidence at `dof` degrees of
+    /// freedom.
+    pub fn quantile(&self, dof: usize) -> f64 {
+        chi2_quantile_at(dof, self.z)
+    }
+
     /// Tests a marker, the a-priori sigmas scaled by `sqrt(scale2)`.
     pub fn verdict(&self, s: &MarkerStats, scale2: f64) -> Verdict {
         if s.wrong_side {
             return Verdict::WrongSide;
         }
-        let threshold = chi2_quantile(s.dof(), self.confidence) * scale2;
+        let threshold = self.quantile(s.dof()) * scale2;
         if s.chi2 > threshold && s.rms_px() > self.min_rms_px {
             Verdict::Outlier {
                 excess: s.chi2 / threshold,
@@ -99,10 +119,11 @@ pub(crate) fn robust_scale2(stats: impl Iterator<Item = f64>) -> f64 {
 }
 
 /// The `p` quantile of the chi-square distribution with `dof` degrees of
-/// freedom (Wilson–Hilferty; within 1 % for dof >= 2 in the tails used).
-pub(crate) fn chi2_quantile(dof: usize, p: f64) -> f64 {
+/// freedom, from `z`, the standard normal quantile of `p`
+/// ([`inverse_normal_cdf`]; Wilson–Hilferty, within 1 % for dof >= 2 in
+/// the tails used).
+fn chi2_quantile_at(dof: usize, z: f64) -> f64 {
     let k = dof.max(1) as f64;
-    let z = inverse_normal_cdf(p);
     let a = 2.0 / (9.0 * k);
     let c = 1.0 - a + z * a.sqrt();
     k * c.max(0.0).powi(3)
@@ -167,20 +188,18 @@ mod tests {
         // chi2 table: dof 8 at 0.999 is 26.12; dof 18 is 42.31; dof 3 at
         // 0.999 is 16.27.
         for (k, q) in [(8, 26.12), (18, 42.31), (3, 16.27), (30, 59.70)] {
-            let got = chi2_quantile(k, 0.999);
+            let got = OutlierTest::new(0.999, 0.0).quantile(k);
             assert!((got - q).abs() / q < 0.02, "dof {k}: {got}");
         }
     }
 
     #[test]
     fn outlier_needs_both_chi2_and_pixels() {
-        let t = OutlierTest {
-            confidence: 0.999,
-            min_rms_px: 1.0,
-        };
+        let t = OutlierTest::new(0.999, 1.0);
         let s = |chi2: f64, sq_px: f64| MarkerStats {
             chi2,
             sq_px,
+            corner_sq_px: sq_px,
             points: 4,
             wrong_side: false,
         };

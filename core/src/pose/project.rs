@@ -63,8 +63,10 @@ pub(crate) fn project(camera: &CameraModel, pc: &Vector3<f64>) -> Option<Point2<
 }
 
 /// Pixel of a camera-frame point and its 2x6 Jacobian (two rows) with
-/// respect to the left pose perturbation `[dt, w]`.
-#[inline]
+/// respect to the left pose perturbation `[dt, w]`. Always inlined: the
+/// normal equations call it for every point of every Levenberg–Marquardt
+/// step, and returning its 14 numbers through memory cost a fifth of it.
+#[inline(always)]
 pub(crate) fn project_with_jacobian(
     camera: &CameraModel,
     pc: &Vector3<f64>,
@@ -93,6 +95,32 @@ pub(crate) fn project_with_jacobian(
         j[1][c] = b0 * n0[c] + b1 * n1[c];
     }
     Some((camera.normalized_to_pixel(d), j))
+}
+
+/// [`residuals`] of a marker's points (its four corners first), and the
+/// plain squared pixel error sum of the corners alone (infinite if one
+/// does not project), from one projection of each point: the same sums
+/// as [`residuals`] and four terms of it, added in the same order.
+pub(crate) fn residuals_with_corners(
+    camera: &CameraModel,
+    frame: &Frame,
+    points: &[ObsPoint],
+) -> (Option<(f64, f64)>, f64) {
+    let mut chi2 = 0.0;
+    let mut sq_px = 0.0;
+    let mut corners = f64::INFINITY;
+    for (k, p) in points.iter().enumerate() {
+        let Some(px) = project(camera, &frame.in_camera(&p.p_floor)) else {
+            return (None, corners);
+        };
+        let e2 = (px - p.px).norm_squared();
+        sq_px += e2;
+        chi2 += e2 * p.weight * p.weight;
+        if k == 3 {
+            corners = sq_px;
+        }
+    }
+    (Some((chi2, sq_px)), corners)
 }
 
 /// Weighted squared residual sum and plain squared pixel error sum of

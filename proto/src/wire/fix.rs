@@ -254,9 +254,12 @@ impl DroppedOut {
     }
 }
 
-/// The covariance row-major, each entry to [`COVARIANCE_DIGITS`].
+/// The covariance row-major, each entry to [`COVARIANCE_DIGITS`] (in one
+/// allocation: a flat map's collect grew it five times).
 fn flat(m: &Matrix6<f64>) -> Vec<f64> {
-    (0..6)
-        .flat_map(|r| (0..6).map(move |c| round_significant(m[(r, c)], COVARIANCE_DIGITS)))
-        .collect()
+    let mut out = Vec::with_capacity(36);
+    for r in 0..6 {
+        out.extend((0..6).map(|c| round_significant(m[(r, c)], COVARIANCE_DIGITS)));
+    }
+    out
 }

@@ -23,7 +23,7 @@ mod tests;
 
 use nalgebra::{Isometry3, Matrix6, Point3, SMatrix, Translation3, Vector2, Vector6};
 
-use super::consensus::{MarkerStats, OutlierTest, Verdict, chi2_quantile, robust_scale2};
+use super::consensus::{MarkerStats, OutlierTest, Verdict, robust_scale2};
 use super::covariance::{
     MIN_SHIFT_MARKERS, MarkerResiduals, floor_covariance, horizontal_radius_m, sigma_scale2,
     variance_components,
@@ -31,7 +31,9 @@ use super::covariance::{
 use super::fix::{Ambiguity, DropReason, DroppedMarker, Fix, FloorCount, NoFix, PoseCandidate};
 use super::ippe::{PlanarPose, PlanePoint, ippe};
 use super::lm::{LmResult, refine};
-use super::project::{Frame, ObsPoint, project, project_with_jacobian, residuals};
+use super::project::{
+    Frame, ObsPoint, project, project_with_jacobian, residuals, residuals_with_corners,
+};
 use crate::camera::CameraModel;
 use crate::detection::Detection;
 use crate::map::BuildingMap;
@@ -179,6 +181,52 @@ struct Consensus {
     lm: LmResult,
     inliers: Vec<usize>,
     outliers: Vec<(usize, DropReason)>,
+    /// The members' figures at the outlier loop's last pose (`lm`'s,
+    /// unless the final verdicts changed the inliers).
+    fits: Option<FitsAt>,
+}
+
+/// The solve's pose, the other local solution (with its RMS, pixels) and
+/// how the ambiguity between them was settled.
+#[derive(Debug, Clone)]
+struct Solution {
+    lm: LmResult,
+    alternative: Option<(LmResult, f64)>,
+    ambiguity: Ambiguity,
+}
+
+/// Markers' figures at one pose, kept so that the flip check and the
+/// fix's RMS do not project the same points again at the same pose.
+#[derive(Debug, Clone)]
+struct FitsAt {
+    /// The `camera_from_floor` pose they were computed at.
+    pose: Isometry3<f64>,
+    /// Marker `i`'s figures at `by_marker[i]`, if it was among them.
+    by_marker: Vec<Option<MarkerStats>>,
+}
+
+impl FitsAt {
+    /// The figures `stats` of markers (by index, out of `markers`) at `pose`.
+    fn new(pose: Isometry3<f64>, markers: usize, stats: &[(usize, MarkerStats)]) -> Self {
+        let mut by_marker = vec![None; markers];
+        for &(i, s) in stats {
+            by_marker[i] = Some(s);
+        }
+        FitsAt { pose, by_marker }
+    }
+
+    /// Marker `i`'s figures, if they were computed at exactly `pose` (the
+    /// same bits: a projection at it gives the same numbers).
+    fn get(&self, pose: &Isometry3<f64>, i: usize) -> Option<&MarkerStats> {
+        let bits = |p: &Isometry3<f64>| {
+            let (t, q) = (p.translation.vector, p.rotation.coords);
+            [t.x, t.y, t.z, q.x, q.y, q.z, q.w].map(f64::to_bits)
+        };
+        if bits(&self.pose) != bits(pose) {
+            return None;
+        }
+        self.by_marker.get(i)?.as_ref()
+    }
 }
 
 /// Both IPPE poses of a marker's square from its corners alone (in the
@@ -278,8 +326,13 @@ impl Solver {
             .filter(|w| w.floor_index == floor_index)
             .map(|w| w.floor_from_camera.inverse());
         let chosen = self.choose_group(camera, &members, prior, warm.as_ref(), &dropped)?;
-        let (lm, alternative, ambiguity) =
-            self.settle_ambiguity(camera, chosen.lm, &chosen.inliers, prior);
+        let (lm, alternative, ambiguity) = self.settle_ambiguity(
+            camera,
+            chosen.lm,
+            &chosen.inliers,
+            prior,
+            chosen.fits.as_ref(),
+        );
         for (i, reason) in &chosen.outliers {
             dropped.push(DroppedMarker {
                 id: self.markers[*i].id,
@@ -288,16 +341,12 @@ impl Solver {
         }
 
         self.drop_other_floors(map, camera, &floors, &lm, &chosen.inliers, &mut dropped)?;
-        self.assemble(
-            map,
-            camera,
-            floor_index,
-            &chosen.inliers,
+        let solution = Solution {
             lm,
             alternative,
             ambiguity,
-            dropped,
-        )
+        };
+        self.assemble(map, camera, floor_index, &chosen, solution, dropped)
     }
 
     /// Starts a solve: the points and hypotheses of every usable detection;
@@ -460,10 +509,10 @@ impl Solver {
     }
 
     fn outlier_test(&self) -> OutlierTest {
-        OutlierTest {
-            confidence: self.config.outlier_confidence,
-            min_rms_px: self.config.outlier_min_rms_px,
-        }
+        OutlierTest::new(
+            self.config.outlier_confidence,
+            self.config.outlier_min_rms_px,
+        )
     }
 
     fn point_count(&self, set: &[usize]) -> usize {
@@ -501,13 +550,15 @@ impl Solver {
     ) -> MarkerStats {
         let m = &self.markers[i];
         let frame = Frame::new(camera_from_floor);
-        let (chi2, sq_px) = residuals(camera, &frame, &self.points[m.start..m.start + m.len])
-            .unwrap_or((f64::INFINITY, f64::INFINITY));
+        let (sums, corner_sq_px) =
+            residuals_with_corners(camera, &frame, &self.points[m.start..m.start + m.len]);
+        let (chi2, sq_px) = sums.unwrap_or((f64::INFINITY, f64::INFINITY));
         let centre_f = camera_from_floor.inverse() * Point3::origin();
         let centre_m = m.marker_from_floor * centre_f;
         MarkerStats {
             chi2,
             sq_px,
+            corner_sq_px,
             points: m.len,
             wrong_side: centre_m.z <= 0.0,
         }
@@ -589,10 +640,17 @@ impl Solver {
                 let jm = SMatrix::<f64, 2, 6>::from_fn(|r, c| j[r][c]);
                 let w2 = p.weight * p.weight;
                 let j_dt = jm.fixed_view::<2, 3>(0, 0);
-                b += jm.transpose() * j_dt * r_cf * w2;
+                // A source of zero sigma adds exact zeros to the spread:
+                // its pull is not summed (the session's default has
+                // neither a survey nor a focal error).
+                if placement != 0.0 {
+                    b += jm.transpose() * j_dt * r_cf * w2;
+                }
                 c += jm.transpose() * w2;
                 let from_centre = Vector2::new(px.x - camera.cx, px.y - camera.cy);
-                focal_pull += jm.transpose() * from_centre * w2;
+                if focal != 0.0 {
+                    focal_pull += jm.transpose() * from_centre * w2;
+                }
                 let e = p.px - px;
                 r.mean += e * w2;
                 r.w2_sum += w2;
@@ -605,7 +663,9 @@ impl Solver {
                     + from_centre.norm_squared() * focal * focal)
                     / 2.0;
             }
-            spread += b * b.transpose() * (placement * placement);
+            if placement != 0.0 {
+                spread += b * b.transpose() * (placement * placement);
+            }
             if r.points > 0 {
                 r.mean /= r.w2_sum;
                 r.declared_var /= r.points as f64;
@@ -613,7 +673,9 @@ impl Solver {
                 shift_spread += c * c.transpose();
             }
         }
-        spread += focal_pull * focal_pull.transpose() * (focal * focal);
+        if focal != 0.0 {
+            spread += focal_pull * focal_pull.transpose() * (focal * focal);
+        }
         let components = shift.then(|| variance_components(&residuals)).flatten();
         let (scale2, shift_var) = components.map_or((None, 0.0), |(s, v)| (Some(s), v));
         spread += shift_spread * shift_var;
@@ -624,29 +686,51 @@ impl Solver {
         }
     }
 
-    /// The fix from the chosen solution.
-    #[allow(clippy::too_many_arguments)]
+    /// Marker `i`'s plain squared pixel error sums at a pose, all its
+    /// points and its corners alone: from `fits` when they were computed
+    /// at that pose.
+    fn square_sums(
+        &self,
+        camera: &CameraModel,
+        frame: &Frame,
+        camera_from_floor: &Isometry3<f64>,
+        fits: Option<&FitsAt>,
+        i: usize,
+    ) -> (f64, f64) {
+        if let Some(f) = fits.and_then(|f| f.get(camera_from_floor, i)) {
+            return (f.sq_px, f.corner_sq_px);
+        }
+        let m = &self.markers[i];
+        let (_, sq) = residuals(camera, frame, &self.points[m.start..m.start + m.len])
+            .unwrap_or((f64::INFINITY, f64::INFINITY));
+        (sq, self.corner_sq_px(camera, frame, i))
+    }
+
+    /// The fix from the chosen solution of the consensus `chosen` (its
+    /// inliers, and their figures if known at some pose).
     fn assemble(
         &self,
         map: &BuildingMap,
         camera: &CameraModel,
         floor_index: usize,
-        inliers: &[usize],
-        lm: LmResult,
-        alternative: Option<(LmResult, f64)>,
-        ambiguity: Ambiguity,
+        chosen: &Consensus,
+        solution: Solution,
         dropped: Vec<DroppedMarker>,
     ) -> Result<Fix, NoFix> {
+        let (inliers, fits) = (&chosen.inliers[..], chosen.fits.as_ref());
+        let Solution {
+            lm,
+            alternative,
+            ambiguity,
+        } = solution;
         let floor_from_camera = lm.camera_from_floor.inverse();
         let frame = Frame::new(&lm.camera_from_floor);
         let (mut sq_all, mut sq_corners, mut n_all) = (0.0, 0.0, 0usize);
         for &i in inliers {
-            let m = &self.markers[i];
-            let (_, sq) = residuals(camera, &frame, &self.points[m.start..m.start + m.len])
-                .unwrap_or((f64::INFINITY, f64::INFINITY));
+            let (sq, corners) = self.square_sums(camera, &frame, &lm.camera_from_floor, fits, i);
             sq_all += sq;
-            sq_corners += self.corner_sq_px(camera, &frame, i);
-            n_all += m.len;
+            sq_corners += corners;
+            n_all += self.markers[i].len;
         }
         let systematic = self.systematic_spread(camera, &lm.camera_from_floor, inliers);
         // With the shifts estimated, the point sigmas scale by the points'

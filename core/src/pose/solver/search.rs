@@ -70,7 +70,7 @@ impl Solver {
                 DropReason::Outlier {
                     rms_px: st.rms_px(),
                     chi2: st.chi2,
-                    threshold: chi2_quantile(st.dof(), test.confidence) * scale2,
+                    threshold: test.quantile(st.dof()) * scale2,
                 },
             ));
         }
@@ -212,6 +212,7 @@ impl Solver {
             None => self.stats_and_scale(camera, &lm.camera_from_floor, members, &inliers),
         };
         let (kept, outliers) = final_verdicts(&test, &stats, scale2, &inliers);
+        let fits = FitsAt::new(lm.camera_from_floor, self.markers.len(), &stats);
         if kept.is_empty() {
             return Err(NoFix::SolveFailed {
                 reason: "the camera is behind every marker at the solution",
@@ -228,20 +229,23 @@ impl Solver {
             lm,
             inliers: kept,
             outliers,
+            fits: Some(fits),
         })
     }
 
     /// Refines the best other local solution and settles the ambiguity by
-    /// the data, the prior, or not at all.
+    /// the data, the prior, or not at all (`fits`: the inliers' figures, if
+    /// known at some pose).
     pub(super) fn settle_ambiguity(
         &mut self,
         camera: &CameraModel,
         best: LmResult,
         inliers: &[usize],
         prior: Option<&Isometry3<f64>>,
+        fits: Option<&FitsAt>,
     ) -> (LmResult, Option<(LmResult, f64)>, Ambiguity) {
         let best_pose = best.camera_from_floor.inverse();
-        let Some(alt_start) = self.flip_partner(camera, &best, inliers) else {
+        let Some(alt_start) = self.flip_partner(camera, &best, inliers, fits) else {
             return (best, None, Ambiguity::Unique);
         };
         let Some(other) = self.refine_on(camera, &alt_start, inliers) else {
@@ -293,16 +297,19 @@ impl Solver {
         camera: &CameraModel,
         best: &LmResult,
         inliers: &[usize],
+        fits: Option<&FitsAt>,
     ) -> Option<Isometry3<f64>> {
         let best_pose = best.camera_from_floor.inverse();
         let best_frame = Frame::new(&best.camera_from_floor);
-        let corner_cost = |s: &Solver, frame: &Frame| -> f64 {
-            inliers
-                .iter()
-                .map(|&j| s.corner_sq_px(camera, frame, j))
-                .sum()
-        };
-        let best_cost = corner_cost(self, &best_frame);
+        let best_cost: f64 = inliers
+            .iter()
+            .map(
+                |&j| match fits.and_then(|f| f.get(&best.camera_from_floor, j)) {
+                    Some(f) => f.corner_sq_px,
+                    None => self.corner_sq_px(camera, &best_frame, j),
+                },
+            )
+            .sum();
         let gate = 4.0 * best_cost + 4.0 * inliers.len() as f64 * 4.0; // 2 px per corner
         let mut alt: Option<(f64, Isometry3<f64>)> = None;
         for &i in inliers {
@@ -396,7 +403,7 @@ fn final_verdicts(
             v => {
                 let threshold = match v {
                     Verdict::Outlier { threshold, .. } => threshold,
-                    _ => chi2_quantile(s.dof(), test.confidence) * scale2,
+                    _ => test.quantile(s.dof()) * scale2,
                 };
                 outliers.push((
                     j,
