@@ -20,9 +20,20 @@ pub struct Config {
     /// Address to listen on.
     #[arg(long, env = "RETROLOC_LISTEN", default_value = "127.0.0.1:8700")]
     pub listen: SocketAddr,
-    /// Directory of the SQLite store (created if missing).
+    /// Directory of the SQLite store (created if missing); unused when
+    /// `--database-url` names a PostgreSQL database.
     #[arg(long, env = "RETROLOC_DATA_DIR", default_value = "./retroloc-data")]
     pub data_dir: PathBuf,
+    /// PostgreSQL database shared by every replica
+    /// (`postgres://user:password@host:5432/retroloc`); without it the
+    /// server keeps its store in SQLite in `--data-dir`.
+    #[arg(long, env = "RETROLOC_DATABASE_URL", hide_env_values = true)]
+    pub database_url: Option<String>,
+    /// NATS server that connects the replicas (`nats://host:4222`): fixes,
+    /// map pushes, deletions and revocations reach every replica through
+    /// it. Without it the server is a single replica.
+    #[arg(long, env = "RETROLOC_NATS_URL")]
+    pub nats_url: Option<String>,
     /// The admin token (manages buildings, maps and tokens).
     #[arg(long, env = "RETROLOC_ADMIN_TOKEN", hide_env_values = true)]
     pub admin_token: Option<String>,
@@ -95,6 +106,8 @@ impl Config {
         Config {
             listen: SocketAddr::from(([127, 0, 0, 1], 8700)),
             data_dir,
+            database_url: None,
+            nats_url: None,
             admin_token: None,
             pool_size: 0,
             max_body_bytes: 8 << 20,

@@ -118,6 +118,7 @@ impl From<StoreError> for AppError {
             StoreError::NotFound(m) => AppError::NotFound(m),
             StoreError::Conflict(m) => AppError::Conflict(m),
             StoreError::Backend(m) => AppError::Internal(format!("store: {m}")),
+            StoreError::Unavailable(m) => AppError::Unavailable(format!("store: {m}")),
         }
     }
 }

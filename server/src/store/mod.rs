@@ -1,12 +1,16 @@
 //! Storage of buildings, map versions and tokens behind the [`MapStore`]
 //! trait, so that the handlers never see the backend.
 //!
-//! The methods return boxed futures: the default SQLite store runs its
-//! blocking calls on tokio's blocking threads; a PostgreSQL store for
-//! several replicas can implement the same trait with an async driver.
+//! Two backends: [`SqliteStore`], the embedded default (one file in the
+//! data directory, its blocking calls on tokio's blocking threads), and
+//! [`PostgresStore`], shared by several replicas (an async driver and a
+//! connection pool, versioned migrations applied at start). The methods
+//! return boxed futures so that the handlers hold a `dyn MapStore`.
 
+mod postgres;
 mod sqlite;
 
+pub use postgres::PostgresStore;
 pub use sqlite::SqliteStore;
 
 use futures_util::future::BoxFuture;
@@ -23,6 +27,10 @@ pub enum StoreError {
     /// The backend failed (I/O, corruption): not the client's fault.
     #[error("{0}")]
     Backend(String),
+    /// The backend cannot be reached now (the database server is down or
+    /// every connection is busy): retry later.
+    #[error("{0}")]
+    Unavailable(String),
 }
 
 /// What the store answers.
@@ -127,6 +135,10 @@ pub trait MapStore: Send + Sync + 'static {
     fn tokens(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<TokenRecord>>>;
     /// Revokes a token of a building.
     fn delete_token(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>>;
+    /// Which of these token IDs still exist (a replica that missed a
+    /// revocation while cut off from the others checks its connections'
+    /// tokens with it).
+    fn existing_tokens(&self, ids: Vec<String>) -> BoxFuture<'_, StoreResult<Vec<String>>>;
 }
 
 /// Milliseconds since the epoch, now.

@@ -314,7 +314,12 @@ impl MapStore for SqliteStore {
                 "INSERT INTO tokens (id, hash, building, role, label, created_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
                 params![t.id, t.hash, t.building, t.role.as_str(), t.label, t.created_ms as i64],
             )
-            .map_err(backend)?;
+            .map_err(|e| match e.sqlite_error_code() {
+                Some(rusqlite::ErrorCode::ConstraintViolation) => {
+                    StoreError::Conflict(format!("token \"{}\" exists already", t.id))
+                }
+                _ => backend(e),
+            })?;
             Ok(())
         })
     }
@@ -357,6 +362,21 @@ impl MapStore for SqliteStore {
             } else {
                 Ok(())
             }
+        })
+    }
+
+    fn existing_tokens(&self, ids: Vec<String>) -> BoxFuture<'_, StoreResult<Vec<String>>> {
+        self.run(move |c| {
+            let mut st = c
+                .prepare("SELECT 1 FROM tokens WHERE id = ?1")
+                .map_err(backend)?;
+            let mut found = Vec::new();
+            for id in ids {
+                if st.exists(params![id]).map_err(backend)? {
+                    found.push(id);
+                }
+            }
+            Ok(found)
         })
     }
 }

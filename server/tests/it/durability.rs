@@ -12,9 +12,16 @@ use crate::support::*;
 
 /// Starts the binary on a free port; returns it and its address.
 fn start(dir: &std::path::Path) -> (Child, SocketAddr) {
+    start_with(dir, &[])
+}
+
+/// Starts the binary on a free port with these extra environment
+/// variables; returns it and its address once it listens.
+pub fn start_with(dir: &std::path::Path, env: &[(&str, &str)]) -> (Child, SocketAddr) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_retroloc-server"))
         .args(["--listen", "127.0.0.1:0", "--data-dir"])
         .arg(dir)
+        .envs(env.iter().copied())
         .env("RETROLOC_ADMIN_TOKEN", ADMIN)
         .env("RETROLOC_LOG_FORMAT", "json")
         .env("RUST_LOG", "info")

@@ -1,0 +1,478 @@
+//! The shared store of several replicas: PostgreSQL through
+//! `tokio-postgres` with a `deadpool` connection pool. The schema is the
+//! versioned migrations of `server/migrations/`, applied at start by
+//! `refinery` under an advisory lock, so that replicas starting together
+//! apply each migration once. A map push is one transaction that locks the
+//! building's row: pushes to one building through any replica are numbered
+//! one after the other, none lost, none repeated; a push is acknowledged
+//! only once committed (PostgreSQL's default `synchronous_commit`).
+
+use std::time::Duration;
+
+use deadpool_postgres::{Manager, ManagerConfig, Pool, PoolError, RecyclingMethod, Runtime};
+use futures_util::future::BoxFuture;
+use tokio_postgres::error::SqlState;
+use tokio_postgres::{NoTls, Row};
+
+use super::{
+    Building, MapStore, MapVersion, Role, StoreError, StoreResult, StoredMap, TokenRecord, now_ms,
+};
+
+mod embedded {
+    refinery::embed_migrations!("migrations");
+}
+
+/// Connections the pool keeps at most.
+const POOL_SIZE: usize = 16;
+
+/// How long a call waits for a connection (from the pool, or a new one).
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// The advisory lock that serialises the replicas' migrations (any fixed
+/// number; "retroloc" in ASCII).
+const MIGRATION_LOCK: i64 = 0x7265_7472_6f6c_6f63;
+
+/// The PostgreSQL store.
+#[derive(Clone)]
+pub struct PostgresStore {
+    pool: Pool,
+}
+
+impl std::fmt::Debug for PostgresStore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PostgresStore")
+            .field("pool", &self.pool.status())
+            .finish()
+    }
+}
+
+/// A driver error as a store error: constraint violations are the
+/// caller's, a lost connection is "unavailable", the rest the backend's.
+fn db_error(e: tokio_postgres::Error) -> StoreError {
+    match e.code() {
+        Some(c) if *c == SqlState::UNIQUE_VIOLATION => StoreError::Conflict(e.to_string()),
+        Some(c) if *c == SqlState::FOREIGN_KEY_VIOLATION => StoreError::NotFound(e.to_string()),
+        Some(_) => StoreError::Backend(format!("postgres: {e}")),
+        None => StoreError::Unavailable(format!("postgres: {e}")),
+    }
+}
+
+fn pool_error(e: PoolError) -> StoreError {
+    match e {
+        PoolError::Backend(e) => db_error(e),
+        other => StoreError::Unavailable(format!("postgres: {other}")),
+    }
+}
+
+fn no_building(id: &str) -> StoreError {
+    StoreError::NotFound(format!("no building \"{id}\""))
+}
+
+fn as_u64(v: i64) -> u64 {
+    u64::try_from(v).unwrap_or(0)
+}
+
+const BUILDING_COLUMNS: &str = "b.id, b.name, b.created_ms, b.camera, \
+     (SELECT MAX(version) FROM maps m WHERE m.building = b.id)";
+
+fn row_building(r: &Row) -> Building {
+    Building {
+        id: r.get(0),
+        name: r.get(1),
+        created_ms: as_u64(r.get(2)),
+        camera_json: r.get(3),
+        map_version: r.get::<_, Option<i64>>(4).map(as_u64),
+    }
+}
+
+fn row_token(r: &Row) -> TokenRecord {
+    let role: String = r.get(3);
+    TokenRecord {
+        id: r.get(0),
+        hash: r.get(1),
+        building: r.get(2),
+        role: Role::parse(&role).unwrap_or(Role::Read),
+        label: r.get(4),
+        created_ms: as_u64(r.get(5)),
+    }
+}
+
+fn row_map(r: &Row) -> StoredMap {
+    let body: String = r.get(3);
+    StoredMap {
+        info: MapVersion {
+            building: r.get(0),
+            version: as_u64(r.get(1)),
+            created_ms: as_u64(r.get(2)),
+            size_bytes: body.len() as u64,
+        },
+        body,
+    }
+}
+
+impl PostgresStore {
+    /// Connects to the database at `url` (`postgres://…` or a key=value
+    /// string), applies the migrations that are missing, and returns the
+    /// store. Fails with a message naming the fault: a malformed URL, an
+    /// unreachable server, refused credentials, a failed migration.
+    pub async fn connect(url: &str) -> StoreResult<Self> {
+        let config: tokio_postgres::Config = url.parse().map_err(|e| {
+            StoreError::Backend(format!("--database-url is not a PostgreSQL URL: {e}"))
+        })?;
+        if config.get_ssl_mode() == tokio_postgres::config::SslMode::Require {
+            return Err(StoreError::Backend(
+                "--database-url asks for sslmode=require, but the server connects to PostgreSQL \
+                 without TLS: reach it over a private network or a TLS proxy, and drop sslmode"
+                    .into(),
+            ));
+        }
+        migrate(&config).await?;
+        let manager = Manager::from_config(
+            config,
+            NoTls,
+            ManagerConfig {
+                recycling_method: RecyclingMethod::Fast,
+            },
+        );
+        let pool = Pool::builder(manager)
+            .max_size(POOL_SIZE)
+            .runtime(Runtime::Tokio1)
+            .wait_timeout(Some(CONNECT_TIMEOUT))
+            .create_timeout(Some(CONNECT_TIMEOUT))
+            .recycle_timeout(Some(CONNECT_TIMEOUT))
+            .build()
+            .map_err(|e| StoreError::Backend(format!("postgres pool: {e}")))?;
+        Ok(PostgresStore { pool })
+    }
+
+    async fn client(&self) -> StoreResult<deadpool_postgres::Object> {
+        self.pool.get().await.map_err(pool_error)
+    }
+
+    /// Runs `f` with a pooled connection.
+    fn run<'a, T, F>(&'a self, f: F) -> BoxFuture<'a, StoreResult<T>>
+    where
+        T: Send + 'a,
+        F: for<'c> FnOnce(&'c mut deadpool_postgres::Object) -> BoxFuture<'c, StoreResult<T>>
+            + Send
+            + 'a,
+    {
+        Box::pin(async move {
+            let mut client = self.client().await?;
+            f(&mut client).await
+        })
+    }
+}
+
+/// Applies the missing migrations on a connection of its own, holding the
+/// advisory lock so that replicas starting at once take turns.
+async fn migrate(config: &tokio_postgres::Config) -> StoreResult<()> {
+    let (mut client, connection) = tokio::time::timeout(CONNECT_TIMEOUT, config.connect(NoTls))
+        .await
+        .map_err(|_| StoreError::Unavailable("postgres: no answer within 5 s".into()))?
+        .map_err(db_error)?;
+    let driver = tokio::spawn(connection);
+    client
+        .execute("SELECT pg_advisory_lock($1)", &[&MIGRATION_LOCK])
+        .await
+        .map_err(db_error)?;
+    let report = embedded::migrations::runner()
+        .run_async(&mut client)
+        .await
+        .map_err(|e| StoreError::Backend(format!("postgres migration failed: {e}")));
+    // Closing the connection releases the lock even if this fails.
+    let _ = client
+        .execute("SELECT pg_advisory_unlock($1)", &[&MIGRATION_LOCK])
+        .await;
+    drop(client);
+    let _ = driver.await;
+    for m in report?.applied_migrations() {
+        tracing::info!(migration = %m, "postgres migration applied");
+    }
+    Ok(())
+}
+
+async fn building_row(c: &tokio_postgres::Client, id: &str) -> StoreResult<Building> {
+    let sql = format!("SELECT {BUILDING_COLUMNS} FROM buildings b WHERE b.id = $1");
+    c.query_opt(&sql, &[&id])
+        .await
+        .map_err(db_error)?
+        .map(|r| row_building(&r))
+        .ok_or_else(|| no_building(id))
+}
+
+impl MapStore for PostgresStore {
+    fn ping(&self) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(|c| {
+            Box::pin(async move {
+                c.simple_query("SELECT 1").await.map_err(db_error)?;
+                Ok(())
+            })
+        })
+    }
+
+    fn create_building(&self, id: String, name: String) -> BoxFuture<'_, StoreResult<Building>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                let n = c
+                    .execute(
+                        "INSERT INTO buildings (id, name, created_ms) VALUES ($1, $2, $3) \
+                         ON CONFLICT (id) DO NOTHING",
+                        &[&id, &name, &(now_ms() as i64)],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                if n == 0 {
+                    return Err(StoreError::Conflict(format!(
+                        "building \"{id}\" exists already"
+                    )));
+                }
+                building_row(c, &id).await
+            })
+        })
+    }
+
+    fn list_buildings(&self) -> BoxFuture<'_, StoreResult<Vec<Building>>> {
+        self.run(|c| {
+            Box::pin(async move {
+                let sql = format!("SELECT {BUILDING_COLUMNS} FROM buildings b ORDER BY b.id");
+                let rows = c.query(&sql, &[]).await.map_err(db_error)?;
+                Ok(rows.iter().map(row_building).collect())
+            })
+        })
+    }
+
+    fn building(&self, id: String) -> BoxFuture<'_, StoreResult<Building>> {
+        self.run(move |c| Box::pin(async move { building_row(c, &id).await }))
+    }
+
+    fn delete_building(&self, id: String) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                let n = c
+                    .execute("DELETE FROM buildings WHERE id = $1", &[&id])
+                    .await
+                    .map_err(db_error)?;
+                if n == 0 {
+                    Err(no_building(&id))
+                } else {
+                    Ok(())
+                }
+            })
+        })
+    }
+
+    fn set_camera(
+        &self,
+        id: String,
+        camera_json: Option<String>,
+    ) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                let n = c
+                    .execute(
+                        "UPDATE buildings SET camera = $2 WHERE id = $1",
+                        &[&id, &camera_json],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                if n == 0 {
+                    Err(no_building(&id))
+                } else {
+                    Ok(())
+                }
+            })
+        })
+    }
+
+    fn push_map(&self, building: String, body: String) -> BoxFuture<'_, StoreResult<MapVersion>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                let tx = c.transaction().await.map_err(db_error)?;
+                // The row lock makes concurrent pushes to one building wait
+                // for each other, on every replica.
+                let locked = tx
+                    .query_opt("SELECT 1 FROM buildings WHERE id = $1 FOR UPDATE", &[&building])
+                    .await
+                    .map_err(db_error)?;
+                if locked.is_none() {
+                    return Err(no_building(&building));
+                }
+                let next: i64 = tx
+                    .query_one(
+                        "SELECT COALESCE(MAX(version), 0) + 1 FROM maps WHERE building = $1",
+                        &[&building],
+                    )
+                    .await
+                    .map_err(db_error)?
+                    .get(0);
+                let created = now_ms();
+                tx.execute(
+                    "INSERT INTO maps (building, version, created_ms, body) VALUES ($1, $2, $3, $4)",
+                    &[&building, &next, &(created as i64), &body],
+                )
+                .await
+                .map_err(db_error)?;
+                tx.commit().await.map_err(db_error)?;
+                Ok(MapVersion {
+                    building,
+                    version: as_u64(next),
+                    created_ms: created,
+                    size_bytes: body.len() as u64,
+                })
+            })
+        })
+    }
+
+    fn latest_map(&self, building: String) -> BoxFuture<'_, StoreResult<Option<StoredMap>>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let row = c
+                    .query_opt(
+                        "SELECT building, version, created_ms, body FROM maps \
+                         WHERE building = $1 ORDER BY version DESC LIMIT 1",
+                        &[&building],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                Ok(row.map(|r| row_map(&r)))
+            })
+        })
+    }
+
+    fn map_version(&self, building: String, version: u64) -> BoxFuture<'_, StoreResult<StoredMap>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let v = i64::try_from(version).unwrap_or(i64::MAX);
+                c.query_opt(
+                    "SELECT building, version, created_ms, body FROM maps \
+                     WHERE building = $1 AND version = $2",
+                    &[&building, &v],
+                )
+                .await
+                .map_err(db_error)?
+                .map(|r| row_map(&r))
+                .ok_or_else(|| {
+                    StoreError::NotFound(format!(
+                        "building \"{building}\" has no map version {version}"
+                    ))
+                })
+            })
+        })
+    }
+
+    fn map_versions(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<MapVersion>>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let rows = c
+                    .query(
+                        "SELECT building, version, created_ms, octet_length(body)::BIGINT FROM maps \
+                         WHERE building = $1 ORDER BY version",
+                        &[&building],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                Ok(rows
+                    .iter()
+                    .map(|r| MapVersion {
+                        building: r.get(0),
+                        version: as_u64(r.get(1)),
+                        created_ms: as_u64(r.get(2)),
+                        size_bytes: as_u64(r.get(3)),
+                    })
+                    .collect())
+            })
+        })
+    }
+
+    fn create_token(&self, t: TokenRecord) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &t.building).await?;
+                c.execute(
+                    "INSERT INTO tokens (id, hash, building, role, label, created_ms) \
+                     VALUES ($1, $2, $3, $4, $5, $6)",
+                    &[
+                        &t.id,
+                        &t.hash,
+                        &t.building,
+                        &t.role.as_str(),
+                        &t.label,
+                        &(t.created_ms as i64),
+                    ],
+                )
+                .await
+                .map_err(db_error)?;
+                Ok(())
+            })
+        })
+    }
+
+    fn token_by_hash(&self, hash: String) -> BoxFuture<'_, StoreResult<Option<TokenRecord>>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                let row = c
+                    .query_opt(
+                        "SELECT id, hash, building, role, label, created_ms FROM tokens WHERE hash = $1",
+                        &[&hash],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                Ok(row.map(|r| row_token(&r)))
+            })
+        })
+    }
+
+    fn tokens(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<TokenRecord>>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let rows = c
+                    .query(
+                        "SELECT id, hash, building, role, label, created_ms FROM tokens \
+                         WHERE building = $1 ORDER BY created_ms, id",
+                        &[&building],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                Ok(rows.iter().map(row_token).collect())
+            })
+        })
+    }
+
+    fn delete_token(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                let n = c
+                    .execute(
+                        "DELETE FROM tokens WHERE building = $1 AND id = $2",
+                        &[&building, &id],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                if n == 0 {
+                    Err(StoreError::NotFound(format!(
+                        "building \"{building}\" has no token \"{id}\""
+                    )))
+                } else {
+                    Ok(())
+                }
+            })
+        })
+    }
+
+    fn existing_tokens(&self, ids: Vec<String>) -> BoxFuture<'_, StoreResult<Vec<String>>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                let rows = c
+                    .query("SELECT id FROM tokens WHERE id = ANY($1)", &[&ids])
+                    .await
+                    .map_err(db_error)?;
+                Ok(rows.iter().map(|r| r.get(0)).collect())
+            })
+        })
+    }
+}

@@ -1,0 +1,273 @@
+//! One suite of store tests run over both backends: the embedded SQLite
+//! store and a private PostgreSQL server (skipped with a visible line when
+//! PostgreSQL is not installed, see [`crate::services`]).
+
+use std::collections::BTreeSet;
+use std::sync::Arc;
+
+use retroloc_proto::wire::Role;
+use retroloc_server::store::{
+    MapStore, PostgresStore, SqliteStore, StoreError, TokenRecord, now_ms,
+};
+
+use crate::services::Postgres;
+
+/// What keeps a backend alive while a test uses it.
+pub enum Guard {
+    /// The SQLite file's directory.
+    Sqlite(#[allow(dead_code)] tempfile::TempDir),
+    /// The PostgreSQL server.
+    Postgres(#[allow(dead_code)] Postgres),
+}
+
+pub async fn sqlite(_test: &str) -> Option<(Arc<dyn MapStore>, Guard)> {
+    let dir = tempfile::tempdir().unwrap();
+    let store = SqliteStore::open(dir.path()).unwrap();
+    Some((Arc::new(store), Guard::Sqlite(dir)))
+}
+
+pub async fn postgres(test: &str) -> Option<(Arc<dyn MapStore>, Guard)> {
+    let pg = Postgres::start(test)?;
+    let store = PostgresStore::connect(&pg.url()).await.unwrap();
+    Some((Arc::new(store), Guard::Postgres(pg)))
+}
+
+fn token(id: &str, building: &str, role: Role) -> TokenRecord {
+    TokenRecord {
+        id: id.into(),
+        hash: format!("hash-of-{id}"),
+        building: building.into(),
+        role,
+        label: format!("label {id}"),
+        created_ms: now_ms(),
+    }
+}
+
+pub async fn versions_are_numbered_and_kept(s: Arc<dyn MapStore>) {
+    s.create_building("b1".into(), "B one".into())
+        .await
+        .unwrap();
+    assert!(matches!(
+        s.create_building("b1".into(), "again".into()).await,
+        Err(StoreError::Conflict(_))
+    ));
+    assert_eq!(s.building("b1".into()).await.unwrap().map_version, None);
+    assert!(s.latest_map("b1".into()).await.unwrap().is_none());
+    let v1 = s.push_map("b1".into(), "{\"a\":1}".into()).await.unwrap();
+    let v2 = s.push_map("b1".into(), "{\"a\":2}".into()).await.unwrap();
+    assert_eq!((v1.version, v2.version), (1, 2));
+    assert_eq!(v2.size_bytes, 7);
+    assert_eq!(
+        s.map_version("b1".into(), 1).await.unwrap().body,
+        "{\"a\":1}"
+    );
+    let latest = s.latest_map("b1".into()).await.unwrap().unwrap();
+    assert_eq!(
+        (latest.info.version, latest.body.as_str()),
+        (2, "{\"a\":2}")
+    );
+    let listed = s.map_versions("b1".into()).await.unwrap();
+    assert_eq!(listed.iter().map(|v| v.version).collect::<Vec<_>>(), [1, 2]);
+    assert_eq!(listed[1].size_bytes, 7);
+    assert_eq!(s.building("b1".into()).await.unwrap().map_version, Some(2));
+    assert!(matches!(
+        s.map_version("b1".into(), 3).await,
+        Err(StoreError::NotFound(_))
+    ));
+    assert!(matches!(
+        s.push_map("nope".into(), "{}".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+    assert!(matches!(
+        s.latest_map("nope".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+}
+
+/// Eight writers push ten versions each to one building at once: the
+/// versions are 1..=80, each given once, each holding what its push sent.
+pub async fn concurrent_pushes_are_numbered_once(s: Arc<dyn MapStore>) {
+    s.create_building("b".into(), "B".into()).await.unwrap();
+    let mut tasks = Vec::new();
+    for writer in 0..8 {
+        let s = Arc::clone(&s);
+        tasks.push(tokio::spawn(async move {
+            let mut got = Vec::new();
+            for i in 0..10 {
+                let body = format!("{{\"writer\":{writer},\"push\":{i}}}");
+                let v = s.push_map("b".into(), body.clone()).await.unwrap();
+                got.push((v.version, body));
+            }
+            got
+        }));
+    }
+    let mut acknowledged = Vec::new();
+    for t in tasks {
+        acknowledged.extend(t.await.unwrap());
+    }
+    let versions: BTreeSet<u64> = acknowledged.iter().map(|(v, _)| *v).collect();
+    assert_eq!(versions.len(), 80, "a version was given twice");
+    assert_eq!(versions, (1..=80).collect::<BTreeSet<u64>>());
+    for (v, body) in &acknowledged {
+        assert_eq!(&s.map_version("b".into(), *v).await.unwrap().body, body);
+    }
+    let listed = s.map_versions("b".into()).await.unwrap();
+    assert_eq!(
+        listed.iter().map(|m| m.version).collect::<Vec<_>>(),
+        (1..=80).collect::<Vec<u64>>()
+    );
+}
+
+pub async fn tokens_are_kept_listed_and_revoked(s: Arc<dyn MapStore>) {
+    s.create_building("b".into(), "B".into()).await.unwrap();
+    assert!(matches!(
+        s.create_token(token("t0", "nope", Role::Read)).await,
+        Err(StoreError::NotFound(_))
+    ));
+    s.create_token(token("t1", "b", Role::Submit))
+        .await
+        .unwrap();
+    s.create_token(token("t2", "b", Role::Read)).await.unwrap();
+    assert!(matches!(
+        s.create_token(token("t1", "b", Role::Read)).await,
+        Err(StoreError::Conflict(_))
+    ));
+    let t1 = s.token_by_hash("hash-of-t1".into()).await.unwrap().unwrap();
+    assert_eq!(
+        (t1.id.as_str(), t1.role, t1.building.as_str()),
+        ("t1", Role::Submit, "b")
+    );
+    assert_eq!(t1.label, "label t1");
+    assert!(s.token_by_hash("unknown".into()).await.unwrap().is_none());
+    let mut ids: Vec<String> = s
+        .tokens("b".into())
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|t| t.id)
+        .collect();
+    ids.sort();
+    assert_eq!(ids, ["t1", "t2"]);
+    s.delete_token("b".into(), "t1".into()).await.unwrap();
+    assert!(matches!(
+        s.delete_token("b".into(), "t1".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+    assert!(
+        s.token_by_hash("hash-of-t1".into())
+            .await
+            .unwrap()
+            .is_none()
+    );
+    let existing = s
+        .existing_tokens(vec!["t1".into(), "t2".into(), "t9".into()])
+        .await
+        .unwrap();
+    assert_eq!(existing, ["t2"]);
+}
+
+pub async fn deleting_a_building_deletes_its_maps_and_tokens(s: Arc<dyn MapStore>) {
+    s.create_building("a".into(), "A".into()).await.unwrap();
+    s.create_building("b".into(), "B".into()).await.unwrap();
+    s.push_map("a".into(), "{}".into()).await.unwrap();
+    s.create_token(token("ta", "a", Role::Read)).await.unwrap();
+    s.delete_building("a".into()).await.unwrap();
+    assert!(matches!(
+        s.delete_building("a".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+    assert!(
+        s.token_by_hash("hash-of-ta".into())
+            .await
+            .unwrap()
+            .is_none()
+    );
+    let ids: Vec<String> = s
+        .list_buildings()
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|b| b.id)
+        .collect();
+    assert_eq!(ids, ["b"]);
+    // A building made again with the same ID starts from version 1.
+    s.create_building("a".into(), "A again".into())
+        .await
+        .unwrap();
+    assert_eq!(
+        s.push_map("a".into(), "{}".into()).await.unwrap().version,
+        1
+    );
+}
+
+pub async fn camera_is_set_and_cleared(s: Arc<dyn MapStore>) {
+    s.create_building("b".into(), "B".into()).await.unwrap();
+    assert_eq!(s.building("b".into()).await.unwrap().camera_json, None);
+    s.set_camera("b".into(), Some("{\"cam\":1}".into()))
+        .await
+        .unwrap();
+    assert_eq!(
+        s.building("b".into()).await.unwrap().camera_json.as_deref(),
+        Some("{\"cam\":1}")
+    );
+    s.set_camera("b".into(), None).await.unwrap();
+    assert_eq!(s.building("b".into()).await.unwrap().camera_json, None);
+    assert!(matches!(
+        s.set_camera("nope".into(), None).await,
+        Err(StoreError::NotFound(_))
+    ));
+    s.ping().await.unwrap();
+}
+
+/// The suite's tests for one backend.
+macro_rules! store_suite {
+    ($backend:ident: $($test:ident),* $(,)?) => {
+        mod $backend {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $test() {
+                    let name = concat!(stringify!($backend), "::", stringify!($test));
+                    let Some((store, _guard)) = super::$backend(name).await else {
+                        return;
+                    };
+                    super::$test(store).await;
+                }
+            )*
+        }
+    };
+}
+
+macro_rules! both_backends {
+    ($($test:ident),* $(,)?) => {
+        store_suite!(sqlite: $($test),*);
+        store_suite!(postgres: $($test),*);
+    };
+}
+
+both_backends!(
+    versions_are_numbered_and_kept,
+    concurrent_pushes_are_numbered_once,
+    tokens_are_kept_listed_and_revoked,
+    deleting_a_building_deletes_its_maps_and_tokens,
+    camera_is_set_and_cleared,
+);
+
+#[tokio::test]
+async fn a_bad_database_url_is_refused_with_its_fault() {
+    for (url, fault) in [
+        ("postgres://u@h:notaport/db", "not a PostgreSQL URL"),
+        (
+            "postgres://u@127.0.0.1:1/db?sslmode=require",
+            "sslmode=require",
+        ),
+    ] {
+        let err = PostgresStore::connect(url).await.unwrap_err();
+        assert!(err.to_string().contains(fault), "{url}: {err}");
+    }
+    // Nothing listens on port 1: unavailable (retried at start), not a
+    // configuration fault.
+    let err = PostgresStore::connect("postgres://u@127.0.0.1:1/db")
+        .await
+        .unwrap_err();
+    assert!(matches!(err, StoreError::Unavailable(_)), "{err}");
+}
