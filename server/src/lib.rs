@@ -8,6 +8,7 @@
 //! graceful shutdown. The wire protocol is documented in docs/PROTOCOL.md.
 
 pub mod auth;
+pub mod bus;
 pub mod config;
 pub mod engine;
 pub mod error;
@@ -15,6 +16,7 @@ pub mod feed;
 pub mod limits;
 pub mod metrics;
 pub mod pool;
+pub mod replica;
 pub mod routes;
 pub mod session;
 pub mod shutdown;

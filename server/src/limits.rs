@@ -185,6 +185,14 @@ impl ConnectionLimiter {
             .lock()
             .map_or(0, |o| o.get(token_id).copied().unwrap_or(0))
     }
+
+    /// The tokens that have connections open now.
+    pub fn open_tokens(&self) -> Vec<String> {
+        self.open
+            .lock()
+            .map(|open| open.keys().cloned().collect())
+            .unwrap_or_default()
+    }
 }
 
 /// Buckets idle clients are forgotten from once this many are kept.

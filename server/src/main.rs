@@ -1,11 +1,14 @@
 //! The `retroloc-server` binary: configuration from flags and environment,
-//! logs, the SQLite store in the data directory, serve until SIGINT/SIGTERM.
+//! logs, the store (SQLite in the data directory, or the PostgreSQL of
+//! `--database-url`), NATS for replicas (`--nats-url`), serve until
+//! SIGINT/SIGTERM.
 
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use retroloc_server::store::SqliteStore;
+use retroloc_server::bus::Bus;
+use retroloc_server::store::{MapStore, PostgresStore, SqliteStore};
 use retroloc_server::{AppState, Config, serve, shutdown};
 use tracing_subscriber::EnvFilter;
 
@@ -34,21 +37,53 @@ async fn main() -> Result<()> {
             "no admin token (--admin-token or RETROLOC_ADMIN_TOKEN): the admin API refuses every call"
         );
     }
-    let store = SqliteStore::open(&config.data_dir)
-        .with_context(|| format!("cannot open the store in {}", config.data_dir.display()))?;
+    let store = open_store(&config).await?;
+    let bus = match config.nats_url.as_deref() {
+        Some(url) => Some(Bus::connect(url).await?),
+        None => None,
+    };
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
         .with_context(|| format!("cannot listen on {}", config.listen))?;
     tracing::info!(
         listen = %listener.local_addr()?,
-        data_dir = %config.data_dir.display(),
+        store = if config.database_url.is_some() { "postgres" } else { "sqlite" },
+        nats = bus.is_some(),
         pool = config.pool_threads(),
         "retroloc-server ready"
     );
-    let state = AppState::new(config, Arc::new(store));
+    let state = AppState::with_bus(config, store, bus);
+    state.start_replication();
     serve(listener, state, shutdown::signal())
         .await
         .context("server failed")?;
     tracing::info!("stopped");
     Ok(())
+}
+
+/// How long the server waits at start for PostgreSQL to answer.
+const DATABASE_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// The store the configuration names: PostgreSQL (waited for, at most
+/// [`DATABASE_WAIT`], so that replicas may start before the database) or
+/// SQLite in the data directory.
+async fn open_store(config: &Config) -> Result<Arc<dyn MapStore>> {
+    let Some(url) = config.database_url.as_deref() else {
+        let store = SqliteStore::open(&config.data_dir)
+            .with_context(|| format!("cannot open the store in {}", config.data_dir.display()))?;
+        return Ok(Arc::new(store));
+    };
+    let start = std::time::Instant::now();
+    loop {
+        match PostgresStore::connect(url).await {
+            Ok(store) => return Ok(Arc::new(store)),
+            Err(e @ retroloc_server::store::StoreError::Unavailable(_))
+                if start.elapsed() < DATABASE_WAIT =>
+            {
+                tracing::warn!(error = %e, "database not answering yet; retrying");
+                tokio::time::sleep(std::time::Duration::from_secs(1)).await;
+            }
+            Err(e) => return Err(e).context("cannot open the PostgreSQL store"),
+        }
+    }
 }

@@ -23,6 +23,8 @@ pub struct Metrics {
     subscribers: AtomicI64,
     feed_skipped: AtomicU64,
     map_pushes: AtomicU64,
+    bus_dropped: AtomicU64,
+    bus_received: AtomicU64,
     buckets: [AtomicU64; BUCKETS_S.len()],
     solve_count: AtomicU64,
     solve_sum_us: AtomicU64,
@@ -65,6 +67,16 @@ impl Metrics {
     /// Counts a map push.
     pub fn map_push(&self) {
         self.map_pushes.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts a message for the other replicas that NATS did not take.
+    pub fn bus_dropped(&self) {
+        self.bus_dropped.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts a fix received from another replica.
+    pub fn bus_received(&self) {
+        self.bus_received.fetch_add(1, Ordering::Relaxed);
     }
 
     /// Counts fixes a lagging feed subscriber skipped.
@@ -137,6 +149,18 @@ impl Metrics {
             "retroloc_map_pushes_total",
             "Map versions pushed.",
             r(&self.map_pushes),
+        );
+        counter(
+            &mut out,
+            "retroloc_bus_dropped_total",
+            "Messages for the other replicas dropped while NATS was away.",
+            r(&self.bus_dropped),
+        );
+        counter(
+            &mut out,
+            "retroloc_bus_fixes_received_total",
+            "Fixes received from the other replicas.",
+            r(&self.bus_received),
         );
         gauge(
             &mut out,

@@ -11,6 +11,7 @@ use retroloc_proto::parse_map;
 use tokio::sync::{broadcast, watch};
 
 use crate::auth::hash_token;
+use crate::bus::{Bus, Control};
 use crate::config::Config;
 use crate::engine::LiveMap;
 use crate::error::AppError;
@@ -20,8 +21,34 @@ use crate::shutdown::Shutdown;
 use crate::store::{MapStore, now_ms};
 use retroloc_proto::wire::FixOut;
 
-/// Fixes a feed subscriber may lag behind before it skips ahead.
-pub const FEED_CAPACITY: usize = 256;
+/// A stored map compiled for the live sessions.
+fn live_map(building: &str, stored: crate::store::StoredMap) -> Result<Arc<LiveMap>, AppError> {
+    let map = parse_map(&stored.body).map_err(|e| {
+        AppError::Internal(format!("stored map of {building} no longer parses: {e}"))
+    })?;
+    Ok(Arc::new(LiveMap {
+        building: building.to_string(),
+        version: stored.info.version,
+        map: Arc::new(map),
+    }))
+}
+
+/// A stored camera text parsed for the live sessions.
+fn parse_camera(building: &str, text: Option<&str>) -> Result<Option<Arc<CameraModel>>, AppError> {
+    text.map(|t| {
+        parse_any_camera(t).map(Arc::new).map_err(|e| {
+            AppError::Internal(format!("stored camera of {building} no longer parses: {e}"))
+        })
+    })
+    .transpose()
+}
+
+/// Fixes a feed subscriber may lag behind before it skips ahead: about a
+/// quarter of a second of a building with 1,000 wearables at 15 Hz, so
+/// that a subscriber's task that waits its turn on a busy server, or the
+/// hundred fixes another replica's batch brings at once, cost it nothing.
+/// The slots hold shared pointers to fixes the table keeps anyway.
+pub const FEED_CAPACITY: usize = 4096;
 
 /// How many users' current fixes a building keeps, and for how long.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,6 +80,11 @@ pub struct BuildingHub {
     pub deleted: watch::Sender<bool>,
     /// What the current-fix table may hold.
     pub users: UserLimits,
+    /// Set once the current fixes of the other replicas were merged in
+    /// (at once without replicas).
+    pub caught_up: watch::Sender<bool>,
+    /// The other replicas and this building's ID, if replicated.
+    replicas: Option<(Bus, String)>,
 }
 
 impl BuildingHub {
@@ -69,26 +101,86 @@ impl BuildingHub {
             current: Mutex::new(HashMap::new()),
             deleted: watch::channel(false).0,
             users,
+            caught_up: watch::channel(true).0,
+            replicas: None,
         }
     }
 
-    /// Records a user's fix as current and sends it to the feed. A new
-    /// user in a full table first makes room: expired fixes go, then the
-    /// oldest sixteenth.
+    /// The same hub joined to the other replicas through `bus`: its fixes
+    /// are sent to them, and it is not caught up until their current
+    /// fixes were merged.
+    fn replicated(mut self, bus: Bus, building: &str) -> Self {
+        self.replicas = Some((bus, building.to_string()));
+        self.caught_up.send_replace(false);
+        self
+    }
+
+    /// A fix made here: recorded as its user's current fix, sent to the
+    /// feed and to the other replicas.
     pub fn publish(&self, fix: Arc<FixOut>) {
-        if let (Some(user), Ok(mut cur)) = (&fix.user, self.current.lock()) {
-            match cur.get_mut(user) {
-                Some(slot) => *slot = Arc::clone(&fix),
-                None => {
-                    if cur.len() >= self.users.max_users {
-                        self.make_room(&mut cur);
-                    }
-                    cur.insert(user.clone(), Arc::clone(&fix));
-                }
-            }
+        if let Some((bus, building)) = &self.replicas {
+            bus.send_fix(building, Arc::clone(&fix));
         }
+        self.receive(fix);
+    }
+
+    /// A fix made here or on another replica: recorded as its user's
+    /// current fix and sent to the feed. A new user in a full table first
+    /// makes room: expired fixes go, then the oldest sixteenth.
+    pub fn receive(&self, fix: Arc<FixOut>) {
+        self.record(&fix, false);
         // No subscriber is not an error.
         let _ = self.feed.send(fix);
+    }
+
+    /// A current fix another replica had before this one loaded the
+    /// building: recorded unless a newer fix of its user is here already.
+    pub fn merge(&self, fix: Arc<FixOut>) {
+        self.record(&fix, true);
+    }
+
+    fn record(&self, fix: &Arc<FixOut>, only_if_newer: bool) {
+        let (Some(user), Ok(mut cur)) = (&fix.user, self.current.lock()) else {
+            return;
+        };
+        match cur.get_mut(user) {
+            Some(slot) => {
+                if !only_if_newer || slot.answer_ms < fix.answer_ms {
+                    *slot = Arc::clone(fix);
+                }
+            }
+            None => {
+                if cur.len() >= self.users.max_users {
+                    self.make_room(&mut cur);
+                }
+                cur.insert(user.clone(), Arc::clone(fix));
+            }
+        }
+    }
+
+    /// Waits (at most `limit`) until the other replicas' current fixes
+    /// were merged in.
+    pub async fn wait_caught_up(&self, limit: std::time::Duration) {
+        let mut rx = self.caught_up.subscribe();
+        let _ = tokio::time::timeout(limit, rx.wait_for(|done| *done)).await;
+    }
+
+    /// Swaps `live` into the sessions if it is newer than their map (a
+    /// push here and the same push heard from another replica may arrive
+    /// in either order).
+    pub fn offer_map(&self, live: Arc<LiveMap>) {
+        self.map.send_if_modified(|cur| {
+            let newer = cur.as_ref().is_none_or(|c| c.version < live.version);
+            if newer {
+                *cur = Some(Arc::clone(&live));
+            }
+            newer
+        });
+    }
+
+    /// The version of the live map, if any.
+    pub fn map_version(&self) -> Option<u64> {
+        self.map.borrow().as_ref().map(|m| m.version)
     }
 
     fn make_room(&self, cur: &mut HashMap<String, Arc<FixOut>>) {
@@ -154,6 +246,7 @@ struct Inner {
     connections: ConnectionLimiter,
     requests: RequestLimiter,
     revocations: Revocations,
+    bus: Option<Bus>,
 }
 
 /// The state every handler gets (cheap to clone).
@@ -163,8 +256,14 @@ pub struct AppState {
 }
 
 impl AppState {
-    /// The state of a server with this configuration and store.
+    /// The state of a single server with this configuration and store.
     pub fn new(config: Config, store: Arc<dyn MapStore>) -> Self {
+        Self::with_bus(config, store, None)
+    }
+
+    /// The state of a replica joined to the others by `bus` (`None`: a
+    /// single server). Start its replication with [`AppState::start_replication`].
+    pub fn with_bus(config: Config, store: Arc<dyn MapStore>, bus: Option<Bus>) -> Self {
         let admin_hash = config
             .admin_token
             .as_deref()
@@ -182,8 +281,76 @@ impl AppState {
                 shutdown: Shutdown::default(),
                 hubs: RwLock::new(HashMap::new()),
                 revocations: Revocations::default(),
+                bus,
             }),
         }
+    }
+
+    /// Starts following the other replicas (no-op for a single server).
+    pub fn start_replication(&self) {
+        if let Some(bus) = &self.inner.bus {
+            crate::replica::start(self, bus);
+        }
+    }
+
+    /// The replicas' NATS connection, if replicated.
+    pub fn bus(&self) -> Option<&Bus> {
+        self.inner.bus.as_ref()
+    }
+
+    /// Tells the other replicas of a change (no-op for a single server).
+    pub fn announce(&self, control: &Control) {
+        if let Some(bus) = &self.inner.bus {
+            bus.control(control);
+        }
+    }
+
+    /// The buildings loaded here with their live map versions.
+    pub fn loaded_versions(&self) -> Vec<(String, Option<u64>)> {
+        self.inner
+            .hubs
+            .read()
+            .map(|h| {
+                h.iter()
+                    .map(|(b, hub)| (b.clone(), hub.map_version()))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// Reads a building's map from the store (`version`, or the latest) and
+    /// swaps it into the live sessions if it is newer than theirs; nothing
+    /// to do if the building is not loaded here.
+    pub async fn reload_map(&self, building: &str, version: Option<u64>) -> Result<(), AppError> {
+        let Some(hub) = self.cached_hub(building) else {
+            return Ok(());
+        };
+        if let (Some(want), Some(have)) = (version, hub.map_version()) {
+            if want <= have {
+                return Ok(());
+            }
+        }
+        let stored = match version {
+            Some(v) => Some(self.store().map_version(building.to_string(), v).await?),
+            None => self.store().latest_map(building.to_string()).await?,
+        };
+        if let Some(stored) = stored {
+            hub.offer_map(live_map(building, stored)?);
+        }
+        Ok(())
+    }
+
+    /// Reads a building's default camera from the store into its hub.
+    pub async fn reload_camera(&self, building: &str) -> Result<(), AppError> {
+        let Some(hub) = self.cached_hub(building) else {
+            return Ok(());
+        };
+        let b = self.store().building(building.to_string()).await?;
+        let camera = parse_camera(building, b.camera_json.as_deref())?;
+        if let Ok(mut c) = hub.camera.write() {
+            *c = camera;
+        }
+        Ok(())
     }
 
     /// The open connections of each token.
@@ -246,31 +413,34 @@ impl AppState {
         }
         let b = self.store().building(building.to_string()).await?;
         let map = match self.store().latest_map(building.to_string()).await? {
-            Some(stored) => {
-                let map = parse_map(&stored.body).map_err(|e| {
-                    AppError::Internal(format!("stored map of {building} no longer parses: {e}"))
-                })?;
-                Some(Arc::new(LiveMap {
-                    building: building.to_string(),
-                    version: stored.info.version,
-                    map: Arc::new(map),
-                }))
-            }
+            Some(stored) => Some(live_map(building, stored)?),
             None => None,
         };
-        let camera = match &b.camera_json {
-            Some(text) => Some(Arc::new(parse_any_camera(text).map_err(|e| {
-                AppError::Internal(format!("stored camera of {building} no longer parses: {e}"))
-            })?)),
-            None => None,
+        let camera = parse_camera(building, b.camera_json.as_deref())?;
+        let mut hub = BuildingHub::new(map, camera, self.user_limits());
+        if let Some(bus) = &self.inner.bus {
+            hub = hub.replicated(bus.clone(), building);
+        }
+        let hub = Arc::new(hub);
+        let kept = {
+            let mut hubs = self
+                .inner
+                .hubs
+                .write()
+                .map_err(|_| AppError::Internal("hub lock poisoned".into()))?;
+            Arc::clone(
+                hubs.entry(building.to_string())
+                    .or_insert_with(|| Arc::clone(&hub)),
+            )
         };
-        let hub = Arc::new(BuildingHub::new(map, camera, self.user_limits()));
-        let mut hubs = self
-            .inner
-            .hubs
-            .write()
-            .map_err(|_| AppError::Internal("hub lock poisoned".into()))?;
-        Ok(Arc::clone(hubs.entry(building.to_string()).or_insert(hub)))
+        if let (Some(bus), true) = (&self.inner.bus, Arc::ptr_eq(&kept, &hub)) {
+            tokio::spawn(crate::replica::follow(
+                bus.clone(),
+                building.to_string(),
+                Arc::downgrade(&kept),
+            ));
+        }
+        Ok(kept)
     }
 
     /// Forgets a deleted building's hub; its sessions and feeds close.

@@ -11,11 +11,13 @@
 //! - [`fix`]: a fix as every route and socket gives it, and the precision
 //!   its numbers are written with;
 //! - [`session`]: the messages of the session and feed sockets;
-//! - [`pair`]: the binary frame-pair message (`RLP1`).
+//! - [`pair`]: the binary frame-pair message (`RLP1`);
+//! - [`replica`]: what the server's replicas tell each other over NATS.
 
 pub mod fix;
 pub mod http;
 pub mod pair;
+pub mod replica;
 pub mod session;
 
 pub use fix::{DroppedOut, FixOut, FloorOut, ZoneOut};
@@ -24,6 +26,7 @@ pub use http::{
     MapVersion, Role, TokenCreated, TokenInfo,
 };
 pub use pair::{Encoding, PairError, PairMessage};
+pub use replica::Control;
 pub use session::{
     ClientMessage, Detections, DetectionsPreencoded, FixSummary, Hello, MessageError,
     ServerMessage, SkippedEvent, UserIdError, check_user,

@@ -286,15 +286,18 @@ pub struct SkippedEvent {
 }
 
 /// The few fields of a server message that a load generator tallies, read
-/// without building the whole fix: the message's `type`, the fix's `seq`,
-/// whether it has a position, its `observations_dropped`, an error's
-/// `message`. The field names are [`ServerMessage`]'s (a test checks that
+/// without building the whole fix: the message's `type`, the fix's `user`
+/// and `seq`, whether it has a position, its `observations_dropped`, a
+/// feed's `skipped` count, an error's `message`. The field names are [`ServerMessage`]'s (a test checks that
 /// every variant reads the same through both).
 #[derive(Debug, Deserialize)]
 pub struct FixSummary<'a> {
     /// `welcome`, `fix`, `map`, `skipped` or `error`.
     #[serde(rename = "type", borrow)]
     pub kind: std::borrow::Cow<'a, str>,
+    /// A fix's (or a welcome's) `user`.
+    #[serde(default, borrow)]
+    pub user: Option<std::borrow::Cow<'a, str>>,
     /// A fix's `seq`.
     #[serde(default)]
     pub seq: Option<u64>,
@@ -304,6 +307,9 @@ pub struct FixSummary<'a> {
     /// A fix's `observations_dropped`.
     #[serde(default)]
     pub observations_dropped: Option<u64>,
+    /// A `skipped` message's `count`.
+    #[serde(default)]
+    pub count: Option<u64>,
     /// An error's `message`.
     #[serde(default)]
     pub message: Option<String>,
@@ -437,6 +443,7 @@ mod tests {
     #[test]
     fn server_messages_round_trip_and_read_through_the_summary() {
         let mut fix = FixOut::without_fix("hq", 2, Some(11), 5);
+        fix.user = Some("bob".into());
         fix.position_m = Some([1.0, 2.0, 3.0]);
         fix.observations_dropped = Some(4);
         let messages = [
@@ -463,11 +470,14 @@ mod tests {
             assert_eq!(kind, s.kind.as_ref());
             match &m {
                 ServerMessage::Fix(f) => {
+                    assert_eq!(s.user.as_deref(), f.user.as_deref());
                     assert_eq!(s.seq, f.seq);
                     assert_eq!(s.position_m.is_some(), f.position_m.is_some());
                     assert_eq!(s.observations_dropped, f.observations_dropped);
                 }
                 ServerMessage::Error { message } => assert_eq!(s.message.as_ref(), Some(message)),
+                ServerMessage::Skipped { count } => assert_eq!(s.count, Some(*count)),
+                ServerMessage::Welcome { user, .. } => assert_eq!(s.user.as_deref(), Some(&**user)),
                 _ => assert!(s.seq.is_none() && s.message.is_none()),
             }
         }

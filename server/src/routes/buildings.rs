@@ -7,6 +7,7 @@ use axum::http::StatusCode;
 use retroloc_proto::map::is_valid_building_id;
 
 use crate::auth::{Auth, hash_token, new_token};
+use crate::bus::Control;
 use crate::error::{AppError, ErrorBody, parse_json};
 use crate::state::AppState;
 use crate::store::{TokenRecord, now_ms};
@@ -77,6 +78,9 @@ pub async fn delete(
     p.require_admin()?;
     state.store().delete_building(building.clone()).await?;
     state.drop_hub(&building);
+    state.announce(&Control::BuildingDeleted {
+        building: building.clone(),
+    });
     tracing::info!(building = %building, "building deleted");
     Ok(StatusCode::NO_CONTENT)
 }
@@ -109,6 +113,9 @@ pub async fn put_camera(
     if let Ok(mut c) = hub.camera.write() {
         *c = Some(std::sync::Arc::new(camera));
     }
+    state.announce(&Control::CameraSet {
+        building: building.clone(),
+    });
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -187,6 +194,7 @@ pub async fn delete_token(
         .await?;
     // Open sessions and feeds of the token close too.
     state.revocations().revoke(&id);
+    state.announce(&Control::TokenRevoked { token: id.clone() });
     tracing::info!(building = %building, token = %id, "token revoked");
     Ok(StatusCode::NO_CONTENT)
 }

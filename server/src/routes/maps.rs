@@ -11,6 +11,7 @@ use axum::response::{IntoResponse, Response};
 use retroloc_proto::parse_map;
 
 use crate::auth::Auth;
+use crate::bus::Control;
 use crate::engine::LiveMap;
 use crate::error::{AppError, ErrorBody};
 use crate::state::AppState;
@@ -55,12 +56,10 @@ pub async fn push(
         version: version.version,
         map: Arc::new(map),
     });
-    hub.map.send_if_modified(|cur| {
-        let newer = cur.as_ref().is_none_or(|c| c.version < live.version);
-        if newer {
-            *cur = Some(Arc::clone(&live));
-        }
-        newer
+    hub.offer_map(live);
+    state.announce(&Control::MapPushed {
+        building: building.clone(),
+        version: version.version,
     });
     tracing::info!(building = %building, version = version.version, "map pushed");
     Ok((StatusCode::CREATED, Json(version)))

@@ -3,11 +3,16 @@
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::{StatusCode, header};
+use axum::http::header;
 use axum::response::IntoResponse;
 use utoipa::OpenApi;
 
+use crate::error::AppError;
 use crate::state::AppState;
+use crate::store::StoreError;
+
+/// How long readiness waits for the store.
+const PING_LIMIT: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// The process is up.
 #[utoipa::path(get, path = "/livez", tag = "ops", responses((status = 200, description = "ok")))]
@@ -15,21 +20,24 @@ pub async fn livez() -> &'static str {
     "ok\n"
 }
 
-/// The server can answer: the store responds and no shutdown has begun.
+/// The server can answer: the store responds, NATS is connected (for a
+/// replica) and no shutdown has begun. Otherwise 503 with the reason
+/// (`shutting down`, `nats unavailable`, `store unavailable`).
 #[utoipa::path(get, path = "/readyz", tag = "ops",
-    responses((status = 200, description = "ready"), (status = 503, description = "not ready, with the reason")))]
-pub async fn readyz(State(state): State<AppState>) -> (StatusCode, String) {
+    responses((status = 200, description = "ready"), (status = 503, body = crate::error::ErrorBody, description = "not ready, with the reason")))]
+pub async fn readyz(State(state): State<AppState>) -> Result<&'static str, AppError> {
     if state.shutdown().is_triggered() {
-        return (StatusCode::SERVICE_UNAVAILABLE, "shutting down\n".into());
+        return Err(AppError::Unavailable("shutting down".into()));
     }
-    match state.store().ping().await {
-        Ok(()) => (StatusCode::OK, "ready\n".into()),
+    if state.bus().is_some_and(|bus| !bus.is_connected()) {
+        return Err(AppError::Unavailable("nats unavailable".into()));
+    }
+    let ping = tokio::time::timeout(PING_LIMIT, state.store().ping()).await;
+    match ping.unwrap_or_else(|_| Err(StoreError::Unavailable("no answer within 2 s".into()))) {
+        Ok(()) => Ok("ready\n"),
         Err(e) => {
             tracing::warn!(error = %e, "store not ready");
-            (
-                StatusCode::SERVICE_UNAVAILABLE,
-                "store unavailable\n".into(),
-            )
+            Err(AppError::Unavailable("store unavailable".into()))
         }
     }
 }

@@ -6,7 +6,7 @@
 
 use axum::extract::ws::WebSocketUpgrade;
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
-use axum::extract::{Path, State};
+use axum::extract::{Path, Query, State};
 use axum::response::sse::{KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use futures_util::StreamExt;
@@ -33,16 +33,31 @@ fn upgrade(
     ws.map_err(|e| AppError::BadRequest(format!("not a WebSocket upgrade: {}", e.body_text())))
 }
 
+/// The query of a session: the building, optional, so that a load
+/// balancer in front of several replicas can send a building's sessions to
+/// the same few (docs/SCALING.md).
+#[derive(Debug, serde::Deserialize)]
+pub struct SessionQuery {
+    /// The building the hello will name.
+    pub building: Option<String>,
+}
+
 /// Opens a wearable session (`submit` token of the building named in the
-/// hello). Messages: docs/PROTOCOL.md.
+/// hello, and in `?building=` if given). Messages: docs/PROTOCOL.md.
 #[utoipa::path(get, path = "/v1/session", tag = "websocket",
+    params(("building" = Option<String>, Query, description = "The building of the hello, for load balancers")),
     responses((status = 101, description = "WebSocket session"), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody, description = "the token is not a submit token of ?building"),
         (status = 429, body = ErrorBody, description = "the token has the most connections open")))]
 pub async fn session(
     State(state): State<AppState>,
     Auth(p): Auth,
+    Query(query): Query<SessionQuery>,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, AppError> {
+    if let Some(building) = &query.building {
+        p.require(building, Some(Role::Submit))?;
+    }
     let slot = state.connections().acquire(&p)?;
     let ws = upgrade(ws)?;
     let limit = state.config().max_message_bytes;

@@ -318,3 +318,29 @@ async fn deleting_the_building_closes_its_sessions() {
     .await;
     assert_eq!(status, 401);
 }
+
+/// `?building=` (for load balancers) must name the token's building.
+#[tokio::test]
+async fn a_session_url_naming_another_building_is_refused() {
+    let st = state();
+    let a = setup(&st).await;
+    let srv = serve(&st).await;
+    let (status, body) = http(
+        srv.addr,
+        "GET",
+        &format!("/v1/session?building=elsewhere&token={}", a.submit),
+        None,
+        "",
+    )
+    .await;
+    assert_eq!(status, 403, "{body}");
+    assert!(body.contains("another building"), "{body}");
+    let mut s = ws(
+        srv.addr,
+        &format!("/v1/session?building={BUILDING}"),
+        &a.submit,
+    )
+    .await;
+    send(&mut s, &hello("frank")).await;
+    next_of(&mut s, "welcome").await;
+}

@@ -1,12 +1,18 @@
 //! Integration tests of retroloc-server: the router through `oneshot`
 //! (api), a real server on 127.0.0.1:0 with WebSocket clients (live), and
-//! the binary killed with SIGKILL after a push (durability).
+//! the binary killed with SIGKILL after a push (durability), one store
+//! suite over SQLite and PostgreSQL (store_suite), replicas joined by NATS
+//! (replicas).
 
 // Test helpers outside #[test] functions unwrap too.
 #![allow(clippy::unwrap_used)]
 
 mod api;
 mod durability;
+mod failover;
 mod hostile;
 mod live;
+mod replicas;
+mod services;
+mod store_suite;
 mod support;

@@ -330,7 +330,39 @@ pub async fn http_with(
     content_type: &str,
     body: &[u8],
 ) -> (u16, String) {
-    let mut s = TcpStream::connect(addr).await.unwrap();
+    http_fallible(addr, method, path, token, content_type, body)
+        .await
+        .unwrap()
+}
+
+/// An admin JSON request that may fail at the socket (a server killed
+/// mid-request): the I/O error instead of a panic.
+pub async fn http_or_error(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    body: &str,
+) -> std::io::Result<(u16, String)> {
+    http_fallible(
+        addr,
+        method,
+        path,
+        Some(ADMIN),
+        "application/json",
+        body.as_bytes(),
+    )
+    .await
+}
+
+async fn http_fallible(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    token: Option<&str>,
+    content_type: &str,
+    body: &[u8],
+) -> std::io::Result<(u16, String)> {
+    let mut s = TcpStream::connect(addr).await?;
     let auth = token
         .map(|t| format!("Authorization: Bearer {t}\r\n"))
         .unwrap_or_default();
@@ -338,10 +370,10 @@ pub async fn http_with(
         "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Content-Type: {content_type}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
         body.len()
     );
-    s.write_all(head.as_bytes()).await.unwrap();
-    s.write_all(body).await.unwrap();
+    s.write_all(head.as_bytes()).await?;
+    s.write_all(body).await?;
     let mut out = Vec::new();
-    s.read_to_end(&mut out).await.unwrap();
+    s.read_to_end(&mut out).await?;
     let text = String::from_utf8_lossy(&out).to_string();
     let status = text
         .split(' ')
@@ -352,5 +384,5 @@ pub async fn http_with(
         .split_once("\r\n\r\n")
         .map(|(_, b)| b.to_string())
         .unwrap_or_default();
-    (status, body)
+    Ok((status, body))
 }

@@ -1,0 +1,63 @@
+//! The messages between replicas of the server on NATS (docs/PROTOCOL.md,
+//! "Replicas"): fixes travel as [`FixOut`](super::FixOut); changes that
+//! every replica applies as a [`Control`].
+
+use serde::{Deserialize, Serialize};
+
+/// A change that every replica applies.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Control {
+    /// A map version was committed: live sessions move to it.
+    MapPushed {
+        /// The building.
+        building: String,
+        /// The committed version.
+        version: u64,
+    },
+    /// The building's default camera changed.
+    CameraSet {
+        /// The building.
+        building: String,
+    },
+    /// The building was deleted: its sessions and feeds close.
+    BuildingDeleted {
+        /// The building.
+        building: String,
+    },
+    /// A token was revoked: its connections close.
+    TokenRevoked {
+        /// The token's public ID.
+        token: String,
+    },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn control_messages_are_written_as_documented() {
+        let c = Control::MapPushed {
+            building: "b".into(),
+            version: 3,
+        };
+        let text = serde_json::to_string(&c).unwrap_or_default();
+        assert_eq!(text, r#"{"type":"map_pushed","building":"b","version":3}"#);
+        for c in [
+            c,
+            Control::CameraSet {
+                building: "b".into(),
+            },
+            Control::BuildingDeleted {
+                building: "b".into(),
+            },
+            Control::TokenRevoked {
+                token: "tok_1".into(),
+            },
+        ] {
+            let text = serde_json::to_string(&c).unwrap_or_default();
+            assert_eq!(serde_json::from_str::<Control>(&text).ok(), Some(c));
+        }
+    }
+}
