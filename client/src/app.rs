@@ -82,9 +82,16 @@ pub type Result<T, E = AppError> = std::result::Result<T, E>;
 /// without `--sim`).
 #[derive(Debug, clap::Args)]
 pub struct WearableArgs {
-    /// The server (`http://host:port`, `ws://host:port`).
-    #[arg(long, env = "RETROLOC_SERVER", default_value = "http://127.0.0.1:8700")]
-    pub server: String,
+    /// The server (`http://host:port`, `ws://host:port`); several replicas
+    /// of one service comma-separated (or the flag repeated): when one
+    /// goes away the wearable goes on with the next.
+    #[arg(
+        long,
+        env = "RETROLOC_SERVER",
+        value_delimiter = ',',
+        default_value = "http://127.0.0.1:8700"
+    )]
+    pub server: Vec<String>,
     /// A `submit` token of the building (not needed with `--local`).
     #[arg(
         long,
@@ -185,7 +192,7 @@ pub fn run(args: &WearableArgs, out: &mut dyn Write) -> Result<()> {
 /// The session settings of the command line, with this camera.
 pub fn session_config(args: &WearableArgs, camera: &CameraModel) -> SessionConfig {
     SessionConfig {
-        server: args.server.clone(),
+        servers: args.server.clone(),
         token: args.token.clone().unwrap_or_default(),
         building: args.building.clone().unwrap_or_default(),
         user: args.user.clone(),
@@ -215,9 +222,13 @@ pub fn print_event(event: &SessionEvent) {
             map_version.map_or_else(|| "none".into(), |v| v.to_string())
         ),
         SessionEvent::Map { version } => eprintln!("the building's map is now version {version}"),
-        SessionEvent::Disconnected { reason, retry_in } => {
+        SessionEvent::Disconnected {
+            reason,
+            retry_in,
+            next,
+        } => {
             eprintln!(
-                "disconnected: {reason}; retrying in {:.1} s",
+                "disconnected: {reason}; retrying {next} in {:.1} s",
                 retry_in.as_secs_f64()
             );
         }
@@ -397,7 +408,7 @@ async fn stream_devices<C: Camera + 'static, L: Led + 'static>(
             &SessionSummary {
                 sent: report.stats.pairs,
                 fixes,
-                connections: 0,
+                ..SessionSummary::default()
             },
         );
         return Ok(());

@@ -48,9 +48,13 @@ fn pacing_interval(max_messages_per_s: Option<f64>) -> Duration {
 /// Where and as whom to connect.
 #[derive(Debug, Clone)]
 pub struct SessionConfig {
-    /// The server: `http://host:port`, `ws://host:port` (the session path
-    /// `/v1/session` is added) or a full `ws://…/v1/session` URL.
-    pub server: String,
+    /// The servers, tried in turn: each `http://host:port`,
+    /// `ws://host:port` (the session path `/v1/session` is added) or a
+    /// full `ws://…/v1/session` URL. Several replicas of one service: when
+    /// the link to one drops, the session goes on with the next at once.
+    /// (One name with several addresses works too: each connection tries
+    /// the addresses in turn.)
+    pub servers: Vec<String>,
     /// A `submit` token of the building.
     pub token: String,
     /// The building's ID.
@@ -62,24 +66,37 @@ pub struct SessionConfig {
 }
 
 impl SessionConfig {
-    /// The WebSocket URL of the session route.
-    pub fn session_url(&self) -> String {
-        let s = self.server.trim_end_matches('/');
-        let s = if let Some(rest) = s.strip_prefix("http://") {
-            format!("ws://{rest}")
-        } else if let Some(rest) = s.strip_prefix("https://") {
-            format!("wss://{rest}")
-        } else if s.contains("://") {
-            s.to_string()
-        } else {
-            format!("ws://{s}")
-        };
-        let after_scheme = s.split_once("://").map_or("", |(_, r)| r);
-        if after_scheme.contains('/') {
-            s
-        } else {
-            format!("{s}/v1/session")
-        }
+    /// The WebSocket URLs of the session route, one per server, naming the
+    /// building (`?building=`) for load balancers that route by it.
+    pub fn session_urls(&self) -> Vec<String> {
+        self.servers
+            .iter()
+            .map(|s| {
+                let url = session_url(s);
+                let join = if url.contains('?') { '&' } else { '?' };
+                format!("{url}{join}building={}", self.building)
+            })
+            .collect()
+    }
+}
+
+/// The WebSocket URL of the session route of a server as a user types it.
+pub fn session_url(server: &str) -> String {
+    let s = server.trim_end_matches('/');
+    let s = if let Some(rest) = s.strip_prefix("http://") {
+        format!("ws://{rest}")
+    } else if let Some(rest) = s.strip_prefix("https://") {
+        format!("wss://{rest}")
+    } else if s.contains("://") {
+        s.to_string()
+    } else {
+        format!("ws://{s}")
+    };
+    let after_scheme = s.split_once("://").map_or("", |(_, r)| r);
+    if after_scheme.contains('/') {
+        s
+    } else {
+        format!("{s}/v1/session")
     }
 }
 
@@ -159,6 +176,8 @@ pub enum SessionEvent {
         reason: String,
         /// When the next attempt is.
         retry_in: Duration,
+        /// The session URL it goes to.
+        next: String,
     },
 }
 
@@ -171,6 +190,8 @@ pub struct SessionSummary {
     pub fixes: u64,
     /// Connections made.
     pub connections: u64,
+    /// Connections the server welcomed.
+    pub welcomes: u64,
 }
 
 /// A fault that retrying will not cure.
@@ -193,33 +214,59 @@ enum Ended {
     Lost(String),
 }
 
-/// Runs the session until the outbox is closed (and drained), reconnecting
-/// with back-off (0.25 s doubling to 8 s) when the link drops.
+/// The first wait after every server failed in a row.
+const FIRST_BACKOFF: Duration = Duration::from_millis(250);
+
+/// The longest wait between two rounds over the servers.
+const MAX_BACKOFF: Duration = Duration::from_secs(8);
+
+/// Runs the session until the outbox is closed (and drained). When the
+/// link drops, it goes on with the next server at once; once every server
+/// failed in a row, it waits (0.25 s doubling to 8 s) before the next
+/// round. The back-off starts again after a connection that was welcomed.
 pub async fn run(
     config: &SessionConfig,
     outbox: &Outbox,
     events: &mpsc::UnboundedSender<SessionEvent>,
 ) -> Result<SessionSummary, SessionError> {
+    let urls = config.session_urls();
+    if urls.is_empty() {
+        return Err(SessionError::Request("no server given".into()));
+    }
     let mut summary = SessionSummary::default();
-    let mut backoff = Duration::from_millis(250);
+    let mut backoff = FIRST_BACKOFF;
+    let (mut at, mut failed_in_a_row) = (0usize, 0usize);
     loop {
-        let ended = connect_and_stream(config, outbox, events, &mut summary).await?;
-        match ended {
-            Ended::Done => return Ok(summary),
-            Ended::Lost(reason) => {
-                if outbox.is_closed() {
-                    return Ok(summary);
-                }
-                let _ = events.send(SessionEvent::Disconnected {
-                    reason,
-                    retry_in: backoff,
-                });
-                tokio::select! {
-                    () = tokio::time::sleep(backoff) => {}
-                    () = wait_closed(outbox) => return Ok(summary),
-                }
-                backoff = (backoff * 2).min(Duration::from_secs(8));
-            }
+        let url = &urls[at % urls.len()];
+        let welcomed_before = summary.welcomes;
+        let ended = connect_and_stream(config, url, outbox, events, &mut summary).await?;
+        let Ended::Lost(reason) = ended else {
+            return Ok(summary);
+        };
+        if outbox.is_closed() {
+            return Ok(summary);
+        }
+        at += 1;
+        if summary.welcomes > welcomed_before {
+            (failed_in_a_row, backoff) = (0, FIRST_BACKOFF);
+        }
+        failed_in_a_row += 1;
+        let retry_in = if failed_in_a_row < urls.len() {
+            Duration::ZERO
+        } else {
+            failed_in_a_row = 0;
+            let wait = backoff;
+            backoff = (backoff * 2).min(MAX_BACKOFF);
+            wait
+        };
+        let _ = events.send(SessionEvent::Disconnected {
+            reason,
+            retry_in,
+            next: urls[at % urls.len()].clone(),
+        });
+        tokio::select! {
+            () = tokio::time::sleep(retry_in) => {}
+            () = wait_closed(outbox) => return Ok(summary),
         }
     }
 }
@@ -240,13 +287,12 @@ fn is_permanent(code: CloseCode) -> bool {
 
 async fn connect_and_stream(
     config: &SessionConfig,
+    url: &str,
     outbox: &Outbox,
     events: &mpsc::UnboundedSender<SessionEvent>,
     summary: &mut SessionSummary,
 ) -> Result<Ended, SessionError> {
-    let url = config.session_url();
     let mut request = url
-        .as_str()
         .into_client_request()
         .map_err(|e| SessionError::Request(format!("{url}: {e}")))?;
     let bearer = HeaderValue::from_str(&format!("Bearer {}", config.token)).map_err(|_| {
@@ -334,6 +380,7 @@ async fn connect_and_stream(
                         match parsed {
                             ServerMessage::Welcome { session, map_version, max_messages_per_s, .. } => {
                                 welcomed = true;
+                                summary.welcomes += 1;
                                 min_interval = pacing_interval(max_messages_per_s);
                                 // Anything waiting in the outbox can go now.
                                 outbox.notify.notify_one();
@@ -385,7 +432,7 @@ mod tests {
 
     fn config(server: &str) -> SessionConfig {
         SessionConfig {
-            server: server.into(),
+            servers: vec![server.into()],
             token: "t".into(),
             building: "b".into(),
             user: "u".into(),
@@ -396,21 +443,18 @@ mod tests {
     #[test]
     fn session_urls_from_what_a_user_types() {
         assert_eq!(
-            config("http://127.0.0.1:8700").session_url(),
+            session_url("http://127.0.0.1:8700"),
             "ws://127.0.0.1:8700/v1/session"
         );
         assert_eq!(
-            config("https://loc.example/").session_url(),
+            session_url("https://loc.example/"),
             "wss://loc.example/v1/session"
         );
         assert_eq!(
-            config("127.0.0.1:8700").session_url(),
+            session_url("127.0.0.1:8700"),
             "ws://127.0.0.1:8700/v1/session"
         );
-        assert_eq!(
-            config("ws://h:1/v1/session").session_url(),
-            "ws://h:1/v1/session"
-        );
+        assert_eq!(session_url("ws://h:1/v1/session"), "ws://h:1/v1/session");
     }
 
     fn outgoing(seq: u64) -> Outgoing {

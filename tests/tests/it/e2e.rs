@@ -35,7 +35,7 @@ async fn stream(mode: SendMode) -> (SimRunResult, Accuracy) {
         mode,
     };
     let session = SessionConfig {
-        server: server.http_url(),
+        servers: vec![server.http_url()],
         token: server.submit_token.clone(),
         building: server.building.clone(),
         user: "e2e".into(),

@@ -183,7 +183,7 @@ async fn demo(args: &Args, out: &mut dyn Write) -> Result<()> {
     let camera = CameraFile::from_model(&base.camera);
     let runs = wearables.iter().enumerate().map(|(i, w)| {
         let session = SessionConfig {
-            server: url.clone(),
+            servers: vec![url.clone()],
             token: server.submit_token.clone(),
             building: server.building.clone(),
             user: user(i),

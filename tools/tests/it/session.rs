@@ -14,7 +14,7 @@ use tokio::sync::mpsc;
 
 fn config(server: &str) -> SessionConfig {
     SessionConfig {
-        server: server.into(),
+        servers: vec![server.into()],
         token: "t".into(),
         building: "b".into(),
         user: "u".into(),
