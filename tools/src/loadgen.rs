@@ -10,6 +10,11 @@
 //! start) with only `seq` and `capture_ms` written per send; answers read
 //! for the few fields the summary needs.
 //!
+//! Several servers (replicas of one service) may be loaded at once: the
+//! wearables go round-robin over them. With `subscribe`, one live-feed
+//! subscriber on each server tells how long a fix takes to reach each feed
+//! (`feed.rs`).
+//!
 //! Two modes ([`Mode`]):
 //! - detections: each wearable walks the `paper` scene's trajectory (ping
 //!   pong over its frames, each wearable at its own phase); the detections
@@ -39,6 +44,10 @@ use tokio::sync::watch;
 use crate::demo::LocalServer;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+
+mod feed;
+
+pub use feed::{FeedLatency, FeedPair, FeedSubscriber};
 
 /// The server's default of connections per token.
 fn default_connections_per_token() -> usize {
@@ -77,6 +86,21 @@ pub struct Target {
     pub token: String,
     /// The building; its map must be the `paper` scene's.
     pub building: String,
+    /// A `read` token of `building` (or the admin's) for its feed
+    /// subscriber (`LoadConfig::subscribe`); `None`: `token`.
+    pub read_token: Option<String>,
+}
+
+impl Target {
+    /// A target whose feed is read with `token` too.
+    pub fn new(url: &str, token: &str, building: &str) -> Target {
+        Target {
+            url: url.into(),
+            token: token.into(),
+            building: building.into(),
+            read_token: None,
+        }
+    }
 }
 
 /// One load run.
@@ -93,8 +117,13 @@ pub struct LoadConfig {
     pub warmup_s: f64,
     /// What to send.
     pub mode: Mode,
-    /// A running server; `None` starts one in this process.
-    pub target: Option<Target>,
+    /// Running servers (replicas of one service), loaded round-robin: the
+    /// wearable `i` goes to `targets[i % len]`; none starts one in this
+    /// process.
+    pub targets: Vec<Target>,
+    /// Open one live-feed subscriber on each server and tell how long the
+    /// fixes take to reach each feed ([`Summary::feed_pairs`]).
+    pub subscribe: bool,
     /// Pool size of the in-process server (0: one per core).
     pub pool_size: usize,
 }
@@ -109,7 +138,8 @@ impl LoadConfig {
             seconds,
             warmup_s: 1.0,
             mode: Mode::Detections,
-            target: None,
+            targets: Vec::new(),
+            subscribe: false,
             pool_size: 0,
         }
     }
@@ -166,8 +196,10 @@ pub struct Summary {
     pub rate_hz: f64,
     /// The measured window, seconds.
     pub seconds: f64,
-    /// The server loaded: its URL.
+    /// The server loaded: its URL (the first one, with several).
     pub url: String,
+    /// Every server loaded, in the order the wearables were dealt to them.
+    pub urls: Vec<String>,
     /// Observations sent in the window.
     pub sent: u64,
     /// Answers (fix messages) to them.
@@ -202,6 +234,31 @@ pub struct Summary {
     pub cores: usize,
     /// Pairs mode: answered pairs per second per core.
     pub pairs_per_s_per_core: Option<f64>,
+    /// Each server's share: its wearables, answers and latency.
+    pub per_server: Vec<ServerSummary>,
+    /// With `subscribe`: each server's feed subscriber.
+    pub feed_subscribers: Vec<FeedSubscriber>,
+    /// With `subscribe`: for each server that answered wearables and each
+    /// feed, how many of those fixes the feed showed, and how long after
+    /// the wearable read them.
+    pub feed_pairs: Vec<FeedPair>,
+}
+
+/// One server's share of a run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct ServerSummary {
+    /// Its URL.
+    pub url: String,
+    /// Wearables dealt to it.
+    pub wearables: usize,
+    /// Of those, the ones whose session opened.
+    pub connected: usize,
+    /// Observations sent to it in the window.
+    pub sent: u64,
+    /// Answers to them.
+    pub answered: u64,
+    /// Round trip, send to answer.
+    pub latency: Latency,
 }
 
 impl Summary {
@@ -244,6 +301,44 @@ impl Summary {
                 self.cores
             ));
         }
+        if self.per_server.len() > 1 {
+            for (i, v) in self.per_server.iter().enumerate() {
+                s.push_str(&format!(
+                    "server {i} {}: {} wearables ({} connected), sent {} answered {}, p50 {:.2} p99 {:.2} ms\n",
+                    v.url, v.wearables, v.connected, v.sent, v.answered, v.latency.p50_ms, v.latency.p99_ms
+                ));
+            }
+        }
+        for (i, f) in self.feed_subscribers.iter().enumerate() {
+            s.push_str(&format!(
+                "feed of server {i} {}: {}, {} fixes read, {} skipped\n",
+                f.url,
+                f.error.as_deref().unwrap_or(if f.connected {
+                    "read to the end"
+                } else {
+                    "not connected"
+                }),
+                f.fixes,
+                f.skipped
+            ));
+        }
+        for p in &self.feed_pairs {
+            let latency = p.latency.map_or_else(String::new, |l| {
+                format!(
+                    "; wearable to feed ms: p50 {:.2} p99 {:.2} max {:.2}",
+                    l.p50_ms, l.p99_ms, l.max_ms
+                )
+            });
+            s.push_str(&format!(
+                "fixes of server {} on the feed of server {}{}: {} of {} seen, {} missing{latency}\n",
+                p.made_on,
+                p.seen_on,
+                if p.same_server { " (its own)" } else { "" },
+                p.seen,
+                p.answered,
+                p.missing,
+            ));
+        }
         for e in &self.error_samples {
             s.push_str(&format!("error: {e}\n"));
         }
@@ -265,11 +360,40 @@ pub enum LoadgenError {
     Server(String),
 }
 
-/// Everything the wearables share: the server, and the messages.
-struct Plan {
+/// One server the wearables are dealt to.
+#[derive(Debug, Clone)]
+struct Server {
+    /// `ws://host:port`.
     url: String,
+    /// A `submit` token of the building.
     token: String,
+    /// A token its feed subscriber may read the building's feed with.
+    read_token: String,
     building: String,
+}
+
+impl Server {
+    /// The server of a target, its URL as a WebSocket URL.
+    fn of(t: &Target) -> Server {
+        let url = t
+            .url
+            .trim_end_matches('/')
+            .replacen("http://", "ws://", 1)
+            .replacen("https://", "wss://", 1);
+        Server {
+            url,
+            token: t.token.clone(),
+            read_token: t.read_token.clone().unwrap_or_else(|| t.token.clone()),
+            building: t.building.clone(),
+        }
+    }
+}
+
+/// Everything the wearables share: the servers, and the messages.
+struct Plan {
+    servers: Vec<Server>,
+    /// Whether feeds are read: each wearable keeps when it read each fix.
+    subscribe: bool,
     hello_camera: CameraFile,
     payload: Payload,
     period: Duration,
@@ -290,6 +414,11 @@ enum Payload {
 }
 
 impl Plan {
+    /// The server wearable `index` is dealt to.
+    fn server_of(&self, index: usize) -> &Server {
+        &self.servers[index % self.servers.len()]
+    }
+
     /// Message number `n` of a wearable at `phase` of the walk.
     fn message(&self, n: u64, phase: usize) -> Message {
         match &self.payload {
@@ -331,6 +460,9 @@ struct Tally {
     server_dropped: u64,
     late_sends: u64,
     unanswered: u64,
+    /// With feeds read: each fix answered in the window, its `seq` and
+    /// when it was read.
+    fixes_at: Vec<(u64, Instant)>,
 }
 
 impl Tally {
@@ -417,8 +549,12 @@ async fn wearable(
                                     in_flight.pop_front();
                                     if in_window {
                                         tally.answered += 1;
-                                        let us = at.elapsed().as_micros().min(u128::from(u32::MAX)) as u32;
+                                        let now = Instant::now();
+                                        let us = now.duration_since(at).as_micros().min(u128::from(u32::MAX)) as u32;
                                         tally.latencies_us.push(us);
+                                        if plan.subscribe {
+                                            tally.fixes_at.push((seq, now));
+                                        }
                                         if msg.position_m.is_some() {
                                             tally.fixes += 1;
                                         } else {
@@ -502,7 +638,8 @@ type Socket =
 /// welcome, or what went wrong.
 async fn open(plan: &Plan, index: usize) -> Result<Socket, String> {
     let config = WebSocketConfig::default().read_buffer_size(4 << 10);
-    let url = format!("{}/v1/session?token={}", plan.url, plan.token);
+    let server = plan.server_of(index);
+    let url = format!("{}/v1/session?token={}", server.url, server.token);
     // A fleet connecting at once meets the server's per-token request
     // rate: wait as its 429 says and try again (within OPEN_TIMEOUT).
     let (mut ws, _) = loop {
@@ -520,8 +657,8 @@ async fn open(plan: &Plan, index: usize) -> Result<Socket, String> {
         }
     };
     let hello = ClientMessage::Hello(Hello {
-        building: plan.building.clone(),
-        user: format!("w{index}"),
+        building: server.building.clone(),
+        user: feed::wearable_user(index),
         camera: Some(plan.hello_camera.clone()),
     });
     ws.send(Message::Text(hello.to_text().into()))
@@ -617,73 +754,73 @@ fn pair_message(scene: &retroloc_sim::Scene) -> Result<Vec<u8>, LoadgenError> {
     .to_bytes())
 }
 
-/// Runs the load. On the current tokio runtime (multi-threaded: the
-/// in-process server and the wearables share it).
-pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
+/// Refuses options that make no sense.
+fn check(config: &LoadConfig) -> Result<(), LoadgenError> {
+    let fail = |m: &str| Err(LoadgenError::Options(m.into()));
     if config.wearables == 0 {
-        return Err(LoadgenError::Options(
-            "--wearables must be at least 1".into(),
-        ));
+        return fail("--wearables must be at least 1");
     }
     if !(config.rate_hz.is_finite() && config.rate_hz > 0.0 && config.rate_hz <= 1000.0) {
-        return Err(LoadgenError::Options(
-            "--rate must be in (0, 1000] Hz".into(),
-        ));
+        return fail("--rate must be in (0, 1000] Hz");
     }
     if !(config.seconds.is_finite() && config.seconds > 0.0) {
-        return Err(LoadgenError::Options("--seconds must be positive".into()));
+        return fail("--seconds must be positive");
     }
     if !(config.warmup_s.is_finite() && config.warmup_s >= 0.0) {
-        return Err(LoadgenError::Options(
-            "the warm-up must be 0 or more seconds".into(),
-        ));
+        return fail("the warm-up must be 0 or more seconds");
     }
-    let scene = paper()?;
-    let payload = match config.mode {
-        Mode::Detections => Payload::Detections(walk_detections(&scene)?),
-        Mode::Pairs => Payload::Pair(pair_message(&scene)?),
+    Ok(())
+}
+
+/// Starts the in-process server for `config` (the paper building, a
+/// `submit` and a `read` token).
+async fn start_local(
+    config: &LoadConfig,
+    scene: &retroloc_sim::Scene,
+) -> Result<(LocalServer, Server), LoadgenError> {
+    // The server's default rate cap, unless the load asks for more.
+    let cap = Config::local(std::env::temp_dir())
+        .max_messages_per_s
+        .max(2.0 * config.rate_hz);
+    let pool_size = config.pool_size;
+    // Every simulated wearable shares the one submit token.
+    let connections = config.wearables.max(default_connections_per_token());
+    let s = LocalServer::start_with(SocketAddr::from(([127, 0, 0, 1], 0)), scene, |c| {
+        c.max_messages_per_s = cap;
+        c.pool_size = pool_size;
+        c.max_connections_per_token = connections;
+    })
+    .await
+    .map_err(|e| LoadgenError::Server(format!("{e:#}")))?;
+    let server = Server {
+        url: s.ws_url(),
+        token: s.submit_token.clone(),
+        read_token: s.read_token.clone(),
+        building: s.building.clone(),
     };
-    let hello_camera = CameraFile::from_model(&scene.camera);
-    let (local, url, token, building) = match &config.target {
-        Some(t) => {
-            let url = t
-                .url
-                .trim_end_matches('/')
-                .replacen("http://", "ws://", 1)
-                .replacen("https://", "wss://", 1);
-            (None, url, t.token.clone(), t.building.clone())
+    Ok((s, server))
+}
+
+/// What the wearables and the feed subscribers brought back.
+struct Outcome {
+    tallies: Vec<Tally>,
+    feeds: Vec<feed::FeedTally>,
+}
+
+/// Opens the feed subscribers (if asked) and the wearables' sessions,
+/// runs the load, and collects every tally.
+async fn drive(config: &LoadConfig, plan: Arc<Plan>) -> Outcome {
+    let mut subscribers = Vec::new();
+    if plan.subscribe {
+        for server in &plan.servers {
+            subscribers.push(feed::Subscriber::open(server, &server.read_token).await);
         }
-        None => {
-            // The server's default rate cap, unless the load asks for more.
-            let cap = Config::local(std::env::temp_dir())
-                .max_messages_per_s
-                .max(2.0 * config.rate_hz);
-            let pool_size = config.pool_size;
-            // Every simulated wearable shares the one submit token.
-            let connections = config.wearables.max(default_connections_per_token());
-            let s = LocalServer::start_with(SocketAddr::from(([127, 0, 0, 1], 0)), &scene, |c| {
-                c.max_messages_per_s = cap;
-                c.pool_size = pool_size;
-                c.max_connections_per_token = connections;
-            })
-            .await
-            .map_err(|e| LoadgenError::Server(format!("{e:#}")))?;
-            let (url, token) = (s.ws_url(), s.submit_token.clone());
-            let building = s.building.clone();
-            (Some(s), url, token, building)
-        }
-    };
-    let plan = Arc::new(Plan {
-        url: url.clone(),
-        token,
-        building,
-        hello_camera,
-        payload,
-        period: Duration::from_secs_f64(1.0 / config.rate_hz),
-        wearables: config.wearables,
-        connecting: tokio::sync::Semaphore::new(256),
-        opened: tokio::sync::Barrier::new(config.wearables + 1),
-    });
+    }
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let feeds: Vec<_> = subscribers
+        .into_iter()
+        .map(|s| tokio::spawn(s.run(stop_rx.clone())))
+        .collect();
     let (clock_tx, clock_rx) = watch::channel(None);
     let tasks: Vec<_> = (0..config.wearables)
         .map(|i| tokio::spawn(wearable(Arc::clone(&plan), i, clock_rx.clone())))
@@ -696,39 +833,136 @@ pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
         start,
         window: (w0, w1),
     }));
+    let mut tallies = Vec::with_capacity(tasks.len());
+    for t in tasks {
+        tallies.push(t.await.unwrap_or_default());
+    }
+    if !feeds.is_empty() {
+        tokio::time::sleep(feed::FEED_DRAIN).await;
+    }
+    let _ = stop_tx.send(true);
+    let mut out = Vec::with_capacity(feeds.len());
+    for (f, server) in feeds.into_iter().zip(&plan.servers) {
+        out.push(
+            f.await
+                .unwrap_or_else(|_| feed::FeedTally::lost(&server.url)),
+        );
+    }
+    Outcome {
+        tallies,
+        feeds: out,
+    }
+}
+
+/// Sums the wearables' tallies (all of them, or those of one server).
+fn total<'a>(tallies: impl Iterator<Item = &'a Tally>) -> (Tally, usize) {
     let mut all = Tally::default();
     let mut connected = 0;
-    for t in tasks {
-        let t = t.await.unwrap_or_default();
+    for t in tallies {
         connected += usize::from(t.connected);
         all.sent += t.sent;
         all.answered += t.answered;
         all.fixes += t.fixes;
         all.no_fix += t.no_fix;
-        all.latencies_us.extend(t.latencies_us);
-        all.lags_us.extend(t.lags_us);
+        all.latencies_us.extend_from_slice(&t.latencies_us);
+        all.lags_us.extend_from_slice(&t.lags_us);
         all.errors += t.errors;
-        for e in t.error_samples {
+        for e in &t.error_samples {
             if all.error_samples.len() < 5 {
-                all.error_samples.push(e);
+                all.error_samples.push(e.clone());
             }
         }
         all.server_dropped += t.server_dropped;
         all.late_sends += t.late_sends;
         all.unanswered += t.unanswered;
     }
+    (all, connected)
+}
+
+/// Each server's share of the tallies (wearable `i` went to server
+/// `i % servers.len()`).
+fn per_server(servers: &[Server], tallies: &[Tally]) -> Vec<ServerSummary> {
+    let n = servers.len();
+    servers
+        .iter()
+        .enumerate()
+        .map(|(k, server)| {
+            let (mut t, connected) = total(tallies.iter().skip(k).step_by(n));
+            ServerSummary {
+                url: server.url.clone(),
+                wearables: tallies.iter().skip(k).step_by(n).count(),
+                connected,
+                sent: t.sent,
+                answered: t.answered,
+                latency: Latency::of(&mut t.latencies_us),
+            }
+        })
+        .collect()
+}
+
+/// Runs the load. On the current tokio runtime (multi-threaded: the
+/// in-process server and the wearables share it).
+pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
+    check(config)?;
+    let scene = paper()?;
+    let payload = match config.mode {
+        Mode::Detections => Payload::Detections(walk_detections(&scene)?),
+        Mode::Pairs => Payload::Pair(pair_message(&scene)?),
+    };
+    let hello_camera = CameraFile::from_model(&scene.camera);
+    let (local, servers) = if config.targets.is_empty() {
+        let (local, server) = start_local(config, &scene).await?;
+        (Some(local), vec![server])
+    } else {
+        (None, config.targets.iter().map(Server::of).collect())
+    };
+    let plan = Arc::new(Plan {
+        servers,
+        subscribe: config.subscribe,
+        hello_camera,
+        payload,
+        period: Duration::from_secs_f64(1.0 / config.rate_hz),
+        wearables: config.wearables,
+        connecting: tokio::sync::Semaphore::new(256),
+        opened: tokio::sync::Barrier::new(config.wearables + 1),
+    });
+    let outcome = drive(config, Arc::clone(&plan)).await;
     if let Some(s) = local {
         let _ = s.stop().await;
     }
+    Ok(summarize(config, &plan.servers, outcome))
+}
+
+/// The summary of a run.
+fn summarize(config: &LoadConfig, servers: &[Server], outcome: Outcome) -> Summary {
+    let Outcome { mut tallies, feeds } = outcome;
+    let (mut all, connected) = total(tallies.iter());
+    let answered: Vec<feed::Answered> = tallies
+        .iter_mut()
+        .enumerate()
+        .map(|(i, t)| feed::Answered {
+            wearable: i,
+            server: i % servers.len(),
+            fixes: std::mem::take(&mut t.fixes_at),
+        })
+        .collect();
+    let feed_pairs = feed::pairs(servers.len(), &answered, &feeds);
+    let feed_subscribers: Vec<FeedSubscriber> = feeds.into_iter().map(|f| f.summary).collect();
+    for f in &feed_subscribers {
+        if let Some(e) = f.error.as_ref().filter(|_| !f.connected) {
+            all.error(e.clone());
+        }
+    }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let fixes_per_s = all.answered as f64 / config.seconds;
-    Ok(Summary {
+    Summary {
         mode: Some(config.mode),
         wearables: config.wearables,
         connected,
         rate_hz: config.rate_hz,
         seconds: config.seconds,
-        url,
+        url: servers[0].url.clone(),
+        urls: servers.iter().map(|s| s.url.clone()).collect(),
         sent: all.sent,
         answered: all.answered,
         fixes: all.fixes,
@@ -743,7 +977,10 @@ pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
         unanswered: all.unanswered,
         cores,
         pairs_per_s_per_core: (config.mode == Mode::Pairs).then(|| fixes_per_s / cores as f64),
-    })
+        per_server: per_server(servers, &tallies),
+        feed_subscribers,
+        feed_pairs,
+    }
 }
 
 /// The CPU cost of one answer on one core, without sockets: the engine of

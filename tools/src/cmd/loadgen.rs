@@ -28,12 +28,25 @@ the generator could not make on time (late sends).
 
 Without --server a server starts in this process on a loopback port, with the paper map in \
 an in-memory store; it shares the machine's cores with the generator. With --server, the \
-building (default paper-lab) must hold the paper scene's map (retroloc sim writes it).
+building (default paper-lab) must hold the paper scene's map (retroloc sim writes it). Several \
+--server URLs (repeated or comma-separated) are replicas of one service: the wearables are dealt \
+to them round-robin; --token, --read-token and --building then take one value for all or one \
+per server, in order.
+
+--subscribe opens one live-feed subscriber (/v1/buildings/{building}/feed, with a read token: \
+--read-token, else --token, which must then be the admin's) on each server, and reports for \
+each pair (fixes made on server X, seen on server Y's feed) how many of the fixes answered in \
+the window the feed showed, how many it never showed (missing), and p50/p99/max of the time \
+from the wearable reading its fix to the feed showing it (negative: the feed was first). X = Y \
+is a server's own feed, for comparison.
 
 Examples:
   retroloc loadgen --wearables 1000 --rate 15 --seconds 20
   retroloc loadgen --mode pairs --wearables 4 --rate 15 --seconds 10 --json
   retroloc loadgen --server ws://127.0.0.1:8700 --token rlt_... --building paper-lab
+  retroloc loadgen --server ws://10.0.0.1:8700,ws://10.0.0.2:8700 --token rlt_... \
+      --read-token rlt_... --subscribe --wearables 1000
+  retroloc loadgen --subscribe --wearables 1000 --seconds 10
   retroloc loadgen --solve-cost")]
 pub struct Args {
     /// Concurrent wearables (WebSocket sessions).
@@ -51,16 +64,26 @@ pub struct Args {
     /// What the wearables send.
     #[arg(long, value_enum, default_value_t = ModeArg::Detections)]
     mode: ModeArg,
-    /// URL of a running server (`ws://host:port`); default: one in this
-    /// process.
-    #[arg(long, requires = "token")]
-    server: Option<String>,
-    /// A `submit` token of the building (with --server).
-    #[arg(long, requires = "server")]
-    token: Option<String>,
-    /// The building (with --server).
-    #[arg(long, default_value = loadgen::BUILDING, requires = "server")]
-    building: String,
+    /// URL of a running server (`ws://host:port`); several (repeated or
+    /// comma-separated) are replicas, loaded round-robin. Default: one in
+    /// this process.
+    #[arg(long, value_delimiter = ',', requires = "token")]
+    server: Vec<String>,
+    /// A `submit` token of the building (with --server): one for every
+    /// server, or one per server.
+    #[arg(long, value_delimiter = ',', requires = "server")]
+    token: Vec<String>,
+    /// A `read` token of the building for the feed subscribers (with
+    /// --server and --subscribe): one, or one per server. Default: --token.
+    #[arg(long, value_delimiter = ',', requires = "server")]
+    read_token: Vec<String>,
+    /// The building (with --server): one, or one per server.
+    #[arg(long, value_delimiter = ',', default_value = loadgen::BUILDING, requires = "server")]
+    building: Vec<String>,
+    /// Open one live-feed subscriber on each server and report how long
+    /// the fixes take to reach each feed.
+    #[arg(long)]
+    subscribe: bool,
     /// Pool size of the in-process server (0: one per core).
     #[arg(long, default_value_t = 0, conflicts_with = "server")]
     pool_size: usize,
@@ -70,6 +93,45 @@ pub struct Args {
     /// Only time one answer on one core in both modes (no sockets).
     #[arg(long)]
     solve_cost: bool,
+}
+
+/// Value `i` of an option that takes one value for every server or one per
+/// server (`None`: none given).
+fn per_server<'a>(
+    values: &'a [String],
+    i: usize,
+    servers: usize,
+    name: &str,
+) -> Result<Option<&'a str>> {
+    match values.len() {
+        0 => Ok(None),
+        1 => Ok(Some(&values[0])),
+        n if n == servers => Ok(Some(&values[i])),
+        n => bail!("{name}: {n} values for {servers} servers (give one, or one per server)"),
+    }
+}
+
+/// The running servers to load (none: one in this process).
+fn targets(args: &Args) -> Result<Vec<Target>> {
+    let n = args.server.len();
+    if n == 0 {
+        if !args.token.is_empty() {
+            bail!("--server and --token go together");
+        }
+        return Ok(Vec::new());
+    }
+    (0..n)
+        .map(|i| {
+            let Some(token) = per_server(&args.token, i, n, "--token")? else {
+                bail!("--server and --token go together");
+            };
+            let building =
+                per_server(&args.building, i, n, "--building")?.unwrap_or(loadgen::BUILDING);
+            let mut t = Target::new(&args.server[i], token, building);
+            t.read_token = per_server(&args.read_token, i, n, "--read-token")?.map(str::to_string);
+            Ok(t)
+        })
+        .collect()
 }
 
 /// Runs the load generator.
@@ -98,15 +160,8 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         ModeArg::Detections => Mode::Detections,
         ModeArg::Pairs => Mode::Pairs,
     };
-    config.target = match (&args.server, &args.token) {
-        (Some(url), Some(token)) => Some(Target {
-            url: url.clone(),
-            token: token.clone(),
-            building: args.building.clone(),
-        }),
-        (None, None) => None,
-        _ => bail!("--server and --token go together"),
-    };
+    config.targets = targets(args)?;
+    config.subscribe = args.subscribe;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -118,4 +173,63 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         write!(out, "{}", summary.to_text())?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    fn targets_of(line: &[&str]) -> Result<Vec<Target>> {
+        let cli = Cli::try_parse_from([&["loadgen"], line].concat())?;
+        targets(&cli.args)
+    }
+
+    #[test]
+    fn servers_take_one_value_for_all_or_one_each() {
+        assert!(targets_of(&[]).unwrap().is_empty());
+        let t = targets_of(&["--server", "ws://a:1,ws://b:2", "--token", "rlt_s"]).unwrap();
+        assert_eq!(t.len(), 2);
+        assert_eq!(
+            (t[1].url.as_str(), t[1].token.as_str()),
+            ("ws://b:2", "rlt_s")
+        );
+        assert_eq!(t[0].building, loadgen::BUILDING);
+        assert!(t[0].read_token.is_none());
+        let line = [
+            "--server",
+            "ws://a:1",
+            "--server",
+            "ws://b:2",
+            "--token",
+            "rlt_a,rlt_b",
+            "--read-token",
+            "rlt_r",
+            "--building",
+            "x,y",
+            "--subscribe",
+        ];
+        let t = targets_of(&line).unwrap();
+        assert_eq!(
+            t.iter()
+                .map(|t| (t.token.as_str(), t.building.as_str()))
+                .collect::<Vec<_>>(),
+            [("rlt_a", "x"), ("rlt_b", "y")]
+        );
+        assert!(t.iter().all(|t| t.read_token.as_deref() == Some("rlt_r")));
+        let e = targets_of(&["--server", "ws://a:1,ws://b:2,ws://c:3", "--token", "t1,t2"]);
+        assert!(
+            e.unwrap_err()
+                .to_string()
+                .starts_with("--token: 2 values for 3 servers")
+        );
+        assert!(targets_of(&["--token", "t"]).is_err());
+    }
 }
