@@ -20,7 +20,7 @@
 use nalgebra::{Isometry3, Point3};
 
 use crate::camera::CameraModel;
-use crate::detect::{Detector, GrayFrame, Prediction};
+use crate::detect::{Detector, GrayFrame, Prediction, ThinFrames, ThinPair};
 use crate::detection::Detection;
 use crate::error::Result;
 use crate::map::BuildingMap;
@@ -113,7 +113,9 @@ impl LocateOptions<'_> {
 /// The guided search from a first fix: the map's other markers of its floor
 /// looked for where the fix puts them, and where its flip puts them when
 /// the data could not choose; the pose whose predictions found the most,
-/// with what they found.
+/// with what they found. Only predictions that `sent` accepts are fitted
+/// (a thin pair's: those whose pixels it holds).
+#[allow(clippy::too_many_arguments)] // the pair, its fix and what of it was sent
 fn search_predicted(
     detector: &mut Detector,
     map: &BuildingMap,
@@ -122,6 +124,7 @@ fn search_predicted(
     off: &GrayFrame<'_>,
     first: &Fix,
     read: &[Detection],
+    sent: &dyn Fn(&Prediction) -> bool,
 ) -> Result<Option<(Isometry3<f64>, Vec<Detection>)>> {
     let mut poses = vec![first.floor_from_camera];
     if first.ambiguity == Ambiguity::Unresolved {
@@ -132,9 +135,10 @@ fn search_predicted(
     let read: Vec<u64> = read.iter().map(|d| d.id).collect();
     let mut best: Option<(Isometry3<f64>, Vec<Detection>)> = None;
     for pose in poses {
-        let predicted = predict_markers(map, camera, first.floor_index, &pose, &|id| {
+        let mut predicted = predict_markers(map, camera, first.floor_index, &pose, &|id| {
             read.contains(&id)
         });
+        predicted.retain(|p| sent(p));
         if predicted.is_empty() {
             continue;
         }
@@ -158,12 +162,80 @@ pub fn locate_pair(
     off: &GrayFrame<'_>,
     options: &LocateOptions<'_>,
 ) -> Result<PairOutcome> {
+    let detections = detector.detect(on, off)?.detections.clone();
+    let frames = Frames { on, off };
+    locate_detected(
+        detector,
+        solver,
+        map,
+        camera,
+        detections,
+        frames,
+        options,
+        &|_| true,
+    )
+}
+
+/// Least pixels of a thin pair around a predicted marker's corners for the
+/// guided search to fit it: the allowed move and three sigmas of blur that
+/// its region adds (`guided::fit_region`), and a pixel more.
+pub const THIN_GUIDED_MARGIN_PX: i64 = 6;
+
+/// [`locate_pair`] of a thin pair whose windows `frames` holds
+/// ([`ThinFrames::place`]): its candidates detected, and the guided search
+/// over the predicted markers whose region lies inside a window (a marker
+/// too faint for a candidate of its own has no pixels in it).
+pub fn locate_thin(
+    detector: &mut Detector,
+    solver: &mut Solver,
+    map: &BuildingMap,
+    camera: &CameraModel,
+    thin: &ThinPair,
+    frames: &ThinFrames,
+    options: &LocateOptions<'_>,
+) -> Result<PairOutcome> {
+    let detections = detector.detect_thin(thin, frames)?.detections.clone();
+    let (on, off) = (frames.on()?, frames.off()?);
+    let sent = |p: &Prediction| thin.covers(prediction_region(p, THIN_GUIDED_MARGIN_PX));
+    let frames = Frames { on: &on, off: &off };
+    locate_detected(
+        detector, solver, map, camera, detections, frames, options, &sent,
+    )
+}
+
+/// The pixel box of a prediction's corners grown by `margin`, inclusive.
+fn prediction_region(p: &Prediction, margin: i64) -> [i64; 4] {
+    let (xs, ys) = (p.corners_px.map(|c| c.x), p.corners_px.map(|c| c.y));
+    let lo = |v: [f64; 4]| v.into_iter().fold(f64::MAX, f64::min).floor() as i64 - margin;
+    let hi = |v: [f64; 4]| v.into_iter().fold(f64::MIN, f64::max).ceil() as i64 + margin;
+    [lo(xs), lo(ys), hi(xs), hi(ys)]
+}
+
+/// The two frames a pair's guided search reads.
+#[derive(Clone, Copy)]
+struct Frames<'a, 'f> {
+    on: &'a GrayFrame<'f>,
+    off: &'a GrayFrame<'f>,
+}
+
+/// The rest of [`locate_pair`] from the pair's detections: the solve, the
+/// guided search over the predictions `sent` accepts, the solve again.
+#[allow(clippy::too_many_arguments)] // the pair, its detections and what of it was sent
+fn locate_detected(
+    detector: &mut Detector,
+    solver: &mut Solver,
+    map: &BuildingMap,
+    camera: &CameraModel,
+    mut detections: Vec<Detection>,
+    frames: Frames<'_, '_>,
+    options: &LocateOptions<'_>,
+    sent: &dyn Fn(&Prediction) -> bool,
+) -> Result<PairOutcome> {
     let LocateOptions {
         prior,
         warm,
         guided,
     } = *options;
-    let mut detections = detector.detect(on, off)?.detections.clone();
     let fix = solver.solve_warm(map, camera, &detections, prior, warm);
     // The search trusts the fix it starts from: its markers are predicted
     // there, and their IDs are the map's, not read. A fix on one read marker
@@ -180,7 +252,8 @@ pub fn locate_pair(
             });
         }
     };
-    let best = search_predicted(detector, map, camera, on, off, &first, &detections)?;
+    let Frames { on, off } = frames;
+    let best = search_predicted(detector, map, camera, on, off, &first, &detections, sent)?;
     let Some((pose, found)) = best.filter(|(_, f)| !f.is_empty()) else {
         return Ok(PairOutcome {
             detections,

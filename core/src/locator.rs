@@ -12,10 +12,10 @@
 use nalgebra::Isometry3;
 
 use crate::camera::CameraModel;
-use crate::detect::{Detector, DetectorConfig, GrayFrame};
+use crate::detect::{Detector, DetectorConfig, GrayFrame, ThinFrames, ThinPair};
 use crate::detection::Detection;
 use crate::error::Result;
-use crate::locate::{LocateOptions, locate_pair};
+use crate::locate::{LocateOptions, PairOutcome, locate_pair, locate_thin};
 use crate::map::BuildingMap;
 use crate::pose::{Fix, NoFix, Solver, SolverConfig, WarmStart};
 use crate::track::{TrackState, Tracker, TrackerConfig};
@@ -57,6 +57,8 @@ pub struct Located {
 pub struct Locator {
     detector_config: DetectorConfig,
     detector: Option<Detector>,
+    /// The frames a thin pair's windows are placed in.
+    thin_frames: ThinFrames,
     solver: Solver,
     tracker: Option<Tracker>,
     guided: bool,
@@ -69,6 +71,7 @@ impl Locator {
         Locator {
             detector_config: config.detector.clone(),
             detector: None,
+            thin_frames: ThinFrames::default(),
             solver: Solver::new(config.solver.clone()),
             tracker: config.tracker.clone().map(Tracker::new),
             guided: !config.no_guided,
@@ -140,21 +143,59 @@ impl Locator {
             warm: warm.as_ref(),
             guided: self.guided,
         };
-        let detector = self.detector.get_or_insert_with(|| {
-            let mut d = Detector::new(self.detector_config.clone());
-            d.set_camera(Some(camera));
-            d.set_map(map);
-            d
-        });
+        let config = &self.detector_config;
+        let detector = self
+            .detector
+            .get_or_insert_with(|| new_detector(config, map, camera));
         let out = locate_pair(detector, &mut self.solver, map, camera, on, off, &options)?;
+        Ok(self.located(t_s, out))
+    }
+
+    /// Locates one thin frame pair ([`ThinPair`]: a wearable's candidates
+    /// and the pixels around them) taken at `t_s` seconds. Fails, naming
+    /// the fault, on a pair that does not fit the camera or whose windows
+    /// or runs are malformed.
+    pub fn locate_thin(
+        &mut self,
+        map: &BuildingMap,
+        camera: &CameraModel,
+        t_s: f64,
+        thin: &ThinPair,
+    ) -> Result<Located> {
+        let (prior, warm) = self.track_prior(t_s);
+        let options = LocateOptions {
+            prior: prior.as_ref(),
+            warm: warm.as_ref(),
+            guided: self.guided,
+        };
+        self.thin_frames.place(thin)?;
+        let config = &self.detector_config;
+        let detector = self
+            .detector
+            .get_or_insert_with(|| new_detector(config, map, camera));
+        let frames = &self.thin_frames;
+        let out = locate_thin(
+            detector,
+            &mut self.solver,
+            map,
+            camera,
+            thin,
+            frames,
+            &options,
+        )?;
+        Ok(self.located(t_s, out))
+    }
+
+    /// A pair's outcome tracked.
+    fn located(&mut self, t_s: f64, out: PairOutcome) -> Located {
         let track = self.track(t_s, &out.fix);
-        Ok(Located {
+        Located {
             fix: out.fix,
             track,
             detections: out.detections,
             guided: out.guided,
             floor_confidence: self.floor_confidence,
-        })
+        }
     }
 
     /// Locates one observation given as detections (the wearable ran the
@@ -179,6 +220,14 @@ impl Locator {
             floor_confidence: self.floor_confidence,
         }
     }
+}
+
+/// A detector for `map` and `camera` with `config`.
+fn new_detector(config: &DetectorConfig, map: &BuildingMap, camera: &CameraModel) -> Detector {
+    let mut d = Detector::new(config.clone());
+    d.set_camera(Some(camera));
+    d.set_map(map);
+    d
 }
 
 #[cfg(test)]

@@ -17,26 +17,33 @@ use super::{Detector, GrayFrame, RejectReason, Rejection, StageTimes};
 impl Detector {
     /// One component through the quad, edge and decode stages: its
     /// detection added to the output, or the candidate rejected. Each
-    /// stage's time is added to `times`.
+    /// stage's time is added to `times`. `thin` is a thin pair's candidate
+    /// (docs of `thin/`): its saturation was tested on the wearable, which
+    /// also says whether a lamp lies near it (`near_saturation`).
     pub(super) fn candidate(
         &mut self,
         comp: &Component,
         on: &GrayFrame<'_>,
         img: &LinearDiff<'_>,
         times: &mut StageTimes,
+        thin: Option<ThinFlags>,
     ) {
         let (w, h) = self.full_size;
         // One clock read a stage boundary: each stage ends where the next
         // begins.
         let t = Instant::now();
-        let quad = self.quad_of(comp, on);
+        let quad = self.quad_of(comp, on, thin.is_none());
         let edges_from = Instant::now();
         times.quads += edges_from - t;
         let (quad, thickness) = match quad {
             Ok(q) => q,
             Err(reason) => return self.reject(self.full_bbox(comp.bbox), None, reason),
         };
-        let fit = self.edge_fit(comp.bbox, &quad, thickness, img);
+        let near_saturation = match thin {
+            Some(t) => t.near_saturation,
+            None => self.near_saturation(comp.bbox),
+        };
+        let fit = self.edge_fit(&quad, thickness, img, near_saturation);
         let decode_from = Instant::now();
         times.edges += decode_from - edges_from;
         let fit = match fit {
@@ -79,11 +86,13 @@ impl Detector {
     }
 
     /// Ring test, hull and largest quad of one component; also the frame's
-    /// apparent thickness in pixels.
+    /// apparent thickness in pixels. With `check_saturation`, a component
+    /// holding a saturated pixel of the LED-on frame `on` is rejected.
     pub(super) fn quad_of(
         &mut self,
         comp: &Component,
         on: &GrayFrame<'_>,
+        check_saturation: bool,
     ) -> std::result::Result<([Point2<f64>; 4], f64), RejectReason> {
         let [x0, y0, x1, y1] = comp.bbox;
         // A candidate at the border may be a marker cut by it: it must then
@@ -126,8 +135,9 @@ impl Detector {
         let tx1 = usize::from(x1) / tile;
         let ty0 = usize::from(y0) / tile;
         let ty1 = usize::from(y1) / tile;
-        let any_sat_tile =
-            (ty0..=ty1).any(|j| (tx0..=tx1).any(|i| tiles.tile_saturated[j * tiles.tiles_x + i]));
+        let any_sat_tile = check_saturation
+            && (ty0..=ty1)
+                .any(|j| (tx0..=tx1).any(|i| tiles.tile_saturated[j * tiles.tiles_x + i]));
         if any_sat_tile {
             let runs = &self.threshold.runs;
             let sat = comp.runs.iter().any(|&r| {
@@ -145,20 +155,20 @@ impl Detector {
     }
 
     /// The sub-pixel edge fit of a quad, with its two retries
-    /// ([`Self::retry_uncut_corner`] near saturation,
+    /// ([`Self::retry_uncut_corner`] when `near_saturation`,
     /// [`Self::retry_relaxed`] with a map) where the first fit calls for
-    /// them. `bbox` is the candidate's, in the segmentation's pixels.
+    /// them.
     fn edge_fit(
         &mut self,
-        bbox: [u16; 4],
         quad: &[Point2<f64>; 4],
         thickness: f64,
         img: &LinearDiff<'_>,
+        near_saturation: bool,
     ) -> Result<EdgeFit, EdgeFailure> {
         let params = self.edge_params();
         let mut fit = self.edges.refine(quad, thickness, img, &self.lens, &params);
         let may_retry = matches!(fit, Ok(_) | Err(EdgeFailure::TooFewPoints { .. }));
-        if may_retry && self.near_saturation(bbox) {
+        if may_retry && near_saturation {
             if let Some(f) = self.retry_uncut_corner(quad, thickness, img, &params, &fit) {
                 fit = Ok(f);
             }
@@ -248,13 +258,20 @@ impl Detector {
     }
     /// Whether a tile within one tile of the bounding box holds saturated
     /// pixels of the LED-on frame.
-    fn near_saturation(&self, bbox: [u16; 4]) -> bool {
+    pub(super) fn near_saturation(&self, bbox: [u16; 4]) -> bool {
         let t = &self.threshold;
         let [x0, y0, x1, y1] = bbox.map(|v| usize::from(v) / t.tile);
         let (tx1, ty1) = ((x1 + 1).min(t.tiles_x - 1), (y1 + 1).min(t.tiles_y - 1));
         (y0.saturating_sub(1)..=ty1)
             .any(|j| (x0.saturating_sub(1)..=tx1).any(|i| t.tile_saturated[j * t.tiles_x + i]))
     }
+}
+
+/// What the wearable tells of a thin pair's candidate.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct ThinFlags {
+    /// A tile within one tile of its box holds saturated pixels.
+    pub near_saturation: bool,
 }
 
 /// Whether a pixel position lies inside a `w` x `h` image (pixel centres

@@ -34,6 +34,7 @@ mod quad;
 mod read;
 // SIMD kernels by instruction set; its docs list every `unsafe` in the crate.
 mod simd;
+mod thin;
 mod threshold;
 
 #[cfg(test)]
@@ -50,6 +51,8 @@ pub use frame::GrayFrame;
 pub use guided::{GuidedFailure, Prediction};
 pub use lens::Lens;
 pub use output::{DetectOutput, RejectReason, Rejection, StageTimes};
+pub use thin::{ThinCandidate, ThinConfig, ThinFrames, ThinPair, ThinSpan};
+pub use threshold::Run;
 
 use crate::camera::CameraModel;
 use crate::error::{Error, Result};
@@ -198,14 +201,7 @@ impl Detector {
     /// camera) disagree on the size.
     pub fn detect(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> Result<&DetectOutput> {
         let (w, h) = pair_size(on, off)?;
-        if let Some(cam) = self.lens.camera() {
-            if (cam.width as usize, cam.height as usize) != (w, h) {
-                return Err(Error::InvalidFrame(format!(
-                    "frame is {w}x{h} but the camera is {}x{}",
-                    cam.width, cam.height
-                )));
-            }
-        }
+        self.check_camera_size(w, h)?;
         let mut times = StageTimes::default();
         self.output.detections.clear();
         self.output.rejected.clear();
@@ -225,7 +221,7 @@ impl Detector {
         let img = LinearDiff::new(*on, *off, &lut);
         let components = std::mem::take(&mut self.components.components);
         for comp in &components {
-            self.candidate(comp, on, &img, &mut times);
+            self.candidate(comp, on, &img, &mut times, None);
         }
         self.components.components = components;
         self.output.times = times;

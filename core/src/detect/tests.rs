@@ -10,19 +10,19 @@ use super::*;
 use crate::detection::Detection;
 use crate::marker::MarkerType;
 
-struct Shot {
-    on: Vec<u8>,
-    off: Vec<u8>,
-    w: usize,
-    h: usize,
-    corners: [Point2<f64>; 4],
+pub(super) struct Shot {
+    pub on: Vec<u8>,
+    pub off: Vec<u8>,
+    pub w: usize,
+    pub h: usize,
+    pub corners: [Point2<f64>; 4],
 }
 
 /// Renders one marker seen by a pinhole camera (f px, centre of image) at
 /// distance `z_m`, turned `yaw` about the optical axis and tilted `tilt`
 /// about x, shifted by (dx, dy) metres.
 #[allow(clippy::too_many_arguments)] // a test renderer: every knob is a view parameter
-fn render(
+pub(super) fn render(
     shape: &MarkerType,
     id: u64,
     yaw: f64,
@@ -152,7 +152,7 @@ fn detect_output(shot: &Shot, config: DetectorConfig, map: Option<&BuildingMap>)
 }
 
 /// A detector in debug mode: every dropped candidate carries its reason.
-fn debug_config() -> DetectorConfig {
+pub(super) fn debug_config() -> DetectorConfig {
     DetectorConfig {
         debug: true,
         ..DetectorConfig::default()
@@ -277,7 +277,7 @@ proptest! {
 /// frames, the LED-off frame's `shift` pixels across (the camera moved
 /// between the exposures), so the difference holds the lamp's motion
 /// residue, saturated pixels of the LED-on frame among it.
-fn paint_lamp(shot: &mut Shot, centre: Point2<f64>, radius: f64, shift: f64) {
+pub(super) fn paint_lamp(shot: &mut Shot, centre: Point2<f64>, radius: f64, shift: f64) {
     let paint = |frame: &mut Vec<u8>, c: Point2<f64>, w: usize, h: usize| {
         for y in 0..h {
             for x in 0..w {
@@ -368,7 +368,7 @@ fn a_glow_over_the_cells_is_not_read_as_blank() {
 }
 
 /// A map of one small-marker floor holding `ids`.
-fn small_map(ids: &[u64]) -> BuildingMap {
+pub(super) fn small_map(ids: &[u64]) -> BuildingMap {
     BuildingMap::new(
         "b".into(),
         "B".into(),
@@ -397,7 +397,7 @@ fn small_map(ids: &[u64]) -> BuildingMap {
 
 /// A small marker far away, steeply tilted and faint: cells of about a
 /// pixel, a thin frame a few gray levels above the noise.
-fn far_tilted_shot(id: u64) -> Shot {
+pub(super) fn far_tilted_shot(id: u64) -> Shot {
     let mut shot = render(&MarkerType::SMALL, id, 0.4, 0.9, 2.0, (0.0, 0.0), 1.0, 11);
     dim(&mut shot, 0.1, 3.0, 5);
     shot
@@ -693,7 +693,7 @@ fn first_shape_read(shot: &Shot, config: DetectorConfig) -> usize {
     let [comp] = &comps[..] else {
         panic!("{} candidates", comps.len());
     };
-    let (quad, thickness) = d.quad_of(comp, &on).unwrap();
+    let (quad, thickness) = d.quad_of(comp, &on, true).unwrap();
     let lut = d.lut;
     let img = LinearDiff::new(on, off, &lut);
     let params = d.edge_params();

@@ -1,0 +1,221 @@
+//! The server's half: [`ThinFrames`], a thin pair's windows placed in
+//! frames that are dark elsewhere, and [`Detector::detect_thin`], its
+//! candidates through the quad, edge and decode stages.
+
+use std::time::Instant;
+
+use super::{ThinPair, ThinSpan};
+use crate::detect::candidate::ThinFlags;
+use crate::detect::components::Component;
+use crate::detect::linear::LinearDiff;
+use crate::detect::threshold::{HALF_TILE, Run, TILE};
+use crate::detect::{DetectOutput, Detector, GrayFrame, StageTimes};
+use crate::error::{Error, Result};
+
+/// Two frames holding a thin pair's pixels, 0 elsewhere: what the edge
+/// and decode stages and the map-guided search read. Reused across pairs
+/// of one size, so that only the last pair's spans are cleared.
+#[derive(Debug, Default)]
+pub struct ThinFrames {
+    on: Vec<u8>,
+    off: Vec<u8>,
+    width: usize,
+    height: usize,
+    /// The spans written by the last [`ThinFrames::place`].
+    written: Vec<ThinSpan>,
+}
+
+impl ThinFrames {
+    /// Places the pixels of `thin`, clearing those of the last pair. Fails,
+    /// naming the span, if the spans are not in row and column order apart
+    /// from each other inside the frame, or the pixels are not theirs.
+    pub fn place(&mut self, thin: &ThinPair) -> Result<()> {
+        let (w, h) = (usize::from(thin.width), usize::from(thin.height));
+        if w == 0 || h == 0 {
+            return Err(Error::InvalidFrame(format!("empty frame {w}x{h}")));
+        }
+        if (w, h) != (self.width, self.height) {
+            self.on.clear();
+            self.off.clear();
+            self.on.resize(w * h, 0);
+            self.off.resize(w * h, 0);
+            self.width = w;
+            self.height = h;
+            self.written.clear();
+        }
+        for s in self.written.drain(..) {
+            let at = usize::from(s.y) * w + usize::from(s.x0);
+            self.on[at..at + usize::from(s.len)].fill(0);
+            self.off[at..at + usize::from(s.len)].fill(0);
+        }
+        let mut last: Option<ThinSpan> = None;
+        let mut total = 0;
+        for (i, s) in thin.spans.iter().enumerate() {
+            let (y, x0, n) = (usize::from(s.y), usize::from(s.x0), usize::from(s.len));
+            if n == 0 || y >= h || s.end() > w {
+                return Err(Error::InvalidFrame(format!(
+                    "span {i} (row {y}, {n} pixels from column {x0}) does not lie inside the {w}x{h} frame"
+                )));
+            }
+            if let Some(p) = last {
+                if s.y < p.y || (s.y == p.y && x0 <= p.end()) {
+                    return Err(Error::InvalidFrame(format!(
+                        "span {i} is out of row and column order, or touches the one before"
+                    )));
+                }
+            }
+            last = Some(*s);
+            total += n;
+        }
+        if thin.on.len() != total || thin.off.len() != total {
+            return Err(Error::InvalidFrame(format!(
+                "the spans hold {total} pixels but {} LED-on and {} LED-off bytes came",
+                thin.on.len(),
+                thin.off.len()
+            )));
+        }
+        let mut from = 0;
+        for s in &thin.spans {
+            let (n, at) = (usize::from(s.len), usize::from(s.y) * w + usize::from(s.x0));
+            self.on[at..at + n].copy_from_slice(&thin.on[from..from + n]);
+            self.off[at..at + n].copy_from_slice(&thin.off[from..from + n]);
+            from += n;
+        }
+        self.written.extend_from_slice(&thin.spans);
+        Ok(())
+    }
+
+    /// The LED-on frame.
+    pub fn on(&self) -> Result<GrayFrame<'_>> {
+        GrayFrame::packed(&self.on, self.width, self.height)
+    }
+
+    /// The LED-off frame.
+    pub fn off(&self) -> Result<GrayFrame<'_>> {
+        GrayFrame::packed(&self.off, self.width, self.height)
+    }
+}
+
+impl Detector {
+    /// Detects the markers of a thin pair whose pixels `frames` holds
+    /// ([`ThinFrames::place`]): its candidates through the quad, edge and
+    /// decode stages, as [`Detector::detect`] takes the components of the
+    /// whole pair. Fails, naming the fault, if the pair is not of the
+    /// camera's size or `frames`'s, or a candidate's runs are not in order
+    /// inside the segmentation's image.
+    pub fn detect_thin(&mut self, thin: &ThinPair, frames: &ThinFrames) -> Result<&DetectOutput> {
+        let (w, h) = (usize::from(thin.width), usize::from(thin.height));
+        self.check_camera_size(w, h)?;
+        if (frames.width, frames.height) != (w, h) {
+            return Err(Error::InvalidFrame(format!(
+                "the thin pair is {w}x{h} but its pixels were placed in {}x{} frames",
+                frames.width, frames.height
+            )));
+        }
+        let (on, off) = (frames.on()?, frames.off()?);
+        let mut times = StageTimes::default();
+        self.output.detections.clear();
+        self.output.rejected.clear();
+        self.output.saturated_px = thin.saturated_px as usize;
+        self.full_size = (w, h);
+
+        let t = Instant::now();
+        let size = if thin.half_resolution {
+            (w.div_ceil(2), h.div_ceil(2))
+        } else {
+            (w, h)
+        };
+        self.threshold.tile = if thin.half_resolution {
+            HALF_TILE
+        } else {
+            TILE
+        };
+        self.threshold.size = size;
+        self.threshold.runs.clear();
+        let mut components = Vec::with_capacity(thin.candidates.len());
+        for (i, cand) in thin.candidates.iter().enumerate() {
+            let first = self.threshold.runs.len() as u32;
+            let comp = component(&cand.runs, size, first)
+                .map_err(|why| Error::InvalidFrame(format!("candidate {i}: {why}")))?;
+            self.threshold.runs.extend_from_slice(&cand.runs);
+            components.push((comp, cand.near_saturation));
+        }
+        times.components = t.elapsed();
+
+        let lut = self.lut;
+        let img = LinearDiff::new(on, off, &lut);
+        for (comp, near_saturation) in &components {
+            let flags = ThinFlags {
+                near_saturation: *near_saturation,
+            };
+            self.candidate(comp, &on, &img, &mut times, Some(flags));
+        }
+        self.output.times = times;
+        Ok(&self.output)
+    }
+}
+
+/// The component of a candidate's runs, their indices starting at `first`;
+/// or why they are not runs of one component of a `size` image (empty, out
+/// of the image, or out of row and column order).
+fn component(
+    runs: &[Run],
+    (w, h): (usize, usize),
+    first: u32,
+) -> std::result::Result<Component, String> {
+    if runs.is_empty() {
+        return Err("no runs".into());
+    }
+    let mut bbox = [u16::MAX, u16::MAX, 0, 0];
+    let mut pixels = 0u32;
+    let mut last: Option<Run> = None;
+    for (k, r) in runs.iter().enumerate() {
+        if r.x0 > r.x1 || usize::from(r.x1) >= w || usize::from(r.y) >= h {
+            return Err(format!(
+                "run {k} (row {}, columns {}..={}) does not lie inside the {w}x{h} segmentation",
+                r.y, r.x0, r.x1
+            ));
+        }
+        if let Some(p) = last {
+            if r.y < p.y || (r.y == p.y && r.x0 <= p.x1) {
+                return Err(format!("run {k} is out of row and column order"));
+            }
+        }
+        last = Some(*r);
+        bbox = [
+            bbox[0].min(r.x0),
+            bbox[1].min(r.y),
+            bbox[2].max(r.x1),
+            bbox[3].max(r.y),
+        ];
+        pixels += u32::from(r.x1 - r.x0) + 1;
+    }
+    Ok(Component {
+        pixels,
+        bbox,
+        runs: (first..first + runs.len() as u32).collect(),
+    })
+}
+
+#[cfg(test)]
+impl ThinFrames {
+    /// Fills every pixel outside the last spans with noise: a read there
+    /// then changes what the stages find.
+    pub(super) fn poison_outside(&mut self, seed: u64) {
+        let mut inside = vec![false; self.width * self.height];
+        for s in &self.written {
+            let at = usize::from(s.y) * self.width + usize::from(s.x0);
+            inside[at..at + usize::from(s.len)].fill(true);
+        }
+        let mut s = seed | 1;
+        for (i, inside) in inside.iter().enumerate() {
+            if !inside {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                self.on[i] = (s >> 8) as u8;
+                self.off[i] = (s >> 24) as u8;
+            }
+        }
+    }
+}

@@ -1,0 +1,297 @@
+//! The wearable's half: [`Detector::thin_pair`], the segmentation and the
+//! quad stage's tests over the whole pair, and the pixels around the quads
+//! of what passes them.
+
+use nalgebra::Point2;
+
+use super::{ThinCandidate, ThinConfig, ThinPair, ThinSpan};
+use crate::detect::quad;
+use crate::detect::{Detector, GrayFrame, Segmentation};
+use crate::error::{Error, Result};
+
+impl Detector {
+    /// The thin form of a frame pair (`detect`'s segmentation and quad
+    /// tests, no sub-pixel work): the candidates that pass the ring, hull
+    /// and saturation tests, and the pixels of both frames within
+    /// [`ThinConfig::margin_px`] of their quads. [`Detector::detect_thin`]
+    /// on the result finds what [`Detector::detect`] finds on the pair.
+    /// Fails only if the frames (or the camera) disagree on the size.
+    pub fn thin_pair(
+        &mut self,
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+        config: &ThinConfig,
+    ) -> Result<ThinPair> {
+        let (w, h) = super::super::pair_size(on, off)?;
+        self.check_camera_size(w, h)?;
+        self.full_size = (w, h);
+        let saturated_px = self.difference_stage(on, off);
+        self.threshold_stage(on);
+        self.components_stage();
+
+        let components = std::mem::take(&mut self.components.components);
+        let mut candidates = Vec::new();
+        let mut rows = RowSpans::new(w, h);
+        for comp in &components {
+            let Ok((q, _)) = self.quad_of(comp, on, true) else {
+                continue;
+            };
+            let near_saturation = self.near_saturation(comp.bbox);
+            let margin = self.thin_margin(&q, config);
+            rows.add_polygon(&q, margin);
+            // Each side searched again along the line through the edge
+            // points it found, past the quad's corners (a quad from a ring
+            // the threshold broke cuts corners off).
+            for k in 0..4 {
+                let band = side_band(q[k], q[(k + 1) % 4], config.side_reach, margin);
+                rows.add_polygon(&band, 0);
+            }
+            // The edge stage's retry near a lamp fits the quad with a cut
+            // corner put back (`Detector::retry_uncut_corner`).
+            if near_saturation {
+                if let Some(uncut) = quad::uncut_corner(&q, &self.quad.outline, 2.5) {
+                    rows.add_polygon(&uncut, margin);
+                }
+            }
+            let runs = comp
+                .runs
+                .iter()
+                .map(|&r| self.threshold.runs[r as usize])
+                .collect();
+            candidates.push(ThinCandidate {
+                runs,
+                near_saturation,
+            });
+        }
+        self.components.components = components;
+        let spans = rows.spans();
+        let total: usize = spans.iter().map(|s| usize::from(s.len)).sum();
+        let (mut on_px, mut off_px) = (Vec::with_capacity(total), Vec::with_capacity(total));
+        for s in &spans {
+            let (y, x0) = (usize::from(s.y), usize::from(s.x0));
+            on_px.extend_from_slice(&on.row(y)[x0..s.end()]);
+            off_px.extend_from_slice(&off.row(y)[x0..s.end()]);
+        }
+        Ok(ThinPair {
+            width: w as u16,
+            height: h as u16,
+            half_resolution: self.config.segment.segmentation != Segmentation::Full,
+            saturated_px: u32::try_from(saturated_px).unwrap_or(u32::MAX),
+            candidates,
+            spans,
+            on: on_px,
+            off: off_px,
+        })
+    }
+
+    /// Pixels sent around quad `q`: `config.margin_px`, or where the
+    /// decode's band outside the frame (0.9 frame widths beyond the edge,
+    /// `decode::GridSampler::sample_band`) lies farther out on a marker of
+    /// `q`'s size, that and the bilinear sample's pixel.
+    fn thin_margin(&self, q: &[Point2<f64>; 4], config: &ThinConfig) -> u16 {
+        let frame = self
+            .config
+            .shapes
+            .iter()
+            .map(|s| s.frame_m / s.edge_m)
+            .fold(0.0f64, f64::max);
+        let side = (0..4)
+            .map(|k| (q[(k + 1) % 4] - q[k]).norm())
+            .fold(0.0f64, f64::max);
+        let band = (0.9 * frame * side + 2.5).ceil();
+        config.margin_px.max(band.min(f64::from(u16::MAX)) as u16)
+    }
+
+    /// Fails if a camera is set and its size is not `w` x `h`.
+    pub(in crate::detect) fn check_camera_size(&self, w: usize, h: usize) -> Result<()> {
+        if let Some(cam) = self.lens.camera() {
+            if (cam.width as usize, cam.height as usize) != (w, h) {
+                return Err(Error::InvalidFrame(format!(
+                    "frame is {w}x{h} but the camera is {}x{}",
+                    cam.width, cam.height
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The band `half_width` pixels either side of the segment `a` to `b`,
+/// extended by `reach` of its length past both ends.
+fn side_band(a: Point2<f64>, b: Point2<f64>, reach: f64, half_width: u16) -> [Point2<f64>; 4] {
+    let d = b - a;
+    let len = d.norm().max(1e-9);
+    let u = d / len;
+    let n = nalgebra::Vector2::new(-u.y, u.x) * f64::from(half_width);
+    let (a, b) = (a - u * (reach * len), b + u * (reach * len));
+    [a + n, b + n, b - n, a - n]
+}
+
+/// The pixels to send, as column intervals per row of a `width` x
+/// `height` frame.
+struct RowSpans {
+    width: usize,
+    height: usize,
+    /// Per row: inclusive column intervals, in any order, maybe
+    /// overlapping.
+    rows: Vec<Vec<(usize, usize)>>,
+}
+
+impl RowSpans {
+    fn new(width: usize, height: usize) -> Self {
+        RowSpans {
+            width,
+            height,
+            rows: vec![Vec::new(); height],
+        }
+    }
+
+    /// Every pixel within `margin` (in x and in y) of the convex polygon
+    /// `q` (pixel centres at integers), cut to the frame.
+    fn add_polygon(&mut self, q: &[Point2<f64>; 4], margin: u16) {
+        let m = i64::from(margin);
+        let (h, w) = (self.height as i64, self.width as i64);
+        let y_lo = q.iter().map(|p| p.y).fold(f64::MAX, f64::min).floor() as i64;
+        let y_hi = q.iter().map(|p| p.y).fold(f64::MIN, f64::max).ceil() as i64;
+        // The polygon's columns on each row it touches, then each grown by
+        // the margin across and down.
+        let own: Vec<Option<(i64, i64)>> = (y_lo..=y_hi).map(|y| row_extent(q, y as f64)).collect();
+        for y in (y_lo - m).max(0)..=(y_hi + m).min(h - 1) {
+            let near = (y - m).max(y_lo)..=(y + m).min(y_hi);
+            let extent = near
+                .filter_map(|r| own[(r - y_lo) as usize])
+                .reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)));
+            if let Some((x0, x1)) = extent {
+                let (x0, x1) = ((x0 - m).max(0), (x1 + m).min(w - 1));
+                if x0 <= x1 {
+                    self.rows[y as usize].push((x0 as usize, x1 as usize));
+                }
+            }
+        }
+    }
+
+    /// The rows' intervals merged, in row and column order.
+    fn spans(mut self) -> Vec<ThinSpan> {
+        let mut out = Vec::new();
+        for (y, row) in self.rows.iter_mut().enumerate() {
+            row.sort_unstable();
+            let mut cur: Option<(usize, usize)> = None;
+            for &(a, b) in row.iter() {
+                cur = match cur {
+                    Some((c0, c1)) if a <= c1 + 1 => Some((c0, c1.max(b))),
+                    Some(done) => {
+                        push_span(&mut out, y, done);
+                        Some((a, b))
+                    }
+                    None => Some((a, b)),
+                };
+            }
+            if let Some(done) = cur {
+                push_span(&mut out, y, done);
+            }
+        }
+        out
+    }
+}
+
+/// Appends the inclusive interval `(x0, x1)` of row `y` as spans of at
+/// most `u16::MAX` pixels.
+fn push_span(out: &mut Vec<ThinSpan>, y: usize, (x0, x1): (usize, usize)) {
+    let mut x = x0;
+    while x <= x1 {
+        let len = (x1 + 1 - x).min(usize::from(u16::MAX));
+        out.push(ThinSpan {
+            y: y as u16,
+            x0: x as u16,
+            len: len as u16,
+        });
+        x += len;
+    }
+}
+
+/// The columns of the pixels whose squares (`y +- 0.5`) the convex polygon
+/// `q` touches on row `y`: the least and greatest x of the polygon within
+/// that strip, rounded out. `None` if it does not reach the row.
+fn row_extent(q: &[Point2<f64>; 4], y: f64) -> Option<(i64, i64)> {
+    let (top, bottom) = (y - 0.5, y + 0.5);
+    let mut lo = f64::MAX;
+    let mut hi = f64::MIN;
+    for k in 0..4 {
+        let (a, b) = (q[k], q[(k + 1) % 4]);
+        if (top..=bottom).contains(&a.y) {
+            lo = lo.min(a.x);
+            hi = hi.max(a.x);
+        }
+        // Where the edge crosses the strip's top and bottom lines.
+        for line in [top, bottom] {
+            if (a.y - line) * (b.y - line) <= 0.0 && a.y != b.y {
+                let x = a.x + (line - a.y) / (b.y - a.y) * (b.x - a.x);
+                lo = lo.min(x);
+                hi = hi.max(x);
+            }
+        }
+    }
+    (lo <= hi).then(|| ((lo + 0.5).floor() as i64, (hi - 0.5).ceil() as i64))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spans_of(q: [(f64, f64); 4], margin: u16, w: usize, h: usize) -> Vec<ThinSpan> {
+        let mut rows = RowSpans::new(w, h);
+        rows.add_polygon(&q.map(|(x, y)| Point2::new(x, y)), margin);
+        rows.spans()
+    }
+
+    #[test]
+    fn a_square_grows_by_the_margin_within_the_frame() {
+        let s = spans_of(
+            [(10.0, 10.0), (20.0, 10.0), (20.0, 20.0), (10.0, 20.0)],
+            2,
+            40,
+            40,
+        );
+        // Rows 8 ..= 22, each columns 8 ..= 22.
+        assert_eq!(s.first().map(|s| s.y), Some(8));
+        assert_eq!(s.last().map(|s| s.y), Some(22));
+        assert!(s.iter().all(|s| s.x0 == 8 && s.len == 15), "{s:?}");
+        let cut = spans_of([(1.0, 1.0), (5.0, 1.0), (5.0, 5.0), (1.0, 5.0)], 3, 8, 8);
+        assert!(
+            cut.iter().all(|s| s.x0 == 0 && s.end() == 8) && cut.len() == 8,
+            "{cut:?}"
+        );
+    }
+
+    #[test]
+    fn a_turned_square_sends_less_than_its_box() {
+        let d = 20.0;
+        let s = spans_of(
+            [
+                (50.0, 30.0),
+                (50.0 + d, 50.0),
+                (50.0, 70.0),
+                (50.0 - d, 50.0),
+            ],
+            2,
+            100,
+            100,
+        );
+        let sent: usize = s.iter().map(|s| usize::from(s.len)).sum();
+        let boxed = (2 * 20 + 7) * (2 * 20 + 7);
+        assert!(sent < boxed * 3 / 4, "{sent} of {boxed}");
+        // Its centre row spans the whole diagonal.
+        let mid = s.iter().find(|s| s.y == 50).unwrap();
+        assert!(mid.x0 <= 28 && mid.end() >= 73, "{mid:?}");
+    }
+
+    #[test]
+    fn overlapping_polygons_merge_into_one_span_a_row() {
+        let mut rows = RowSpans::new(100, 100);
+        let sq = |x: f64| [(x, 10.0), (x + 10.0, 10.0), (x + 10.0, 20.0), (x, 20.0)];
+        rows.add_polygon(&sq(10.0).map(|(x, y)| Point2::new(x, y)), 2);
+        rows.add_polygon(&sq(22.0).map(|(x, y)| Point2::new(x, y)), 2);
+        let s = rows.spans();
+        assert!(s.iter().all(|s| s.x0 == 8 && s.end() == 35), "{s:?}");
+    }
+}

@@ -1,0 +1,142 @@
+//! The thin frame pair: what a wearable that runs no detector sends of a
+//! pair so that a server reads its markers exactly as from the whole pair.
+//!
+//! The wearable runs the cheap, whole-frame stages
+//! ([`Detector::thin_pair`]): the difference, the local thresholds, the
+//! connected components and the quad stage's ring, hull and saturation
+//! tests, which need no pixel beyond the foreground runs. Every component
+//! that passes them is a [`ThinCandidate`] (its runs, and whether a lamp's
+//! saturation lies near it); the pixels the later stages read, the edge
+//! scanlines across its sides and the decode's cells, all lie within its
+//! box grown by [`ThinConfig::margin_px`], and those boxes, merged where
+//! they overlap, travel as [`ThinWindow`]s of both frames, losslessly.
+//! Empty ceiling, most of a frame, is not sent.
+//!
+//! The server ([`Detector::detect_thin`]) places the windows in frames
+//! that are dark elsewhere and runs each candidate through the quad, edge
+//! and decode stages: the same code on the same pixels and runs as from
+//! the whole pair. The map-guided search then fits only the predicted
+//! markers whose region lies inside a window ([`ThinPair::covers`]): a
+//! marker too faint to leave a candidate of its own has no pixels here.
+//!
+//! [`Detector::thin_pair`]: super::Detector::thin_pair
+//! [`Detector::detect_thin`]: super::Detector::detect_thin
+
+mod decode;
+mod encode;
+#[cfg(test)]
+mod tests;
+
+pub use decode::ThinFrames;
+
+use super::threshold::Run;
+
+/// The wearable's settings of the thin encoding.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ThinConfig {
+    /// Pixels sent around each candidate's quad (the hull's largest quad,
+    /// and where a lamp cut a corner off, the quad with that corner put
+    /// back): the edge scanlines reach the edge window (3 px) and the
+    /// bilinear sample's pixel past the fitted edges, and on a ring that the
+    /// threshold eroded (a head turning between the two exposures) the
+    /// quad lies up to four pixels inside them. 8 is the least with which
+    /// every pair of the built-in scenes, the brisk walk included, reads as
+    /// from the whole pair; default 9. Larger markers take more where the
+    /// decode's band outside the frame lies farther out.
+    pub margin_px: u16,
+    /// How far past the quad's corners each side's band reaches, as a
+    /// fraction of the side: the edge stage searches a side again along
+    /// the line through the points it found, which runs past a corner
+    /// that the quad of a broken ring cut off. Default 0.15.
+    pub side_reach: f64,
+}
+
+impl Default for ThinConfig {
+    fn default() -> Self {
+        ThinConfig {
+            margin_px: 9,
+            side_reach: 0.15,
+        }
+    }
+}
+
+/// One candidate of the wearable's segmentation.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ThinCandidate {
+    /// Its foreground runs in the segmentation's pixels (bins of 2 x 2
+    /// pixels when [`ThinPair::half_resolution`]), in row order, each
+    /// row's in column order.
+    pub runs: Vec<Run>,
+    /// Whether a tile within one tile of its bounding box holds saturated
+    /// pixels of the LED-on frame (the edge stage then tries a corner cut
+    /// off by a lamp).
+    pub near_saturation: bool,
+}
+
+/// A stretch of one row of both frames, sent whole.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ThinSpan {
+    /// Row.
+    pub y: u16,
+    /// First column.
+    pub x0: u16,
+    /// Pixels, at least 1.
+    pub len: u16,
+}
+
+impl ThinSpan {
+    /// One past the last column.
+    pub fn end(&self) -> usize {
+        usize::from(self.x0) + usize::from(self.len)
+    }
+}
+
+/// What a thin wearable sends of one frame pair.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ThinPair {
+    /// Frame width, pixels.
+    pub width: u16,
+    /// Frame height, pixels.
+    pub height: u16,
+    /// Whether the runs are in bins of 2 x 2 pixels (the segmentation ran
+    /// at half resolution).
+    pub half_resolution: bool,
+    /// Saturated pixels of the LED-on frame.
+    pub saturated_px: u32,
+    /// The candidates, in the segmentation's order.
+    pub candidates: Vec<ThinCandidate>,
+    /// The pixels sent: stretches of rows in row and column order, apart
+    /// from each other.
+    pub spans: Vec<ThinSpan>,
+    /// The LED-on frame's pixels of the spans, one after the other.
+    pub on: Vec<u8>,
+    /// The LED-off frame's.
+    pub off: Vec<u8>,
+}
+
+impl ThinPair {
+    /// Whether every pixel of the rectangle `[x0, y0, x1, y1]` (inclusive)
+    /// was sent.
+    pub fn covers(&self, [x0, y0, x1, y1]: [i64; 4]) -> bool {
+        if x0 < 0 || y0 < 0 || x1 < x0 || y1 < y0 || y1 >= i64::from(self.height) {
+            return false;
+        }
+        let first = self.spans.partition_point(|s| i64::from(s.y) < y0);
+        let mut spans = self.spans[first..].iter().peekable();
+        for y in y0..=y1 {
+            let mut found = false;
+            while let Some(s) = spans.next_if(|s| i64::from(s.y) == y) {
+                found |= i64::from(s.x0) <= x0 && x1 < s.end() as i64;
+            }
+            if !found {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Pixels sent, both frames.
+    pub fn pixels_sent(&self) -> usize {
+        self.on.len() + self.off.len()
+    }
+}

@@ -1,0 +1,192 @@
+//! The thin pair against the whole pair on the detector tests' renders:
+//! the same detections, bit for bit, and no read outside the windows.
+
+use nalgebra::{Point2, Vector2};
+
+use super::super::tests::{Shot, debug_config, far_tilted_shot, paint_lamp, render, small_map};
+use super::*;
+use crate::detect::{DetectOutput, Detector, DetectorConfig, GrayFrame};
+use crate::map::BuildingMap;
+use crate::marker::MarkerType;
+
+/// A detector with `config` and `map`.
+fn detector(config: &DetectorConfig, map: Option<&BuildingMap>) -> Detector {
+    let mut d = Detector::new(config.clone());
+    if let Some(map) = map {
+        d.set_map(map);
+    }
+    d
+}
+
+/// The whole pair's output, the thin pair, and the thin pair's output (its
+/// frames poisoned outside the windows when `poison`).
+fn both_ways(
+    shot: &Shot,
+    config: &DetectorConfig,
+    map: Option<&BuildingMap>,
+    poison: bool,
+) -> (DetectOutput, ThinPair, DetectOutput) {
+    let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
+    let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
+    let full = detector(config, map).detect(&on, &off).unwrap().clone();
+    let thin = detector(config, map)
+        .thin_pair(&on, &off, &ThinConfig::default())
+        .unwrap();
+    let mut frames = ThinFrames::default();
+    frames.place(&thin).unwrap();
+    if poison {
+        frames.poison_outside(7);
+    }
+    let from_thin = detector(config, map)
+        .detect_thin(&thin, &frames)
+        .unwrap()
+        .clone();
+    (full, thin, from_thin)
+}
+
+/// The shots of the detector's tests whose stages the thin pair must
+/// carry: a plain marker, a lamp beside a corner and on one (the retry of
+/// a cut corner), a faint marker far off axis with a map (the relaxed
+/// retry and the soft read).
+fn shots() -> Vec<(&'static str, Shot, Option<BuildingMap>)> {
+    let plain = render(
+        &MarkerType::LARGE,
+        1234,
+        0.3,
+        0.2,
+        1.0,
+        (0.05, -0.02),
+        1.0,
+        3,
+    );
+    let mut beside = render(&MarkerType::LARGE, 1234, 0.05, 0.1, 1.0, (0.0, 0.0), 1.0, 5);
+    let c = beside.corners[2];
+    paint_lamp(&mut beside, c + Vector2::new(7.0, 7.0), 9.0, 2.0);
+    let mut on_corner = render(&MarkerType::LARGE, 1234, 0.05, 0.1, 1.0, (0.0, 0.0), 1.0, 5);
+    let c = on_corner.corners[2];
+    paint_lamp(&mut on_corner, c, 6.0, 2.0);
+    let far = far_tilted_shot(77);
+    vec![
+        ("plain", plain, None),
+        ("lamp beside a corner", beside, None),
+        ("lamp on a corner", on_corner, None),
+        (
+            "far and faint, with a map",
+            far,
+            Some(small_map(&[77, 78, 1000])),
+        ),
+    ]
+}
+
+#[test]
+fn the_thin_pair_finds_what_the_whole_pair_finds_at_both_resolutions() {
+    for segmentation in [
+        crate::detect::Segmentation::HalfMean,
+        crate::detect::Segmentation::HalfMax,
+        crate::detect::Segmentation::Full,
+    ] {
+        let mut config = debug_config();
+        config.segment.segmentation = segmentation;
+        for (name, shot, map) in shots() {
+            let (full, thin, from_thin) = both_ways(&shot, &config, map.as_ref(), false);
+            assert!(!full.detections.is_empty(), "{name}: {:?}", full.rejected);
+            assert_eq!(
+                full.detections, from_thin.detections,
+                "{name} {segmentation:?}"
+            );
+            assert_eq!(full.saturated_px, from_thin.saturated_px, "{name}");
+            // Fewer than half the pair's pixels, on renders whose one marker
+            // fills much of a small frame.
+            assert!(
+                thin.pixels_sent() < shot.w * shot.h,
+                "{name}: {} pixels sent",
+                thin.pixels_sent()
+            );
+        }
+    }
+}
+
+#[test]
+fn nothing_outside_the_windows_is_read() {
+    for (name, shot, map) in shots() {
+        let (full, _, from_thin) = both_ways(&shot, &debug_config(), map.as_ref(), true);
+        assert_eq!(full.detections, from_thin.detections, "{name}");
+    }
+}
+
+#[test]
+fn an_empty_pair_sends_nothing() {
+    let blank = vec![40u8; 320 * 240];
+    let f = GrayFrame::packed(&blank, 320, 240).unwrap();
+    let thin = Detector::new(DetectorConfig::default())
+        .thin_pair(&f, &f, &ThinConfig::default())
+        .unwrap();
+    assert!(
+        thin.candidates.is_empty() && thin.spans.is_empty(),
+        "{thin:?}"
+    );
+}
+
+#[test]
+fn hostile_thin_pairs_are_refused_naming_the_fault() {
+    let shot = render(&MarkerType::LARGE, 1234, 0.3, 0.2, 1.0, (0.0, 0.0), 1.0, 3);
+    let (_, good, _) = both_ways(&shot, &DetectorConfig::default(), None, false);
+    let refused = |thin: &ThinPair| {
+        let mut frames = ThinFrames::default();
+        let placed = frames.place(thin);
+        let detected = placed.and_then(|()| {
+            Detector::new(DetectorConfig::default())
+                .detect_thin(thin, &frames)
+                .map(|_| ())
+        });
+        detected.unwrap_err().to_string()
+    };
+    let mut out_of_order = good.clone();
+    out_of_order.candidates[0].runs.reverse();
+    assert!(refused(&out_of_order).contains("candidate 0: run 1 is out of row and column order"));
+    let mut outside = good.clone();
+    outside.candidates[0].runs[0].x1 = 5000;
+    assert!(refused(&outside).contains("does not lie inside the 160x120 segmentation"));
+    let mut wide = good.clone();
+    wide.spans[0].x0 = 315;
+    wide.spans[0].len = 50;
+    assert!(refused(&wide).contains("span 0 (row"), "{}", refused(&wide));
+    let mut twice = good.clone();
+    twice.spans[1] = twice.spans[0];
+    assert!(refused(&twice).contains("span 1 is out of row and column order"));
+    let mut short = good.clone();
+    short.on.pop();
+    assert!(refused(&short).contains("LED-on"));
+    let mut empty = good;
+    empty.candidates[0].runs.clear();
+    assert!(refused(&empty).contains("candidate 0: no runs"));
+}
+
+#[test]
+fn a_pair_covers_what_its_spans_hold() {
+    let span = |y, x0, len| ThinSpan { y, x0, len };
+    let thin = ThinPair {
+        width: 40,
+        height: 30,
+        half_resolution: true,
+        saturated_px: 0,
+        candidates: vec![],
+        spans: vec![
+            span(20, 10, 5),
+            span(21, 2, 3),
+            span(21, 8, 9),
+            span(22, 10, 5),
+        ],
+        on: vec![0; 22],
+        off: vec![0; 22],
+    };
+    assert!(thin.covers([10, 20, 14, 22]));
+    assert!(
+        !thin.covers([9, 20, 14, 22]),
+        "column 9 of row 20 was not sent"
+    );
+    assert!(!thin.covers([10, 20, 14, 23]), "row 23 was not sent");
+    assert!(!thin.covers([10, 19, 14, 21]));
+    assert!(thin.covers([2, 21, 4, 21]) && !thin.covers([2, 21, 8, 21]));
+    let _ = Point2::new(0.0, 0.0);
+}
