@@ -12,6 +12,8 @@
 //!   its numbers are written with;
 //! - [`session`]: the messages of the session and feed sockets;
 //! - [`pair`]: the binary frame-pair message (`RLP1`);
+//! - [`thin`]: its thin encoding, a wearable's candidates and the pixels
+//!   around them;
 //! - [`replica`]: what the server's replicas tell each other over NATS.
 
 pub mod fix;
@@ -19,18 +21,20 @@ pub mod http;
 pub mod pair;
 pub mod replica;
 pub mod session;
+pub mod thin;
 
 pub use fix::{DroppedOut, FixOut, FloorOut, ZoneOut};
 pub use http::{
     Building, CreateBuilding, CreateToken, ErrorBody, ErrorKind, FixesOut, LocateRequest,
     MapVersion, Role, TokenCreated, TokenInfo,
 };
-pub use pair::{Encoding, PairError, PairMessage};
+pub use pair::{DecodedPair, Encoding, PairError, PairFrames, PairMessage};
 pub use replica::Control;
 pub use session::{
     ClientMessage, Detections, DetectionsPreencoded, FixSummary, Hello, MessageError,
     ServerMessage, SkippedEvent, UserIdError, check_user,
 };
+pub use thin::ThinError;
 
 #[cfg(test)]
 mod protocol_doc;

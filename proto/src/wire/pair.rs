@@ -10,12 +10,15 @@
 //! | 12 | 8 | `seq` (u64, echoed in the fix) |
 //! | 20 | 2 | `width` (u16) |
 //! | 22 | 2 | `height` (u16) |
-//! | 24 | 1 | encoding: 0 raw 8-bit gray, 1 PNG or binary PGM |
+//! | 24 | 1 | encoding: 0 raw 8-bit gray, 1 PNG or binary PGM, 2 thin |
 //! | 25 | 3 | reserved, 0 |
-//! | 28 | … | raw: LED-on then LED-off, `width * height` bytes each, row-major; encoded: `u32` length then the file, LED-on then LED-off |
+//! | 28 | … | raw: LED-on then LED-off, `width * height` bytes each, row-major; encoded: `u32` length then the file, LED-on then LED-off; thin: [`super::thin`]'s layout |
 
 use std::fmt;
 
+use retroloc_core::detect::ThinPair;
+
+use super::thin::{ThinError, decode_thin};
 use crate::frame::{FrameError, decode_gray};
 
 /// Magic of a pair message.
@@ -30,6 +33,20 @@ pub enum Encoding {
     Raw,
     /// A PNG or binary PGM file each.
     Encoded,
+    /// The wearable's candidates and the pixels around them
+    /// ([`super::thin`]).
+    Thin,
+}
+
+impl Encoding {
+    /// The encoding byte.
+    pub fn byte(self) -> u8 {
+        match self {
+            Encoding::Raw => 0,
+            Encoding::Encoded => 1,
+            Encoding::Thin => 2,
+        }
+    }
 }
 
 /// One of the two frames of a pair.
@@ -94,9 +111,12 @@ pub enum PairError {
     /// Bytes after the LED-off frame.
     #[error("pair: {0} bytes after the LED-off frame")]
     Trailing(usize),
-    /// An encoding byte other than 0 and 1.
-    #[error("pair: unknown encoding {0} (0 raw, 1 PNG/PGM)")]
+    /// An encoding byte other than 0, 1 and 2.
+    #[error("pair: unknown encoding {0} (0 raw, 1 PNG/PGM, 2 thin)")]
     UnknownEncoding(u8),
+    /// A thin pair that does not decode.
+    #[error("pair: thin: {0}")]
+    Thin(#[from] ThinError),
     /// A frame that does not decode (docs/FORMATS.md §5's rule).
     #[error("pair: {which} frame {source}")]
     Frame {
@@ -118,12 +138,62 @@ pub struct PairMessage {
     pub width: u32,
     /// Frame height, pixels.
     pub height: u32,
-    /// Encoding of the two frames.
-    pub encoding: Encoding,
-    /// The LED-on frame's bytes.
-    pub on: Vec<u8>,
-    /// The LED-off frame's bytes.
-    pub off: Vec<u8>,
+    /// The frames, as encoded.
+    pub frames: PairFrames,
+}
+
+/// The frames of a pair message, as they came.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PairFrames {
+    /// Both frames raw ([`Encoding::Raw`]) or as files
+    /// ([`Encoding::Encoded`]).
+    Frames {
+        /// [`Encoding::Raw`] or [`Encoding::Encoded`].
+        encoding: Encoding,
+        /// The LED-on frame's bytes.
+        on: Vec<u8>,
+        /// The LED-off frame's bytes.
+        off: Vec<u8>,
+    },
+    /// A thin pair's bytes after the header ([`super::thin`]).
+    Thin(Vec<u8>),
+}
+
+impl PairFrames {
+    /// Both frames raw.
+    pub fn raw(on: Vec<u8>, off: Vec<u8>) -> Self {
+        PairFrames::Frames {
+            encoding: Encoding::Raw,
+            on,
+            off,
+        }
+    }
+
+    /// Both frames as PNG or PGM files.
+    pub fn files(on: Vec<u8>, off: Vec<u8>) -> Self {
+        PairFrames::Frames {
+            encoding: Encoding::Encoded,
+            on,
+            off,
+        }
+    }
+
+    /// The encoding.
+    pub fn encoding(&self) -> Encoding {
+        match self {
+            PairFrames::Frames { encoding, .. } => *encoding,
+            PairFrames::Thin(_) => Encoding::Thin,
+        }
+    }
+}
+
+/// A decoded pair message's frames.
+#[derive(Debug, Clone, PartialEq)]
+pub enum DecodedPair {
+    /// Both whole frames.
+    Gray(GrayPair),
+    /// A thin pair.
+    Thin(ThinPair),
 }
 
 /// A decoded pair: two 8-bit gray frames of one size.
@@ -199,61 +269,97 @@ impl PairMessage {
                 }
                 (Encoding::Encoded, on, off)
             }
+            2 => (Encoding::Thin, rest, &[][..]),
             e => return Err(PairError::UnknownEncoding(e)),
+        };
+        let frames = match encoding {
+            Encoding::Thin => PairFrames::Thin(on.to_vec()),
+            _ => PairFrames::Frames {
+                encoding,
+                on: on.to_vec(),
+                off: off.to_vec(),
+            },
         };
         Ok(PairMessage {
             capture_ms: u64_at(bytes, 4),
             seq: u64_at(bytes, 12),
             width,
             height,
-            encoding,
-            on: on.to_vec(),
-            off: off.to_vec(),
+            frames,
+        })
+    }
+
+    /// The message of a thin pair ([`super::thin::encode_thin`]).
+    pub fn thin(capture_ms: u64, seq: u64, thin: &ThinPair) -> Result<Self, PairError> {
+        Ok(PairMessage {
+            capture_ms,
+            seq,
+            width: u32::from(thin.width),
+            height: u32::from(thin.height),
+            frames: PairFrames::Thin(super::thin::encode_thin(thin)?),
         })
     }
 
     /// Encodes a message (clients, tests).
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut b = Vec::with_capacity(HEADER_BYTES + self.on.len() + self.off.len() + 8);
+        let body = match &self.frames {
+            PairFrames::Frames { on, off, .. } => on.len() + off.len() + 8,
+            PairFrames::Thin(t) => t.len(),
+        };
+        let mut b = Vec::with_capacity(HEADER_BYTES + body);
         b.extend_from_slice(MAGIC);
         b.extend_from_slice(&self.capture_ms.to_le_bytes());
         b.extend_from_slice(&self.seq.to_le_bytes());
         b.extend_from_slice(&(self.width as u16).to_le_bytes());
         b.extend_from_slice(&(self.height as u16).to_le_bytes());
-        b.push(match self.encoding {
-            Encoding::Raw => 0,
-            Encoding::Encoded => 1,
-        });
+        b.push(self.frames.encoding().byte());
         b.extend_from_slice(&[0, 0, 0]);
-        for f in [&self.on, &self.off] {
-            if self.encoding == Encoding::Encoded {
-                b.extend_from_slice(&(f.len() as u32).to_le_bytes());
+        match &self.frames {
+            PairFrames::Frames { encoding, on, off } => {
+                for f in [on, off] {
+                    if *encoding == Encoding::Encoded {
+                        b.extend_from_slice(&(f.len() as u32).to_le_bytes());
+                    }
+                    b.extend_from_slice(f);
+                }
             }
-            b.extend_from_slice(f);
+            PairFrames::Thin(t) => b.extend_from_slice(t),
         }
         b
     }
 
     /// Decodes the frames (CPU work: a server runs it in its pool). Each
     /// encoded frame must be of the header's size, checked before it is
-    /// decoded.
-    pub fn decode(self) -> Result<GrayPair, PairError> {
+    /// decoded; a thin pair's body is decompressed into no more than a
+    /// pair of the header's size can need.
+    pub fn decode(self) -> Result<DecodedPair, PairError> {
         let size = Some((self.width, self.height));
         let decode = |bytes: &[u8], which| {
             decode_gray(bytes, size)
                 .map(|f| f.pixels)
                 .map_err(|source| PairError::Frame { which, source })
         };
-        let (on, off) = match self.encoding {
-            Encoding::Raw => (self.on, self.off),
-            Encoding::Encoded => (decode(&self.on, Which::On)?, decode(&self.off, Which::Off)?),
+        let (on, off) = match self.frames {
+            PairFrames::Frames {
+                encoding: Encoding::Encoded,
+                on,
+                off,
+            } => (decode(&on, Which::On)?, decode(&off, Which::Off)?),
+            PairFrames::Frames { on, off, .. } => (on, off),
+            PairFrames::Thin(bytes) => {
+                return Ok(DecodedPair::Thin(decode_thin(
+                    self.width,
+                    self.height,
+                    &bytes,
+                )?));
+            }
         };
-        Ok(GrayPair {
+        Ok(DecodedPair::Gray(GrayPair {
             width: self.width,
             height: self.height,
             on,
             off,
-        })
+        }))
     }
 }
 
@@ -268,9 +374,7 @@ mod tests {
             seq: 7,
             width: 3,
             height: 2,
-            encoding: Encoding::Raw,
-            on: vec![1; 6],
-            off: vec![2; 6],
+            frames: PairFrames::raw(vec![1; 6], vec![2; 6]),
         };
         let b = m.to_bytes();
         assert_eq!(PairMessage::parse(&b).unwrap(), m);
@@ -299,13 +403,14 @@ mod tests {
             seq: 0,
             width: 3,
             height: 2,
-            encoding: Encoding::Encoded,
-            on: png.clone(),
-            off: png.clone(),
+            frames: PairFrames::files(png.clone(), png.clone()),
         };
         let parsed = PairMessage::parse(&m.to_bytes()).unwrap();
         assert_eq!(parsed, m);
-        assert_eq!(parsed.decode().unwrap().on, vec![0, 50, 100, 150, 200, 250]);
+        match parsed.decode().unwrap() {
+            DecodedPair::Gray(g) => assert_eq!(g.on, vec![0, 50, 100, 150, 200, 250]),
+            other => panic!("{other:?}"),
+        }
         let wrong = PairMessage {
             width: 4,
             ..m.clone()
@@ -315,7 +420,7 @@ mod tests {
             "pair: LED-on frame is 3x2 but 4x2 was expected"
         );
         let junk = PairMessage {
-            off: b"\x89PNG\r\n\x1a\njunk".to_vec(),
+            frames: PairFrames::files(png, b"\x89PNG\r\n\x1a\njunk".to_vec()),
             ..m
         };
         assert!(

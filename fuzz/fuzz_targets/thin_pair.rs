@@ -1,0 +1,95 @@
+//! Fuzzes the thin frame pair as a server takes it from a wearable: the
+//! thin section's decoding (`decode_thin`: its header, the Zstandard body,
+//! the counts), and the detector's checks and reads of what decodes
+//! (`ThinFrames::place`, `Detector::detect_thin`: spans and runs in and out
+//! of order and of the frame). The first byte chooses: even, the bytes are
+//! a thin section; odd, they are read directly as candidates, runs and
+//! spans (which a fuzzer reaches more easily than through Zstandard).
+//! Frames are at most 96 x 72. Errors are fine; panics, aborts, timeouts
+//! and OOM are bugs.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use retroloc_core::detect::{
+    Detector, DetectorConfig, Run, ThinCandidate, ThinFrames, ThinPair, ThinSpan,
+};
+use retroloc_proto::wire::thin::decode_thin;
+
+/// Reads little-endian u16s off the front, 0 once the bytes run out.
+struct Bytes<'a>(&'a [u8]);
+
+impl Bytes<'_> {
+    fn u16(&mut self) -> u16 {
+        let v = match self.0 {
+            [a, b, ..] => u16::from_le_bytes([*a, *b]),
+            [a] => u16::from(*a),
+            [] => 0,
+        };
+        self.0 = self.0.get(2..).unwrap_or_default();
+        v
+    }
+}
+
+/// A thin pair read directly from the bytes.
+fn direct(w: u16, h: u16, data: &[u8]) -> ThinPair {
+    let mut b = Bytes(data);
+    let flags = b.u16();
+    let candidates = (0..b.u16() % 8)
+        .map(|_| ThinCandidate {
+            runs: (0..b.u16() % 64)
+                .map(|_| Run {
+                    y: b.u16() % 128,
+                    x0: b.u16() % 128,
+                    x1: b.u16() % 128,
+                })
+                .collect(),
+            near_saturation: flags & 2 != 0,
+        })
+        .collect();
+    let spans: Vec<ThinSpan> = (0..b.u16() % 256)
+        .map(|_| ThinSpan {
+            y: b.u16() % 128,
+            x0: b.u16() % 128,
+            len: b.u16() % 128,
+        })
+        .collect();
+    let total: usize = spans.iter().map(|s| usize::from(s.len)).sum();
+    let short = usize::from(flags & 4 != 0);
+    let pixel = |k: usize| data.get(k % data.len().max(1)).copied().unwrap_or(0);
+    ThinPair {
+        width: w,
+        height: h,
+        half_resolution: flags & 1 != 0,
+        saturated_px: u32::from(flags),
+        candidates,
+        spans,
+        on: (0..total.saturating_sub(short)).map(pixel).collect(),
+        off: (0..total).map(|k| pixel(k + 7)).collect(),
+    }
+}
+
+fuzz_target!(|data: &[u8]| {
+    if data.len() < 3 {
+        return;
+    }
+    let w = 1 + u16::from(data[1]) % 96;
+    let h = 1 + u16::from(data[2]) % 72;
+    let body = &data[3..];
+    let thin = if data[0] % 2 == 0 {
+        match decode_thin(u32::from(w), u32::from(h), body) {
+            Ok(t) => t,
+            Err(_) => return,
+        }
+    } else {
+        direct(w, h, body)
+    };
+    let mut frames = ThinFrames::default();
+    if frames.place(&thin).is_err() {
+        return;
+    }
+    let mut d = Detector::new(DetectorConfig {
+        debug: true,
+        ..DetectorConfig::default()
+    });
+    let _ = d.detect_thin(&thin, &frames);
+});

@@ -1,0 +1,374 @@
+//! The thin frame pair on the wire: encoding 2 of the frame-pair message,
+//! a wearable's candidates and the pixels around them
+//! ([`retroloc_core::detect::ThinPair`]), in a few tens of kilobytes
+//! where the whole pair takes six hundred.
+//!
+//! After the message's 28-byte header (all integers little-endian):
+//!
+//! | offset | size | field |
+//! |-------:|-----:|-------|
+//! | 0 | 1 | flags: bit 0 set when the runs are in bins of 2 x 2 pixels (the segmentation ran at half resolution); the other bits 0 |
+//! | 1 | 3 | reserved, 0 |
+//! | 4 | 4 | `saturated_px`, u32: saturated pixels of the LED-on frame |
+//! | 8 | 4 | `body_len`, u32: the body's length once decompressed |
+//! | 12 | … | the body, one Zstandard frame |
+//!
+//! The body:
+//!
+//! | size | field |
+//! |-----:|-------|
+//! | 4 | candidate count `C`, u32 |
+//! | per candidate | u8 flags (bit 0: saturation within a tile of it), u32 run count `R`, then `R` runs of u16 row, u16 first column, u16 last column, in row then column order |
+//! | 4 | span count `S`, u32 |
+//! | `6 S` | spans: u16 row, u16 first column, u16 length, in row then column order, apart from each other |
+//! | `P` | the LED-on pixels of the spans, one span after the other (`P` is the spans' total length), each byte the difference (mod 256) from the byte before it in its span, the span's first byte as it is |
+//! | `P` | the LED-off pixels, likewise |
+//!
+//! Differences from the left neighbour make the smooth ceiling a few
+//! values that Zstandard's entropy coder packs; what remains is the sensor
+//! noise, which no lossless code removes.
+
+use retroloc_core::detect::{Run, ThinCandidate, ThinPair, ThinSpan};
+
+/// Bytes of the thin section's own header.
+pub const THIN_HEADER_BYTES: usize = 12;
+
+/// Zstandard level of the wearable's encoder: the fastest of the normal
+/// levels, which packs these bytes as tightly as the slower ones.
+const ZSTD_LEVEL: i32 = 1;
+
+/// A thin pair that does not decode.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ThinError {
+    /// Shorter than its own header.
+    #[error("{0} bytes after the header, fewer than the {THIN_HEADER_BYTES} of the thin header")]
+    Short(usize),
+    /// Flag bits this version does not know.
+    #[error("unknown flags {0:#04x} (bit 0: half resolution)")]
+    Flags(u8),
+    /// A body longer than a pair of this size can need.
+    #[error("body of {says} bytes is over the {max} a {width}x{height} pair can need")]
+    TooLong {
+        /// The length given.
+        says: usize,
+        /// The most allowed.
+        max: usize,
+        /// Frame width.
+        width: u32,
+        /// Frame height.
+        height: u32,
+    },
+    /// A frame size that does not fit the format's u16 fields.
+    #[error("frame size {width}x{height} does not fit a thin pair (at most 65535 a side)")]
+    Size {
+        /// Width.
+        width: u32,
+        /// Height.
+        height: u32,
+    },
+    /// The compressed body does not decompress to its stated length.
+    #[error("body does not decompress to its {says} bytes: {why}")]
+    Body {
+        /// The length given.
+        says: usize,
+        /// Why.
+        why: String,
+    },
+    /// The body ends inside a field.
+    #[error("body ends inside {0}")]
+    Truncated(&'static str),
+    /// Bytes after the LED-off pixels.
+    #[error("{0} bytes after the LED-off pixels")]
+    Trailing(usize),
+    /// The encoder's compression failed.
+    #[error("compressing the body failed: {0}")]
+    Compress(String),
+}
+
+/// The thin section of a pair message (what follows its header).
+pub fn encode_thin(thin: &ThinPair) -> Result<Vec<u8>, ThinError> {
+    let runs: usize = thin.candidates.iter().map(|c| 5 + 6 * c.runs.len()).sum();
+    let mut body = Vec::with_capacity(8 + runs + 6 * thin.spans.len() + 2 * thin.on.len());
+    put_u32(&mut body, thin.candidates.len());
+    for c in &thin.candidates {
+        body.push(u8::from(c.near_saturation));
+        put_u32(&mut body, c.runs.len());
+        for r in &c.runs {
+            for v in [r.y, r.x0, r.x1] {
+                body.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+    }
+    put_u32(&mut body, thin.spans.len());
+    for s in &thin.spans {
+        for v in [s.y, s.x0, s.len] {
+            body.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    for pixels in [&thin.on, &thin.off] {
+        let mut at = 0;
+        for s in &thin.spans {
+            let span = &pixels[at..at + usize::from(s.len)];
+            let mut before = 0u8;
+            body.extend(span.iter().map(|&v| {
+                let d = v.wrapping_sub(before);
+                before = v;
+                d
+            }));
+            at += usize::from(s.len);
+        }
+    }
+    let packed =
+        zstd::bulk::compress(&body, ZSTD_LEVEL).map_err(|e| ThinError::Compress(e.to_string()))?;
+    let mut out = Vec::with_capacity(THIN_HEADER_BYTES + packed.len());
+    out.push(u8::from(thin.half_resolution));
+    out.extend_from_slice(&[0, 0, 0]);
+    out.extend_from_slice(&thin.saturated_px.to_le_bytes());
+    put_u32(&mut out, body.len());
+    out.extend_from_slice(&packed);
+    Ok(out)
+}
+
+/// The most body bytes a `width` x `height` thin pair can need: every
+/// pixel sent in one-pixel spans (six bytes each and two of pixels), and
+/// as many runs.
+pub fn max_body_bytes(width: u32, height: u32) -> usize {
+    16 * width as usize * height as usize + 1024
+}
+
+/// Decodes the thin section of a `width` x `height` pair. The body is
+/// decompressed into at most [`max_body_bytes`]; the candidates' runs and
+/// the spans are checked against the frame by the detector
+/// ([`retroloc_core::detect::ThinFrames::place`],
+/// [`retroloc_core::detect::Detector::detect_thin`]).
+pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, ThinError> {
+    let (Ok(w), Ok(h)) = (u16::try_from(width), u16::try_from(height)) else {
+        return Err(ThinError::Size { width, height });
+    };
+    if bytes.len() < THIN_HEADER_BYTES {
+        return Err(ThinError::Short(bytes.len()));
+    }
+    let flags = bytes[0];
+    if flags & !1 != 0 {
+        return Err(ThinError::Flags(flags));
+    }
+    let saturated_px = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]);
+    let says = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
+    let max = max_body_bytes(width, height);
+    if says > max {
+        return Err(ThinError::TooLong {
+            says,
+            max,
+            width,
+            height,
+        });
+    }
+    let body =
+        zstd::bulk::decompress(&bytes[THIN_HEADER_BYTES..], says).map_err(|e| ThinError::Body {
+            says,
+            why: e.to_string(),
+        })?;
+    if body.len() != says {
+        return Err(ThinError::Body {
+            says,
+            why: format!("it holds {}", body.len()),
+        });
+    }
+    let mut r = Reader { b: &body };
+    let count = r.u32("the candidate count")?;
+    let mut candidates = Vec::with_capacity(count.min(r.b.len() / 5));
+    for _ in 0..count {
+        let near_saturation = r.u8("a candidate's flags")? & 1 == 1;
+        let n = r.u32("a run count")?;
+        let mut runs = Vec::with_capacity(n.min(r.b.len() / 6));
+        for _ in 0..n {
+            let [y, x0, x1] = r.u16s("a run")?;
+            runs.push(Run { y, x0, x1 });
+        }
+        candidates.push(ThinCandidate {
+            runs,
+            near_saturation,
+        });
+    }
+    let n = r.u32("the span count")?;
+    let mut spans = Vec::with_capacity(n.min(r.b.len() / 6));
+    let mut total = 0usize;
+    for _ in 0..n {
+        let [y, x0, len] = r.u16s("a span")?;
+        spans.push(ThinSpan { y, x0, len });
+        total += usize::from(len);
+    }
+    let on = r.pixels(&spans, total, "the LED-on pixels")?;
+    let off = r.pixels(&spans, total, "the LED-off pixels")?;
+    if !r.b.is_empty() {
+        return Err(ThinError::Trailing(r.b.len()));
+    }
+    Ok(ThinPair {
+        width: w,
+        height: h,
+        half_resolution: flags & 1 == 1,
+        saturated_px,
+        candidates,
+        spans,
+        on,
+        off,
+    })
+}
+
+fn put_u32(out: &mut Vec<u8>, v: usize) {
+    out.extend_from_slice(&(v as u32).to_le_bytes());
+}
+
+/// Reads fields off the front of a body.
+struct Reader<'a> {
+    b: &'a [u8],
+}
+
+impl Reader<'_> {
+    fn take(&mut self, n: usize, what: &'static str) -> Result<&[u8], ThinError> {
+        if self.b.len() < n {
+            return Err(ThinError::Truncated(what));
+        }
+        let (head, rest) = self.b.split_at(n);
+        self.b = rest;
+        Ok(head)
+    }
+
+    fn u8(&mut self, what: &'static str) -> Result<u8, ThinError> {
+        Ok(self.take(1, what)?[0])
+    }
+
+    fn u32(&mut self, what: &'static str) -> Result<usize, ThinError> {
+        let b = self.take(4, what)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+    }
+
+    fn u16s(&mut self, what: &'static str) -> Result<[u16; 3], ThinError> {
+        let b = self.take(6, what)?;
+        Ok([0, 2, 4].map(|i| u16::from_le_bytes([b[i], b[i + 1]])))
+    }
+
+    /// `total` pixels of `spans`, each span's differences summed back.
+    fn pixels(
+        &mut self,
+        spans: &[ThinSpan],
+        total: usize,
+        what: &'static str,
+    ) -> Result<Vec<u8>, ThinError> {
+        let deltas = self.take(total, what)?;
+        let mut out = Vec::with_capacity(total);
+        let mut at = 0;
+        for s in spans {
+            let mut v = 0u8;
+            out.extend(deltas[at..at + usize::from(s.len)].iter().map(|&d| {
+                v = v.wrapping_add(d);
+                v
+            }));
+            at += usize::from(s.len);
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> ThinPair {
+        ThinPair {
+            width: 64,
+            height: 48,
+            half_resolution: true,
+            saturated_px: 17,
+            candidates: vec![
+                ThinCandidate {
+                    runs: vec![Run { y: 3, x0: 4, x1: 9 }, Run { y: 4, x0: 4, x1: 5 }],
+                    near_saturation: false,
+                },
+                ThinCandidate {
+                    runs: vec![Run {
+                        y: 20,
+                        x0: 1,
+                        x1: 2,
+                    }],
+                    near_saturation: true,
+                },
+            ],
+            spans: vec![
+                ThinSpan {
+                    y: 5,
+                    x0: 2,
+                    len: 4,
+                },
+                ThinSpan {
+                    y: 6,
+                    x0: 60,
+                    len: 4,
+                },
+            ],
+            on: vec![10, 200, 0, 255, 1, 2, 3, 4],
+            off: vec![9, 8, 7, 6, 250, 5, 255, 0],
+        }
+    }
+
+    #[test]
+    fn a_thin_pair_round_trips() {
+        let t = sample();
+        assert_eq!(decode_thin(64, 48, &encode_thin(&t).unwrap()).unwrap(), t);
+        let empty = ThinPair {
+            candidates: vec![],
+            spans: vec![],
+            on: vec![],
+            off: vec![],
+            ..t
+        };
+        assert_eq!(
+            decode_thin(64, 48, &encode_thin(&empty).unwrap()).unwrap(),
+            empty
+        );
+    }
+
+    #[test]
+    fn faults_are_named() {
+        let b = encode_thin(&sample()).unwrap();
+        let err = |bytes: &[u8]| decode_thin(64, 48, bytes).unwrap_err().to_string();
+        assert!(err(&b[..5]).contains("fewer than the 12"));
+        let mut flags = b.clone();
+        flags[0] = 0x81;
+        assert!(err(&flags).contains("unknown flags 0x81"));
+        let mut long = b.clone();
+        long[8..12].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(err(&long).contains("is over the"));
+        let mut wrong_len = b.clone();
+        wrong_len[8] = wrong_len[8].wrapping_add(1);
+        assert!(
+            err(&wrong_len).contains("does not decompress to its"),
+            "{}",
+            err(&wrong_len)
+        );
+        assert!(err(&b[..b.len() - 3]).contains("does not decompress"));
+        let mut junk = b[..12].to_vec();
+        junk.extend_from_slice(b"not zstd at all");
+        assert!(err(&junk).contains("does not decompress"));
+        assert!(
+            decode_thin(70_000, 1, &b)
+                .unwrap_err()
+                .to_string()
+                .contains("70000x1")
+        );
+    }
+
+    #[test]
+    fn a_body_that_lies_about_its_counts_is_truncated_not_allocated() {
+        // A body claiming four billion candidates in a few bytes.
+        let body = [0xff, 0xff, 0xff, 0xff, 0, 1, 0];
+        let packed = zstd::bulk::compress(&body, 1).unwrap();
+        let mut b = vec![0, 0, 0, 0, 0, 0, 0, 0];
+        b.extend_from_slice(&(body.len() as u32).to_le_bytes());
+        b.extend_from_slice(&packed);
+        assert_eq!(
+            decode_thin(64, 48, &b).unwrap_err(),
+            ThinError::Truncated("a run count")
+        );
+    }
+}
