@@ -14,7 +14,7 @@ use retroloc_proto::DetectionRecord;
 
 use crate::store::now_ms;
 use retroloc_proto::wire::FixOut;
-use retroloc_proto::wire::{PairError, PairMessage};
+use retroloc_proto::wire::{DecodedPair, PairError, PairMessage};
 
 /// A building's map as the sessions use it.
 #[derive(Debug, Clone)]
@@ -157,11 +157,17 @@ impl Engine {
                         camera_height: camera.height,
                     });
                 }
-                let pair = p.decode()?;
-                let (w, h) = (pair.width as usize, pair.height as usize);
-                let on = GrayFrame::packed(&pair.on, w, h)?;
-                let off = GrayFrame::packed(&pair.off, w, h)?;
-                Ok(self.locator.locate_pair(map, camera, t_s, &on, &off)?)
+                match p.decode()? {
+                    DecodedPair::Gray(pair) => {
+                        let (w, h) = (pair.width as usize, pair.height as usize);
+                        let on = GrayFrame::packed(&pair.on, w, h)?;
+                        let off = GrayFrame::packed(&pair.off, w, h)?;
+                        Ok(self.locator.locate_pair(map, camera, t_s, &on, &off)?)
+                    }
+                    DecodedPair::Thin(thin) => {
+                        Ok(self.locator.locate_thin(map, camera, t_s, &thin)?)
+                    }
+                }
             }
         }
     }

@@ -60,4 +60,7 @@ pub enum ToolError {
     /// A map without any marker to print.
     #[error("the map has no markers to print")]
     NoMarkers,
+    /// A pair that does not go through the thin encoding.
+    #[error("thin pair: {0}")]
+    Thin(String),
 }

@@ -23,6 +23,7 @@ pub mod sheet;
 pub mod sim_rig;
 pub mod sim_wearable;
 pub mod svg_text;
+pub mod thin_wire;
 pub mod tile;
 
 #[cfg(test)]

@@ -30,9 +30,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
+use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame, ThinConfig};
 use retroloc_core::pose::testing::{Rng, observe};
+use retroloc_proto::frame::encode_png;
 use retroloc_proto::wire::{
-    ClientMessage, DetectionsPreencoded, Encoding, FixSummary, Hello, PairMessage,
+    ClientMessage, DetectionsPreencoded, FixSummary, Hello, PairFrames, PairMessage,
 };
 use retroloc_proto::{CameraFile, DetectionRecord};
 use retroloc_server::Config;
@@ -73,8 +75,21 @@ const DRAIN: Duration = Duration::from_secs(2);
 pub enum Mode {
     /// Decoded detections as JSON (the wearable ran the detector).
     Detections,
-    /// Raw VGA frame pairs as binary messages (the server detects).
+    /// VGA frame pairs as binary messages (the server detects), encoded
+    /// as [`LoadConfig::pair_encoding`] says.
     Pairs,
+}
+
+/// How pairs mode encodes its pair.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PairEncoding {
+    /// Both frames raw, 614,428 bytes a message.
+    Raw,
+    /// Both frames as PNG files.
+    Png,
+    /// Thin: the wearable's candidates and the pixels around them.
+    Thin,
 }
 
 /// A running server to load instead of the in-process one.
@@ -117,6 +132,8 @@ pub struct LoadConfig {
     pub warmup_s: f64,
     /// What to send.
     pub mode: Mode,
+    /// Pairs mode: how the pair is encoded.
+    pub pair_encoding: PairEncoding,
     /// Running servers (replicas of one service), loaded round-robin: the
     /// wearable `i` goes to `targets[i % len]`; none starts one in this
     /// process.
@@ -138,6 +155,7 @@ impl LoadConfig {
             seconds,
             warmup_s: 1.0,
             mode: Mode::Detections,
+            pair_encoding: PairEncoding::Raw,
             targets: Vec::new(),
             subscribe: false,
             pool_size: 0,
@@ -188,6 +206,8 @@ impl Latency {
 pub struct Summary {
     /// The mode.
     pub mode: Option<Mode>,
+    /// Pairs mode: the pair's encoding and its message's bytes.
+    pub pair: Option<(PairEncoding, usize)>,
     /// Wearables asked for.
     pub wearables: usize,
     /// Wearables whose session opened (connection, hello, welcome).
@@ -264,9 +284,10 @@ pub struct ServerSummary {
 impl Summary {
     /// The summary as a few lines of text.
     pub fn to_text(&self) -> String {
-        let mode = match self.mode {
-            Some(Mode::Pairs) => "pairs",
-            _ => "detections",
+        let mode = match (self.mode, self.pair) {
+            (Some(Mode::Pairs), Some((e, bytes))) => format!("pairs ({e:?}, {bytes} bytes)"),
+            (Some(Mode::Pairs), None) => "pairs".to_string(),
+            _ => "detections".to_string(),
         };
         let l = &self.latency;
         let mut s = format!(
@@ -737,19 +758,43 @@ pub fn walk_detections(
     Ok(frames)
 }
 
-/// The raw frame-pair message of frame 0 of the scene.
-fn pair_message(scene: &retroloc_sim::Scene) -> Result<Vec<u8>, LoadgenError> {
-    let p = scene
-        .render_pair(0, 1)
-        .map_err(|e| LoadgenError::Scene(e.to_string()))?;
+/// The frame-pair message of frame 0 of the scene, encoded as `encoding`
+/// says (thin: segmented by a detector with the scene's camera, as a
+/// wearable's).
+pub fn pair_message(
+    scene: &retroloc_sim::Scene,
+    encoding: PairEncoding,
+) -> Result<Vec<u8>, LoadgenError> {
+    let fail = |e: &dyn std::fmt::Display| LoadgenError::Scene(e.to_string());
+    let p = scene.render_pair(0, 1).map_err(|e| fail(&e))?;
+    let frames = match encoding {
+        PairEncoding::Raw => PairFrames::raw(p.on, p.off),
+        PairEncoding::Png => {
+            let (mut on, mut off) = (Vec::new(), Vec::new());
+            encode_png(&p.on, p.width, p.height, &mut on).map_err(|e| fail(&e))?;
+            encode_png(&p.off, p.width, p.height, &mut off).map_err(|e| fail(&e))?;
+            PairFrames::files(on, off)
+        }
+        PairEncoding::Thin => {
+            let (w, h) = (p.width as usize, p.height as usize);
+            let on = GrayFrame::packed(&p.on, w, h).map_err(|e| fail(&e))?;
+            let off = GrayFrame::packed(&p.off, w, h).map_err(|e| fail(&e))?;
+            let mut detector = Detector::new(DetectorConfig::default());
+            detector.set_camera(Some(&scene.camera));
+            let thin = detector
+                .thin_pair(&on, &off, &ThinConfig::default())
+                .map_err(|e| fail(&e))?;
+            return Ok(PairMessage::thin(0, 0, &thin)
+                .map_err(|e| fail(&e))?
+                .to_bytes());
+        }
+    };
     Ok(PairMessage {
         capture_ms: 0,
         seq: 0,
         width: p.width,
         height: p.height,
-        encoding: Encoding::Raw,
-        on: p.on,
-        off: p.off,
+        frames,
     }
     .to_bytes())
 }
@@ -907,7 +952,11 @@ pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
     let scene = paper()?;
     let payload = match config.mode {
         Mode::Detections => Payload::Detections(walk_detections(&scene)?),
-        Mode::Pairs => Payload::Pair(pair_message(&scene)?),
+        Mode::Pairs => Payload::Pair(pair_message(&scene, config.pair_encoding)?),
+    };
+    let pair = match &payload {
+        Payload::Pair(bytes) => Some((config.pair_encoding, bytes.len())),
+        Payload::Detections(_) => None,
     };
     let hello_camera = CameraFile::from_model(&scene.camera);
     let (local, servers) = if config.targets.is_empty() {
@@ -930,7 +979,9 @@ pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
     if let Some(s) = local {
         let _ = s.stop().await;
     }
-    Ok(summarize(config, &plan.servers, outcome))
+    let mut summary = summarize(config, &plan.servers, outcome);
+    summary.pair = pair;
+    Ok(summary)
 }
 
 /// The summary of a run.
@@ -957,6 +1008,7 @@ fn summarize(config: &LoadConfig, servers: &[Server], outcome: Outcome) -> Summa
     let fixes_per_s = all.answered as f64 / config.seconds;
     Summary {
         mode: Some(config.mode),
+        pair: None,
         wearables: config.wearables,
         connected,
         rate_hz: config.rate_hz,
@@ -990,8 +1042,11 @@ fn summarize(config: &LoadConfig, servers: &[Server], outcome: Outcome) -> Summa
 pub struct SolveCost {
     /// Detections mode, microseconds per observation.
     pub detections_us: f64,
-    /// Frame-pair mode, milliseconds per pair.
+    /// Frame-pair mode, raw pair, milliseconds per pair.
     pub pair_ms: f64,
+    /// Frame-pair mode, thin pair (its decoding included), milliseconds
+    /// per pair.
+    pub thin_ms: f64,
 }
 
 /// Measures [`SolveCost`] (about two seconds).
@@ -1028,9 +1083,27 @@ pub fn solve_cost() -> Result<SolveCost, LoadgenError> {
             .map_err(|e| fail(&e))?;
     }
     let detections_us = t0.elapsed().as_secs_f64() / f64::from(n) * 1e6;
-    let bytes = pair_message(&scene)?;
-    let pair = PairMessage::parse(&bytes).map_err(|e| fail(&e))?;
-    // Detector by itself for a warm start, then timed.
+    let raw =
+        PairMessage::parse(&pair_message(&scene, PairEncoding::Raw)?).map_err(|e| fail(&e))?;
+    let thin =
+        PairMessage::parse(&pair_message(&scene, PairEncoding::Thin)?).map_err(|e| fail(&e))?;
+    let pair_ms = pair_cost(&live, &scene.camera, &raw)?;
+    let thin_ms = pair_cost(&live, &scene.camera, &thin)?;
+    Ok(SolveCost {
+        detections_us,
+        pair_ms,
+        thin_ms,
+    })
+}
+
+/// Milliseconds a session's engine takes for `pair` (decoding, detection,
+/// solve, track), on one core, after one pair to warm up.
+fn pair_cost(
+    live: &LiveMap,
+    camera: &retroloc_core::CameraModel,
+    pair: &PairMessage,
+) -> Result<f64, LoadgenError> {
+    let fail = |e: &dyn std::fmt::Display| LoadgenError::Scene(e.to_string());
     let n = 30;
     let mut engine = Engine::new(true);
     let mut total = Duration::ZERO;
@@ -1041,15 +1114,10 @@ pub fn solve_cost() -> Result<SolveCost, LoadgenError> {
             data: ObservationData::Pair(pair.clone()),
         };
         let t0 = Instant::now();
-        engine
-            .process(&live, &scene.camera, obs)
-            .map_err(|e| fail(&e))?;
+        engine.process(live, camera, obs).map_err(|e| fail(&e))?;
         if i > 0 {
             total += t0.elapsed();
         }
     }
-    Ok(SolveCost {
-        detections_us,
-        pair_ms: total.as_secs_f64() / n as f64 * 1e3,
-    })
+    Ok(total.as_secs_f64() / n as f64 * 1e3)
 }

@@ -1,17 +1,19 @@
 //! Turns a captured pair into the message the server's session takes: a
-//! frame-pair message with both frames PNG-compressed (the server runs the
-//! detector), or the detections of the wearable's own detector (JSON) —
-//! with the building's map, those that read and those the map-guided search
-//! found where a fix from them puts the markers too faint to read.
+//! frame-pair message with both frames PNG-compressed, or thin (the
+//! wearable's segmentation and the pixels around its candidates; the server
+//! runs the rest of the detector), or the detections of the wearable's own
+//! detector (JSON) — with the building's map, those that read and those the
+//! map-guided search found where a fix from them puts the markers too faint
+//! to read.
 
 use retroloc_core::CameraModel;
-use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame};
+use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame, ThinConfig};
 use retroloc_core::locate::{LocateOptions, locate_pair};
 use retroloc_core::map::BuildingMap;
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::DetectionRecord;
 use retroloc_proto::frame::encode_png;
-use retroloc_proto::wire::{ClientMessage, Detections, Encoding, PairMessage};
+use retroloc_proto::wire::{ClientMessage, Detections, PairError, PairFrames, PairMessage};
 
 use crate::capture::PairRef;
 
@@ -20,6 +22,10 @@ use crate::capture::PairRef;
 pub enum SendMode {
     /// Frame pairs, PNG-compressed; the server runs the detector.
     Pairs,
+    /// Thin frame pairs: the wearable segments the pair and sends its
+    /// candidates with the pixels around them (docs/PROTOCOL.md, the thin
+    /// encoding); the server runs the rest of the detector.
+    Thin,
     /// The wearable runs the detector and sends the detections (a few
     /// hundred bytes a pair).
     Detections,
@@ -58,6 +64,9 @@ pub enum ObserveError {
     /// PNG encoding failed.
     #[error(transparent)]
     Png(#[from] retroloc_proto::frame::EncodeError),
+    /// The thin pair's compression failed.
+    #[error(transparent)]
+    Thin(#[from] PairError),
 }
 
 /// Builds observations from pairs; owns the detector and its buffers.
@@ -149,11 +158,16 @@ impl ObservationBuilder {
                     seq,
                     width: pair.on.width,
                     height: pair.on.height,
-                    encoding: Encoding::Encoded,
-                    on: self.png[0].clone(),
-                    off: self.png[1].clone(),
+                    frames: PairFrames::files(self.png[0].clone(), self.png[1].clone()),
                 };
                 OutgoingMessage::Binary(message.to_bytes())
+            }
+            SendMode::Thin => {
+                let (w, h) = (pair.on.width as usize, pair.on.height as usize);
+                let on = GrayFrame::packed(&pair.on.data, w, h)?;
+                let off = GrayFrame::packed(&pair.off.data, w, h)?;
+                let thin = self.detector.thin_pair(&on, &off, &ThinConfig::default())?;
+                OutgoingMessage::Binary(PairMessage::thin(capture_ms, seq, &thin)?.to_bytes())
             }
         };
         Ok(Outgoing {

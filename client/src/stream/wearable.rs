@@ -122,7 +122,7 @@ pub fn capture<C: Camera, L: Led>(
                 outbox.put(observation);
                 true
             }
-            Err(ObserveError::Detect(_) | ObserveError::Png(_)) => false,
+            Err(ObserveError::Detect(_) | ObserveError::Png(_) | ObserveError::Thin(_)) => false,
         },
     );
     outbox.close();

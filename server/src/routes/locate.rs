@@ -17,8 +17,8 @@ use crate::error::{AppError, ErrorBody, parse_json};
 use crate::limits::FrameLimits;
 use crate::state::{AppState, BuildingHub};
 use crate::store::{Role, now_ms};
-use retroloc_proto::wire::{Encoding, PairMessage};
 use retroloc_proto::wire::{FixOut, LocateRequest, check_user};
+use retroloc_proto::wire::{PairFrames, PairMessage};
 
 fn live_map(hub: &BuildingHub, building: &str) -> Result<Arc<LiveMap>, AppError> {
     hub.map
@@ -218,9 +218,7 @@ async fn read_form(
         seq,
         width: camera.width,
         height: camera.height,
-        encoding: Encoding::Encoded,
-        on,
-        off,
+        frames: PairFrames::files(on, off),
     };
     Ok((msg, camera))
 }

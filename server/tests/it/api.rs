@@ -436,36 +436,108 @@ async fn frame_pair_locate_with_default_camera() {
     .await;
     assert_eq!(s, StatusCode::NO_CONTENT, "{v}");
     let p = pair(1);
-    let msg = retroloc_proto::wire::PairMessage {
-        capture_ms: 5,
-        seq: 3,
-        width: p.width,
-        height: p.height,
-        encoding: retroloc_proto::wire::Encoding::Raw,
-        on: p.on.clone(),
-        off: p.off.clone(),
-    };
-    let req = axum::http::Request::post(format!("/v1/buildings/{BUILDING}/locate/pair"))
-        .header("authorization", format!("Bearer {}", a.submit))
-        .body(axum::body::Body::from(msg.to_bytes()))
-        .unwrap();
-    let res = tower::ServiceExt::oneshot(retroloc_server::app(st.clone()), req)
-        .await
-        .unwrap();
-    assert_eq!(res.status(), StatusCode::OK);
-    let v: Value = serde_json::from_slice(
-        &axum::body::to_bytes(res.into_body(), usize::MAX)
+    for thin in [false, true] {
+        let req = axum::http::Request::post(format!("/v1/buildings/{BUILDING}/locate/pair"))
+            .header("authorization", format!("Bearer {}", a.submit))
+            .body(axum::body::Body::from(pair_message(&p, 3, 5, thin)))
+            .unwrap();
+        let res = tower::ServiceExt::oneshot(retroloc_server::app(st.clone()), req)
             .await
-            .unwrap(),
+            .unwrap();
+        assert_eq!(res.status(), StatusCode::OK);
+        let v: Value = serde_json::from_slice(
+            &axum::body::to_bytes(res.into_body(), usize::MAX)
+                .await
+                .unwrap(),
+        )
+        .unwrap();
+        let pos: [f64; 3] = serde_json::from_value(v["position_m"].clone()).unwrap();
+        assert!(
+            distance(pos, p.truth.position_m) < 0.05,
+            "thin {thin}: {pos:?} vs {:?}",
+            p.truth.position_m
+        );
+        assert_eq!(v["seq"], 3);
+    }
+}
+
+#[tokio::test]
+async fn malformed_thin_pairs_are_refused_naming_the_fault() {
+    use retroloc_core::detect::{ThinPair, ThinSpan};
+    let st = state();
+    let a = setup(&st).await;
+    let (s, v) = call(
+        &st,
+        "PUT",
+        &format!("/v1/buildings/{BUILDING}/camera"),
+        Some(ADMIN),
+        Some(camera_json()),
     )
-    .unwrap();
-    let pos: [f64; 3] = serde_json::from_value(v["position_m"].clone()).unwrap();
-    assert!(
-        distance(pos, p.truth.position_m) < 0.05,
-        "{pos:?} vs {:?}",
-        p.truth.position_m
+    .await;
+    assert_eq!(s, StatusCode::NO_CONTENT, "{v}");
+    let post = |body: Vec<u8>| {
+        let st = st.clone();
+        let token = a.submit.clone();
+        async move {
+            let req = axum::http::Request::post(format!("/v1/buildings/{BUILDING}/locate/pair"))
+                .header("authorization", format!("Bearer {token}"))
+                .body(axum::body::Body::from(body))
+                .unwrap();
+            let res = tower::ServiceExt::oneshot(retroloc_server::app(st), req)
+                .await
+                .unwrap();
+            let status = res.status();
+            let body = axum::body::to_bytes(res.into_body(), usize::MAX)
+                .await
+                .unwrap();
+            (status, String::from_utf8_lossy(&body).into_owned())
+        }
+    };
+    let cam = camera();
+    let thin = |spans: Vec<ThinSpan>, pixels: usize| ThinPair {
+        width: cam.width as u16,
+        height: cam.height as u16,
+        half_resolution: true,
+        saturated_px: 0,
+        candidates: vec![],
+        spans,
+        on: vec![7; pixels],
+        off: vec![3; pixels],
+    };
+    let message = |t: &ThinPair| {
+        retroloc_proto::wire::PairMessage::thin(0, 1, t)
+            .unwrap()
+            .to_bytes()
+    };
+    // A span past the frame's edge.
+    let outside = thin(
+        vec![ThinSpan {
+            y: 10,
+            x0: cam.width as u16 - 2,
+            len: 5,
+        }],
+        5,
     );
-    assert_eq!(v["seq"], 3);
+    let (status, text) = post(message(&outside)).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{text}");
+    assert!(
+        text.contains("span 0 (row 10, 5 pixels from column"),
+        "{text}"
+    );
+    // A body that is not Zstandard.
+    let mut junk = message(&thin(vec![], 0));
+    junk.truncate(28 + 12);
+    junk.extend_from_slice(b"not zstd");
+    let (status, text) = post(junk).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{text}");
+    assert!(
+        text.contains("pair: thin: body does not decompress"),
+        "{text}"
+    );
+    // The server goes on: an empty thin pair is a pair without markers.
+    let (status, text) = post(message(&thin(vec![], 0))).await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    assert!(text.contains("no markers detected"), "{text}");
 }
 
 #[tokio::test]

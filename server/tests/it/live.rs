@@ -97,20 +97,18 @@ async fn stream_frame_pairs() {
     let a = setup(&st).await;
     let srv = serve(&st).await;
     let mut s = session(srv.addr, &a.submit, "bob").await;
-    for i in 0..2 {
+    // Raw pairs, then thin ones on the same session.
+    for (i, thin) in [(0, false), (1, false), (2, true), (3, true)] {
         let p = pair(i);
-        let msg = retroloc_proto::wire::PairMessage {
-            capture_ms: 1_000_000 + 67 * i as u64,
-            seq: 100 + i as u64,
-            width: p.width,
-            height: p.height,
-            encoding: retroloc_proto::wire::Encoding::Raw,
-            on: p.on.clone(),
-            off: p.off.clone(),
-        };
-        s.send(Message::Binary(msg.to_bytes().into()))
-            .await
-            .unwrap();
+        let bytes = pair_message(&p, 100 + i as u64, 1_000_000 + 67 * i as u64, thin);
+        if thin {
+            assert!(
+                bytes.len() < p.on.len() / 2,
+                "a thin pair of {} bytes",
+                bytes.len()
+            );
+        }
+        s.send(Message::Binary(bytes.into())).await.unwrap();
         let fix = next_of(&mut s, "fix").await;
         assert_eq!(fix["seq"], 100 + i as u64);
         check_fix(&fix, i);

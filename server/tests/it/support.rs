@@ -101,6 +101,33 @@ pub fn detect(p: &RenderedPair) -> Vec<DetectionRecord> {
         .collect()
 }
 
+/// A pair's frame-pair message: raw, or thin (segmented by a wearable's
+/// detector with the scene's camera).
+pub fn pair_message(p: &RenderedPair, seq: u64, capture_ms: u64, thin: bool) -> Vec<u8> {
+    if !thin {
+        let frames = retroloc_proto::wire::PairFrames::raw(p.on.clone(), p.off.clone());
+        let msg = retroloc_proto::wire::PairMessage {
+            capture_ms,
+            seq,
+            width: p.width,
+            height: p.height,
+            frames,
+        };
+        return msg.to_bytes();
+    }
+    let mut d = Detector::new(DetectorConfig::default());
+    d.set_camera(Some(&scene().camera));
+    let (w, h) = (p.width as usize, p.height as usize);
+    let on = GrayFrame::packed(&p.on, w, h).unwrap();
+    let off = GrayFrame::packed(&p.off, w, h).unwrap();
+    let thin = d
+        .thin_pair(&on, &off, &retroloc_core::detect::ThinConfig::default())
+        .unwrap();
+    retroloc_proto::wire::PairMessage::thin(capture_ms, seq, &thin)
+        .unwrap()
+        .to_bytes()
+}
+
 pub fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }

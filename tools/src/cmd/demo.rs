@@ -165,6 +165,7 @@ async fn demo(args: &Args, out: &mut dyn Write) -> Result<()> {
         match args.mode {
             SendMode::Detections => "detections",
             SendMode::Pairs => "PNG frame pairs",
+            SendMode::Thin => "thin frame pairs",
         },
         if args.keep_running {
             " (Ctrl-C to stop)"

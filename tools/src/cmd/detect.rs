@@ -8,8 +8,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use retroloc_core::Detection;
-use retroloc_core::detect::{DetectOutput, Detector, DetectorConfig, GrayFrame};
-use retroloc_core::locate::{LocateOptions, locate_pair};
+use retroloc_core::detect::{DetectOutput, Detector, DetectorConfig, GrayFrame, ThinFrames};
+use retroloc_core::locate::{LocateOptions, locate_pair, locate_thin};
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::detections::RejectedRecord;
 use retroloc_proto::{DetectionRecord, DetectionsLine};
@@ -17,6 +17,7 @@ use retroloc_tools::debug_draw::DebugImage;
 use retroloc_tools::evaluate::DetectionScore;
 use retroloc_tools::files::{read_camera, read_map, read_truth};
 use retroloc_tools::pairs::{list_pairs, load_pair};
+use retroloc_tools::thin_wire::ThinWire;
 
 /// Arguments of `retroloc detect`.
 #[derive(Debug, clap::Args)]
@@ -61,6 +62,11 @@ pub struct Args {
     /// pattern; reported with "guided": true). This turns that off.
     #[arg(long)]
     no_guided: bool,
+    /// Read each pair as a server reads a thin wearable's: segmented as the
+    /// wearable does, sent as a thin frame-pair message (the candidates and
+    /// the pixels around them) and read from that.
+    #[arg(long, requires = "camera")]
+    thin: bool,
     /// Segment (threshold and label) at full resolution instead of on 2 x 2
     /// bins (the edges and the decode read full resolution either way).
     #[arg(long, conflicts_with = "max_pool_segmentation")]
@@ -118,6 +124,17 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if let Some(g) = gamma {
         config.gamma = g as f32;
     }
+    let mut wire = match (&camera, args.thin) {
+        (Some(camera), true) => Some(ThinWire::with_config(
+            camera,
+            DetectorConfig {
+                debug: false,
+                ..config.clone()
+            },
+        )),
+        _ => None,
+    };
+    let mut thin_frames = ThinFrames::default();
     let mut detector = Detector::new(config);
     detector.set_camera(camera.as_ref());
     if let Some(map) = &map {
@@ -139,8 +156,8 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         let off = GrayFrame::packed(&pair.off, w, h)?;
         // With a map and a camera, a fix guides the search for the map's
         // markers that did not read.
-        let detections = match (&map, &camera, guided) {
-            (Some(map), Some(camera), true) => {
+        let detections = match (&map, &camera, guided, wire.as_mut()) {
+            (Some(map), Some(camera), true, None) => {
                 locate_pair(
                     &mut detector,
                     &mut solver,
@@ -152,7 +169,29 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
                 )?
                 .detections
             }
-            _ => detector.detect(&on, &off)?.detections.clone(),
+            (_, _, _, None) => detector.detect(&on, &off)?.detections.clone(),
+            (map, camera, guided, Some(wire)) => {
+                let sent = wire.send(&on, &off)?;
+                thin_frames.place(&sent.pair)?;
+                match (map, camera, guided) {
+                    (Some(map), Some(camera), true) => {
+                        locate_thin(
+                            &mut detector,
+                            &mut solver,
+                            map,
+                            camera,
+                            &sent.pair,
+                            &thin_frames,
+                            &LocateOptions::ALONE,
+                        )?
+                        .detections
+                    }
+                    _ => detector
+                        .detect_thin(&sent.pair, &thin_frames)?
+                        .detections
+                        .clone(),
+                }
+            }
         };
         let result = detector.last_output();
         found += detections.len();

@@ -4,7 +4,7 @@
 use std::io::Write;
 
 use anyhow::{Context, Result, bail};
-use retroloc_tools::loadgen::{self, LoadConfig, Mode, Target};
+use retroloc_tools::loadgen::{self, LoadConfig, Mode, PairEncoding, Target};
 
 /// What the wearables send.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -13,6 +13,17 @@ pub enum ModeArg {
     Detections,
     /// Raw VGA frame pairs (the server runs the detector).
     Pairs,
+}
+
+/// `--pair-encoding`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PairEncodingArg {
+    /// Both frames raw.
+    Raw,
+    /// Both frames as PNG files.
+    Png,
+    /// The wearable's candidates and the pixels around them.
+    Thin,
 }
 
 /// Arguments of `retroloc loadgen`.
@@ -64,6 +75,10 @@ pub struct Args {
     /// What the wearables send.
     #[arg(long, value_enum, default_value_t = ModeArg::Detections)]
     mode: ModeArg,
+    /// Pairs mode: how the pair is encoded (raw frames, PNG files, or thin:
+    /// the wearable's candidates and the pixels around them).
+    #[arg(long, value_enum, default_value_t = PairEncodingArg::Raw)]
+    pair_encoding: PairEncodingArg,
     /// URL of a running server (`ws://host:port`); several (repeated or
     /// comma-separated) are replicas, loaded round-robin. Default: one in
     /// this process.
@@ -144,11 +159,14 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             writeln!(
                 out,
                 "detections mode: {:.1} us per observation on one core ({:.0}/s/core)\n\
-                 frame-pair mode (raw VGA): {:.2} ms per pair on one core ({:.0} pairs/s/core)",
+                 frame-pair mode (raw VGA): {:.2} ms per pair on one core ({:.0} pairs/s/core)\n\
+                 frame-pair mode (thin VGA): {:.3} ms per pair on one core ({:.0} pairs/s/core)",
                 c.detections_us,
                 1e6 / c.detections_us,
                 c.pair_ms,
-                1e3 / c.pair_ms
+                1e3 / c.pair_ms,
+                c.thin_ms,
+                1e3 / c.thin_ms
             )?;
         }
         return Ok(());
@@ -159,6 +177,11 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     config.mode = match args.mode {
         ModeArg::Detections => Mode::Detections,
         ModeArg::Pairs => Mode::Pairs,
+    };
+    config.pair_encoding = match args.pair_encoding {
+        PairEncodingArg::Raw => PairEncoding::Raw,
+        PairEncodingArg::Png => PairEncoding::Png,
+        PairEncodingArg::Thin => PairEncoding::Thin,
     };
     config.targets = targets(args)?;
     config.subscribe = args.subscribe;

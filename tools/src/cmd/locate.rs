@@ -23,6 +23,7 @@ use retroloc_proto::locate::DroppedLine;
 use retroloc_tools::files::{read_camera, read_map, read_truth};
 use retroloc_tools::locate_eval::LocateScore;
 use retroloc_tools::pairs::{PairPaths, list_pairs, load_pair};
+use retroloc_tools::thin_wire::ThinWire;
 
 /// Arguments of `retroloc locate`.
 #[derive(Debug, clap::Args)]
@@ -96,6 +97,11 @@ pub struct Args {
     /// first fix puts them (the guided search; on by default).
     #[arg(long)]
     no_guided: bool,
+    /// Locate each pair as a server does a thin wearable's: segmented as
+    /// the wearable does, sent as a thin frame-pair message (the candidates
+    /// and the pixels around them) and located from that.
+    #[arg(long)]
+    thin: bool,
 }
 
 /// Each pair's time in seconds: numeric stems (strictly increasing) at
@@ -354,6 +360,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         no_guided: args.no_guided,
         ..LocatorConfig::default()
     });
+    let mut wire = args.thin.then(|| ThinWire::new(&camera));
     // With --smooth the lines wait for the whole folder.
     let mut recorded: Vec<Recorded> = Vec::new();
     let mut score = LocateScore::default();
@@ -370,9 +377,14 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             GrayFrame::packed(&pair.on, w, h).with_context(|| format!("{}", p.on.display()))?;
         let off =
             GrayFrame::packed(&pair.off, w, h).with_context(|| format!("{}", p.off.display()))?;
-        let located = locator
-            .locate_pair(&map, &camera, t_s, &on, &off)
-            .with_context(|| format!("{}", p.on.display()))?;
+        let located = match wire.as_mut() {
+            None => locator.locate_pair(&map, &camera, t_s, &on, &off),
+            Some(wire) => {
+                let sent = wire.send(&on, &off)?;
+                locator.locate_thin(&map, &camera, t_s, &sent.pair)
+            }
+        }
+        .with_context(|| format!("{}", p.on.display()))?;
         let (fix, state) = (located.fix, located.track);
         let line = if locator.is_tracking() {
             tracked_line(&map, &p.stem, &fix, state.as_ref())

@@ -11,6 +11,7 @@ pub mod progress;
 pub mod run;
 pub mod sheet;
 pub mod sim;
+pub mod thin;
 
 use std::io::Write;
 
@@ -38,6 +39,9 @@ pub enum Command {
     Run(Box<run::Args>),
     /// Render a scene's frame pairs with ground truth into a directory.
     Sim(sim::Args),
+    /// Compare every pair of a folder read whole and through the thin
+    /// encoding: bytes on the wire, and the server's detections.
+    Thin(thin::Args),
 }
 
 impl Command {
@@ -53,6 +57,7 @@ impl Command {
             Command::MarkerSheet(args) => sheet::run(&args, out),
             Command::Run(args) => run::run(&args, out),
             Command::Sim(args) => sim::run(&args, out),
+            Command::Thin(args) => thin::run(&args, out),
         }
     }
 }

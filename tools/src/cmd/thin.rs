@@ -1,0 +1,248 @@
+//! `retroloc thin`: every pair of a folder through the thin encoding
+//! against the whole pair: the bytes each takes on the wire, and the
+//! server's detections from each (the detector with the map and camera, the
+//! map-guided search on), the differences listed.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, anyhow};
+use retroloc_core::Detection;
+use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame, ThinFrames};
+use retroloc_core::locate::{LocateOptions, locate_pair, locate_thin};
+use retroloc_core::pose::{Solver, SolverConfig};
+use retroloc_proto::files::{read_camera, read_map};
+use retroloc_tools::pairs::{list_pairs, load_pair};
+use retroloc_tools::thin_wire::ThinWire;
+use serde::Serialize;
+
+/// Arguments of `retroloc thin`.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Each pair is segmented as a thin wearable does (the difference, the thresholds, the \
+candidates and their quads), written as a thin frame-pair message, parsed and decoded, then \
+read as the server reads it; the same pair read whole is the reference. Printed: the thin \
+message's bytes and the PNG pair's (the two files' sizes), mean and p95; the detections of \
+both, matched by ID, with the largest corner difference; every difference, pair by pair.
+
+Example:
+  retroloc sim paper /tmp/acc/paper --frames 100 --seed 1
+  retroloc thin /tmp/acc/paper --map /tmp/acc/paper/map.json --camera /tmp/acc/paper/camera.json")]
+pub struct Args {
+    /// Folder of <stem>_on.png / <stem>_off.png pairs.
+    dir: PathBuf,
+    /// Building map (map.json).
+    #[arg(long)]
+    map: PathBuf,
+    /// Camera file (camera.json, or OpenCV calibration YAML/JSON).
+    #[arg(long)]
+    camera: PathBuf,
+    /// Corner difference above which a detection counts as differing,
+    /// pixels.
+    #[arg(long, default_value_t = 0.01)]
+    tolerance_px: f64,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What the run found.
+#[derive(Debug, Default, Serialize)]
+struct Report {
+    pairs: usize,
+    thin_bytes: Stats,
+    png_bytes: Stats,
+    detections_whole: usize,
+    detections_thin: usize,
+    pairs_alike: usize,
+    corner_diff_max_px: f64,
+    differences: Vec<Difference>,
+}
+
+/// Mean and 95th percentile of a byte count.
+#[derive(Debug, Default, Serialize)]
+struct Stats {
+    mean: f64,
+    p95: usize,
+    max: usize,
+}
+
+impl Stats {
+    fn of(mut v: Vec<usize>) -> Stats {
+        if v.is_empty() {
+            return Stats::default();
+        }
+        v.sort_unstable();
+        Stats {
+            mean: v.iter().sum::<usize>() as f64 / v.len() as f64,
+            p95: v[(v.len() * 95).div_ceil(100).saturating_sub(1)],
+            max: v[v.len() - 1],
+        }
+    }
+}
+
+/// One pair whose detections differ.
+#[derive(Debug, Serialize)]
+struct Difference {
+    stem: String,
+    /// IDs found from the whole pair only (`g`: by the guided search).
+    whole_only: Vec<String>,
+    /// IDs found from the thin pair only.
+    thin_only: Vec<String>,
+    /// IDs found by both whose corners differ by more than the tolerance,
+    /// with the difference.
+    moved: Vec<(u64, f64)>,
+}
+
+/// Runs `retroloc thin`.
+pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
+    let map = read_map(&args.map)?;
+    let camera = read_camera(&args.camera)?;
+    let pairs = list_pairs(&args.dir)?;
+    let server_detector = || {
+        let mut d = Detector::new(DetectorConfig::default());
+        d.set_camera(Some(&camera));
+        d.set_map(&map);
+        d
+    };
+    let (mut whole_detector, mut thin_detector) = (server_detector(), server_detector());
+    let mut solvers = [(); 2].map(|()| Solver::new(SolverConfig::default()));
+    let mut wire = ThinWire::new(&camera);
+    let mut frames = ThinFrames::default();
+    let mut report = Report::default();
+    let (mut thin_bytes, mut png_bytes) = (Vec::new(), Vec::new());
+    for p in &pairs {
+        let size = |path: &PathBuf| std::fs::metadata(path).map(|m| m.len() as usize);
+        png_bytes.push(size(&p.on)? + size(&p.off)?);
+        let pair = load_pair(p, Some((camera.width, camera.height))).map_err(|e| anyhow!("{e}"))?;
+        let (w, h) = (pair.width as usize, pair.height as usize);
+        let on = GrayFrame::packed(&pair.on, w, h)?;
+        let off = GrayFrame::packed(&pair.off, w, h)?;
+        let context = || format!("{}", p.on.display());
+        let whole = locate_pair(
+            &mut whole_detector,
+            &mut solvers[0],
+            &map,
+            &camera,
+            &on,
+            &off,
+            &LocateOptions::ALONE,
+        )
+        .with_context(context)?
+        .detections;
+        let sent = wire.send(&on, &off).with_context(context)?;
+        thin_bytes.push(sent.bytes);
+        frames.place(&sent.pair).with_context(context)?;
+        let thin = locate_thin(
+            &mut thin_detector,
+            &mut solvers[1],
+            &map,
+            &camera,
+            &sent.pair,
+            &frames,
+            &LocateOptions::ALONE,
+        )
+        .with_context(context)?
+        .detections;
+        report.pairs += 1;
+        report.detections_whole += whole.len();
+        report.detections_thin += thin.len();
+        let diff = compare(
+            &p.stem,
+            &whole,
+            &thin,
+            args.tolerance_px,
+            &mut report.corner_diff_max_px,
+        );
+        match diff {
+            None => report.pairs_alike += 1,
+            Some(d) => report.differences.push(d),
+        }
+    }
+    report.thin_bytes = Stats::of(thin_bytes);
+    report.png_bytes = Stats::of(png_bytes);
+    if args.json {
+        writeln!(out, "{}", serde_json::to_string(&report)?)?;
+    } else {
+        write_text(&report, args.tolerance_px, out)?;
+    }
+    Ok(())
+}
+
+/// The difference between a pair's detections from the whole pair and from
+/// the thin one, if any; the largest corner difference of the IDs both
+/// found raises `max_px`.
+fn compare(
+    stem: &str,
+    whole: &[Detection],
+    thin: &[Detection],
+    tolerance_px: f64,
+    max_px: &mut f64,
+) -> Option<Difference> {
+    let label = |d: &Detection| format!("{}{}", d.id, if d.guided { "g" } else { "" });
+    let mut thin_left: Vec<&Detection> = thin.iter().collect();
+    let mut whole_only = Vec::new();
+    let mut moved = Vec::new();
+    for d in whole {
+        match thin_left
+            .iter()
+            .position(|t| t.id == d.id && t.guided == d.guided)
+        {
+            Some(k) => {
+                let t = thin_left.swap_remove(k);
+                let px = d
+                    .corners_px
+                    .iter()
+                    .zip(&t.corners_px)
+                    .map(|(a, b)| (a - b).norm())
+                    .fold(0.0f64, f64::max);
+                *max_px = max_px.max(px);
+                if px > tolerance_px {
+                    moved.push((d.id, px));
+                }
+            }
+            None => whole_only.push(label(d)),
+        }
+    }
+    let thin_only: Vec<String> = thin_left.into_iter().map(label).collect();
+    (!whole_only.is_empty() || !thin_only.is_empty() || !moved.is_empty()).then(|| Difference {
+        stem: stem.to_string(),
+        whole_only,
+        thin_only,
+        moved,
+    })
+}
+
+fn write_text(r: &Report, tolerance_px: f64, out: &mut dyn Write) -> Result<()> {
+    let mbit = |bytes: f64| bytes * 15.0 * 8.0 / 1e6;
+    writeln!(
+        out,
+        "{} pairs\nthin message bytes: mean {:.0}, p95 {}, max {} ({:.1} Mbit/s at 15 pairs/s)\n\
+         PNG pair bytes:     mean {:.0}, p95 {}, max {} ({:.1} Mbit/s at 15 pairs/s); thin is {:.1} times smaller\n\
+         detections: {} from the whole pairs, {} from the thin ones; {} of {} pairs alike \
+         (same IDs, corners within {tolerance_px} px); largest corner difference {:.2e} px",
+        r.pairs,
+        r.thin_bytes.mean,
+        r.thin_bytes.p95,
+        r.thin_bytes.max,
+        mbit(r.thin_bytes.mean),
+        r.png_bytes.mean,
+        r.png_bytes.p95,
+        r.png_bytes.max,
+        mbit(r.png_bytes.mean),
+        r.png_bytes.mean / r.thin_bytes.mean.max(1.0),
+        r.detections_whole,
+        r.detections_thin,
+        r.pairs_alike,
+        r.pairs,
+        r.corner_diff_max_px,
+    )?;
+    for d in &r.differences {
+        writeln!(
+            out,
+            "  {}: whole only {:?}, thin only {:?}, moved {:?}",
+            d.stem, d.whole_only, d.thin_only, d.moved
+        )?;
+    }
+    Ok(())
+}
