@@ -106,8 +106,10 @@ pub struct WearableArgs {
     /// The wearer's user name.
     #[arg(long, default_value = "wearer")]
     pub user: String,
-    /// What to send: detections (the wearable runs the detector) or
-    /// PNG-compressed frame pairs (the server does).
+    /// What to send: detections (the wearable runs the detector),
+    /// PNG-compressed frame pairs (the server does), or thin pairs (the
+    /// wearable segments and sends its candidates with the pixels around
+    /// them, a third to a half of a PNG pair; the server does the rest).
     #[arg(long, value_enum, default_value = "detections")]
     pub mode: SendMode,
     /// Print every fix as a JSON line (as the server sent it).
