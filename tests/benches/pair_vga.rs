@@ -4,13 +4,19 @@
 //! core. `read_floor_widening` is the floor the benchmark set until the
 //! thirteenth session, the same sum as an iterator of widening adds, which
 //! arithmetic bounds, not memory; it stays so older ratios can be related.
+//!
+//! The thin encoding beside them: `thin_encode`, the wearable's cost (its
+//! segmentation of the pair and the message written, Zstandard included),
+//! `thin_segment` the segmentation alone, and `thin_detect`, the server's
+//! (the message decoded, its pixels placed, its candidates detected).
 
 #![allow(missing_docs)] // criterion_group! defines an undocumented function
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use retroloc_core::detect::GrayFrame;
+use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame, ThinConfig, ThinFrames};
+use retroloc_proto::wire::{DecodedPair, PairMessage};
 use retroloc_sim::Scene;
 use retroloc_tests::{detector_for, plain_read_sum};
 
@@ -45,6 +51,50 @@ fn bench(c: &mut Criterion) {
                 .map(|o| o.detections.len())
         })
     });
+    // A thin wearable's encoder: the camera, no map.
+    let mut encoder = Detector::new(DetectorConfig::default());
+    encoder.set_camera(Some(&scene.camera));
+    let config = ThinConfig::default();
+    g.bench_function("thin_encode", |b| {
+        b.iter(|| {
+            encoder
+                .thin_pair(black_box(&on), black_box(&off), &config)
+                .ok()
+                .and_then(|t| PairMessage::thin(0, 0, &t).ok())
+                .map(|m| m.to_bytes().len())
+        })
+    });
+    g.bench_function("thin_segment", |b| {
+        b.iter(|| {
+            encoder
+                .thin_pair(black_box(&on), black_box(&off), &config)
+                .map(|t| t.spans.len())
+        })
+    });
+    let message = encoder
+        .thin_pair(&on, &off, &config)
+        .ok()
+        .and_then(|t| PairMessage::thin(0, 0, &t).ok())
+        .map(|m| m.to_bytes())
+        .unwrap_or_default();
+    let mut frames = ThinFrames::default();
+    let mut detect_thin = || {
+        let Ok(DecodedPair::Thin(t)) = PairMessage::parse(&message).and_then(PairMessage::decode)
+        else {
+            return None;
+        };
+        frames.place(&t).ok()?;
+        detector
+            .detect_thin(&t, &frames)
+            .ok()
+            .map(|o| o.detections.len())
+    };
+    eprintln!(
+        "pair_vga: the thin message is {} bytes; {:?} markers detected from it",
+        message.len(),
+        detect_thin()
+    );
+    g.bench_function("thin_detect", |b| b.iter(&mut detect_thin));
     g.bench_function("read_floor", |b| {
         b.iter(|| plain_read_sum(black_box(&pair.on)) + plain_read_sum(black_box(&pair.off)))
     });

@@ -18,7 +18,9 @@
 //! decode over the candidate shapes (`decode/` reads one grid); `edges/`
 //! fits the sides, `quad.rs` the outline; `simd/` holds the SIMD kernels
 //! and lists every `unsafe` of the crate. The map-guided search
-//! ([`Detector::find_predicted`]) is `guided/`'s.
+//! ([`Detector::find_predicted`]) is `guided/`'s; the thin pair of a
+//! wearable that runs no detector ([`Detector::thin_pair`],
+//! [`Detector::detect_thin`]) is `thin/`'s.
 
 mod candidate;
 mod components;
@@ -91,6 +93,8 @@ pub struct Detector {
     output: DetectOutput,
     /// Width and height of the last call's frames.
     full_size: (usize, usize),
+    /// The thin encoder's rows of pixels to send.
+    thin_rows: thin::RowSpans,
 }
 
 impl Detector {
@@ -112,6 +116,7 @@ impl Detector {
             guided: guided::GuidedScratch::default(),
             output: DetectOutput::default(),
             full_size: (0, 0),
+            thin_rows: thin::RowSpans::default(),
         }
     }
 

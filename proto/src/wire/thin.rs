@@ -109,12 +109,7 @@ pub fn encode_thin(thin: &ThinPair) -> Result<Vec<u8>, ThinError> {
         let mut at = 0;
         for s in &thin.spans {
             let span = &pixels[at..at + usize::from(s.len)];
-            let mut before = 0u8;
-            body.extend(span.iter().map(|&v| {
-                let d = v.wrapping_sub(before);
-                before = v;
-                d
-            }));
+            push_differences(span, &mut body);
             at += usize::from(s.len);
         }
     }
@@ -256,17 +251,40 @@ impl Reader<'_> {
         what: &'static str,
     ) -> Result<Vec<u8>, ThinError> {
         let deltas = self.take(total, what)?;
-        let mut out = Vec::with_capacity(total);
-        let mut at = 0;
-        for s in spans {
-            let mut v = 0u8;
-            out.extend(deltas[at..at + usize::from(s.len)].iter().map(|&d| {
-                v = v.wrapping_add(d);
-                v
-            }));
-            at += usize::from(s.len);
-        }
+        let mut out = vec![0u8; total];
+        sum_spans(deltas, spans, &mut out);
         Ok(out)
+    }
+}
+
+/// Appends `span` as differences from the byte before (mod 256), its first
+/// byte as it is; one subtraction a byte with no chain between them, so
+/// that it vectorizes.
+fn push_differences(span: &[u8], out: &mut Vec<u8>) {
+    let Some(&first) = span.first() else {
+        return;
+    };
+    out.push(first);
+    out.extend(
+        span[1..]
+            .iter()
+            .zip(span)
+            .map(|(&v, &before)| v.wrapping_sub(before)),
+    );
+}
+
+/// The spans' pixels from their differences (`deltas` and `out` hold the
+/// spans one after the other), each span's running sum from 0.
+fn sum_spans(deltas: &[u8], spans: &[ThinSpan], out: &mut [u8]) {
+    let mut at = 0;
+    for s in spans {
+        let n = usize::from(s.len);
+        let mut v = 0u8;
+        for (o, &d) in out[at..at + n].iter_mut().zip(&deltas[at..at + n]) {
+            v = v.wrapping_add(d);
+            *o = v;
+        }
+        at += n;
     }
 }
 
@@ -326,6 +344,31 @@ mod tests {
             decode_thin(64, 48, &encode_thin(&empty).unwrap()).unwrap(),
             empty
         );
+    }
+
+    #[test]
+    fn spans_of_any_lengths_sum_back() {
+        let lens = [1u16, 7, 3, 250, 2, 9, 1, 4, 33];
+        let spans: Vec<ThinSpan> = lens
+            .iter()
+            .enumerate()
+            .map(|(i, &len)| ThinSpan {
+                y: i as u16,
+                x0: 0,
+                len,
+            })
+            .collect();
+        let total: usize = lens.iter().map(|&n| usize::from(n)).sum();
+        let pixels: Vec<u8> = (0..total).map(|i| (i * 37 % 251) as u8).collect();
+        let mut deltas = Vec::new();
+        let mut at = 0;
+        for s in &spans {
+            push_differences(&pixels[at..at + usize::from(s.len)], &mut deltas);
+            at += usize::from(s.len);
+        }
+        let mut out = vec![0; total];
+        sum_spans(&deltas, &spans, &mut out);
+        assert_eq!(out, pixels);
     }
 
     #[test]

@@ -5,6 +5,7 @@
 use nalgebra::Point2;
 
 use super::{ThinCandidate, ThinConfig, ThinPair, ThinSpan};
+use crate::detect::linear::floor_i64;
 use crate::detect::quad;
 use crate::detect::{Detector, GrayFrame, Segmentation};
 use crate::error::{Error, Result};
@@ -31,7 +32,8 @@ impl Detector {
 
         let components = std::mem::take(&mut self.components.components);
         let mut candidates = Vec::new();
-        let mut rows = RowSpans::new(w, h);
+        let mut rows = std::mem::take(&mut self.thin_rows);
+        rows.reset(w, h);
         for comp in &components {
             let Ok((q, _)) = self.quad_of(comp, on, true) else {
                 continue;
@@ -41,10 +43,14 @@ impl Detector {
             rows.add_polygon(&q, margin);
             // Each side searched again along the line through the edge
             // points it found, past the quad's corners (a quad from a ring
-            // the threshold broke cuts corners off).
+            // the threshold broke cuts corners off): its band beyond each
+            // end (the rest of it lies within the grown quad).
             for k in 0..4 {
-                let band = side_band(q[k], q[(k + 1) % 4], config.side_reach, margin);
-                rows.add_polygon(&band, 0);
+                let (a, b) = (q[k], q[(k + 1) % 4]);
+                for (from, to) in [(a, b), (b, a)] {
+                    let band = band_past(from, to, config.side_reach, margin);
+                    rows.add_polygon(&band, 0);
+                }
             }
             // The edge stage's retry near a lamp fits the quad with a cut
             // corner put back (`Detector::retry_uncut_corner`).
@@ -65,6 +71,7 @@ impl Detector {
         }
         self.components.components = components;
         let spans = rows.spans();
+        self.thin_rows = rows;
         let total: usize = spans.iter().map(|s| usize::from(s.len)).sum();
         let (mut on_px, mut off_px) = (Vec::with_capacity(total), Vec::with_capacity(total));
         for s in &spans {
@@ -116,62 +123,117 @@ impl Detector {
     }
 }
 
-/// The band `half_width` pixels either side of the segment `a` to `b`,
-/// extended by `reach` of its length past both ends.
-fn side_band(a: Point2<f64>, b: Point2<f64>, reach: f64, half_width: u16) -> [Point2<f64>; 4] {
-    let d = b - a;
+/// The band `half_width` pixels either side of the side from `to` to
+/// `from`, continued past `from` by `reach` of the side's length.
+fn band_past(from: Point2<f64>, to: Point2<f64>, reach: f64, half_width: u16) -> [Point2<f64>; 4] {
+    let d = from - to;
     let len = d.norm().max(1e-9);
     let u = d / len;
     let n = nalgebra::Vector2::new(-u.y, u.x) * f64::from(half_width);
-    let (a, b) = (a - u * (reach * len), b + u * (reach * len));
-    [a + n, b + n, b - n, a - n]
+    let end = from + u * (reach * len);
+    [from + n, end + n, end - n, from - n]
 }
 
 /// The pixels to send, as column intervals per row of a `width` x
 /// `height` frame.
-struct RowSpans {
+#[derive(Debug, Default)]
+pub(in crate::detect) struct RowSpans {
     width: usize,
     height: usize,
     /// Per row: inclusive column intervals, in any order, maybe
-    /// overlapping.
+    /// overlapping (kept across pairs, emptied, so that they do not
+    /// allocate again).
     rows: Vec<Vec<(usize, usize)>>,
+    /// One polygon's least and greatest x on each of its rows.
+    extent: Vec<(f64, f64)>,
 }
 
 impl RowSpans {
+    #[cfg(test)]
     fn new(width: usize, height: usize) -> Self {
-        RowSpans {
-            width,
-            height,
-            rows: vec![Vec::new(); height],
+        let mut r = RowSpans::default();
+        r.reset(width, height);
+        r
+    }
+
+    /// Empties the rows for a `width` x `height` frame.
+    fn reset(&mut self, width: usize, height: usize) {
+        for row in &mut self.rows {
+            row.clear();
         }
+        self.rows.resize_with(height, Vec::new);
+        (self.width, self.height) = (width, height);
     }
 
     /// Every pixel within `margin` (in x and in y) of the convex polygon
-    /// `q` (pixel centres at integers), cut to the frame.
+    /// `q` (pixel centres at integers), cut to the frame: the polygon grown
+    /// by the square of side `2 margin` (the hull of its corners moved to
+    /// the square's four corners), each row the pixels whose squares it
+    /// touches.
     fn add_polygon(&mut self, q: &[Point2<f64>; 4], margin: u16) {
-        let m = i64::from(margin);
+        let m = f64::from(margin);
+        let mut points = [Point2::origin(); 16];
+        for (k, p) in q.iter().enumerate() {
+            for (j, (dx, dy)) in [(-m, -m), (m, -m), (m, m), (-m, m)].into_iter().enumerate() {
+                points[4 * k + j] = Point2::new(p.x + dx, p.y + dy);
+            }
+        }
+        let mut hull = [Point2::origin(); 17];
+        let n = convex_hull(&mut points, &mut hull);
+        let hull = &hull[..n];
         let (h, w) = (self.height as i64, self.width as i64);
-        let y_lo = q.iter().map(|p| p.y).fold(f64::MAX, f64::min).floor() as i64;
-        let y_hi = q.iter().map(|p| p.y).fold(f64::MIN, f64::max).ceil() as i64;
-        // The polygon's columns on each row it touches, then each grown by
-        // the margin across and down.
-        let own: Vec<Option<(i64, i64)>> = (y_lo..=y_hi).map(|y| row_extent(q, y as f64)).collect();
-        for y in (y_lo - m).max(0)..=(y_hi + m).min(h - 1) {
-            let near = (y - m).max(y_lo)..=(y + m).min(y_hi);
-            let extent = near
-                .filter_map(|r| own[(r - y_lo) as usize])
-                .reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)));
-            if let Some((x0, x1)) = extent {
-                let (x0, x1) = ((x0 - m).max(0), (x1 + m).min(w - 1));
-                if x0 <= x1 {
-                    self.rows[y as usize].push((x0 as usize, x1 as usize));
+        let y_lo = hull.iter().map(|p| p.y).fold(f64::MAX, f64::min);
+        let y_hi = hull.iter().map(|p| p.y).fold(f64::MIN, f64::max);
+        if !(y_lo.is_finite() && y_hi.is_finite()) {
+            return;
+        }
+        let first = floor_i64(y_lo + 0.5).max(0);
+        let last = ceil_i64(y_hi - 0.5).min(h - 1);
+        if first > last {
+            return;
+        }
+        // Each row's least and greatest x of the polygon within its strip
+        // (`y +- 0.5`), which lie on its edges: each edge clipped to each
+        // strip it crosses.
+        let extent = &mut self.extent;
+        extent.clear();
+        extent.resize((last - first + 1) as usize, (f64::MAX, f64::MIN));
+        for k in 0..n {
+            let (a, b) = (hull[k], hull[(k + 1) % n]);
+            let (top, bottom) = if a.y <= b.y { (a, b) } else { (b, a) };
+            let r0 = floor_i64(top.y + 0.5).max(first);
+            let r1 = ceil_i64(bottom.y - 0.5).min(last);
+            let dy = bottom.y - top.y;
+            let x_at = |y: f64| top.x + (y - top.y) / dy * (bottom.x - top.x);
+            for r in r0..=r1 {
+                let y0 = (r as f64 - 0.5).max(top.y);
+                let y1 = (r as f64 + 0.5).min(bottom.y);
+                if y0 > y1 {
+                    continue;
                 }
+                let (xa, xb) = if dy == 0.0 {
+                    (top.x, bottom.x)
+                } else {
+                    (x_at(y0), x_at(y1))
+                };
+                let e = &mut extent[(r - first) as usize];
+                *e = (e.0.min(xa.min(xb)), e.1.max(xa.max(xb)));
+            }
+        }
+        for (i, &(lo, hi)) in extent.iter().enumerate() {
+            if lo > hi {
+                continue;
+            }
+            let x0 = floor_i64(lo + 0.5).max(0);
+            let x1 = ceil_i64(hi - 0.5).min(w - 1);
+            if x0 <= x1 {
+                self.rows[first as usize + i].push((x0 as usize, x1 as usize));
             }
         }
     }
 
     /// The rows' intervals merged, in row and column order.
-    fn spans(mut self) -> Vec<ThinSpan> {
+    fn spans(&mut self) -> Vec<ThinSpan> {
         let mut out = Vec::new();
         for (y, row) in self.rows.iter_mut().enumerate() {
             row.sort_unstable();
@@ -194,6 +256,39 @@ impl RowSpans {
     }
 }
 
+/// `x.ceil() as i64` without a library call (see [`floor_i64`]).
+fn ceil_i64(x: f64) -> i64 {
+    -floor_i64(-x)
+}
+
+/// The convex hull of `points` (sorted in place) into `hull`; returns its
+/// vertex count (Andrew's monotone chain).
+fn convex_hull(points: &mut [Point2<f64>], hull: &mut [Point2<f64>]) -> usize {
+    points.sort_unstable_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    let cross = |o: Point2<f64>, a: Point2<f64>, b: Point2<f64>| {
+        (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
+    };
+    let mut n = 0;
+    for pass in 0..2 {
+        let start = n;
+        let ordered: &mut dyn Iterator<Item = &Point2<f64>> = if pass == 0 {
+            &mut points.iter()
+        } else {
+            &mut points.iter().rev()
+        };
+        for &p in ordered {
+            while n >= start + 2 && cross(hull[n - 2], hull[n - 1], p) <= 0.0 {
+                n -= 1;
+            }
+            hull[n] = p;
+            n += 1;
+        }
+        // The last point of each chain starts the other.
+        n -= 1;
+    }
+    n
+}
+
 /// Appends the inclusive interval `(x0, x1)` of row `y` as spans of at
 /// most `u16::MAX` pixels.
 fn push_span(out: &mut Vec<ThinSpan>, y: usize, (x0, x1): (usize, usize)) {
@@ -207,31 +302,6 @@ fn push_span(out: &mut Vec<ThinSpan>, y: usize, (x0, x1): (usize, usize)) {
         });
         x += len;
     }
-}
-
-/// The columns of the pixels whose squares (`y +- 0.5`) the convex polygon
-/// `q` touches on row `y`: the least and greatest x of the polygon within
-/// that strip, rounded out. `None` if it does not reach the row.
-fn row_extent(q: &[Point2<f64>; 4], y: f64) -> Option<(i64, i64)> {
-    let (top, bottom) = (y - 0.5, y + 0.5);
-    let mut lo = f64::MAX;
-    let mut hi = f64::MIN;
-    for k in 0..4 {
-        let (a, b) = (q[k], q[(k + 1) % 4]);
-        if (top..=bottom).contains(&a.y) {
-            lo = lo.min(a.x);
-            hi = hi.max(a.x);
-        }
-        // Where the edge crosses the strip's top and bottom lines.
-        for line in [top, bottom] {
-            if (a.y - line) * (b.y - line) <= 0.0 && a.y != b.y {
-                let x = a.x + (line - a.y) / (b.y - a.y) * (b.x - a.x);
-                lo = lo.min(x);
-                hi = hi.max(x);
-            }
-        }
-    }
-    (lo <= hi).then(|| ((lo + 0.5).floor() as i64, (hi - 0.5).ceil() as i64))
 }
 
 #[cfg(test)]

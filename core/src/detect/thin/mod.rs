@@ -6,18 +6,19 @@
 //! connected components and the quad stage's ring, hull and saturation
 //! tests, which need no pixel beyond the foreground runs. Every component
 //! that passes them is a [`ThinCandidate`] (its runs, and whether a lamp's
-//! saturation lies near it); the pixels the later stages read, the edge
-//! scanlines across its sides and the decode's cells, all lie within its
-//! box grown by [`ThinConfig::margin_px`], and those boxes, merged where
-//! they overlap, travel as [`ThinWindow`]s of both frames, losslessly.
-//! Empty ceiling, most of a frame, is not sent.
+//! saturation lies near it). The pixels the later stages read — the edge
+//! scanlines across its sides, past its corners where a side is searched
+//! again along the line through its points, the decode's cells and the
+//! band outside the frame — lie within [`ThinConfig`]'s reach of its quad;
+//! those pixels of both frames travel losslessly as [`ThinSpan`]s, stretches
+//! of rows. Empty ceiling, most of a frame, is not sent.
 //!
-//! The server ([`Detector::detect_thin`]) places the windows in frames
-//! that are dark elsewhere and runs each candidate through the quad, edge
-//! and decode stages: the same code on the same pixels and runs as from
-//! the whole pair. The map-guided search then fits only the predicted
-//! markers whose region lies inside a window ([`ThinPair::covers`]): a
-//! marker too faint to leave a candidate of its own has no pixels here.
+//! The server ([`Detector::detect_thin`]) places the spans in frames that
+//! are dark elsewhere ([`ThinFrames`]) and runs each candidate through the
+//! quad, edge and decode stages: the same code on the same pixels and runs
+//! as from the whole pair. The map-guided search then fits only the
+//! predicted markers whose region was sent ([`ThinPair::covers`]): a marker
+//! too faint to leave a candidate of its own has no pixels here.
 //!
 //! [`Detector::thin_pair`]: super::Detector::thin_pair
 //! [`Detector::detect_thin`]: super::Detector::detect_thin
@@ -28,6 +29,7 @@ mod encode;
 mod tests;
 
 pub use decode::ThinFrames;
+pub(super) use encode::RowSpans;
 
 use super::threshold::Run;
 
