@@ -4,7 +4,9 @@
 //! itself and criterion, see docs/PERFORMANCE.md).
 
 use retroloc_tools::demo::LocalServer;
-use retroloc_tools::loadgen::{self, FeedPair, LoadConfig, Mode, ServerSummary, Summary, Target};
+use retroloc_tools::loadgen::{
+    self, FeedPair, LoadConfig, Mode, PairEncoding, ServerSummary, Summary, Target,
+};
 
 #[track_caller]
 fn check_consistent(s: &Summary) {
@@ -76,6 +78,26 @@ async fn pairs_are_detected_by_the_server() {
     let per_core = s.pairs_per_s_per_core.unwrap();
     assert!((per_core - s.fixes_per_s / s.cores as f64).abs() < 1e-9);
     check_consistent(&s);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn thin_and_png_pairs_are_detected_by_the_server() {
+    for (encoding, most_bytes) in [(PairEncoding::Thin, 200_000), (PairEncoding::Png, 500_000)] {
+        let mut config = LoadConfig::new(1, 4.0, 1.5);
+        config.warmup_s = 0.5;
+        config.mode = Mode::Pairs;
+        config.pair_encoding = encoding;
+        let s = loadgen::run(&config).await.unwrap();
+        assert_eq!(s.errors, 0, "{encoding:?}: {:?}", s.error_samples);
+        assert!(s.fixes >= 1, "{encoding:?}: {s:?}");
+        let (e, bytes) = s.pair.unwrap();
+        assert_eq!(e, encoding);
+        assert!(
+            bytes > 10_000 && bytes < most_bytes,
+            "{encoding:?}: {bytes} bytes"
+        );
+        check_consistent(&s);
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -13,3 +13,4 @@ mod session;
 mod sheet;
 mod sim;
 mod support;
+mod thin;

@@ -1,0 +1,51 @@
+//! `retroloc thin`, `detect --thin` and `locate --thin` on a short paper
+//! run: the thin pairs read as the whole ones, in a third of the PNG
+//! bytes or less.
+
+use crate::support::{retroloc_fails, retroloc_ok};
+
+#[test]
+fn thin_pairs_read_as_the_whole_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    retroloc_ok(
+        dir.path(),
+        &["sim", "paper", "run", "--frames", "3", "--seed", "1"],
+    );
+    let files = ["--map", "run/map.json", "--camera", "run/camera.json"];
+    let mut args = vec!["thin", "run", "--json"];
+    args.extend(files);
+    let report: serde_json::Value = serde_json::from_str(&retroloc_ok(dir.path(), &args)).unwrap();
+    assert_eq!(report["pairs"], 3, "{report}");
+    assert_eq!(report["pairs_alike"], 3, "{report}");
+    assert_eq!(report["corner_diff_max_px"], 0.0, "{report}");
+    assert!(
+        report["differences"].as_array().unwrap().is_empty(),
+        "{report}"
+    );
+    let whole = report["detections_whole"].as_u64().unwrap();
+    assert!(whole >= 30, "{report}");
+    assert_eq!(report["detections_thin"].as_u64(), Some(whole), "{report}");
+    let (thin, png) = (
+        report["thin_bytes"]["mean"].as_f64().unwrap(),
+        report["png_bytes"]["mean"].as_f64().unwrap(),
+    );
+    assert!(thin > 1000.0 && thin < png / 2.0, "{report}");
+
+    // locate --thin gives the same fixes, line for line.
+    let mut locate = vec!["locate", "run"];
+    locate.extend(files);
+    let plain = retroloc_ok(dir.path(), &locate);
+    locate.push("--thin");
+    assert_eq!(retroloc_ok(dir.path(), &locate), plain);
+    let mut detect = vec!["detect", "run"];
+    detect.extend(files);
+    let plain = retroloc_ok(dir.path(), &detect);
+    detect.push("--thin");
+    assert_eq!(retroloc_ok(dir.path(), &detect), plain);
+}
+
+#[test]
+fn detect_thin_needs_a_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    retroloc_fails(dir.path(), &["detect", ".", "--thin"], &["--camera"]);
+}
