@@ -57,8 +57,6 @@ pub struct Located {
 pub struct Locator {
     detector_config: DetectorConfig,
     detector: Option<Detector>,
-    /// The frames a thin pair's windows are placed in.
-    thin_frames: ThinFrames,
     solver: Solver,
     tracker: Option<Tracker>,
     guided: bool,
@@ -71,7 +69,6 @@ impl Locator {
         Locator {
             detector_config: config.detector.clone(),
             detector: None,
-            thin_frames: ThinFrames::default(),
             solver: Solver::new(config.solver.clone()),
             tracker: config.tracker.clone().map(Tracker::new),
             guided: !config.no_guided,
@@ -152,15 +149,18 @@ impl Locator {
     }
 
     /// Locates one thin frame pair ([`ThinPair`]: a wearable's candidates
-    /// and the pixels around them) taken at `t_s` seconds. Fails, naming
-    /// the fault, on a pair that does not fit the camera or whose windows
-    /// or runs are malformed.
+    /// and the pixels around them) taken at `t_s` seconds, its pixels placed
+    /// in `frames` (the caller's, so that many users can share a few: a
+    /// server keeps one a worker thread). Fails, naming the fault, on a
+    /// pair that does not fit the camera or whose spans or runs are
+    /// malformed.
     pub fn locate_thin(
         &mut self,
         map: &BuildingMap,
         camera: &CameraModel,
         t_s: f64,
         thin: &ThinPair,
+        frames: &mut ThinFrames,
     ) -> Result<Located> {
         let (prior, warm) = self.track_prior(t_s);
         let options = LocateOptions {
@@ -168,12 +168,11 @@ impl Locator {
             warm: warm.as_ref(),
             guided: self.guided,
         };
-        self.thin_frames.place(thin)?;
+        frames.place(thin)?;
         let config = &self.detector_config;
         let detector = self
             .detector
             .get_or_insert_with(|| new_detector(config, map, camera));
-        let frames = &self.thin_frames;
         let out = locate_thin(
             detector,
             &mut self.solver,

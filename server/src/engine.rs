@@ -2,10 +2,11 @@
 //! detector) to a fix with the building's map and the camera, optionally
 //! through a user's tracker. Runs in the pool, never on the async threads.
 
+use std::cell::RefCell;
 use std::sync::Arc;
 
 use nalgebra::Point2;
-use retroloc_core::detect::GrayFrame;
+use retroloc_core::detect::{GrayFrame, ThinFrames};
 use retroloc_core::locator::{Located, Locator, LocatorConfig};
 use retroloc_core::pose::SolverConfig;
 use retroloc_core::track::TrackerConfig;
@@ -45,6 +46,13 @@ pub struct Observation {
     pub capture_ms: u64,
     /// The data.
     pub data: ObservationData,
+}
+
+thread_local! {
+    /// The frames thin pairs are placed in, one pair of frames a thread of
+    /// the pool rather than one a session: 600 kB each at VGA, a thousand
+    /// sessions would keep 600 MB.
+    static THIN_FRAMES: RefCell<ThinFrames> = RefCell::new(ThinFrames::default());
 }
 
 /// An observation the engine refuses: the client's fault.
@@ -164,9 +172,10 @@ impl Engine {
                         let off = GrayFrame::packed(&pair.off, w, h)?;
                         Ok(self.locator.locate_pair(map, camera, t_s, &on, &off)?)
                     }
-                    DecodedPair::Thin(thin) => {
-                        Ok(self.locator.locate_thin(map, camera, t_s, &thin)?)
-                    }
+                    DecodedPair::Thin(thin) => THIN_FRAMES.with(|frames| {
+                        let frames = &mut frames.borrow_mut();
+                        Ok(self.locator.locate_thin(map, camera, t_s, &thin, frames)?)
+                    }),
                 }
             }
         }

@@ -53,7 +53,7 @@ pub use frame::GrayFrame;
 pub use guided::{GuidedFailure, Prediction};
 pub use lens::Lens;
 pub use output::{DetectOutput, RejectReason, Rejection, StageTimes};
-pub use thin::{ThinCandidate, ThinConfig, ThinFrames, ThinPair, ThinSpan};
+pub use thin::{MAX_THIN_CANDIDATES, ThinCandidate, ThinConfig, ThinFrames, ThinPair, ThinSpan};
 pub use threshold::Run;
 
 use crate::camera::CameraModel;

@@ -28,7 +28,7 @@
 //! values that Zstandard's entropy coder packs; what remains is the sensor
 //! noise, which no lossless code removes.
 
-use retroloc_core::detect::{Run, ThinCandidate, ThinPair, ThinSpan};
+use retroloc_core::detect::{MAX_THIN_CANDIDATES, Run, ThinCandidate, ThinPair, ThinSpan};
 
 /// Bytes of the thin section's own header.
 pub const THIN_HEADER_BYTES: usize = 12;
@@ -80,6 +80,9 @@ pub enum ThinError {
     /// Bytes after the LED-off pixels.
     #[error("{0} bytes after the LED-off pixels")]
     Trailing(usize),
+    /// More candidates than a thin pair may hold.
+    #[error("{0} candidates, more than the {MAX_THIN_CANDIDATES} a thin pair may hold")]
+    Candidates(usize),
     /// The encoder's compression failed.
     #[error("compressing the body failed: {0}")]
     Compress(String),
@@ -171,6 +174,9 @@ pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, Th
     }
     let mut r = Reader { b: &body };
     let count = r.u32("the candidate count")?;
+    if count > MAX_THIN_CANDIDATES {
+        return Err(ThinError::Candidates(count));
+    }
     let mut candidates = Vec::with_capacity(count.min(r.b.len() / 5));
     for _ in 0..count {
         let near_saturation = r.u8("a candidate's flags")? & 1 == 1;
@@ -403,7 +409,8 @@ mod tests {
 
     #[test]
     fn a_body_that_lies_about_its_counts_is_truncated_not_allocated() {
-        // A body claiming four billion candidates in a few bytes.
+        // A body claiming four billion candidates in a few bytes, then one
+        // claiming four billion runs.
         let body = [0xff, 0xff, 0xff, 0xff, 0, 1, 0];
         let packed = zstd::bulk::compress(&body, 1).unwrap();
         let mut b = vec![0, 0, 0, 0, 0, 0, 0, 0];
@@ -411,7 +418,16 @@ mod tests {
         b.extend_from_slice(&packed);
         assert_eq!(
             decode_thin(64, 48, &b).unwrap_err(),
-            ThinError::Truncated("a run count")
+            ThinError::Candidates(u32::MAX as usize)
+        );
+        let body = [2, 0, 0, 0, 0, 0xff, 0xff, 0xff, 0xff];
+        let packed = zstd::bulk::compress(&body, 1).unwrap();
+        let mut b = vec![0, 0, 0, 0, 0, 0, 0, 0];
+        b.extend_from_slice(&(body.len() as u32).to_le_bytes());
+        b.extend_from_slice(&packed);
+        assert_eq!(
+            decode_thin(64, 48, &b).unwrap_err(),
+            ThinError::Truncated("a run")
         );
     }
 }

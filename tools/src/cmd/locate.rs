@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, anyhow, bail};
 use nalgebra::Isometry3;
 use retroloc_core::BuildingMap;
-use retroloc_core::detect::GrayFrame;
+use retroloc_core::detect::{GrayFrame, ThinFrames};
 use retroloc_core::locator::{Locator, LocatorConfig};
 use retroloc_core::map::wxyz_from_rotation;
 use retroloc_core::pose::{DroppedMarker, Fix, NoFix, SolverConfig};
@@ -361,6 +361,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         ..LocatorConfig::default()
     });
     let mut wire = args.thin.then(|| ThinWire::new(&camera));
+    let mut thin_frames = ThinFrames::default();
     // With --smooth the lines wait for the whole folder.
     let mut recorded: Vec<Recorded> = Vec::new();
     let mut score = LocateScore::default();
@@ -381,7 +382,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             None => locator.locate_pair(&map, &camera, t_s, &on, &off),
             Some(wire) => {
                 let sent = wire.send(&on, &off)?;
-                locator.locate_thin(&map, &camera, t_s, &sent.pair)
+                locator.locate_thin(&map, &camera, t_s, &sent.pair, &mut thin_frames)
             }
         }
         .with_context(|| format!("{}", p.on.display()))?;

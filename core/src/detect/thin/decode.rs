@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use super::{ThinPair, ThinSpan};
+use super::{MAX_THIN_CANDIDATES, ThinPair, ThinSpan};
 use crate::detect::candidate::ThinFlags;
 use crate::detect::components::Component;
 use crate::detect::linear::LinearDiff;
@@ -110,6 +110,12 @@ impl Detector {
             return Err(Error::InvalidFrame(format!(
                 "the thin pair is {w}x{h} but its pixels were placed in {}x{} frames",
                 frames.width, frames.height
+            )));
+        }
+        if thin.candidates.len() > MAX_THIN_CANDIDATES {
+            return Err(Error::InvalidFrame(format!(
+                "{} candidates, more than the {MAX_THIN_CANDIDATES} a thin pair may hold",
+                thin.candidates.len()
             )));
         }
         let (on, off) = (frames.on()?, frames.off()?);

@@ -4,7 +4,7 @@
 
 use nalgebra::Point2;
 
-use super::{ThinCandidate, ThinConfig, ThinPair, ThinSpan};
+use super::{MAX_THIN_CANDIDATES, ThinCandidate, ThinConfig, ThinPair, ThinSpan};
 use crate::detect::linear::floor_i64;
 use crate::detect::quad;
 use crate::detect::{Detector, GrayFrame, Segmentation};
@@ -35,6 +35,9 @@ impl Detector {
         let mut rows = std::mem::take(&mut self.thin_rows);
         rows.reset(w, h);
         for comp in &components {
+            if candidates.len() == MAX_THIN_CANDIDATES {
+                break;
+            }
             let Ok((q, _)) = self.quad_of(comp, on, true) else {
                 continue;
             };

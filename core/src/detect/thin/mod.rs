@@ -33,6 +33,11 @@ pub(super) use encode::RowSpans;
 
 use super::threshold::Run;
 
+/// Most candidates a thin pair may hold: more than any frame of the
+/// built-in scenes segments into (a few dozen), few enough that a hostile
+/// pair cannot hold a server's worker for long.
+pub const MAX_THIN_CANDIDATES: usize = 1024;
+
 /// The wearable's settings of the thin encoding.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ThinConfig {

@@ -157,6 +157,9 @@ fn hostile_thin_pairs_are_refused_naming_the_fault() {
     let mut short = good.clone();
     short.on.pop();
     assert!(refused(&short).contains("LED-on"));
+    let mut many = good.clone();
+    many.candidates = vec![good.candidates[0].clone(); MAX_THIN_CANDIDATES + 1];
+    assert!(refused(&many).contains("1025 candidates, more than the 1024"));
     let mut empty = good;
     empty.candidates[0].runs.clear();
     assert!(refused(&empty).contains("candidate 0: no runs"));
