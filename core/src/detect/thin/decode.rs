@@ -1,4 +1,4 @@
-//! The server's half: [`ThinFrames`], a thin pair's windows placed in
+//! The server's half: [`ThinFrames`], a thin pair's spans placed in
 //! frames that are dark elsewhere, and [`Detector::detect_thin`], its
 //! candidates through the quad, edge and decode stages.
 

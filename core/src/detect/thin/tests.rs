@@ -1,5 +1,5 @@
 //! The thin pair against the whole pair on the detector tests' renders:
-//! the same detections, bit for bit, and no read outside the windows.
+//! the same detections, bit for bit, and no read outside the spans.
 
 use nalgebra::{Point2, Vector2};
 
@@ -19,7 +19,7 @@ fn detector(config: &DetectorConfig, map: Option<&BuildingMap>) -> Detector {
 }
 
 /// The whole pair's output, the thin pair, and the thin pair's output (its
-/// frames poisoned outside the windows when `poison`).
+/// frames poisoned outside the spans when `poison`).
 fn both_ways(
     shot: &Shot,
     config: &DetectorConfig,
@@ -107,7 +107,7 @@ fn the_thin_pair_finds_what_the_whole_pair_finds_at_both_resolutions() {
 }
 
 #[test]
-fn nothing_outside_the_windows_is_read() {
+fn nothing_outside_the_spans_is_read() {
     for (name, shot, map) in shots() {
         let (full, _, from_thin) = both_ways(&shot, &debug_config(), map.as_ref(), true);
         assert_eq!(full.detections, from_thin.detections, "{name}");
