@@ -181,17 +181,17 @@ pub fn locate_pair(
 /// its region adds (`guided::fit_region`), and a pixel more.
 pub const THIN_GUIDED_MARGIN_PX: i64 = 6;
 
-/// [`locate_pair`] of a thin pair whose pixels `frames` holds
-/// ([`ThinFrames::place`]): its candidates detected, and the guided search
-/// over the predicted markers whose region it sent (a marker
-/// too faint for a candidate of its own has no pixels in it).
+/// [`locate_pair`] of a thin pair, its pixels placed in `frames`
+/// ([`Detector::detect_thin`]): its candidates detected, and the guided
+/// search over the predicted markers whose region it sent (a marker too
+/// faint for a candidate of its own has no pixels in it).
 pub fn locate_thin(
     detector: &mut Detector,
     solver: &mut Solver,
     map: &BuildingMap,
     camera: &CameraModel,
     thin: &ThinPair,
-    frames: &ThinFrames,
+    frames: &mut ThinFrames,
     options: &LocateOptions<'_>,
 ) -> Result<PairOutcome> {
     let detections = detector.detect_thin(thin, frames)?.detections.clone();

@@ -134,18 +134,9 @@ impl Locator {
         on: &GrayFrame<'_>,
         off: &GrayFrame<'_>,
     ) -> Result<Located> {
-        let (prior, warm) = self.track_prior(t_s);
-        let options = LocateOptions {
-            prior: prior.as_ref(),
-            warm: warm.as_ref(),
-            guided: self.guided,
-        };
-        let config = &self.detector_config;
-        let detector = self
-            .detector
-            .get_or_insert_with(|| new_detector(config, map, camera));
-        let out = locate_pair(detector, &mut self.solver, map, camera, on, off, &options)?;
-        Ok(self.located(t_s, out))
+        self.locate_with(map, camera, t_s, |detector, solver, options| {
+            locate_pair(detector, solver, map, camera, on, off, options)
+        })
     }
 
     /// Locates one thin frame pair ([`ThinPair`]: a wearable's candidates
@@ -162,26 +153,31 @@ impl Locator {
         thin: &ThinPair,
         frames: &mut ThinFrames,
     ) -> Result<Located> {
+        self.locate_with(map, camera, t_s, |detector, solver, options| {
+            locate_thin(detector, solver, map, camera, thin, frames, options)
+        })
+    }
+
+    /// One pair at `t_s` through `locate`, with the track's prior and warm
+    /// start and the detector for `map` and `camera`, then tracked.
+    fn locate_with(
+        &mut self,
+        map: &BuildingMap,
+        camera: &CameraModel,
+        t_s: f64,
+        locate: impl FnOnce(&mut Detector, &mut Solver, &LocateOptions<'_>) -> Result<PairOutcome>,
+    ) -> Result<Located> {
         let (prior, warm) = self.track_prior(t_s);
         let options = LocateOptions {
             prior: prior.as_ref(),
             warm: warm.as_ref(),
             guided: self.guided,
         };
-        frames.place(thin)?;
         let config = &self.detector_config;
         let detector = self
             .detector
             .get_or_insert_with(|| new_detector(config, map, camera));
-        let out = locate_thin(
-            detector,
-            &mut self.solver,
-            map,
-            camera,
-            thin,
-            frames,
-            &options,
-        )?;
+        let out = locate(detector, &mut self.solver, &options)?;
         Ok(self.located(t_s, out))
     }
 

@@ -1,7 +1,7 @@
 //! Fuzzes the thin frame pair as a server takes it from a wearable: the
 //! thin section's decoding (`decode_thin`: its header, the Zstandard body,
 //! the counts), and the detector's checks and reads of what decodes
-//! (`ThinFrames::place`, `Detector::detect_thin`: spans and runs in and out
+//! (`Detector::detect_thin`, which places its spans: spans and runs in and out
 //! of order and of the frame). The first byte chooses: even, the bytes are
 //! a thin section; odd, they are read directly as candidates, runs and
 //! spans (which a fuzzer reaches more easily than through Zstandard).
@@ -84,12 +84,9 @@ fuzz_target!(|data: &[u8]| {
         direct(w, h, body)
     };
     let mut frames = ThinFrames::default();
-    if frames.place(&thin).is_err() {
-        return;
-    }
     let mut d = Detector::new(DetectorConfig {
         debug: true,
         ..DetectorConfig::default()
     });
-    let _ = d.detect_thin(&thin, &frames);
+    let _ = d.detect_thin(&thin, &mut frames);
 });

@@ -83,9 +83,8 @@ fn bench(c: &mut Criterion) {
         else {
             return None;
         };
-        frames.place(&t).ok()?;
         detector
-            .detect_thin(&t, &frames)
+            .detect_thin(&t, &mut frames)
             .ok()
             .map(|o| o.detections.len())
     };

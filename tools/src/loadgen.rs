@@ -30,7 +30,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
-use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame, ThinConfig};
+use retroloc_core::detect::GrayFrame;
 use retroloc_core::pose::testing::{Rng, observe};
 use retroloc_proto::frame::encode_png;
 use retroloc_proto::wire::{
@@ -44,6 +44,7 @@ use serde::Serialize;
 use tokio::sync::watch;
 
 use crate::demo::LocalServer;
+use crate::thin_wire::ThinWire;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 
@@ -779,14 +780,9 @@ pub fn pair_message(
             let (w, h) = (p.width as usize, p.height as usize);
             let on = GrayFrame::packed(&p.on, w, h).map_err(|e| fail(&e))?;
             let off = GrayFrame::packed(&p.off, w, h).map_err(|e| fail(&e))?;
-            let mut detector = Detector::new(DetectorConfig::default());
-            detector.set_camera(Some(&scene.camera));
-            let thin = detector
-                .thin_pair(&on, &off, &ThinConfig::default())
-                .map_err(|e| fail(&e))?;
-            return Ok(PairMessage::thin(0, 0, &thin)
-                .map_err(|e| fail(&e))?
-                .to_bytes());
+            return ThinWire::new(&scene.camera)
+                .message(&on, &off)
+                .map_err(|e| fail(&e));
         }
     };
     Ok(PairMessage {

@@ -51,16 +51,27 @@ impl ThinWire {
         }
     }
 
-    /// `on` and `off` encoded, written, parsed and decoded.
-    pub fn send(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> Result<ThinSent, ToolError> {
+    /// The frame-pair message of `on` and `off`, thin, as the wearable
+    /// sends it (`seq` and `capture_ms` 0).
+    pub fn message(
+        &mut self,
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+    ) -> Result<Vec<u8>, ToolError> {
         let fail = |e: &dyn std::fmt::Display| ToolError::Thin(e.to_string());
         let thin = self
             .encoder
             .thin_pair(on, off, &self.config)
             .map_err(|e| fail(&e))?;
-        let bytes = PairMessage::thin(0, 0, &thin)
+        Ok(PairMessage::thin(0, 0, &thin)
             .map_err(|e| fail(&e))?
-            .to_bytes();
+            .to_bytes())
+    }
+
+    /// `on` and `off` encoded, written, parsed and decoded.
+    pub fn send(&mut self, on: &GrayFrame<'_>, off: &GrayFrame<'_>) -> Result<ThinSent, ToolError> {
+        let fail = |e: &dyn std::fmt::Display| ToolError::Thin(e.to_string());
+        let bytes = self.message(on, off)?;
         let decoded = PairMessage::parse(&bytes)
             .and_then(PairMessage::decode)
             .map_err(|e| fail(&e))?;

@@ -137,8 +137,7 @@ pub fn max_body_bytes(width: u32, height: u32) -> usize {
 /// Decodes the thin section of a `width` x `height` pair. The body is
 /// decompressed into at most [`max_body_bytes`]; the candidates' runs and
 /// the spans are checked against the frame by the detector
-/// ([`retroloc_core::detect::ThinFrames::place`],
-/// [`retroloc_core::detect::Detector::detect_thin`]).
+/// ([`retroloc_core::detect::Detector::detect_thin`]).
 pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, ThinError> {
     let (Ok(w), Ok(h)) = (u16::try_from(width), u16::try_from(height)) else {
         return Err(ThinError::Size { width, height });

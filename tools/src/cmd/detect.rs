@@ -172,7 +172,6 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             (_, _, _, None) => detector.detect(&on, &off)?.detections.clone(),
             (map, camera, guided, Some(wire)) => {
                 let sent = wire.send(&on, &off)?;
-                thin_frames.place(&sent.pair)?;
                 match (map, camera, guided) {
                     (Some(map), Some(camera), true) => {
                         locate_thin(
@@ -181,13 +180,13 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
                             map,
                             camera,
                             &sent.pair,
-                            &thin_frames,
+                            &mut thin_frames,
                             &LocateOptions::ALONE,
                         )?
                         .detections
                     }
                     _ => detector
-                        .detect_thin(&sent.pair, &thin_frames)?
+                        .detect_thin(&sent.pair, &mut thin_frames)?
                         .detections
                         .clone(),
                 }

@@ -132,14 +132,13 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         .detections;
         let sent = wire.send(&on, &off).with_context(context)?;
         thin_bytes.push(sent.bytes);
-        frames.place(&sent.pair).with_context(context)?;
         let thin = locate_thin(
             &mut thin_detector,
             &mut solvers[1],
             &map,
             &camera,
             &sent.pair,
-            &frames,
+            &mut frames,
             &LocateOptions::ALONE,
         )
         .with_context(context)?

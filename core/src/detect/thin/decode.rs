@@ -21,7 +21,7 @@ pub struct ThinFrames {
     off: Vec<u8>,
     width: usize,
     height: usize,
-    /// The spans written by the last [`ThinFrames::place`].
+    /// The spans written by the last pair placed.
     written: Vec<ThinSpan>,
 }
 
@@ -29,7 +29,7 @@ impl ThinFrames {
     /// Places the pixels of `thin`, clearing those of the last pair. Fails,
     /// naming the span, if the spans are not in row and column order apart
     /// from each other inside the frame, or the pixels are not theirs.
-    pub fn place(&mut self, thin: &ThinPair) -> Result<()> {
+    pub(in crate::detect) fn place(&mut self, thin: &ThinPair) -> Result<()> {
         let (w, h) = (usize::from(thin.width), usize::from(thin.height));
         if w == 0 || h == 0 {
             return Err(Error::InvalidFrame(format!("empty frame {w}x{h}")));
@@ -97,27 +97,36 @@ impl ThinFrames {
 }
 
 impl Detector {
-    /// Detects the markers of a thin pair whose pixels `frames` holds
-    /// ([`ThinFrames::place`]): its candidates through the quad, edge and
-    /// decode stages, as [`Detector::detect`] takes the components of the
-    /// whole pair. Fails, naming the fault, if the pair is not of the
-    /// camera's size or `frames`'s, or a candidate's runs are not in order
-    /// inside the segmentation's image.
-    pub fn detect_thin(&mut self, thin: &ThinPair, frames: &ThinFrames) -> Result<&DetectOutput> {
-        let (w, h) = (usize::from(thin.width), usize::from(thin.height));
-        self.check_camera_size(w, h)?;
-        if (frames.width, frames.height) != (w, h) {
-            return Err(Error::InvalidFrame(format!(
-                "the thin pair is {w}x{h} but its pixels were placed in {}x{} frames",
-                frames.width, frames.height
-            )));
-        }
+    /// Detects the markers of a thin pair: its pixels placed in `frames`
+    /// (which then hold them for the map-guided search), its candidates
+    /// through the quad, edge and decode stages, as [`Detector::detect`]
+    /// takes the components of the whole pair. Fails, naming the fault, if
+    /// the pair is not of the camera's size, holds too many candidates, its
+    /// spans are malformed, or a candidate's runs are not in order inside
+    /// the segmentation's image.
+    pub fn detect_thin(
+        &mut self,
+        thin: &ThinPair,
+        frames: &mut ThinFrames,
+    ) -> Result<&DetectOutput> {
+        self.check_camera_size(usize::from(thin.width), usize::from(thin.height))?;
         if thin.candidates.len() > MAX_THIN_CANDIDATES {
             return Err(Error::InvalidFrame(format!(
                 "{} candidates, more than the {MAX_THIN_CANDIDATES} a thin pair may hold",
                 thin.candidates.len()
             )));
         }
+        frames.place(thin)?;
+        self.detect_placed(thin, frames)
+    }
+
+    /// [`Self::detect_thin`] once `frames` holds the pair's pixels.
+    pub(super) fn detect_placed(
+        &mut self,
+        thin: &ThinPair,
+        frames: &ThinFrames,
+    ) -> Result<&DetectOutput> {
+        let (w, h) = (usize::from(thin.width), usize::from(thin.height));
         let (on, off) = (frames.on()?, frames.off()?);
         let mut times = StageTimes::default();
         self.output.detections.clear();

@@ -33,14 +33,14 @@ fn both_ways(
         .thin_pair(&on, &off, &ThinConfig::default())
         .unwrap();
     let mut frames = ThinFrames::default();
-    frames.place(&thin).unwrap();
-    if poison {
+    let mut d = detector(config, map);
+    let from_thin = if poison {
+        frames.place(&thin).unwrap();
         frames.poison_outside(7);
-    }
-    let from_thin = detector(config, map)
-        .detect_thin(&thin, &frames)
-        .unwrap()
-        .clone();
+        d.detect_placed(&thin, &frames).unwrap().clone()
+    } else {
+        d.detect_thin(&thin, &mut frames).unwrap().clone()
+    };
     (full, thin, from_thin)
 }
 
@@ -133,13 +133,11 @@ fn hostile_thin_pairs_are_refused_naming_the_fault() {
     let (_, good, _) = both_ways(&shot, &DetectorConfig::default(), None, false);
     let refused = |thin: &ThinPair| {
         let mut frames = ThinFrames::default();
-        let placed = frames.place(thin);
-        let detected = placed.and_then(|()| {
-            Detector::new(DetectorConfig::default())
-                .detect_thin(thin, &frames)
-                .map(|_| ())
-        });
-        detected.unwrap_err().to_string()
+        Detector::new(DetectorConfig::default())
+            .detect_thin(thin, &mut frames)
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
     };
     let mut out_of_order = good.clone();
     out_of_order.candidates[0].runs.reverse();
