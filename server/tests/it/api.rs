@@ -307,7 +307,16 @@ async fn auth_refusals_across_buildings_and_roles() {
         None,
     )
     .await;
-    let id = list[1]["id"].as_str().unwrap().to_string();
+    // Two tokens made in one millisecond list in either order: pick the
+    // read token by its role.
+    let reads: Vec<_> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["role"] == "read")
+        .collect();
+    assert_eq!(reads.len(), 1, "{list}");
+    let id = reads[0]["id"].as_str().unwrap().to_string();
     assert!(
         list.to_string().find(&a.read).is_none(),
         "secrets are never listed"
