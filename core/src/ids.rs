@@ -5,9 +5,22 @@
 //! another valid ID. A deployment protects itself by using only IDs whose
 //! cell grids differ in many cells, in every rotation (a misread corner can
 //! also turn the grid).
+//!
+//! [`check_map`] and [`close_pairs`] measure a map's IDs: `retroloc ids
+//! --check` prints the closest pair of each grid size, and the server's
+//! map warnings list every pair closer than a chosen distance.
+
+use std::collections::BTreeMap;
 
 use crate::error::{Error, Result};
+use crate::map::BuildingMap;
 use crate::marker::{CellGrid, MAX_GRID, MIN_GRID, id_bits};
+
+/// The least distance a deployment's IDs should keep (`retroloc ids
+/// --min-distance`, and the server's map warnings, default to it): fewer
+/// than three misread cells then never turn one of the map's markers into
+/// another (they read as an ID the map does not hold).
+pub const DEFAULT_MIN_DISTANCE: u32 = 3;
 
 /// Distance of two marker grids: the fewest cells that must be misread to
 /// take one for the other in any of the four rotations.
@@ -29,27 +42,113 @@ pub struct ClosestPair {
     pub distance: u32,
 }
 
+/// The grids of `ids` (grid `n`) in their four rotations, so that a pair's
+/// [`grid_distance`] is four XORs.
+fn rotations(n: u32, ids: &[u64]) -> Result<Vec<(CellGrid, [CellGrid; 4])>> {
+    ids.iter()
+        .map(|&id| {
+            let g = CellGrid::encode(n, id)?;
+            Ok((g, [0, 1, 2, 3].map(|k| g.rotated_cw(k))))
+        })
+        .collect()
+}
+
+/// Every pair `i < j` of `ids` (grid `n`) with its distance, in order.
+fn pairs(n: u32, ids: &[u64], mut each: impl FnMut(ClosestPair)) -> Result<()> {
+    let grids = rotations(n, ids)?;
+    for i in 0..grids.len() {
+        for j in i + 1..grids.len() {
+            let a = &grids[i].0;
+            let distance = grids[j].1.iter().map(|b| a.hamming(b)).min().unwrap_or(0);
+            each(ClosestPair {
+                a: ids[i],
+                b: ids[j],
+                distance,
+            });
+        }
+    }
+    Ok(())
+}
+
 /// The pair of `ids` (grid `n`) at the smallest distance, by brute force;
 /// `None` with fewer than two IDs.
 pub fn closest_pair(n: u32, ids: &[u64]) -> Result<Option<ClosestPair>> {
-    let grids = ids
-        .iter()
-        .map(|&id| CellGrid::encode(n, id))
-        .collect::<Result<Vec<_>>>()?;
     let mut best: Option<ClosestPair> = None;
-    for i in 0..grids.len() {
-        for j in i + 1..grids.len() {
-            let distance = grid_distance(&grids[i], &grids[j]);
-            if best.is_none_or(|b| distance < b.distance) {
-                best = Some(ClosestPair {
-                    a: ids[i],
-                    b: ids[j],
-                    distance,
-                });
+    pairs(n, ids, |p| {
+        if best.is_none_or(|b| p.distance < b.distance) {
+            best = Some(p);
+        }
+    })?;
+    Ok(best)
+}
+
+/// The pairs of a set of IDs closer than a distance ([`close_pairs`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ClosePairs {
+    /// The closest pairs, closest first (then in the order of the IDs), at
+    /// most as many as asked for.
+    pub pairs: Vec<ClosestPair>,
+    /// How many pairs are closer than the distance (more than listed when
+    /// the list was cut).
+    pub total: usize,
+}
+
+/// The pairs of `ids` (grid `n`) closer than `min_distance`, closest first
+/// (then in the order of `ids`), by brute force: at most `max_listed` of
+/// them are kept (so a large map asked for a large distance lists its
+/// worst pairs, not millions), and all are counted.
+pub fn close_pairs(
+    n: u32,
+    ids: &[u64],
+    min_distance: u32,
+    max_listed: usize,
+) -> Result<ClosePairs> {
+    let mut pairs = Vec::new();
+    let mut total = 0;
+    let keep = |pairs: &mut Vec<ClosestPair>| {
+        // Stable: ties keep the order they were found in.
+        pairs.sort_by_key(|p| p.distance);
+        pairs.truncate(max_listed);
+    };
+    self::pairs(n, ids, |p| {
+        if p.distance < min_distance {
+            total += 1;
+            pairs.push(p);
+            if pairs.len() >= max_listed.saturating_mul(2).max(1024) {
+                keep(&mut pairs);
             }
         }
+    })?;
+    keep(&mut pairs);
+    Ok(ClosePairs { pairs, total })
+}
+
+/// The IDs of one grid size in a map and their closest pair.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GridReport {
+    /// Grid size N.
+    pub grid: u32,
+    /// The map's IDs of that grid, increasing.
+    pub ids: Vec<u64>,
+    /// The two closest IDs; `None` with fewer than two.
+    pub closest: Option<ClosestPair>,
+}
+
+/// Per grid size of the map (markers of every type with that grid can be
+/// taken for each other), its IDs and their closest pair, by grid size.
+pub fn check_map(map: &BuildingMap) -> Result<Vec<GridReport>> {
+    let mut by_grid: BTreeMap<u32, Vec<u64>> = BTreeMap::new();
+    for m in &map.markers {
+        by_grid.entry(map.shape(m).grid).or_default().push(m.id);
     }
-    Ok(best)
+    by_grid
+        .into_iter()
+        .map(|(grid, mut ids)| {
+            ids.sort_unstable();
+            let closest = closest_pair(grid, &ids)?;
+            Ok(GridReport { grid, ids, closest })
+        })
+        .collect()
 }
 
 /// Picks up to `count` IDs of grid `n` whose grids are pairwise at least
@@ -142,5 +241,40 @@ mod tests {
         assert_eq!((pair.a, pair.b, pair.distance), (0, 1, 1));
         assert_eq!(closest_pair(4, &[5]).unwrap(), None);
         assert!(closest_pair(4, &[5000]).is_err());
+    }
+
+    #[test]
+    fn close_pairs_are_every_pair_below_the_distance_closest_first() {
+        let ids = [0, 4095, 1, 3];
+        let close = close_pairs(4, &ids, 2, 100).unwrap();
+        // 0-1 and 1-3 differ in one cell; 0-3 in two.
+        assert_eq!(
+            close
+                .pairs
+                .iter()
+                .map(|p| (p.a, p.b, p.distance))
+                .collect::<Vec<_>>(),
+            [(0, 1, 1), (1, 3, 1)]
+        );
+        assert_eq!(close.total, 2);
+        let all = close_pairs(4, &ids, u32::MAX, 100).unwrap().pairs;
+        assert_eq!(all.len(), 6);
+        assert!(all.windows(2).all(|w| w[0].distance <= w[1].distance));
+        // The slow distance agrees with the precomputed rotations.
+        for p in &all {
+            let (a, b) = (
+                CellGrid::encode(4, p.a).unwrap(),
+                CellGrid::encode(4, p.b).unwrap(),
+            );
+            assert_eq!(p.distance, grid_distance(&a, &b));
+        }
+        assert!(close_pairs(4, &[5000, 1], 3, 10).is_err());
+        // A cut list keeps the closest pairs and counts them all.
+        let many: Vec<u64> = (0..200).collect();
+        let whole = close_pairs(4, &many, 13, usize::MAX).unwrap();
+        assert_eq!(whole.total, 200 * 199 / 2);
+        let cut = close_pairs(4, &many, 13, 50).unwrap();
+        assert_eq!(cut.total, whole.total);
+        assert_eq!(cut.pairs, whole.pairs[..50]);
     }
 }

@@ -1,10 +1,9 @@
 //! Choosing a deployment's marker IDs far apart, explaining a shortfall, and
 //! checking how far apart the IDs of a map are — over `retroloc_core::ids`.
 
-use std::collections::BTreeMap;
-
 use retroloc_core::BuildingMap;
-use retroloc_core::ids::{ClosestPair, choose_far_apart, closest_pair};
+use retroloc_core::ids::choose_far_apart;
+pub use retroloc_core::ids::{DEFAULT_MIN_DISTANCE, GridReport};
 use retroloc_core::marker::{MAX_GRID, id_bits};
 
 use crate::error::ToolError;
@@ -161,32 +160,12 @@ impl Choice {
     }
 }
 
-/// The IDs of one grid size in a map and their closest pair.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct GridReport {
-    /// Grid size N.
-    pub grid: u32,
-    /// The map's IDs of that grid, increasing.
-    pub ids: Vec<u64>,
-    /// The two closest IDs; `None` with fewer than two.
-    pub closest: Option<ClosestPair>,
-}
-
 /// Per grid size of the map (markers of every type with that grid can be
-/// taken for each other), its IDs and their closest pair, by grid size.
+/// taken for each other), its IDs and their closest pair, by grid size
+/// (`retroloc_core::ids::check_map`, which the server's map warnings use
+/// too).
 pub fn check_map(map: &BuildingMap) -> Result<Vec<GridReport>, ToolError> {
-    let mut by_grid: BTreeMap<u32, Vec<u64>> = BTreeMap::new();
-    for m in &map.markers {
-        by_grid.entry(map.shape(m).grid).or_default().push(m.id);
-    }
-    by_grid
-        .into_iter()
-        .map(|(grid, mut ids)| {
-            ids.sort_unstable();
-            let closest = closest_pair(grid, &ids)?;
-            Ok(GridReport { grid, ids, closest })
-        })
-        .collect()
+    Ok(retroloc_core::ids::check_map(map)?)
 }
 
 #[cfg(test)]

@@ -28,7 +28,7 @@ pub struct Args {
     count: Option<usize>,
     /// Least number of cells in which any two grids differ, in every
     /// rotation. With --check: warn below this distance.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = id_choice::DEFAULT_MIN_DISTANCE)]
     min_distance: u32,
     /// When fewer than --count IDs fit, print those found (with a warning)
     /// instead of failing.
