@@ -5,6 +5,7 @@
 //! |---|---|---|
 //! | `retroloc.v1.fix.<building>` | a JSON array of fixes (as on the feed) | a replica makes fixes |
 //! | `retroloc.v1.current.<building>` | request; answers are arrays of fixes | a replica loads a building and asks the others for its current fixes |
+//! | `retroloc.v1.seen.<building>` | request; answers are a `SeenReport` (JSON, `proto::wire::replica`) | a replica loads a building and asks the others what markers its fixes used ([`crate::seen`]) |
 //! | `retroloc.v1.ctl` | a [`Control`] (JSON, `proto::wire::replica`) | a map is pushed, a camera set, a building deleted, a token revoked |
 //!
 //! The connection is opened with `no_echo`: a replica never receives what
@@ -53,6 +54,12 @@ pub fn fix_subject(building: &str) -> String {
 /// The subject on which a building's current fixes are asked for.
 pub fn current_subject(building: &str) -> String {
     format!("retroloc.v1.current.{building}")
+}
+
+/// The subject on which a building's counts of the markers its fixes used
+/// are asked for.
+pub fn seen_subject(building: &str) -> String {
+    format!("retroloc.v1.seen.{building}")
 }
 
 /// A failure to reach NATS.
@@ -242,5 +249,6 @@ mod tests {
     fn subjects_name_the_building() {
         assert_eq!(fix_subject("paper-lab"), "retroloc.v1.fix.paper-lab");
         assert_eq!(current_subject("b"), "retroloc.v1.current.b");
+        assert_eq!(seen_subject("b"), "retroloc.v1.seen.b");
     }
 }

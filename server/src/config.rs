@@ -43,6 +43,10 @@ pub struct Config {
     /// Largest HTTP request body, bytes.
     #[arg(long, env = "RETROLOC_MAX_BODY_BYTES", default_value_t = 8 << 20)]
     pub max_body_bytes: usize,
+    /// Largest floor-plan image (`PUT …/floors/{floor}/plan`), bytes; this
+    /// route takes bodies up to it whatever `--max-body-bytes` is.
+    #[arg(long, env = "RETROLOC_MAX_PLAN_BYTES", default_value_t = 8 << 20)]
+    pub max_plan_bytes: usize,
     /// Largest WebSocket message, bytes.
     #[arg(long, env = "RETROLOC_MAX_MESSAGE_BYTES", default_value_t = 4 << 20)]
     pub max_message_bytes: usize,
@@ -111,6 +115,7 @@ impl Config {
             admin_token: None,
             pool_size: 0,
             max_body_bytes: 8 << 20,
+            max_plan_bytes: 8 << 20,
             max_message_bytes: 4 << 20,
             request_timeout_ms: 10_000,
             max_messages_per_s: 60.0,
@@ -175,6 +180,7 @@ impl Config {
             ),
             ("--user-ttl-s", self.user_ttl_s),
             ("--hello-timeout-ms", self.hello_timeout_ms),
+            ("--max-plan-bytes", self.max_plan_bytes as u64),
         ] {
             if value == 0 {
                 return Err(format!("{flag} must be at least 1"));

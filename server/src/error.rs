@@ -35,6 +35,9 @@ pub enum AppError {
     /// The body is larger than allowed.
     #[error("{0}")]
     PayloadTooLarge(String),
+    /// A body of a content type the route does not take.
+    #[error("{0}")]
+    UnsupportedMediaType(String),
     /// The server is saturated: retry later.
     #[error("{0}")]
     Unavailable(String),
@@ -63,6 +66,7 @@ impl AppError {
             AppError::Conflict(_) => StatusCode::CONFLICT,
             AppError::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
             AppError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            AppError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             AppError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             AppError::TooManyRequests { .. } => StatusCode::TOO_MANY_REQUESTS,
             AppError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -80,6 +84,7 @@ impl AppError {
             AppError::Conflict(_) => ErrorKind::Conflict,
             AppError::Unprocessable(_) => ErrorKind::Unprocessable,
             AppError::PayloadTooLarge(_) => ErrorKind::PayloadTooLarge,
+            AppError::UnsupportedMediaType(_) => ErrorKind::UnsupportedMediaType,
             AppError::Unavailable(_) => ErrorKind::Unavailable,
             AppError::TooManyRequests { .. } => ErrorKind::TooManyRequests,
             AppError::Internal(_) => ErrorKind::Internal,

@@ -2,11 +2,14 @@
 //! behind the broadcast is skipped ahead and told how many fixes it missed
 //! (`{"type": "skipped"}`), never disconnected for it, and never slows the
 //! others (each subscriber reads the broadcast at its own pace). The same
-//! feed is offered as Server-Sent Events ([`events`]).
+//! feed is offered as Server-Sent Events ([`events`]). A subscriber may
+//! ask for each user's fixes at most so many times a second (`?max_hz=`,
+//! [`Throttle`]).
 
-use std::sync::Arc;
-
+use std::collections::VecDeque;
 use std::convert::Infallible;
+use std::sync::Arc;
+use std::time::Duration;
 
 use axum::extract::ws::Message;
 use axum::response::sse::Event;
@@ -16,17 +19,29 @@ use tokio::sync::broadcast::error::RecvError;
 use crate::auth::Principal;
 use crate::limits::{ConnectionGuard, until_revoked};
 use crate::state::{AppState, BuildingHub};
+use crate::throttle::{MAX_BATCH, Throttle};
 use crate::wsio::{close, code, linger, read_fault, send, until_set};
-use retroloc_proto::wire::{ServerMessage, SkippedEvent};
+use retroloc_proto::wire::{FixOut, ServerMessage, SkippedEvent};
+
+/// The ticks of `throttle`, or none (an interval that is never polled).
+fn ticks(throttle: Option<&Throttle>) -> tokio::time::Interval {
+    let period = throttle.map_or(Duration::from_secs(3600), Throttle::period);
+    let mut tick = tokio::time::interval(period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    tick
+}
 
 /// Runs one subscriber until it leaves, the building is deleted, its
 /// token is revoked or the server shuts down; `_slot` is its place among
-/// its token's connections.
+/// its token's connections. With `throttle`, each user's fixes go out at
+/// its rate, batched in `fixes` messages if it says so (at most
+/// [`MAX_BATCH`] fixes each).
 pub async fn run<W, R, E>(
     state: AppState,
     hub: Arc<BuildingHub>,
     principal: Principal,
     _slot: ConnectionGuard,
+    mut throttle: Option<Throttle>,
     mut sink: W,
     mut stream: R,
 ) where
@@ -41,7 +56,8 @@ pub async fn run<W, R, E>(
     let mut deleted = hub.deleted.subscribe();
     let mut revoked = state.revocations().watch();
     let mut rx = hub.feed.subscribe();
-    loop {
+    let mut tick = ticks(throttle.as_ref());
+    'feed: loop {
         tokio::select! {
             biased;
             () = until_set(&mut shutdown) => {
@@ -68,9 +84,33 @@ pub async fn run<W, R, E>(
                 }
                 Some(Ok(_)) => {}
             },
+            _ = tick.tick(), if throttle.is_some() => {
+                let batch = throttle.as_ref().is_some_and(Throttle::batch);
+                let due = throttle.as_mut().map(Throttle::drain).unwrap_or_default();
+                if batch {
+                    for chunk in due.chunks(MAX_BATCH) {
+                        let out = ServerMessage::Fixes { fixes: chunk.to_vec() };
+                        if !send(&mut sink, &out).await {
+                            break 'feed;
+                        }
+                    }
+                } else {
+                    for fix in due {
+                        if !send(&mut sink, &ServerMessage::Fix(fix)).await {
+                            break 'feed;
+                        }
+                    }
+                }
+            }
             fix = rx.recv() => {
                 let out = match fix {
-                    Ok(fix) => ServerMessage::Fix(fix),
+                    Ok(fix) => match throttle.as_mut() {
+                        Some(t) => match t.offer(fix) {
+                            Some(fix) => ServerMessage::Fix(fix),
+                            None => continue,
+                        },
+                        None => ServerMessage::Fix(fix),
+                    },
                     Err(RecvError::Lagged(count)) => {
                         metrics.feed_skipped(count);
                         ServerMessage::Skipped { count }
@@ -88,12 +128,14 @@ pub async fn run<W, R, E>(
 
 /// The feed as a stream of Server-Sent Events: `fix` events (a fix's
 /// JSON) and `skipped` events (`{"count": n}`); it ends on shutdown,
-/// deletion of the building or revocation of the token.
+/// deletion of the building or revocation of the token. With `throttle`,
+/// each user's fixes go out at its rate.
 pub fn events(
     state: &AppState,
     hub: &BuildingHub,
     principal: Principal,
     slot: ConnectionGuard,
+    throttle: Option<Throttle>,
 ) -> impl Stream<Item = Result<Event, Infallible>> + Send + use<> {
     let metrics = crate::metrics::global();
     metrics.subscribers(1);
@@ -103,32 +145,64 @@ pub fn events(
         principal,
         revoked: state.revocations().watch(),
     };
-    let start = (
-        hub.feed.subscribe(),
-        state.shutdown().subscribe(),
-        hub.deleted.subscribe(),
+    let start = SseState {
+        tick: ticks(throttle.as_ref()),
+        rx: hub.feed.subscribe(),
+        shutdown: state.shutdown().subscribe(),
+        deleted: hub.deleted.subscribe(),
         guard,
-    );
-    futures_util::stream::unfold(
-        start,
-        |(mut rx, mut shutdown, mut deleted, mut guard)| async move {
-            let event = tokio::select! {
+        throttle,
+        due: VecDeque::new(),
+    };
+    futures_util::stream::unfold(start, |mut s| async move {
+        let event = loop {
+            if let Some(fix) = s.due.pop_front() {
+                break fix_event(&fix)?;
+            }
+            tokio::select! {
                 biased;
-                () = until_set(&mut shutdown) => return None,
-                () = until_set(&mut deleted) => return None,
-                () = until_revoked(&guard.principal, &mut guard.revoked) => return None,
-                fix = rx.recv() => match fix {
-                    Ok(fix) => Event::default().event("fix").json_data(&*fix).ok()?,
+                () = until_set(&mut s.shutdown) => return None,
+                () = until_set(&mut s.deleted) => return None,
+                () = until_revoked(&s.guard.principal, &mut s.guard.revoked) => return None,
+                _ = s.tick.tick(), if s.throttle.is_some() => {
+                    let due = s.throttle.as_mut().map(Throttle::drain).unwrap_or_default();
+                    s.due.extend(due);
+                }
+                fix = s.rx.recv() => match fix {
+                    Ok(fix) => match s.throttle.as_mut() {
+                        Some(t) => {
+                            if let Some(fix) = t.offer(fix) {
+                                break fix_event(&fix)?;
+                            }
+                        }
+                        None => break fix_event(&fix)?,
+                    },
                     Err(RecvError::Lagged(count)) => {
                         crate::metrics::global().feed_skipped(count);
-                        Event::default().event("skipped").json_data(SkippedEvent { count }).ok()?
+                        break Event::default().event("skipped").json_data(SkippedEvent { count }).ok()?;
                     }
                     Err(RecvError::Closed) => return None,
                 },
-            };
-            Some((Ok(event), (rx, shutdown, deleted, guard)))
-        },
-    )
+            }
+        };
+        Some((Ok(event), s))
+    })
+}
+
+/// A `fix` event.
+fn fix_event(fix: &FixOut) -> Option<Event> {
+    Event::default().event("fix").json_data(fix).ok()
+}
+
+/// What an SSE subscriber's stream holds between two events.
+struct SseState {
+    rx: tokio::sync::broadcast::Receiver<Arc<FixOut>>,
+    shutdown: tokio::sync::watch::Receiver<bool>,
+    deleted: tokio::sync::watch::Receiver<bool>,
+    guard: Subscriber,
+    throttle: Option<Throttle>,
+    tick: tokio::time::Interval,
+    due: VecDeque<Arc<FixOut>>,
 }
 
 /// An SSE subscriber while its stream lives: counted, holding its
@@ -183,6 +257,7 @@ mod tests {
             Arc::clone(&hub),
             Principal::Admin,
             slot,
+            None,
             sink,
             incoming,
         ));
@@ -225,6 +300,94 @@ mod tests {
             last = Some(m);
         }
         assert!(matches!(last, Some(Message::Close(Some(f))) if f.code == code::GOING_AWAY));
+        task.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn a_throttled_subscriber_gets_each_users_newest_fix_once_a_tick() {
+        throttled(false).await;
+    }
+
+    #[tokio::test]
+    async fn a_batched_subscriber_gets_a_ticks_fixes_in_one_message() {
+        throttled(true).await;
+    }
+
+    /// 30 fixes of each of two users to a subscriber throttled to 2 Hz:
+    /// the newest of each arrives once (in one `fixes` message if `batch`).
+    async fn throttled(batch: bool) {
+        let state = AppState::new(
+            crate::Config::local(std::env::temp_dir()),
+            Arc::new(SqliteStore::in_memory().unwrap()),
+        );
+        state
+            .store()
+            .create_building("b".into(), "B".into())
+            .await
+            .unwrap();
+        let hub = state.hub("b").await.unwrap();
+        let (tx, mut rx) = tokio::sync::mpsc::channel::<Message>(1024);
+        let sink = Box::pin(futures_util::sink::unfold(
+            tx,
+            |tx, m: Message| async move {
+                tx.send(m).await.map_err(|_| ())?;
+                Ok::<_, ()>(tx)
+            },
+        ));
+        let incoming = futures_util::stream::pending::<Result<Message, axum::Error>>();
+        let slot = state.connections().acquire(&Principal::Admin).unwrap();
+        let throttle = Throttle::new(2.0).unwrap().batched(batch);
+        let task = tokio::spawn(run(
+            state.clone(),
+            Arc::clone(&hub),
+            Principal::Admin,
+            slot,
+            Some(throttle),
+            sink,
+            incoming,
+        ));
+        while hub.feed.receiver_count() == 0 {
+            tokio::task::yield_now().await;
+        }
+        // 30 fixes of each of two users at once, the way 15 Hz wearers
+        // send them over two seconds.
+        for seq in 0..30 {
+            for user in ["alice", "bob"] {
+                let mut fix = FixOut::without_fix("b", 1, Some(seq), seq);
+                fix.user = Some(user.into());
+                hub.publish(Arc::new(fix));
+            }
+        }
+        let mut got = Vec::new();
+        let mut messages = 0;
+        while got.len() < 2 {
+            let Ok(Some(Message::Text(t))) =
+                tokio::time::timeout(Duration::from_secs(5), rx.recv()).await
+            else {
+                panic!("feed ended after {got:?}");
+            };
+            messages += 1;
+            let fixes = match serde_json::from_str::<ServerMessage>(t.as_str()).unwrap() {
+                ServerMessage::Fix(f) if !batch => vec![f],
+                ServerMessage::Fixes { fixes } if batch => fixes,
+                other => panic!("unexpected {other:?}"),
+            };
+            for f in fixes {
+                got.push((f.user.clone().unwrap(), f.seq.unwrap()));
+            }
+        }
+        assert_eq!(messages, if batch { 1 } else { 2 });
+        got.sort();
+        assert_eq!(
+            got,
+            [("alice".into(), 29), ("bob".into(), 29)],
+            "the newest of each user"
+        );
+        // Nothing more until a new fix: no fix is sent twice.
+        let more = tokio::time::timeout(Duration::from_millis(700), rx.recv()).await;
+        assert!(more.is_err(), "sent again: {more:?}");
+        state.shutdown().trigger();
+        while rx.recv().await.is_some() {}
         task.await.unwrap();
     }
 }

@@ -15,13 +15,16 @@ pub mod error;
 pub mod feed;
 pub mod limits;
 pub mod metrics;
+pub mod plan;
 pub mod pool;
 pub mod replica;
 pub mod routes;
+pub mod seen;
 pub mod session;
 pub mod shutdown;
 pub mod state;
 pub mod store;
+pub mod throttle;
 pub mod wsio;
 
 use std::future::{Future, IntoFuture};

@@ -6,7 +6,9 @@
 //!   table of current fixes and its feed as if made here. A replica that
 //!   loads a building asks the others for their current fixes of it
 //!   (`retroloc.v1.current.<building>`) and merges the answers that come
-//!   within [`CATCH_UP_WINDOW`];
+//!   within [`CATCH_UP_WINDOW`], and, in the same window, their counts of
+//!   the markers its fixes used (`retroloc.v1.seen.<building>`,
+//!   [`crate::seen`]), so that its map warnings are theirs;
 //! - **control** (`retroloc.v1.ctl`): a pushed map version is read from the
 //!   shared store and swapped into the live sessions; a deleted building
 //!   closes its sessions and feeds; a revoked token closes its connections;
@@ -20,9 +22,9 @@ use std::time::Duration;
 
 use axum::body::Bytes;
 use futures_util::StreamExt;
-use retroloc_proto::wire::FixOut;
+use retroloc_proto::wire::{FixOut, SeenReport};
 
-use crate::bus::{Bus, Control, current_subject, fix_subject};
+use crate::bus::{Bus, Control, current_subject, fix_subject, seen_subject};
 use crate::state::{AppState, BuildingHub};
 use crate::store::StoreError;
 
@@ -128,31 +130,39 @@ pub async fn reconcile(state: &AppState) -> Result<(), StoreError> {
 }
 
 /// Follows a building's fixes from the other replicas and answers their
-/// requests for its current fixes, while its hub lives; first asks them
-/// for theirs.
+/// requests for its current fixes and its marker counts, while its hub
+/// lives; first asks them for theirs.
 pub async fn follow(bus: Bus, building: String, hub: Weak<BuildingHub>) {
-    let (fixes, asks) = match (
+    let (fixes, asks, seen_asks) = match (
         bus.subscribe(fix_subject(&building)).await,
         bus.subscribe(current_subject(&building)).await,
+        bus.subscribe(seen_subject(&building)).await,
     ) {
-        (Ok(f), Ok(a)) => (f, a),
-        (Err(e), _) | (_, Err(e)) => {
+        (Ok(f), Ok(a), Ok(s)) => (f, a, s),
+        (Err(e), _, _) | (_, Err(e), _) | (_, _, Err(e)) => {
             tracing::warn!(building = %building, error = %e, "not following the other replicas' fixes");
             mark_caught_up(&hub);
             return;
         }
     };
-    catch_up(&bus, &building, &hub).await;
     let Some(deleted) = hub.upgrade().map(|h| h.deleted.subscribe()) else {
         return;
     };
-    serve(&bus, fixes, asks, hub, deleted).await;
+    // The fixes are served while the others answer: a report of marker
+    // counts merged on arrival then already holds the fixes received here
+    // before it (a merge takes the larger count), not a backlog that would
+    // be counted a second time after it.
+    tokio::join!(
+        serve(&bus, fixes, asks, seen_asks, Weak::clone(&hub), deleted),
+        catch_up(&bus, &building, &hub),
+    );
 }
 
 async fn serve(
     bus: &Bus,
     mut fixes: async_nats::Subscriber,
     mut asks: async_nats::Subscriber,
+    mut seen_asks: async_nats::Subscriber,
     hub: Weak<BuildingHub>,
     mut deleted: tokio::sync::watch::Receiver<bool>,
 ) {
@@ -177,10 +187,17 @@ async fn serve(
                     answer_current(bus, reply.to_string(), &hub);
                 }
             }
+            ask = seen_asks.next() => {
+                let (Some(ask), Some(hub)) = (ask, hub.upgrade()) else { break };
+                if let (Some(reply), Ok(body)) = (ask.reply, serde_json::to_vec(&hub.seen.snapshot())) {
+                    bus.send(reply.to_string(), Bytes::from(body));
+                }
+            }
         }
     }
     let _ = fixes.unsubscribe().await;
     let _ = asks.unsubscribe().await;
+    let _ = seen_asks.unsubscribe().await;
 }
 
 /// Sends this replica's current fixes of a building, in chunks.
@@ -196,27 +213,54 @@ fn answer_current(bus: &Bus, reply: String, hub: &BuildingHub) {
     }
 }
 
-/// Asks the other replicas for their current fixes of a building and
-/// merges what arrives within [`CATCH_UP_WINDOW`].
-async fn catch_up(bus: &Bus, building: &str, hub: &Weak<BuildingHub>) {
+/// Asks every other replica on `subject` and hands each answer that comes
+/// within [`CATCH_UP_WINDOW`] to `each`.
+async fn ask_all(bus: &Bus, subject: String, mut each: impl FnMut(&[u8]) -> bool) {
     let client = bus.client();
     let inbox = client.new_inbox();
     let answers = client.subscribe(inbox.clone()).await;
     let asked = client
-        .publish_with_reply(current_subject(building), inbox, Bytes::new())
+        .publish_with_reply(subject, inbox, Bytes::new())
         .await;
     if let (Ok(mut answers), Ok(())) = (answers, asked) {
         let deadline = tokio::time::Instant::now() + CATCH_UP_WINDOW;
         while let Ok(Some(msg)) = tokio::time::timeout_at(deadline, answers.next()).await {
-            let Some(hub) = hub.upgrade() else { break };
-            if let Ok(list) = serde_json::from_slice::<Vec<FixOut>>(&msg.payload) {
-                for fix in list {
-                    hub.merge(Arc::new(fix));
-                }
+            if !each(&msg.payload) {
+                break;
             }
         }
         let _ = answers.unsubscribe().await;
     }
+}
+
+/// Asks the other replicas for their current fixes of a building and
+/// their marker counts, and merges what arrives within
+/// [`CATCH_UP_WINDOW`].
+async fn catch_up(bus: &Bus, building: &str, hub: &Weak<BuildingHub>) {
+    let current = ask_all(bus, current_subject(building), |payload| {
+        let Some(hub) = hub.upgrade() else {
+            return false;
+        };
+        if let Ok(list) = serde_json::from_slice::<Vec<FixOut>>(payload) {
+            for fix in list {
+                hub.merge(Arc::new(fix));
+            }
+        }
+        true
+    });
+    let seen = ask_all(bus, seen_subject(building), |payload| {
+        let Some(hub) = hub.upgrade() else {
+            return false;
+        };
+        match serde_json::from_slice::<SeenReport>(payload) {
+            Ok(report) => hub.seen.merge(&report),
+            Err(e) => {
+                tracing::warn!(error = %e, "malformed marker counts from another replica ignored")
+            }
+        }
+        true
+    });
+    tokio::join!(current, seen);
     mark_caught_up(hub);
 }
 

@@ -17,6 +17,7 @@ use crate::engine::LiveMap;
 use crate::error::AppError;
 use crate::limits::{ConnectionLimiter, RequestLimiter, Revocations};
 use crate::pool::Pool;
+use crate::seen::SeenCounts;
 use crate::shutdown::Shutdown;
 use crate::store::{MapStore, now_ms};
 use retroloc_proto::wire::FixOut;
@@ -50,6 +51,24 @@ fn parse_camera(building: &str, text: Option<&str>) -> Result<Option<Arc<CameraM
 /// The slots hold shared pointers to fixes the table keeps anyway.
 pub const FEED_CAPACITY: usize = 4096;
 
+/// A map's marker-ID pairs closer than a distance, kept by the building's
+/// hub: the brute force is quadratic in the markers, so a map of thousands
+/// computes them once per version and distance, not once per request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClosePairsCache {
+    /// The map version.
+    pub version: u64,
+    /// The distance below which the pairs were listed.
+    pub min_distance: u32,
+    /// Per grid size, its markers and closest pair.
+    pub grids: Vec<retroloc_proto::wire::GridSummary>,
+    /// The pairs below the distance, closest first, at most
+    /// `MapWarnings::MAX_PAIRS`.
+    pub pairs: Vec<retroloc_proto::wire::ClosePair>,
+    /// How many pairs are below the distance.
+    pub total: usize,
+}
+
 /// How many users' current fixes a building keeps, and for how long.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct UserLimits {
@@ -80,9 +99,15 @@ pub struct BuildingHub {
     pub deleted: watch::Sender<bool>,
     /// What the current-fix table may hold.
     pub users: UserLimits,
-    /// Set once the current fixes of the other replicas were merged in
-    /// (at once without replicas).
+    /// Set once the current fixes and marker counts of the other replicas
+    /// were merged in (at once without replicas).
     pub caught_up: watch::Sender<bool>,
+    /// Which markers the feed's fixes used since the map version they
+    /// name (the map warnings).
+    pub seen: SeenCounts,
+    /// The map warnings' close pairs of the latest version computed, for
+    /// the version and distance they were computed for.
+    pub close_pairs: tokio::sync::Mutex<Option<Arc<ClosePairsCache>>>,
     /// The other replicas and this building's ID, if replicated.
     replicas: Option<(Bus, String)>,
 }
@@ -102,6 +127,8 @@ impl BuildingHub {
             deleted: watch::channel(false).0,
             users,
             caught_up: watch::channel(true).0,
+            seen: SeenCounts::new(now_ms()),
+            close_pairs: tokio::sync::Mutex::new(None),
             replicas: None,
         }
     }
@@ -125,10 +152,11 @@ impl BuildingHub {
     }
 
     /// A fix made here or on another replica: recorded as its user's
-    /// current fix and sent to the feed. A new user in a full table first
+    /// current fix, counted in [`BuildingHub::seen`] and sent to the feed. A new user in a full table first
     /// makes room: expired fixes go, then the oldest sixteenth.
     pub fn receive(&self, fix: Arc<FixOut>) {
         self.record(&fix, false);
+        self.seen.count(&fix);
         // No subscriber is not an error.
         let _ = self.feed.send(fix);
     }

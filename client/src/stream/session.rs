@@ -407,7 +407,8 @@ async fn connect_and_stream(
                                 // The close frame follows; keep the full text.
                                 return Err(SessionError::Refused(message));
                             }
-                            ServerMessage::Skipped { .. } => {}
+                            // Feed-only messages; a session never gets them.
+                            ServerMessage::Skipped { .. } | ServerMessage::Fixes { .. } => {}
                         }
                     }
                     Message::Close(frame) => {

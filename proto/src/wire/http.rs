@@ -45,6 +45,20 @@ pub struct MapVersion {
     pub size_bytes: u64,
 }
 
+/// Who a token is and what it can see (`GET /v1/me`): the web map's
+/// sign-in.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct Me {
+    /// The admin token.
+    pub admin: bool,
+    /// A building token's role (`null` for the admin).
+    pub role: Option<Role>,
+    /// The buildings it may read: all for the admin, its own for a
+    /// building token.
+    pub buildings: Vec<Building>,
+}
+
 /// The role of a building-scoped token.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]

@@ -14,11 +14,15 @@
 //! - [`pair`]: the binary frame-pair message (`RLP1`);
 //! - [`thin`]: its thin encoding, a wearable's candidates and the pixels
 //!   around them;
-//! - [`replica`]: what the server's replicas tell each other over NATS.
+//! - [`replica`]: what the server's replicas tell each other over NATS;
+//! - [`plan`]: a floor's plan image and its placement;
+//! - [`inspect`]: the map inspector's diff and warnings.
 
 pub mod fix;
 pub mod http;
+pub mod inspect;
 pub mod pair;
+pub mod plan;
 pub mod replica;
 pub mod session;
 pub mod thin;
@@ -26,10 +30,12 @@ pub mod thin;
 pub use fix::{DroppedOut, FixOut, FloorOut, ZoneOut};
 pub use http::{
     Building, CreateBuilding, CreateToken, ErrorBody, ErrorKind, FixesOut, LocateRequest,
-    MapVersion, Role, TokenCreated, TokenInfo,
+    MapVersion, Me, Role, TokenCreated, TokenInfo,
 };
+pub use inspect::{ClosePair, GridSummary, MapDiffOut, MapWarnings, MarkerSeen};
 pub use pair::{DecodedPair, Encoding, PairError, PairFrames, PairMessage};
-pub use replica::Control;
+pub use plan::{PlanInfo, PlanMediaType, PlanPlacement};
+pub use replica::{Control, SeenReport};
 pub use session::{
     ClientMessage, Detections, DetectionsPreencoded, FixSummary, Hello, MessageError,
     ServerMessage, SkippedEvent, UserIdError, check_user,

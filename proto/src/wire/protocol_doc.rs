@@ -88,8 +88,16 @@ fn check(line: usize, v: &Value) -> &'static str {
             _ => round_trip::<ServerMessage>(line, v),
         };
     }
-    if has("error") {
+    if has("admin") {
+        round_trip::<Me>(line, v)
+    } else if has("error") {
         round_trip::<ErrorBody>(line, v)
+    } else if has("media_type") {
+        round_trip::<PlanInfo>(line, v)
+    } else if has("markers_added") {
+        round_trip::<MapDiffOut>(line, v)
+    } else if has("close_pairs") {
+        round_trip::<MapWarnings>(line, v)
     } else if has("fixes") {
         round_trip::<FixesOut>(line, v)
     } else if has("floor") {
@@ -129,6 +137,10 @@ fn every_json_example_of_the_protocol_is_a_wire_type_and_prints_back_the_same() 
         "CreateToken",
         "CreateBuilding",
         "ServerMessage",
+        "PlanInfo",
+        "MapDiffOut",
+        "MapWarnings",
+        "Me",
     ] {
         assert!(
             kinds.iter().any(|k| k.ends_with(expected)),

@@ -260,6 +260,12 @@ pub enum ServerMessage {
         /// The new version.
         version: u64,
     },
+    /// Feed only, for a subscriber that asked for `?max_hz=…&batch=true`:
+    /// the fixes of one tick in one message, at most one per user.
+    Fixes {
+        /// The fixes, each as a `fix` message would carry it.
+        fixes: Vec<Arc<FixOut>>,
+    },
     /// Feed only: this many fixes were skipped because the subscriber was
     /// too slow.
     Skipped {
@@ -292,7 +298,7 @@ pub struct SkippedEvent {
 /// every variant reads the same through both).
 #[derive(Debug, Deserialize)]
 pub struct FixSummary<'a> {
-    /// `welcome`, `fix`, `map`, `skipped` or `error`.
+    /// `welcome`, `fix`, `fixes`, `map`, `skipped` or `error`.
     #[serde(rename = "type", borrow)]
     pub kind: std::borrow::Cow<'a, str>,
     /// A fix's (or a welcome's) `user`.
@@ -457,6 +463,9 @@ mod tests {
             ServerMessage::Fix(Arc::new(fix)),
             ServerMessage::Fix(Arc::new(FixOut::without_fix("hq", 2, Some(12), 5))),
             ServerMessage::Map { version: 3 },
+            ServerMessage::Fixes {
+                fixes: vec![Arc::new(FixOut::without_fix("hq", 2, Some(13), 6))],
+            },
             ServerMessage::Skipped { count: 2 },
             ServerMessage::Error {
                 message: "bye".into(),

@@ -3,9 +3,13 @@
 
 pub mod buildings;
 pub mod fixes;
+pub mod inspect;
 pub mod locate;
 pub mod maps;
+pub mod me;
 pub mod ops;
+pub mod plans;
+pub mod web;
 pub mod ws;
 
 use axum::Router;
@@ -46,10 +50,17 @@ building tokens (role `submit` or `read`) act on their building only. WebSocket 
         maps::latest,
         maps::versions,
         maps::version,
+        inspect::diff,
+        inspect::warnings,
+        plans::put,
+        plans::get,
+        plans::delete,
+        plans::list,
         locate::locate,
         locate::locate_pair,
         fixes::all,
         fixes::one,
+        me::me,
         ws::session,
         ws::feed,
     )
@@ -62,12 +73,27 @@ fn request_span(req: &axum::http::Request<axum::body::Body>) -> tracing::Span {
     tracing::debug_span!("request", method = %req.method(), path = %req.uri().path())
 }
 
+/// The floor-plan routes, with their own body limit (`--max-plan-bytes`,
+/// whatever `--max-body-bytes` is): the handler reads the body through
+/// axum's limit and names the setting when a plan is over it.
+fn plan_routes(max_plan_bytes: usize) -> Router<AppState> {
+    Router::new()
+        .route(
+            "/v1/buildings/{building}/floors/{floor}/plan",
+            put(plans::put).get(plans::get).delete(plans::delete),
+        )
+        .layer(DefaultBodyLimit::max(max_plan_bytes))
+}
+
 /// The router of the whole server over `state`.
 pub fn app(state: AppState) -> Router {
     let config = state.config();
     let body_limit = config.max_body_bytes;
     let timeout = config.request_timeout();
     Router::new()
+        .route("/", get(web::index))
+        .route("/app/{file}", get(web::asset))
+        .route("/favicon.ico", get(web::favicon))
         .route("/livez", get(ops::livez))
         .route("/readyz", get(ops::readyz))
         .route("/metrics", get(ops::metrics))
@@ -101,6 +127,15 @@ pub fn app(state: AppState) -> Router {
             "/v1/buildings/{building}/maps/{version}",
             get(maps::version),
         )
+        .route(
+            "/v1/buildings/{building}/maps/{from}/diff/{to}",
+            get(inspect::diff),
+        )
+        .route(
+            "/v1/buildings/{building}/map/warnings",
+            get(inspect::warnings),
+        )
+        .route("/v1/buildings/{building}/plans", get(plans::list))
         .route("/v1/buildings/{building}/locate", post(locate::locate))
         .route(
             "/v1/buildings/{building}/locate/pair",
@@ -111,8 +146,10 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/buildings/{building}/feed", get(ws::feed))
         .route("/v1/buildings/{building}/events", get(ws::events))
         .route("/v1/session", get(ws::session))
+        .route("/v1/me", get(me::me))
         .layer(DefaultBodyLimit::max(body_limit))
         .layer(RequestBodyLimitLayer::new(body_limit))
+        .merge(plan_routes(config.max_plan_bytes))
         .layer(TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,
             timeout,

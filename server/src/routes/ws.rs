@@ -15,6 +15,7 @@ use crate::auth::Auth;
 use crate::error::{AppError, ErrorBody};
 use crate::state::AppState;
 use crate::store::Role;
+use crate::throttle::Throttle;
 
 /// The subprotocol the server speaks.
 pub const PROTOCOL: &str = "retroloc.v1";
@@ -40,6 +41,27 @@ fn upgrade(
 pub struct SessionQuery {
     /// The building the hello will name.
     pub building: Option<String>,
+}
+
+/// The query of a feed: each user's fixes at most `max_hz` times a second
+/// (docs/PROTOCOL.md, Live feed).
+#[derive(Debug, serde::Deserialize)]
+pub struct FeedQuery {
+    /// Fixes a second per user, 0.1 to 60; absent: every fix.
+    pub max_hz: Option<f64>,
+    /// WebSocket with `max_hz`: each tick's fixes in one `fixes` message.
+    #[serde(default)]
+    pub batch: bool,
+}
+
+impl FeedQuery {
+    /// The throttle it asks for, or a 400 naming the fault.
+    fn throttle(&self) -> Result<Option<Throttle>, AppError> {
+        self.max_hz
+            .map(Throttle::new)
+            .transpose()
+            .map_err(|e| AppError::BadRequest(format!("?max_hz: {e}")))
+    }
 }
 
 /// Opens a wearable session (`submit` token of the building named in the
@@ -74,15 +96,25 @@ pub async fn session(
 
 /// Subscribes to the live feed of a building's fixes (`read`).
 #[utoipa::path(get, path = "/v1/buildings/{building}/feed", tag = "websocket",
-    params(("building" = String, Path, description = "Building ID")),
+    params(("building" = String, Path, description = "Building ID"),
+        ("max_hz" = Option<f64>, Query, description = "Each user's fixes at most this many times a second (0.1 to 60), the newest kept"),
+        ("batch" = Option<bool>, Query, description = "With max_hz: each tick's fixes in one `fixes` message")),
     responses((status = 101, description = "WebSocket feed"), (status = 403, body = ErrorBody)))]
 pub async fn feed(
     State(state): State<AppState>,
     Auth(p): Auth,
     Path(building): Path<String>,
+    Query(query): Query<FeedQuery>,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, AppError> {
     p.require(&building, Some(Role::Read))?;
+    let throttle = query.throttle()?;
+    if query.batch && throttle.is_none() {
+        return Err(AppError::BadRequest(
+            "?batch: batches are of a tick's fixes; give ?max_hz= too".into(),
+        ));
+    }
+    let throttle = throttle.map(|t| t.batched(query.batch));
     let slot = state.connections().acquire(&p)?;
     let ws = upgrade(ws)?;
     let hub = state.hub(&building).await?;
@@ -92,24 +124,27 @@ pub async fn feed(
         .max_message_size(64 << 10)
         .on_upgrade(move |socket| async move {
             let (sink, stream) = socket.split();
-            crate::feed::run(state, hub, p, slot, sink, stream).await;
+            crate::feed::run(state, hub, p, slot, throttle, sink, stream).await;
         }))
 }
 
 /// The live feed of a building's fixes as Server-Sent Events (`read`;
 /// `?token=` works for `EventSource`, which cannot set headers).
 #[utoipa::path(get, path = "/v1/buildings/{building}/events", tag = "websocket",
-    params(("building" = String, Path, description = "Building ID")),
+    params(("building" = String, Path, description = "Building ID"),
+        ("max_hz" = Option<f64>, Query, description = "Each user's fixes at most this many times a second (0.1 to 60), the newest kept")),
     responses((status = 200, description = "text/event-stream of `fix` and `skipped` events"), (status = 403, body = ErrorBody)))]
 pub async fn events(
     State(state): State<AppState>,
     Auth(p): Auth,
     Path(building): Path<String>,
+    Query(query): Query<FeedQuery>,
 ) -> Result<Response, AppError> {
     p.require(&building, Some(Role::Read))?;
+    let throttle = query.throttle()?;
     let hub = state.hub(&building).await?;
     let slot = state.connections().acquire(&p)?;
-    let stream = crate::feed::events(&state, &hub, p, slot);
+    let stream = crate::feed::events(&state, &hub, p, slot, throttle);
     Ok(Sse::new(stream)
         .keep_alive(KeepAlive::default())
         .into_response())

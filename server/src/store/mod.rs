@@ -1,5 +1,5 @@
-//! Storage of buildings, map versions and tokens behind the [`MapStore`]
-//! trait, so that the handlers never see the backend.
+//! Storage of buildings, map versions, tokens and floor plans behind the
+//! [`MapStore`] trait, so that the handlers never see the backend.
 //!
 //! Two backends: [`SqliteStore`], the embedded default (one file in the
 //! data directory, its blocking calls on tokio's blocking threads), and
@@ -61,7 +61,16 @@ pub struct StoredMap {
     pub body: String,
 }
 
-pub use retroloc_proto::wire::{MapVersion, Role};
+pub use retroloc_proto::wire::{MapVersion, PlanInfo, PlanMediaType, Role};
+
+/// A floor's plan as stored: its description and its image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredPlan {
+    /// Everything but the image (`size_bytes` is the image's length).
+    pub info: PlanInfo,
+    /// The image, as uploaded.
+    pub body: Vec<u8>,
+}
 
 /// A building-scoped token as stored: never the secret, only its hash.
 #[derive(Debug, Clone, PartialEq)]
@@ -113,7 +122,7 @@ pub trait MapStore: Send + Sync + 'static {
     fn list_buildings(&self) -> BoxFuture<'_, StoreResult<Vec<Building>>>;
     /// One building.
     fn building(&self, id: String) -> BoxFuture<'_, StoreResult<Building>>;
-    /// Deletes a building with its maps and tokens.
+    /// Deletes a building with its maps, tokens and plans.
     fn delete_building(&self, id: String) -> BoxFuture<'_, StoreResult<()>>;
     /// Sets (or clears) the building's default camera.
     fn set_camera(&self, id: String, camera_json: Option<String>)
@@ -139,6 +148,23 @@ pub trait MapStore: Send + Sync + 'static {
     /// revocation while cut off from the others checks its connections'
     /// tokens with it).
     fn existing_tokens(&self, ids: Vec<String>) -> BoxFuture<'_, StoreResult<Vec<String>>>;
+    /// Stores the plan of `plan.info.floor`, replacing the floor's earlier
+    /// plan if any (then answers `true`). The caller has checked the image
+    /// and the floor.
+    fn put_plan(&self, plan: StoredPlan) -> BoxFuture<'_, StoreResult<bool>>;
+    /// The plans of a building, without their images, by floor ID.
+    fn plans(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<PlanInfo>>>;
+    /// One floor's plan with its image.
+    fn plan(&self, building: String, floor: String) -> BoxFuture<'_, StoreResult<StoredPlan>>;
+    /// Deletes one floor's plan.
+    fn delete_plan(&self, building: String, floor: String) -> BoxFuture<'_, StoreResult<()>>;
+}
+
+/// The error of a floor without a plan.
+pub(crate) fn no_plan(building: &str, floor: &str) -> StoreError {
+    StoreError::NotFound(format!(
+        "building \"{building}\" has no plan for floor \"{floor}\""
+    ))
 }
 
 /// Milliseconds since the epoch, now.

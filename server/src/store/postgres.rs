@@ -15,7 +15,8 @@ use tokio_postgres::error::SqlState;
 use tokio_postgres::{NoTls, Row};
 
 use super::{
-    Building, MapStore, MapVersion, Role, StoreError, StoreResult, StoredMap, TokenRecord, now_ms,
+    Building, MapStore, MapVersion, PlanInfo, PlanMediaType, Role, StoreError, StoreResult,
+    StoredMap, StoredPlan, TokenRecord, no_plan, now_ms,
 };
 
 mod embedded {
@@ -94,6 +95,29 @@ fn row_token(r: &Row) -> TokenRecord {
         role: Role::parse(&role).unwrap_or(Role::Read),
         label: r.get(4),
         created_ms: as_u64(r.get(5)),
+    }
+}
+
+/// The columns of a plan before its size and image.
+const PLAN_COLUMNS: &str = "building, floor, media_type, width_px, height_px, m_per_px, x_m, y_m, \
+     rotation_deg, sha256, created_ms";
+
+/// A plan's row: [`PLAN_COLUMNS`], then its size.
+fn row_plan(r: &Row) -> PlanInfo {
+    let media_type: String = r.get(2);
+    PlanInfo {
+        building: r.get(0),
+        floor: r.get(1),
+        media_type: PlanMediaType::parse(&media_type).unwrap_or(PlanMediaType::Png),
+        width_px: r.get(3),
+        height_px: r.get(4),
+        m_per_px: r.get(5),
+        x_m: r.get(6),
+        y_m: r.get(7),
+        rotation_deg: r.get(8),
+        sha256: r.get(9),
+        created_ms: as_u64(r.get(10)),
+        size_bytes: as_u64(r.get(11)),
     }
 }
 
@@ -472,6 +496,120 @@ impl MapStore for PostgresStore {
                     .await
                     .map_err(db_error)?;
                 Ok(rows.iter().map(|r| r.get(0)).collect())
+            })
+        })
+    }
+
+    fn put_plan(&self, plan: StoredPlan) -> BoxFuture<'_, StoreResult<bool>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                let tx = c.transaction().await.map_err(db_error)?;
+                let p = &plan.info;
+                let exists = tx
+                    .query_opt(
+                        "SELECT 1 FROM buildings WHERE id = $1 FOR SHARE",
+                        &[&p.building],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                if exists.is_none() {
+                    return Err(no_building(&p.building));
+                }
+                // xmax is 0 on a row this statement inserted, not on one it
+                // updated.
+                let row = tx
+                    .query_one(
+                        &format!(
+                            "INSERT INTO plans ({PLAN_COLUMNS}, body) \
+                             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12) \
+                             ON CONFLICT (building, floor) DO UPDATE SET \
+                             media_type = EXCLUDED.media_type, width_px = EXCLUDED.width_px, \
+                             height_px = EXCLUDED.height_px, m_per_px = EXCLUDED.m_per_px, \
+                             x_m = EXCLUDED.x_m, y_m = EXCLUDED.y_m, \
+                             rotation_deg = EXCLUDED.rotation_deg, sha256 = EXCLUDED.sha256, \
+                             created_ms = EXCLUDED.created_ms, body = EXCLUDED.body \
+                             RETURNING (xmax <> 0) AS replaced"
+                        ),
+                        &[
+                            &p.building,
+                            &p.floor,
+                            &p.media_type.as_str(),
+                            &p.width_px,
+                            &p.height_px,
+                            &p.m_per_px,
+                            &p.x_m,
+                            &p.y_m,
+                            &p.rotation_deg,
+                            &p.sha256,
+                            &(p.created_ms as i64),
+                            &plan.body,
+                        ],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                tx.commit().await.map_err(db_error)?;
+                Ok(row.get::<_, bool>(0))
+            })
+        })
+    }
+
+    fn plans(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<PlanInfo>>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let rows = c
+                    .query(
+                        &format!(
+                            "SELECT {PLAN_COLUMNS}, octet_length(body)::BIGINT FROM plans \
+                             WHERE building = $1 ORDER BY floor"
+                        ),
+                        &[&building],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                Ok(rows.iter().map(row_plan).collect())
+            })
+        })
+    }
+
+    fn plan(&self, building: String, floor: String) -> BoxFuture<'_, StoreResult<StoredPlan>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                c.query_opt(
+                    &format!(
+                        "SELECT {PLAN_COLUMNS}, octet_length(body)::BIGINT, body FROM plans \
+                         WHERE building = $1 AND floor = $2"
+                    ),
+                    &[&building, &floor],
+                )
+                .await
+                .map_err(db_error)?
+                .map(|r| StoredPlan {
+                    info: row_plan(&r),
+                    body: r.get(12),
+                })
+                .ok_or_else(|| no_plan(&building, &floor))
+            })
+        })
+    }
+
+    fn delete_plan(&self, building: String, floor: String) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let n = c
+                    .execute(
+                        "DELETE FROM plans WHERE building = $1 AND floor = $2",
+                        &[&building, &floor],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                if n == 0 {
+                    Err(no_plan(&building, &floor))
+                } else {
+                    Ok(())
+                }
             })
         })
     }

@@ -9,7 +9,8 @@ use futures_util::future::BoxFuture;
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
 use super::{
-    Building, MapStore, MapVersion, Role, StoreError, StoreResult, StoredMap, TokenRecord, now_ms,
+    Building, MapStore, MapVersion, PlanInfo, PlanMediaType, Role, StoreError, StoreResult,
+    StoredMap, StoredPlan, TokenRecord, no_plan, now_ms,
 };
 
 const SCHEMA: &str = "
@@ -34,7 +35,26 @@ CREATE TABLE IF NOT EXISTS tokens (
     label TEXT NOT NULL,
     created_ms INTEGER NOT NULL
 );
+CREATE TABLE IF NOT EXISTS plans (
+    building TEXT NOT NULL REFERENCES buildings(id) ON DELETE CASCADE,
+    floor TEXT NOT NULL,
+    media_type TEXT NOT NULL,
+    width_px REAL NOT NULL,
+    height_px REAL NOT NULL,
+    m_per_px REAL NOT NULL,
+    x_m REAL NOT NULL,
+    y_m REAL NOT NULL,
+    rotation_deg REAL NOT NULL,
+    sha256 TEXT NOT NULL,
+    created_ms INTEGER NOT NULL,
+    body BLOB NOT NULL,
+    PRIMARY KEY (building, floor)
+);
 ";
+
+/// The columns of a plan before its size and image.
+const PLAN_COLUMNS: &str = "building, floor, media_type, width_px, height_px, m_per_px, x_m, y_m, \
+     rotation_deg, sha256, created_ms";
 
 /// The SQLite store.
 #[derive(Clone)]
@@ -131,6 +151,25 @@ fn row_token(r: &rusqlite::Row<'_>) -> rusqlite::Result<TokenRecord> {
         role: Role::parse(&role).unwrap_or(Role::Read),
         label: r.get(4)?,
         created_ms: r.get::<_, i64>(5)? as u64,
+    })
+}
+
+/// A plan's row: [`PLAN_COLUMNS`], then its size.
+fn row_plan(r: &rusqlite::Row<'_>) -> rusqlite::Result<PlanInfo> {
+    let media_type: String = r.get(2)?;
+    Ok(PlanInfo {
+        building: r.get(0)?,
+        floor: r.get(1)?,
+        media_type: PlanMediaType::parse(&media_type).unwrap_or(PlanMediaType::Png),
+        width_px: r.get(3)?,
+        height_px: r.get(4)?,
+        m_per_px: r.get(5)?,
+        x_m: r.get(6)?,
+        y_m: r.get(7)?,
+        rotation_deg: r.get(8)?,
+        sha256: r.get(9)?,
+        created_ms: r.get::<_, i64>(10)? as u64,
+        size_bytes: r.get::<_, i64>(11)? as u64,
     })
 }
 
@@ -377,6 +416,100 @@ impl MapStore for SqliteStore {
                 }
             }
             Ok(found)
+        })
+    }
+
+    fn put_plan(&self, plan: StoredPlan) -> BoxFuture<'_, StoreResult<bool>> {
+        self.run(move |c| {
+            let tx = c
+                .transaction_with_behavior(TransactionBehavior::Immediate)
+                .map_err(backend)?;
+            let p = &plan.info;
+            building_row(&tx, &p.building)?;
+            let replaced = tx
+                .query_row(
+                    "SELECT 1 FROM plans WHERE building = ?1 AND floor = ?2",
+                    params![p.building, p.floor],
+                    |_| Ok(()),
+                )
+                .optional()
+                .map_err(backend)?
+                .is_some();
+            tx.execute(
+                &format!(
+                    "INSERT OR REPLACE INTO plans ({PLAN_COLUMNS}, body) \
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)"
+                ),
+                params![
+                    p.building,
+                    p.floor,
+                    p.media_type.as_str(),
+                    p.width_px,
+                    p.height_px,
+                    p.m_per_px,
+                    p.x_m,
+                    p.y_m,
+                    p.rotation_deg,
+                    p.sha256,
+                    p.created_ms as i64,
+                    plan.body,
+                ],
+            )
+            .map_err(backend)?;
+            tx.commit().map_err(backend)?;
+            Ok(replaced)
+        })
+    }
+
+    fn plans(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<PlanInfo>>> {
+        self.run(move |c| {
+            building_row(c, &building)?;
+            let mut st = c
+                .prepare(&format!(
+                    "SELECT {PLAN_COLUMNS}, length(body) FROM plans WHERE building = ?1 ORDER BY floor"
+                ))
+                .map_err(backend)?;
+            let rows = st.query_map(params![building], row_plan).map_err(backend)?;
+            rows.collect::<Result<Vec<_>, _>>().map_err(backend)
+        })
+    }
+
+    fn plan(&self, building: String, floor: String) -> BoxFuture<'_, StoreResult<StoredPlan>> {
+        self.run(move |c| {
+            building_row(c, &building)?;
+            c.query_row(
+                &format!(
+                    "SELECT {PLAN_COLUMNS}, length(body), body FROM plans \
+                     WHERE building = ?1 AND floor = ?2"
+                ),
+                params![building, floor],
+                |r| {
+                    Ok(StoredPlan {
+                        info: row_plan(r)?,
+                        body: r.get(12)?,
+                    })
+                },
+            )
+            .optional()
+            .map_err(backend)?
+            .ok_or_else(|| no_plan(&building, &floor))
+        })
+    }
+
+    fn delete_plan(&self, building: String, floor: String) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            building_row(c, &building)?;
+            let n = c
+                .execute(
+                    "DELETE FROM plans WHERE building = ?1 AND floor = ?2",
+                    params![building, floor],
+                )
+                .map_err(backend)?;
+            if n == 0 {
+                Err(no_plan(&building, &floor))
+            } else {
+                Ok(())
+            }
         })
     }
 }

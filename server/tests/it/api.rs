@@ -671,3 +671,31 @@ async fn frame_pair_locate_as_multipart_png() {
         (json!(42), json!("pat"))
     );
 }
+
+#[tokio::test]
+async fn a_feed_rate_outside_its_range_is_refused_by_name() {
+    let st = state();
+    let a = setup(&st).await;
+    for bad in ["0", "61", "fast", "-2"] {
+        let (s, v) = call(
+            &st,
+            "GET",
+            &format!("/v1/buildings/{BUILDING}/events?max_hz={bad}"),
+            Some(&a.read),
+            None,
+        )
+        .await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{bad}: {v}");
+        assert!(v.to_string().contains("max_hz"), "{bad}: {v}");
+    }
+    // A rate in range opens the stream (its head only: it never ends).
+    let req = axum::http::Request::builder()
+        .uri(format!("/v1/buildings/{BUILDING}/events?max_hz=4"))
+        .header("authorization", format!("Bearer {}", a.read))
+        .body(axum::body::Body::empty())
+        .unwrap();
+    let res = tower::ServiceExt::oneshot(retroloc_server::app(st.clone()), req)
+        .await
+        .unwrap();
+    assert_eq!(res.status(), StatusCode::OK);
+}

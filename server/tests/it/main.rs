@@ -2,7 +2,7 @@
 //! (api), a real server on 127.0.0.1:0 with WebSocket clients (live), and
 //! the binary killed with SIGKILL after a push (durability), one store
 //! suite over SQLite and PostgreSQL (store_suite), replicas joined by NATS
-//! (replicas).
+//! (replicas); the web map's plans, map diff and warnings (inspector).
 
 // Test helpers outside #[test] functions unwrap too.
 #![allow(clippy::unwrap_used)]
@@ -11,6 +11,7 @@ mod api;
 mod durability;
 mod failover;
 mod hostile;
+mod inspector;
 mod live;
 mod replicas;
 mod services;

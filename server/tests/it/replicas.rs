@@ -1,7 +1,8 @@
 //! Two replicas in this process on one private PostgreSQL and one private
 //! NATS (each replica with its own store pool and NATS connection, as two
 //! processes would have): fixes, map pushes, revocations and deletions made
-//! through one reach the other; readiness follows NATS and PostgreSQL.
+//! through one reach the other, and so do the counts of the markers the
+//! fixes used; readiness follows NATS and PostgreSQL.
 //! Skipped with a visible line without the binaries ([`crate::services`]).
 
 use std::sync::Arc;
@@ -128,6 +129,67 @@ async fn fixes_made_on_one_replica_reach_the_feed_and_table_of_the_other() {
     let all: Value = serde_json::from_str(&body).unwrap();
     assert_eq!(all["fixes"][0]["user"], "alice", "{all}");
     assert_eq!(all["fixes"][0]["seq"], 2, "{all}");
+}
+
+/// A replica's map warnings: what its fixes used and what they did not.
+async fn seen_on(addr: std::net::SocketAddr, read: &str) -> (Value, Value, Value) {
+    let (status, body) = http(
+        addr,
+        "GET",
+        &format!("/v1/buildings/{BUILDING}/map/warnings"),
+        Some(read),
+        "",
+    )
+    .await;
+    assert_eq!(status, 200, "{body}");
+    let w: Value = serde_json::from_str(&body).unwrap();
+    (
+        w["fixes_counted"].clone(),
+        w["seen"].clone(),
+        w["unseen"].clone(),
+    )
+}
+
+/// Waits until `addr` answers the same warnings as `expected`.
+async fn until_seen_alike(
+    addr: std::net::SocketAddr,
+    read: &str,
+    expected: &(Value, Value, Value),
+) {
+    let start = Instant::now();
+    loop {
+        let got = seen_on(addr, read).await;
+        if got == *expected {
+            return;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(5),
+            "{addr} after 5 s: {got:?}\nexpected {expected:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_replica_counts_the_markers_that_the_fixes_of_all_used() {
+    let Some(c) = cluster("replicas::seen").await else {
+        return;
+    };
+    let t = setup(&c.a.state).await;
+    // B loads the building (and starts counting) before the fixes.
+    let before = seen_on(c.b.srv.addr, &t.read).await;
+    assert_eq!(before.0, 0);
+    let mut s = session(c.a.srv.addr, &t.submit, "dave").await;
+    for i in 0..3 {
+        send(&mut s, &observation(i, i as u64)).await;
+        next_of(&mut s, "fix").await;
+    }
+    let on_a = seen_on(c.a.srv.addr, &t.read).await;
+    assert_eq!(on_a.0, 3, "{on_a:?}");
+    until_seen_alike(c.b.srv.addr, &t.read, &on_a).await;
+    // A replica that loads the building only now takes the others' counts.
+    let late = replica(&c.pg, &c.nats).await;
+    until_seen_alike(late.srv.addr, &t.read, &on_a).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -7,7 +7,8 @@ use std::sync::Arc;
 
 use retroloc_proto::wire::Role;
 use retroloc_server::store::{
-    MapStore, PostgresStore, SqliteStore, StoreError, TokenRecord, now_ms,
+    MapStore, PlanInfo, PlanMediaType, PostgresStore, SqliteStore, StoreError, StoredPlan,
+    TokenRecord, now_ms,
 };
 
 use crate::services::Postgres;
@@ -219,6 +220,87 @@ pub async fn camera_is_set_and_cleared(s: Arc<dyn MapStore>) {
     s.ping().await.unwrap();
 }
 
+fn plan(building: &str, floor: &str, body: &[u8], m_per_px: f64) -> StoredPlan {
+    StoredPlan {
+        info: PlanInfo {
+            building: building.into(),
+            floor: floor.into(),
+            media_type: PlanMediaType::Png,
+            width_px: 640.0,
+            height_px: 480.5,
+            m_per_px,
+            x_m: -1.25,
+            y_m: 30.0,
+            rotation_deg: 12.5,
+            size_bytes: body.len() as u64,
+            sha256: format!("sha-of-{floor}"),
+            created_ms: 1_765_630_000_000,
+        },
+        body: body.to_vec(),
+    }
+}
+
+pub async fn plans_are_put_replaced_listed_read_and_deleted(s: Arc<dyn MapStore>) {
+    s.create_building("b".into(), "B".into()).await.unwrap();
+    assert!(s.plans("b".into()).await.unwrap().is_empty());
+    // Every byte value survives, and a large image too.
+    let image: Vec<u8> = (0..=255u8).cycle().take(3 << 20).collect();
+    let first = plan("b", "1F", &image, 0.01);
+    assert!(!s.put_plan(first.clone()).await.unwrap(), "a new plan");
+    assert_eq!(s.plan("b".into(), "1F".into()).await.unwrap(), first);
+    let mut svg = plan("b", "2F", b"<svg/>", 0.02);
+    svg.info.media_type = PlanMediaType::Svg;
+    assert!(!s.put_plan(svg.clone()).await.unwrap());
+    // Replacing keeps one plan per floor, the newer.
+    let second = plan("b", "1F", b"newer", 0.05);
+    assert!(s.put_plan(second.clone()).await.unwrap(), "a replacement");
+    assert_eq!(s.plan("b".into(), "1F".into()).await.unwrap(), second);
+    let listed = s.plans("b".into()).await.unwrap();
+    assert_eq!(listed, [second.info.clone(), svg.info.clone()]);
+    assert_eq!(listed[0].size_bytes, 5);
+    let missing = s.plan("b".into(), "3F".into()).await.unwrap_err();
+    assert!(
+        matches!(&missing, StoreError::NotFound(m) if m.contains("no plan for floor \"3F\"")),
+        "{missing}"
+    );
+    s.delete_plan("b".into(), "1F".into()).await.unwrap();
+    assert!(matches!(
+        s.delete_plan("b".into(), "1F".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+    assert_eq!(s.plans("b".into()).await.unwrap(), [svg.info]);
+    for err in [
+        s.put_plan(plan("nope", "1F", b"x", 0.01))
+            .await
+            .unwrap_err(),
+        s.plans("nope".into()).await.unwrap_err(),
+        s.plan("nope".into(), "1F".into()).await.unwrap_err(),
+        s.delete_plan("nope".into(), "1F".into()).await.unwrap_err(),
+    ] {
+        assert!(
+            matches!(&err, StoreError::NotFound(m) if m.contains("no building \"nope\"")),
+            "{err}"
+        );
+    }
+}
+
+pub async fn plans_are_deleted_with_their_building(s: Arc<dyn MapStore>) {
+    s.create_building("a".into(), "A".into()).await.unwrap();
+    s.create_building("b".into(), "B".into()).await.unwrap();
+    s.put_plan(plan("a", "1F", b"a's", 0.01)).await.unwrap();
+    s.put_plan(plan("b", "1F", b"b's", 0.01)).await.unwrap();
+    s.delete_building("a".into()).await.unwrap();
+    s.create_building("a".into(), "A again".into())
+        .await
+        .unwrap();
+    assert!(s.plans("a".into()).await.unwrap().is_empty());
+    assert!(matches!(
+        s.plan("a".into(), "1F".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+    assert_eq!(s.plan("b".into(), "1F".into()).await.unwrap().body, b"b's");
+}
+
 /// The suite's tests for one backend.
 macro_rules! store_suite {
     ($backend:ident: $($test:ident),* $(,)?) => {
@@ -250,6 +332,8 @@ both_backends!(
     tokens_are_kept_listed_and_revoked,
     deleting_a_building_deletes_its_maps_and_tokens,
     camera_is_set_and_cleared,
+    plans_are_put_replaced_listed_read_and_deleted,
+    plans_are_deleted_with_their_building,
 );
 
 #[tokio::test]
