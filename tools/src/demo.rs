@@ -26,6 +26,8 @@ pub struct LocalServer {
     /// A `read` token (services, the browser).
     pub read_token: String,
     state: AppState,
+    admin: String,
+    router: axum::Router,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     task: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
     _data: tempfile::TempDir,
@@ -66,7 +68,7 @@ impl LocalServer {
         let building = scene.map.building.clone();
         let api = Api {
             state: state.clone(),
-            admin,
+            admin: admin.clone(),
         };
         api.call(
             "POST",
@@ -115,7 +117,9 @@ impl LocalServer {
             building,
             submit_token,
             read_token,
+            router: retroloc_server::app(state.clone()),
             state,
+            admin,
             stop: Some(stop),
             task: Some(task),
             _data: data,
@@ -135,6 +139,75 @@ impl LocalServer {
     /// The server's state (for metrics in tests).
     pub fn state(&self) -> &AppState {
         &self.state
+    }
+
+    /// The admin token of this server.
+    pub fn admin_token(&self) -> &str {
+        &self.admin
+    }
+
+    /// Locates one frame's detections (a JSON array, docs/FORMATS.md §8) as
+    /// `user`'s current fix, in-process (`POST …/locate` with `user`): the
+    /// fix goes to the building's feed as a wearable's would.
+    pub async fn locate_as(
+        &self,
+        user: &str,
+        detections: &serde_json::value::RawValue,
+        capture_ms: u64,
+    ) -> Result<()> {
+        let body = format!(
+            r#"{{"detections":{},"capture_ms":{capture_ms},"user":{}}}"#,
+            detections.get(),
+            serde_json::to_string(user)?
+        );
+        let path = format!("/v1/buildings/{}/locate", self.building);
+        let request = Request::builder()
+            .method("POST")
+            .uri(&path)
+            .header(
+                header::AUTHORIZATION,
+                format!("Bearer {}", self.submit_token),
+            )
+            .header(header::CONTENT_TYPE, "application/json")
+            .body(Body::from(body))?;
+        let response = self
+            .router
+            .clone()
+            .oneshot(request)
+            .await
+            .map_err(|e| anyhow::anyhow!("POST {path}: {e}"))?;
+        let status = response.status();
+        if !status.is_success() {
+            let bytes = axum::body::to_bytes(response.into_body(), 1 << 20).await?;
+            bail!("POST {path}: {status}: {}", String::from_utf8_lossy(&bytes));
+        }
+        Ok(())
+    }
+
+    /// Revokes the building token whose secret is `secret` (its sessions
+    /// and feeds close, as `DELETE …/tokens/{id}` does).
+    pub async fn revoke_token(&self, secret: &str) -> Result<()> {
+        let hash = retroloc_server::auth::hash_token(secret);
+        let tokens = self
+            .state
+            .store()
+            .tokens(self.building.clone())
+            .await
+            .map_err(|e| anyhow::anyhow!("listing the tokens: {e}"))?;
+        let Some(token) = tokens.into_iter().find(|t| t.hash == hash) else {
+            bail!("no token of building {} has that secret", self.building);
+        };
+        let api = Api {
+            state: self.state.clone(),
+            admin: self.admin.clone(),
+        };
+        api.call(
+            "DELETE",
+            &format!("/v1/buildings/{}/tokens/{}", self.building, token.id),
+            &(),
+        )
+        .await?;
+        Ok(())
     }
 
     /// Stops the server gracefully (sessions get their close frames).

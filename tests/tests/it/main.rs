@@ -4,3 +4,4 @@ mod detect_sim;
 mod e2e;
 mod golden;
 mod locate;
+mod web_map;

@@ -260,6 +260,9 @@ fn print_urls(out: &mut dyn Write, server: &LocalServer) -> Result<()> {
     let b = &server.building;
     let t = &server.read_token;
     writeln!(out, "open while it runs:")?;
+    // The token travels in the fragment, which the browser never sends;
+    // the page keeps it in the tab and takes it out of the address.
+    writeln!(out, "  live map        {url}/?building={b}#token={t}")?;
     writeln!(
         out,
         "  current fixes   {url}/v1/buildings/{b}/fixes?token={t}"

@@ -5,6 +5,7 @@
 // covers `#[test]` functions, not their helpers.
 #![allow(clippy::unwrap_used)]
 
+mod demo;
 mod errors;
 mod ids;
 mod loadgen;
