@@ -94,6 +94,22 @@ try {
   check(placed.every((p) => p.got), "every user with a fix is drawn");
   result.position_error_px = Math.max(...placed.map((p) => Math.hypot(p.got.x - p.want.x, p.got.y - p.want.y)));
   result.frozen = await onPage(page, placed.map((p) => ({ user: p.user, x: p.want.x, y: p.want.y })));
+  // With no new fix for over 3 s every user turns grey, in the list too.
+  await waitFor(page, () => window.retroloc.drawn.every((d) => d.stale), null, 8000);
+  check((await page.$$("#user-rows tr.stale")).length === cfg.demo.users, "stale users are grey in the list");
+  // The zone's occupancy counts every user in it.
+  const zones = await page.$$eval("#zone-rows tr", (rows) => rows.map((r) => [...r.cells].map((c) => c.textContent)));
+  result.zones = zones;
+  check(zones.length > 0 && zones.some((z) => Number(z[2]) === cfg.demo.users), `the zone holds the ${cfg.demo.users} users (${JSON.stringify(zones)})`);
+  // Zoomed in, the markers' IDs are drawn; zoomed out they are not.
+  const idsShown = () => page.$$eval(".marker-id", (ls) => ls.filter((l) => getComputedStyle(l).display !== "none").length);
+  const idsFar = await idsShown();
+  for (let i = 0; i < 6; i++) await page.click(".leaflet-control-zoom-in");
+  await page.waitForTimeout(300);
+  const idsNear = await idsShown();
+  check(idsFar === 0 && idsNear > 0, `marker IDs appear when zoomed in (${idsFar} far, ${idsNear} near)`);
+  await page.screenshot({ path: `${out}/zoomed.png` });
+  for (let i = 0; i < 6; i++) await page.click(".leaflet-control-zoom-out");
   await ask("thaw");
 
   // 4. A dropped feed reconnects by itself.
@@ -201,6 +217,7 @@ try {
     const want = seen.fixes.filter((f) => f.floor === floor).map((f) => f.user).sort();
     check(JSON.stringify(seen.drawn) === JSON.stringify(want), `floor ${floor} draws ${want} (drew ${seen.drawn})`);
     check(want.length > 0, `floor ${floor} has users`);
+    check(seen.label === `${floor} (${want.length})`, `the ${floor} button counts its users ("${seen.label}")`);
     result.floors[floor] = { drawn: seen.drawn, button: seen.label };
     await floors.screenshot({ path: `${out}/floor-${floor}.png` });
   }
