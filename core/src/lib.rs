@@ -14,6 +14,7 @@ pub mod locate;
 pub mod locator;
 pub mod map;
 pub mod marker;
+pub mod occupancy;
 pub mod pose;
 pub mod smooth;
 pub mod track;

@@ -101,6 +101,14 @@ pub struct Config {
     /// calibrations are taken as exact).
     #[arg(long, env = "RETROLOC_FOCAL_SIGMA_PCT", default_value_t = 0.0)]
     pub focal_sigma_pct: f64,
+    /// Zone events: a fix this far inside (outside) a zone's edge enters
+    /// (leaves) it at once, metres (docs/PROTOCOL.md, Zone and floor events).
+    #[arg(long, env = "RETROLOC_ZONE_MARGIN_M", default_value_t = 0.10)]
+    pub zone_margin_m: f64,
+    /// Zone events: this many fixes in a row inside (outside) a zone enter
+    /// (leave) it whatever their distance to the edge.
+    #[arg(long, env = "RETROLOC_ZONE_FIXES", default_value_t = 5)]
+    pub zone_fixes: u32,
 }
 
 impl Config {
@@ -128,6 +136,17 @@ impl Config {
             user_ttl_s: 3600,
             placement_sigma_mm: 0.0,
             focal_sigma_pct: 0.0,
+            zone_margin_m: 0.10,
+            zone_fixes: 5,
+        }
+    }
+
+    /// The hysteresis of zone and floor events.
+    pub fn zone_hysteresis(&self) -> retroloc_core::occupancy::Hysteresis {
+        retroloc_core::occupancy::Hysteresis {
+            margin_m: self.zone_margin_m,
+            fixes: self.zone_fixes,
+            ..Default::default()
         }
     }
 
@@ -161,6 +180,12 @@ impl Config {
                 ));
             }
         }
+        if !(self.zone_margin_m.is_finite() && self.zone_margin_m >= 0.0) {
+            return Err(format!(
+                "--zone-margin-m must be zero or a positive number of metres, not {}",
+                self.zone_margin_m
+            ));
+        }
         if !(self.max_messages_per_s.is_finite() && self.max_messages_per_s > 0.0) {
             return Err(format!(
                 "--max-messages-per-s must be a positive number, not {}",
@@ -181,6 +206,7 @@ impl Config {
             ("--user-ttl-s", self.user_ttl_s),
             ("--hello-timeout-ms", self.hello_timeout_ms),
             ("--max-plan-bytes", self.max_plan_bytes as u64),
+            ("--zone-fixes", u64::from(self.zone_fixes)),
         ] {
             if value == 0 {
                 return Err(format!("{flag} must be at least 1"));

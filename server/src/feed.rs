@@ -102,15 +102,17 @@ pub async fn run<W, R, E>(
                     }
                 }
             }
-            fix = rx.recv() => {
-                let out = match fix {
-                    Ok(fix) => match throttle.as_mut() {
+            item = rx.recv() => {
+                let out = match item {
+                    Ok(ServerMessage::Fix(fix)) => match throttle.as_mut() {
                         Some(t) => match t.offer(fix) {
                             Some(fix) => ServerMessage::Fix(fix),
                             None => continue,
                         },
                         None => ServerMessage::Fix(fix),
                     },
+                    // Events are never held back.
+                    Ok(event) => event,
                     Err(RecvError::Lagged(count)) => {
                         metrics.feed_skipped(count);
                         ServerMessage::Skipped { count }
@@ -168,8 +170,8 @@ pub fn events(
                     let due = s.throttle.as_mut().map(Throttle::drain).unwrap_or_default();
                     s.due.extend(due);
                 }
-                fix = s.rx.recv() => match fix {
-                    Ok(fix) => match s.throttle.as_mut() {
+                item = s.rx.recv() => match item {
+                    Ok(ServerMessage::Fix(fix)) => match s.throttle.as_mut() {
                         Some(t) => {
                             if let Some(fix) = t.offer(fix) {
                                 break fix_event(&fix)?;
@@ -177,6 +179,11 @@ pub fn events(
                         }
                         None => break fix_event(&fix)?,
                     },
+                    Ok(other) => {
+                        if let Some(event) = user_event(&other) {
+                            break event;
+                        }
+                    }
                     Err(RecvError::Lagged(count)) => {
                         crate::metrics::global().feed_skipped(count);
                         break Event::default().event("skipped").json_data(SkippedEvent { count }).ok()?;
@@ -194,9 +201,21 @@ fn fix_event(fix: &FixOut) -> Option<Event> {
     Event::default().event("fix").json_data(fix).ok()
 }
 
+/// A zone or floor event of the feed as an SSE event named as its type
+/// (`None` for anything else).
+fn user_event(message: &ServerMessage) -> Option<Event> {
+    let (name, data) = match message {
+        ServerMessage::ZoneEnter(e) => ("zone_enter", serde_json::to_value(&**e)),
+        ServerMessage::ZoneExit(e) => ("zone_exit", serde_json::to_value(&**e)),
+        ServerMessage::FloorChange(e) => ("floor_change", serde_json::to_value(&**e)),
+        _ => return None,
+    };
+    Event::default().event(name).json_data(data.ok()?).ok()
+}
+
 /// What an SSE subscriber's stream holds between two events.
 struct SseState {
-    rx: tokio::sync::broadcast::Receiver<Arc<FixOut>>,
+    rx: tokio::sync::broadcast::Receiver<ServerMessage>,
     shutdown: tokio::sync::watch::Receiver<bool>,
     deleted: tokio::sync::watch::Receiver<bool>,
     guard: Subscriber,
@@ -301,6 +320,39 @@ mod tests {
         }
         assert!(matches!(last, Some(Message::Close(Some(f))) if f.code == code::GOING_AWAY));
         task.await.unwrap();
+    }
+
+    #[test]
+    fn zone_and_floor_events_are_named_as_their_type_on_sse() {
+        use retroloc_proto::wire::{FloorEvent, ZoneEvent, ZoneOut};
+        let zone = Arc::new(ZoneEvent {
+            building: "b".into(),
+            user: "u".into(),
+            floor: "1F".into(),
+            zone: ZoneOut {
+                id: "z".into(),
+                name: "Z".into(),
+            },
+            capture_ms: 1,
+            seq: None,
+        });
+        let floor = Arc::new(FloorEvent {
+            building: "b".into(),
+            user: "u".into(),
+            from: None,
+            to: "1F".into(),
+            capture_ms: 1,
+            seq: None,
+        });
+        for (m, name) in [
+            (ServerMessage::ZoneEnter(Arc::clone(&zone)), "zone_enter"),
+            (ServerMessage::ZoneExit(zone), "zone_exit"),
+            (ServerMessage::FloorChange(floor), "floor_change"),
+        ] {
+            let text = format!("{:?}", user_event(&m).expect("an event"));
+            assert!(text.contains(name), "{name}: {text}");
+        }
+        assert!(user_event(&ServerMessage::Map { version: 1 }).is_none());
     }
 
     #[tokio::test]

@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
 
 use retroloc_core::CameraModel;
+use retroloc_core::occupancy::Hysteresis;
 use retroloc_proto::camera::parse_any_camera;
 use retroloc_proto::parse_map;
 use tokio::sync::{broadcast, watch};
@@ -16,11 +17,12 @@ use crate::config::Config;
 use crate::engine::LiveMap;
 use crate::error::AppError;
 use crate::limits::{ConnectionLimiter, RequestLimiter, Revocations};
+use crate::occupancy::BuildingOccupancy;
 use crate::pool::Pool;
 use crate::seen::SeenCounts;
 use crate::shutdown::Shutdown;
 use crate::store::{MapStore, now_ms};
-use retroloc_proto::wire::FixOut;
+use retroloc_proto::wire::{FixOut, ServerMessage};
 
 /// A stored map compiled for the live sessions.
 fn live_map(building: &str, stored: crate::store::StoredMap) -> Result<Arc<LiveMap>, AppError> {
@@ -91,8 +93,11 @@ pub struct BuildingHub {
     pub map: watch::Sender<Option<Arc<LiveMap>>>,
     /// The default camera (`None`: wearables must send theirs).
     pub camera: RwLock<Option<Arc<CameraModel>>>,
-    /// Every fix of the building, for the live feed.
-    pub feed: broadcast::Sender<Arc<FixOut>>,
+    /// Every fix of the building and the zone and floor events they
+    /// make, for the live feed.
+    pub feed: broadcast::Sender<ServerMessage>,
+    /// Where the users are: floors and zones, with hysteresis.
+    pub occupancy: BuildingOccupancy,
     /// The current fix of each user.
     pub current: Mutex<HashMap<String, Arc<FixOut>>>,
     /// Set when the building is deleted: sessions close.
@@ -113,16 +118,19 @@ pub struct BuildingHub {
 }
 
 impl BuildingHub {
-    /// A hub with this map, default camera and user limits.
+    /// A hub with this map, default camera, user limits and zone
+    /// hysteresis.
     pub fn new(
         map: Option<Arc<LiveMap>>,
         camera: Option<Arc<CameraModel>>,
         users: UserLimits,
+        zones: Hysteresis,
     ) -> Self {
         BuildingHub {
             map: watch::channel(map).0,
             camera: RwLock::new(camera),
             feed: broadcast::channel(FEED_CAPACITY).0,
+            occupancy: BuildingOccupancy::new(zones),
             current: Mutex::new(HashMap::new()),
             deleted: watch::channel(false).0,
             users,
@@ -157,31 +165,46 @@ impl BuildingHub {
     pub fn receive(&self, fix: Arc<FixOut>) {
         self.record(&fix, false);
         self.seen.count(&fix);
+        let map = self.map.borrow().clone();
+        let events = self.occupancy.observe(&fix, map.as_ref().map(|l| &*l.map));
         // No subscriber is not an error.
-        let _ = self.feed.send(fix);
+        let _ = self.feed.send(ServerMessage::Fix(fix));
+        for event in events {
+            let _ = self.feed.send(event);
+        }
     }
 
     /// A current fix another replica had before this one loaded the
-    /// building: recorded unless a newer fix of its user is here already.
+    /// building: recorded unless a newer fix of its user is here already,
+    /// and its user's zones learnt without events.
     pub fn merge(&self, fix: Arc<FixOut>) {
-        self.record(&fix, true);
+        if self.record(&fix, true) {
+            let map = self.map.borrow().clone();
+            self.occupancy.settle(&fix, map.as_ref().map(|l| &*l.map));
+        }
     }
 
-    fn record(&self, fix: &Arc<FixOut>, only_if_newer: bool) {
+    /// Records `fix` as its user's current fix; whether it was.
+    fn record(&self, fix: &Arc<FixOut>, only_if_newer: bool) -> bool {
         let (Some(user), Ok(mut cur)) = (&fix.user, self.current.lock()) else {
-            return;
+            return false;
         };
         match cur.get_mut(user) {
             Some(slot) => {
                 if !only_if_newer || slot.answer_ms < fix.answer_ms {
                     *slot = Arc::clone(fix);
+                    return true;
                 }
+                false
             }
             None => {
                 if cur.len() >= self.users.max_users {
                     self.make_room(&mut cur);
+                    // The users forgotten leave no zone state behind.
+                    self.occupancy.retain(|u| cur.contains_key(u));
                 }
                 cur.insert(user.clone(), Arc::clone(fix));
+                true
             }
         }
     }
@@ -445,7 +468,12 @@ impl AppState {
             None => None,
         };
         let camera = parse_camera(building, b.camera_json.as_deref())?;
-        let mut hub = BuildingHub::new(map, camera, self.user_limits());
+        let mut hub = BuildingHub::new(
+            map,
+            camera,
+            self.user_limits(),
+            self.inner.config.zone_hysteresis(),
+        );
         if let Some(bus) = &self.inner.bus {
             hub = hub.replicated(bus.clone(), building);
         }

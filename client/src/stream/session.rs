@@ -408,7 +408,11 @@ async fn connect_and_stream(
                                 return Err(SessionError::Refused(message));
                             }
                             // Feed-only messages; a session never gets them.
-                            ServerMessage::Skipped { .. } | ServerMessage::Fixes { .. } => {}
+                            ServerMessage::Skipped { .. }
+                            | ServerMessage::Fixes { .. }
+                            | ServerMessage::ZoneEnter(_)
+                            | ServerMessage::ZoneExit(_)
+                            | ServerMessage::FloorChange(_) => {}
                         }
                     }
                     Message::Close(frame) => {

@@ -16,8 +16,10 @@
 //!   around them;
 //! - [`replica`]: what the server's replicas tell each other over NATS;
 //! - [`plan`]: a floor's plan image and its placement;
-//! - [`inspect`]: the map inspector's diff and warnings.
+//! - [`inspect`]: the map inspector's diff and warnings;
+//! - [`events`]: zone and floor events, and a zone's occupants.
 
+pub mod events;
 pub mod fix;
 pub mod http;
 pub mod inspect;
@@ -27,6 +29,7 @@ pub mod replica;
 pub mod session;
 pub mod thin;
 
+pub use events::{FloorEvent, Occupant, Occupants, ZoneEvent};
 pub use fix::{DroppedOut, FixOut, FloorOut, ZoneOut};
 pub use http::{
     Building, CreateBuilding, CreateToken, ErrorBody, ErrorKind, FixesOut, LocateRequest,

@@ -88,7 +88,9 @@ fn check(line: usize, v: &Value) -> &'static str {
             _ => round_trip::<ServerMessage>(line, v),
         };
     }
-    if has("admin") {
+    if has("occupants") {
+        round_trip::<Occupants>(line, v)
+    } else if has("admin") {
         round_trip::<Me>(line, v)
     } else if has("error") {
         round_trip::<ErrorBody>(line, v)
@@ -141,6 +143,7 @@ fn every_json_example_of_the_protocol_is_a_wire_type_and_prints_back_the_same() 
         "MapDiffOut",
         "MapWarnings",
         "Me",
+        "Occupants",
     ] {
         assert!(
             kinds.iter().any(|k| k.ends_with(expected)),

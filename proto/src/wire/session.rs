@@ -11,6 +11,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use super::events::{FloorEvent, ZoneEvent};
 use super::fix::FixOut;
 use crate::{CameraFile, DetectionRecord};
 
@@ -260,6 +261,12 @@ pub enum ServerMessage {
         /// The new version.
         version: u64,
     },
+    /// Feed only: a user entered a zone.
+    ZoneEnter(Arc<ZoneEvent>),
+    /// Feed only: a user left a zone.
+    ZoneExit(Arc<ZoneEvent>),
+    /// Feed only: a user's floor changed.
+    FloorChange(Arc<FloorEvent>),
     /// Feed only, for a subscriber that asked for `?max_hz=…&batch=true`:
     /// the fixes of one tick in one message, at most one per user.
     Fixes {
@@ -298,7 +305,8 @@ pub struct SkippedEvent {
 /// every variant reads the same through both).
 #[derive(Debug, Deserialize)]
 pub struct FixSummary<'a> {
-    /// `welcome`, `fix`, `fixes`, `map`, `skipped` or `error`.
+    /// `welcome`, `fix`, `fixes`, `map`, `skipped`, `error`, or an event's
+    /// (`zone_enter`, `zone_exit`, `floor_change`).
     #[serde(rename = "type", borrow)]
     pub kind: std::borrow::Cow<'a, str>,
     /// A fix's (or a welcome's) `user`.
@@ -466,6 +474,25 @@ mod tests {
             ServerMessage::Fixes {
                 fixes: vec![Arc::new(FixOut::without_fix("hq", 2, Some(13), 6))],
             },
+            ServerMessage::ZoneEnter(Arc::new(ZoneEvent {
+                building: "hq".into(),
+                user: "ann".into(),
+                floor: "1F".into(),
+                zone: crate::wire::ZoneOut {
+                    id: "r1".into(),
+                    name: "Room 1".into(),
+                },
+                capture_ms: 7,
+                seq: Some(3),
+            })),
+            ServerMessage::FloorChange(Arc::new(FloorEvent {
+                building: "hq".into(),
+                user: "ann".into(),
+                from: None,
+                to: "1F".into(),
+                capture_ms: 7,
+                seq: None,
+            })),
             ServerMessage::Skipped { count: 2 },
             ServerMessage::Error {
                 message: "bye".into(),
@@ -487,6 +514,12 @@ mod tests {
                 ServerMessage::Error { message } => assert_eq!(s.message.as_ref(), Some(message)),
                 ServerMessage::Skipped { count } => assert_eq!(s.count, Some(*count)),
                 ServerMessage::Welcome { user, .. } => assert_eq!(s.user.as_deref(), Some(&**user)),
+                ServerMessage::ZoneEnter(e) | ServerMessage::ZoneExit(e) => {
+                    assert_eq!((s.user.as_deref(), s.seq), (Some(&*e.user), e.seq));
+                }
+                ServerMessage::FloorChange(e) => {
+                    assert_eq!((s.user.as_deref(), s.seq), (Some(&*e.user), e.seq));
+                }
                 _ => assert!(s.seq.is_none() && s.message.is_none()),
             }
         }

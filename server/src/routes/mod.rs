@@ -11,6 +11,7 @@ pub mod ops;
 pub mod plans;
 pub mod web;
 pub mod ws;
+pub mod zones;
 
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
@@ -61,6 +62,7 @@ building tokens (role `submit` or `read`) act on their building only. WebSocket 
         fixes::all,
         fixes::one,
         me::me,
+        zones::occupants,
         ws::session,
         ws::feed,
     )
@@ -143,6 +145,10 @@ pub fn app(state: AppState) -> Router {
         )
         .route("/v1/buildings/{building}/fixes", get(fixes::all))
         .route("/v1/buildings/{building}/fixes/{user}", get(fixes::one))
+        .route(
+            "/v1/buildings/{building}/zones/{zone}/occupants",
+            get(zones::occupants),
+        )
         .route("/v1/buildings/{building}/feed", get(ws::feed))
         .route("/v1/buildings/{building}/events", get(ws::events))
         .route("/v1/session", get(ws::session))

@@ -17,3 +17,4 @@ mod replicas;
 mod services;
 mod store_suite;
 mod support;
+mod zones;

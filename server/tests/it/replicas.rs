@@ -114,6 +114,9 @@ async fn fixes_made_on_one_replica_reach_the_feed_and_table_of_the_other() {
     assert_eq!(status, 200, "{body}");
     let fix: Value = serde_json::from_str(&body).unwrap();
     assert_eq!(fix["seq"], 2);
+    // B made the zone events of A's fixes too: alice is in the corridor.
+    let on_b = corridor(c.b.srv.addr, &t.read).await;
+    assert_eq!(on_b["occupants"][0]["user"], "alice", "{on_b}");
     // A third replica that loads the building only now gets the current
     // fixes from the others.
     let late = replica(&c.pg, &c.nats).await;
@@ -129,6 +132,17 @@ async fn fixes_made_on_one_replica_reach_the_feed_and_table_of_the_other() {
     let all: Value = serde_json::from_str(&body).unwrap();
     assert_eq!(all["fixes"][0]["user"], "alice", "{all}");
     assert_eq!(all["fixes"][0]["seq"], 2, "{all}");
+    // ...and learns where its users are from them.
+    let on_late = corridor(late.srv.addr, &t.read).await;
+    assert_eq!(on_late["occupants"][0]["user"], "alice", "{on_late}");
+}
+
+/// Who a replica says is in the paper building's corridor.
+async fn corridor(addr: std::net::SocketAddr, read: &str) -> Value {
+    let path = format!("/v1/buildings/{BUILDING}/zones/corridor/occupants");
+    let (status, body) = http(addr, "GET", &path, Some(read), "").await;
+    assert_eq!(status, 200, "{body}");
+    serde_json::from_str(&body).unwrap()
 }
 
 /// A replica's map warnings: what its fixes used and what they did not.

@@ -1,0 +1,158 @@
+//! Zone and floor events: a simulated walker in the two-floor building
+//! crosses the boundary between the lobby and the hall (x = 2.7 m) back and
+//! forth, swaying a few centimetres either side of it between crossings;
+//! its fixes (stateless locate with `user`) give exactly one event per real
+//! crossing on the feed, none while it sways, and the occupants of each
+//! zone follow.
+
+use std::sync::Arc;
+
+use axum::http::StatusCode;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use retroloc_core::pose::testing::{Rng, observe};
+use retroloc_proto::wire::{LocateRequest, Role, ServerMessage};
+use retroloc_proto::{CameraFile, DetectionRecord, MapFile};
+use retroloc_sim::Scene;
+use serde_json::Value;
+
+use crate::support::{ADMIN, call, create_building, to_json, token};
+
+const B: &str = "two-floor";
+
+/// The positions of the walk on 1F: lobby, up to the edge, sway, across
+/// into the hall, sway on the hall's side, and back into the lobby.
+fn walk() -> Vec<(f64, f64)> {
+    let mut xs = vec![1.5, 1.9, 2.3, 2.6];
+    for i in 0..30 {
+        xs.push(2.7 + if i % 2 == 0 { 0.04 } else { -0.04 });
+    }
+    xs.extend([3.0, 3.3, 3.6]);
+    for i in 0..30 {
+        xs.push(2.7 + if i % 3 == 0 { -0.03 } else { 0.05 });
+    }
+    xs.extend([2.3, 1.9, 1.5]);
+    xs.into_iter()
+        .enumerate()
+        .map(|(i, x)| (x, 1.2 + 0.005 * i as f64))
+        .collect()
+}
+
+#[tokio::test]
+async fn a_walk_across_a_zone_edge_gives_one_event_per_crossing_and_no_flap() {
+    let st = crate::support::state();
+    let scene = Scene::builtin(B).unwrap();
+    let (s, v) = call(
+        &st,
+        "POST",
+        "/v1/buildings",
+        Some(ADMIN),
+        Some(create_building(B)),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let map = to_json(&MapFile::from_map(&scene.map));
+    let (s, v) = call(
+        &st,
+        "PUT",
+        &format!("/v1/buildings/{B}/map"),
+        Some(ADMIN),
+        Some(map),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let submit = token(&st, B, Role::Submit).await;
+    let read = token(&st, B, Role::Read).await;
+    let hub = st.hub(B).await.unwrap();
+    let mut feed = hub.feed.subscribe();
+
+    let camera = CameraFile::from_model(&scene.camera);
+    let mut rng = Rng::new(3);
+    let walk = walk();
+    for (seq, &(x, y)) in walk.iter().enumerate() {
+        // Camera 1.5 m above the floor looking straight up.
+        let pose = Isometry3::from_parts(
+            Translation3::new(x, y, 1.5),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3),
+        );
+        let detections: Vec<DetectionRecord> =
+            observe(&scene.map, &scene.camera, 0, &pose, 0.1, 0.1, &mut rng)
+                .iter()
+                .map(DetectionRecord::from_detection)
+                .collect();
+        assert!(detections.len() >= 2, "the walk sees markers at ({x}, {y})");
+        let body = to_json(&LocateRequest {
+            camera: Some(camera.clone()),
+            detections,
+            capture_ms: Some(1_000 + seq as u64),
+            user: Some("walker".into()),
+        });
+        let (s, v) = call(
+            &st,
+            "POST",
+            &format!("/v1/buildings/{B}/locate"),
+            Some(&submit),
+            Some(body),
+        )
+        .await;
+        assert_eq!(s, StatusCode::OK, "{v}");
+    }
+    let mut events = Vec::new();
+    while let Ok(m) = feed.try_recv() {
+        match m {
+            ServerMessage::Fix(_) => {}
+            ServerMessage::ZoneEnter(e) => events.push(format!("enter {}", e.zone.id)),
+            ServerMessage::ZoneExit(e) => events.push(format!("exit {}", e.zone.id)),
+            ServerMessage::FloorChange(e) => events.push(format!("floor {:?}->{}", e.from, e.to)),
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(
+        events,
+        [
+            "floor None->1F",
+            "enter lobby",
+            "exit lobby",
+            "enter hall",
+            "exit hall",
+            "enter lobby",
+        ],
+        "one event per crossing, none while swaying on the edge"
+    );
+    // The walker ends in the lobby.
+    let occupants = |zone: &'static str| {
+        let st = st.clone();
+        let read = read.clone();
+        async move {
+            let (s, v) = call(
+                &st,
+                "GET",
+                &format!("/v1/buildings/{B}/zones/{zone}/occupants"),
+                Some(&read),
+                None,
+            )
+            .await;
+            assert_eq!(s, StatusCode::OK, "{v}");
+            v
+        }
+    };
+    let lobby: Value = occupants("lobby").await;
+    assert_eq!(lobby["occupants"][0]["user"], "walker", "{lobby}");
+    assert_eq!(lobby["occupants"][0]["floor"], "1F");
+    assert!(
+        occupants("hall").await["occupants"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+    let (s, v) = call(
+        &st,
+        "GET",
+        &format!("/v1/buildings/{B}/zones/attic/occupants"),
+        Some(&read),
+        None,
+    )
+    .await;
+    assert_eq!(s, StatusCode::NOT_FOUND, "{v}");
+    assert!(v.to_string().contains("attic"));
+    let _ = Arc::clone(&hub);
+}
