@@ -7,6 +7,8 @@
 
 use std::collections::HashMap;
 
+use crate::geo::GeoAnchor;
+
 use nalgebra::{Isometry3, Point3, UnitQuaternion};
 
 use crate::marker::{CellGrid, MarkerType};
@@ -91,6 +93,8 @@ pub struct BuildingMap {
     pub floors: Vec<Floor>,
     /// Every marker of the building.
     pub markers: Vec<PlacedMarker>,
+    /// Where the floor frame sits on the Earth, if the map says.
+    pub anchor: Option<GeoAnchor>,
     by_id: HashMap<u64, usize>,
 }
 
@@ -112,6 +116,7 @@ impl BuildingMap {
             marker_types,
             floors,
             markers,
+            anchor: None,
             by_id,
         }
     }

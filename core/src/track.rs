@@ -118,6 +118,8 @@ pub struct TrackState {
     pub velocity_mps: Vector3<f64>,
     /// Covariance of the position, m².
     pub position_covariance: Matrix3<f64>,
+    /// Covariance of the velocity, (m/s)².
+    pub velocity_covariance: Matrix3<f64>,
     /// Covariance of the orientation (left rotation vector in F), rad².
     pub rotation_covariance: Matrix3<f64>,
     /// 95 % horizontal radius of the position, metres.
@@ -241,6 +243,7 @@ impl Tracker {
             floor_from_camera: pose_of(s),
             velocity_mps: s.x.fixed_rows::<3>(3).into_owned(),
             position_covariance: p_pos,
+            velocity_covariance: s.p.fixed_view::<3, 3>(3, 3).into_owned(),
             rotation_covariance: s.p_rot,
             accuracy_radius_m: horizontal_radius(&p_pos, self.config.radius_sigma_factor),
             stale: s.stale,

@@ -9,6 +9,7 @@ pub mod detections;
 pub mod figures;
 pub mod files;
 pub mod frame;
+pub mod geojson;
 pub mod locate;
 pub mod map;
 pub mod map_diff;

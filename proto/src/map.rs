@@ -5,6 +5,7 @@
 use std::collections::{BTreeMap, HashMap, HashSet};
 
 use nalgebra::{Isometry3, Translation3};
+use retroloc_core::geo::GeoAnchor;
 use retroloc_core::map::{
     BuildingMap, Floor, NamedMarkerType, PlacedMarker, Zone, rotation_from_wxyz, wxyz_from_rotation,
 };
@@ -83,6 +84,51 @@ pub struct MapFile {
     pub marker_types: BTreeMap<String, MarkerTypeFile>,
     /// Floors.
     pub floors: Vec<FloorFile>,
+    /// Extension: where the floor frame sits on the Earth (FORMATS.md §4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub anchor: Option<AnchorFile>,
+}
+
+/// The WGS84 anchor of a building's floor frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnchorFile {
+    /// Latitude of the origin, degrees north (-90 to 90).
+    pub latitude_deg: f64,
+    /// Longitude of the origin, degrees east (-180 to 180).
+    pub longitude_deg: f64,
+    /// Ellipsoidal (WGS84) height of the origin, metres.
+    #[serde(default)]
+    pub height_m: f64,
+    /// Bearing of the frame's `x` axis, degrees clockwise from true north.
+    #[serde(default)]
+    pub bearing_deg: f64,
+}
+
+impl AnchorFile {
+    /// The anchor, or the field that breaks its rules.
+    fn compile(&self) -> Result<GeoAnchor, MapError> {
+        let checks = [
+            ("latitude_deg", self.latitude_deg, 90.0),
+            ("longitude_deg", self.longitude_deg, 180.0),
+            ("height_m", self.height_m, 100_000.0),
+            ("bearing_deg", self.bearing_deg, 360.0),
+        ];
+        for (field, value, limit) in checks {
+            if !(value.is_finite() && value.abs() <= limit) {
+                return fail(
+                    format!("anchor.{field}"),
+                    format!("must be a number from -{limit} to {limit}, not {value}"),
+                );
+            }
+        }
+        Ok(GeoAnchor {
+            latitude_deg: self.latitude_deg,
+            longitude_deg: self.longitude_deg,
+            height_m: self.height_m,
+            bearing_deg: self.bearing_deg,
+        })
+    }
 }
 
 /// A map refused whole: where, and why.
@@ -299,13 +345,16 @@ impl MapFile {
                 zones,
             });
         }
-        Ok(BuildingMap::new(
+        let anchor = self.anchor.as_ref().map(AnchorFile::compile).transpose()?;
+        let mut map = BuildingMap::new(
             self.building.clone(),
             self.name.clone(),
             marker_types,
             floors,
             markers,
-        ))
+        );
+        map.anchor = anchor;
+        Ok(map)
     }
 
     /// The file form of a compiled map (the inverse of [`MapFile::compile`]).
@@ -364,6 +413,12 @@ impl MapFile {
             name: map.name.clone(),
             marker_types,
             floors,
+            anchor: map.anchor.map(|a| AnchorFile {
+                latitude_deg: a.latitude_deg,
+                longitude_deg: a.longitude_deg,
+                height_m: a.height_m,
+                bearing_deg: a.bearing_deg,
+            }),
         }
     }
 }

@@ -88,6 +88,7 @@ fn paper_map(building: &str, name: &str) -> MapFile {
                 polygon_m: vec![[-0.5, -0.5], [1.6, -0.5], [1.6, 3.5], [-0.5, 3.5]],
             }],
         }],
+        anchor: None,
     }
 }
 
@@ -295,6 +296,7 @@ fn two_floor() -> SceneFile {
             name: "Two-storey office".to_string(),
             marker_types: marker_types(),
             floors,
+            anchor: None,
         },
         camera: reference_camera(),
         ceilings_m,

@@ -4,6 +4,7 @@ use nalgebra::Matrix6;
 use retroloc_core::BuildingMap;
 use retroloc_core::locator::Located;
 use retroloc_core::map::wxyz_from_rotation;
+use retroloc_core::motion::Motion;
 use retroloc_core::pose::{DroppedMarker, Fix, NoFix};
 use retroloc_core::track::TrackState;
 use serde::{Deserialize, Serialize};
@@ -39,6 +40,71 @@ pub struct ZoneOut {
     /// Human name.
     pub name: String,
 }
+
+/// A fix on the Earth, in the shape of the W3C Geolocation API's
+/// `GeolocationCoordinates` (its field names, camelCase).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "camelCase")]
+pub struct CoordsOut {
+    /// WGS84 latitude, degrees.
+    pub latitude: f64,
+    /// WGS84 longitude, degrees.
+    pub longitude: f64,
+    /// Height above the WGS84 ellipsoid of the camera, metres.
+    pub altitude: f64,
+    /// 95 % horizontal radius, metres (the fix's `accuracy_radius_m`).
+    pub accuracy: f64,
+    /// 95 % bound of the altitude, metres.
+    pub altitude_accuracy: Option<f64>,
+    /// Direction of travel, degrees clockwise from true north; `null`
+    /// without a course (standing still, or an untracked fix).
+    pub heading: Option<f64>,
+    /// Horizontal speed, m/s; `null` on an untracked fix.
+    pub speed: Option<f64>,
+}
+
+/// Decimals of latitude and longitude on the wire (1e-9 degrees: 0.1 mm).
+const DEGREE_DECIMALS: i32 = 9;
+
+/// How a tracked user moves, each figure with its one-sigma uncertainty.
+/// Angles are degrees counter-clockwise from the floor's `x` axis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct MotionOut {
+    /// Horizontal speed of the camera, m/s.
+    pub speed_m_s: f64,
+    /// Its uncertainty, m/s.
+    pub speed_sigma_m_s: f64,
+    /// Direction of travel; `null` while the speed is within two sigmas of
+    /// zero (standing still has no direction).
+    pub course_deg: Option<f64>,
+    /// Its uncertainty.
+    pub course_sigma_deg: Option<f64>,
+    /// Where the camera's image `x` axis points (as `retroloc run` prints
+    /// the heading).
+    pub heading_deg: f64,
+    /// Its uncertainty.
+    pub heading_sigma_deg: f64,
+}
+
+impl MotionOut {
+    /// The wire form of a track's motion.
+    pub fn of(m: &Motion) -> MotionOut {
+        let deg = |r: f64| round_decimals(r.to_degrees(), ANGLE_DECIMALS);
+        MotionOut {
+            speed_m_s: round_decimals(m.speed_mps, METRE_DECIMALS),
+            speed_sigma_m_s: round_decimals(m.speed_sigma_mps, METRE_DECIMALS),
+            course_deg: m.course_rad.map(deg),
+            course_sigma_deg: m.course_sigma_rad.map(deg),
+            heading_deg: deg(m.heading_rad),
+            heading_sigma_deg: deg(m.heading_sigma_rad),
+        }
+    }
+}
+
+/// Decimals of the motion's angles, degrees (a hundredth).
+const ANGLE_DECIMALS: i32 = 2;
 
 /// A detection the fix does not use.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -95,6 +161,13 @@ pub struct FixOut {
     pub capture_ms: u64,
     /// When the server answered, ms since the epoch.
     pub answer_ms: u64,
+    /// The fix on the Earth, when the building's map is anchored.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coords: Option<CoordsOut>,
+    /// How the tracked user moves (speed, course, heading), on tracked
+    /// fixes only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion: Option<MotionOut>,
     /// Observations of this session replaced by newer ones so far.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observations_dropped: Option<u64>,
@@ -133,6 +206,8 @@ impl FixOut {
             reason: None,
             capture_ms,
             answer_ms: 0,
+            coords: None,
+            motion: None,
             observations_dropped: None,
         }
     }
@@ -186,6 +261,37 @@ impl FixOut {
             fix.accuracy_radius_m,
         );
         self.covariance = Some(flat(&fix.covariance));
+        self.set_coords(map, fix.floor_index, fix.covariance[(2, 2)], None);
+    }
+
+    /// Fills in `coords` from the pose already set, when the map is
+    /// anchored: `var_z` is the height's variance (m²), `motion` the
+    /// track's.
+    fn set_coords(
+        &mut self,
+        map: &BuildingMap,
+        floor_index: usize,
+        var_z: f64,
+        motion: Option<&Motion>,
+    ) {
+        let (Some(anchor), Some([x, y, z]), Some(floor)) =
+            (map.anchor, self.position_m, map.floors.get(floor_index))
+        else {
+            return;
+        };
+        let g = anchor.geodetic(x, y, floor.elevation_m + z);
+        self.coords = Some(CoordsOut {
+            latitude: round_decimals(g.latitude_deg, DEGREE_DECIMALS),
+            longitude: round_decimals(g.longitude_deg, DEGREE_DECIMALS),
+            altitude: round_decimals(g.height_m, METRE_DECIMALS),
+            accuracy: self.accuracy_radius_m.unwrap_or(0.0),
+            altitude_accuracy: (var_z >= 0.0)
+                .then(|| round_decimals(1.96 * var_z.sqrt(), METRE_DECIMALS)),
+            heading: motion
+                .and_then(|m| m.course_rad)
+                .map(|c| round_decimals(anchor.bearing_of(c), ANGLE_DECIMALS)),
+            speed: motion.map(|m| round_decimals(m.speed_mps, METRE_DECIMALS)),
+        });
     }
 
     /// Fills in the pose of the track, whose floor the last fix gave with
@@ -204,6 +310,14 @@ impl FixOut {
         cov.fixed_view_mut::<3, 3>(3, 3)
             .copy_from(&state.rotation_covariance);
         self.covariance = Some(flat(&cov));
+        let motion = Motion::of(state);
+        self.motion = Some(MotionOut::of(&motion));
+        self.set_coords(
+            map,
+            state.floor_index,
+            state.position_covariance[(2, 2)],
+            Some(&motion),
+        );
         self.stale = state.stale;
         self.tracked = true;
     }

@@ -36,6 +36,51 @@ fn check_fix(fix: &Value, i: usize) {
     assert_eq!(fix["floor"]["id"], p.truth.floor);
 }
 
+/// The tracked motion of the fix of pair `i` against the walk's truth
+/// over the pairs before it (67 ms apart).
+#[track_caller]
+fn check_motion(fix: &Value, i: usize) {
+    let m = &fix["motion"];
+    let (a, b) = (pair(0).truth.position_m, pair(i).truth.position_m);
+    let dt = 0.067 * i as f64;
+    let (vx, vy) = ((b[0] - a[0]) / dt, (b[1] - a[1]) / dt);
+    let truth_speed = vx.hypot(vy);
+    let speed = m["speed_m_s"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no motion: {fix}"));
+    assert!(
+        (speed - truth_speed).abs() < 0.5 * truth_speed,
+        "speed {speed:.3} m/s against the walk's {truth_speed:.3}: {m}"
+    );
+    assert!(m["speed_sigma_m_s"].as_f64().unwrap() > 0.0);
+    let course = m["course_deg"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("moving, so a course: {m}"));
+    let truth_course = vy.atan2(vx).to_degrees();
+    let off = (course - truth_course + 540.0) % 360.0 - 180.0;
+    assert!(
+        off.abs() < 20.0,
+        "course {course:.1}° against {truth_course:.1}°: {m}"
+    );
+    // The heading is the pose's own image x axis.
+    let q: [f64; 4] = serde_json::from_value(fix["rotation_wxyz"].clone()).unwrap();
+    let [w, x, y, z] = q;
+    let yaw = (2.0 * (x * y + w * z))
+        .atan2(1.0 - 2.0 * (y * y + z * z))
+        .to_degrees();
+    let heading = m["heading_deg"].as_f64().unwrap();
+    assert!(
+        (heading - yaw).abs() < 0.01,
+        "heading {heading} against the pose's {yaw}"
+    );
+    eprintln!(
+        "motion after {} fixes: speed {speed:.3} ± {} m/s (walk {truth_speed:.3}), course {course:.1} ± {}° (walk {truth_course:.1}°)",
+        i + 1,
+        m["speed_sigma_m_s"],
+        m["course_sigma_deg"]
+    );
+}
+
 #[tokio::test]
 async fn stream_detections_follow_feed_and_map_push() {
     let st = state();
@@ -54,6 +99,9 @@ async fn stream_detections_follow_feed_and_map_push() {
         assert_eq!(fix["seq"], i as u64);
         assert_eq!(fix["map_version"], 1);
         check_fix(&fix, i);
+        if i == 3 {
+            check_motion(&fix, 3);
+        }
         let seen = next_of(&mut feed, "fix").await;
         assert_eq!(
             (seen["user"].clone(), seen["seq"].clone()),
