@@ -6,7 +6,7 @@
 //! | `retroloc.v1.fix.<building>` | a JSON array of fixes (as on the feed) | a replica makes fixes |
 //! | `retroloc.v1.current.<building>` | request; answers are arrays of fixes | a replica loads a building and asks the others for its current fixes |
 //! | `retroloc.v1.seen.<building>` | request; answers are a `SeenReport` (JSON, `proto::wire::replica`) | a replica loads a building and asks the others what markers its fixes used ([`crate::seen`]) |
-//! | `retroloc.v1.ctl` | a [`Control`] (JSON, `proto::wire::replica`) | a map is pushed, a camera set, a building deleted, a token revoked |
+//! | `retroloc.v1.ctl` | a [`Control`] (JSON, `proto::wire::replica`) | a map is pushed, a camera set, a building deleted, a token revoked, a webhook created or deleted |
 //!
 //! The connection is opened with `no_echo`: a replica never receives what
 //! it published itself. Publishing never waits: messages go through a

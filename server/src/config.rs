@@ -109,6 +109,10 @@ pub struct Config {
     /// (leave) it whatever their distance to the edge.
     #[arg(long, env = "RETROLOC_ZONE_FIXES", default_value_t = 5)]
     pub zone_fixes: u32,
+    /// Webhooks: events each webhook's queue holds; past it new events
+    /// are dropped and counted (docs/PROTOCOL.md, Webhooks).
+    #[arg(long, env = "RETROLOC_WEBHOOK_QUEUE", default_value_t = 1024)]
+    pub webhook_queue: usize,
 }
 
 impl Config {
@@ -138,6 +142,7 @@ impl Config {
             focal_sigma_pct: 0.0,
             zone_margin_m: 0.10,
             zone_fixes: 5,
+            webhook_queue: 1024,
         }
     }
 
@@ -207,6 +212,7 @@ impl Config {
             ("--hello-timeout-ms", self.hello_timeout_ms),
             ("--max-plan-bytes", self.max_plan_bytes as u64),
             ("--zone-fixes", u64::from(self.zone_fixes)),
+            ("--webhook-queue", self.webhook_queue as u64),
         ] {
             if value == 0 {
                 return Err(format!("{flag} must be at least 1"));

@@ -26,6 +26,7 @@ pub mod shutdown;
 pub mod state;
 pub mod store;
 pub mod throttle;
+pub mod webhooks;
 pub mod wsio;
 
 use std::future::{Future, IntoFuture};

@@ -25,6 +25,10 @@ pub struct Metrics {
     map_pushes: AtomicU64,
     bus_dropped: AtomicU64,
     bus_received: AtomicU64,
+    webhook_delivered: AtomicU64,
+    webhook_attempts_failed: AtomicU64,
+    webhook_queue_full: AtomicU64,
+    webhook_gave_up: AtomicU64,
     buckets: [AtomicU64; BUCKETS_S.len()],
     solve_count: AtomicU64,
     solve_sum_us: AtomicU64,
@@ -77,6 +81,26 @@ impl Metrics {
     /// Counts a fix received from another replica.
     pub fn bus_received(&self) {
         self.bus_received.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts an event a webhook's endpoint took (answered 2xx).
+    pub fn webhook_delivered(&self) {
+        self.webhook_delivered.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts a failed attempt to deliver to a webhook.
+    pub fn webhook_attempt_failed(&self) {
+        self.webhook_attempts_failed.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts an event dropped because its webhook's queue was full.
+    pub fn webhook_queue_full(&self) {
+        self.webhook_queue_full.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts an event dropped after its webhook's every attempt failed.
+    pub fn webhook_gave_up(&self) {
+        self.webhook_gave_up.fetch_add(1, Ordering::Relaxed);
     }
 
     /// Counts fixes a lagging feed subscriber skipped.
@@ -161,6 +185,28 @@ impl Metrics {
             "retroloc_bus_fixes_received_total",
             "Fixes received from the other replicas.",
             r(&self.bus_received),
+        );
+        let _ = writeln!(
+            out,
+            "# HELP retroloc_webhook_deliveries_total Events handed to webhooks, by outcome."
+        );
+        let _ = writeln!(out, "# TYPE retroloc_webhook_deliveries_total counter");
+        for (outcome, v) in [
+            ("delivered", &self.webhook_delivered),
+            ("dropped_queue_full", &self.webhook_queue_full),
+            ("dropped_after_retries", &self.webhook_gave_up),
+        ] {
+            let _ = writeln!(
+                out,
+                "retroloc_webhook_deliveries_total{{outcome=\"{outcome}\"}} {}",
+                r(v)
+            );
+        }
+        counter(
+            &mut out,
+            "retroloc_webhook_attempts_failed_total",
+            "Webhook delivery attempts that failed (error status, timeout, no connection).",
+            r(&self.webhook_attempts_failed),
         );
         gauge(
             &mut out,

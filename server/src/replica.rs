@@ -79,6 +79,12 @@ pub async fn apply(state: &AppState, control: Control) {
             state.drop_hub(&building);
             tracing::info!(building = %building, "building deleted on another replica");
         }
+        Control::WebhooksChanged { building } => {
+            if let Err(e) = state.reload_webhooks(&building).await {
+                tracing::warn!(building = %building, error = %e,
+                    "webhooks changed on another replica not reloaded");
+            }
+        }
         Control::TokenRevoked { token } => {
             state.revocations().revoke(&token);
             tracing::info!(token = %token, "token revoked on another replica");
@@ -103,8 +109,8 @@ async fn reconcile_loop(state: AppState, bus: Bus) {
     }
 }
 
-/// Compares the loaded buildings and the open connections' tokens with
-/// the store, and applies what differs.
+/// Compares the loaded buildings (their map versions and webhooks) and the
+/// open connections' tokens with the store, and applies what differs.
 pub async fn reconcile(state: &AppState) -> Result<(), StoreError> {
     for (building, loaded) in state.loaded_versions() {
         match state.store().building(building.clone()).await {
@@ -115,6 +121,10 @@ pub async fn reconcile(state: &AppState) -> Result<(), StoreError> {
                     if let Err(e) = state.reload_map(&building, b.map_version).await {
                         tracing::warn!(building = %building, error = %e, "map not reloaded");
                     }
+                }
+                // A webhook change missed while cut off from the others.
+                if let Err(e) = state.reload_webhooks(&building).await {
+                    tracing::warn!(building = %building, error = %e, "webhooks not reloaded");
                 }
             }
         }

@@ -113,6 +113,9 @@ pub struct BuildingHub {
     /// The map warnings' close pairs of the latest version computed, for
     /// the version and distance they were computed for.
     pub close_pairs: tokio::sync::Mutex<Option<Arc<ClosePairsCache>>>,
+    /// The building's webhooks: the events of the fixes made here go to
+    /// them.
+    pub webhooks: crate::webhooks::Webhooks,
     /// The other replicas and this building's ID, if replicated.
     replicas: Option<(Bus, String)>,
 }
@@ -137,6 +140,7 @@ impl BuildingHub {
             caught_up: watch::channel(true).0,
             seen: SeenCounts::new(now_ms()),
             close_pairs: tokio::sync::Mutex::new(None),
+            webhooks: crate::webhooks::Webhooks::default(),
             replicas: None,
         }
     }
@@ -151,27 +155,37 @@ impl BuildingHub {
     }
 
     /// A fix made here: recorded as its user's current fix, sent to the
-    /// feed and to the other replicas.
+    /// feed and to the other replicas; the events it makes also go to the
+    /// building's webhooks (only the replica that made a fix delivers its
+    /// events, so that each is delivered once).
     pub fn publish(&self, fix: Arc<FixOut>) {
         if let Some((bus, building)) = &self.replicas {
             bus.send_fix(building, Arc::clone(&fix));
         }
-        self.receive(fix);
+        let events = self.take(fix);
+        self.webhooks.offer(&events);
     }
 
     /// A fix made here or on another replica: recorded as its user's
-    /// current fix, counted in [`BuildingHub::seen`] and sent to the feed. A new user in a full table first
-    /// makes room: expired fixes go, then the oldest sixteenth.
+    /// current fix, counted in [`BuildingHub::seen`] and sent to the feed
+    /// with the zone and floor events it makes. A new user in a full table
+    /// first makes room: expired fixes go, then the oldest sixteenth.
     pub fn receive(&self, fix: Arc<FixOut>) {
+        let _ = self.take(fix);
+    }
+
+    /// [`BuildingHub::receive`], answering the events sent.
+    fn take(&self, fix: Arc<FixOut>) -> Vec<ServerMessage> {
         self.record(&fix, false);
         self.seen.count(&fix);
         let map = self.map.borrow().clone();
         let events = self.occupancy.observe(&fix, map.as_ref().map(|l| &*l.map));
         // No subscriber is not an error.
         let _ = self.feed.send(ServerMessage::Fix(fix));
-        for event in events {
-            let _ = self.feed.send(event);
+        for event in &events {
+            let _ = self.feed.send(event.clone());
         }
+        events
     }
 
     /// A current fix another replica had before this one loaded the
@@ -404,6 +418,19 @@ impl AppState {
         Ok(())
     }
 
+    /// Reads a building's webhooks from the store into its hub (created or
+    /// deleted here or on another replica); nothing to do if the building
+    /// is not loaded here.
+    pub async fn reload_webhooks(&self, building: &str) -> Result<(), AppError> {
+        let Some(hub) = self.cached_hub(building) else {
+            return Ok(());
+        };
+        let records = self.store().webhooks(building.to_string()).await?;
+        hub.webhooks
+            .replace(records, self.inner.config.webhook_queue);
+        Ok(())
+    }
+
     /// The open connections of each token.
     pub fn connections(&self) -> &ConnectionLimiter {
         &self.inner.connections
@@ -468,12 +495,15 @@ impl AppState {
             None => None,
         };
         let camera = parse_camera(building, b.camera_json.as_deref())?;
+        let hooks = self.store().webhooks(building.to_string()).await?;
         let mut hub = BuildingHub::new(
             map,
             camera,
             self.user_limits(),
             self.inner.config.zone_hysteresis(),
         );
+        // A hub that loses the race below is dropped, and its hooks stop.
+        hub.webhooks.replace(hooks, self.inner.config.webhook_queue);
         if let Some(bus) = &self.inner.bus {
             hub = hub.replicated(bus.clone(), building);
         }
@@ -509,6 +539,7 @@ impl AppState {
             .and_then(|mut h| h.remove(building));
         if let Some(hub) = hub {
             hub.deleted.send_replace(true);
+            hub.webhooks.clear();
         }
     }
 }

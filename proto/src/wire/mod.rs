@@ -17,7 +17,8 @@
 //! - [`replica`]: what the server's replicas tell each other over NATS;
 //! - [`plan`]: a floor's plan image and its placement;
 //! - [`inspect`]: the map inspector's diff and warnings;
-//! - [`events`]: zone and floor events, and a zone's occupants.
+//! - [`events`]: zone and floor events, and a zone's occupants;
+//! - [`webhook`]: webhooks, their registration and their deliveries.
 
 pub mod events;
 pub mod fix;
@@ -28,9 +29,10 @@ pub mod plan;
 pub mod replica;
 pub mod session;
 pub mod thin;
+pub mod webhook;
 
 pub use events::{FloorEvent, Occupant, Occupants, ZoneEvent};
-pub use fix::{DroppedOut, FixOut, FloorOut, ZoneOut};
+pub use fix::{CoordsOut, DroppedOut, FixOut, FloorOut, MotionOut, ZoneOut};
 pub use http::{
     Building, CreateBuilding, CreateToken, ErrorBody, ErrorKind, FixesOut, LocateRequest,
     MapVersion, Me, Role, TokenCreated, TokenInfo,
@@ -44,6 +46,10 @@ pub use session::{
     ServerMessage, SkippedEvent, UserIdError, check_user,
 };
 pub use thin::ThinError;
+pub use webhook::{
+    CreateWebhook, Delivery, DeliveryOutcome, EventKind, WebhookCreated, WebhookDeliveries,
+    WebhookInfo,
+};
 
 #[cfg(test)]
 mod protocol_doc;

@@ -88,7 +88,15 @@ fn check(line: usize, v: &Value) -> &'static str {
             _ => round_trip::<ServerMessage>(line, v),
         };
     }
-    if has("occupants") {
+    if has("dropped_queue_full") {
+        round_trip::<WebhookDeliveries>(line, v)
+    } else if has("secret") {
+        round_trip::<WebhookCreated>(line, v)
+    } else if has("url") && has("created_ms") {
+        round_trip::<WebhookInfo>(line, v)
+    } else if has("url") {
+        round_trip::<CreateWebhook>(line, v)
+    } else if has("occupants") {
         round_trip::<Occupants>(line, v)
     } else if has("admin") {
         round_trip::<Me>(line, v)
@@ -144,6 +152,10 @@ fn every_json_example_of_the_protocol_is_a_wire_type_and_prints_back_the_same() 
         "MapWarnings",
         "Me",
         "Occupants",
+        "CreateWebhook",
+        "WebhookCreated",
+        "WebhookInfo",
+        "WebhookDeliveries",
     ] {
         assert!(
             kinds.iter().any(|k| k.ends_with(expected)),

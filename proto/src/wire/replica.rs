@@ -43,6 +43,12 @@ pub enum Control {
         /// The building.
         building: String,
     },
+    /// A webhook of the building was created or deleted: the replicas
+    /// that have the building loaded reload its hooks.
+    WebhooksChanged {
+        /// The building.
+        building: String,
+    },
     /// A token was revoked: its connections close.
     TokenRevoked {
         /// The token's public ID.
@@ -72,6 +78,9 @@ mod tests {
             },
             Control::TokenRevoked {
                 token: "tok_1".into(),
+            },
+            Control::WebhooksChanged {
+                building: "b".into(),
             },
         ] {
             let text = serde_json::to_string(&c).unwrap_or_default();

@@ -3,6 +3,7 @@
 
 pub mod buildings;
 pub mod fixes;
+pub mod geo;
 pub mod inspect;
 pub mod locate;
 pub mod maps;
@@ -10,6 +11,7 @@ pub mod me;
 pub mod ops;
 pub mod plans;
 pub mod web;
+pub mod webhooks;
 pub mod ws;
 pub mod zones;
 
@@ -63,6 +65,11 @@ building tokens (role `submit` or `read`) act on their building only. WebSocket 
         fixes::one,
         me::me,
         zones::occupants,
+        geo::geojson,
+        webhooks::create,
+        webhooks::list,
+        webhooks::delete,
+        webhooks::deliveries,
         ws::session,
         ws::feed,
     )
@@ -148,6 +155,19 @@ pub fn app(state: AppState) -> Router {
         .route(
             "/v1/buildings/{building}/zones/{zone}/occupants",
             get(zones::occupants),
+        )
+        .route("/v1/buildings/{building}/geojson", get(geo::geojson))
+        .route(
+            "/v1/buildings/{building}/webhooks",
+            get(webhooks::list).post(webhooks::create),
+        )
+        .route(
+            "/v1/buildings/{building}/webhooks/{id}",
+            axum::routing::delete(webhooks::delete),
+        )
+        .route(
+            "/v1/buildings/{building}/webhooks/{id}/deliveries",
+            get(webhooks::deliveries),
         )
         .route("/v1/buildings/{building}/feed", get(ws::feed))
         .route("/v1/buildings/{building}/events", get(ws::events))

@@ -1,4 +1,4 @@
-//! Storage of buildings, map versions, tokens and floor plans behind the
+//! Storage of buildings, map versions, tokens, floor plans and webhooks behind the
 //! [`MapStore`] trait, so that the handlers never see the backend.
 //!
 //! Two backends: [`SqliteStore`], the embedded default (one file in the
@@ -61,7 +61,7 @@ pub struct StoredMap {
     pub body: String,
 }
 
-pub use retroloc_proto::wire::{MapVersion, PlanInfo, PlanMediaType, Role};
+pub use retroloc_proto::wire::{EventKind, MapVersion, PlanInfo, PlanMediaType, Role};
 
 /// A floor's plan as stored: its description and its image.
 #[derive(Debug, Clone, PartialEq)]
@@ -87,6 +87,55 @@ pub struct TokenRecord {
     pub label: String,
     /// Creation time, milliseconds since the epoch.
     pub created_ms: u64,
+}
+
+/// A webhook as stored, with its secret (the server signs deliveries with
+/// it, so it is kept, not hashed).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WebhookRecord {
+    /// Public identifier (`whk_…`).
+    pub id: String,
+    /// The building whose events it gets.
+    pub building: String,
+    /// Where deliveries go (checked by the caller).
+    pub url: String,
+    /// The kinds of events delivered.
+    pub events: Vec<EventKind>,
+    /// The signing key (`whs_…`).
+    pub secret: String,
+    /// Creation time, milliseconds since the epoch.
+    pub created_ms: u64,
+}
+
+/// The stored form of a webhook's event kinds: their names, comma-separated.
+pub(crate) fn events_text(events: &[EventKind]) -> String {
+    events
+        .iter()
+        .map(|k| k.as_str())
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// The event kinds of their stored form (unknown names are skipped).
+pub(crate) fn events_of(text: &str) -> Vec<EventKind> {
+    text.split(',').filter_map(EventKind::parse).collect()
+}
+
+/// The error of a webhook the building does not have.
+pub(crate) fn no_webhook(building: &str, id: &str) -> StoreError {
+    StoreError::NotFound(format!("building \"{building}\" has no webhook \"{id}\""))
+}
+
+impl From<WebhookRecord> for retroloc_proto::wire::WebhookInfo {
+    fn from(w: WebhookRecord) -> Self {
+        retroloc_proto::wire::WebhookInfo {
+            id: w.id,
+            building: w.building,
+            url: w.url,
+            events: w.events,
+            created_ms: w.created_ms,
+        }
+    }
 }
 
 impl From<Building> for retroloc_proto::wire::Building {
@@ -122,7 +171,7 @@ pub trait MapStore: Send + Sync + 'static {
     fn list_buildings(&self) -> BoxFuture<'_, StoreResult<Vec<Building>>>;
     /// One building.
     fn building(&self, id: String) -> BoxFuture<'_, StoreResult<Building>>;
-    /// Deletes a building with its maps, tokens and plans.
+    /// Deletes a building with its maps, tokens, plans and webhooks.
     fn delete_building(&self, id: String) -> BoxFuture<'_, StoreResult<()>>;
     /// Sets (or clears) the building's default camera.
     fn set_camera(&self, id: String, camera_json: Option<String>)
@@ -158,6 +207,13 @@ pub trait MapStore: Send + Sync + 'static {
     fn plan(&self, building: String, floor: String) -> BoxFuture<'_, StoreResult<StoredPlan>>;
     /// Deletes one floor's plan.
     fn delete_plan(&self, building: String, floor: String) -> BoxFuture<'_, StoreResult<()>>;
+    /// Stores a webhook; `NotFound` without its building, `Conflict` if
+    /// the ID exists.
+    fn create_webhook(&self, hook: WebhookRecord) -> BoxFuture<'_, StoreResult<()>>;
+    /// The webhooks of a building, oldest first, with their secrets.
+    fn webhooks(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<WebhookRecord>>>;
+    /// Deletes a webhook of a building.
+    fn delete_webhook(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>>;
 }
 
 /// The error of a floor without a plan.

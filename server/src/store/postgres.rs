@@ -16,7 +16,8 @@ use tokio_postgres::{NoTls, Row};
 
 use super::{
     Building, MapStore, MapVersion, PlanInfo, PlanMediaType, Role, StoreError, StoreResult,
-    StoredMap, StoredPlan, TokenRecord, no_plan, now_ms,
+    StoredMap, StoredPlan, TokenRecord, WebhookRecord, events_of, events_text, no_plan, no_webhook,
+    now_ms,
 };
 
 mod embedded {
@@ -94,6 +95,18 @@ fn row_token(r: &Row) -> TokenRecord {
         building: r.get(2),
         role: Role::parse(&role).unwrap_or(Role::Read),
         label: r.get(4),
+        created_ms: as_u64(r.get(5)),
+    }
+}
+
+fn row_webhook(r: &Row) -> WebhookRecord {
+    let events: String = r.get(3);
+    WebhookRecord {
+        id: r.get(0),
+        building: r.get(1),
+        url: r.get(2),
+        events: events_of(&events),
+        secret: r.get(4),
         created_ms: as_u64(r.get(5)),
     }
 }
@@ -607,6 +620,72 @@ impl MapStore for PostgresStore {
                     .map_err(db_error)?;
                 if n == 0 {
                     Err(no_plan(&building, &floor))
+                } else {
+                    Ok(())
+                }
+            })
+        })
+    }
+
+    fn create_webhook(&self, w: WebhookRecord) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &w.building).await?;
+                c.execute(
+                    "INSERT INTO webhooks (id, building, url, events, secret, created_ms) \
+                     VALUES ($1, $2, $3, $4, $5, $6)",
+                    &[
+                        &w.id,
+                        &w.building,
+                        &w.url,
+                        &events_text(&w.events),
+                        &w.secret,
+                        &(w.created_ms as i64),
+                    ],
+                )
+                .await
+                .map_err(|e| {
+                    if e.code() == Some(&SqlState::UNIQUE_VIOLATION) {
+                        StoreError::Conflict(format!("webhook \"{}\" exists already", w.id))
+                    } else {
+                        db_error(e)
+                    }
+                })?;
+                Ok(())
+            })
+        })
+    }
+
+    fn webhooks(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<WebhookRecord>>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let rows = c
+                    .query(
+                        "SELECT id, building, url, events, secret, created_ms FROM webhooks \
+                         WHERE building = $1 ORDER BY created_ms, id",
+                        &[&building],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                Ok(rows.iter().map(row_webhook).collect())
+            })
+        })
+    }
+
+    fn delete_webhook(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let n = c
+                    .execute(
+                        "DELETE FROM webhooks WHERE building = $1 AND id = $2",
+                        &[&building, &id],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                if n == 0 {
+                    Err(no_webhook(&building, &id))
                 } else {
                     Ok(())
                 }

@@ -10,7 +10,8 @@ use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
 use super::{
     Building, MapStore, MapVersion, PlanInfo, PlanMediaType, Role, StoreError, StoreResult,
-    StoredMap, StoredPlan, TokenRecord, no_plan, now_ms,
+    StoredMap, StoredPlan, TokenRecord, WebhookRecord, events_of, events_text, no_plan, no_webhook,
+    now_ms,
 };
 
 const SCHEMA: &str = "
@@ -50,6 +51,15 @@ CREATE TABLE IF NOT EXISTS plans (
     body BLOB NOT NULL,
     PRIMARY KEY (building, floor)
 );
+CREATE TABLE IF NOT EXISTS webhooks (
+    id TEXT PRIMARY KEY,
+    building TEXT NOT NULL REFERENCES buildings(id) ON DELETE CASCADE,
+    url TEXT NOT NULL,
+    events TEXT NOT NULL,
+    secret TEXT NOT NULL,
+    created_ms INTEGER NOT NULL
+);
+CREATE INDEX IF NOT EXISTS webhooks_building ON webhooks (building);
 ";
 
 /// The columns of a plan before its size and image.
@@ -150,6 +160,18 @@ fn row_token(r: &rusqlite::Row<'_>) -> rusqlite::Result<TokenRecord> {
         building: r.get(2)?,
         role: Role::parse(&role).unwrap_or(Role::Read),
         label: r.get(4)?,
+        created_ms: r.get::<_, i64>(5)? as u64,
+    })
+}
+
+fn row_webhook(r: &rusqlite::Row<'_>) -> rusqlite::Result<WebhookRecord> {
+    let events: String = r.get(3)?;
+    Ok(WebhookRecord {
+        id: r.get(0)?,
+        building: r.get(1)?,
+        url: r.get(2)?,
+        events: events_of(&events),
+        secret: r.get(4)?,
         created_ms: r.get::<_, i64>(5)? as u64,
     })
 }
@@ -507,6 +529,64 @@ impl MapStore for SqliteStore {
                 .map_err(backend)?;
             if n == 0 {
                 Err(no_plan(&building, &floor))
+            } else {
+                Ok(())
+            }
+        })
+    }
+
+    fn create_webhook(&self, w: WebhookRecord) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            building_row(c, &w.building)?;
+            c.execute(
+                "INSERT INTO webhooks (id, building, url, events, secret, created_ms) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                params![
+                    w.id,
+                    w.building,
+                    w.url,
+                    events_text(&w.events),
+                    w.secret,
+                    w.created_ms as i64
+                ],
+            )
+            .map_err(|e| match e.sqlite_error_code() {
+                Some(rusqlite::ErrorCode::ConstraintViolation) => {
+                    StoreError::Conflict(format!("webhook \"{}\" exists already", w.id))
+                }
+                _ => backend(e),
+            })?;
+            Ok(())
+        })
+    }
+
+    fn webhooks(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<WebhookRecord>>> {
+        self.run(move |c| {
+            building_row(c, &building)?;
+            let mut st = c
+                .prepare(
+                    "SELECT id, building, url, events, secret, created_ms FROM webhooks \
+                     WHERE building = ?1 ORDER BY created_ms, id",
+                )
+                .map_err(backend)?;
+            let rows = st
+                .query_map(params![building], row_webhook)
+                .map_err(backend)?;
+            rows.collect::<Result<Vec<_>, _>>().map_err(backend)
+        })
+    }
+
+    fn delete_webhook(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            building_row(c, &building)?;
+            let n = c
+                .execute(
+                    "DELETE FROM webhooks WHERE building = ?1 AND id = ?2",
+                    params![building, id],
+                )
+                .map_err(backend)?;
+            if n == 0 {
+                Err(no_webhook(&building, &id))
             } else {
                 Ok(())
             }

@@ -2,7 +2,8 @@
 //! (api), a real server on 127.0.0.1:0 with WebSocket clients (live), and
 //! the binary killed with SIGKILL after a push (durability), one store
 //! suite over SQLite and PostgreSQL (store_suite), replicas joined by NATS
-//! (replicas); the web map's plans, map diff and warnings (inspector).
+//! (replicas); the web map's plans, map diff and warnings (inspector);
+//! webhooks against real HTTP receivers (webhooks).
 
 // Test helpers outside #[test] functions unwrap too.
 #![allow(clippy::unwrap_used)]
@@ -10,6 +11,7 @@
 mod api;
 mod durability;
 mod failover;
+mod geo;
 mod hostile;
 mod inspector;
 mod live;
@@ -17,4 +19,5 @@ mod replicas;
 mod services;
 mod store_suite;
 mod support;
+mod webhooks;
 mod zones;

@@ -7,8 +7,8 @@ use std::sync::Arc;
 
 use retroloc_proto::wire::Role;
 use retroloc_server::store::{
-    MapStore, PlanInfo, PlanMediaType, PostgresStore, SqliteStore, StoreError, StoredPlan,
-    TokenRecord, now_ms,
+    EventKind, MapStore, PlanInfo, PlanMediaType, PostgresStore, SqliteStore, StoreError,
+    StoredPlan, TokenRecord, WebhookRecord, now_ms,
 };
 
 use crate::services::Postgres;
@@ -301,6 +301,86 @@ pub async fn plans_are_deleted_with_their_building(s: Arc<dyn MapStore>) {
     assert_eq!(s.plan("b".into(), "1F".into()).await.unwrap().body, b"b's");
 }
 
+fn hook(id: &str, building: &str, created_ms: u64, events: &[EventKind]) -> WebhookRecord {
+    WebhookRecord {
+        id: id.into(),
+        building: building.into(),
+        url: format!("https://hooks.example.com/{id}"),
+        events: events.to_vec(),
+        secret: format!("whs_secret_of_{id}"),
+        created_ms,
+    }
+}
+
+pub async fn webhooks_are_kept_listed_and_deleted(s: Arc<dyn MapStore>) {
+    s.create_building("a".into(), "A".into()).await.unwrap();
+    s.create_building("b".into(), "B".into()).await.unwrap();
+    assert!(s.webhooks("a".into()).await.unwrap().is_empty());
+    let h1 = hook(
+        "whk_1",
+        "a",
+        10,
+        &[EventKind::ZoneEnter, EventKind::FloorChange],
+    );
+    let h2 = hook("whk_2", "a", 20, &[EventKind::ZoneExit]);
+    let h3 = hook("whk_3", "b", 5, &EventKind::ALL);
+    for h in [&h2, &h1, &h3] {
+        s.create_webhook(h.clone()).await.unwrap();
+    }
+    assert!(matches!(
+        s.create_webhook(h1.clone()).await,
+        Err(StoreError::Conflict(_))
+    ));
+    assert!(matches!(
+        s.create_webhook(hook("whk_9", "nowhere", 1, &EventKind::ALL))
+            .await,
+        Err(StoreError::NotFound(_))
+    ));
+    // Oldest first, with secrets and event kinds as stored.
+    assert_eq!(
+        s.webhooks("a".into()).await.unwrap(),
+        vec![h1.clone(), h2.clone()]
+    );
+    assert_eq!(s.webhooks("b".into()).await.unwrap(), vec![h3.clone()]);
+    assert!(matches!(
+        s.webhooks("nowhere".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+    // Another building's hook is not this one's.
+    let err = s
+        .delete_webhook("a".into(), "whk_3".into())
+        .await
+        .unwrap_err();
+    assert!(err.to_string().contains("whk_3"), "{err}");
+    s.delete_webhook("a".into(), "whk_1".into()).await.unwrap();
+    assert_eq!(s.webhooks("a".into()).await.unwrap(), vec![h2]);
+    assert!(matches!(
+        s.delete_webhook("a".into(), "whk_1".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+}
+
+pub async fn webhooks_are_deleted_with_their_building(s: Arc<dyn MapStore>) {
+    s.create_building("a".into(), "A".into()).await.unwrap();
+    s.create_building("b".into(), "B".into()).await.unwrap();
+    s.create_webhook(hook("whk_a", "a", 1, &EventKind::ALL))
+        .await
+        .unwrap();
+    s.create_webhook(hook("whk_b", "b", 1, &EventKind::ALL))
+        .await
+        .unwrap();
+    s.delete_building("a".into()).await.unwrap();
+    s.create_building("a".into(), "A again".into())
+        .await
+        .unwrap();
+    assert!(s.webhooks("a".into()).await.unwrap().is_empty());
+    // The ID is free again.
+    s.create_webhook(hook("whk_a", "a", 2, &EventKind::ALL))
+        .await
+        .unwrap();
+    assert_eq!(s.webhooks("b".into()).await.unwrap().len(), 1);
+}
+
 /// The suite's tests for one backend.
 macro_rules! store_suite {
     ($backend:ident: $($test:ident),* $(,)?) => {
@@ -334,6 +414,8 @@ both_backends!(
     camera_is_set_and_cleared,
     plans_are_put_replaced_listed_read_and_deleted,
     plans_are_deleted_with_their_building,
+    webhooks_are_kept_listed_and_deleted,
+    webhooks_are_deleted_with_their_building,
 );
 
 #[tokio::test]
