@@ -101,6 +101,17 @@ pub struct Config {
     /// calibrations are taken as exact).
     #[arg(long, env = "RETROLOC_FOCAL_SIGMA_PCT", default_value_t = 0.0)]
     pub focal_sigma_pct: f64,
+    /// An MQTT broker to publish fixes and events to (`mqtt://host:1883`;
+    /// docs/PROTOCOL.md, MQTT).
+    #[arg(long, env = "RETROLOC_MQTT_URL")]
+    pub mqtt_url: Option<String>,
+    /// The first level of the MQTT topics.
+    #[arg(long, env = "RETROLOC_MQTT_PREFIX", default_value = "retroloc")]
+    pub mqtt_prefix: String,
+    /// Also publish Home Assistant's MQTT discovery messages (a
+    /// `device_tracker` per user).
+    #[arg(long, env = "RETROLOC_MQTT_DISCOVERY")]
+    pub mqtt_discovery: bool,
     /// Zone events: a fix this far inside (outside) a zone's edge enters
     /// (leaves) it at once, metres (docs/PROTOCOL.md, Zone and floor events).
     #[arg(long, env = "RETROLOC_ZONE_MARGIN_M", default_value_t = 0.10)]
@@ -140,10 +151,22 @@ impl Config {
             user_ttl_s: 3600,
             placement_sigma_mm: 0.0,
             focal_sigma_pct: 0.0,
+            mqtt_url: None,
+            mqtt_prefix: "retroloc".into(),
+            mqtt_discovery: false,
             zone_margin_m: 0.10,
             zone_fixes: 5,
             webhook_queue: 1024,
         }
+    }
+
+    /// What to publish to MQTT, if a broker is configured.
+    pub fn mqtt(&self) -> Option<crate::mqtt::MqttSettings> {
+        self.mqtt_url.as_ref().map(|url| crate::mqtt::MqttSettings {
+            url: url.clone(),
+            prefix: self.mqtt_prefix.clone(),
+            discovery: self.mqtt_discovery,
+        })
     }
 
     /// The hysteresis of zone and floor events.
@@ -184,6 +207,20 @@ impl Config {
                     "{flag} must be zero or a positive number, not {value}"
                 ));
             }
+        }
+        if let Some(settings) = self.mqtt() {
+            crate::mqtt::options(&settings).map_err(|e| e.to_string())?;
+        }
+        if self.mqtt_prefix.is_empty()
+            || self
+                .mqtt_prefix
+                .chars()
+                .any(|c| matches!(c, '+' | '#') || c.is_control())
+        {
+            return Err(format!(
+                "--mqtt-prefix must be a non-empty topic without wildcards, not {:?}",
+                self.mqtt_prefix
+            ));
         }
         if !(self.zone_margin_m.is_finite() && self.zone_margin_m >= 0.0) {
             return Err(format!(

@@ -15,6 +15,7 @@ pub mod error;
 pub mod feed;
 pub mod limits;
 pub mod metrics;
+pub mod mqtt;
 pub mod occupancy;
 pub mod plan;
 pub mod pool;

@@ -29,6 +29,9 @@ pub struct Metrics {
     webhook_attempts_failed: AtomicU64,
     webhook_queue_full: AtomicU64,
     webhook_gave_up: AtomicU64,
+    mqtt_published: AtomicU64,
+    mqtt_dropped: AtomicU64,
+    mqtt_connected: AtomicI64,
     buckets: [AtomicU64; BUCKETS_S.len()],
     solve_count: AtomicU64,
     solve_sum_us: AtomicU64,
@@ -81,6 +84,22 @@ impl Metrics {
     /// Counts a fix received from another replica.
     pub fn bus_received(&self) {
         self.bus_received.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts an MQTT message handed to the client (`true`) or dropped
+    /// because its queue was full (`false`).
+    pub fn mqtt_message(&self, queued: bool) {
+        if queued {
+            self.mqtt_published.fetch_add(1, Ordering::Relaxed);
+        } else {
+            self.mqtt_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Whether the MQTT broker is connected.
+    pub fn mqtt_connected(&self, connected: bool) {
+        self.mqtt_connected
+            .store(i64::from(connected), Ordering::Relaxed);
     }
 
     /// Counts an event a webhook's endpoint took (answered 2xx).
@@ -207,6 +226,27 @@ impl Metrics {
             "retroloc_webhook_attempts_failed_total",
             "Webhook delivery attempts that failed (error status, timeout, no connection).",
             r(&self.webhook_attempts_failed),
+        );
+        let _ = writeln!(
+            out,
+            "# HELP retroloc_mqtt_messages_total MQTT messages, queued for the broker or dropped (queue full)."
+        );
+        let _ = writeln!(out, "# TYPE retroloc_mqtt_messages_total counter");
+        for (result, v) in [
+            ("queued", &self.mqtt_published),
+            ("dropped", &self.mqtt_dropped),
+        ] {
+            let _ = writeln!(
+                out,
+                "retroloc_mqtt_messages_total{{result=\"{result}\"}} {}",
+                r(v)
+            );
+        }
+        gauge(
+            &mut out,
+            "retroloc_mqtt_connected",
+            "1 while the MQTT broker is connected (0 without one, or while it is away).",
+            self.mqtt_connected.load(Ordering::Relaxed),
         );
         gauge(
             &mut out,

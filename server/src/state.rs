@@ -17,6 +17,7 @@ use crate::config::Config;
 use crate::engine::LiveMap;
 use crate::error::AppError;
 use crate::limits::{ConnectionLimiter, RequestLimiter, Revocations};
+use crate::mqtt::Mqtt;
 use crate::occupancy::BuildingOccupancy;
 use crate::pool::Pool;
 use crate::seen::SeenCounts;
@@ -116,6 +117,8 @@ pub struct BuildingHub {
     /// The building's webhooks: the events of the fixes made here go to
     /// them.
     pub webhooks: crate::webhooks::Webhooks,
+    /// The MQTT broker the fixes made here and their events go to.
+    pub mqtt: Option<Arc<Mqtt>>,
     /// The other replicas and this building's ID, if replicated.
     replicas: Option<(Bus, String)>,
 }
@@ -141,6 +144,7 @@ impl BuildingHub {
             seen: SeenCounts::new(now_ms()),
             close_pairs: tokio::sync::Mutex::new(None),
             webhooks: crate::webhooks::Webhooks::default(),
+            mqtt: None,
             replicas: None,
         }
     }
@@ -162,8 +166,12 @@ impl BuildingHub {
         if let Some((bus, building)) = &self.replicas {
             bus.send_fix(building, Arc::clone(&fix));
         }
+        let mqtt = self.mqtt.as_ref().map(|m| (m, Arc::clone(&fix)));
         let events = self.take(fix);
         self.webhooks.offer(&events);
+        if let Some((mqtt, fix)) = mqtt {
+            mqtt.offer(&fix, &events);
+        }
     }
 
     /// A fix made here or on another replica: recorded as its user's
@@ -312,6 +320,7 @@ struct Inner {
     requests: RequestLimiter,
     revocations: Revocations,
     bus: Option<Bus>,
+    mqtt: Option<Arc<Mqtt>>,
 }
 
 /// The state every handler gets (cheap to clone).
@@ -335,6 +344,11 @@ impl AppState {
             .filter(|t| !t.is_empty())
             .map(hash_token);
         let pool = Pool::new(config.pool_threads());
+        let mqtt = config.mqtt().and_then(|settings| {
+            Mqtt::start(settings)
+                .map_err(|e| tracing::error!(error = %e, "mqtt disabled"))
+                .ok()
+        });
         AppState {
             inner: Arc::new(Inner {
                 connections: ConnectionLimiter::new(config.max_connections_per_token),
@@ -347,6 +361,7 @@ impl AppState {
                 hubs: RwLock::new(HashMap::new()),
                 revocations: Revocations::default(),
                 bus,
+                mqtt,
             }),
         }
     }
@@ -504,6 +519,7 @@ impl AppState {
         );
         // A hub that loses the race below is dropped, and its hooks stop.
         hub.webhooks.replace(hooks, self.inner.config.webhook_queue);
+        hub.mqtt.clone_from(&self.inner.mqtt);
         if let Some(bus) = &self.inner.bus {
             hub = hub.replicated(bus.clone(), building);
         }

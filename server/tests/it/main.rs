@@ -15,6 +15,7 @@ mod geo;
 mod hostile;
 mod inspector;
 mod live;
+mod mqtt;
 mod replicas;
 mod services;
 mod store_suite;

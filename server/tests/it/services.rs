@@ -23,7 +23,7 @@ fn skip(test: &str, missing: &str) {
         "{test}: {missing} not found, and RETROLOC_REQUIRE_SERVICES=1"
     );
     eprintln!(
-        "SKIPPED {test}: {missing} not found (apt-get install postgresql nats-server; \
+        "SKIPPED {test}: {missing} not found (apt-get install postgresql nats-server mosquitto; \
          RETROLOC_REQUIRE_SERVICES=1 makes this a failure)"
     );
 }
@@ -302,6 +302,86 @@ impl Nats {
 }
 
 impl Drop for Nats {
+    fn drop(&mut self) {
+        self.pause();
+    }
+}
+
+/// A private Mosquitto broker.
+pub struct Mosquitto {
+    dir: tempfile::TempDir,
+    binary: PathBuf,
+    port: u16,
+    child: Option<Child>,
+}
+
+impl Mosquitto {
+    /// Starts one, or returns `None` after the skip line when mosquitto is
+    /// not installed.
+    pub fn start(test: &str) -> Option<Mosquitto> {
+        let Some(binary) = on_path("mosquitto").or_else(|| {
+            let p = PathBuf::from("/usr/sbin/mosquitto");
+            p.is_file().then_some(p)
+        }) else {
+            skip(test, "mosquitto");
+            return None;
+        };
+        let mut m = Mosquitto {
+            dir: tempfile::Builder::new()
+                .prefix("retroloc-mosquitto-")
+                .tempdir()
+                .expect("temp dir"),
+            binary,
+            port: free_port(),
+            child: None,
+        };
+        let conf = format!(
+            "listener {} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 100000\n",
+            m.port
+        );
+        std::fs::write(m.dir.path().join("mosquitto.conf"), conf).expect("mosquitto.conf");
+        m.resume();
+        Some(m)
+    }
+
+    /// Its URL.
+    pub fn url(&self) -> String {
+        format!("mqtt://127.0.0.1:{}", self.port)
+    }
+
+    /// Its port.
+    pub fn port(&self) -> u16 {
+        self.port
+    }
+
+    /// Kills it.
+    pub fn pause(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// Starts it again on the same port; returns once it accepts
+    /// connections.
+    pub fn resume(&mut self) {
+        let child = Command::new(&self.binary)
+            .arg("-c")
+            .arg(self.dir.path().join("mosquitto.conf"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("mosquitto starts");
+        self.child = Some(child);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
+            assert!(Instant::now() < deadline, "mosquitto did not start");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Mosquitto {
     fn drop(&mut self) {
         self.pause();
     }

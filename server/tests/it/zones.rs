@@ -156,3 +156,62 @@ async fn a_walk_across_a_zone_edge_gives_one_event_per_crossing_and_no_flap() {
     assert!(v.to_string().contains("attic"));
     let _ = Arc::clone(&hub);
 }
+
+/// The two-floor building on `st` with its map: a submit and a read token.
+pub async fn two_floor_building(st: &retroloc_server::AppState) -> (String, String) {
+    let scene = Scene::builtin(B).unwrap();
+    let (s, v) = call(
+        st,
+        "POST",
+        "/v1/buildings",
+        Some(ADMIN),
+        Some(create_building(B)),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let map = to_json(&MapFile::from_map(&scene.map));
+    let (s, v) = call(
+        st,
+        "PUT",
+        &format!("/v1/buildings/{B}/map"),
+        Some(ADMIN),
+        Some(map),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    (
+        token(st, B, Role::Submit).await,
+        token(st, B, Role::Read).await,
+    )
+}
+
+/// `user` walks [`walk`]'s positions (stateless locates), captured at
+/// 1000 + `n0`, 1000 + `n0` + 1, … ms; the last capture time.
+pub async fn walk_across(st: &retroloc_server::AppState, submit: &str, user: &str, n0: u64) -> u64 {
+    let scene = Scene::builtin(B).unwrap();
+    let camera = CameraFile::from_model(&scene.camera);
+    let mut rng = Rng::new(3);
+    let mut n = n0;
+    for (x, y) in walk() {
+        let pose = Isometry3::from_parts(
+            Translation3::new(x, y, 1.5),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3),
+        );
+        let detections: Vec<DetectionRecord> =
+            observe(&scene.map, &scene.camera, 0, &pose, 0.1, 0.1, &mut rng)
+                .iter()
+                .map(DetectionRecord::from_detection)
+                .collect();
+        let body = to_json(&LocateRequest {
+            camera: Some(camera.clone()),
+            detections,
+            capture_ms: Some(1_000 + n),
+            user: Some(user.into()),
+        });
+        let path = format!("/v1/buildings/{B}/locate");
+        let (s, v) = call(st, "POST", &path, Some(submit), Some(body)).await;
+        assert_eq!(s, StatusCode::OK, "{v}");
+        n += 1;
+    }
+    1_000 + n - 1
+}
