@@ -18,7 +18,7 @@ pub struct Motion {
     /// Its one-sigma uncertainty, m/s.
     pub speed_sigma_mps: f64,
     /// Direction of travel, radians counter-clockwise from the floor's `x`
-    /// axis; `None` while the speed is within [`COURSE_MIN_SIGMAS`] sigmas
+    /// axis; `None` while the speed is within two sigmas
     /// of zero (standing still has no direction).
     pub course_rad: Option<f64>,
     /// Its one-sigma uncertainty, radians.
