@@ -90,6 +90,7 @@ async fn fixes_and_events_reach_an_mqtt_broker_and_survive_its_restart() {
     let (submit, _read) = two_floor_building(&st).await;
     let mut events = subscribe(broker.port(), "retroloc/two-floor/events").await;
     let mut discovery = subscribe(broker.port(), "homeassistant/#").await;
+    let mut live_fixes = subscribe(broker.port(), "retroloc/two-floor/users/+/fix").await;
     // The server's client connects in the background.
     let hub = st.hub("two-floor").await.unwrap();
     let mqtt = hub.mqtt.clone().expect("the hub publishes to MQTT");
@@ -99,7 +100,7 @@ async fn fixes_and_events_reach_an_mqtt_broker_and_survive_its_restart() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 
-    let last = walk_across(&st, &submit, "walker", 0).await;
+    let last = walk_across(&st, &submit, "walker", 0).await.last_capture_ms;
     let got = until(&mut events, |g| g.len() >= 6).await;
     let kinds: Vec<String> = got
         .iter()
@@ -122,7 +123,12 @@ async fn fixes_and_events_reach_an_mqtt_broker_and_survive_its_restart() {
         ],
         "QoS 1 events in order"
     );
-    // A subscriber that comes later gets the retained last fix at once.
+    // Once the broker has the walk's last fix, a subscriber that comes
+    // later gets it at once, retained.
+    until(&mut live_fixes, |g| {
+        g.iter().any(|(_, v)| v["capture_ms"] == last)
+    })
+    .await;
     let mut fixes = subscribe(broker.port(), "retroloc/two-floor/users/+/fix").await;
     let retained = until(&mut fixes, |g| !g.is_empty()).await;
     assert_eq!(retained[0].0, "retroloc/two-floor/users/walker/fix");
@@ -153,7 +159,9 @@ async fn fixes_and_events_reach_an_mqtt_broker_and_survive_its_restart() {
         assert!(Instant::now() < deadline, "reconnected within 20 s");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let last = walk_across(&st, &submit, "walker", 1_000).await;
+    let last = walk_across(&st, &submit, "walker", 1_000)
+        .await
+        .last_capture_ms;
     let mut fixes = subscribe(broker.port(), "retroloc/two-floor/users/+/fix").await;
     let after = until(&mut fixes, |g| {
         g.iter().any(|(_, v)| v["capture_ms"] == last)
