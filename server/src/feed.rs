@@ -248,8 +248,18 @@ mod tests {
     use crate::store::SqliteStore;
     use retroloc_proto::wire::FixOut;
 
-    #[tokio::test]
-    async fn lagging_subscriber_is_skipped_ahead_not_dropped() {
+    /// A feed subscriber of building `b` on a fresh in-memory server:
+    /// what it sends arrives on the receiver, which holds `buffer` messages
+    /// before the feed must wait. Returns once it is subscribed.
+    async fn subscriber(
+        buffer: usize,
+        throttle: Option<Throttle>,
+    ) -> (
+        AppState,
+        Arc<BuildingHub>,
+        tokio::sync::mpsc::Receiver<Message>,
+        tokio::task::JoinHandle<()>,
+    ) {
         let state = AppState::new(
             crate::Config::local(std::env::temp_dir()),
             Arc::new(SqliteStore::in_memory().unwrap()),
@@ -260,8 +270,7 @@ mod tests {
             .await
             .unwrap();
         let hub = state.hub("b").await.unwrap();
-        // A subscriber that reads nothing until every fix is published.
-        let (tx, mut rx) = tokio::sync::mpsc::channel::<Message>(1);
+        let (tx, rx) = tokio::sync::mpsc::channel::<Message>(buffer);
         let sink = Box::pin(futures_util::sink::unfold(
             tx,
             |tx, m: Message| async move {
@@ -276,13 +285,20 @@ mod tests {
             Arc::clone(&hub),
             Principal::Admin,
             slot,
-            None,
+            throttle,
             sink,
             incoming,
         ));
         while hub.feed.receiver_count() == 0 {
             tokio::task::yield_now().await;
         }
+        (state, hub, rx, task)
+    }
+
+    #[tokio::test]
+    async fn lagging_subscriber_is_skipped_ahead_not_dropped() {
+        // A subscriber that reads nothing until every fix is published.
+        let (state, hub, mut rx, task) = subscriber(1, None).await;
         let total = 3 * FEED_CAPACITY as u64;
         for seq in 0..total {
             hub.publish(Arc::new(FixOut::without_fix("b", 1, Some(seq), 0)));
@@ -368,39 +384,8 @@ mod tests {
     /// 30 fixes of each of two users to a subscriber throttled to 2 Hz:
     /// the newest of each arrives once (in one `fixes` message if `batch`).
     async fn throttled(batch: bool) {
-        let state = AppState::new(
-            crate::Config::local(std::env::temp_dir()),
-            Arc::new(SqliteStore::in_memory().unwrap()),
-        );
-        state
-            .store()
-            .create_building("b".into(), "B".into())
-            .await
-            .unwrap();
-        let hub = state.hub("b").await.unwrap();
-        let (tx, mut rx) = tokio::sync::mpsc::channel::<Message>(1024);
-        let sink = Box::pin(futures_util::sink::unfold(
-            tx,
-            |tx, m: Message| async move {
-                tx.send(m).await.map_err(|_| ())?;
-                Ok::<_, ()>(tx)
-            },
-        ));
-        let incoming = futures_util::stream::pending::<Result<Message, axum::Error>>();
-        let slot = state.connections().acquire(&Principal::Admin).unwrap();
         let throttle = Throttle::new(2.0).unwrap().batched(batch);
-        let task = tokio::spawn(run(
-            state.clone(),
-            Arc::clone(&hub),
-            Principal::Admin,
-            slot,
-            Some(throttle),
-            sink,
-            incoming,
-        ));
-        while hub.feed.receiver_count() == 0 {
-            tokio::task::yield_now().await;
-        }
+        let (state, hub, mut rx, task) = subscriber(1024, Some(throttle)).await;
         // 30 fixes of each of two users at once, the way 15 Hz wearers
         // send them over two seconds.
         for seq in 0..30 {

@@ -25,6 +25,10 @@ use crate::shutdown::Shutdown;
 use crate::store::{MapStore, now_ms};
 use retroloc_proto::wire::{FixOut, ServerMessage};
 
+/// How long an answer about current fixes or marker counts waits, on a
+/// replica that has just loaded the building, for the other replicas'.
+pub const CATCH_UP_LIMIT: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// A stored map compiled for the live sessions.
 fn live_map(building: &str, stored: crate::store::StoredMap) -> Result<Arc<LiveMap>, AppError> {
     let map = parse_map(&stored.body).map_err(|e| {
@@ -231,11 +235,11 @@ impl BuildingHub {
         }
     }
 
-    /// Waits (at most `limit`) until the other replicas' current fixes
-    /// were merged in.
-    pub async fn wait_caught_up(&self, limit: std::time::Duration) {
+    /// Waits (at most [`CATCH_UP_LIMIT`]) until the other replicas'
+    /// current fixes and marker counts were merged in.
+    pub async fn wait_caught_up(&self) {
         let mut rx = self.caught_up.subscribe();
-        let _ = tokio::time::timeout(limit, rx.wait_for(|done| *done)).await;
+        let _ = tokio::time::timeout(CATCH_UP_LIMIT, rx.wait_for(|done| *done)).await;
     }
 
     /// Swaps `live` into the sessions if it is newer than their map (a

@@ -9,10 +9,6 @@ use crate::state::AppState;
 use crate::store::Role;
 use retroloc_proto::wire::{FixOut, FixesOut};
 
-/// How long an answer waits, on a replica that has just loaded the
-/// building, for the other replicas' current fixes.
-const CATCH_UP_LIMIT: std::time::Duration = std::time::Duration::from_secs(1);
-
 /// The current fix of every user of the building, by user (fixes older
 /// than the server's `--user-ttl-s` are forgotten).
 #[utoipa::path(get, path = "/v1/buildings/{building}/fixes", tag = "fixes",
@@ -25,7 +21,7 @@ pub async fn all(
 ) -> Result<Json<FixesOut>, AppError> {
     p.require(&building, Some(Role::Read))?;
     let hub = state.hub(&building).await?;
-    hub.wait_caught_up(CATCH_UP_LIMIT).await;
+    hub.wait_caught_up().await;
     let mut fixes: Vec<FixOut> = hub
         .current_fixes()?
         .iter()
@@ -46,7 +42,7 @@ pub async fn one(
 ) -> Result<Json<FixOut>, AppError> {
     p.require(&building, Some(Role::Read))?;
     let hub = state.hub(&building).await?;
-    hub.wait_caught_up(CATCH_UP_LIMIT).await;
+    hub.wait_caught_up().await;
     let fix = hub.current_fix(&user)?.map(|f| FixOut::clone(&f));
     fix.map(Json).ok_or_else(|| {
         AppError::NotFound(format!(

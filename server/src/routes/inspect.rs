@@ -60,10 +60,6 @@ pub async fn diff(
     }))
 }
 
-/// How long the warnings wait, on a replica that has just loaded the
-/// building, for the other replicas' marker counts.
-const CATCH_UP_LIMIT: std::time::Duration = std::time::Duration::from_secs(1);
-
 /// The query of the map warnings.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -148,7 +144,7 @@ pub async fn warnings(
     let hub = state.hub(&building).await?;
     // A replica that has just loaded the building takes the others' counts
     // first.
-    hub.wait_caught_up(CATCH_UP_LIMIT).await;
+    hub.wait_caught_up().await;
     let Some(stored) = state.store().latest_map(building.clone()).await? else {
         return Err(AppError::NotFound(format!(
             "building \"{building}\" has no map yet"

@@ -10,10 +10,6 @@ use crate::state::AppState;
 use crate::store::Role;
 use retroloc_proto::wire::Occupants;
 
-/// How long an answer waits, on a replica that has just loaded the
-/// building, for the other replicas' current fixes.
-const CATCH_UP_LIMIT: std::time::Duration = std::time::Duration::from_secs(1);
-
 /// The users in zone `zone` now (a zone of any floor with that ID), by
 /// name, with the floor and the time each entered; `404` for a zone the
 /// building's map does not have.
@@ -38,7 +34,7 @@ pub async fn occupants(
             "building \"{building}\" has no zone \"{zone}\" in its map"
         )));
     }
-    hub.wait_caught_up(CATCH_UP_LIMIT).await;
+    hub.wait_caught_up().await;
     let occupants = hub.occupancy.occupants(&zone);
     Ok(Json(Occupants {
         building,

@@ -7,13 +7,12 @@ use axum::http::StatusCode;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use retroloc_core::pose::testing::{Rng, observe};
 use retroloc_proto::map::AnchorFile;
-use retroloc_proto::wire::{LocateRequest, Role};
+use retroloc_proto::wire::LocateRequest;
 use retroloc_proto::{CameraFile, DetectionRecord, MapFile};
 use retroloc_sim::Scene;
 
-use crate::support::{ADMIN, BUILDING, call, create_building, setup, state, to_json, token};
-
-const B: &str = "two-floor";
+use crate::support::{BUILDING, call, setup, state, to_json};
+use crate::zones::{B, two_floor_building_with};
 
 /// The camera at floor (1.0, 2.0) of 2F, 1.5 m above it, on the anchor of
 /// `core::geo`'s PROJ test; pyproj 3.7.2's topocentric inverse of east =
@@ -31,26 +30,7 @@ async fn an_anchored_building_puts_its_fixes_and_features_on_the_earth() {
         height_m: 34.0,
         bearing_deg: 30.0,
     });
-    let (s, v) = call(
-        &st,
-        "POST",
-        "/v1/buildings",
-        Some(ADMIN),
-        Some(create_building(B)),
-    )
-    .await;
-    assert_eq!(s, StatusCode::CREATED, "{v}");
-    let (s, v) = call(
-        &st,
-        "PUT",
-        &format!("/v1/buildings/{B}/map"),
-        Some(ADMIN),
-        Some(to_json(&map)),
-    )
-    .await;
-    assert_eq!(s, StatusCode::CREATED, "{v}");
-    let submit = token(&st, B, Role::Submit).await;
-    let read = token(&st, B, Role::Read).await;
+    let (submit, read) = two_floor_building_with(&st, &map).await;
 
     let pose = Isometry3::from_parts(
         Translation3::new(1.0, 2.0, 1.5),

@@ -229,124 +229,40 @@ impl Drop for Postgres {
     }
 }
 
-/// A private NATS server (JetStream on, its store in a temporary
-/// directory).
-pub struct Nats {
+/// A server daemon on a free loopback port, from a binary on PATH (or in
+/// `/usr/sbin`), with a temporary directory of its own: killed by
+/// [`Daemon::pause`] and when dropped.
+pub struct Daemon {
+    name: &'static str,
     dir: tempfile::TempDir,
     binary: PathBuf,
+    args: Vec<std::ffi::OsString>,
     port: u16,
     child: Option<Child>,
 }
 
-impl Nats {
-    /// Starts one, or returns `None` after the skip line when nats-server
-    /// is not installed.
-    pub fn start(test: &str) -> Option<Nats> {
-        let Some(binary) = on_path("nats-server").or_else(|| {
-            let p = PathBuf::from("/usr/sbin/nats-server");
+impl Daemon {
+    /// The daemon `name` on a new free port, not started; `None` after the
+    /// skip line when it is not installed.
+    fn find(test: &str, name: &'static str) -> Option<Daemon> {
+        let Some(binary) = on_path(name).or_else(|| {
+            let p = PathBuf::from("/usr/sbin").join(name);
             p.is_file().then_some(p)
         }) else {
-            skip(test, "nats-server");
+            skip(test, name);
             return None;
         };
-        let mut nats = Nats {
+        Some(Daemon {
+            name,
             dir: tempfile::Builder::new()
-                .prefix("retroloc-nats-")
+                .prefix(&format!("retroloc-{name}-"))
                 .tempdir()
                 .expect("temp dir"),
             binary,
+            args: Vec::new(),
             port: free_port(),
             child: None,
-        };
-        nats.resume();
-        Some(nats)
-    }
-
-    /// Its URL.
-    pub fn url(&self) -> String {
-        format!("nats://127.0.0.1:{}", self.port)
-    }
-
-    /// Kills it.
-    pub fn pause(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-
-    /// Starts it again on the same port; returns once it accepts
-    /// connections.
-    pub fn resume(&mut self) {
-        let child = Command::new(&self.binary)
-            .args([
-                "-a",
-                "127.0.0.1",
-                "-p",
-                &self.port.to_string(),
-                "-js",
-                "-sd",
-            ])
-            .arg(self.dir.path())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("nats-server starts");
-        self.child = Some(child);
-        let deadline = Instant::now() + Duration::from_secs(10);
-        while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
-            assert!(Instant::now() < deadline, "nats-server did not start");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-impl Drop for Nats {
-    fn drop(&mut self) {
-        self.pause();
-    }
-}
-
-/// A private Mosquitto broker.
-pub struct Mosquitto {
-    dir: tempfile::TempDir,
-    binary: PathBuf,
-    port: u16,
-    child: Option<Child>,
-}
-
-impl Mosquitto {
-    /// Starts one, or returns `None` after the skip line when mosquitto is
-    /// not installed.
-    pub fn start(test: &str) -> Option<Mosquitto> {
-        let Some(binary) = on_path("mosquitto").or_else(|| {
-            let p = PathBuf::from("/usr/sbin/mosquitto");
-            p.is_file().then_some(p)
-        }) else {
-            skip(test, "mosquitto");
-            return None;
-        };
-        let mut m = Mosquitto {
-            dir: tempfile::Builder::new()
-                .prefix("retroloc-mosquitto-")
-                .tempdir()
-                .expect("temp dir"),
-            binary,
-            port: free_port(),
-            child: None,
-        };
-        let conf = format!(
-            "listener {} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 100000\n",
-            m.port
-        );
-        std::fs::write(m.dir.path().join("mosquitto.conf"), conf).expect("mosquitto.conf");
-        m.resume();
-        Some(m)
-    }
-
-    /// Its URL.
-    pub fn url(&self) -> String {
-        format!("mqtt://127.0.0.1:{}", self.port)
+        })
     }
 
     /// Its port.
@@ -366,23 +282,97 @@ impl Mosquitto {
     /// connections.
     pub fn resume(&mut self) {
         let child = Command::new(&self.binary)
-            .arg("-c")
-            .arg(self.dir.path().join("mosquitto.conf"))
+            .args(&self.args)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
-            .expect("mosquitto starts");
+            .unwrap_or_else(|e| panic!("{} starts: {e}", self.name));
         self.child = Some(child);
         let deadline = Instant::now() + Duration::from_secs(10);
         while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
-            assert!(Instant::now() < deadline, "mosquitto did not start");
+            assert!(Instant::now() < deadline, "{} did not start", self.name);
             std::thread::sleep(Duration::from_millis(20));
         }
     }
 }
 
-impl Drop for Mosquitto {
+impl Drop for Daemon {
     fn drop(&mut self) {
         self.pause();
+    }
+}
+
+/// A private NATS server (JetStream on, its store in a temporary
+/// directory).
+pub struct Nats(Daemon);
+
+impl Nats {
+    /// Starts one, or returns `None` after the skip line when nats-server
+    /// is not installed.
+    pub fn start(test: &str) -> Option<Nats> {
+        let mut d = Daemon::find(test, "nats-server")?;
+        let port = d.port.to_string();
+        d.args = ["-a", "127.0.0.1", "-p", &port, "-js", "-sd"]
+            .map(Into::into)
+            .into();
+        d.args.push(d.dir.path().into());
+        d.resume();
+        Some(Nats(d))
+    }
+
+    /// Its URL.
+    pub fn url(&self) -> String {
+        format!("nats://127.0.0.1:{}", self.0.port)
+    }
+}
+
+/// A private Mosquitto broker.
+pub struct Mosquitto(Daemon);
+
+impl Mosquitto {
+    /// Starts one, or returns `None` after the skip line when mosquitto is
+    /// not installed.
+    pub fn start(test: &str) -> Option<Mosquitto> {
+        let mut d = Daemon::find(test, "mosquitto")?;
+        let conf = d.dir.path().join("mosquitto.conf");
+        let text = format!(
+            "listener {} 127.0.0.1\nallow_anonymous true\npersistence false\nmax_queued_messages 100000\n",
+            d.port
+        );
+        std::fs::write(&conf, text).expect("mosquitto.conf");
+        d.args = vec!["-c".into(), conf.into()];
+        d.resume();
+        Some(Mosquitto(d))
+    }
+
+    /// Its URL.
+    pub fn url(&self) -> String {
+        format!("mqtt://127.0.0.1:{}", self.0.port)
+    }
+}
+
+impl std::ops::Deref for Nats {
+    type Target = Daemon;
+    fn deref(&self) -> &Daemon {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Nats {
+    fn deref_mut(&mut self) -> &mut Daemon {
+        &mut self.0
+    }
+}
+
+impl std::ops::Deref for Mosquitto {
+    type Target = Daemon;
+    fn deref(&self) -> &Daemon {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Mosquitto {
+    fn deref_mut(&mut self) -> &mut Daemon {
+        &mut self.0
     }
 }

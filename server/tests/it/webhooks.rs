@@ -10,19 +10,14 @@ use std::time::{Duration, Instant};
 
 use axum::http::{HeaderMap, StatusCode};
 use hmac::{Hmac, Mac};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use retroloc_core::pose::testing::{Rng, observe};
-use retroloc_proto::wire::{LocateRequest, Role, ServerMessage};
-use retroloc_proto::{CameraFile, DetectionRecord, MapFile};
+use retroloc_proto::wire::{Role, ServerMessage};
 use retroloc_server::store::SqliteStore;
 use retroloc_server::{AppState, Config};
-use retroloc_sim::Scene;
 use serde_json::{Value, json};
 use sha2::Sha256;
 
-use crate::support::{ADMIN, call, create_building, to_json, token};
-
-const B: &str = "two-floor";
+use crate::support::{ADMIN, call, create_building, token};
+use crate::zones::{B, two_floor_building, walk_across};
 
 /// The events of the walk of `zones.rs`, one per real crossing.
 const EXPECTED: [&str; 6] = [
@@ -34,24 +29,6 @@ const EXPECTED: [&str; 6] = [
     "enter lobby",
 ];
 
-/// The walk of `zones.rs`: across the lobby/hall edge (x = 2.7 m) and
-/// back, swaying on it between the crossings.
-fn walk() -> Vec<(f64, f64)> {
-    let mut xs = vec![1.5, 1.9, 2.3, 2.6];
-    for i in 0..30 {
-        xs.push(2.7 + if i % 2 == 0 { 0.04 } else { -0.04 });
-    }
-    xs.extend([3.0, 3.3, 3.6]);
-    for i in 0..30 {
-        xs.push(2.7 + if i % 3 == 0 { -0.03 } else { 0.05 });
-    }
-    xs.extend([2.3, 1.9, 1.5]);
-    xs.into_iter()
-        .enumerate()
-        .map(|(i, x)| (x, 1.2 + 0.005 * i as f64))
-        .collect()
-}
-
 /// A state over an in-memory store with webhook queues of `queue`.
 fn state_with_queue(queue: usize) -> AppState {
     let mut config = Config::local(std::env::temp_dir().join("unused"));
@@ -59,63 +36,6 @@ fn state_with_queue(queue: usize) -> AppState {
     config.pool_size = 2;
     config.webhook_queue = queue;
     AppState::new(config, Arc::new(SqliteStore::in_memory().unwrap()))
-}
-
-/// The two-floor building with its map; a submit token.
-async fn building(st: &AppState) -> String {
-    let scene = Scene::builtin(B).unwrap();
-    let (s, v) = call(
-        st,
-        "POST",
-        "/v1/buildings",
-        Some(ADMIN),
-        Some(create_building(B)),
-    )
-    .await;
-    assert_eq!(s, StatusCode::CREATED, "{v}");
-    let map = to_json(&MapFile::from_map(&scene.map));
-    let path = format!("/v1/buildings/{B}/map");
-    let (s, v) = call(st, "PUT", &path, Some(ADMIN), Some(map)).await;
-    assert_eq!(s, StatusCode::CREATED, "{v}");
-    token(st, B, Role::Submit).await
-}
-
-/// Walks `user` across the edge with stateless locates; each call's
-/// round trip. Every call must answer 200.
-async fn walk_locates(st: &AppState, submit: &str, user: &str) -> Vec<Duration> {
-    let scene = Scene::builtin(B).unwrap();
-    let camera = CameraFile::from_model(&scene.camera);
-    let mut rng = Rng::new(3);
-    let mut times = Vec::new();
-    for (seq, &(x, y)) in walk().iter().enumerate() {
-        let pose = Isometry3::from_parts(
-            Translation3::new(x, y, 1.5),
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3),
-        );
-        let detections: Vec<DetectionRecord> =
-            observe(&scene.map, &scene.camera, 0, &pose, 0.1, 0.1, &mut rng)
-                .iter()
-                .map(DetectionRecord::from_detection)
-                .collect();
-        let body = to_json(&LocateRequest {
-            camera: Some(camera.clone()),
-            detections,
-            capture_ms: Some(1_000 + seq as u64),
-            user: Some(user.into()),
-        });
-        let t = Instant::now();
-        let (s, v) = call(
-            st,
-            "POST",
-            &format!("/v1/buildings/{B}/locate"),
-            Some(submit),
-            Some(body),
-        )
-        .await;
-        times.push(t.elapsed());
-        assert_eq!(s, StatusCode::OK, "{v}");
-    }
-    times
 }
 
 fn median(mut d: Vec<Duration>) -> Duration {
@@ -219,7 +139,7 @@ async fn deliveries(st: &AppState, id: &str) -> Value {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn webhooks_deliver_every_event_once_in_order_signed_through_failures_and_a_stall() {
     let st = state_with_queue(1024);
-    let submit = building(&st).await;
+    let (submit, _) = two_floor_building(&st).await;
     let (addr, seen) = flaky_receiver().await;
     let created = create_hook(&st, &format!("http://{addr}/hook")).await;
     let id = created["id"].as_str().unwrap().to_string();
@@ -245,7 +165,7 @@ async fn webhooks_deliver_every_event_once_in_order_signed_through_failures_and_
 
     let hub = st.hub(B).await.unwrap();
     let mut feed = hub.feed.subscribe();
-    walk_locates(&st, &submit, "walker").await;
+    walk_across(&st, &submit, "walker", 0).await;
     let mut on_feed = Vec::new();
     while let Ok(m) = feed.try_recv() {
         if !matches!(m, ServerMessage::Fix(_)) {
@@ -368,9 +288,9 @@ async fn webhooks_deliver_every_event_once_in_order_signed_through_failures_and_
 async fn a_stuck_webhook_never_slows_locates_and_counts_what_its_queue_drops() {
     const QUEUE: usize = 2;
     let st = state_with_queue(QUEUE);
-    let submit = building(&st).await;
+    let (submit, _) = two_floor_building(&st).await;
     // Without a hook first.
-    let without = walk_locates(&st, &submit, "before").await;
+    let without = walk_across(&st, &submit, "before", 0).await.round_trips;
 
     // A receiver that accepts connections and never reads them.
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -383,7 +303,7 @@ async fn a_stuck_webhook_never_slows_locates_and_counts_what_its_queue_drops() {
     });
     let created = create_hook(&st, &format!("http://{addr}/hook")).await;
     let id = created["id"].as_str().unwrap().to_string();
-    let with = walk_locates(&st, &submit, "walker").await;
+    let with = walk_across(&st, &submit, "walker", 0).await.round_trips;
     let d = deliveries(&st, &id).await;
     eprintln!("deliveries: {d}");
     eprintln!(
@@ -557,10 +477,10 @@ async fn only_the_replica_that_made_a_fix_delivers_its_events_and_hooks_follow_t
     };
     let a = replica(&pg, &nats).await;
     let b = replica(&pg, &nats).await;
-    let submit = building(&a).await;
+    let (submit, _) = two_floor_building(&a).await;
     let hub_a = a.hub(B).await.unwrap();
     let hub_b = b.hub(B).await.unwrap();
-    hub_b.wait_caught_up(Duration::from_secs(5)).await;
+    hub_b.wait_caught_up().await;
 
     // A receiver that takes everything.
     let seen: Arc<Mutex<Vec<Value>>> = Arc::default();
@@ -594,7 +514,7 @@ async fn only_the_replica_that_made_a_fix_delivers_its_events_and_hooks_follow_t
 
     // B receives A's fixes and makes the same events, but only A delivers.
     let mut feed_b = hub_b.feed.subscribe();
-    walk_locates(&a, &submit, "walker").await;
+    walk_across(&a, &submit, "walker", 0).await;
     until("A delivers the walk's events", || {
         seen.lock().unwrap().len() >= EXPECTED.len()
     })

@@ -5,7 +5,7 @@
 //! crossing on the feed, none while it sways, and the occupants of each
 //! zone follow.
 
-use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use axum::http::StatusCode;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -17,7 +17,8 @@ use serde_json::Value;
 
 use crate::support::{ADMIN, call, create_building, to_json, token};
 
-const B: &str = "two-floor";
+/// The building of the walks.
+pub const B: &str = "two-floor";
 
 /// The positions of the walk on 1F: lobby, up to the edge, sway, across
 /// into the hall, sway on the hall's side, and back into the lobby.
@@ -40,62 +41,10 @@ fn walk() -> Vec<(f64, f64)> {
 #[tokio::test]
 async fn a_walk_across_a_zone_edge_gives_one_event_per_crossing_and_no_flap() {
     let st = crate::support::state();
-    let scene = Scene::builtin(B).unwrap();
-    let (s, v) = call(
-        &st,
-        "POST",
-        "/v1/buildings",
-        Some(ADMIN),
-        Some(create_building(B)),
-    )
-    .await;
-    assert_eq!(s, StatusCode::CREATED, "{v}");
-    let map = to_json(&MapFile::from_map(&scene.map));
-    let (s, v) = call(
-        &st,
-        "PUT",
-        &format!("/v1/buildings/{B}/map"),
-        Some(ADMIN),
-        Some(map),
-    )
-    .await;
-    assert_eq!(s, StatusCode::CREATED, "{v}");
-    let submit = token(&st, B, Role::Submit).await;
-    let read = token(&st, B, Role::Read).await;
+    let (submit, read) = two_floor_building(&st).await;
     let hub = st.hub(B).await.unwrap();
     let mut feed = hub.feed.subscribe();
-
-    let camera = CameraFile::from_model(&scene.camera);
-    let mut rng = Rng::new(3);
-    let walk = walk();
-    for (seq, &(x, y)) in walk.iter().enumerate() {
-        // Camera 1.5 m above the floor looking straight up.
-        let pose = Isometry3::from_parts(
-            Translation3::new(x, y, 1.5),
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3),
-        );
-        let detections: Vec<DetectionRecord> =
-            observe(&scene.map, &scene.camera, 0, &pose, 0.1, 0.1, &mut rng)
-                .iter()
-                .map(DetectionRecord::from_detection)
-                .collect();
-        assert!(detections.len() >= 2, "the walk sees markers at ({x}, {y})");
-        let body = to_json(&LocateRequest {
-            camera: Some(camera.clone()),
-            detections,
-            capture_ms: Some(1_000 + seq as u64),
-            user: Some("walker".into()),
-        });
-        let (s, v) = call(
-            &st,
-            "POST",
-            &format!("/v1/buildings/{B}/locate"),
-            Some(&submit),
-            Some(body),
-        )
-        .await;
-        assert_eq!(s, StatusCode::OK, "{v}");
-    }
+    walk_across(&st, &submit, "walker", 0).await;
     let mut events = Vec::new();
     while let Ok(m) = feed.try_recv() {
         match m {
@@ -154,12 +103,20 @@ async fn a_walk_across_a_zone_edge_gives_one_event_per_crossing_and_no_flap() {
     .await;
     assert_eq!(s, StatusCode::NOT_FOUND, "{v}");
     assert!(v.to_string().contains("attic"));
-    let _ = Arc::clone(&hub);
 }
 
 /// The two-floor building on `st` with its map: a submit and a read token.
 pub async fn two_floor_building(st: &retroloc_server::AppState) -> (String, String) {
     let scene = Scene::builtin(B).unwrap();
+    two_floor_building_with(st, &MapFile::from_map(&scene.map)).await
+}
+
+/// The two-floor building on `st` with `map` (the two-floor map, changed):
+/// a submit and a read token.
+pub async fn two_floor_building_with(
+    st: &retroloc_server::AppState,
+    map: &MapFile,
+) -> (String, String) {
     let (s, v) = call(
         st,
         "POST",
@@ -169,15 +126,8 @@ pub async fn two_floor_building(st: &retroloc_server::AppState) -> (String, Stri
     )
     .await;
     assert_eq!(s, StatusCode::CREATED, "{v}");
-    let map = to_json(&MapFile::from_map(&scene.map));
-    let (s, v) = call(
-        st,
-        "PUT",
-        &format!("/v1/buildings/{B}/map"),
-        Some(ADMIN),
-        Some(map),
-    )
-    .await;
+    let path = format!("/v1/buildings/{B}/map");
+    let (s, v) = call(st, "PUT", &path, Some(ADMIN), Some(to_json(map))).await;
     assert_eq!(s, StatusCode::CREATED, "{v}");
     (
         token(st, B, Role::Submit).await,
@@ -185,12 +135,27 @@ pub async fn two_floor_building(st: &retroloc_server::AppState) -> (String, Stri
     )
 }
 
-/// `user` walks [`walk`]'s positions (stateless locates), captured at
-/// 1000 + `n0`, 1000 + `n0` + 1, … ms; the last capture time.
-pub async fn walk_across(st: &retroloc_server::AppState, submit: &str, user: &str, n0: u64) -> u64 {
+/// What [`walk_across`] did.
+pub struct Walked {
+    /// The capture time of its last fix (ms).
+    pub last_capture_ms: u64,
+    /// The round trip of each locate call.
+    pub round_trips: Vec<Duration>,
+}
+
+/// `user` walks [`walk`]'s positions (stateless locates, camera 1.5 m above
+/// 1F looking straight up), captured at 1000 + `n0`, 1000 + `n0` + 1, … ms.
+/// Every call must answer 200.
+pub async fn walk_across(
+    st: &retroloc_server::AppState,
+    submit: &str,
+    user: &str,
+    n0: u64,
+) -> Walked {
     let scene = Scene::builtin(B).unwrap();
     let camera = CameraFile::from_model(&scene.camera);
     let mut rng = Rng::new(3);
+    let mut round_trips = Vec::new();
     let mut n = n0;
     for (x, y) in walk() {
         let pose = Isometry3::from_parts(
@@ -202,6 +167,7 @@ pub async fn walk_across(st: &retroloc_server::AppState, submit: &str, user: &st
                 .iter()
                 .map(DetectionRecord::from_detection)
                 .collect();
+        assert!(detections.len() >= 2, "the walk sees markers at ({x}, {y})");
         let body = to_json(&LocateRequest {
             camera: Some(camera.clone()),
             detections,
@@ -209,9 +175,14 @@ pub async fn walk_across(st: &retroloc_server::AppState, submit: &str, user: &st
             user: Some(user.into()),
         });
         let path = format!("/v1/buildings/{B}/locate");
+        let t = Instant::now();
         let (s, v) = call(st, "POST", &path, Some(submit), Some(body)).await;
+        round_trips.push(t.elapsed());
         assert_eq!(s, StatusCode::OK, "{v}");
         n += 1;
     }
-    1_000 + n - 1
+    Walked {
+        last_capture_ms: 1_000 + n - 1,
+        round_trips,
+    }
 }
