@@ -8,8 +8,10 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields)]
 pub struct CameraFile {
     /// Image width in pixels.
+    #[serde(deserialize_with = "crate::whole::de")]
     pub width: u32,
     /// Image height in pixels.
+    #[serde(deserialize_with = "crate::whole::de")]
     pub height: u32,
     /// Focal length along u, pixels.
     pub fx: f64,

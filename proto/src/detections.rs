@@ -9,8 +9,10 @@ use crate::figures::{PIXEL_DECIMALS, round_decimals};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DetectionRecord {
     /// Marker ID.
+    #[serde(deserialize_with = "crate::whole::de")]
     pub id: u64,
     /// Grid size N.
+    #[serde(deserialize_with = "crate::whole::de")]
     pub grid: u32,
     /// Outer corners, FORMATS.md §2 order, pixels of the distorted image.
     pub corners_px: [[f64; 2]; 4],

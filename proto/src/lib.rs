@@ -14,7 +14,9 @@ pub mod locate;
 pub mod map;
 pub mod map_diff;
 pub mod opencv;
+pub mod schemas;
 pub mod truth;
+pub mod whole;
 pub mod wire;
 
 pub use camera::CameraFile;

@@ -21,6 +21,7 @@ pub struct MarkerTypeFile {
     /// Frame width, metres.
     pub frame_m: f64,
     /// Grid size N.
+    #[serde(deserialize_with = "crate::whole::de")]
     pub grid: u32,
     /// Cell edge, metres.
     pub cell_m: f64,
@@ -42,6 +43,7 @@ pub struct ZoneFile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MarkerFile {
     /// Marker ID.
+    #[serde(deserialize_with = "crate::whole::de")]
     pub id: u64,
     /// Name of its marker type.
     #[serde(rename = "type")]
@@ -61,6 +63,7 @@ pub struct FloorFile {
     #[serde(default)]
     pub name: String,
     /// IMDF ordinal.
+    #[serde(deserialize_with = "crate::whole::de")]
     pub ordinal: i32,
     /// Elevation of the floor frame's origin, metres.
     pub elevation_m: f64,

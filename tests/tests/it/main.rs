@@ -4,4 +4,5 @@ mod detect_sim;
 mod e2e;
 mod golden;
 mod locate;
+mod schemas;
 mod web_map;
