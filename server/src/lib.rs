@@ -17,6 +17,7 @@ pub mod limits;
 pub mod metrics;
 pub mod mqtt;
 pub mod occupancy;
+pub mod openapi;
 pub mod plan;
 pub mod pool;
 pub mod replica;

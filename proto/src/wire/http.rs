@@ -11,6 +11,7 @@ use crate::{CameraFile, DetectionRecord};
 #[serde(deny_unknown_fields)]
 pub struct CreateBuilding {
     /// Identifier, `[a-z0-9][a-z0-9_-]{0,63}` (the `building` of its maps).
+    #[cfg_attr(feature = "openapi", schema(pattern = "^[a-z0-9][a-z0-9_-]{0,63}$"))]
     pub id: String,
     /// Human name.
     #[serde(default)]
@@ -145,11 +146,16 @@ pub struct LocateRequest {
     #[cfg_attr(feature = "openapi", schema(value_type = Vec<Object>))]
     pub detections: Vec<DetectionRecord>,
     /// Capture time of the LED-on frame, ms since the epoch (default: now).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::whole::option"
+    )]
     pub capture_ms: Option<u64>,
     /// If given, the fix becomes this user's current fix and goes to the
-    /// building's live feed.
+    /// building's live feed (1 to 128 bytes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[cfg_attr(feature = "openapi", schema(min_length = 1, max_length = 128))]
     pub user: Option<String>,
 }
 

@@ -49,8 +49,16 @@ impl EventKind {
 pub struct CreateWebhook {
     /// Where to POST: `http` or `https`, with a host, no user info, at most
     /// 2048 bytes.
+    #[cfg_attr(
+        feature = "openapi",
+        schema(
+            max_length = 2048,
+            pattern = "^[Hh][Tt][Tt][Pp][Ss]?://[^/?#@\\s]+([/?#]\\S*)?$"
+        )
+    )]
     pub url: String,
     /// The kinds of events wanted (at least one).
+    #[cfg_attr(feature = "openapi", schema(min_items = 1))]
     pub events: Vec<EventKind>,
 }
 
@@ -115,6 +123,7 @@ pub struct Delivery {
     pub user: String,
     /// The HTTP status of the last attempt (`null`: no answer, or never
     /// sent).
+    #[cfg_attr(feature = "openapi", schema(maximum = 999))]
     pub status: Option<u16>,
     /// Attempts made.
     pub attempts: u32,
@@ -144,6 +153,7 @@ pub struct WebhookDeliveries {
     /// Events dropped after every attempt failed.
     pub dropped_after_retries: u64,
     /// The HTTP status of the last attempt that got one.
+    #[cfg_attr(feature = "openapi", schema(maximum = 999))]
     pub last_status: Option<u16>,
     /// The fault of the last failed attempt.
     pub last_error: Option<String>,

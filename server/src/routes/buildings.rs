@@ -14,7 +14,7 @@ use crate::store::{TokenRecord, now_ms};
 use retroloc_proto::wire::{Building, CreateBuilding, CreateToken, TokenCreated, TokenInfo};
 
 /// Lists the buildings (admin).
-#[utoipa::path(get, path = "/v1/buildings", tag = "buildings",
+#[utoipa::path(get, path = "/v1/buildings", tag = "buildings", operation_id = "list_buildings",
     responses((status = 200, body = Vec<Building>), (status = 401, body = ErrorBody), (status = 403, body = ErrorBody)))]
 pub async fn list(
     State(state): State<AppState>,
@@ -33,7 +33,7 @@ pub async fn list(
 }
 
 /// Creates a building (admin).
-#[utoipa::path(post, path = "/v1/buildings", tag = "buildings", request_body = CreateBuilding,
+#[utoipa::path(post, path = "/v1/buildings", tag = "buildings", operation_id = "create_building", request_body = CreateBuilding,
     responses((status = 201, body = Building), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
@@ -54,7 +54,7 @@ pub async fn create(
 }
 
 /// One building (admin, or any token of the building).
-#[utoipa::path(get, path = "/v1/buildings/{building}", tag = "buildings",
+#[utoipa::path(get, path = "/v1/buildings/{building}", tag = "buildings", operation_id = "get_building",
     params(("building" = String, Path, description = "Building ID")),
     responses((status = 200, body = Building), (status = 404, body = ErrorBody)))]
 pub async fn get(
@@ -67,7 +67,7 @@ pub async fn get(
 }
 
 /// Deletes a building with its maps and tokens; its sessions close (admin).
-#[utoipa::path(delete, path = "/v1/buildings/{building}", tag = "buildings",
+#[utoipa::path(delete, path = "/v1/buildings/{building}", tag = "buildings", operation_id = "delete_building",
     params(("building" = String, Path, description = "Building ID")),
     responses((status = 204), (status = 404, body = ErrorBody)))]
 pub async fn delete(

@@ -99,9 +99,11 @@ pub async fn locate(
 
 /// Query of the frame-pair locate.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct PairQuery {
     /// If given, the fix becomes this user's current fix and goes to the
-    /// live feed.
+    /// live feed (1 to 128 bytes).
+    #[param(min_length = 1, max_length = 128)]
     pub user: Option<String>,
 }
 
@@ -113,7 +115,7 @@ pub struct PairQuery {
 #[utoipa::path(post, path = "/v1/buildings/{building}/locate/pair", tag = "locate",
     params(("building" = String, Path, description = "Building ID"), PairQuery),
     request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "pair message (RLP1), or multipart/form-data with files on, off"),
-    responses((status = 200, body = FixOut), (status = 400, body = ErrorBody), (status = 422, body = ErrorBody)))]
+    responses((status = 200, body = FixOut), (status = 400, body = ErrorBody), (status = 409, body = ErrorBody, description = "no map yet"), (status = 422, body = ErrorBody)))]
 pub async fn locate_pair(
     State(state): State<AppState>,
     Auth(p): Auth,

@@ -72,6 +72,10 @@ building tokens (role `submit` or `read`) act on their building only. WebSocket 
         webhooks::deliveries,
         ws::session,
         ws::feed,
+        ws::events,
+        web::index,
+        web::asset,
+        web::favicon,
     )
 )]
 pub struct ApiDoc;

@@ -79,7 +79,7 @@ async fn require_floor(state: &AppState, building: &str, floor: &str) -> Result<
 /// down) lies at `(x_m, y_m) + R(rotation_deg) · (u · m_per_px, −v · m_per_px)`
 /// on the floor. Bodies up to `--max-plan-bytes`, whatever
 /// `--max-body-bytes` is.
-#[utoipa::path(put, path = "/v1/buildings/{building}/floors/{floor}/plan", tag = "plans",
+#[utoipa::path(put, path = "/v1/buildings/{building}/floors/{floor}/plan", tag = "plans", operation_id = "put_plan",
     params(("building" = String, Path, description = "Building ID"),
         ("floor" = String, Path, description = "Floor ID of the latest map"), PlacementQuery),
     request_body(content = Vec<u8>, content_type = "image/png", description = "the image: image/png or image/svg+xml"),
@@ -175,7 +175,7 @@ pub async fn put(
 
 /// The building's plans, without their images, by floor (any token of the
 /// building).
-#[utoipa::path(get, path = "/v1/buildings/{building}/plans", tag = "plans",
+#[utoipa::path(get, path = "/v1/buildings/{building}/plans", tag = "plans", operation_id = "list_plans",
     params(("building" = String, Path, description = "Building ID")),
     responses((status = 200, body = Vec<PlanInfo>), (status = 404, body = ErrorBody)))]
 pub async fn list(
@@ -190,7 +190,7 @@ pub async fn list(
 /// A floor's plan image (any token of the building; `?token=` for an
 /// `<img>`), with its `Content-Type`, an `ETag` (`If-None-Match` answers
 /// 304) and a `Content-Security-Policy` under which an SVG runs nothing.
-#[utoipa::path(get, path = "/v1/buildings/{building}/floors/{floor}/plan", tag = "plans",
+#[utoipa::path(get, path = "/v1/buildings/{building}/floors/{floor}/plan", tag = "plans", operation_id = "get_plan",
     params(("building" = String, Path, description = "Building ID"), ("floor" = String, Path, description = "Floor ID")),
     responses((status = 200, description = "the image (image/png or image/svg+xml); headers ETag, Content-Security-Policy, X-Content-Type-Options"),
         (status = 304, description = "If-None-Match named its ETag"), (status = 404, body = ErrorBody)))]
@@ -238,7 +238,7 @@ pub async fn get(
 }
 
 /// Deletes a floor's plan (admin).
-#[utoipa::path(delete, path = "/v1/buildings/{building}/floors/{floor}/plan", tag = "plans",
+#[utoipa::path(delete, path = "/v1/buildings/{building}/floors/{floor}/plan", tag = "plans", operation_id = "delete_plan",
     params(("building" = String, Path, description = "Building ID"), ("floor" = String, Path, description = "Floor ID")),
     responses((status = 204), (status = 403, body = ErrorBody), (status = 404, body = ErrorBody)))]
 pub async fn delete(

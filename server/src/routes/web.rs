@@ -6,7 +6,7 @@ use axum::extract::Path;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
-use crate::error::AppError;
+use crate::error::{AppError, ErrorBody};
 
 /// One embedded file: its name under `/app/`, its media type, its bytes.
 struct Asset {
@@ -124,11 +124,17 @@ fn serve(asset: &Asset) -> Response {
 }
 
 /// The web map's page.
+#[utoipa::path(get, path = "/", tag = "web",
+    responses((status = 200, description = "the web map's page", content_type = "text/html")))]
 pub async fn index() -> Response {
     serve(&ASSETS[0])
 }
 
 /// A file of the web map by name.
+#[utoipa::path(get, path = "/app/{file}", tag = "web",
+    params(("file" = String, Path, description = "A file of the web app (app.js, app.css, vendor/leaflet.js, …)")),
+    responses((status = 200, description = "the file, with its media type and an ETag"),
+        (status = 404, body = ErrorBody, description = "no such file")))]
 pub async fn asset(Path(name): Path<String>) -> Result<Response, AppError> {
     ASSETS
         .iter()
@@ -138,6 +144,7 @@ pub async fn asset(Path(name): Path<String>) -> Result<Response, AppError> {
 }
 
 /// `/favicon.ico`: none (answered so that browsers log no error).
+#[utoipa::path(get, path = "/favicon.ico", tag = "web", responses((status = 204, description = "no icon")))]
 pub async fn favicon() -> StatusCode {
     StatusCode::NO_CONTENT
 }

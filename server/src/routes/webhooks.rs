@@ -32,7 +32,7 @@ fn new_hook() -> Result<(String, String), AppError> {
 /// (admin). `422` for a URL that is not `http`/`https` with a host and no
 /// user info, at most 2048 bytes, for no event kind, or for a building
 /// with 16 hooks already.
-#[utoipa::path(post, path = "/v1/buildings/{building}/webhooks", tag = "webhooks",
+#[utoipa::path(post, path = "/v1/buildings/{building}/webhooks", tag = "webhooks", operation_id = "create_webhook",
     params(("building" = String, Path, description = "Building ID")),
     request_body = CreateWebhook,
     responses((status = 201, body = WebhookCreated), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)))]
@@ -88,7 +88,7 @@ pub async fn create(
 }
 
 /// Lists a building's webhooks, without secrets (admin).
-#[utoipa::path(get, path = "/v1/buildings/{building}/webhooks", tag = "webhooks",
+#[utoipa::path(get, path = "/v1/buildings/{building}/webhooks", tag = "webhooks", operation_id = "list_webhooks",
     params(("building" = String, Path, description = "Building ID")),
     responses((status = 200, body = Vec<WebhookInfo>), (status = 404, body = ErrorBody)))]
 pub async fn list(
@@ -109,7 +109,7 @@ pub async fn list(
 }
 
 /// Deletes a webhook; what its queue holds is not delivered (admin).
-#[utoipa::path(delete, path = "/v1/buildings/{building}/webhooks/{id}", tag = "webhooks",
+#[utoipa::path(delete, path = "/v1/buildings/{building}/webhooks/{id}", tag = "webhooks", operation_id = "delete_webhook",
     params(("building" = String, Path, description = "Building ID"), ("id" = String, Path, description = "Webhook ID")),
     responses((status = 204), (status = 404, body = ErrorBody)))]
 pub async fn delete(
