@@ -9,6 +9,7 @@ pub mod detect;
 pub mod detection;
 pub mod error;
 pub mod geo;
+pub mod health;
 mod homography;
 pub mod ids;
 pub mod locate;

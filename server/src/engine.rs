@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use nalgebra::Point2;
 use retroloc_core::detect::{GrayFrame, ThinFrames};
+use retroloc_core::health::expected_unseen;
 use retroloc_core::locator::{Located, Locator, LocatorConfig};
 use retroloc_core::pose::SolverConfig;
 use retroloc_core::track::TrackerConfig;
@@ -208,6 +209,17 @@ impl Engine {
         let located = self.locate(live, camera, obs)?;
         let mut out = FixOut::without_fix(&live.building, live.version, seq, capture_ms);
         out.set_located(map, &located, self.locator.is_tracking());
+        if let Ok(fix) = &located.fix {
+            // What the observation showed: used, and dropped for any reason.
+            let shown: Vec<u64> = fix
+                .markers
+                .iter()
+                .copied()
+                .chain(fix.dropped.iter().map(|d| d.id))
+                .collect();
+            out.unseen =
+                expected_unseen(map, camera, fix.floor_index, &fix.floor_from_camera, &shown);
+        }
         out.answer_ms = now_ms();
         Ok(out)
     }

@@ -201,13 +201,14 @@ fn fix_event(fix: &FixOut) -> Option<Event> {
     Event::default().event("fix").json_data(fix).ok()
 }
 
-/// A zone or floor event of the feed as an SSE event named as its type
-/// (`None` for anything else).
+/// A zone, floor or marker health event of the feed as an SSE event named
+/// as its type (`None` for anything else).
 fn user_event(message: &ServerMessage) -> Option<Event> {
     let (name, data) = match message {
         ServerMessage::ZoneEnter(e) => ("zone_enter", serde_json::to_value(&**e)),
         ServerMessage::ZoneExit(e) => ("zone_exit", serde_json::to_value(&**e)),
         ServerMessage::FloorChange(e) => ("floor_change", serde_json::to_value(&**e)),
+        ServerMessage::MarkerHealth(e) => ("marker_health", serde_json::to_value(&**e)),
         _ => return None,
     };
     Event::default().event(name).json_data(data.ok()?).ok()

@@ -13,6 +13,7 @@ pub mod config;
 pub mod engine;
 pub mod error;
 pub mod feed;
+pub mod health;
 pub mod limits;
 pub mod metrics;
 pub mod mqtt;

@@ -32,6 +32,8 @@ pub struct Metrics {
     mqtt_published: AtomicU64,
     mqtt_dropped: AtomicU64,
     mqtt_connected: AtomicI64,
+    markers_moved: AtomicI64,
+    markers_missing: AtomicI64,
     buckets: [AtomicU64; BUCKETS_S.len()],
     solve_count: AtomicU64,
     solve_sum_us: AtomicU64,
@@ -93,6 +95,22 @@ impl Metrics {
             self.mqtt_published.fetch_add(1, Ordering::Relaxed);
         } else {
             self.mqtt_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// A marker's map health went from `before` to `now`.
+    pub fn marker_status(
+        &self,
+        before: retroloc_proto::wire::MarkerStatus,
+        now: retroloc_proto::wire::MarkerStatus,
+    ) {
+        use retroloc_proto::wire::MarkerStatus;
+        for (status, delta) in [(before, -1), (now, 1)] {
+            match status {
+                MarkerStatus::Moved => self.markers_moved.fetch_add(delta, Ordering::Relaxed),
+                MarkerStatus::Missing => self.markers_missing.fetch_add(delta, Ordering::Relaxed),
+                MarkerStatus::Ok => 0,
+            };
         }
     }
 
@@ -240,6 +258,20 @@ impl Metrics {
                 out,
                 "retroloc_mqtt_messages_total{{result=\"{result}\"}} {}",
                 r(v)
+            );
+        }
+        let _ = writeln!(
+            out,
+            "# HELP retroloc_markers_flagged Markers of the buildings' current maps that the map health flags, by status.\n# TYPE retroloc_markers_flagged gauge"
+        );
+        for (status, v) in [
+            ("moved", &self.markers_moved),
+            ("missing", &self.markers_missing),
+        ] {
+            let _ = writeln!(
+                out,
+                "retroloc_markers_flagged{{status=\"{status}\"}} {}",
+                v.load(Ordering::Relaxed)
             );
         }
         gauge(

@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
 
 use retroloc_core::CameraModel;
+use retroloc_core::health::HealthRules;
 use retroloc_core::occupancy::Hysteresis;
 use retroloc_proto::camera::parse_any_camera;
 use retroloc_proto::parse_map;
@@ -16,6 +17,7 @@ use crate::bus::{Bus, Control};
 use crate::config::Config;
 use crate::engine::LiveMap;
 use crate::error::AppError;
+use crate::health::BuildingHealth;
 use crate::limits::{ConnectionLimiter, RequestLimiter, Revocations};
 use crate::mqtt::Mqtt;
 use crate::occupancy::BuildingOccupancy;
@@ -115,6 +117,8 @@ pub struct BuildingHub {
     /// Which markers the feed's fixes used since the map version they
     /// name (the map warnings).
     pub seen: SeenCounts,
+    /// Whether each marker is where the map says (moved, missing).
+    pub health: BuildingHealth,
     /// The map warnings' close pairs of the latest version computed, for
     /// the version and distance they were computed for.
     pub close_pairs: tokio::sync::Mutex<Option<Arc<ClosePairsCache>>>,
@@ -146,6 +150,7 @@ impl BuildingHub {
             users,
             caught_up: watch::channel(true).0,
             seen: SeenCounts::new(now_ms()),
+            health: BuildingHealth::new(HealthRules::default()),
             close_pairs: tokio::sync::Mutex::new(None),
             webhooks: crate::webhooks::Webhooks::default(),
             mqtt: None,
@@ -192,9 +197,10 @@ impl BuildingHub {
         self.seen.count(&fix);
         let map = self.map.borrow().clone();
         let events = self.occupancy.observe(&fix, map.as_ref().map(|l| &*l.map));
+        let health = self.health.observe(&fix, map.as_ref().map(|l| &*l.map));
         // No subscriber is not an error.
         let _ = self.feed.send(ServerMessage::Fix(fix));
-        for event in &events {
+        for event in events.iter().chain(&health) {
             let _ = self.feed.send(event.clone());
         }
         events

@@ -412,7 +412,8 @@ async fn connect_and_stream(
                             | ServerMessage::Fixes { .. }
                             | ServerMessage::ZoneEnter(_)
                             | ServerMessage::ZoneExit(_)
-                            | ServerMessage::FloorChange(_) => {}
+                            | ServerMessage::FloorChange(_)
+                            | ServerMessage::MarkerHealth(_) => {}
                         }
                     }
                     Message::Close(frame) => {

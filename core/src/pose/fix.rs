@@ -23,6 +23,10 @@ pub struct Fix {
     pub accuracy_radius_m: f64,
     /// IDs of the markers used, in detection order.
     pub markers: Vec<u64>,
+    /// RMS reprojection error of each used marker's points (corners and
+    /// cells) at the fix, pixels, in the order of `markers`: what the map
+    /// health watches for a marker that moved.
+    pub marker_rms_px: Vec<f64>,
     /// Detections not used, and why.
     pub dropped: Vec<DroppedMarker>,
     /// RMS reprojection error of all points used (corners and cells),

@@ -73,6 +73,7 @@ pub fn synthetic_fix(floor_from_camera: Isometry3<f64>, sigma_m: f64, sigma_rad:
         covariance,
         accuracy_radius_m: 2.45 * sigma_m,
         markers: vec![1],
+        marker_rms_px: vec![0.1],
         dropped: vec![],
         rms_px: 0.1,
         corner_rms_px: 0.1,

@@ -71,5 +71,6 @@ pub(super) fn fix_at(position: Vector3<f64>, floor_index: usize, sigma_m: f64) -
     );
     fix.floor_index = floor_index;
     fix.markers = vec![1, 2, 3];
+    fix.marker_rms_px = vec![0.1; 3];
     fix
 }

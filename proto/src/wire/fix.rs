@@ -145,6 +145,16 @@ pub struct FixOut {
     pub covariance: Option<Vec<f64>>,
     /// Marker IDs used by this observation's solve.
     pub markers: Vec<u64>,
+    /// RMS reprojection error of each used marker's points at the fix,
+    /// pixels, in the order of `markers` (absent without a fix).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub marker_rms_px: Vec<f64>,
+    /// Markers of the fix's floor that it puts wholly in the image, facing
+    /// the camera with cells of 2.5 px or more, and that the observation
+    /// did not show (absent when none): what the map health counts as
+    /// unseen.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unseen: Vec<u64>,
     /// Detections not used, and why.
     pub dropped: Vec<DroppedOut>,
     /// Reprojection RMS of the used corners, pixels.
@@ -199,6 +209,8 @@ impl FixOut {
             accuracy_radius_m: None,
             covariance: None,
             markers: Vec::new(),
+            marker_rms_px: Vec::new(),
+            unseen: Vec::new(),
             dropped: Vec::new(),
             rms_px: None,
             stale: false,
@@ -236,6 +248,11 @@ impl FixOut {
         match solve {
             Ok(fix) => {
                 self.markers.clone_from(&fix.markers);
+                self.marker_rms_px = fix
+                    .marker_rms_px
+                    .iter()
+                    .map(|&r| round_decimals(r, PIXEL_DECIMALS))
+                    .collect();
                 self.dropped = fix.dropped.iter().map(DroppedOut::of).collect();
                 self.rms_px = Some(round_decimals(fix.corner_rms_px, PIXEL_DECIMALS));
             }
@@ -359,6 +376,12 @@ impl FixOut {
 }
 
 impl DroppedOut {
+    /// Whether the solve dropped it as an outlier (its residuals far above
+    /// its sigmas against the other markers' pose).
+    pub fn is_outlier(&self) -> bool {
+        self.reason.starts_with("outlier")
+    }
+
     /// The wire form of a detection the solve did not use.
     pub fn of(d: &DroppedMarker) -> Self {
         DroppedOut {

@@ -18,10 +18,12 @@
 //! - [`plan`]: a floor's plan image and its placement;
 //! - [`inspect`]: the map inspector's diff and warnings;
 //! - [`events`]: zone and floor events, and a zone's occupants;
+//! - [`health`]: map health, per marker, and its changes;
 //! - [`webhook`]: webhooks, their registration and their deliveries.
 
 pub mod events;
 pub mod fix;
+pub mod health;
 pub mod http;
 pub mod inspect;
 pub mod pair;
@@ -33,6 +35,7 @@ pub mod webhook;
 
 pub use events::{FloorEvent, Occupant, Occupants, ZoneEvent};
 pub use fix::{CoordsOut, DroppedOut, FixOut, FloorOut, MotionOut, ZoneOut};
+pub use health::{MapHealth, MarkerHealthEvent, MarkerHealthOut, MarkerStatus};
 pub use http::{
     Building, CreateBuilding, CreateToken, ErrorBody, ErrorKind, FixesOut, LocateRequest,
     MapVersion, Me, Role, TokenCreated, TokenInfo,

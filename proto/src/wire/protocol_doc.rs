@@ -108,6 +108,8 @@ fn check(line: usize, v: &Value) -> &'static str {
         round_trip::<MapDiffOut>(line, v)
     } else if has("close_pairs") {
         round_trip::<MapWarnings>(line, v)
+    } else if has("moved") && has("missing") {
+        round_trip::<MapHealth>(line, v)
     } else if has("fixes") {
         round_trip::<FixesOut>(line, v)
     } else if has("floor") {
@@ -150,6 +152,7 @@ fn every_json_example_of_the_protocol_is_a_wire_type_and_prints_back_the_same() 
         "PlanInfo",
         "MapDiffOut",
         "MapWarnings",
+        "MapHealth",
         "Me",
         "Occupants",
         "CreateWebhook",

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::events::{FloorEvent, ZoneEvent};
 use super::fix::FixOut;
+use super::health::MarkerHealthEvent;
 use crate::{CameraFile, DetectionRecord};
 
 /// The longest user ID, bytes.
@@ -267,6 +268,9 @@ pub enum ServerMessage {
     ZoneExit(Arc<ZoneEvent>),
     /// Feed only: a user's floor changed.
     FloorChange(Arc<FloorEvent>),
+    /// Feed only: a marker of the map was flagged moved or missing, or is
+    /// well again.
+    MarkerHealth(Arc<MarkerHealthEvent>),
     /// Feed only, for a subscriber that asked for `?max_hz=…&batch=true`:
     /// the fixes of one tick in one message, at most one per user.
     Fixes {

@@ -4,6 +4,7 @@
 pub mod buildings;
 pub mod fixes;
 pub mod geo;
+pub mod health;
 pub mod inspect;
 pub mod locate;
 pub mod maps;
@@ -55,6 +56,7 @@ building tokens (role `submit` or `read`) act on their building only. WebSocket 
         maps::version,
         inspect::diff,
         inspect::warnings,
+        health::health,
         plans::put,
         plans::get,
         plans::delete,
@@ -148,6 +150,7 @@ pub fn app(state: AppState) -> Router {
             "/v1/buildings/{building}/map/warnings",
             get(inspect::warnings),
         )
+        .route("/v1/buildings/{building}/map/health", get(health::health))
         .route("/v1/buildings/{building}/plans", get(plans::list))
         .route("/v1/buildings/{building}/locate", post(locate::locate))
         .route(

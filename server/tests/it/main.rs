@@ -12,6 +12,7 @@ mod api;
 mod durability;
 mod failover;
 mod geo;
+mod health;
 mod hostile;
 mod inspector;
 mod live;

@@ -726,12 +726,15 @@ impl Solver {
         let floor_from_camera = lm.camera_from_floor.inverse();
         let frame = Frame::new(&lm.camera_from_floor);
         let (mut sq_all, mut sq_corners, mut n_all) = (0.0, 0.0, 0usize);
+        let mut per_marker = Vec::with_capacity(inliers.len());
         for &i in inliers {
             let (sq, corners) = self.square_sums(camera, &frame, &lm.camera_from_floor, fits, i);
             sq_all += sq;
             sq_corners += corners;
             n_all += self.markers[i].len;
+            per_marker.push((i, (sq / self.markers[i].len.max(1) as f64).sqrt()));
         }
+        per_marker.sort_unstable_by_key(|&(i, _)| i);
         let systematic = self.systematic_spread(camera, &lm.camera_from_floor, inliers);
         // With the shifts estimated, the point sigmas scale by the points'
         // scatter about their marker's mean alone, so that what the shifts
@@ -762,14 +765,16 @@ impl Solver {
                     .collect()
             })
             .unwrap_or_default();
-        let mut markers: Vec<usize> = inliers.to_vec();
-        markers.sort_unstable();
         Ok(Fix {
             floor_index,
             floor_from_camera,
             covariance,
             accuracy_radius_m,
-            markers: markers.iter().map(|&i| self.markers[i].id).collect(),
+            markers: per_marker
+                .iter()
+                .map(|&(i, _)| self.markers[i].id)
+                .collect(),
+            marker_rms_px: per_marker.iter().map(|&(_, rms)| rms).collect(),
             dropped,
             rms_px: (sq_all / n_all.max(1) as f64).sqrt(),
             corner_rms_px: (sq_corners / (4 * inliers.len()).max(1) as f64).sqrt(),
