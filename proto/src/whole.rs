@@ -20,7 +20,7 @@ where
     d.deserialize_any(Whole(PhantomData))
 }
 
-/// [`de`] for an optional field (`null` is `None`).
+/// [`de()`] for an optional field (`null` is `None`).
 pub fn option<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
 where
     D: Deserializer<'de>,
