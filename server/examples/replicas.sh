@@ -7,6 +7,9 @@
 #   cargo build --release -p retroloc-server -p retroloc-tools
 #   server/examples/replicas.sh [WEARABLES=1000] [SECONDS=10] [REPLICAS=2] [OUT=/tmp/retroloc-replicas]
 #
+# RETROLOC_BIN_DIR names the folder of the two binaries (default
+# target/release), to set two builds side by side.
+#
 # REPLICAS=1 runs one replica without NATS (on the same PostgreSQL), the
 # baseline the per-fix cost of NATS is read against. Needs initdb/pg_ctl
 # (Debian's postgresql), nats-server, curl and python3.
@@ -16,7 +19,7 @@ wearables=${1:-1000}
 seconds=${2:-10}
 replicas=${3:-2}
 out=${4:-/tmp/retroloc-replicas}
-bin=target/release
+bin=${RETROLOC_BIN_DIR:-target/release}
 rm -rf "$out" && mkdir -p "$out"
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
 pgbin=$(dirname "$(command -v initdb 2>/dev/null || ls /usr/lib/postgresql/*/bin/initdb | sort -V | tail -1)")
