@@ -285,6 +285,77 @@ async fn webhooks_deliver_every_event_once_in_order_signed_through_failures_and_
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_event_every_attempt_of_which_fails_is_given_up_after_six_with_growing_waits() {
+    let st = state_with_queue(1024);
+    let (submit, _) = two_floor_building(&st).await;
+    // A receiver that answers 500 to everything, noting when.
+    let times: Arc<Mutex<Vec<(Instant, Vec<u8>)>>> = Arc::default();
+    let log = Arc::clone(&times);
+    let app = axum::Router::new().route(
+        "/hook",
+        axum::routing::post(move |body: axum::body::Bytes| {
+            let log = Arc::clone(&log);
+            async move {
+                log.lock().unwrap().push((Instant::now(), body.to_vec()));
+                StatusCode::INTERNAL_SERVER_ERROR
+            }
+        }),
+    );
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(async move {
+        axum::serve(listener, app).await.unwrap();
+    });
+    // Floor changes only: the walk makes one.
+    let (s, created) = call(
+        &st,
+        "POST",
+        &format!("/v1/buildings/{B}/webhooks"),
+        Some(ADMIN),
+        Some(json!({"url": format!("http://{addr}/hook"), "events": ["floor_change"]}).to_string()),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{created}");
+    let id = created["id"].as_str().unwrap().to_string();
+    walk_across(&st, &submit, "walker", 0).await;
+    // 0.5 + 1 + 2 + 4 + 8 s of waits between the six attempts.
+    let deadline = Instant::now() + Duration::from_secs(40);
+    let d = loop {
+        let d = deliveries(&st, &id).await;
+        if d["dropped_after_retries"] == 1 || Instant::now() > deadline {
+            break d;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    let times = times.lock().unwrap().clone();
+    let gaps: Vec<f64> = times
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).as_secs_f64())
+        .collect();
+    eprintln!("deliveries: {d}\nwaits between attempts, s: {gaps:.2?}");
+    assert_eq!(d["dropped_after_retries"], 1, "{d}");
+    assert_eq!(
+        (d["delivered"].clone(), d["attempts_failed"].clone()),
+        (0.into(), 6.into()),
+        "{d}"
+    );
+    assert_eq!(d["last_status"], 500, "{d}");
+    let recent = &d["recent"][0];
+    assert_eq!(recent["outcome"], "dropped", "{d}");
+    assert_eq!(recent["attempts"], 6, "{d}");
+    assert_eq!(recent["event"], "floor_change", "{d}");
+    assert_eq!(times.len(), 6, "six attempts, no more");
+    assert!(
+        times.iter().all(|(_, b)| *b == times[0].1),
+        "the same event each time"
+    );
+    for (gap, wait) in gaps.iter().zip(retroloc_server::webhooks::BACKOFF) {
+        let wait = wait.as_secs_f64();
+        assert!(*gap >= wait && *gap < wait + 1.0, "waits {gaps:?}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stuck_webhook_never_slows_locates_and_counts_what_its_queue_drops() {
     const QUEUE: usize = 2;
     let st = state_with_queue(QUEUE);
