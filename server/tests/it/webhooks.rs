@@ -284,12 +284,15 @@ async fn webhooks_deliver_every_event_once_in_order_signed_through_failures_and_
     assert!(v["message"].as_str().unwrap().contains(&id), "{v}");
 }
 
+/// When an attempt came, and its body.
+type Attempt = (Instant, Vec<u8>);
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_event_every_attempt_of_which_fails_is_given_up_after_six_with_growing_waits() {
     let st = state_with_queue(1024);
     let (submit, _) = two_floor_building(&st).await;
     // A receiver that answers 500 to everything, noting when.
-    let times: Arc<Mutex<Vec<(Instant, Vec<u8>)>>> = Arc::default();
+    let times: Arc<Mutex<Vec<Attempt>>> = Arc::default();
     let log = Arc::clone(&times);
     let app = axum::Router::new().route(
         "/hook",
