@@ -5,6 +5,7 @@
 //! alone. See ARCHITECTURE.md at the repository root for the map.
 
 pub mod camera;
+pub mod coverage;
 pub mod detect;
 pub mod detection;
 pub mod error;

@@ -1,6 +1,7 @@
 //! The subcommands, one module each with its `Args` and its `run`. A new
 //! subcommand is a new module, a variant of [`Command`] and a match arm.
 
+pub mod coverage;
 pub mod demo;
 pub mod detect;
 pub mod ids;
@@ -18,6 +19,9 @@ use std::io::Write;
 /// The subcommands of `retroloc`.
 #[derive(Debug, clap::Subcommand)]
 pub enum Command {
+    /// How well a map's markers cover each floor: the share read by at
+    /// least 1, 2 and 3 markers at the wearer's worst height and tilt.
+    Coverage(coverage::CoverageArgs),
     /// Run the whole system on this machine: a server, the paper building
     /// and simulated wearables streaming to it, with an accuracy summary.
     Demo(demo::Args),
@@ -34,6 +38,9 @@ pub enum Command {
     Marker(marker::Args),
     /// Lay out the markers of a map on printable pages (SVG).
     MarkerSheet(sheet::Args),
+    /// Where to put markers on a floor: the widest grid spacing that
+    /// reaches a coverage target, written as a map.
+    Plan(coverage::PlanArgs),
     /// Be the wearable: capture, LED sync, pairing, streaming to a server
     /// (hardware, or the simulator with --sim).
     Run(Box<run::Args>),
@@ -48,6 +55,7 @@ impl Command {
     /// Runs the subcommand, writing its results to `out`.
     pub fn run(self, out: &mut dyn Write) -> anyhow::Result<()> {
         match self {
+            Command::Coverage(args) => coverage::run_coverage(&args, out),
             Command::Demo(args) => demo::run(&args, out),
             Command::Detect(args) => detect::run(&args, out),
             Command::Ids(args) => ids::run(&args, out),
@@ -55,6 +63,7 @@ impl Command {
             Command::Locate(args) => locate::run(&args, out),
             Command::Marker(args) => marker::run(&args, out),
             Command::MarkerSheet(args) => sheet::run(&args, out),
+            Command::Plan(args) => coverage::run_plan(&args, out),
             Command::Run(args) => run::run(&args, out),
             Command::Sim(args) => sim::run(&args, out),
             Command::Thin(args) => thin::run(&args, out),

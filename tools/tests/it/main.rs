@@ -10,6 +10,7 @@ mod errors;
 mod ids;
 mod loadgen;
 mod marker;
+mod plan;
 mod session;
 mod sheet;
 mod sim;

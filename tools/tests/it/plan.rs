@@ -1,0 +1,143 @@
+//! `retroloc plan` and `retroloc coverage`: a plan for a 4 × 3 m floor
+//! reaches its coverage target with far-apart IDs and a valid map, the same
+//! coverage reads back from the written map, a wider target fails saying
+//! why, and bad flags are refused naming them.
+
+use retroloc_core::CameraModel;
+use retroloc_proto::CameraFile;
+use serde_json::Value;
+
+use crate::support::{retroloc_fails, retroloc_ok};
+
+fn camera(dir: &std::path::Path) -> String {
+    let path = dir.join("camera.json");
+    let text = serde_json::to_string(&CameraFile::from_model(&CameraModel::reference())).unwrap();
+    std::fs::write(&path, text).unwrap();
+    path.to_string_lossy().into_owned()
+}
+
+const VIEW: [&str; 6] = [
+    "--tilt-deg",
+    "10",
+    "--step-m",
+    "0.2",
+    "--heights-m",
+    "1.3,1.8",
+];
+
+#[test]
+fn a_plan_reaches_its_target_and_its_map_reads_back_the_same_coverage() {
+    let dir = tempfile::tempdir().unwrap();
+    let cam = camera(dir.path());
+    let mut args = vec![
+        "plan",
+        "--width-m",
+        "4",
+        "--depth-m",
+        "3",
+        "--ceiling-m",
+        "2.7",
+        "--camera",
+        &cam,
+        "--marker",
+        "large",
+        "--target-pct",
+        "90",
+        "-o",
+        "map.json",
+        "--heatmap",
+        "plan.png",
+        "--json",
+    ];
+    args.extend(VIEW);
+    let plan: Value = serde_json::from_str(retroloc_ok(dir.path(), &args).trim()).unwrap();
+    eprintln!("{plan}");
+    let floor = &plan["floor"];
+    assert!(floor["at_least_2_pct"].as_f64().unwrap() >= 90.0, "{plan}");
+    let spacing = plan["spacing_m"].as_f64().unwrap();
+    assert!((0.25..4.0).contains(&spacing), "{plan}");
+    let map = retroloc_proto::files::read_map(&dir.path().join("map.json")).unwrap();
+    assert_eq!(map.markers.len() as u64, floor["markers"].as_u64().unwrap());
+    let ids: Vec<u64> = map.markers.iter().map(|m| m.id).collect();
+    let closest = retroloc_core::ids::closest_pair(4, &ids).unwrap().unwrap();
+    assert!(closest.distance >= 3, "{closest:?}");
+    let png = image::open(dir.path().join("plan.png")).unwrap();
+    assert_eq!(png.width() % 8, 0);
+
+    // `coverage` of the written map over the floor gives the plan's report;
+    // over its markers' extent grown by 1 m (beyond the walls) less.
+    let mut args = vec![
+        "coverage", "map.json", "--camera", &cam, "--json", "--area-m", "0,0,4,3",
+    ];
+    args.extend(VIEW);
+    let cov: Value = serde_json::from_str(retroloc_ok(dir.path(), &args).trim()).unwrap();
+    assert_eq!(&cov["floors"][0], floor, "{cov}");
+    let mut args = vec!["coverage", "map.json", "--camera", &cam, "--json"];
+    args.extend(VIEW);
+    let wide: Value = serde_json::from_str(retroloc_ok(dir.path(), &args).trim()).unwrap();
+    let share = |v: &Value| v["at_least_2_pct"].as_f64().unwrap();
+    assert!(share(&wide["floors"][0]) < share(floor), "{wide}");
+}
+
+#[test]
+fn an_unreachable_target_and_bad_flags_are_refused_naming_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let cam = camera(dir.path());
+    let base = [
+        "plan",
+        "--width-m",
+        "4",
+        "--depth-m",
+        "3",
+        "--ceiling-m",
+        "2.7",
+        "--camera",
+        &cam,
+        "-o",
+        "map.json",
+    ];
+    let with = |extra: &[&'static str]| {
+        let mut v: Vec<&str> = base.to_vec();
+        v.extend(extra);
+        v
+    };
+    // Small markers seen from 1.8 m below a 2.7 m ceiling at 40°: no spacing.
+    retroloc_fails(
+        dir.path(),
+        &with(&[
+            "--tilt-deg",
+            "40",
+            "--heights-m",
+            "1.0,1.8",
+            "--step-m",
+            "0.25",
+        ]),
+        &["no spacing", "95 %", "--marker large"],
+    );
+    retroloc_fails(
+        dir.path(),
+        &with(&["--marker", "tiny"]),
+        &["--marker", "tiny"],
+    );
+    retroloc_fails(
+        dir.path(),
+        &with(&["--heights-m", "1.9,1.2"]),
+        &["--heights-m"],
+    );
+    retroloc_fails(dir.path(), &with(&["--tilt-deg", "95"]), &["--tilt-deg"]);
+    let mut low = base.to_vec();
+    low[6] = "1.5";
+    retroloc_fails(dir.path(), &low, &["--ceiling-m"]);
+    retroloc_fails(
+        dir.path(),
+        &["coverage", "missing.json", "--camera", &cam],
+        &["missing.json"],
+    );
+    retroloc_fails(
+        dir.path(),
+        &[
+            "coverage", "map.json", "--camera", &cam, "--area-m", "3,0,1,2",
+        ],
+        &["--area-m"],
+    );
+}
