@@ -21,6 +21,7 @@ pub mod render;
 pub mod scene;
 pub mod scenes;
 pub mod sensor;
+pub mod survey;
 pub mod trajectory;
 pub mod truth;
 

@@ -1,6 +1,7 @@
 //! The built-in scenes: `paper` (the reference experiment), `two-floor`
-//! (random poses in a two-storey building) and `hostile` (the paper's
-//! ceiling under sun, saturating lamps, flicker, motion and occlusion).
+//! (random poses in a two-storey building), `hostile` (the paper's
+//! ceiling under sun, saturating lamps, flicker, motion and occlusion) and
+//! the survey walks of [`crate::survey`].
 
 use std::collections::BTreeMap;
 
@@ -15,7 +16,7 @@ use crate::scene::{Scene, SceneFile, ceiling_rotation_wxyz};
 use crate::trajectory::{Area, RandomPoses, Trajectory, Walk};
 
 /// Names of the built-in scenes.
-pub const NAMES: &[&str] = &["paper", "two-floor", "hostile"];
+pub const NAMES: &[&str] = &["paper", "two-floor", "hostile", "survey", "survey-hostile"];
 
 /// A built-in scene by name.
 pub fn builtin(name: &str) -> Option<Scene> {
@@ -29,11 +30,13 @@ pub fn builtin_file(name: &str) -> Option<SceneFile> {
         "paper" => Some(paper()),
         "two-floor" => Some(two_floor()),
         "hostile" => Some(hostile()),
+        "survey" => Some(crate::survey::survey(false)),
+        "survey-hostile" => Some(crate::survey::survey(true)),
         _ => None,
     }
 }
 
-fn marker_types() -> BTreeMap<String, MarkerTypeFile> {
+pub(crate) fn marker_types() -> BTreeMap<String, MarkerTypeFile> {
     let t = |edge_m, cell_m| MarkerTypeFile {
         edge_m,
         frame_m: 0.01,
