@@ -100,7 +100,7 @@ fn serpentine(rng: &mut ChaCha8Rng) -> Vec<PoseKey> {
 /// The survey floor in office light, or `hostile`.
 pub fn survey(hostile: bool) -> SceneFile {
     // A fixed stream, so the built-in scene is the same in every run.
-    let mut rng = ChaCha8Rng::seed_from_u64(0x5012_7E1);
+    let mut rng = ChaCha8Rng::seed_from_u64(0x0501_27E1);
     let markers = ceiling(&mut rng);
     let poses = serpentine(&mut rng);
     let lamp = |x, y, level| Lamp {
@@ -265,6 +265,6 @@ mod tests {
             .expect("the walk passes under the lamp");
         let pair = scene.render_pair(under, 1).unwrap();
         assert!(pair.truth.markers.len() >= 2, "{:?}", pair.truth.in_view);
-        assert!(pair.on.iter().any(|&v| v == 255), "a lamp saturates");
+        assert!(pair.on.contains(&255), "a lamp saturates");
     }
 }
