@@ -18,6 +18,15 @@ use crate::support::{BUILDING, SEED, call, pair_message, scene, setup, state};
 /// Pairs of the walk sent.
 const FRAMES: usize = 40;
 
+/// Pairs of the untouched walks: [`FRAMES`], or `RETROLOC_HEALTH_FRAMES`
+/// (a longer clean walk for the false-flag figure, e.g. 400).
+fn clean_frames() -> usize {
+    std::env::var("RETROLOC_HEALTH_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(FRAMES)
+}
+
 /// The marker of `scene` that the first [`FRAMES`] pairs of its walk show
 /// most often.
 fn most_seen(scene: &Scene) -> u64 {
@@ -41,11 +50,6 @@ fn world(scene: &Scene, change: impl FnOnce(&mut BuildingMap)) -> Scene {
     world
 }
 
-/// [`walk_in`] the paper scene.
-async fn walk(world: &Scene) -> Walk {
-    walk_in(scene(), world).await
-}
-
 /// What one walk did: each pair's fix, and the feed's health events with
 /// the number of fixes before each.
 struct Walk {
@@ -57,6 +61,11 @@ struct Walk {
 /// `world` rendered and sent along its walk to a server holding the map
 /// and camera of `scene` (the walk's first [`FRAMES`] pairs).
 async fn walk_in(scene: &Scene, world: &Scene) -> Walk {
+    walk_frames(scene, world, FRAMES).await
+}
+
+/// [`walk_in`] for the walk's first `frames` pairs.
+async fn walk_frames(scene: &Scene, world: &Scene, frames: usize) -> Walk {
     let st = state();
     let a = setup(&st).await;
     for (route, body) in [
@@ -84,7 +93,7 @@ async fn walk_in(scene: &Scene, world: &Scene) -> Walk {
     let mut feed = hub.feed.subscribe();
     let mut fixes = Vec::new();
     let mut events = Vec::new();
-    for i in 0..FRAMES {
+    for i in 0..frames {
         let pair = world.render_pair(i, SEED).unwrap();
         let req =
             axum::http::Request::post(format!("/v1/buildings/{BUILDING}/locate/pair?user=walker"))
@@ -247,30 +256,33 @@ async fn a_marker_taken_off_the_ceiling_is_flagged_missing() {
 
 #[tokio::test]
 async fn the_untouched_world_flags_nothing() {
-    let w = walk(scene()).await;
+    let frames = clean_frames();
+    let w = walk_frames(scene(), scene(), frames).await;
+    eprintln!("paper: {frames} pairs, events {:?}", w.events);
     assert!(w.events.is_empty(), "{:?}", w.events);
     assert_eq!(
         (w.health["moved"].clone(), w.health["missing"].clone()),
         (0.into(), 0.into())
     );
-    assert_eq!(w.health["fixes"], FRAMES);
+    assert_eq!(w.health["fixes"], frames);
     let used: u64 = w.health["markers"]
         .as_array()
         .unwrap()
         .iter()
         .map(|m| m["used"].as_u64().unwrap())
         .sum();
-    assert!(used > 2 * FRAMES as u64, "{}", w.health);
+    assert!(used > 2 * frames as u64, "{}", w.health);
 }
 
 #[tokio::test]
 async fn hostile_light_and_two_floors_flag_nothing_on_an_untouched_world() {
+    let frames = clean_frames();
     for name in ["hostile", "two-floor"] {
         let scene = Scene::builtin(name).unwrap();
-        let w = walk_in(&scene, &scene).await;
+        let w = walk_frames(&scene, &scene, frames).await;
         let located = w.fixes.iter().filter(|f| f.position_m.is_some()).count();
         eprintln!(
-            "{name}: {located} of {FRAMES} located, events {:?}",
+            "{name}: {located} of {frames} located, events {:?}",
             w.events
         );
         assert!(w.events.is_empty(), "{name}: {:?}", w.events);
