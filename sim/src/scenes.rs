@@ -150,6 +150,32 @@ fn paper() -> SceneFile {
     }
 }
 
+/// Hostile light's sensor and motion under `ambient`: a noisier sensor
+/// (1500 e full scale, 14 e read noise, blur 0.7 px), 1–3 px of motion
+/// between the exposures, and up to two occluders in `occluded_share` of
+/// the frames.
+pub(crate) fn hostile_conditions(ambient: Ambient, occluded_share: f64) -> Conditions {
+    Conditions {
+        ambient,
+        sensor: Sensor {
+            full_well_e: 1500.0,
+            read_noise_e: 14.0,
+            blur_sigma_px: 0.7,
+            ..Sensor::default()
+        },
+        motion: Motion {
+            min_px: 1.0,
+            max_px: 3.0,
+        },
+        occlusion: Occlusion {
+            probability: occluded_share,
+            max_count: 2,
+            ..Occlusion::default()
+        },
+        ..Conditions::default()
+    }
+}
+
 fn hostile() -> SceneFile {
     let lamp = |x, y, radius_m, level| Lamp {
         floor: None,
@@ -164,8 +190,8 @@ fn hostile() -> SceneFile {
         camera: reference_camera(),
         ceilings_m: BTreeMap::from([("1F".to_string(), 2.70)]),
         trajectory: paper_walk(0.03, 0.02, 6.0, 10.0),
-        conditions: Conditions {
-            ambient: Ambient {
+        conditions: hostile_conditions(
+            Ambient {
                 level: 0.08,
                 flicker: 0.15,
                 sun: vec![
@@ -192,23 +218,8 @@ fn hostile() -> SceneFile {
                 ],
                 lamp_flicker: 0.35,
             },
-            sensor: Sensor {
-                full_well_e: 1500.0,
-                read_noise_e: 14.0,
-                blur_sigma_px: 0.7,
-                ..Sensor::default()
-            },
-            motion: Motion {
-                min_px: 1.0,
-                max_px: 3.0,
-            },
-            occlusion: Occlusion {
-                probability: 0.5,
-                max_count: 2,
-                ..Occlusion::default()
-            },
-            ..Conditions::default()
-        },
+            0.5,
+        ),
     }
 }
 

@@ -16,8 +16,9 @@ use retroloc_proto::MapFile;
 use retroloc_proto::figures::round_decimals;
 use retroloc_proto::map::{FloorFile, MarkerFile};
 
-use crate::conditions::{Ambient, Conditions, Lamp, Motion, Occlusion, Sensor, SunPatch};
+use crate::conditions::{Ambient, Conditions, Lamp, Motion, SunPatch};
 use crate::scene::{SceneFile, ceiling_rotation_wxyz};
+use crate::scenes::hostile_conditions;
 use crate::trajectory::{PoseKey, PoseList, Trajectory};
 
 /// The floor, metres along x and y.
@@ -116,8 +117,8 @@ pub fn survey(hostile: bool) -> SceneFile {
         .map(|(x, y)| lamp(x + 0.4, y + 0.4, if hostile { 5.0 } else { 0.4 }))
         .collect();
     let conditions = if hostile {
-        Conditions {
-            ambient: Ambient {
+        hostile_conditions(
+            Ambient {
                 level: 0.08,
                 flicker: 0.15,
                 sun: vec![
@@ -137,23 +138,8 @@ pub fn survey(hostile: bool) -> SceneFile {
                 lamps,
                 lamp_flicker: 0.35,
             },
-            sensor: Sensor {
-                full_well_e: 1500.0,
-                read_noise_e: 14.0,
-                blur_sigma_px: 0.7,
-                ..Sensor::default()
-            },
-            motion: Motion {
-                min_px: 1.0,
-                max_px: 3.0,
-            },
-            occlusion: Occlusion {
-                probability: 0.3,
-                max_count: 2,
-                ..Occlusion::default()
-            },
-            ..Conditions::default()
-        }
+            0.3,
+        )
     } else {
         Conditions {
             ambient: Ambient {

@@ -16,6 +16,26 @@ fn camera(dir: &std::path::Path) -> String {
     path.to_string_lossy().into_owned()
 }
 
+/// `retroloc plan` for a 4 × 3 m floor under a 2.7 m ceiling, writing
+/// map.json, with the camera file `cam`, then `extra`.
+fn plan_args<'a>(cam: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut v = vec![
+        "plan",
+        "--width-m",
+        "4",
+        "--depth-m",
+        "3",
+        "--ceiling-m",
+        "2.7",
+        "--camera",
+        cam,
+        "-o",
+        "map.json",
+    ];
+    v.extend(extra);
+    v
+}
+
 const VIEW: [&str; 6] = [
     "--tilt-deg",
     "10",
@@ -29,26 +49,18 @@ const VIEW: [&str; 6] = [
 fn a_plan_reaches_its_target_and_its_map_reads_back_the_same_coverage() {
     let dir = tempfile::tempdir().unwrap();
     let cam = camera(dir.path());
-    let mut args = vec![
-        "plan",
-        "--width-m",
-        "4",
-        "--depth-m",
-        "3",
-        "--ceiling-m",
-        "2.7",
-        "--camera",
+    let mut args = plan_args(
         &cam,
-        "--marker",
-        "large",
-        "--target-pct",
-        "90",
-        "-o",
-        "map.json",
-        "--heatmap",
-        "plan.png",
-        "--json",
-    ];
+        &[
+            "--marker",
+            "large",
+            "--target-pct",
+            "90",
+            "--heatmap",
+            "plan.png",
+            "--json",
+        ],
+    );
     args.extend(VIEW);
     let plan: Value = serde_json::from_str(retroloc_ok(dir.path(), &args).trim()).unwrap();
     eprintln!("{plan}");
@@ -83,24 +95,7 @@ fn a_plan_reaches_its_target_and_its_map_reads_back_the_same_coverage() {
 fn an_unreachable_target_and_bad_flags_are_refused_naming_them() {
     let dir = tempfile::tempdir().unwrap();
     let cam = camera(dir.path());
-    let base = [
-        "plan",
-        "--width-m",
-        "4",
-        "--depth-m",
-        "3",
-        "--ceiling-m",
-        "2.7",
-        "--camera",
-        &cam,
-        "-o",
-        "map.json",
-    ];
-    let with = |extra: &[&'static str]| {
-        let mut v: Vec<&str> = base.to_vec();
-        v.extend(extra);
-        v
-    };
+    let with = |extra: &[&'static str]| plan_args(&cam, extra);
     // Small markers seen from 1.8 m below a 2.7 m ceiling at 40°: no spacing.
     retroloc_fails(
         dir.path(),
@@ -125,7 +120,7 @@ fn an_unreachable_target_and_bad_flags_are_refused_naming_them() {
         &["--heights-m"],
     );
     retroloc_fails(dir.path(), &with(&["--tilt-deg", "95"]), &["--tilt-deg"]);
-    let mut low = base.to_vec();
+    let mut low = plan_args(&cam, &[]);
     low[6] = "1.5";
     retroloc_fails(dir.path(), &low, &["--ceiling-m"]);
     retroloc_fails(
