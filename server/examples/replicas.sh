@@ -99,8 +99,10 @@ if [ "${LOADGEN_SPLIT:-0}" = 1 ]; then
 else
     server_flags=()
     for u in "${urls[@]}"; do server_flags+=(--server "ws://$u"); done
-    "$bin/retroloc" loadgen "${server_flags[@]}" --token "$submit" --subscribe --read-token "$read" \
-        --wearables "$wearables" --rate 15 --seconds "$seconds" --json >"$out/loadgen.json"
+    timed=()
+    [ -x /usr/bin/time ] && timed=(/usr/bin/time -f "%U %S" -o "$out/loadgen.cpu")
+    "${timed[@]}" "$bin/retroloc" loadgen "${server_flags[@]}" --token "$submit" \
+        --subscribe --read-token "$read" --wearables "$wearables" --rate 15 --seconds "$seconds" --json >"$out/loadgen.json"
 fi
 hz=$(getconf CLK_TCK)
 fixes=$(($(answered) - answered_before))
@@ -113,6 +115,9 @@ for i in "${!server_pids[@]}"; do
     p=${server_pids[$i]}
     echo "replica $((i + 1)): $(python3 -c "print(round(($(cpu_ticks "$p") - ${before[$p]}) / $hz * 1e6 / max($fixes, 1), 1))") µs CPU per fix of the whole load"
 done
+if [ -f "$out/loadgen.cpu" ]; then
+    echo "loadgen: $(python3 -c "u, s = map(float, open('$out/loadgen.cpu').read().split()[-2:]); print(round((u + s) * 1e6 / max($fixes, 1), 1))") µs CPU per fix"
+fi
 if [ -n "${nats_pid:-}" ]; then
     echo "nats-server: $(python3 -c "print(round(($(cpu_ticks "$nats_pid") - ${before[$nats_pid]}) / $hz * 1e6 / max($fixes, 1), 1))") µs CPU per fix"
     curl -fs "http://127.0.0.1:$nats_monitor/varz" | python3 -c "

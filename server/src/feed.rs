@@ -13,14 +13,14 @@ use std::time::Duration;
 
 use axum::extract::ws::Message;
 use axum::response::sse::Event;
-use futures_util::{Sink, Stream, StreamExt};
-use tokio::sync::broadcast::error::RecvError;
+use futures_util::{Sink, SinkExt, Stream, StreamExt};
+use tokio::sync::broadcast::error::{RecvError, TryRecvError};
 
 use crate::auth::Principal;
 use crate::limits::{ConnectionGuard, until_revoked};
 use crate::state::{AppState, BuildingHub};
 use crate::throttle::{MAX_BATCH, Throttle};
-use crate::wsio::{close, code, linger, read_fault, send, until_set};
+use crate::wsio::{close, code, linger, queue, read_fault, send, until_set};
 use retroloc_proto::wire::{FixOut, ServerMessage, SkippedEvent};
 
 /// The ticks of `throttle`, or none (an interval that is never polled).
@@ -103,29 +103,69 @@ pub async fn run<W, R, E>(
                 }
             }
             item = rx.recv() => {
-                let out = match item {
-                    Ok(ServerMessage::Fix(fix)) => match throttle.as_mut() {
-                        Some(t) => match t.offer(fix) {
-                            Some(fix) => ServerMessage::Fix(fix),
-                            None => continue,
-                        },
-                        None => ServerMessage::Fix(fix),
-                    },
-                    // Events are never held back.
-                    Ok(event) => event,
-                    Err(RecvError::Lagged(count)) => {
-                        metrics.feed_skipped(count);
-                        ServerMessage::Skipped { count }
+                // What else is waiting goes out in the same write: one
+                // socket write per burst, not per fix.
+                let mut next = Some(item);
+                let mut queued = 0;
+                while let Some(item) = next.take() {
+                    match outgoing(item, throttle.as_mut()) {
+                        Outgoing::Send(out) => {
+                            if !queue(&mut sink, &out).await {
+                                break 'feed;
+                            }
+                            queued += 1;
+                        }
+                        Outgoing::Nothing => {}
+                        Outgoing::End => break 'feed,
                     }
-                    Err(RecvError::Closed) => break,
-                };
-                if !send(&mut sink, &out).await {
+                    if queued < WRITE_BURST {
+                        next = match rx.try_recv() {
+                            Ok(m) => Some(Ok(m)),
+                            Err(TryRecvError::Lagged(count)) => Some(Err(RecvError::Lagged(count))),
+                            Err(TryRecvError::Empty | TryRecvError::Closed) => None,
+                        };
+                    }
+                }
+                if queued > 0 && sink.flush().await.is_err() {
                     break;
                 }
             }
         }
     }
     metrics.subscribers(-1);
+}
+
+/// At most this many messages of the feed go out in one write.
+const WRITE_BURST: usize = 64;
+
+/// What one item of the broadcast makes of a subscriber's feed.
+enum Outgoing {
+    /// A message to send.
+    Send(ServerMessage),
+    /// Nothing now (a fix the throttle holds).
+    Nothing,
+    /// The feed is over (the broadcast closed).
+    End,
+}
+
+/// The message for `item` of the broadcast: a fix (through `throttle`,
+/// when there is one), an event (never held back), or how many fixes a
+/// lagging subscriber missed.
+fn outgoing(item: Result<ServerMessage, RecvError>, throttle: Option<&mut Throttle>) -> Outgoing {
+    match item {
+        Ok(ServerMessage::Fix(fix)) => match throttle {
+            Some(t) => t.offer(fix).map_or(Outgoing::Nothing, |fix| {
+                Outgoing::Send(ServerMessage::Fix(fix))
+            }),
+            None => Outgoing::Send(ServerMessage::Fix(fix)),
+        },
+        Ok(event) => Outgoing::Send(event),
+        Err(RecvError::Lagged(count)) => {
+            crate::metrics::global().feed_skipped(count);
+            Outgoing::Send(ServerMessage::Skipped { count })
+        }
+        Err(RecvError::Closed) => Outgoing::End,
+    }
 }
 
 /// The feed as a stream of Server-Sent Events: `fix` events (a fix's

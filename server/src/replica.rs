@@ -235,6 +235,10 @@ async fn ask_all(bus: &Bus, subject: String, mut each: impl FnMut(&[u8]) -> bool
     if let (Ok(mut answers), Ok(())) = (answers, asked) {
         let deadline = tokio::time::Instant::now() + CATCH_UP_WINDOW;
         while let Ok(Some(msg)) = tokio::time::timeout_at(deadline, answers.next()).await {
+            // A status (NATS's "no responders") is not an answer.
+            if msg.status.is_some() {
+                continue;
+            }
             if !each(&msg.payload) {
                 break;
             }

@@ -104,6 +104,21 @@ where
         .is_ok()
 }
 
+/// Queues one message without flushing it (the next [`send`] or
+/// `SinkExt::flush` writes it out with the others); `false` if the peer is
+/// gone. Many small messages then share one write to the socket.
+pub async fn queue<W>(sink: &mut W, msg: &ServerMessage) -> bool
+where
+    W: Sink<Message> + Unpin,
+{
+    let Ok(text) = serde_json::to_string(msg) else {
+        return false;
+    };
+    sink.feed(Message::Text(Utf8Bytes::from(text)))
+        .await
+        .is_ok()
+}
+
 /// Cuts `s` to at most `max` bytes on a character boundary.
 fn cut(s: &str, max: usize) -> &str {
     if s.len() <= max {
