@@ -21,6 +21,7 @@ pub mod motion;
 pub mod occupancy;
 pub mod pose;
 pub mod smooth;
+pub mod survey;
 pub mod track;
 
 pub use camera::CameraModel;

@@ -52,6 +52,22 @@ pub struct MarkerFile {
     pub position_m: [f64; 3],
     /// Rotation of M in F, `[w, x, y, z]`.
     pub rotation_wxyz: [f64; 4],
+    /// Extension: how well a survey measured the pose (`retroloc survey`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<UncertaintyFile>,
+}
+
+/// How well a survey measured a marker's pose (an extension of the map).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UncertaintyFile {
+    /// One sigma of the position along the floor's x, y and z, metres.
+    pub position_sigma_m: [f64; 3],
+    /// One sigma of the rotation about its worst axis, degrees.
+    pub rotation_sigma_deg: f64,
+    /// Frame pairs whose reads of it the survey used.
+    #[serde(deserialize_with = "crate::whole::de")]
+    pub frames: u64,
 }
 
 /// A floor as written in the map.
@@ -397,6 +413,7 @@ impl MapFile {
                             marker_type: map.marker_types[m.type_index].name.clone(),
                             position_m: [t.x, t.y, t.z],
                             rotation_wxyz: wxyz_from_rotation(&m.floor_from_marker.rotation),
+                            uncertainty: None,
                         }
                     })
                     .collect(),

@@ -468,6 +468,7 @@ mod tests {
             marker_type: "small".into(),
             position_m: [3.0, 3.0, 2.7],
             rotation_wxyz: [0.0, 1.0, 0.0, 0.0],
+            uncertainty: None,
         });
         marker(&mut b, 42).marker_type = "large".into();
         let m99 = b.floors[1].markers.remove(0);

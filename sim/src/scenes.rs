@@ -72,6 +72,7 @@ fn paper_map(building: &str, name: &str) -> MapFile {
                 marker_type: if (r + c) % 2 == 0 { "large" } else { "small" }.to_string(),
                 position_m: [x, 0.30 * r as f64, 2.70],
                 rotation_wxyz: [0.0, 1.0, 0.0, 0.0],
+                uncertainty: None,
             });
         }
     }
@@ -262,6 +263,7 @@ fn two_floor() -> SceneFile {
                     .to_string(),
                     position_m: [x, y, ceiling_m],
                     rotation_wxyz: ceiling_rotation_wxyz(yaw),
+                    uncertainty: None,
                 });
             }
         }

@@ -55,6 +55,7 @@ fn ceiling(rng: &mut ChaCha8Rng) -> Vec<MarkerFile> {
                 marker_type: if (i + j) % 2 == 0 { "large" } else { "small" }.to_string(),
                 position_m: [x, y, CEILING_M].map(|v| round_decimals(v, 6)),
                 rotation_wxyz: ceiling_rotation_wxyz(yaw).map(|v| round_decimals(v, 9)),
+                uncertainty: None,
             });
         }
     }

@@ -23,7 +23,7 @@ mod covariance;
 pub mod fix;
 pub mod ippe;
 mod lm;
-mod project;
+pub(crate) mod project;
 pub mod single;
 pub mod solver;
 #[cfg(any(test, feature = "testing"))]

@@ -12,6 +12,7 @@ pub mod progress;
 pub mod run;
 pub mod sheet;
 pub mod sim;
+pub mod survey;
 pub mod thin;
 
 use std::io::Write;
@@ -46,6 +47,9 @@ pub enum Command {
     Run(Box<run::Args>),
     /// Render a scene's frame pairs with ground truth into a directory.
     Sim(sim::Args),
+    /// Measure every marker's pose from walks under them, from three or
+    /// more anchors, by bundle adjustment: a map with uncertainties.
+    Survey(survey::Args),
     /// Compare every pair of a folder read whole and through the thin
     /// encoding: bytes on the wire, and the server's detections.
     Thin(thin::Args),
@@ -66,6 +70,7 @@ impl Command {
             Command::Plan(args) => coverage::run_plan(&args, out),
             Command::Run(args) => run::run(&args, out),
             Command::Sim(args) => sim::run(&args, out),
+            Command::Survey(args) => survey::run(&args, out),
             Command::Thin(args) => thin::run(&args, out),
         }
     }

@@ -15,4 +15,5 @@ mod session;
 mod sheet;
 mod sim;
 mod support;
+mod survey;
 mod thin;
