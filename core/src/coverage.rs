@@ -79,13 +79,82 @@ pub struct Coverage {
     /// The worst count at each point, row by row from `y0` (capped at
     /// 255).
     pub counts: Vec<u8>,
+    /// Whether each point is on the floor (inside its outline; every
+    /// point when the floor is the whole area), in the order of `counts`.
+    pub on_floor: Vec<bool>,
+}
+
+/// A floor's outline: rings of vertices in metres (the exterior and any
+/// holes, each in order, not closed); a point is on the floor when an odd
+/// number of rings hold it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outline {
+    /// The rings.
+    pub rings: Vec<Vec<[f64; 2]>>,
+}
+
+impl Outline {
+    /// Whether `(x, y)` lies on the floor (even-odd over every ring).
+    pub fn contains(&self, x: f64, y: f64) -> bool {
+        let mut inside = false;
+        for ring in &self.rings {
+            let mut j = ring.len().wrapping_sub(1);
+            for i in 0..ring.len() {
+                let ([xi, yi], [xj, yj]) = (ring[i], ring[j]);
+                if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
+                    inside = !inside;
+                }
+                j = i;
+            }
+        }
+        inside
+    }
+
+    /// The smallest rectangle `[x0, y0, x1, y1]` that holds every ring.
+    pub fn extent(&self) -> [f64; 4] {
+        self.rings.iter().flatten().fold(
+            [
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ],
+            |[x0, y0, x1, y1], &[x, y]| [x0.min(x), y0.min(y), x1.max(x), y1.max(y)],
+        )
+    }
+
+    /// The floor's area, square metres (exterior less holes).
+    pub fn area_m2(&self) -> f64 {
+        let ring_area = |ring: &Vec<[f64; 2]>| {
+            let mut twice = 0.0;
+            for k in 0..ring.len() {
+                let ([ax, ay], [bx, by]) = (ring[k], ring[(k + 1) % ring.len()]);
+                twice += ax * by - bx * ay;
+            }
+            (0.5 * twice).abs()
+        };
+        let mut areas: Vec<f64> = self.rings.iter().map(ring_area).collect();
+        areas.sort_by(|a, b| b.total_cmp(a));
+        areas.first().copied().unwrap_or(0.0) - areas.iter().skip(1).sum::<f64>()
+    }
 }
 
 impl Coverage {
     /// The share (0 to 1) of the points where at least `k` markers read.
     pub fn share_at_least(&self, k: usize) -> f64 {
-        let n = self.counts.iter().filter(|&&c| usize::from(c) >= k).count();
-        n as f64 / self.counts.len().max(1) as f64
+        let on = self.points_on_floor();
+        let n = self
+            .counts
+            .iter()
+            .zip(&self.on_floor)
+            .filter(|&(&c, &on)| on && usize::from(c) >= k)
+            .count();
+        n as f64 / on.max(1) as f64
+    }
+
+    /// The grid points on the floor.
+    pub fn points_on_floor(&self) -> usize {
+        self.on_floor.iter().filter(|&&on| on).count()
     }
 }
 
@@ -99,16 +168,37 @@ pub fn floor_coverage(
     area_m: [f64; 4],
     step_m: f64,
 ) -> Coverage {
+    floor_coverage_within(map, camera, floor_index, viewing, area_m, step_m, None)
+}
+
+/// As [`floor_coverage`], counting only the points inside `outline` (the
+/// others are neither counted nor measured).
+pub fn floor_coverage_within(
+    map: &BuildingMap,
+    camera: &CameraModel,
+    floor_index: usize,
+    viewing: &Viewing,
+    area_m: [f64; 4],
+    step_m: f64,
+    outline: Option<&Outline>,
+) -> Coverage {
     let [x0, y0, x1, y1] = area_m;
     let step = step_m.max(1e-3);
     let columns = (((x1 - x0) / step).floor().max(0.0) as usize) + 1;
     let rows = (((y1 - y0) / step).floor().max(0.0) as usize) + 1;
     let mut counts = Vec::with_capacity(columns * rows);
+    let mut on_floor = Vec::with_capacity(columns * rows);
     for r in 0..rows {
         for c in 0..columns {
             let (x, y) = (x0 + c as f64 * step, y0 + r as f64 * step);
-            let n = worst_count(map, camera, floor_index, viewing, x, y);
+            let on = outline.is_none_or(|o| o.contains(x, y));
+            let n = if on {
+                worst_count(map, camera, floor_index, viewing, x, y)
+            } else {
+                0
+            };
             counts.push(n.min(255) as u8);
+            on_floor.push(on);
         }
     }
     Coverage {
@@ -117,6 +207,7 @@ pub fn floor_coverage(
         columns,
         rows,
         counts,
+        on_floor,
     }
 }
 
@@ -154,6 +245,53 @@ mod tests {
             ..VIEWING
         };
         assert!(worst_count(&map, &camera, 0, &upright, 0.52, 0.6) >= middle);
+    }
+
+    #[test]
+    fn an_outline_with_a_hole_counts_only_the_floor_inside_it() {
+        // An L-shaped floor (a 4 x 4 m square less its 2 x 2 m top-right
+        // quarter) with a 1 x 1 m courtyard cut out of it.
+        let outline = Outline {
+            rings: vec![
+                vec![
+                    [0.0, 0.0],
+                    [4.0, 0.0],
+                    [4.0, 2.0],
+                    [2.0, 2.0],
+                    [2.0, 4.0],
+                    [0.0, 4.0],
+                ],
+                vec![[0.5, 0.5], [1.5, 0.5], [1.5, 1.5], [0.5, 1.5]],
+            ],
+        };
+        assert!(outline.contains(3.0, 1.0) && outline.contains(1.0, 3.0));
+        assert!(!outline.contains(3.0, 3.0), "the missing quarter");
+        assert!(!outline.contains(1.0, 1.0), "the courtyard");
+        assert!((outline.area_m2() - 11.0).abs() < 1e-12);
+        assert_eq!(outline.extent(), [0.0, 0.0, 4.0, 4.0]);
+        let map = crate::pose::testing::paper_map();
+        let camera = CameraModel::reference();
+        let c = floor_coverage_within(
+            &map,
+            &camera,
+            0,
+            &VIEWING,
+            [0.0, 0.0, 4.0, 4.0],
+            0.5,
+            Some(&outline),
+        );
+        let on = c.points_on_floor();
+        // 81 grid points, of which the missing quarter and the courtyard's
+        // inside are off the floor.
+        assert!(on > 40 && on < 70, "{on}");
+        assert!(
+            c.counts
+                .iter()
+                .zip(&c.on_floor)
+                .all(|(&n, &on)| on || n == 0)
+        );
+        let whole = floor_coverage(&map, &camera, 0, &VIEWING, [0.0, 0.0, 4.0, 4.0], 0.5);
+        assert_eq!(whole.points_on_floor(), 81);
     }
 
     #[test]

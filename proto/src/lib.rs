@@ -14,6 +14,7 @@ pub mod locate;
 pub mod map;
 pub mod map_diff;
 pub mod opencv;
+pub mod outline;
 pub mod schemas;
 pub mod truth;
 pub mod whole;

@@ -1,6 +1,6 @@
 //! `retroloc coverage` (how well an existing map's markers cover each
-//! floor) and `retroloc plan` (where to put markers on a rectangular floor
-//! to reach a coverage target with the fewest): both report, per floor, the
+//! floor) and `retroloc plan` (where to put markers on a floor, a rectangle
+//! or a GeoJSON outline, to reach a coverage target with the fewest): both report, per floor, the
 //! share of the floor where at least 1, 2 and 3 markers are read at the
 //! worst of the wearer's heights and tilts (`retroloc_core::coverage`), and
 //! can draw it as a PNG heat map.
@@ -10,7 +10,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use nalgebra::{Isometry3, Translation3};
-use retroloc_core::coverage::{Coverage, Viewing, floor_coverage, marker_extent};
+use retroloc_core::coverage::{
+    Coverage, Outline, Viewing, floor_coverage, floor_coverage_within, marker_extent,
+};
 use retroloc_core::map::{Floor, NamedMarkerType, PlacedMarker, rotation_from_wxyz};
 use retroloc_core::{BuildingMap, CameraModel, CellGrid, MarkerType};
 use retroloc_proto::MapFile;
@@ -90,19 +92,27 @@ pub struct CoverageArgs {
 /// Arguments of `retroloc plan`.
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
-Markers go on a square grid on the ceiling, facing down, centred on the floor; plan tries \
-spacings from 4 m down by 5 cm and keeps the widest (the fewest markers) whose coverage with \
-at least --min-markers markers reaches --target-pct. IDs are chosen far apart (retroloc ids).
+The floor is a rectangle from (0, 0) (--width-m, --depth-m) or a GeoJSON outline in metres \
+(--outline: a Polygon or MultiPolygon, bare or in a Feature or FeatureCollection, its holes off \
+the floor). Markers go on a square grid on the ceiling, facing down, centred on the floor's \
+extent, wherever the grid point is over the floor; plan tries spacings from 4 m down by 5 cm \
+and keeps the widest (the fewest markers) whose coverage with at least --min-markers markers \
+reaches --target-pct of the floor. IDs are chosen far apart (retroloc ids).
 
-Example:
-  retroloc plan --width-m 12 --depth-m 8 --ceiling-m 2.7 --camera camera.json -o map.json")]
+Examples:
+  retroloc plan --width-m 12 --depth-m 8 --ceiling-m 2.7 --camera camera.json -o map.json
+  retroloc plan --outline floor.geojson --ceiling-m 3 --camera camera.json -o map.json")]
 pub struct PlanArgs {
     /// Floor width along x, metres.
-    #[arg(long)]
-    width_m: f64,
+    #[arg(long, required_unless_present = "outline", requires = "depth_m")]
+    width_m: Option<f64>,
     /// Floor depth along y, metres.
-    #[arg(long)]
-    depth_m: f64,
+    #[arg(long, required_unless_present = "outline", requires = "width_m")]
+    depth_m: Option<f64>,
+    /// The floor's outline: GeoJSON, coordinates in metres in the floor's
+    /// frame (instead of --width-m and --depth-m).
+    #[arg(long, value_name = "GEOJSON", conflicts_with_all = ["width_m", "depth_m"])]
+    outline: Option<PathBuf>,
     /// Ceiling height above the floor, metres.
     #[arg(long)]
     ceiling_m: f64,
@@ -148,9 +158,15 @@ struct FloorReport {
     points: usize,
 }
 
-fn report(map: &BuildingMap, floor_index: usize, c: &Coverage) -> FloorReport {
+/// `area_m2`: the floor's (default: the coverage's rectangle).
+fn report(
+    map: &BuildingMap,
+    floor_index: usize,
+    c: &Coverage,
+    area_m2: Option<f64>,
+) -> FloorReport {
     let [x0, y0, x1, y1] = c.area_m;
-    let area = (x1 - x0) * (y1 - y0);
+    let area = area_m2.unwrap_or((x1 - x0) * (y1 - y0));
     let markers = map
         .markers
         .iter()
@@ -165,7 +181,7 @@ fn report(map: &BuildingMap, floor_index: usize, c: &Coverage) -> FloorReport {
         at_least_1_pct: pct(1),
         at_least_2_pct: pct(2),
         at_least_3_pct: pct(3),
-        points: c.counts.len(),
+        points: c.points_on_floor(),
     }
 }
 
@@ -196,15 +212,20 @@ fn print_reports(reports: &[FloorReport], json: bool, out: &mut dyn Write) -> Re
 }
 
 /// The heat map of a coverage: one square of 8 px a grid point, red where
-/// no marker reads, orange for 1, yellow for 2, green for 3 or more.
+/// no marker reads, orange for 1, yellow for 2, green for 3 or more, light
+/// grey off the floor.
 fn write_heatmap(path: &Path, c: &Coverage) -> Result<()> {
     const PX: u32 = 8;
     let (w, h) = (c.columns as u32 * PX, c.rows as u32 * PX);
     let img = image::RgbImage::from_fn(w, h, |x, y| {
         // Row 0 is y0: drawn at the bottom, as on a plan.
         let (col, row) = ((x / PX) as usize, c.rows - 1 - (y / PX) as usize);
-        let n = c.counts[row * c.columns + col];
-        image::Rgb(match n {
+        let k = row * c.columns + col;
+        if !c.on_floor[k] {
+            // Off the floor (outside its outline): light grey.
+            return image::Rgb([225, 225, 225]);
+        }
+        image::Rgb(match c.counts[k] {
             0 => [200, 40, 40],
             1 => [240, 150, 40],
             2 => [230, 220, 60],
@@ -255,7 +276,7 @@ pub fn run_coverage(args: &CoverageArgs, out: &mut dyn Write) -> Result<()> {
                 &c,
             )?;
         }
-        reports.push(report(&map, fi, &c));
+        reports.push(report(&map, fi, &c, None));
     }
     if reports.is_empty() {
         bail!("{}: the map has no markers", args.map.display());
@@ -263,36 +284,93 @@ pub fn run_coverage(args: &CoverageArgs, out: &mut dyn Write) -> Result<()> {
     print_reports(&reports, args.json, out)
 }
 
+/// The floor to plan: its extent `[x0, y0, x1, y1]` and, unless it is
+/// the whole rectangle, its outline.
+struct PlanFloor {
+    extent: [f64; 4],
+    outline: Option<Outline>,
+}
+
+impl PlanFloor {
+    fn from_args(args: &PlanArgs) -> Result<PlanFloor> {
+        if let Some(path) = &args.outline {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let outline = retroloc_proto::outline::parse_outline(&text)
+                .with_context(|| path.display().to_string())?;
+            let extent = outline.extent();
+            if extent[2] - extent[0] > 500.0 || extent[3] - extent[1] > 500.0 {
+                bail!("{}: the outline is over 500 m across", path.display());
+            }
+            return Ok(PlanFloor {
+                extent,
+                outline: Some(outline),
+            });
+        }
+        let (w, d) = (args.width_m.unwrap_or(0.0), args.depth_m.unwrap_or(0.0));
+        for (name, v) in [("--width-m", w), ("--depth-m", d)] {
+            if !(0.5..=500.0).contains(&v) {
+                bail!("{name} must lie between 0.5 and 500 m, not {v}");
+            }
+        }
+        Ok(PlanFloor {
+            extent: [0.0, 0.0, w, d],
+            outline: None,
+        })
+    }
+
+    fn contains(&self, x: f64, y: f64) -> bool {
+        self.outline.as_ref().is_none_or(|o| o.contains(x, y))
+    }
+
+    /// The floor's area, square metres.
+    fn area_m2(&self) -> f64 {
+        let [x0, y0, x1, y1] = self.extent;
+        self.outline
+            .as_ref()
+            .map_or((x1 - x0) * (y1 - y0), Outline::area_m2)
+    }
+}
+
 /// A one-floor map with markers of `shape` every `spacing_m` on a ceiling
-/// `ceiling_m` high over a `width_m` × `depth_m` floor, the grid centred;
-/// `None` when the grid holds more markers than `ids`.
-fn layout(args: &PlanArgs, shape: MarkerType, spacing_m: f64, ids: &[u64]) -> Option<BuildingMap> {
+/// `ceiling_m` high over the floor, the grid centred on its extent, a
+/// marker wherever a grid point is over the floor; `None` when the grid
+/// needs more markers than `ids`.
+fn layout(
+    args: &PlanArgs,
+    floor: &PlanFloor,
+    shape: MarkerType,
+    spacing_m: f64,
+    ids: &[u64],
+) -> Option<BuildingMap> {
+    let [ex0, ey0, ex1, ey1] = floor.extent;
+    let (width, depth) = (ex1 - ex0, ey1 - ey0);
     let (nx, ny) = (
-        (args.width_m / spacing_m).floor() as usize + 1,
-        (args.depth_m / spacing_m).floor() as usize + 1,
+        (width / spacing_m).floor() as usize + 1,
+        (depth / spacing_m).floor() as usize + 1,
     );
-    if nx * ny > ids.len() {
+    let (x0, y0) = (
+        ex0 + (width - (nx - 1) as f64 * spacing_m) / 2.0,
+        ey0 + (depth - (ny - 1) as f64 * spacing_m) / 2.0,
+    );
+    let points: Vec<(f64, f64)> = (0..ny)
+        .flat_map(|j| (0..nx).map(move |i| (x0 + i as f64 * spacing_m, y0 + j as f64 * spacing_m)))
+        .filter(|&(x, y)| floor.contains(x, y))
+        .collect();
+    if points.len() > ids.len() || points.is_empty() {
         return None;
     }
-    let (x0, y0) = (
-        (args.width_m - (nx - 1) as f64 * spacing_m) / 2.0,
-        (args.depth_m - (ny - 1) as f64 * spacing_m) / 2.0,
-    );
     let facing_down = rotation_from_wxyz([0.0, 1.0, 0.0, 0.0]);
-    let mut markers = Vec::with_capacity(nx * ny);
-    for j in 0..ny {
-        for i in 0..nx {
+    let mut markers = Vec::with_capacity(points.len());
+    {
+        for &(x, y) in &points {
             let id = ids[markers.len()];
             markers.push(PlacedMarker {
                 id,
                 type_index: 0,
                 floor_index: 0,
                 floor_from_marker: Isometry3::from_parts(
-                    Translation3::new(
-                        x0 + i as f64 * spacing_m,
-                        y0 + j as f64 * spacing_m,
-                        args.ceiling_m,
-                    ),
+                    Translation3::new(x, y, args.ceiling_m),
                     facing_down,
                 ),
                 cells: CellGrid::encode(shape.grid, id).ok()?,
@@ -320,11 +398,7 @@ fn layout(args: &PlanArgs, shape: MarkerType, spacing_m: f64, ids: &[u64]) -> Op
 /// Runs `retroloc plan`.
 pub fn run_plan(args: &PlanArgs, out: &mut dyn Write) -> Result<()> {
     let viewing = args.viewing.viewing()?;
-    for (name, v) in [("--width-m", args.width_m), ("--depth-m", args.depth_m)] {
-        if !(0.5..=500.0).contains(&v) {
-            bail!("{name} must lie between 0.5 and 500 m, not {v}");
-        }
-    }
+    let floor = PlanFloor::from_args(args)?;
     if !(args.ceiling_m > viewing.heights_m[1] && args.ceiling_m <= 50.0) {
         bail!(
             "--ceiling-m must lie above the highest camera ({} m) and at most 50 m",
@@ -341,15 +415,23 @@ pub fn run_plan(args: &PlanArgs, out: &mut dyn Write) -> Result<()> {
     };
     let camera: CameraModel = read_camera(&args.camera)?;
     let ids = retroloc_core::ids::choose_far_apart(shape.grid, 4096, 3, 1 << 20)?;
-    let area = [0.0, 0.0, args.width_m, args.depth_m];
+    let area = floor.extent;
     let target = args.target_pct / 100.0;
     let mut best = None;
     // From wide to narrow: the first spacing that reaches the target has
     // the fewest markers.
     let mut spacing = 4.0;
     while spacing >= 0.25 {
-        if let Some(map) = layout(args, shape, spacing, &ids) {
-            let c = floor_coverage(&map, &camera, 0, &viewing, area, args.viewing.step_m);
+        if let Some(map) = layout(args, &floor, shape, spacing, &ids) {
+            let c = floor_coverage_within(
+                &map,
+                &camera,
+                0,
+                &viewing,
+                area,
+                args.viewing.step_m,
+                floor.outline.as_ref(),
+            );
             if c.share_at_least(args.min_markers) >= target {
                 best = Some((spacing, map, c));
                 break;
@@ -372,7 +454,7 @@ pub fn run_plan(args: &PlanArgs, out: &mut dyn Write) -> Result<()> {
     if let Some(path) = &args.heatmap {
         write_heatmap(path, &c)?;
     }
-    let r = report(&map, 0, &c);
+    let r = report(&map, 0, &c, Some(floor.area_m2()));
     if args.json {
         writeln!(
             out,

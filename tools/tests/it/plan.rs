@@ -136,3 +136,65 @@ fn an_unreachable_target_and_bad_flags_are_refused_naming_them() {
         &["--area-m"],
     );
 }
+
+#[test]
+fn a_plan_for_an_l_shaped_outline_puts_markers_only_over_the_floor() {
+    let dir = tempfile::tempdir().unwrap();
+    let cam = camera(dir.path());
+    // A 6 x 4 m floor less its 3 x 2 m top-right corner, with a 1 m
+    // courtyard cut out, as a GeoJSON feature in metres.
+    let outline = r#"{"type": "Feature", "properties": {"name": "L"}, "geometry": {
+        "type": "Polygon", "coordinates": [
+        [[0, 0], [6, 0], [6, 2], [3, 2], [3, 4], [0, 4], [0, 0]],
+        [[1, 1], [2, 1], [2, 2], [1, 2], [1, 1]]]}}"#;
+    std::fs::write(dir.path().join("floor.geojson"), outline).unwrap();
+    let mut args = vec![
+        "plan",
+        "--outline",
+        "floor.geojson",
+        "--ceiling-m",
+        "2.7",
+        "--camera",
+        &cam,
+        "-o",
+        "map.json",
+        "--marker",
+        "large",
+        "--target-pct",
+        "90",
+        "--heatmap",
+        "plan.png",
+        "--json",
+    ];
+    args.extend(VIEW);
+    let plan: Value = serde_json::from_str(retroloc_ok(dir.path(), &args).trim()).unwrap();
+    let floor = &plan["floor"];
+    assert!(floor["at_least_2_pct"].as_f64().unwrap() >= 90.0, "{plan}");
+    assert_eq!(floor["area_m2"], 17.0, "{plan}");
+    let map = retroloc_proto::files::read_map(&dir.path().join("map.json")).unwrap();
+    for m in &map.markers {
+        let t = m.floor_from_marker.translation.vector;
+        let in_cut = t.x > 3.0 && t.y > 2.0;
+        let in_courtyard = (1.0..2.0).contains(&t.x) && (1.0..2.0).contains(&t.y);
+        assert!(
+            !in_cut && !in_courtyard,
+            "marker {} at {t:?} is off the floor",
+            m.id
+        );
+    }
+    // Off the floor is grey in the heat map: its top-right pixel.
+    let png = image::open(dir.path().join("plan.png")).unwrap().to_rgb8();
+    assert_eq!(png.get_pixel(png.width() - 1, 0).0, [225, 225, 225]);
+
+    std::fs::write(
+        dir.path().join("bad.geojson"),
+        r#"{"type": "Point", "coordinates": [0, 0]}"#,
+    )
+    .unwrap();
+    let mut bad = args.clone();
+    bad[2] = "bad.geojson";
+    retroloc_fails(dir.path(), &bad, &["bad.geojson", "not a polygon"]);
+    let mut both = args.clone();
+    both.extend(["--width-m", "4"]);
+    retroloc_fails(dir.path(), &both, &["--width-m", "--outline"]);
+}
