@@ -16,7 +16,14 @@ use crate::scene::{Scene, SceneFile, ceiling_rotation_wxyz};
 use crate::trajectory::{Area, RandomPoses, Trajectory, Walk};
 
 /// Names of the built-in scenes.
-pub const NAMES: &[&str] = &["paper", "two-floor", "hostile", "survey", "survey-hostile"];
+pub const NAMES: &[&str] = &[
+    "paper",
+    "two-floor",
+    "hostile",
+    "survey",
+    "survey-hostile",
+    "survey-check",
+];
 
 /// A built-in scene by name.
 pub fn builtin(name: &str) -> Option<Scene> {
@@ -32,6 +39,7 @@ pub fn builtin_file(name: &str) -> Option<SceneFile> {
         "hostile" => Some(hostile()),
         "survey" => Some(crate::survey::survey(false)),
         "survey-hostile" => Some(crate::survey::survey(true)),
+        "survey-check" => Some(crate::survey::survey_check()),
         _ => None,
     }
 }

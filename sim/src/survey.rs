@@ -3,7 +3,9 @@
 //! their grid by up to 10 cm), the walk a `retroloc survey` would be fed,
 //! with ground truth for every marker (the scene's map) and every camera
 //! pose (each pair's truth); `survey-hostile` is the same walk under sun,
-//! saturating lamps, flicker and occlusion.
+//! saturating lamps, flicker and occlusion; `survey-check` is an
+//! independent walk under the same ceiling (random poses over the whole
+//! floor), to locate with a surveyed map against the true one.
 
 use std::collections::BTreeMap;
 
@@ -19,7 +21,7 @@ use retroloc_proto::map::{FloorFile, MarkerFile};
 use crate::conditions::{Ambient, Conditions, Lamp, Motion, SunPatch};
 use crate::scene::{SceneFile, ceiling_rotation_wxyz};
 use crate::scenes::hostile_conditions;
-use crate::trajectory::{PoseKey, PoseList, Trajectory};
+use crate::trajectory::{Area, PoseKey, PoseList, RandomPoses, Trajectory};
 
 /// The floor, metres along x and y.
 pub const FLOOR_M: [f64; 2] = [20.0, 12.0];
@@ -181,6 +183,25 @@ pub fn survey(hostile: bool) -> SceneFile {
         trajectory: Trajectory::Poses(PoseList { poses }),
         conditions,
     }
+}
+
+/// The survey floor in office light seen from random poses anywhere on it
+/// (400 by default, height 1.4–1.8 m, tilt up to 15°): a walk independent
+/// of the survey's.
+pub fn survey_check() -> SceneFile {
+    let mut scene = survey(false);
+    scene.name = "survey-check".to_string();
+    scene.trajectory = Trajectory::Random(RandomPoses {
+        areas: vec![Area {
+            floor: "1F".to_string(),
+            x_m: [0.5, FLOOR_M[0] - 0.5],
+            y_m: [0.5, FLOOR_M[1] - 0.5],
+        }],
+        height_m: [1.4, 1.8],
+        max_tilt_deg: 15.0,
+        frames: 400,
+    });
+    scene
 }
 
 #[cfg(test)]
