@@ -78,6 +78,20 @@ pub struct PlacedMarker {
     pub floor_from_marker: Isometry3<f64>,
     /// The marker's cell grid.
     pub cells: CellGrid,
+    /// How well its pose is known, when a survey measured it (`None`: the
+    /// map says nothing, as for a tape-measured marker or an anchor).
+    pub uncertainty: Option<MarkerUncertainty>,
+}
+
+/// How well a surveyed marker's pose is known (`retroloc survey`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MarkerUncertainty {
+    /// One sigma of its position along the floor's x, y and z, metres.
+    pub position_sigma_m: [f64; 3],
+    /// One sigma of its rotation about its worst axis, radians.
+    pub rotation_sigma_rad: f64,
+    /// Frame pairs the survey measured it in.
+    pub frames: u64,
 }
 
 /// A validated building map, compiled for lookup by ID.

@@ -7,7 +7,8 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 use nalgebra::{Isometry3, Translation3};
 use retroloc_core::geo::GeoAnchor;
 use retroloc_core::map::{
-    BuildingMap, Floor, NamedMarkerType, PlacedMarker, Zone, rotation_from_wxyz, wxyz_from_rotation,
+    BuildingMap, Floor, MarkerUncertainty, NamedMarkerType, PlacedMarker, Zone, rotation_from_wxyz,
+    wxyz_from_rotation,
 };
 use retroloc_core::{CellGrid, MarkerType};
 use serde::{Deserialize, Serialize};
@@ -217,6 +218,34 @@ fn check_coordinates(path: &str, values: &[f64]) -> Result<(), MapError> {
     Ok(())
 }
 
+/// A marker's surveyed uncertainty: sigmas finite, not negative, and
+/// below 100 m (beyond that the survey did not measure it).
+fn check_uncertainty(path: &str, u: &UncertaintyFile) -> Result<MarkerUncertainty, MapError> {
+    let sigmas = [
+        u.position_sigma_m[0],
+        u.position_sigma_m[1],
+        u.position_sigma_m[2],
+    ];
+    check_finite(&format!("{path}.position_sigma_m"), &sigmas)?;
+    if sigmas.iter().any(|&s| !(0.0..=100.0).contains(&s)) {
+        return fail(
+            format!("{path}.position_sigma_m"),
+            "sigmas must lie between 0 and 100 m",
+        );
+    }
+    if !(u.rotation_sigma_deg.is_finite() && (0.0..=180.0).contains(&u.rotation_sigma_deg)) {
+        return fail(
+            format!("{path}.rotation_sigma_deg"),
+            "must lie between 0 and 180 degrees",
+        );
+    }
+    Ok(MarkerUncertainty {
+        position_sigma_m: u.position_sigma_m,
+        rotation_sigma_rad: u.rotation_sigma_deg.to_radians(),
+        frames: u.frames,
+    })
+}
+
 /// Whether segments ab and cd properly cross or touch.
 fn segments_intersect(a: [f64; 2], b: [f64; 2], c: [f64; 2], d: [f64; 2]) -> bool {
     let orient = |p: [f64; 2], q: [f64; 2], r: [f64; 2]| {
@@ -354,6 +383,11 @@ impl MapFile {
                         rotation_from_wxyz(m.rotation_wxyz),
                     ),
                     cells,
+                    uncertainty: m
+                        .uncertainty
+                        .as_ref()
+                        .map(|u| check_uncertainty(&format!("{mp}.uncertainty"), u))
+                        .transpose()?,
                 });
             }
             floors.push(Floor {
@@ -413,7 +447,11 @@ impl MapFile {
                             marker_type: map.marker_types[m.type_index].name.clone(),
                             position_m: [t.x, t.y, t.z],
                             rotation_wxyz: wxyz_from_rotation(&m.floor_from_marker.rotation),
-                            uncertainty: None,
+                            uncertainty: m.uncertainty.map(|u| UncertaintyFile {
+                                position_sigma_m: u.position_sigma_m,
+                                rotation_sigma_deg: u.rotation_sigma_rad.to_degrees(),
+                                frames: u.frames,
+                            }),
                         }
                     })
                     .collect(),
@@ -487,6 +525,27 @@ mod tests {
         assert!((c[0].x - 0.44).abs() < 1e-12 && (c[0].y - 0.22).abs() < 1e-12);
         let again = MapFile::from_map(&map).compile().unwrap();
         assert_eq!(again, map);
+    }
+
+    #[test]
+    fn a_surveyed_markers_uncertainty_reads_and_writes_back() {
+        let mut v: serde_json::Value = serde_json::from_str(EXAMPLE).unwrap();
+        v["floors"][0]["markers"][0]["uncertainty"] = serde_json::json!({
+            "position_sigma_m": [0.0004, 0.0003, 0.0009], "rotation_sigma_deg": 0.03, "frames": 41});
+        let map = parse_map(&v.to_string()).unwrap();
+        let u = map.marker(17).unwrap().uncertainty.unwrap();
+        assert_eq!(u.position_sigma_m, [0.0004, 0.0003, 0.0009]);
+        assert!((u.rotation_sigma_rad.to_degrees() - 0.03).abs() < 1e-12);
+        assert_eq!(u.frames, 41);
+        let again = MapFile::from_map(&map).compile().unwrap();
+        assert_eq!(again, map);
+        check_error(
+            |v| {
+                v["floors"][0]["markers"][0]["uncertainty"] = serde_json::json!({
+                    "position_sigma_m": [0.001, -1.0, 0.0], "rotation_sigma_deg": 0.1, "frames": 3})
+            },
+            "floors[0].markers[0].uncertainty.position_sigma_m: sigmas must lie between 0 and 100 m",
+        );
     }
 
     #[test]

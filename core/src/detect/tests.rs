@@ -390,6 +390,7 @@ pub(super) fn small_map(ids: &[u64]) -> BuildingMap {
                 floor_index: 0,
                 floor_from_marker: nalgebra::Isometry3::identity(),
                 cells: MarkerType::SMALL.encode(id).unwrap(),
+                uncertainty: None,
             })
             .collect(),
     )

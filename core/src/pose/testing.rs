@@ -207,6 +207,7 @@ fn paper_markers(floor_index: usize, id_offset: u64) -> Vec<PlacedMarker> {
                     down,
                 ),
                 cells,
+                uncertainty: None,
             });
         }
     }

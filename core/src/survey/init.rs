@@ -155,6 +155,7 @@ fn placed_marker(
             best.floor_from_marker.rotation,
         ),
         cells,
+        uncertainty: None,
     })
 }
 

@@ -32,7 +32,7 @@ use nalgebra::{Isometry3, Matrix6};
 
 use crate::camera::CameraModel;
 use crate::detection::Detection;
-use crate::map::{BuildingMap, PlacedMarker};
+use crate::map::{BuildingMap, MarkerUncertainty, PlacedMarker};
 
 /// One frame pair of a walk, as its detections.
 #[derive(Debug, Clone, PartialEq)]
@@ -134,13 +134,22 @@ pub struct SurveyedMarker {
 impl SurveyedMarker {
     /// One sigma of the position along the floor's x, y and z, metres.
     pub fn position_sigma_m(&self) -> [f64; 3] {
-        [0, 1, 2].map(|i| self.covariance[(i, i)].max(0.0).sqrt())
+        Self::sigmas_of(&self.covariance).0
     }
 
     /// One sigma of the rotation about its worst axis, radians.
     pub fn rotation_sigma_rad(&self) -> f64 {
-        let r = self.covariance.fixed_view::<3, 3>(3, 3).into_owned();
-        r.symmetric_eigenvalues().max().max(0.0).sqrt()
+        Self::sigmas_of(&self.covariance).1
+    }
+
+    /// The position sigmas per axis and the worst rotation sigma of a
+    /// covariance.
+    fn sigmas_of(covariance: &Matrix6<f64>) -> ([f64; 3], f64) {
+        let r = covariance.fixed_view::<3, 3>(3, 3).into_owned();
+        (
+            [0, 1, 2].map(|i| covariance[(i, i)].max(0.0).sqrt()),
+            r.symmetric_eigenvalues().max().max(0.0).sqrt(),
+        )
     }
 
     /// How far it is from where the start map had it, metres.
@@ -315,6 +324,14 @@ pub fn survey(
         }
         let mut marker = m.marker.clone();
         marker.floor_from_marker = adjusted.poses[k];
+        marker.uncertainty = (!m.anchor).then(|| {
+            let s = SurveyedMarker::sigmas_of(sigma);
+            MarkerUncertainty {
+                position_sigma_m: s.0,
+                rotation_sigma_rad: s.1,
+                frames: adjusted.frames[k] as u64,
+            }
+        });
         markers.insert(marker.id, marker.clone());
         surveyed.push(SurveyedMarker {
             marker,

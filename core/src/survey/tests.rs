@@ -42,6 +42,7 @@ fn ceiling(nx: usize, ny: usize, rng: &mut Rng) -> BuildingMap {
                     yaw * down,
                 ),
                 cells: types[type_index].shape.encode(id).expect("the ID fits"),
+                uncertainty: None,
             });
         }
     }

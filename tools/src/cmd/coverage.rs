@@ -374,6 +374,7 @@ fn layout(
                     facing_down,
                 ),
                 cells: CellGrid::encode(shape.grid, id).ok()?,
+                uncertainty: None,
             });
         }
     }

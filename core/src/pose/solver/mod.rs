@@ -173,6 +173,9 @@ struct MarkerObs {
     marker_from_floor: Isometry3<f64>,
     /// Its IPPE hypotheses as `camera_from_floor`, where valid.
     hypotheses: [Option<Isometry3<f64>>; 2],
+    /// One sigma of its placement per floor axis as the map states it
+    /// (zeros when it does not), metres.
+    placement_sigma_m: [f64; 3],
 }
 
 /// The outcome of the consensus on a set of markers.
@@ -504,6 +507,7 @@ impl Solver {
             len,
             marker_from_floor,
             hypotheses,
+            placement_sigma_m: pm.uncertainty.map_or([0.0; 3], |u| u.position_sigma_m),
         });
         Ok(())
     }
@@ -608,9 +612,12 @@ impl Solver {
         camera_from_floor: &Isometry3<f64>,
         set: &[usize],
     ) -> Systematic {
-        let (placement, focal) = (self.config.placement_sigma_m, self.config.focal_sigma_rel);
+        let (declared, focal) = (self.config.placement_sigma_m, self.config.focal_sigma_rel);
         let shift = self.config.marker_shift_from_residuals && set.len() >= MIN_SHIFT_MARKERS;
-        if placement <= 0.0 && focal <= 0.0 && !shift {
+        let surveyed = set
+            .iter()
+            .any(|&i| self.markers[i].placement_sigma_m.iter().any(|&s| s > 0.0));
+        if declared <= 0.0 && focal <= 0.0 && !shift && !surveyed {
             return Systematic::default();
         }
         let frame = Frame::new(camera_from_floor);
@@ -623,6 +630,11 @@ impl Solver {
         let mut residuals = Vec::with_capacity(set.len());
         for &i in set {
             let m = &self.markers[i];
+            // Per floor axis: the declared survey error and the map's own
+            // sigma of this marker, whichever sources there are.
+            let axis_var = m.placement_sigma_m.map(|s| declared * declared + s * s);
+            let placement_var = axis_var.iter().sum::<f64>() / 3.0;
+            let placement = placement_var.sqrt();
             let mut b = SMatrix::<f64, 6, 3>::zeros();
             let mut c = SMatrix::<f64, 6, 2>::zeros();
             let mut r = MarkerResiduals {
@@ -664,7 +676,8 @@ impl Solver {
                     / 2.0;
             }
             if placement != 0.0 {
-                spread += b * b.transpose() * (placement * placement);
+                let var = nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::from(axis_var));
+                spread += b * var * b.transpose();
             }
             if r.points > 0 {
                 r.mean /= r.w2_sum;

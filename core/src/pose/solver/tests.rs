@@ -365,7 +365,18 @@ fn accuracy_radius_is_honest() {
 /// camera file's by `focal_rel` (a fresh draw of both each trial), with
 /// the solver told `declared`.
 fn systematic_coverage(survey_m: f64, focal_rel: f64, declared: SolverConfig, seed: u64) -> f64 {
-    let (survey, camera) = (paper_map(), CameraModel::reference());
+    systematic_coverage_on(paper_map(), survey_m, focal_rel, declared, seed)
+}
+
+/// As [`systematic_coverage`], with `survey` as the map the solver holds.
+fn systematic_coverage_on(
+    survey: crate::map::BuildingMap,
+    survey_m: f64,
+    focal_rel: f64,
+    declared: SolverConfig,
+    seed: u64,
+) -> f64 {
+    let camera = CameraModel::reference();
     let mut rng = Rng::new(seed);
     let mut solver = Solver::new(declared);
     let (mut inside, mut n) = (0, 0);
@@ -420,6 +431,29 @@ fn placement_error_enters_the_radius_when_declared() {
     };
     let blind = systematic_coverage(0.003, 0.0, blind, 31);
     assert!(blind < 0.6, "coverage {blind}");
+}
+
+#[test]
+fn a_surveyed_maps_own_uncertainty_enters_the_radius() {
+    // The map carries each marker's surveyed sigma (3 mm per axis), the
+    // solver is told nothing else and does not estimate shifts: the
+    // radius still covers as when the error is declared.
+    let mut surveyed = paper_map();
+    for m in &mut surveyed.markers {
+        m.uncertainty = Some(crate::map::MarkerUncertainty {
+            position_sigma_m: [0.003; 3],
+            rotation_sigma_rad: 0.001,
+            frames: 30,
+        });
+    }
+    let blind = SolverConfig {
+        marker_shift_from_residuals: false,
+        ..SolverConfig::default()
+    };
+    let covered = systematic_coverage_on(surveyed, 0.003, 0.0, blind.clone(), 31);
+    assert!((0.88..=0.995).contains(&covered), "coverage {covered}");
+    let unaware = systematic_coverage_on(paper_map(), 0.003, 0.0, blind, 31);
+    assert!(unaware < 0.6, "coverage {unaware}");
 }
 
 #[test]
