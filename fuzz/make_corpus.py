@@ -488,9 +488,26 @@ def detect_pairs():
     write(t, "tiny_2x2.bin", bytes([1, 1, 0, 1, 255, 0, 0, 255, 0, 0, 0, 0]))
 
 
+def outlines():
+    t = "outline"
+    write(t, "l_with_hole.json", json.dumps({"type": "Feature", "properties": {"name": "L"},
+        "geometry": {"type": "Polygon", "coordinates": [
+            [[0, 0], [6, 0], [6, 2], [3, 2], [3, 4], [0, 4], [0, 0]],
+            [[1, 1], [2, 1], [2, 2], [1, 2], [1, 1]]]}}))
+    write(t, "collection_multi.json", compact({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": {"type": "MultiPolygon", "coordinates": [
+            [[[0, 0], [2, 0], [2, 2]]], [[[5, 5], [7, 5], [7, 7], [5, 7]]]]}},
+        {"type": "Feature", "geometry": None}]}))
+    write(t, "bare_triangle.json", '{"type":"Polygon","coordinates":[[[0,0],[3,0],[0,3]]]}')
+    write(t, "degrees.json", '{"type":"Polygon","coordinates":[[[13.37,52.51],[13.38,52.51],[1e7,52.52]]]}')
+    write(t, "point.json", '{"type":"Point","coordinates":[0,0]}')
+    write(t, "truncated.json", '{"type":"Polygon","coordinates":[[[0,0],[3,')
+
+
 if __name__ == "__main__":
     detect_pairs()
     maps()
+    outlines()
     cameras()
     frames()
     pairs()

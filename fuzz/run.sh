@@ -55,7 +55,7 @@ fi
 # The dictionary of each target (none: no -dict).
 dict_of() {
     case $1 in
-        map | camera_json | session_message | http_body) echo dict/json.dict ;;
+        map | outline | camera_json | session_message | http_body) echo dict/json.dict ;;
         camera_yaml) echo dict/yaml.dict ;;
         frame_file | pair_message) echo dict/image.dict ;;
         *) echo "" ;;
