@@ -3,7 +3,7 @@
 //! few anchors whose poses are known.
 //!
 //! Three steps:
-//! 1. [`init`]: the anchors (and any marker the start map holds) solve the
+//! 1. `init`: the anchors (and any marker the start map holds) solve the
 //!    cameras that see them; each camera places the markers it sees that
 //!    are not known yet (the marker's own IPPE pose through the camera's).
 //!    A marker is placed once three cameras agree on it, and it helps to
@@ -12,7 +12,7 @@
 //!    the cameras agree (a wrong size puts each camera's estimate at its
 //!    own place along the ray). Estimates far from a marker's others are
 //!    the same ID seen in two places.
-//! 2. [`adjust`]: sparse Levenberg–Marquardt over every camera and every
+//! 2. `adjust`: sparse Levenberg–Marquardt over every camera and every
 //!    non-anchor marker, the reprojection error of each corner and set
 //!    cell weighted by the detector's sigmas, with a Huber loss; the
 //!    cameras are eliminated (Schur complement) and the markers' reduced

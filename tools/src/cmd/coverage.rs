@@ -119,9 +119,11 @@ pub struct PlanArgs {
     /// Camera file (camera.json, or OpenCV calibration YAML/JSON).
     #[arg(long)]
     camera: PathBuf,
-    /// Marker type: `small` (16 cm, 1 cm cells) or `large` (28 cm, 2 cm cells).
-    #[arg(long, default_value = "small")]
-    marker: String,
+    /// Marker types: `small` (16 cm, 1 cm cells), `large` (28 cm, 2 cm
+    /// cells), or both, comma-separated (`small,large`: alternating like a
+    /// chequerboard).
+    #[arg(long, default_value = "small", value_delimiter = ',')]
+    marker: Vec<String>,
     /// Least markers read at every point counted as covered.
     #[arg(long, default_value_t = 2)]
     min_markers: usize,
@@ -332,14 +334,14 @@ impl PlanFloor {
     }
 }
 
-/// A one-floor map with markers of `shape` every `spacing_m` on a ceiling
+/// A one-floor map with markers of `types` every `spacing_m` on a ceiling
 /// `ceiling_m` high over the floor, the grid centred on its extent, a
-/// marker wherever a grid point is over the floor; `None` when the grid
-/// needs more markers than `ids`.
+/// marker wherever a grid point is over the floor, the types alternating
+/// like a chequerboard; `None` when the grid needs more markers than `ids`.
 fn layout(
     args: &PlanArgs,
     floor: &PlanFloor,
-    shape: MarkerType,
+    types: &[NamedMarkerType],
     spacing_m: f64,
     ids: &[u64],
 ) -> Option<BuildingMap> {
@@ -353,9 +355,11 @@ fn layout(
         ex0 + (width - (nx - 1) as f64 * spacing_m) / 2.0,
         ey0 + (depth - (ny - 1) as f64 * spacing_m) / 2.0,
     );
-    let points: Vec<(f64, f64)> = (0..ny)
-        .flat_map(|j| (0..nx).map(move |i| (x0 + i as f64 * spacing_m, y0 + j as f64 * spacing_m)))
-        .filter(|&(x, y)| floor.contains(x, y))
+    let points: Vec<(f64, f64, usize)> = (0..ny)
+        .flat_map(|j| {
+            (0..nx).map(move |i| (x0 + i as f64 * spacing_m, y0 + j as f64 * spacing_m, i + j))
+        })
+        .filter(|&(x, y, _)| floor.contains(x, y))
         .collect();
     if points.len() > ids.len() || points.is_empty() {
         return None;
@@ -363,17 +367,18 @@ fn layout(
     let facing_down = rotation_from_wxyz([0.0, 1.0, 0.0, 0.0]);
     let mut markers = Vec::with_capacity(points.len());
     {
-        for &(x, y) in &points {
+        for &(x, y, parity) in &points {
             let id = ids[markers.len()];
+            let type_index = parity % types.len();
             markers.push(PlacedMarker {
                 id,
-                type_index: 0,
+                type_index,
                 floor_index: 0,
                 floor_from_marker: Isometry3::from_parts(
                     Translation3::new(x, y, args.ceiling_m),
                     facing_down,
                 ),
-                cells: CellGrid::encode(shape.grid, id).ok()?,
+                cells: CellGrid::encode(types[type_index].shape.grid, id).ok()?,
                 uncertainty: None,
             });
         }
@@ -381,10 +386,7 @@ fn layout(
     Some(BuildingMap::new(
         args.building.clone(),
         String::new(),
-        vec![NamedMarkerType {
-            name: args.marker.clone(),
-            shape,
-        }],
+        types.to_vec(),
         vec![Floor {
             id: "1F".into(),
             name: String::new(),
@@ -409,13 +411,25 @@ pub fn run_plan(args: &PlanArgs, out: &mut dyn Write) -> Result<()> {
     if !(1..=10).contains(&args.min_markers) || !(1.0..=100.0).contains(&args.target_pct) {
         bail!("--min-markers must lie between 1 and 10 and --target-pct between 1 and 100");
     }
-    let shape = match args.marker.as_str() {
-        "small" => MarkerType::SMALL,
-        "large" => MarkerType::LARGE,
-        other => bail!("--marker must be small or large, not {other:?}"),
-    };
+    let mut types: Vec<NamedMarkerType> = Vec::new();
+    for name in &args.marker {
+        let shape = match name.as_str() {
+            "small" => MarkerType::SMALL,
+            "large" => MarkerType::LARGE,
+            other => bail!("--marker must be small, large or small,large, not {other:?}"),
+        };
+        if types.iter().any(|t| t.name == *name) {
+            bail!("--marker names {name:?} twice");
+        }
+        types.push(NamedMarkerType {
+            name: name.clone(),
+            shape,
+        });
+    }
+    // Both types are of grid 4: one set of far-apart IDs serves them.
+    let grid = types[0].shape.grid;
     let camera: CameraModel = read_camera(&args.camera)?;
-    let ids = retroloc_core::ids::choose_far_apart(shape.grid, 4096, 3, 1 << 20)?;
+    let ids = retroloc_core::ids::choose_far_apart(grid, 4096, 3, 1 << 20)?;
     let area = floor.extent;
     let target = args.target_pct / 100.0;
     let mut best = None;
@@ -423,7 +437,7 @@ pub fn run_plan(args: &PlanArgs, out: &mut dyn Write) -> Result<()> {
     // the fewest markers.
     let mut spacing = 4.0;
     while spacing >= 0.25 {
-        if let Some(map) = layout(args, &floor, shape, spacing, &ids) {
+        if let Some(map) = layout(args, &floor, &types, spacing, &ids) {
             let c = floor_coverage_within(
                 &map,
                 &camera,
@@ -446,7 +460,7 @@ pub fn run_plan(args: &PlanArgs, out: &mut dyn Write) -> Result<()> {
             args.target_pct,
             args.min_markers,
             ids.len(),
-            shape.grid
+            grid
         );
     };
     let text = serde_json::to_string_pretty(&MapFile::from_map(&map))?;

@@ -198,3 +198,48 @@ fn a_plan_for_an_l_shaped_outline_puts_markers_only_over_the_floor() {
     both.extend(["--width-m", "4"]);
     retroloc_fails(dir.path(), &both, &["--width-m", "--outline"]);
 }
+
+#[test]
+fn a_plan_of_both_sizes_alternates_them_like_a_chequerboard() {
+    let dir = tempfile::tempdir().unwrap();
+    let cam = camera(dir.path());
+    let mut args = plan_args(
+        &cam,
+        &["--marker", "small,large", "--target-pct", "80", "--json"],
+    );
+    args.extend(VIEW);
+    let plan: Value = serde_json::from_str(retroloc_ok(dir.path(), &args).trim()).unwrap();
+    assert!(
+        plan["floor"]["at_least_2_pct"].as_f64().unwrap() >= 80.0,
+        "{plan}"
+    );
+    let spacing = plan["spacing_m"].as_f64().unwrap();
+    let map = retroloc_proto::files::read_map(&dir.path().join("map.json")).unwrap();
+    let mut names: Vec<&str> = map.marker_types.iter().map(|t| t.name.as_str()).collect();
+    names.sort_unstable();
+    assert_eq!(names, ["large", "small"]);
+    assert!(
+        map.markers.iter().any(|m| m.type_index == 0)
+            && map.markers.iter().any(|m| m.type_index == 1)
+    );
+    // Neighbours along the grid are of the other size.
+    for a in &map.markers {
+        for b in &map.markers {
+            let d = (a.floor_from_marker.translation.vector
+                - b.floor_from_marker.translation.vector)
+                .norm();
+            if (d - spacing).abs() < 1e-6 {
+                assert_ne!(
+                    a.type_index, b.type_index,
+                    "{} and {} side by side",
+                    a.id, b.id
+                );
+            }
+        }
+    }
+    retroloc_fails(
+        dir.path(),
+        &plan_args(&cam, &["--marker", "small,small"]),
+        &["--marker", "twice"],
+    );
+}
