@@ -10,9 +10,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use nalgebra::{Isometry3, Translation3};
-use retroloc_core::coverage::{
-    Coverage, Outline, Viewing, floor_coverage, floor_coverage_within, marker_extent,
-};
+use retroloc_core::coverage::{Coverage, Outline, Viewing, floor_coverage_within, marker_extent};
 use retroloc_core::map::{Floor, NamedMarkerType, PlacedMarker, rotation_from_wxyz};
 use retroloc_core::{BuildingMap, CameraModel, CellGrid, MarkerType};
 use retroloc_proto::MapFile;
@@ -80,6 +78,11 @@ pub struct CoverageArgs {
     /// (every floor); default: each floor's markers' extent grown by 1 m.
     #[arg(long, value_delimiter = ',', value_name = "X0,Y0,X1,Y1")]
     area_m: Option<Vec<f64>>,
+    /// A floor's outline (GeoJSON in metres, as `plan --outline`): its
+    /// coverage is counted over the floor inside it. `FLOOR=FILE` for a
+    /// floor of several; `FILE` alone for a map of one floor. Repeatable.
+    #[arg(long, value_name = "[FLOOR=]GEOJSON", conflicts_with = "area_m")]
+    outline: Vec<String>,
     /// Write a heat map of each floor: FILE for one floor, FILE with the
     /// floor's ID before the extension for several.
     #[arg(long, value_name = "FILE")]
@@ -266,24 +269,63 @@ pub fn run_coverage(args: &CoverageArgs, out: &mut dyn Write) -> Result<()> {
     };
     let map = read_map(&args.map)?;
     let camera = read_camera(&args.camera)?;
+    let mut outlines: Vec<Option<Outline>> = vec![None; map.floors.len()];
+    for spec in &args.outline {
+        let (fi, path) = match spec.split_once('=') {
+            Some((floor, path)) => {
+                let fi = map
+                    .floors
+                    .iter()
+                    .position(|f| f.id == floor)
+                    .with_context(|| format!("--outline {spec}: the map has no floor {floor:?}"))?;
+                (fi, path)
+            }
+            None if map.floors.len() == 1 => (0, spec.as_str()),
+            None => bail!(
+                "--outline {spec}: the map has {} floors; name one (--outline FLOOR=FILE)",
+                map.floors.len()
+            ),
+        };
+        outlines[fi] = Some(read_outline(Path::new(path))?);
+    }
     let mut reports = Vec::new();
-    for fi in 0..map.floors.len() {
-        let Some(area) = area_flag.or_else(|| marker_extent(&map, fi, 1.0)) else {
+    for (fi, outline) in outlines.iter().enumerate() {
+        let outline = outline.as_ref();
+        let Some(area) = outline
+            .map(Outline::extent)
+            .or(area_flag)
+            .or_else(|| marker_extent(&map, fi, 1.0))
+        else {
             continue;
         };
-        let c = floor_coverage(&map, &camera, fi, &viewing, area, args.viewing.step_m);
+        let c = floor_coverage_within(
+            &map,
+            &camera,
+            fi,
+            &viewing,
+            area,
+            args.viewing.step_m,
+            outline,
+        );
         if let Some(path) = &args.heatmap {
             write_heatmap(
                 &heatmap_path(path, &map.floors[fi].id, map.floors.len()),
                 &c,
             )?;
         }
-        reports.push(report(&map, fi, &c, None));
+        reports.push(report(&map, fi, &c, outline.map(Outline::area_m2)));
     }
     if reports.is_empty() {
         bail!("{}: the map has no markers", args.map.display());
     }
     print_reports(&reports, args.json, out)
+}
+
+/// Reads a floor's outline (GeoJSON in metres).
+fn read_outline(path: &Path) -> Result<Outline> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    retroloc_proto::outline::parse_outline(&text).with_context(|| path.display().to_string())
 }
 
 /// The floor to plan: its extent `[x0, y0, x1, y1]` and, unless it is
@@ -296,10 +338,7 @@ struct PlanFloor {
 impl PlanFloor {
     fn from_args(args: &PlanArgs) -> Result<PlanFloor> {
         if let Some(path) = &args.outline {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let outline = retroloc_proto::outline::parse_outline(&text)
-                .with_context(|| path.display().to_string())?;
+            let outline = read_outline(path)?;
             let extent = outline.extent();
             if extent[2] - extent[0] > 500.0 || extent[3] - extent[1] > 500.0 {
                 bail!("{}: the outline is over 500 m across", path.display());

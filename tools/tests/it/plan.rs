@@ -182,6 +182,22 @@ fn a_plan_for_an_l_shaped_outline_puts_markers_only_over_the_floor() {
             m.id
         );
     }
+    // `coverage` of the written map over the same outline reads back the
+    // plan's report; a floor the map does not have is refused.
+    let mut cov = vec![
+        "coverage",
+        "map.json",
+        "--camera",
+        &cam,
+        "--json",
+        "--outline",
+        "floor.geojson",
+    ];
+    cov.extend(VIEW);
+    let back: Value = serde_json::from_str(retroloc_ok(dir.path(), &cov).trim()).unwrap();
+    assert_eq!(&back["floors"][0], floor, "{back}");
+    cov[6] = "9F=floor.geojson";
+    retroloc_fails(dir.path(), &cov, &["--outline", "no floor \"9F\""]);
     // Off the floor is grey in the heat map: its top-right pixel.
     let png = image::open(dir.path().join("plan.png")).unwrap().to_rgb8();
     assert_eq!(png.get_pixel(png.width() - 1, 0).0, [225, 225, 225]);
