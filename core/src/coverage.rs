@@ -96,18 +96,9 @@ pub struct Outline {
 impl Outline {
     /// Whether `(x, y)` lies on the floor (even-odd over every ring).
     pub fn contains(&self, x: f64, y: f64) -> bool {
-        let mut inside = false;
-        for ring in &self.rings {
-            let mut j = ring.len().wrapping_sub(1);
-            for i in 0..ring.len() {
-                let ([xi, yi], [xj, yj]) = (ring[i], ring[j]);
-                if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
-                    inside = !inside;
-                }
-                j = i;
-            }
-        }
-        inside
+        self.rings.iter().fold(false, |inside, ring| {
+            inside != crate::map::ring_contains(ring, x, y)
+        })
     }
 
     /// The smallest rectangle `[x0, y0, x1, y1]` that holds every ring.

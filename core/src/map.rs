@@ -36,18 +36,23 @@ pub struct Zone {
 impl Zone {
     /// Whether the point lies inside the polygon (even-odd rule).
     pub fn contains(&self, x: f64, y: f64) -> bool {
-        let p = &self.polygon_m;
-        let mut inside = false;
-        let mut j = p.len().wrapping_sub(1);
-        for i in 0..p.len() {
-            let ([xi, yi], [xj, yj]) = (p[i], p[j]);
-            if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
-                inside = !inside;
-            }
-            j = i;
-        }
-        inside
+        ring_contains(&self.polygon_m, x, y)
     }
+}
+
+/// Whether `(x, y)` lies inside the ring of vertices `ring` (in order, not
+/// closed), by the even-odd rule.
+pub fn ring_contains(ring: &[[f64; 2]], x: f64, y: f64) -> bool {
+    let mut inside = false;
+    let mut j = ring.len().wrapping_sub(1);
+    for i in 0..ring.len() {
+        let ([xi, yi], [xj, yj]) = (ring[i], ring[j]);
+        if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
+            inside = !inside;
+        }
+        j = i;
+    }
+    inside
 }
 
 /// One floor of a building.

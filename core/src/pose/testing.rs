@@ -153,7 +153,8 @@ pub fn with_marker_moved(map: &BuildingMap, id: u64, offset_m: Vector3<f64>) -> 
     )
 }
 
-fn marker_types() -> Vec<NamedMarkerType> {
+/// The `small` and `large` types, in that order.
+pub fn marker_types() -> Vec<NamedMarkerType> {
     vec![
         NamedMarkerType {
             name: "small".into(),

@@ -1,8 +1,7 @@
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use super::*;
-use crate::map::{Floor, NamedMarkerType, rotation_from_wxyz};
-use crate::marker::MarkerType;
+use crate::map::{Floor, rotation_from_wxyz};
 use crate::pose::testing::{Rng, camera_pose, observe};
 
 const CEILING_M: f64 = 2.7;
@@ -11,16 +10,7 @@ const CEILING_M: f64 = 2.7;
 /// alternating (both grid 4: their size tells them apart), each off its
 /// grid point by up to 4 cm and at any yaw.
 fn ceiling(nx: usize, ny: usize, rng: &mut Rng) -> BuildingMap {
-    let types = vec![
-        NamedMarkerType {
-            name: "small".into(),
-            shape: MarkerType::SMALL,
-        },
-        NamedMarkerType {
-            name: "large".into(),
-            shape: MarkerType::LARGE,
-        },
-    ];
+    let types = crate::pose::testing::marker_types();
     let down = rotation_from_wxyz([0.0, 1.0, 0.0, 0.0]);
     let mut markers = Vec::new();
     for j in 0..ny {

@@ -405,22 +405,20 @@ fn layout(
     }
     let facing_down = rotation_from_wxyz([0.0, 1.0, 0.0, 0.0]);
     let mut markers = Vec::with_capacity(points.len());
-    {
-        for &(x, y, parity) in &points {
-            let id = ids[markers.len()];
-            let type_index = parity % types.len();
-            markers.push(PlacedMarker {
-                id,
-                type_index,
-                floor_index: 0,
-                floor_from_marker: Isometry3::from_parts(
-                    Translation3::new(x, y, args.ceiling_m),
-                    facing_down,
-                ),
-                cells: CellGrid::encode(types[type_index].shape.grid, id).ok()?,
-                uncertainty: None,
-            });
-        }
+    for &(x, y, parity) in &points {
+        let id = ids[markers.len()];
+        let type_index = parity % types.len();
+        markers.push(PlacedMarker {
+            id,
+            type_index,
+            floor_index: 0,
+            floor_from_marker: Isometry3::from_parts(
+                Translation3::new(x, y, args.ceiling_m),
+                facing_down,
+            ),
+            cells: CellGrid::encode(types[type_index].shape.grid, id).ok()?,
+            uncertainty: None,
+        });
     }
     Some(BuildingMap::new(
         args.building.clone(),

@@ -2,7 +2,6 @@
 //! (`retroloc_core::survey`), written as a map with each marker's
 //! uncertainty, and a report of what the walk could not settle.
 
-use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,7 +15,6 @@ use retroloc_core::survey::{
 use retroloc_core::{BuildingMap, CameraModel};
 use retroloc_proto::MapFile;
 use retroloc_proto::figures::round_decimals;
-use retroloc_proto::map::UncertaintyFile;
 use retroloc_tools::files::{read_camera, read_map};
 use retroloc_tools::pairs::{PairPaths, list_pairs, load_pair};
 use serde::Serialize;
@@ -270,18 +268,15 @@ fn detect_one(detector: &mut Detector, camera: &CameraModel, p: &PairPaths) -> R
 /// The written map: the survey's, each surveyed marker with its
 /// uncertainty.
 fn map_file(result: &Survey) -> MapFile {
+    // The survey's map holds each surveyed marker's uncertainty already:
+    // only the figures are rounded for the file.
     let mut file = MapFile::from_map(&result.map);
-    let by_id: HashMap<u64, &retroloc_core::survey::SurveyedMarker> =
-        result.markers.iter().map(|m| (m.marker.id, m)).collect();
     for m in file.floors.iter_mut().flat_map(|f| f.markers.iter_mut()) {
         m.position_m = m.position_m.map(|v| round_decimals(v, 6));
         m.rotation_wxyz = m.rotation_wxyz.map(|v| round_decimals(v, 9));
-        if let Some(s) = by_id.get(&m.id).filter(|s| !s.anchor) {
-            m.uncertainty = Some(UncertaintyFile {
-                position_sigma_m: s.position_sigma_m().map(|v| round_decimals(v, 6)),
-                rotation_sigma_deg: round_decimals(s.rotation_sigma_rad().to_degrees(), 4),
-                frames: s.frames as u64,
-            });
+        if let Some(u) = &mut m.uncertainty {
+            u.position_sigma_m = u.position_sigma_m.map(|v| round_decimals(v, 6));
+            u.rotation_sigma_deg = round_decimals(u.rotation_sigma_deg, 4);
         }
     }
     file

@@ -17,28 +17,39 @@ fn write_start(dir: &std::path::Path, keep: &[u64]) {
     std::fs::write(dir.join("start.json"), map.to_string()).unwrap();
 }
 
-#[test]
-fn a_walk_under_the_ceiling_measures_its_markers_from_three_anchors() {
-    let dir = tempfile::tempdir().unwrap();
-    retroloc_ok(dir.path(), &["sim", "survey", "walk", "--frames", "70"]);
-    write_start(dir.path(), &[0, 3, 53]);
-    let args = [
+/// `retroloc survey` of `walk/` from `start.json` into `out`, then `extra`.
+fn survey_args<'a>(out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut v = vec![
         "survey",
         "walk",
         "--camera",
         "walk/camera.json",
         "--map",
         "start.json",
-        "--anchors",
-        "0,3,53",
         "-o",
-        "surveyed.json",
-        "--truth",
-        "walk/map.json",
-        "--json",
-        "--ceiling-plane",
-        "1",
+        out,
     ];
+    v.extend(extra);
+    v
+}
+
+#[test]
+fn a_walk_under_the_ceiling_measures_its_markers_from_three_anchors() {
+    let dir = tempfile::tempdir().unwrap();
+    retroloc_ok(dir.path(), &["sim", "survey", "walk", "--frames", "70"]);
+    write_start(dir.path(), &[0, 3, 53]);
+    let args = survey_args(
+        "surveyed.json",
+        &[
+            "--anchors",
+            "0,3,53",
+            "--truth",
+            "walk/map.json",
+            "--json",
+            "--ceiling-plane",
+            "1",
+        ],
+    );
     let report: serde_json::Value = serde_json::from_str(&retroloc_ok(dir.path(), &args)).unwrap();
     assert_eq!(report["pairs"], 70, "{report}");
     let markers = report["markers"].as_u64().unwrap();
@@ -91,21 +102,9 @@ fn a_survey_refuses_anchors_the_start_map_does_not_hold() {
     let dir = tempfile::tempdir().unwrap();
     retroloc_ok(dir.path(), &["sim", "survey", "walk", "--frames", "2"]);
     write_start(dir.path(), &[0, 3, 53]);
-    let base = [
-        "survey",
-        "walk",
-        "--camera",
-        "walk/camera.json",
-        "--map",
-        "start.json",
-        "-o",
-        "out.json",
-    ];
-    let mut args = base.to_vec();
-    args.extend(["--anchors", "0,3,54"]);
+    let args = survey_args("out.json", &["--anchors", "0,3,54"]);
     retroloc_fails(dir.path(), &args, &["anchor 54", "not in the start map"]);
-    let mut args = base.to_vec();
-    args.extend(["--anchors", "0,3"]);
+    let args = survey_args("out.json", &["--anchors", "0,3"]);
     retroloc_fails(dir.path(), &args, &["three anchors", "got 2"]);
     assert!(!dir.path().join("out.json").exists());
 }
