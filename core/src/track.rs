@@ -12,7 +12,7 @@
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 
-use crate::pose::Fix;
+use crate::pose::{Ambiguity, Fix};
 
 /// The tracker's tunables.
 #[derive(Debug, Clone, PartialEq)]
@@ -34,14 +34,17 @@ pub struct TrackerConfig {
     /// newest fix (default 4): the track, not the fixes, was wrong.
     pub restart_after_rejections: u32,
     /// A rejected fix that rests on at least this many markers restarts the
-    /// track at once (default 3). The solver has already refused the
-    /// markers that disagree; several that agree on a place the track
-    /// cannot reach (another floor after the stairs or a lift, a jump after
-    /// the camera was covered) mean the track, not the fix, is wrong, and
-    /// holding it would report the wrong floor for
-    /// `restart_after_rejections` frames. A fix on fewer markers (one
-    /// marker with a wrong ID, a flipped single-marker pose) is still
-    /// gated. `usize::MAX` turns this off.
+    /// track at once (default 1: every fix the track cannot explain). The
+    /// pair in hand wins: the solver has already refused the markers that
+    /// disagree, and a fix the track's prediction cannot reach (another
+    /// floor after the stairs or a lift, a jump after the camera was
+    /// covered, a stream of unrelated views) means the track, not the fix,
+    /// is wrong; holding the track would report the wrong place, or the
+    /// wrong floor, for `restart_after_rejections` pairs. A wrong ID is the
+    /// decoder's to refuse, against the map's other IDs, not the track's.
+    /// A larger value gates fixes on fewer markers (a service that prefers
+    /// to coast through a single marker's read); `usize::MAX` turns this
+    /// off.
     pub restart_min_markers: usize,
     /// Seconds without an accepted fix after which the track is stale
     /// (default 1.0): the velocity is dropped and the position held, its
@@ -72,7 +75,7 @@ impl Default for TrackerConfig {
             angular_psd: 0.5,
             gate_chi2: 16.27,
             restart_after_rejections: 4,
-            restart_min_markers: 3,
+            restart_min_markers: 1,
             stale_after_s: 1.0,
             stale_speed_mps: 1.5,
             forget_after_s: 30.0,
@@ -221,7 +224,7 @@ impl Tracker {
                             || f.markers.len() >= self.config.restart_min_markers
                         {
                             let total = s.rejected_total;
-                            s = self.start(t_s, f);
+                            s = self.start_at(t_s, f, data_choice(f));
                             s.rejected_total = total;
                             fix_use = FixUse::Started;
                         }
@@ -256,19 +259,24 @@ impl Tracker {
 
     /// A new track at a fix.
     fn start(&self, t_s: f64, f: &Fix) -> State {
+        self.start_at(t_s, f, &f.floor_from_camera)
+    }
+
+    /// A new track at `floor_from_camera`, with `f`'s floor and noise.
+    fn start_at(&self, t_s: f64, f: &Fix, floor_from_camera: &Isometry3<f64>) -> State {
         let mut p = Matrix6::zeros();
         p.fixed_view_mut::<3, 3>(0, 0)
             .copy_from(&self.position_noise(f));
         let v2 = self.config.initial_speed_sigma_mps.powi(2);
         p.fixed_view_mut::<3, 3>(3, 3)
             .copy_from(&(Matrix3::identity() * v2));
-        let t = f.floor_from_camera.translation.vector;
+        let t = floor_from_camera.translation.vector;
         State {
             t_s,
             floor_index: f.floor_index,
             x: Vector6::new(t.x, t.y, t.z, 0.0, 0.0, 0.0),
             p,
-            rotation: f.floor_from_camera.rotation,
+            rotation: floor_from_camera.rotation,
             p_rot: self.rotation_noise(f),
             last_fix_s: t_s,
             stale: false,
@@ -381,6 +389,17 @@ impl Tracker {
     }
 }
 
+/// The pose the data chose of a fix the track rejected: where the track's
+/// prediction settled the flip ambiguity ([`Ambiguity::ByPrior`]), it chose
+/// with a prediction the fix just showed wrong, so the solution with the
+/// lower error is taken again.
+fn data_choice(f: &Fix) -> &Isometry3<f64> {
+    match (&f.ambiguity, &f.alternative) {
+        (Ambiguity::ByPrior, Some(alt)) if alt.rms_px < f.rms_px => &alt.floor_from_camera,
+        _ => &f.floor_from_camera,
+    }
+}
+
 fn pose_of(s: &State) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::new(s.x[0], s.x[1], s.x[2]), s.rotation)
 }
@@ -482,14 +501,73 @@ mod tests {
         }
     }
 
-    #[test]
-    fn gates_outliers_and_restarts_when_the_track_is_wrong() {
-        let mut tracker = Tracker::new(TrackerConfig::default());
+    /// 20 fixes of the straight walk into a tracker with `config`; the time
+    /// of the next pair.
+    fn walked(config: TrackerConfig) -> (Tracker, f64) {
+        let mut tracker = Tracker::new(config);
         let mut t = 0.0;
         for _ in 0..20 {
             tracker.update(t, Some(&synthetic_fix(walk(t, false), 0.002, 0.01)));
             t += 1.0 / 15.0;
         }
+        (tracker, t)
+    }
+
+    #[test]
+    fn follows_a_fix_it_cannot_explain_at_once() {
+        let (mut tracker, mut t) = walked(TrackerConfig::default());
+        // A jump on the same floor, one marker: the track restarts there.
+        let far = camera_pose([5.0, 5.0, 1.5], [0.0, 0.0, 0.0]);
+        let s = tracker
+            .update(t, Some(&synthetic_fix(far, 0.002, 0.01)))
+            .unwrap();
+        assert_eq!(s.fix_use, FixUse::Started);
+        assert_eq!(s.rejected_total, 1);
+        assert!((s.floor_from_camera.translation.vector - far.translation.vector).norm() < 1e-9);
+        // Another floor: followed as well.
+        t += 1.0 / 15.0;
+        let mut upstairs = synthetic_fix(far, 0.002, 0.01);
+        upstairs.floor_index = 1;
+        let s = tracker.update(t, Some(&upstairs)).unwrap();
+        assert_eq!((s.fix_use, s.floor_index), (FixUse::Started, 1));
+        // A fix the track explains is fused, not restarted from.
+        t += 1.0 / 15.0;
+        let s = tracker.update(t, Some(&upstairs)).unwrap();
+        assert!(
+            matches!(s.fix_use, FixUse::Accepted { .. }),
+            "{:?}",
+            s.fix_use
+        );
+    }
+
+    #[test]
+    fn a_restart_takes_the_flip_the_data_prefers() {
+        let (mut tracker, t) = walked(TrackerConfig::default());
+        // One marker far from the track, its flip settled by the (wrong)
+        // prediction although the other solution fits better.
+        let chosen = camera_pose([5.0, 5.0, 1.5], [20.0, 0.0, 0.0]);
+        let better = camera_pose([5.0, 5.1, 1.5], [-20.0, 0.0, 0.0]);
+        let mut fix = synthetic_fix(chosen, 0.002, 0.01);
+        fix.ambiguity = Ambiguity::ByPrior;
+        fix.rms_px = 0.3;
+        fix.alternative = Some(crate::pose::PoseCandidate {
+            floor_from_camera: better,
+            rms_px: 0.2,
+            chi2: 4.0,
+        });
+        let s = tracker.update(t, Some(&fix)).unwrap();
+        assert_eq!(s.fix_use, FixUse::Started);
+        assert!((s.floor_from_camera.translation.vector - better.translation.vector).norm() < 1e-9);
+        assert!(s.floor_from_camera.rotation.angle_to(&better.rotation) < 1e-9);
+    }
+
+    #[test]
+    fn gates_outliers_on_too_few_markers_and_restarts_when_the_track_is_wrong() {
+        let config = TrackerConfig {
+            restart_min_markers: 1,
+            ..TrackerConfig::default()
+        };
+        let (mut tracker, mut t) = walked(config);
         let mut jumped = walk(t, false);
         jumped.translation.vector.x += 0.5;
         let s = tracker

@@ -366,7 +366,11 @@ mod tests {
         use crate::track::{Tracker, TrackerConfig};
         let truth = |t| walk(t, 0.42, 0.012, 0.7);
         let mut noise = Noise(11);
-        let mut tracker = Tracker::new(TrackerConfig::default());
+        // A tracker that gates one marker's fix (see `restart_min_markers`).
+        let mut tracker = Tracker::new(TrackerConfig {
+            restart_min_markers: 2,
+            ..TrackerConfig::default()
+        });
         let mut fixes: Vec<Option<MeasuredPosition>> = Vec::new();
         let mut states = Vec::new();
         let mut times = Vec::new();

@@ -143,6 +143,43 @@ fn tracked_walk(scene: &Scene, frames: std::ops::Range<usize>, seed: u64) -> Vec
         .collect()
 }
 
+/// A stream of unrelated views with one to four markers each (the
+/// two-floor scene with a sixth of its markers, docs/SIM.md): wherever a
+/// pair's own fix is good, the track reports it there, on its floor, and
+/// does not coast on the place or the floor of the pair before.
+#[test]
+fn a_track_of_unrelated_sparse_views_follows_each_good_fix() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim/scenes/two-floor-sparse.json");
+    let scene = Scene::load(path.to_str().unwrap()).expect("sparse scene");
+    let walk = tracked_walk(&scene, 0..24, 3);
+    let (mut good, mut jumps) = (0, 0);
+    for step in &walk {
+        let Ok(fix) = &step.fix else { continue };
+        let truth_floor = step.pair.pose_on.floor_index;
+        let (pos, _) = errors(&fix.floor_from_camera, &step.pair);
+        if fix.floor_index != truth_floor || pos > 0.1 {
+            continue;
+        }
+        good += 1;
+        let state = step.state.as_ref().expect("a track from the first fix on");
+        let (tracked, _) = errors(&state.floor_from_camera, &step.pair);
+        assert_eq!(
+            state.floor_index, truth_floor,
+            "t {}: {:?}",
+            step.t_s, state.fix_use
+        );
+        assert!(
+            tracked < 0.1,
+            "t {}: tracked {tracked} m off, {:?}",
+            step.t_s,
+            state.fix_use
+        );
+        jumps += usize::from(state.fix_use == retroloc_core::track::FixUse::Started);
+    }
+    // Nearly every view has a good fix, and most of them jump.
+    assert!(good >= 20 && jumps >= 10, "good {good}, jumps {jumps}");
+}
+
 #[test]
 fn hostile_pairs_tracked_use_no_wrong_marker() {
     let scene = Scene::builtin("hostile").expect("built-in scene");
