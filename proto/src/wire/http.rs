@@ -46,6 +46,40 @@ pub struct MapVersion {
     pub size_bytes: u64,
 }
 
+/// The answer to a map push (`201`): the version stored, and what its
+/// readers should know about it. A warning never refuses a map.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct MapPushed {
+    /// The building.
+    pub building: String,
+    /// The version stored.
+    pub version: u64,
+    /// When it was pushed, milliseconds since the epoch.
+    pub created_ms: u64,
+    /// Its size, bytes.
+    pub size_bytes: u64,
+    /// The map's marker-ID pairs closer than
+    /// [`MapPushed::CLOSE_DISTANCE`] cells in some rotation (`retroloc ids
+    /// --check`'s distance), closest first, at most
+    /// [`MapPushed::MAX_PAIRS`]: a misread of that many cells turns one
+    /// into the other. `GET …/map/warnings` lists them all.
+    pub close_pairs: Vec<super::ClosePair>,
+    /// How many such pairs the map holds (more than listed when the list
+    /// was cut).
+    pub close_pairs_total: usize,
+    /// Each warning in words; empty for a map without any.
+    pub warnings: Vec<String>,
+}
+
+impl MapPushed {
+    /// Pairs of IDs closer than this many cells are warned of (the
+    /// distance `retroloc ids` keeps IDs apart by default).
+    pub const CLOSE_DISTANCE: u32 = 3;
+    /// Close pairs listed in a push's answer at most.
+    pub const MAX_PAIRS: usize = 20;
+}
+
 /// Who a token is and what it can see (`GET /v1/me`): the web map's
 /// sign-in.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -38,7 +38,7 @@ pub use fix::{CoordsOut, DroppedOut, FixOut, FloorOut, MotionOut, ZoneOut};
 pub use health::{MapHealth, MarkerHealthEvent, MarkerHealthOut, MarkerStatus};
 pub use http::{
     Building, CreateBuilding, CreateToken, ErrorBody, ErrorKind, FixesOut, LocateRequest,
-    MapVersion, Me, Role, TokenCreated, TokenInfo,
+    MapPushed, MapVersion, Me, Role, TokenCreated, TokenInfo,
 };
 pub use inspect::{ClosePair, GridSummary, MapDiffOut, MapWarnings, MarkerSeen};
 pub use pair::{DecodedPair, Encoding, PairError, PairFrames, PairMessage};

@@ -106,6 +106,8 @@ fn check(line: usize, v: &Value) -> &'static str {
         round_trip::<PlanInfo>(line, v)
     } else if has("markers_added") {
         round_trip::<MapDiffOut>(line, v)
+    } else if has("close_pairs") && has("size_bytes") {
+        round_trip::<MapPushed>(line, v)
     } else if has("close_pairs") {
         round_trip::<MapWarnings>(line, v)
     } else if has("moved") && has("missing") {
@@ -145,6 +147,7 @@ fn every_json_example_of_the_protocol_is_a_wire_type_and_prints_back_the_same() 
         "LocateRequest",
         "TokenCreated",
         "MapVersion",
+        "MapPushed",
         "Building",
         "CreateToken",
         "CreateBuilding",

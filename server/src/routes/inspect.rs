@@ -69,6 +69,52 @@ pub struct WarningsQuery {
     pub min_distance: Option<u32>,
 }
 
+/// A map's marker-ID pairs closer than a distance, over every grid size.
+pub struct MapClosePairs {
+    /// Each grid size's IDs and closest pair.
+    pub grids: Vec<GridSummary>,
+    /// The closest pairs, closest first, at most as many as asked for.
+    pub pairs: Vec<ClosePair>,
+    /// How many pairs are closer than the distance.
+    pub total: usize,
+}
+
+/// The pairs of `map`'s IDs (of one grid size) closer than `min_distance`
+/// cells in some rotation, at most `max_listed` of them, all counted.
+pub fn close_pairs_of(
+    map: &BuildingMap,
+    min_distance: u32,
+    max_listed: usize,
+) -> Result<MapClosePairs, retroloc_core::Error> {
+    let reports = check_map(map)?;
+    let mut pairs = Vec::new();
+    let mut total = 0;
+    let mut grids = Vec::new();
+    for r in &reports {
+        grids.push(GridSummary {
+            grid: r.grid,
+            markers: r.ids.len(),
+            min_distance: r.closest.map(|c| c.distance),
+            closest_pair: r.closest.map(|c| [c.a, c.b]),
+        });
+        let close = close_pairs(r.grid, &r.ids, min_distance, max_listed)?;
+        total += close.total;
+        pairs.extend(close.pairs.into_iter().map(|c| ClosePair {
+            grid: r.grid,
+            a: c.a,
+            b: c.b,
+            distance: c.distance,
+        }));
+    }
+    pairs.sort_by_key(|p| p.distance);
+    pairs.truncate(max_listed);
+    Ok(MapClosePairs {
+        grids,
+        pairs,
+        total,
+    })
+}
+
 /// The close pairs of a map, computed once per version and distance.
 async fn pairs_of(
     hub: &crate::state::BuildingHub,
@@ -86,34 +132,12 @@ async fn pairs_of(
         return Ok(Arc::clone(c));
     }
     let computed = tokio::task::spawn_blocking(move || {
-        let reports = check_map(&map)?;
-        let mut pairs = Vec::new();
-        let mut total = 0;
-        let mut grids = Vec::new();
-        for r in &reports {
-            grids.push(GridSummary {
-                grid: r.grid,
-                markers: r.ids.len(),
-                min_distance: r.closest.map(|c| c.distance),
-                closest_pair: r.closest.map(|c| [c.a, c.b]),
-            });
-            let close = close_pairs(r.grid, &r.ids, min_distance, MapWarnings::MAX_PAIRS)?;
-            total += close.total;
-            pairs.extend(close.pairs.into_iter().map(|c| ClosePair {
-                grid: r.grid,
-                a: c.a,
-                b: c.b,
-                distance: c.distance,
-            }));
-        }
-        pairs.sort_by_key(|p| p.distance);
-        pairs.truncate(MapWarnings::MAX_PAIRS);
-        Ok::<_, retroloc_core::Error>(ClosePairsCache {
+        close_pairs_of(&map, min_distance, MapWarnings::MAX_PAIRS).map(|c| ClosePairsCache {
             version,
             min_distance,
-            grids,
-            pairs,
-            total,
+            grids: c.grids,
+            pairs: c.pairs,
+            total: c.total,
         })
     })
     .await

@@ -9,11 +9,13 @@ use axum::extract::{Path, State};
 use axum::http::{HeaderName, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use retroloc_proto::parse_map;
+use retroloc_proto::wire::{ClosePair, MapPushed};
 
 use crate::auth::Auth;
 use crate::bus::Control;
 use crate::engine::LiveMap;
 use crate::error::{AppError, ErrorBody};
+use crate::routes::inspect::close_pairs_of;
 use crate::state::AppState;
 use crate::store::{MapVersion, StoredMap};
 
@@ -24,14 +26,15 @@ pub const MAP_VERSION_HEADER: HeaderName = HeaderName::from_static("x-map-versio
 #[utoipa::path(put, path = "/v1/buildings/{building}/map", tag = "maps",
     params(("building" = String, Path, description = "Building ID")),
     request_body(content = Object, description = "map.json (FORMATS.md §4)"),
-    responses((status = 201, body = MapVersion), (status = 400, body = ErrorBody, description = "not JSON"),
+    responses((status = 201, body = MapPushed, description = "the version stored, with its warnings (marker IDs too alike); a warning never refuses"),
+        (status = 400, body = ErrorBody, description = "not JSON"),
         (status = 422, body = ErrorBody, description = "breaks a rule; the message names the place")))]
 pub async fn push(
     State(state): State<AppState>,
     Auth(p): Auth,
     Path(building): Path<String>,
     body: Bytes,
-) -> Result<(StatusCode, Json<MapVersion>), AppError> {
+) -> Result<(StatusCode, Json<MapPushed>), AppError> {
     p.require_admin()?;
     let text = std::str::from_utf8(&body)
         .map_err(|e| AppError::BadRequest(format!("map: not UTF-8: {e}")))?;
@@ -45,6 +48,14 @@ pub async fn push(
             map.building
         )));
     }
+    let map = Arc::new(map);
+    let checked = Arc::clone(&map);
+    let close = tokio::task::spawn_blocking(move || {
+        close_pairs_of(&checked, MapPushed::CLOSE_DISTANCE, MapPushed::MAX_PAIRS)
+    })
+    .await
+    .map_err(|e| AppError::Internal(format!("map check: {e}")))?
+    .map_err(|e| AppError::Unprocessable(format!("map: {e}")))?;
     let hub = state.hub(&building).await?;
     let version = state
         .store()
@@ -54,15 +65,58 @@ pub async fn push(
     let live = Arc::new(LiveMap {
         building: building.clone(),
         version: version.version,
-        map: Arc::new(map),
+        map,
     });
     hub.offer_map(live);
     state.announce(&Control::MapPushed {
         building: building.clone(),
         version: version.version,
     });
-    tracing::info!(building = %building, version = version.version, "map pushed");
-    Ok((StatusCode::CREATED, Json(version)))
+    let warnings = close_pair_warnings(&close.pairs, close.total);
+    tracing::info!(building = %building, version = version.version,
+        close_pairs = close.total, "map pushed");
+    Ok((
+        StatusCode::CREATED,
+        Json(MapPushed {
+            building: version.building,
+            version: version.version,
+            created_ms: version.created_ms,
+            size_bytes: version.size_bytes,
+            close_pairs: close.pairs,
+            close_pairs_total: close.total,
+            warnings,
+        }),
+    ))
+}
+
+/// The push answer's warnings about marker IDs too alike: one sentence a
+/// listed pair, and one for the pairs left out.
+fn close_pair_warnings(pairs: &[ClosePair], total: usize) -> Vec<String> {
+    let mut warnings: Vec<String> = pairs
+        .iter()
+        .map(|p| {
+            let cells = if p.distance == 1 { "cell" } else { "cells" };
+            format!(
+                "marker IDs {} and {} (grid {}) differ in {} {cells} in some rotation: \
+                 a misread of {} reads one as the other \
+                 (`retroloc ids --check` lists such pairs; `retroloc ids` chooses IDs {} or more apart)",
+                p.a,
+                p.b,
+                p.grid,
+                p.distance,
+                if p.distance == 1 { "that cell" } else { "those cells" },
+                MapPushed::CLOSE_DISTANCE
+            )
+        })
+        .collect();
+    if total > pairs.len() {
+        warnings.push(format!(
+            "{} more pairs of marker IDs closer than {} cells (GET …/map/warnings lists them)",
+            total - pairs.len(),
+            MapPushed::CLOSE_DISTANCE
+        ));
+    }
+    warnings
 }
 
 fn map_response(m: StoredMap) -> Response {
@@ -126,12 +180,12 @@ pub async fn version(
 #[utoipa::path(post, path = "/v1/buildings/{building}/map", tag = "maps",
     params(("building" = String, Path, description = "Building ID")),
     request_body(content = Object, description = "map.json (FORMATS.md §4)"),
-    responses((status = 201, body = MapVersion), (status = 400, body = ErrorBody), (status = 422, body = ErrorBody)))]
+    responses((status = 201, body = MapPushed), (status = 400, body = ErrorBody), (status = 422, body = ErrorBody)))]
 pub async fn push_post(
     state: State<AppState>,
     auth: Auth,
     building: Path<String>,
     body: Bytes,
-) -> Result<(StatusCode, Json<MapVersion>), AppError> {
+) -> Result<(StatusCode, Json<MapPushed>), AppError> {
     push(state, auth, building, body).await
 }

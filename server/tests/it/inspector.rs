@@ -472,6 +472,61 @@ async fn push(st: &AppState, body: String) -> u64 {
 }
 
 #[tokio::test]
+async fn a_push_warns_of_marker_ids_too_alike_and_stores_the_map_all_the_same() {
+    let st = state();
+    setup(&st).await;
+    let map_route = format!("/v1/buildings/{BUILDING}/map");
+    // The paper map's IDs were chosen 3 apart: nothing to warn of.
+    let clean = serde_json::to_string(&MapFile::from_map(&scene().map)).unwrap();
+    let (s, v) = call(&st, "PUT", &map_route, Some(ADMIN), Some(clean)).await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    assert_eq!(v["version"], 2);
+    assert_eq!(
+        (&v["close_pairs"], &v["close_pairs_total"], &v["warnings"]),
+        (
+            &serde_json::json!([]),
+            &serde_json::json!(0),
+            &serde_json::json!([])
+        )
+    );
+    assert!(v["size_bytes"].as_u64().unwrap() > 0);
+    // An added ID one cell from the first: warned of, by both IDs, and
+    // stored (the new version is live).
+    let all = paper_ids();
+    let added = new_id();
+    let (s, v) = call(
+        &st,
+        "PUT",
+        &map_route,
+        Some(ADMIN),
+        Some(edited_map(all[5], added)),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    assert_eq!(v["version"], 3);
+    let (a, b) = (all[0].min(added), all[0].max(added));
+    assert_eq!(
+        v["close_pairs"][0],
+        serde_json::json!({"grid": 4, "a": a, "b": b, "distance": 1})
+    );
+    let total = v["close_pairs_total"].as_u64().unwrap();
+    assert_eq!(total, v["close_pairs"].as_array().unwrap().len() as u64);
+    let warnings = v["warnings"].as_array().unwrap();
+    assert_eq!(warnings.len() as u64, total);
+    let first = warnings[0].as_str().unwrap();
+    assert!(
+        first.contains(&format!("marker IDs {a} and {b} (grid 4) differ in 1 cell")),
+        "{first}"
+    );
+    let (s, latest) = call(&st, "GET", &map_route, Some(ADMIN), None).await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(
+        latest.to_string().contains(&format!("\"id\":{added}")),
+        "{latest}"
+    );
+}
+
+#[tokio::test]
 async fn the_diff_of_two_pushed_versions_names_the_move_and_the_addition() {
     let st = state();
     let t = setup(&st).await;
