@@ -195,7 +195,8 @@ impl Default for Sensor {
 
 /// Camera motion between the two exposures of a pair: the LED-off exposure
 /// is turned by a small rotation about a random axis across the optical
-/// axis, moving the image centre by `min_px..max_px` pixels.
+/// axis, moving the image centre by `min_px..max_px` pixels, and moved by
+/// `travel_m` metres in a random direction across the optical axis.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
 pub struct Motion {
@@ -203,6 +204,9 @@ pub struct Motion {
     pub min_px: f64,
     /// Largest shift at the image centre, pixels. Default 0 (no motion).
     pub max_px: f64,
+    /// Smallest and largest travel of the camera centre, metres. Default
+    /// [0, 0] (none; a scene without it renders as before).
+    pub travel_m: [f64; 2],
 }
 
 /// Opaque blobs and bars between the camera and a marker (a hand, a cable,

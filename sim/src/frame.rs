@@ -123,6 +123,21 @@ impl Scene {
         } else {
             pose_on
         };
+        // Travel between the exposures, across the optical axis (drawn only
+        // when asked for, so that scenes without it render as before).
+        let [travel_lo, travel_hi] = c.motion.travel_m;
+        let pose_off = if travel_hi > 0.0 {
+            let d = travel_lo + (travel_hi - travel_lo) * rng.random::<f64>();
+            let heading = rng.random::<f64>() * TAU;
+            let step = nalgebra::Translation3::new(d * heading.cos(), d * heading.sin(), 0.0);
+            CameraPose {
+                floor_index: pose_off.floor_index,
+                floor_from_camera: pose_off.floor_from_camera
+                    * Isometry3::from_parts(step, UnitQuaternion::identity()),
+            }
+        } else {
+            pose_off
+        };
 
         // Truth candidates, then occluders in front of some of them.
         let in_view = truth::markers_in_view(self, &pose_on);

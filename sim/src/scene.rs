@@ -244,6 +244,13 @@ fn validate_conditions(c: &Conditions, floor_ids: &[&str]) -> Result<(), (String
     if c.motion.min_px > c.motion.max_px {
         return err("motion.min_px", "must not exceed motion.max_px");
     }
+    let [lo, hi] = c.motion.travel_m;
+    if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi && hi <= 1.0) {
+        return err(
+            "motion.travel_m",
+            "must be [min, max] with 0 <= min <= max <= 1 metre",
+        );
+    }
     if c.occlusion.probability > 1.0 {
         return err("occlusion.probability", "must be at most 1");
     }

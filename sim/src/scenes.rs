@@ -153,6 +153,7 @@ fn paper() -> SceneFile {
             motion: Motion {
                 min_px: 0.0,
                 max_px: 0.5,
+                ..Motion::default()
             },
             ..Conditions::default()
         },
@@ -175,6 +176,7 @@ pub(crate) fn hostile_conditions(ambient: Ambient, occluded_share: f64) -> Condi
         motion: Motion {
             min_px: 1.0,
             max_px: 3.0,
+            ..Motion::default()
         },
         occlusion: Occlusion {
             probability: occluded_share,
@@ -352,6 +354,7 @@ fn two_floor() -> SceneFile {
             motion: Motion {
                 min_px: 0.0,
                 max_px: 1.0,
+                ..Motion::default()
             },
             ..Conditions::default()
         },

@@ -155,6 +155,7 @@ pub fn survey(hostile: bool) -> SceneFile {
             motion: Motion {
                 min_px: 0.0,
                 max_px: 1.0,
+                ..Motion::default()
             },
             ..Conditions::default()
         }

@@ -2,8 +2,10 @@
 //! (FORMATS.md §7): how many visible markers were found, how many IDs were
 //! wrong, and how far the corners are from the truth.
 
-use retroloc_core::Detection;
-use retroloc_proto::GroundTruth;
+use std::collections::HashMap;
+
+use retroloc_core::{BuildingMap, Detection};
+use retroloc_proto::{GroundTruth, TruthMarker};
 use serde::Serialize;
 
 /// Running totals over the pairs of a folder.
@@ -31,7 +33,20 @@ pub struct DetectionScore {
     pub corner_outward_px: Vec<f64>,
     /// Detector time of each pair, microseconds.
     pub times_us: Vec<f64>,
+    /// Each map marker's cell size as a fraction of its edge (from
+    /// [`DetectionScore::with_map`]): the markers whose cells image at
+    /// [`LARGE_CELL_PX`] or more are counted apart.
+    pub cell_fraction: HashMap<u64, f64>,
+    /// Fully visible markers whose cells image at `LARGE_CELL_PX` or more.
+    pub visible_large_cells: usize,
+    /// Of those, detected with the right ID.
+    pub found_large_cells: usize,
 }
+
+/// Cells this large (pixels, the mean side of the marker's image times its
+/// cell's share of the edge) are counted apart: smaller ones blur into
+/// each other at the sensor's blur.
+pub const LARGE_CELL_PX: f64 = 2.0;
 
 /// The summary of a score.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -63,6 +78,11 @@ pub struct ScoreSummary {
     pub corner_bias_se_px: f64,
     /// Median detector time per pair, microseconds (debug builds are slow).
     pub time_median_us: f64,
+    /// Fully visible markers with cells of `LARGE_CELL_PX` or more (0
+    /// without a map).
+    pub visible_large_cells: usize,
+    /// Of those, found with the right ID.
+    pub found_large_cells: usize,
 }
 
 /// The `q` quantile (0..1) of sorted values (nearest rank), 0 when empty.
@@ -89,14 +109,75 @@ fn mean_and_standard_error(values: &[f64]) -> (f64, f64) {
     (mean, (var / n).sqrt())
 }
 
+/// The mean side of a quad, pixels.
+fn mean_side(c: &[[f64; 2]; 4]) -> f64 {
+    (0..4)
+        .map(|k| {
+            let (a, b) = (c[k], c[(k + 1) % 4]);
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+        })
+        .sum::<f64>()
+        / 4.0
+}
+
+/// Whether detection `d` lies on true marker `t`: its centre within half
+/// the marker's side of the marker's.
+fn is_at(t: &TruthMarker, d: &Detection) -> bool {
+    let a = centre(&t.corners_px);
+    let b = centre(&d.corners_px.map(|p| [p.x, p.y]));
+    (a[0] - b[0]).hypot(a[1] - b[1]) <= 0.5 * mean_side(&t.corners_px)
+}
+
+/// The centre of a quad.
+fn centre(c: &[[f64; 2]; 4]) -> [f64; 2] {
+    c.iter()
+        .fold([0.0, 0.0], |a, p| [a[0] + p[0] / 4.0, a[1] + p[1] / 4.0])
+}
+
 impl DetectionScore {
-    /// Adds one pair.
+    /// A score that also counts the markers with cells of
+    /// [`LARGE_CELL_PX`] or more, from `map`'s marker types.
+    pub fn with_map(map: &BuildingMap) -> Self {
+        let cell_fraction = map
+            .markers
+            .iter()
+            .map(|m| {
+                let shape = &map.marker_types[m.type_index].shape;
+                (m.id, shape.cell_m / shape.edge_m)
+            })
+            .collect();
+        DetectionScore {
+            cell_fraction,
+            ..DetectionScore::default()
+        }
+    }
+
+    /// Adds one pair. A detection with the ID of a marker in view but
+    /// centred more than half that marker's side away from it is a
+    /// misread (another marker read as this one), not a find.
     pub fn add(&mut self, truth: &GroundTruth, detections: &[Detection], time_us: f64) {
         self.pairs += 1;
         self.visible += truth.markers.len();
         self.times_us.push(time_us);
+        for t in &truth.markers {
+            let Some(fraction) = self.cell_fraction.get(&t.id) else {
+                continue;
+            };
+            if mean_side(&t.corners_px) * fraction >= LARGE_CELL_PX {
+                self.visible_large_cells += 1;
+                let found = detections.iter().any(|d| d.id == t.id && is_at(t, d));
+                self.found_large_cells += usize::from(found);
+            }
+        }
         for d in detections {
-            if let Some(t) = truth.markers.iter().find(|m| m.id == d.id) {
+            let at = truth
+                .markers
+                .iter()
+                .find(|m| m.id == d.id)
+                .filter(|t| is_at(t, d));
+            if truth.markers.iter().any(|m| m.id == d.id) && at.is_none() {
+                self.wrong_ids += 1;
+            } else if let Some(t) = at {
                 self.found += 1;
                 self.guided += usize::from(d.guided);
                 let centre = t
@@ -145,6 +226,8 @@ impl DetectionScore {
             corner_bias_px: bias,
             corner_bias_se_px: bias_se,
             time_median_us: quantile(&t, 0.5),
+            visible_large_cells: self.visible_large_cells,
+            found_large_cells: self.found_large_cells,
         }
     }
 }
@@ -154,7 +237,6 @@ mod tests {
     use super::*;
     use nalgebra::Point2;
     use retroloc_core::CellGrid;
-    use retroloc_proto::TruthMarker;
 
     fn det(id: u64, dx: f64) -> Detection {
         Detection {
@@ -198,6 +280,47 @@ mod tests {
         );
         assert!((sum.corner_median_px - 0.1).abs() < 1e-9);
         assert_eq!(sum.detected_pct, 100.0);
+    }
+
+    #[test]
+    fn a_marker_read_as_another_in_view_is_a_wrong_id_and_large_cells_count_apart() {
+        let square = |x: f64, side: f64| {
+            [
+                [x, 10.0],
+                [x + side, 10.0],
+                [x + side, 10.0 + side],
+                [x, 10.0 + side],
+            ]
+        };
+        let truth = GroundTruth {
+            floor: "1F".into(),
+            position_m: [0.0; 3],
+            rotation_wxyz: [1.0, 0.0, 0.0, 0.0],
+            markers: vec![
+                TruthMarker {
+                    id: 5,
+                    corners_px: square(10.0, 10.0),
+                },
+                TruthMarker {
+                    id: 6,
+                    corners_px: square(100.0, 40.0),
+                },
+            ],
+            off_position_m: None,
+            off_rotation_wxyz: None,
+            occluded: vec![],
+            in_view: vec![],
+        };
+        // Cells a tenth of the edge: marker 5's image 1 px, marker 6's 4 px.
+        let mut s = DetectionScore {
+            cell_fraction: [(5, 0.1), (6, 0.1)].into_iter().collect(),
+            ..DetectionScore::default()
+        };
+        // Marker 5 read right; another marker at marker 5's place read as 6.
+        s.add(&truth, &[det(5, 0.0), det(6, 0.0)], 100.0);
+        let sum = s.summary();
+        assert_eq!((sum.found, sum.wrong_ids), (1, 1));
+        assert_eq!((sum.visible_large_cells, sum.found_large_cells), (1, 0));
     }
 
     #[test]

@@ -118,6 +118,10 @@ fn faults_name_the_file_and_the_field() {
         |v| v["trajectory"]["kind"] = "fly".into(),
         "my.json: trajectory.kind: unknown variant `fly`",
     );
+    check_fault(
+        |v| v["conditions"]["motion"]["travel_m"] = serde_json::json!([0.2, 0.1]),
+        "my.json: conditions.motion.travel_m: must be [min, max]",
+    );
     let e = Scene::load("/nonexistent/scene.json").unwrap_err();
     assert!(matches!(e, SimError::UnknownScene { .. }));
     assert!(e.to_string().contains("paper, two-floor, hostile"), "{e}");

@@ -84,6 +84,27 @@ fn occluded_markers_leave_the_truth_and_lose_light() {
     );
 }
 
+/// The hostile-views scene's head turns 1–2° and travels 1–2 cm between
+/// the two exposures.
+#[test]
+fn the_hostile_views_head_turns_and_travels_between_the_exposures() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/hostile-views.json");
+    let scene = Scene::load(path).unwrap();
+    for index in 0..4 {
+        let pair = scene.render_pair(index, 5).unwrap();
+        let (on, off) = (
+            &pair.pose_on.floor_from_camera,
+            &pair.pose_off.floor_from_camera,
+        );
+        let px = on.rotation.angle_to(&off.rotation) * scene.camera.fx;
+        assert!((6.69..=13.41).contains(&px), "turn {px} px");
+        // The travel is across the optical axis, after the turn.
+        let step = (off.translation.vector - on.translation.vector).norm();
+        assert!((0.0099..=0.0201).contains(&step), "travel {step} m");
+        assert!(pair.truth.off_position_m.is_some());
+    }
+}
+
 #[test]
 fn camera_pose_follows_formats() {
     // Identity = looking up, image x along floor x, image y along floor y:

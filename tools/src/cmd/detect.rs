@@ -14,7 +14,7 @@ use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::detections::RejectedRecord;
 use retroloc_proto::{DetectionRecord, DetectionsLine};
 use retroloc_tools::debug_draw::DebugImage;
-use retroloc_tools::evaluate::DetectionScore;
+use retroloc_tools::evaluate::{DetectionScore, LARGE_CELL_PX};
 use retroloc_tools::files::{read_camera, read_map, read_truth};
 use retroloc_tools::pairs::{list_pairs, load_pair};
 use retroloc_tools::thin_wire::ThinWire;
@@ -142,7 +142,9 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     }
     let guided = !args.no_guided;
     let mut solver = Solver::new(SolverConfig::default());
-    let mut score = DetectionScore::default();
+    let mut score = map
+        .as_ref()
+        .map_or_else(DetectionScore::default, DetectionScore::with_map);
     let bar = super::progress::progress_bar(
         pairs.len() as u64,
         "detecting {pos}/{len} pairs [{bar:40}] {elapsed}",
@@ -243,6 +245,14 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             s.corner_bias_se_px,
             s.time_median_us
         );
+        if s.visible_large_cells > 0 {
+            eprintln!(
+                "eval: of the visible markers whose cells image at {LARGE_CELL_PX} px or more, {}/{} found ({:.2} %)",
+                s.found_large_cells,
+                s.visible_large_cells,
+                100.0 * s.found_large_cells as f64 / s.visible_large_cells as f64
+            );
+        }
     }
     Ok(())
 }
