@@ -67,34 +67,54 @@ impl Occluder {
     }
 
     /// Whether the occluder covers any part of the planar convex polygon
-    /// `corners_floor` as seen from the camera centre `eye_floor`.
+    /// `corners_floor` as seen from the camera centre `eye_floor`. Only the
+    /// part of the polygon beyond the occluder's plane can be hidden by it:
+    /// the polygon is cut to that part (a tilted view may put the near
+    /// side of a marker in front of the plane and its far side behind),
+    /// whose corners are then projected centrally into the plane.
     pub fn covers(&self, eye_floor: &Point3<f64>, corners_floor: &[Point3<f64>]) -> bool {
         let (u, v) = (
             self.axis_u_floor.into_inner(),
             self.axis_v_floor.into_inner(),
         );
-        let normal = u.cross(&v);
-        let plane = normal.dot(&(self.centre_floor - eye_floor));
-        // Central projection of each corner into the occluder's plane, in
-        // the occluder's (a, b) coordinates scaled to the unit shape.
-        let mut poly = Vec::with_capacity(corners_floor.len());
-        for c in corners_floor {
-            let ray = c - eye_floor;
-            let denom = normal.dot(&ray);
-            if denom.abs() < 1e-12 {
-                return false;
-            }
-            let t = plane / denom;
-            // The occluder must lie between the eye and the corner.
-            if !(t > 0.0 && t < 1.0) {
-                return false;
-            }
-            let p = eye_floor + ray * t - self.centre_floor;
-            poly.push(Vector2::new(
-                u.dot(&p) / self.half_u_m,
-                v.dot(&p) / self.half_v_m,
-            ));
+        let mut normal = u.cross(&v);
+        let mut plane = normal.dot(&(self.centre_floor - eye_floor));
+        if plane < 0.0 {
+            (normal, plane) = (-normal, -plane);
         }
+        if plane <= 1e-12 {
+            return false;
+        }
+        // The polygon's part beyond the plane (depth along the normal
+        // from the eye at least the plane's).
+        let depth = |c: &Point3<f64>| normal.dot(&(c - eye_floor));
+        let mut beyond: Vec<Point3<f64>> = Vec::with_capacity(corners_floor.len() + 2);
+        for (i, a) in corners_floor.iter().enumerate() {
+            let b = &corners_floor[(i + 1) % corners_floor.len()];
+            let (da, db) = (depth(a), depth(b));
+            if da >= plane {
+                beyond.push(*a);
+            }
+            if (da >= plane) != (db >= plane) {
+                let f = (plane - da) / (db - da);
+                beyond.push(a + (b - a) * f);
+            }
+        }
+        if beyond.is_empty() {
+            return false;
+        }
+        // Central projection of each of its corners into the occluder's
+        // plane, in the occluder's (a, b) coordinates scaled to the unit
+        // shape.
+        let poly: Vec<Vector2<f64>> = beyond
+            .iter()
+            .map(|c| {
+                let ray = c - eye_floor;
+                let t = plane / normal.dot(&ray).max(plane);
+                let p = eye_floor + ray * t - self.centre_floor;
+                Vector2::new(u.dot(&p) / self.half_u_m, v.dot(&p) / self.half_v_m)
+            })
+            .collect();
         match self.shape {
             OccluderShape::Ellipse => polygon_meets_unit_disc(&poly),
             OccluderShape::Rectangle => polygon_meets_unit_square(&poly),
@@ -263,6 +283,24 @@ mod tests {
             Point3::new(cx + h, -h, z),
             Point3::new(cx - h, -h, z),
         ]
+    }
+
+    #[test]
+    fn a_tilted_occluder_covers_the_part_of_a_marker_beyond_its_plane() {
+        // The plane through (0, 0, 2) with normal (-1, 0, 1): a marker at
+        // z = 2.05 lies beyond it where x < 0.05, in front of it elsewhere.
+        let tilted = Occluder {
+            axis_u_floor: Unit::new_normalize(Vector3::new(1.0, 0.0, 1.0)),
+            ..blob(0.05)
+        };
+        let eye = Point3::origin();
+        // Its corners at x = 0.3 lie in front of the plane; its middle,
+        // seen through the disc's centre, lies beyond it: covered.
+        assert!(tilted.covers(&eye, &square(0.0, 0.3, 2.05)));
+        // Wholly in front of the plane: the disc cannot hide it.
+        assert!(!tilted.covers(&eye, &square(0.4, 0.15, 2.05)));
+        // Wholly beyond it and away from the disc.
+        assert!(!tilted.covers(&eye, &square(-1.0, 0.1, 2.05)));
     }
 
     #[test]
