@@ -564,7 +564,7 @@ mod tests {
     #[test]
     fn gates_outliers_on_too_few_markers_and_restarts_when_the_track_is_wrong() {
         let config = TrackerConfig {
-            restart_min_markers: 1,
+            restart_min_markers: 3,
             ..TrackerConfig::default()
         };
         let (mut tracker, mut t) = walked(config);
