@@ -759,14 +759,18 @@ async fn a_token_in_the_query_is_never_logged() {
         .with_writer(move || writer.clone())
         .finish();
     let _default = tracing::subscriber::set_default(subscriber);
-    let (status, _) = call(
-        &st,
-        "GET",
-        &format!("/v1/buildings/{BUILDING}/fixes?token={}", a.read),
-        None,
-        None,
-    )
-    .await;
+    let fixes = format!("/v1/buildings/{BUILDING}/fixes?token={}", a.read);
+    // `tracing` caches each callsite's interest for the whole process,
+    // from the subscriber of the thread that reaches it first: the other
+    // tests of this binary run on threads without one, and may cache
+    // "never" for the request's span. A first request registers every
+    // callsite of the path, the rebuild then takes this thread's
+    // subscriber for all of them, and the second request is the one
+    // checked.
+    call(&st, "GET", &fixes, None, None).await;
+    tracing::callsite::rebuild_interest_cache();
+    out.0.lock().unwrap().clear();
+    let (status, _) = call(&st, "GET", &fixes, None, None).await;
     assert_eq!(status, axum::http::StatusCode::OK);
     let logged = String::from_utf8_lossy(&out.0.lock().unwrap()).to_string();
     assert!(
