@@ -69,13 +69,9 @@ pub struct ClosePairsCache {
     pub version: u64,
     /// The distance below which the pairs were listed.
     pub min_distance: u32,
-    /// Per grid size, its markers and closest pair.
-    pub grids: Vec<retroloc_proto::wire::GridSummary>,
-    /// The pairs below the distance, closest first, at most
-    /// `MapWarnings::MAX_PAIRS`.
-    pub pairs: Vec<retroloc_proto::wire::ClosePair>,
-    /// How many pairs are below the distance.
-    pub total: usize,
+    /// The pairs (at most `MapWarnings::MAX_PAIRS` listed) and each grid
+    /// size's closest.
+    pub close: crate::routes::inspect::MapClosePairs,
 }
 
 /// How many users' current fixes a building keeps, and for how long.

@@ -142,7 +142,7 @@ impl DetectionScore {
             .markers
             .iter()
             .map(|m| {
-                let shape = &map.marker_types[m.type_index].shape;
+                let shape = map.shape(m);
                 (m.id, shape.cell_m / shape.edge_m)
             })
             .collect();
@@ -170,33 +170,30 @@ impl DetectionScore {
             }
         }
         for d in detections {
-            let at = truth
-                .markers
-                .iter()
-                .find(|m| m.id == d.id)
-                .filter(|t| is_at(t, d));
-            if truth.markers.iter().any(|m| m.id == d.id) && at.is_none() {
-                self.wrong_ids += 1;
-            } else if let Some(t) = at {
-                self.found += 1;
-                self.guided += usize::from(d.guided);
-                let centre = t
-                    .corners_px
-                    .iter()
-                    .fold([0.0, 0.0], |a, c| [a[0] + c[0] / 4.0, a[1] + c[1] / 4.0]);
-                for (c, tc) in d.corners_px.iter().zip(&t.corners_px) {
-                    let (ex, ey) = (c.x - tc[0], c.y - tc[1]);
-                    self.corner_errors_px.push((ex * ex + ey * ey).sqrt());
-                    let (ox, oy) = (tc[0] - centre[0], tc[1] - centre[1]);
-                    let norm = (ox * ox + oy * oy).sqrt();
-                    if norm > 0.0 {
-                        self.corner_outward_px.push((ex * ox + ey * oy) / norm);
-                    }
+            match truth.markers.iter().find(|m| m.id == d.id) {
+                Some(t) if is_at(t, d) => self.add_found(t, d),
+                // Its ID is in view, but it sits on another marker.
+                Some(_) => self.wrong_ids += 1,
+                None if truth.occluded.contains(&d.id) || truth.in_view.contains(&d.id) => {
+                    self.partial += 1;
                 }
-            } else if truth.occluded.contains(&d.id) || truth.in_view.contains(&d.id) {
-                self.partial += 1;
-            } else {
-                self.wrong_ids += 1;
+                None => self.wrong_ids += 1,
+            }
+        }
+    }
+
+    /// Counts `d`, found on true marker `t`, and its corner errors.
+    fn add_found(&mut self, t: &TruthMarker, d: &Detection) {
+        self.found += 1;
+        self.guided += usize::from(d.guided);
+        let centre = centre(&t.corners_px);
+        for (c, tc) in d.corners_px.iter().zip(&t.corners_px) {
+            let (ex, ey) = (c.x - tc[0], c.y - tc[1]);
+            self.corner_errors_px.push((ex * ex + ey * ey).sqrt());
+            let (ox, oy) = (tc[0] - centre[0], tc[1] - centre[1]);
+            let norm = (ox * ox + oy * oy).sqrt();
+            if norm > 0.0 {
+                self.corner_outward_px.push((ex * ox + ey * oy) / norm);
             }
         }
     }

@@ -70,6 +70,7 @@ pub struct WarningsQuery {
 }
 
 /// A map's marker-ID pairs closer than a distance, over every grid size.
+#[derive(Debug, Clone, PartialEq)]
 pub struct MapClosePairs {
     /// Each grid size's IDs and closest pair.
     pub grids: Vec<GridSummary>,
@@ -132,12 +133,10 @@ async fn pairs_of(
         return Ok(Arc::clone(c));
     }
     let computed = tokio::task::spawn_blocking(move || {
-        close_pairs_of(&map, min_distance, MapWarnings::MAX_PAIRS).map(|c| ClosePairsCache {
+        close_pairs_of(&map, min_distance, MapWarnings::MAX_PAIRS).map(|close| ClosePairsCache {
             version,
             min_distance,
-            grids: c.grids,
-            pairs: c.pairs,
-            total: c.total,
+            close,
         })
     })
     .await
@@ -202,9 +201,9 @@ pub async fn warnings(
         building,
         map_version: version,
         min_distance,
-        grids: pairs.grids.clone(),
-        close_pairs: pairs.pairs.clone(),
-        close_pairs_total: pairs.total,
+        grids: pairs.close.grids.clone(),
+        close_pairs: pairs.close.pairs.clone(),
+        close_pairs_total: pairs.close.total,
         unseen: ids
             .into_iter()
             .filter(|id| !seen_ids.contains(id))
