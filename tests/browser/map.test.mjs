@@ -169,6 +169,11 @@ try {
   await page.waitForSelector("#inspect button");
   await page.click("#inspect button");
   await page.waitForSelector("#inspect li");
+  // The diff and the warnings arrive by separate requests: wait for both.
+  await waitFor(page, () => {
+    const text = document.getElementById("inspect").textContent;
+    return text.includes("Markers moved (1)") && text.includes("fixes counted");
+  }, null);
   result.inspector = await page.textContent("#inspect");
   check(result.inspector.includes("Markers moved (1)") && result.inspector.includes(`${moved} on ${floor.id}: 50.0 mm`),
     `the inspector names marker ${moved} moved 50.0 mm`);
