@@ -23,13 +23,14 @@ pub struct Viewing {
 }
 
 impl Viewing {
-    /// Every pose of the viewing at floor point (`x`, `y`) of a floor at
-    /// `elevation_m`: both heights, upright and tilted, two turns.
-    fn poses(&self, x: f64, y: f64, elevation_m: f64) -> Vec<Isometry3<f64>> {
+    /// Every pose of the viewing at floor point (`x`, `y`), in the floor's
+    /// frame (its markers' frame, whatever the floor's elevation in the
+    /// building): both heights, upright and tilted, two turns.
+    fn poses(&self, x: f64, y: f64) -> Vec<Isometry3<f64>> {
         let tilt = self.max_tilt_deg.to_radians();
         let mut out = Vec::with_capacity(36);
         for h in self.heights_m {
-            let at = Translation3::new(x, y, elevation_m + h);
+            let at = Translation3::new(x, y, h);
             for turn in [0.0, std::f64::consts::FRAC_PI_4] {
                 let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn);
                 out.push(Isometry3::from_parts(at, yaw));
@@ -56,9 +57,8 @@ pub fn worst_count(
     x: f64,
     y: f64,
 ) -> usize {
-    let elevation = map.floors.get(floor_index).map_or(0.0, |f| f.elevation_m);
     viewing
-        .poses(x, y, elevation)
+        .poses(x, y)
         .iter()
         .map(|pose| expected_unseen(map, camera, floor_index, pose, &[]).len())
         .min()
@@ -236,6 +236,19 @@ mod tests {
             ..VIEWING
         };
         assert!(worst_count(&map, &camera, 0, &upright, 0.52, 0.6) >= middle);
+    }
+
+    #[test]
+    fn a_floor_above_the_ground_is_seen_from_its_own_floor() {
+        // 2F (elevation 3.5 m) has 1F's layout: its markers' heights are
+        // in its own frame, so each point reads what 1F's reads.
+        let map = crate::pose::testing::two_floor_map();
+        let camera = CameraModel::reference();
+        let area = marker_extent(&map, 0, 0.5).unwrap();
+        let ground = floor_coverage(&map, &camera, 0, &VIEWING, area, 0.25);
+        let upper = floor_coverage(&map, &camera, 1, &VIEWING, area, 0.25);
+        assert!(ground.share_at_least(1) > 0.5, "{}", ground.share_at_least(1));
+        assert_eq!(upper.counts, ground.counts);
     }
 
     #[test]
