@@ -5,11 +5,13 @@
 //! camera, wholly in the image, cells of 2.5 px or more). A fix needs one
 //! marker; two or three make it robust to one occluded or misread.
 
-use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 
 use crate::camera::CameraModel;
+#[cfg(doc)]
 use crate::health::expected_unseen;
-use crate::map::BuildingMap;
+use crate::health::is_readable;
+use crate::map::{BuildingMap, PlacedMarker};
 
 /// The camera poses a wearer takes at one place of the floor.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,12 +59,101 @@ pub fn worst_count(
     x: f64,
     y: f64,
 ) -> usize {
-    viewing
-        .poses(x, y)
-        .iter()
-        .map(|pose| expected_unseen(map, camera, floor_index, pose, &[]).len())
-        .min()
-        .unwrap_or(0)
+    FloorMarkers::new(map, camera, floor_index).worst_count(viewing, x, y)
+}
+
+/// A floor's markers with what two cheap tests need, computed once for a
+/// grid: the side they face, and their centre, tested against the cone of
+/// the lens's field of view. A marker that passes both is tested as
+/// [`expected_unseen`] tests it, so the counts are the same, only sooner.
+struct FloorMarkers<'a> {
+    map: &'a BuildingMap,
+    camera: &'a CameraModel,
+    /// Each marker of the floor with its origin, the normal of its
+    /// reflective side and its centre, in the floor's frame.
+    markers: Vec<(&'a PlacedMarker, Point3<f64>, Vector3<f64>, Point3<f64>)>,
+    /// The cosine of the largest angle from the optical axis at which a
+    /// point can image inside the frame, when the lens has one below 89°.
+    cos_field: Option<f64>,
+}
+
+impl<'a> FloorMarkers<'a> {
+    fn new(map: &'a BuildingMap, camera: &'a CameraModel, floor_index: usize) -> Self {
+        let markers = map
+            .markers
+            .iter()
+            .filter(|m| m.floor_index == floor_index)
+            .map(|m| {
+                let origin = Point3::from(m.floor_from_marker.translation.vector);
+                let normal = m.floor_from_marker.rotation * Vector3::z();
+                let corners = map.corners_floor(m);
+                let centre =
+                    Point3::from(corners.iter().map(|p| p.coords).sum::<Vector3<f64>>() / 4.0);
+                (m, origin, normal, centre)
+            })
+            .collect();
+        FloorMarkers {
+            map,
+            camera,
+            markers,
+            cos_field: cos_field_of_view(camera),
+        }
+    }
+
+    /// The markers read from `floor_from_camera`.
+    fn count(&self, floor_from_camera: &Isometry3<f64>) -> usize {
+        let camera_from_floor = floor_from_camera.inverse();
+        let eye = floor_from_camera * Point3::origin();
+        let axis = floor_from_camera.rotation * Vector3::z();
+        self.markers
+            .iter()
+            .filter(|(_, origin, normal, _)| normal.dot(&(eye - origin)) > 0.0)
+            .filter(|(_, _, _, centre)| {
+                // Every corner read lies within the field's cone, and the
+                // cone is convex: so does their centre.
+                let d = centre - eye;
+                self.cos_field.is_none_or(|k| axis.dot(&d) >= k * d.norm())
+            })
+            .filter(|(m, ..)| is_readable(self.map, self.camera, m, &camera_from_floor, &eye))
+            .count()
+    }
+
+    /// The markers read at floor point (`x`, `y`) at the worst pose of
+    /// `viewing`.
+    fn worst_count(&self, viewing: &Viewing, x: f64, y: f64) -> usize {
+        viewing
+            .poses(x, y)
+            .iter()
+            .map(|pose| self.count(pose))
+            .min()
+            .unwrap_or(0)
+    }
+}
+
+/// The cosine of the largest angle from the optical axis of a ray through
+/// the image (its border sampled every 4 px, undistorted, with 5 % to
+/// spare on the ideal radius), or `None` when it reaches 89° or a border
+/// pixel does not undistort (then no marker is left out by the cone).
+fn cos_field_of_view(camera: &CameraModel) -> Option<f64> {
+    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+    let mut border = Vec::new();
+    let steps =
+        |len: f64| (0..=(len / 4.0).ceil() as usize).map(move |k| (k as f64 * 4.0).min(len));
+    for u in steps(w) {
+        border.push((u, -0.5));
+        border.push((u, h - 0.5));
+    }
+    for v in steps(h) {
+        border.push((-0.5, v));
+        border.push((w - 0.5, v));
+    }
+    let mut widest: f64 = 0.0;
+    for (u, v) in border {
+        let n = camera.undistort_pixel(nalgebra::Point2::new(u, v))?;
+        widest = widest.max(n.norm());
+    }
+    let angle = (1.05 * widest).atan();
+    (angle < 89f64.to_radians()).then(|| angle.cos())
 }
 
 /// A floor's coverage over a grid of points.
@@ -177,6 +268,7 @@ pub fn floor_coverage_within(
     let step = step_m.max(1e-3);
     let columns = (((x1 - x0) / step).floor().max(0.0) as usize) + 1;
     let rows = (((y1 - y0) / step).floor().max(0.0) as usize) + 1;
+    let markers = FloorMarkers::new(map, camera, floor_index);
     let mut counts = Vec::with_capacity(columns * rows);
     let mut on_floor = Vec::with_capacity(columns * rows);
     for r in 0..rows {
@@ -184,7 +276,7 @@ pub fn floor_coverage_within(
             let (x, y) = (x0 + c as f64 * step, y0 + r as f64 * step);
             let on = outline.is_none_or(|o| o.contains(x, y));
             let n = if on {
-                worst_count(map, camera, floor_index, viewing, x, y)
+                markers.worst_count(viewing, x, y)
             } else {
                 0
             };
@@ -217,6 +309,7 @@ pub fn marker_extent(map: &BuildingMap, floor_index: usize, margin_m: f64) -> Op
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::health::expected_unseen;
 
     const VIEWING: Viewing = Viewing {
         heights_m: [1.3, 1.7],
@@ -239,6 +332,53 @@ mod tests {
     }
 
     #[test]
+    fn the_cheap_tests_leave_out_no_marker_that_expected_unseen_counts() {
+        // The paper layout with every marker turned and tilted (up to 40°),
+        // seen from every pose of a tilted viewing over a grid.
+        let paper = crate::pose::testing::paper_map();
+        let mut markers = paper.markers.clone();
+        for (k, m) in markers.iter_mut().enumerate() {
+            let a = k as f64 * 2.399;
+            let lean = UnitQuaternion::from_axis_angle(
+                &Unit::new_normalize(Vector3::new(a.cos(), a.sin(), 0.0)),
+                (k % 5) as f64 * 10f64.to_radians(),
+            );
+            let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a);
+            m.floor_from_marker.rotation = lean * m.floor_from_marker.rotation * yaw;
+        }
+        let map = BuildingMap::new(
+            paper.building.clone(),
+            paper.name.clone(),
+            paper.marker_types.clone(),
+            paper.floors.clone(),
+            markers,
+        );
+        let camera = CameraModel::reference();
+        let fast = FloorMarkers::new(&map, &camera, 0);
+        assert!(
+            fast.cos_field.is_some(),
+            "the reference lens's field is a cone"
+        );
+        let viewing = Viewing {
+            heights_m: [1.2, 1.9],
+            max_tilt_deg: 30.0,
+        };
+        let (mut poses, mut seen) = (0, 0);
+        for i in 0..12 {
+            for j in 0..12 {
+                let (x, y) = (-1.0 + 0.25 * f64::from(i), -1.0 + 0.3 * f64::from(j));
+                for pose in viewing.poses(x, y) {
+                    let want = expected_unseen(&map, &camera, 0, &pose, &[]).len();
+                    assert_eq!(fast.count(&pose), want, "at {x}, {y}: {pose}");
+                    poses += 1;
+                    seen += want;
+                }
+            }
+        }
+        assert!(seen > poses, "{seen} markers over {poses} poses");
+    }
+
+    #[test]
     fn a_floor_above_the_ground_is_seen_from_its_own_floor() {
         // 2F (elevation 3.5 m) has 1F's layout: its markers' heights are
         // in its own frame, so each point reads what 1F's reads.
@@ -247,7 +387,11 @@ mod tests {
         let area = marker_extent(&map, 0, 0.5).unwrap();
         let ground = floor_coverage(&map, &camera, 0, &VIEWING, area, 0.25);
         let upper = floor_coverage(&map, &camera, 1, &VIEWING, area, 0.25);
-        assert!(ground.share_at_least(1) > 0.5, "{}", ground.share_at_least(1));
+        assert!(
+            ground.share_at_least(1) > 0.5,
+            "{}",
+            ground.share_at_least(1)
+        );
         assert_eq!(upper.counts, ground.counts);
     }
 

@@ -22,7 +22,7 @@
 use nalgebra::{Isometry3, Point3};
 
 use crate::camera::CameraModel;
-use crate::map::BuildingMap;
+use crate::map::{BuildingMap, PlacedMarker};
 
 /// Least width of a marker's cells in the image, pixels, for a fix to
 /// expect it read: below it the detector reads only some.
@@ -45,57 +45,59 @@ pub fn expected_unseen(
 ) -> Vec<u64> {
     let camera_from_floor = floor_from_camera.inverse();
     let eye = floor_from_camera * Point3::origin();
+    map.markers
+        .iter()
+        .filter(|m| m.floor_index == floor_index && !detected.contains(&m.id))
+        .filter(|m| is_readable(map, camera, m, &camera_from_floor, &eye))
+        .map(|m| m.id)
+        .collect()
+}
+
+/// Whether a camera at `camera_from_floor` (its centre at `eye`, in the
+/// floor's frame) should read `marker`: facing it, wholly inside the image
+/// by [`READABLE_MARGIN_PX`], with cells of at least [`READABLE_CELL_PX`].
+pub(crate) fn is_readable(
+    map: &BuildingMap,
+    camera: &CameraModel,
+    marker: &PlacedMarker,
+    camera_from_floor: &Isometry3<f64>,
+    eye: &Point3<f64>,
+) -> bool {
     let (w, h) = (f64::from(camera.width), f64::from(camera.height));
     let m = READABLE_MARGIN_PX;
-    let mut out = Vec::new();
-    for marker in &map.markers {
-        if marker.floor_index != floor_index || detected.contains(&marker.id) {
-            continue;
+    // Its reflective side (z > 0) towards the camera.
+    if (marker.floor_from_marker.inverse() * eye).z <= 0.0 {
+        return false;
+    }
+    let corners = map.corners_floor(marker).map(|p| camera_from_floor * p);
+    // A cheap cone first: in front, and not far outside the pinhole
+    // image (the lens's distortion moves points by less than that).
+    let in_cone = corners.iter().all(|p| {
+        p.z > 0.0 && {
+            let (u, v) = (
+                camera.fx * p.x / p.z + camera.cx,
+                camera.fy * p.y / p.z + camera.cy,
+            );
+            (-w..2.0 * w).contains(&u) && (-h..2.0 * h).contains(&v)
         }
-        // Its reflective side (z > 0) towards the camera.
-        if (marker.floor_from_marker.inverse() * eye).z <= 0.0 {
-            continue;
-        }
-        let corners = map.corners_floor(marker).map(|p| camera_from_floor * p);
-        // A cheap cone first: in front, and not far outside the pinhole
-        // image (the lens's distortion moves points by less than that).
-        let in_cone = corners.iter().all(|p| {
-            p.z > 0.0 && {
-                let (u, v) = (
-                    camera.fx * p.x / p.z + camera.cx,
-                    camera.fy * p.y / p.z + camera.cy,
-                );
-                (-w..2.0 * w).contains(&u) && (-h..2.0 * h).contains(&v)
+    });
+    if !in_cone {
+        return false;
+    }
+    let mut px = [nalgebra::Point2::origin(); 4];
+    for (k, p) in corners.iter().enumerate() {
+        match camera.project(&p.coords) {
+            Some(q) if q.x >= m && q.y >= m && q.x <= w - 1.0 - m && q.y <= h - 1.0 - m => {
+                px[k] = q;
             }
-        });
-        if !in_cone {
-            continue;
-        }
-        let mut px = [nalgebra::Point2::origin(); 4];
-        let mut inside = true;
-        for (k, p) in corners.iter().enumerate() {
-            match camera.project(&p.coords) {
-                Some(q) if q.x >= m && q.y >= m && q.x <= w - 1.0 - m && q.y <= h - 1.0 - m => {
-                    px[k] = q;
-                }
-                _ => {
-                    inside = false;
-                    break;
-                }
-            }
-        }
-        if !inside {
-            continue;
-        }
-        let shortest_side = (0..4)
-            .map(|k| (px[(k + 1) % 4] - px[k]).norm())
-            .fold(f64::INFINITY, f64::min);
-        let shape = map.shape(marker);
-        if shortest_side * shape.cell_m / shape.edge_m >= READABLE_CELL_PX {
-            out.push(marker.id);
+            _ => return false,
         }
     }
-    out
+    let shortest_side = (0..4)
+        .map(|k| (px[(k + 1) % 4] - px[k]).norm())
+        .fold(f64::INFINITY, f64::min);
+    let shape = map.shape(marker);
+    shortest_side * shape.cell_m / shape.edge_m >= READABLE_CELL_PX
 }
 
 /// When a marker is flagged ([the module's rules](self)).
