@@ -118,6 +118,9 @@ pub struct BuildingHub {
     /// The map warnings' close pairs of the latest version computed, for
     /// the version and distance they were computed for.
     pub close_pairs: tokio::sync::Mutex<Option<Arc<ClosePairsCache>>>,
+    /// The floor coverage last computed, for the map version, camera,
+    /// floor and viewing it was computed for.
+    pub coverage: tokio::sync::Mutex<Option<crate::routes::coverage::CoverageCache>>,
     /// The building's webhooks: the events of the fixes made here go to
     /// them.
     pub webhooks: crate::webhooks::Webhooks,
@@ -148,6 +151,7 @@ impl BuildingHub {
             seen: SeenCounts::new(now_ms()),
             health: BuildingHealth::new(HealthRules::default()),
             close_pairs: tokio::sync::Mutex::new(None),
+            coverage: tokio::sync::Mutex::new(None),
             webhooks: crate::webhooks::Webhooks::default(),
             mqtt: None,
             replicas: None,

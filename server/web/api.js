@@ -42,6 +42,8 @@ export function api(token) {
     mapVersion: async (building, v) => (await call(`${b(building)}/maps/${v}`)).json(),
     diff: async (building, from, to) => (await call(`${b(building)}/maps/${from}/diff/${to}`)).json(),
     warnings: async (building) => (await call(`${b(building)}/map/warnings`)).json(),
+    coverage: async (building, floor) =>
+      (await call(`${b(building)}/floors/${encodeURIComponent(floor)}/coverage`)).json(),
     plans: async (building) => (await call(`${b(building)}/plans`)).json(),
     plan: async (building, floor) =>
       (await call(`${b(building)}/floors/${encodeURIComponent(floor)}/plan`)).blob(),

@@ -68,7 +68,11 @@ window.retroloc = {
     const p = page.view.map.latLngToContainerPoint([y, x]);
     return { x: p.x, y: p.y };
   },
-  /** Each user's last fix as the page holds it. */
+  /** The coverage drawn on the map (`GET …/coverage`'s answer), or null. */
+  get coverage() {
+    return page.view && page.view.coverage ? page.view.coverage.data : null;
+  },
+    /** Each user's last fix as the page holds it. */
   fixes() {
     return [...page.users.byName.values()].map((u) => u.fix);
   },
@@ -294,6 +298,7 @@ function pickFloor(floorId) {
   page.floor = floorId;
   page.view.showFloor(page.map, floorId);
   loadPlan();
+  page.inspector.floorChanged();
   page.dirty = true;
   refreshPanel();
 }

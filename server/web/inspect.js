@@ -1,6 +1,7 @@
 // The map inspector: the building's map versions, what changed between
-// two of them, a clicked marker's details, and the server's warnings
-// (IDs too alike, markers no wearable has seen since the push).
+// two of them, a clicked marker's details, the server's warnings (IDs too
+// alike, markers no wearable has seen since the push), and the floor's
+// coverage, drawn on the map when asked for.
 import { el } from "./panel.js";
 import { headingRad, rotation } from "./geometry.js";
 
@@ -16,11 +17,25 @@ export class Inspector {
     this.diff = el("div");
     this.marker = el("div");
     this.warnings = el("div");
+    this.coverageOn = false;
+    this.coverageText = el("div");
+    const toggle = el("input");
+    toggle.type = "checkbox";
+    toggle.id = "coverage-toggle";
+    toggle.addEventListener("change", () => this.showCoverage(toggle.checked));
+    const label = el("label", " Show on the map");
+    label.prepend(toggle);
+    const legend = el("p", null, "legend");
+    ["no marker", "1", "2", "3 or more"].forEach((t, k) => legend.append(el("span", t, `cov-${k}`)));
     root.append(
       el("h3", "Marker"),
       this.marker,
       el("h3", "Warnings"),
       this.warnings,
+      el("h3", "Coverage"),
+      label,
+      legend,
+      this.coverageText,
       el("h3", "Versions"),
       this.versions,
       this.diff,
@@ -36,6 +51,49 @@ export class Inspector {
   /** A new map version arrived. */
   mapChanged() {
     if (!this.root.closest(".tab").hidden) this.open();
+    this.loadCoverage();
+  }
+
+  /** Another floor is shown. */
+  floorChanged() {
+    this.loadCoverage();
+  }
+
+  /** The coverage layer is switched on or off. */
+  showCoverage(on) {
+    this.coverageOn = on;
+    if (on) {
+      this.loadCoverage();
+    } else {
+      this.page().view.setCoverage(null);
+      this.coverageText.replaceChildren();
+    }
+  }
+
+  /** Fetches the shown floor's coverage and draws it, when it is on. */
+  async loadCoverage() {
+    if (!this.coverageOn) return;
+    const p = this.page();
+    const [building, floor] = [p.building, p.floor];
+    this.coverageText.replaceChildren(el("p", `Computing the coverage of floor ${floor}…`, "summary"));
+    let c;
+    try {
+      c = await p.api.coverage(building, floor);
+    } catch (e) {
+      if (p.building !== building || p.floor !== floor) return;
+      p.view.setCoverage(null);
+      this.coverageText.replaceChildren(el("p", `Cannot compute the coverage: ${e.message}`, "warn"));
+      return;
+    }
+    if (!this.coverageOn || p.building !== building || p.floor !== floor) return;
+    await p.view.setCoverage(c);
+    const pct = (s) => `${(100 * s).toFixed(1)} %`;
+    const [one, two, three] = c.share_at_least;
+    this.coverageText.replaceChildren(
+      el("p", `Floor ${c.floor}, map version ${c.map_version}: ${pct(one)} of the area reads at least 1 marker, ` +
+        `${pct(two)} at least 2, ${pct(three)} at least 3, at the worst of camera heights ` +
+        `${c.heights_m[0]}–${c.heights_m[1]} m and tilts up to ${c.tilt_deg}° (grid ${c.step_m} m).`, "summary"),
+    );
   }
 
   async loadVersions() {

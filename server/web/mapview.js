@@ -1,13 +1,16 @@
 // The Leaflet map of one floor in metres (CRS.Simple: one unit a metre,
 // latitude = y, longitude = x): the floor plan under everything, markers
 // to scale and orientation outlined by type with their IDs when zoomed in,
-// zones with their names.
+// zones with their names, and the floor's coverage when asked for.
 import { markerOutline } from "./geometry.js";
 
 const L = window.L;
 
 /** Outline colours of marker types, in the order map.json lists them. */
 const TYPE_COLOURS = ["#c62828", "#2e7d32", "#ef6c00", "#6a1b9a", "#00838f", "#4e342e"];
+
+/** Coverage colours (RGB) of points reading 0, 1, 2 and 3 or more markers. */
+export const COVERAGE_COLOURS = [[211, 47, 47], [245, 124, 0], [251, 192, 45], [56, 142, 60]];
 
 /** An ID label is shown once the smallest marker is this many pixels wide. */
 const ID_LABEL_MIN_PX = 40;
@@ -31,7 +34,9 @@ export class MapView {
     this.renderer = L.canvas({ padding: 0.3 });
     this.layers = L.layerGroup().addTo(this.map);
     this.map.createPane("plans").style.zIndex = 250;
+    this.map.createPane("coverage").style.zIndex = 260;
     this.plan = null;
+    this.coverage = null;
     this.minEdgeM = 0.16;
     this.shownFloor = null;
     this.map.on("zoomend", () => this.updateLabels());
@@ -134,5 +139,52 @@ export class MapView {
     this.map.on("zoom viewreset", update);
     update();
     this.plan = { img, url, update };
+  }
+
+  /**
+   * Draws a floor's coverage (`GET …/floors/{floor}/coverage`) over the plan
+   * and under the markers: one square a grid point, centred on it, coloured
+   * by the markers read there (COVERAGE_COLOURS). `null` removes it.
+   */
+  async setCoverage(coverage) {
+    this.coverageCalls = (this.coverageCalls || 0) + 1;
+    const call = this.coverageCalls;
+    const drop = () => {
+      if (!this.coverage) return;
+      this.coverage.layer.remove();
+      URL.revokeObjectURL(this.coverage.url);
+      this.coverage = null;
+    };
+    if (!coverage) {
+      drop();
+      return;
+    }
+    const { columns, rows, counts, step_m: step } = coverage;
+    const [x0, y0] = coverage.area_m;
+    const canvas = document.createElement("canvas");
+    canvas.width = columns;
+    canvas.height = rows;
+    const ctx = canvas.getContext("2d");
+    const image = ctx.createImageData(columns, rows);
+    for (let r = 0; r < rows; r += 1) {
+      for (let c = 0; c < columns; c += 1) {
+        const colour = COVERAGE_COLOURS[Math.min(counts[r * columns + c], COVERAGE_COLOURS.length - 1)];
+        // Grid row 0 is the floor's y0, the image's bottom row.
+        image.data.set([...colour, 255], ((rows - 1 - r) * columns + c) * 4);
+      }
+    }
+    ctx.putImageData(image, 0, 0);
+    const blob = await new Promise((resolve) => canvas.toBlob(resolve, "image/png"));
+    if (call !== this.coverageCalls) return; // a later call draws instead
+    drop();
+    const url = URL.createObjectURL(blob);
+    const half = step / 2;
+    const bounds = L.latLngBounds(
+      [y0 - half, x0 - half],
+      [y0 + (rows - 1) * step + half, x0 + (columns - 1) * step + half],
+    );
+    const layer = L.imageOverlay(url, bounds, { pane: "coverage", className: "coverage-image", interactive: false });
+    layer.addTo(this.map);
+    this.coverage = { layer, url, data: coverage };
   }
 }

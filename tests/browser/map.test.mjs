@@ -179,6 +179,64 @@ try {
     `the inspector names marker ${moved} moved 50.0 mm`);
   check(result.inspector.includes("fixes counted"), "the inspector shows the server's warnings");
   await page.screenshot({ path: `${out}/inspector.png` });
+
+  // The floor's coverage on the map: the server's grid, to scale, one
+  // square a point coloured by its count.
+  await page.check("#coverage-toggle");
+  await waitFor(page, () => {
+    const img = document.querySelector("img.coverage-image");
+    return window.retroloc.coverage && img && img.complete && img.naturalWidth > 0 &&
+      /at least 3/.test(document.getElementById("inspect").textContent);
+  }, null);
+  const read = { Authorization: `Bearer ${cfg.demo.read}` };
+  const covRes = await fetch(`${base}/floors/${floor.id}/coverage`, { headers: read });
+  check(covRes.status === 200, `the coverage is served (${covRes.status})`);
+  const cov = await covRes.json();
+  const shown = await page.evaluate(() => window.retroloc.coverage);
+  check(shown.map_version === 2 && JSON.stringify(shown.counts) === JSON.stringify(cov.counts),
+    `the page draws the latest map's coverage (version ${shown.map_version})`);
+  const covImg = await page.evaluate(() => {
+    const img = document.querySelector("img.coverage-image");
+    const r = img.getBoundingClientRect();
+    const canvas = document.createElement("canvas");
+    canvas.width = img.naturalWidth;
+    canvas.height = img.naturalHeight;
+    const ctx = canvas.getContext("2d");
+    ctx.drawImage(img, 0, 0);
+    const pixels = Array.from(ctx.getImageData(0, 0, canvas.width, canvas.height).data);
+    return { left: r.left, top: r.top, right: r.right, bottom: r.bottom, width: img.naturalWidth, height: img.naturalHeight, pixels };
+  });
+  check(covImg.width === cov.columns && covImg.height === cov.rows,
+    `one image pixel a grid point (${covImg.width} x ${covImg.height} for ${cov.columns} x ${cov.rows})`);
+  const colours = [[211, 47, 47], [245, 124, 0], [251, 192, 45], [56, 142, 60]];
+  let wrong = 0;
+  for (let r = 0; r < cov.rows; r += 1) {
+    for (let c = 0; c < cov.columns; c += 1) {
+      const want = colours[Math.min(cov.counts[r * cov.columns + c], 3)];
+      const o = ((cov.rows - 1 - r) * cov.columns + c) * 4;
+      if (want.some((v, k) => Math.abs(covImg.pixels[o + k] - v) > 2)) wrong += 1;
+    }
+  }
+  check(wrong === 0, `every grid point has its count's colour (${wrong} do not)`);
+  check(cov.counts.some((n) => n >= 3) && cov.counts.includes(0), "the demo hall's coverage has both ends");
+  const half = cov.step_m / 2;
+  const [cx0, cy0] = cov.area_m;
+  const cx1 = cx0 + (cov.columns - 1) * cov.step_m;
+  const cy1 = cy0 + (cov.rows - 1) * cov.step_m;
+  const topLeft = await page.evaluate(([x, y]) => window.retroloc.project(x, y), [cx0 - half, cy1 + half]);
+  const bottomRight = await page.evaluate(([x, y]) => window.retroloc.project(x, y), [cx1 + half, cy0 - half]);
+  result.coverage_corner_error_px = Math.max(
+    Math.hypot(covImg.left - (topLeft.x + mapBox.left), covImg.top - (topLeft.y + mapBox.top)),
+    Math.hypot(covImg.right - (bottomRight.x + mapBox.left), covImg.bottom - (bottomRight.y + mapBox.top)),
+  );
+  check(result.coverage_corner_error_px <= 2,
+    `the coverage lies where its grid is on the floor (${result.coverage_corner_error_px.toFixed(2)} px off)`);
+  const twoOrMore = `${(100 * cov.share_at_least[1]).toFixed(1)} % at least 2`;
+  check((await page.textContent("#inspect")).includes(twoOrMore), `the inspector prints "${twoOrMore}"`);
+  result.coverage_share_at_least = cov.share_at_least;
+  await page.screenshot({ path: `${out}/coverage.png` });
+  await page.uncheck("#coverage-toggle");
+  await waitFor(page, () => !document.querySelector("img.coverage-image") && !window.retroloc.coverage, null);
   await page.click('.tabs button[data-tab="users"]');
 
   // 6. The screenshot for a phone.

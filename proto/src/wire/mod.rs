@@ -17,10 +17,12 @@
 //! - [`replica`]: what the server's replicas tell each other over NATS;
 //! - [`plan`]: a floor's plan image and its placement;
 //! - [`inspect`]: the map inspector's diff and warnings;
+//! - [`coverage`]: a floor's coverage by the map's markers;
 //! - [`events`]: zone and floor events, and a zone's occupants;
 //! - [`health`]: map health, per marker, and its changes;
 //! - [`webhook`]: webhooks, their registration and their deliveries.
 
+pub mod coverage;
 pub mod events;
 pub mod fix;
 pub mod health;
@@ -33,6 +35,7 @@ pub mod session;
 pub mod thin;
 pub mod webhook;
 
+pub use coverage::FloorCoverage;
 pub use events::{FloorEvent, Occupant, Occupants, ZoneEvent};
 pub use fix::{CoordsOut, DroppedOut, FixOut, FloorOut, MotionOut, ZoneOut};
 pub use health::{MapHealth, MarkerHealthEvent, MarkerHealthOut, MarkerStatus};

@@ -106,6 +106,8 @@ fn check(line: usize, v: &Value) -> &'static str {
         round_trip::<PlanInfo>(line, v)
     } else if has("markers_added") {
         round_trip::<MapDiffOut>(line, v)
+    } else if has("share_at_least") {
+        round_trip::<FloorCoverage>(line, v)
     } else if has("close_pairs") && has("size_bytes") {
         round_trip::<MapPushed>(line, v)
     } else if has("close_pairs") {
@@ -155,6 +157,7 @@ fn every_json_example_of_the_protocol_is_a_wire_type_and_prints_back_the_same() 
         "PlanInfo",
         "MapDiffOut",
         "MapWarnings",
+        "FloorCoverage",
         "MapHealth",
         "Me",
         "Occupants",

@@ -2,6 +2,7 @@
 //! timeout, body limit); one module per group of routes.
 
 pub mod buildings;
+pub mod coverage;
 pub mod fixes;
 pub mod geo;
 pub mod health;
@@ -56,6 +57,7 @@ building tokens (role `submit` or `read`) act on their building only. WebSocket 
         maps::version,
         inspect::diff,
         inspect::warnings,
+        coverage::coverage,
         health::health,
         plans::put,
         plans::get,
@@ -151,6 +153,10 @@ pub fn app(state: AppState) -> Router {
             get(inspect::warnings),
         )
         .route("/v1/buildings/{building}/map/health", get(health::health))
+        .route(
+            "/v1/buildings/{building}/floors/{floor}/coverage",
+            get(coverage::coverage),
+        )
         .route("/v1/buildings/{building}/plans", get(plans::list))
         .route("/v1/buildings/{building}/locate", post(locate::locate))
         .route(

@@ -267,10 +267,17 @@ async fn the_new_routes_are_in_the_openapi_document() {
         ("/v1/buildings/{building}/plans", "get"),
         ("/v1/buildings/{building}/maps/{from}/diff/{to}", "get"),
         ("/v1/buildings/{building}/map/warnings", "get"),
+        ("/v1/buildings/{building}/floors/{floor}/coverage", "get"),
     ] {
         assert!(paths[path][method].is_object(), "{method} {path}");
     }
-    for schema in ["PlanInfo", "MapDiffOut", "MapDiff", "MapWarnings"] {
+    for schema in [
+        "PlanInfo",
+        "MapDiffOut",
+        "MapDiff",
+        "MapWarnings",
+        "FloorCoverage",
+    ] {
         assert!(v["components"]["schemas"][schema].is_object(), "{schema}");
     }
 }

@@ -3,12 +3,13 @@
 //! the binary killed with SIGKILL after a push (durability), one store
 //! suite over SQLite and PostgreSQL (store_suite), replicas joined by NATS
 //! (replicas); the web map's plans, map diff and warnings (inspector);
-//! webhooks against real HTTP receivers (webhooks).
+//! a floor's coverage (coverage); webhooks against real HTTP receivers (webhooks).
 
 // Test helpers outside #[test] functions unwrap too.
 #![allow(clippy::unwrap_used)]
 
 mod api;
+mod coverage;
 mod durability;
 mod failover;
 mod geo;
