@@ -163,17 +163,22 @@ pub struct GuidedConfig {
     /// over its standard error: a matched fit of the whole pattern, so a
     /// marker whose cells are too faint to read one by one still stands
     /// far out of the noise. Lower accepts fainter markers, and an occluded
-    /// one sooner. Default 8.
+    /// one sooner. Default 6 (a fit to pure Gaussian noise reaches it about
+    /// once in 10^9; the evenness and parts checks refuse a covered
+    /// marker).
     pub min_sigmas: f64,
     /// Farthest a guided fit's corner may lie from the fix's prediction,
-    /// pixels. Default 1.5.
+    /// pixels: a small marker far off axis is predicted to a pixel or two
+    /// by a fix from a few markers. Default 2.5.
     pub max_shift_px: f64,
     /// Largest mean squared residual of a guided fit over the marker, in
     /// noise variances: more is something else there (a lamp's rim, a
     /// glowing occluder). Default 3.
     pub max_chi2: f64,
     /// Largest predicted side for a guided fit, pixels (its cost grows with
-    /// the area; larger markers read the usual way). Default 64.
+    /// the area). A marker this large is usually read the usual way, but
+    /// under weak light its thin frame's edges can drown in the noise
+    /// while its whole pattern still stands out. Default 160.
     pub max_side_px: f64,
     /// Most predicted markers fitted in one call (each costs about a
     /// millisecond): a bound on a pair's time however dense the map. The
@@ -274,10 +279,10 @@ impl Default for DecodeConfig {
 impl Default for GuidedConfig {
     fn default() -> Self {
         GuidedConfig {
-            min_sigmas: 8.0,
-            max_shift_px: 1.5,
+            min_sigmas: 6.0,
+            max_shift_px: 2.5,
             max_chi2: 3.0,
-            max_side_px: 64.0,
+            max_side_px: 160.0,
             max_markers: 32,
         }
     }

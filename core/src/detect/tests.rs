@@ -602,6 +602,60 @@ fn a_half_hidden_predicted_marker_is_dropped() {
 }
 
 #[test]
+fn a_lamp_beside_a_turned_predicted_marker_does_not_hide_it_but_one_over_it_does() {
+    // Turned 45°, the marker leaves the corners of its box empty: a
+    // saturated lamp there holds none of its light and must not refuse it.
+    let id = 0b1010_0110_1001;
+    let shape = MarkerType::SMALL;
+    let mut shot = render(
+        &shape,
+        id,
+        std::f64::consts::FRAC_PI_4,
+        0.6,
+        3.2,
+        (0.0, 0.0),
+        1.0,
+        31,
+    );
+    dim(&mut shot, 0.08, 2.5, 32);
+    let pred = predicted(&shot, &shape, id, 0.5);
+    let (lo_x, lo_y) = shot
+        .corners
+        .iter()
+        .fold((f64::MAX, f64::MAX), |(x, y), c| (x.min(c.x), y.min(c.y)));
+    let lamp = |shot: &mut Shot, cx: f64, cy: f64| {
+        for y in cy as usize - 1..=cy as usize + 1 {
+            for x in cx as usize - 1..=cx as usize + 1 {
+                shot.on[y * shot.w + x] = u8::MAX;
+            }
+        }
+    };
+    let mut beside = Shot {
+        on: shot.on.clone(),
+        off: shot.off.clone(),
+        ..shot
+    };
+    lamp(&mut beside, lo_x, lo_y);
+    let (found, rejected) = find(&beside, &pred);
+    assert_eq!(found.len(), 1, "{rejected:?}");
+    assert!(found[0].guided && found[0].id == id);
+    let centre = shot
+        .corners
+        .iter()
+        .fold(Point2::origin(), |s, c| s + c.coords / 4.0);
+    let mut over = shot;
+    lamp(&mut over, centre.x, centre.y);
+    let (found, rejected) = find(&over, &pred);
+    assert!(found.is_empty(), "{found:?}");
+    assert!(
+        rejected
+            .iter()
+            .any(|r| r.reason.to_string().contains("saturated")),
+        "{rejected:?}"
+    );
+}
+
+#[test]
 fn the_guided_search_fits_at_most_its_bound() {
     let id = 0b1010_0110_1001;
     let shape = MarkerType::SMALL;

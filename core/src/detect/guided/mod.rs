@@ -287,9 +287,7 @@ fn fit_region(
         return Err(GuidedFailure::TooLarge);
     }
     let blur = params.psf_sigma_px.max(0.3);
-    // Pixels that can hold the marker's light: its box grown by the
-    // allowed move and three sigmas of blur.
-    let grow = params.max_shift_px + 3.0 * blur + 1.0;
+    let grow = light_reach_px(params);
     let (mut lo_x, mut lo_y, mut hi_x, mut hi_y) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
     for p in c {
         lo_x = lo_x.min(p.x);
@@ -323,6 +321,12 @@ fn fit_region(
         h: (y1 - region.y0 + 1) as usize,
         ..region
     })
+}
+
+/// How far from its predicted outline a marker's light can reach, pixels:
+/// the allowed corner move and three sigmas of blur, and a pixel.
+fn light_reach_px(params: &GuidedParams) -> f64 {
+    params.max_shift_px + 3.0 * params.psf_sigma_px.max(0.3) + 1.0
 }
 
 /// Pixels per ideal unit near the marker whose ideal corners are
@@ -404,7 +408,7 @@ impl GuidedScratch {
     ) -> Result<GuidedFit, GuidedFailure> {
         let c = &pred.corners_px;
         let region = fit_region(c, img, params)?;
-        self.load(img, lens, &region)?;
+        self.load(img, lens, &region, c, light_reach_px(params))?;
         let mut corners = [Vector2::zeros(); 4];
         for (k, p) in c.iter().enumerate() {
             corners[k] = lens.to_ideal(*p).ok_or(GuidedFailure::OutOfImage)?;

@@ -164,12 +164,18 @@ impl GuidedScratch {
     }
 
     /// Ideal coordinates of the fine grid's pixel centres and the data;
-    /// fails on saturated pixels.
+    /// fails on saturated pixels within `grow_px` of the predicted
+    /// marker (`corners_px`, a convex quad). Saturated pixels farther out
+    /// (in the corners of the region of a turned marker) hold no light of
+    /// the marker at any corner move the fit allows: they are read as an
+    /// empty difference (0), which the background term absorbs.
     pub(super) fn load(
         &mut self,
         img: &LinearDiff<'_>,
         lens: &Lens,
         region: &Region,
+        corners_px: &[Point2<f64>; 4],
+        grow_px: f64,
     ) -> Result<(), GuidedFailure> {
         let (ew, eh) = (region.ext_w(), region.ext_h());
         let r = region.reach as i64;
@@ -202,7 +208,19 @@ impl GuidedScratch {
                 .rows(region.x0, region.y0 + j, region.w)
                 .ok_or(GuidedFailure::OutOfImage)?;
             if on.contains(&u8::MAX) {
-                return Err(GuidedFailure::Saturated);
+                let y = (region.y0 + j) as f64;
+                for (i, (&a, &b)) in on.iter().zip(off).enumerate() {
+                    if a < u8::MAX {
+                        self.data.push(lut[a as usize] - lut[b as usize]);
+                        continue;
+                    }
+                    let x = (region.x0 + i as i64) as f64;
+                    if near_quad(corners_px, Point2::new(x, y), grow_px) {
+                        return Err(GuidedFailure::Saturated);
+                    }
+                    self.data.push(0.0);
+                }
+                continue;
             }
             self.data.extend(
                 on.iter()
@@ -344,4 +362,25 @@ impl GuidedScratch {
         std::mem::swap(&mut self.model, &mut self.kept_model);
         std::mem::swap(&mut self.frac, &mut self.kept_frac);
     }
+}
+
+/// Whether `p` lies within `d` of the convex quad `q` (inside it, or
+/// outside each of its sides' lines by at most `d`: the quad grown by `d`
+/// with mitred corners, a little more than the rounded offset).
+fn near_quad(q: &[Point2<f64>; 4], p: Point2<f64>, d: f64) -> bool {
+    let twice_area: f64 = (0..4)
+        .map(|k| {
+            let (a, b) = (q[k], q[(k + 1) % 4]);
+            a.x * b.y - b.x * a.y
+        })
+        .sum();
+    let orient = twice_area.signum();
+    (0..4).all(|k| {
+        let (a, b) = (q[k], q[(k + 1) % 4]);
+        let e = b - a;
+        let len = e.norm().max(1e-12);
+        // Positive outside: left of a -> b for a clockwise-on-screen quad.
+        let outside = -orient * (e.x * (p.y - a.y) - e.y * (p.x - a.x)) / len;
+        outside <= d
+    })
 }
