@@ -16,6 +16,11 @@
 //! that *a* marker is where the fix says. So the search starts only from a
 //! fix on at least [`MIN_READ_MARKERS`] read markers, which the solver's
 //! consensus has checked against each other.
+//!
+//! After each solve, a read the fix dropped as an outlier that sits where
+//! the fix puts another map marker of an ID a cell or two away is that
+//! marker misread ([`relabel_misreads`]): it takes the map's ID, and the
+//! pair is solved again.
 
 use nalgebra::{Isometry3, Point3};
 
@@ -23,11 +28,21 @@ use crate::camera::CameraModel;
 use crate::detect::{Detector, GrayFrame, Prediction, ThinFrames, ThinPair};
 use crate::detection::Detection;
 use crate::error::Result;
+use crate::ids::grid_distance;
 use crate::map::BuildingMap;
-use crate::pose::{Ambiguity, Fix, NoFix, Solver, WarmStart};
+use crate::pose::{Ambiguity, DropReason, Fix, NoFix, Solver, WarmStart};
 
 /// Least read markers in the first fix for the guided search to start.
 pub const MIN_READ_MARKERS: usize = 2;
+
+/// Largest distance of a corner of a dropped read from the prediction of
+/// the map marker it is taken for, pixels ([`relabel_misreads`]).
+pub const MISREAD_MAX_PX: f64 = 3.0;
+
+/// Most cells in which a dropped read's ID may differ from the map marker
+/// it sits on for the read to be taken as that marker misread: a dark blob
+/// over part of a marker turns up to three of its cells.
+pub const MISREAD_MAX_CELLS: u32 = 3;
 
 /// What [`locate_pair`] found in one pair.
 #[derive(Debug, Clone)]
@@ -37,7 +52,9 @@ pub struct PairOutcome {
     pub detections: Vec<Detection>,
     /// The fix from all of them, or why there is none.
     pub fix: std::result::Result<Fix, NoFix>,
-    /// How many detections the guided search added.
+    /// How many detections have their ID from the map (`guided`): found
+    /// by the guided search, or read as another ID where the fix puts
+    /// this one ([`relabel_misreads`]).
     pub guided: usize,
 }
 
@@ -218,6 +235,111 @@ struct Frames<'a, 'f> {
     off: &'a GrayFrame<'f>,
 }
 
+/// The read detections that `fix` dropped as placed elsewhere (outliers,
+/// markers of another floor, or facing away) and that sit where
+/// it puts another of the map's markers (every corner within
+/// [`MISREAD_MAX_PX`] of that marker's, in some turn), whose cells differ
+/// from the read's in at most [`MISREAD_MAX_CELLS`]: that marker, misread
+/// (a blob over a cell, a cell near the threshold). Each is given that
+/// marker's ID, cells and corner order, and marked `guided` (its ID is the
+/// map's, not read); the cell centres it measured are dropped (some are
+/// of cells the marker does not have). Returns how many.
+///
+/// A read of an ID the map places elsewhere is dropped by the solve either
+/// way; relabelled, it no longer reports a marker that is not there, and
+/// the marker it is counts in the fix. A marker that moved is not taken
+/// for another: it would have to sit on one of the map's markers, of an
+/// ID at most three cells from its own.
+pub fn relabel_misreads(
+    map: &BuildingMap,
+    camera: &CameraModel,
+    fix: &Fix,
+    detections: &mut [Detection],
+) -> usize {
+    let outliers: Vec<u64> = fix
+        .dropped
+        .iter()
+        .filter(|d| {
+            matches!(
+                d.reason,
+                DropReason::Outlier { .. } | DropReason::OtherFloor { .. } | DropReason::WrongSide
+            )
+        })
+        .map(|d| d.id)
+        .collect();
+    if outliers.is_empty() {
+        return 0;
+    }
+    let present: Vec<u64> = detections.iter().map(|d| d.id).collect();
+    let predicted = predict_markers(
+        map,
+        camera,
+        fix.floor_index,
+        &fix.floor_from_camera,
+        &|id| present.contains(&id),
+    );
+    let mut taken: Vec<u64> = Vec::new();
+    let mut relabelled = 0;
+    for d in detections
+        .iter_mut()
+        .filter(|d| !d.guided && outliers.contains(&d.id))
+    {
+        let best = predicted
+            .iter()
+            .filter(|p| p.shape.grid == d.grid && !taken.contains(&p.id))
+            .filter(|p| grid_distance(&d.cells, &p.cells) <= MISREAD_MAX_CELLS)
+            .filter_map(|p| {
+                let (turn, err) = (0..4)
+                    .map(|t| {
+                        let err = (0..4)
+                            .map(|k| (d.corners_px[(k + t) % 4] - p.corners_px[k]).norm())
+                            .fold(0.0, f64::max);
+                        (t, err)
+                    })
+                    .min_by(|a, b| a.1.total_cmp(&b.1))?;
+                (err <= MISREAD_MAX_PX).then_some((p, turn, err))
+            })
+            .min_by(|a, b| a.2.total_cmp(&b.2));
+        let Some((p, turn, _)) = best else {
+            continue;
+        };
+        d.corners_px = std::array::from_fn(|k| d.corners_px[(k + turn) % 4]);
+        d.corner_sigma_px = std::array::from_fn(|k| d.corner_sigma_px[(k + turn) % 4]);
+        d.id = p.id;
+        d.cells = p.cells;
+        d.cells_px.clear();
+        d.guided = true;
+        taken.push(p.id);
+        relabelled += 1;
+    }
+    relabelled
+}
+
+/// `fix` and its detections with [`relabel_misreads`] applied, solved
+/// again from `fix` when any was (the first fix stands, and the reads stay
+/// as they were, if the new solve fails).
+pub(crate) fn with_misreads_relabelled(
+    solver: &mut Solver,
+    map: &BuildingMap,
+    camera: &CameraModel,
+    prior: Option<&Isometry3<f64>>,
+    fix: Fix,
+    detections: Vec<Detection>,
+) -> (Fix, Vec<Detection>) {
+    let mut relabelled = detections.clone();
+    if relabel_misreads(map, camera, &fix, &mut relabelled) == 0 {
+        return (fix, detections);
+    }
+    let warm = WarmStart {
+        floor_index: fix.floor_index,
+        floor_from_camera: fix.floor_from_camera,
+    };
+    match solver.solve_warm(map, camera, &relabelled, prior, Some(&warm)) {
+        Ok(again) => (again, relabelled),
+        Err(_) => (fix, detections),
+    }
+}
+
 /// The rest of [`locate_pair`] from the pair's detections: the solve, the
 /// guided search over the predictions `sent` accepts, the solve again.
 #[allow(clippy::too_many_arguments)] // the pair, its detections and what of it was sent
@@ -226,7 +348,7 @@ fn locate_detected(
     solver: &mut Solver,
     map: &BuildingMap,
     camera: &CameraModel,
-    mut detections: Vec<Detection>,
+    detections: Vec<Detection>,
     frames: Frames<'_, '_>,
     options: &LocateOptions<'_>,
     sent: &dyn Fn(&Prediction) -> bool,
@@ -242,23 +364,33 @@ fn locate_detected(
     // could be a misread that the search would then seem to confirm (on a
     // regular grid of markers, a neighbour is where the misread puts it), so
     // it needs at least two read markers that agree.
-    let first = match fix {
-        Ok(f) if guided && f.markers.len() >= MIN_READ_MARKERS => f,
-        other => {
+    let (first, detections) = match fix {
+        Ok(f) if guided => with_misreads_relabelled(solver, map, camera, prior, f, detections),
+        Ok(f) => (f, detections),
+        Err(e) => {
             return Ok(PairOutcome {
                 detections,
-                fix: other,
+                fix: Err(e),
                 guided: 0,
             });
         }
     };
+    let mut detections = detections;
+    let relabelled = detections.iter().filter(|d| d.guided).count();
+    if !guided || first.markers.len() < MIN_READ_MARKERS {
+        return Ok(PairOutcome {
+            detections,
+            fix: Ok(first),
+            guided: relabelled,
+        });
+    }
     let Frames { on, off } = frames;
     let best = search_predicted(detector, map, camera, on, off, &first, &detections, sent)?;
     let Some((pose, found)) = best.filter(|(_, f)| !f.is_empty()) else {
         return Ok(PairOutcome {
             detections,
             fix: Ok(first),
-            guided: 0,
+            guided: relabelled,
         });
     };
     let added = found.len();
@@ -268,19 +400,112 @@ fn locate_detected(
         floor_from_camera: pose,
     };
     match solver.solve_warm(map, camera, &detections, prior, Some(&warm)) {
-        Ok(fix) => Ok(PairOutcome {
-            detections,
-            fix: Ok(fix),
-            guided: added,
-        }),
+        Ok(fix) => {
+            let (fix, detections) =
+                with_misreads_relabelled(solver, map, camera, prior, fix, detections);
+            let guided = detections.iter().filter(|d| d.guided).count();
+            Ok(PairOutcome {
+                detections,
+                fix: Ok(fix),
+                guided,
+            })
+        }
         // The first fix stands if the guided markers spoil the solve.
         Err(_) => {
             detections.truncate(detections.len() - added);
             Ok(PairOutcome {
                 detections,
                 fix: Ok(first),
-                guided: 0,
+                guided: relabelled,
             })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::marker::CellGrid;
+    use crate::pose::SolverConfig;
+    use crate::pose::testing::{Rng, camera_pose, observe, paper_map, with_marker_moved};
+
+    /// The paper map with the marker of `far` given the ID that `near`'s
+    /// cells read as with its cell (1, 1) flipped: a misread of `near` then
+    /// names a marker the map places at `far`.
+    fn map_with_close_id(near: u64, far: u64) -> (BuildingMap, u64, CellGrid) {
+        let map = paper_map();
+        let m = map.markers.iter().find(|m| m.id == near).unwrap();
+        let mut cells = m.cells;
+        cells.set(1, 1, !cells.get(1, 1));
+        let close = cells.id().unwrap();
+        assert!(map.markers.iter().all(|m| m.id != close));
+        let markers = map
+            .markers
+            .iter()
+            .map(|m| {
+                let mut m = m.clone();
+                if m.id == far {
+                    (m.id, m.cells) = (close, cells);
+                }
+                m
+            })
+            .collect();
+        let map = BuildingMap::new(
+            map.building.clone(),
+            map.name.clone(),
+            map.marker_types.clone(),
+            map.floors.clone(),
+            markers,
+        );
+        (map, close, cells)
+    }
+
+    #[test]
+    fn a_read_of_a_close_id_where_the_fix_puts_another_marker_is_that_marker() {
+        let camera = CameraModel::reference();
+        let pose = camera_pose([0.52, 0.6, 1.3], [3.0, -2.0, 30.0]);
+        let ids = paper_map().markers.iter().map(|m| m.id).collect::<Vec<_>>();
+        let (near, far) = (ids[4], ids[ids.len() - 1]);
+        let (map, close, cells) = map_with_close_id(near, far);
+        let mut dets = observe(&map, &camera, 0, &pose, 0.1, 0.2, &mut Rng::new(9));
+        // The far marker is hidden; the near one reads as the close ID.
+        dets.retain(|d| d.id != close);
+        let d = dets.iter_mut().find(|d| d.id == near).expect("in view");
+        (d.id, d.cells) = (close, cells);
+        let read = d.clone();
+        let mut solver = Solver::new(SolverConfig::default());
+        let fix = solver.solve(&map, &camera, &dets, None).unwrap();
+        assert!(!fix.markers.contains(&close) && !fix.markers.contains(&near));
+        let (again, relabelled) =
+            with_misreads_relabelled(&mut solver, &map, &camera, None, fix, dets.clone());
+        let d = relabelled
+            .iter()
+            .find(|d| d.id == near)
+            .expect("relabelled");
+        assert!(d.guided && d.cells_px.is_empty());
+        assert_eq!(
+            d.cells,
+            map.markers.iter().find(|m| m.id == near).unwrap().cells
+        );
+        assert_eq!(d.corners_px, read.corners_px, "observed upright: no turn");
+        assert!(relabelled.iter().all(|d| d.id != close));
+        assert!(again.markers.contains(&near), "{:?}", again.markers);
+    }
+
+    #[test]
+    fn a_moved_marker_keeps_its_id() {
+        // Dropped as an outlier, but no other marker is where it is seen.
+        let camera = CameraModel::reference();
+        let pose = camera_pose([0.52, 0.6, 1.3], [3.0, -2.0, 30.0]);
+        let truth = paper_map();
+        let id = truth.markers[4].id;
+        let map = with_marker_moved(&truth, id, nalgebra::Vector3::new(0.05, 0.0, 0.0));
+        let dets = observe(&truth, &camera, 0, &pose, 0.1, 0.2, &mut Rng::new(9));
+        let mut solver = Solver::new(SolverConfig::default());
+        let fix = solver.solve(&map, &camera, &dets, None).unwrap();
+        assert!(fix.dropped.iter().any(|d| d.id == id), "{:?}", fix.dropped);
+        let mut relabelled = dets.clone();
+        assert_eq!(relabel_misreads(&map, &camera, &fix, &mut relabelled), 0);
+        assert_eq!(relabelled, dets);
     }
 }

@@ -15,7 +15,9 @@ use crate::camera::CameraModel;
 use crate::detect::{Detector, DetectorConfig, GrayFrame, ThinFrames, ThinPair};
 use crate::detection::Detection;
 use crate::error::Result;
-use crate::locate::{LocateOptions, PairOutcome, locate_pair, locate_thin};
+use crate::locate::{
+    LocateOptions, PairOutcome, locate_pair, locate_thin, with_misreads_relabelled,
+};
 use crate::map::BuildingMap;
 use crate::pose::{Fix, NoFix, Solver, SolverConfig, WarmStart};
 use crate::track::{TrackState, Tracker, TrackerConfig};
@@ -206,12 +208,29 @@ impl Locator {
         let fix = self
             .solver
             .solve_warm(map, camera, &detections, prior.as_ref(), warm.as_ref());
+        // The wearable's misreads of the map's markers take their IDs, as a
+        // pair's do (`locate::relabel_misreads`).
+        let (fix, detections) = match fix {
+            Ok(f) if self.guided => {
+                let (f, d) = with_misreads_relabelled(
+                    &mut self.solver,
+                    map,
+                    camera,
+                    prior.as_ref(),
+                    f,
+                    detections,
+                );
+                (Ok(f), d)
+            }
+            other => (other, detections),
+        };
+        let guided = detections.iter().filter(|d| d.guided).count();
         let track = self.track(t_s, &fix);
         Located {
             fix,
             track,
             detections,
-            guided: 0,
+            guided,
             floor_confidence: self.floor_confidence,
         }
     }
