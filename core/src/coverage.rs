@@ -69,12 +69,20 @@ pub fn worst_count(
 struct FloorMarkers<'a> {
     map: &'a BuildingMap,
     camera: &'a CameraModel,
-    /// Each marker of the floor with its origin, the normal of its
-    /// reflective side and its centre, in the floor's frame.
-    markers: Vec<(&'a PlacedMarker, Point3<f64>, Vector3<f64>, Point3<f64>)>,
+    /// Each marker of the floor.
+    markers: Vec<FloorMarker<'a>>,
     /// The cosine of the largest angle from the optical axis at which a
     /// point can image inside the frame, when the lens has one below 89°.
     cos_field: Option<f64>,
+}
+
+/// A marker with its origin, the normal of its reflective side and its
+/// centre, in the floor's frame.
+struct FloorMarker<'a> {
+    marker: &'a PlacedMarker,
+    origin: Point3<f64>,
+    normal: Vector3<f64>,
+    centre: Point3<f64>,
 }
 
 impl<'a> FloorMarkers<'a> {
@@ -89,7 +97,12 @@ impl<'a> FloorMarkers<'a> {
                 let corners = map.corners_floor(m);
                 let centre =
                     Point3::from(corners.iter().map(|p| p.coords).sum::<Vector3<f64>>() / 4.0);
-                (m, origin, normal, centre)
+                FloorMarker {
+                    marker: m,
+                    origin,
+                    normal,
+                    centre,
+                }
             })
             .collect();
         FloorMarkers {
@@ -107,14 +120,14 @@ impl<'a> FloorMarkers<'a> {
         let axis = floor_from_camera.rotation * Vector3::z();
         self.markers
             .iter()
-            .filter(|(_, origin, normal, _)| normal.dot(&(eye - origin)) > 0.0)
-            .filter(|(_, _, _, centre)| {
+            .filter(|m| m.normal.dot(&(eye - m.origin)) > 0.0)
+            .filter(|m| {
                 // Every corner read lies within the field's cone, and the
                 // cone is convex: so does their centre.
-                let d = centre - eye;
+                let d = m.centre - eye;
                 self.cos_field.is_none_or(|k| axis.dot(&d) >= k * d.norm())
             })
-            .filter(|(m, ..)| is_readable(self.map, self.camera, m, &camera_from_floor, &eye))
+            .filter(|m| is_readable(self.map, self.camera, m.marker, &camera_from_floor, &eye))
             .count()
     }
 
