@@ -42,6 +42,8 @@ async fn main() -> Result<()> {
         Some(url) => Some(Bus::connect(url).await?),
         None => None,
     };
+    // Before the port opens: a SIGTERM from then on shuts down gracefully.
+    let stop = shutdown::signal();
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
         .with_context(|| format!("cannot listen on {}", config.listen))?;
@@ -54,7 +56,7 @@ async fn main() -> Result<()> {
     );
     let state = AppState::with_bus(config, store, bus);
     state.start_replication();
-    serve(listener, state, shutdown::signal())
+    serve(listener, state, stop)
         .await
         .context("server failed")?;
     tracing::info!("stopped");
