@@ -34,13 +34,17 @@ const MARGIN_M: f64 = 1.0;
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct CoverageQuery {
-    /// Grid step, metres (default 0.25; at most 40,000 points in all).
+    /// Grid step, metres (default 0.25). A floor that would need more than
+    /// 40,000 points at it is answered at the finest step that fits (the
+    /// answer's `step_m`).
+    #[param(minimum = 0.01, maximum = 5.0)]
     pub step_m: Option<f64>,
-    /// Lowest and highest camera height above the floor, metres, as
-    /// `low,high` (default `1.2,1.9`).
+    /// The lowest and highest camera height above the floor, metres, as
+    /// two numbers (`1.2,1.9`, in either order; default `1.2,1.9`).
+    #[param(pattern = r"^[0-9]{1,2}(\.[0-9]{1,3})?,[0-9]{1,2}(\.[0-9]{1,3})?$")]
     pub heights_m: Option<String>,
-    /// Largest tilt of the camera from straight up, degrees, 0 to 80
-    /// (default 25).
+    /// Largest tilt of the camera from straight up, degrees (default 25).
+    #[param(minimum = 0.0, maximum = 80.0)]
     pub tilt_deg: Option<f64>,
 }
 
@@ -59,13 +63,13 @@ impl CoverageQuery {
                 let parsed: Option<Vec<f64>> =
                     text.split(',').map(|v| v.trim().parse().ok()).collect();
                 match parsed.as_deref() {
-                    Some(&[lo, hi]) if lo.is_finite() && hi.is_finite() && 0.0 < lo && lo <= hi => {
-                        [lo, hi]
+                    Some(&[a, b]) if [a, b].iter().all(|h| (0.0..100.0).contains(h)) => {
+                        [a.min(b), a.max(b)]
                     }
                     _ => {
                         return Err(AppError::BadRequest(format!(
-                            "heights_m takes two heights in metres, low then high, above 0 \
-                             (1.2,1.9), not {text:?}"
+                            "heights_m takes two camera heights in metres, 0 to 100, as \
+                             low,high (1.2,1.9), not {text:?}"
                         )));
                     }
                 }
@@ -91,6 +95,8 @@ impl CoverageQuery {
 /// with.
 #[derive(Debug)]
 pub struct CoverageCache {
+    /// The step asked for (the answer's may be coarser, to fit).
+    pub asked_step_m: f64,
     /// The camera of the building when it was computed.
     pub camera: Arc<CameraModel>,
     /// The answer.
@@ -112,8 +118,29 @@ impl CoverageCache {
             && c.floor == floor
             && c.heights_m == viewing.heights_m
             && c.tilt_deg == viewing.max_tilt_deg
-            && c.step_m == step
+            && self.asked_step_m == step
     }
+}
+
+/// Grid points over `area` at `step`.
+fn grid_points(area: [f64; 4], step: f64) -> usize {
+    let along = |len: f64| (len / step).floor().max(0.0) as usize + 1;
+    along(area[2] - area[0]) * along(area[3] - area[1])
+}
+
+/// `step`, or the finest step (in whole centimetres) at which `area`
+/// holds at most [`FloorCoverage::MAX_POINTS`] grid points.
+fn step_that_fits(area: [f64; 4], step: f64) -> f64 {
+    if grid_points(area, step) <= FloorCoverage::MAX_POINTS {
+        return step;
+    }
+    let least =
+        ((area[2] - area[0]) * (area[3] - area[1]) / FloorCoverage::MAX_POINTS as f64).sqrt();
+    let mut fit = (least * 100.0).ceil() / 100.0;
+    while grid_points(area, fit) > FloorCoverage::MAX_POINTS {
+        fit += 0.01;
+    }
+    fit.max(step)
 }
 
 /// The coverage grid of floor `floor_index` of `map`, or why it is not
@@ -134,21 +161,7 @@ fn compute(
             floor.id
         ))
     })?;
-    let points = (((area[2] - area[0]) / step).floor() as usize + 1)
-        * (((area[3] - area[1]) / step).floor() as usize + 1);
-    if points > FloorCoverage::MAX_POINTS {
-        let least =
-            ((area[2] - area[0]) * (area[3] - area[1]) / FloorCoverage::MAX_POINTS as f64).sqrt();
-        return Err(AppError::Unprocessable(format!(
-            "step_m {step} gives {points} grid points over floor \"{}\" ({:.1} x {:.1} m), more \
-             than {}: ask for a step of {:.2} m or more",
-            floor.id,
-            area[2] - area[0],
-            area[3] - area[1],
-            FloorCoverage::MAX_POINTS,
-            (least * 100.0).ceil() / 100.0
-        )));
-    }
+    let step = step_that_fits(area, step);
     let c = floor_coverage(map, camera, floor_index, &viewing, area, step);
     Ok(FloorCoverage {
         building: building.to_string(),
@@ -228,6 +241,7 @@ async fn coverage_of(
     .map_err(|e| AppError::Internal(format!("coverage: {e}")))??;
     let coverage = Arc::new(coverage);
     *slot = Some(CoverageCache {
+        asked_step_m: step,
         camera,
         coverage: Arc::clone(&coverage),
     });
@@ -243,8 +257,7 @@ async fn coverage_of(
         ("floor" = String, Path, description = "Floor ID"), CoverageQuery),
     responses((status = 200, body = FloorCoverage), (status = 400, body = ErrorBody), (status = 403, body = ErrorBody),
         (status = 404, body = ErrorBody, description = "no such building, no map yet, no such floor, or no markers on it"),
-        (status = 409, body = ErrorBody, description = "the building has no camera"),
-        (status = 422, body = ErrorBody, description = "the grid would have too many points")))]
+        (status = 409, body = ErrorBody, description = "the building has no camera")))]
 pub async fn coverage(
     State(state): State<AppState>,
     Auth(p): Auth,

@@ -1,7 +1,7 @@
 //! A floor's coverage through the router: computed with the building's
 //! camera as `retroloc_core::coverage` computes it, refused naming the
-//! fault (no camera, a bad query, a grid too fine, no such floor), and
-//! recomputed for a new map version.
+//! fault (no camera, a bad query, no such floor), a grid too fine
+//! coarsened to fit, and recomputed for a new map version.
 
 use axum::http::StatusCode;
 use retroloc_core::coverage::{Viewing, floor_coverage, marker_extent};
@@ -128,8 +128,8 @@ async fn a_coverage_request_is_refused_naming_the_fault() {
     for (query, needle) in [
         ("?step_m=0", "step_m must lie between 0.01 and 5"),
         ("?step_m=wide", "step_m"),
-        ("?heights_m=1.9,1.2", "heights_m takes two heights"),
-        ("?heights_m=1.5", "heights_m takes two heights"),
+        ("?heights_m=-1,1.9", "heights_m takes two camera heights"),
+        ("?heights_m=1.5", "heights_m takes two camera heights"),
         ("?tilt_deg=90", "tilt_deg must lie between 0 and 80"),
     ] {
         refused(
@@ -138,11 +138,26 @@ async fn a_coverage_request_is_refused_naming_the_fault() {
             needle,
         );
     }
-    refused(
-        get_coverage(&st, &t.read, "?step_m=0.01").await,
-        StatusCode::UNPROCESSABLE_ENTITY,
-        "ask for a step of",
+    // A step too fine for the floor is answered at the finest that fits.
+    let (s, v) = get_coverage(&st, &t.read, "?step_m=0.01").await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let fine: FloorCoverage = serde_json::from_value(v).unwrap();
+    let [x0, y0, x1, y1] = fine.area_m;
+    let points = |step: f64| {
+        (((x1 - x0) / step).floor() as usize + 1) * (((y1 - y0) / step).floor() as usize + 1)
+    };
+    assert!(fine.step_m > 0.01 && fine.step_m <= 0.05, "{}", fine.step_m);
+    assert_eq!(fine.columns * fine.rows, points(fine.step_m));
+    assert!(fine.columns * fine.rows <= FloorCoverage::MAX_POINTS);
+    assert!(
+        points(fine.step_m - 0.01) > FloorCoverage::MAX_POINTS,
+        "{}",
+        fine.step_m
     );
+    // Heights come in either order.
+    let (_, a) = get_coverage(&st, &t.read, "?heights_m=1.2,1.9").await;
+    let (_, b) = get_coverage(&st, &t.read, "?heights_m=1.9,1.2").await;
+    assert_eq!(a, b);
     refused(
         call(
             &st,
