@@ -69,12 +69,21 @@ try {
   await waitFor(page, (n) => window.retroloc.status === "live" && window.retroloc.drawn.length === n, cfg.demo.users);
   check(!page.url().includes(cfg.demo.read), "the token is not in the page's URL");
 
-  // 2. The dots move: two screenshots a second apart.
-  const drawn1 = await page.evaluate(() => window.retroloc.drawn);
-  await page.screenshot({ path: `${out}/move-1.png` });
+  // 2. The dots move: two screenshots a second apart, each with the dots'
+  // places read before and after it alike (a fix drawn between the read and
+  // the shot would put a dot elsewhere than where the test looks).
+  const still = async (path) => {
+    for (let i = 0; i < 20; i += 1) {
+      const before = await page.evaluate(() => JSON.stringify(window.retroloc.drawn));
+      await page.screenshot({ path });
+      const after = await page.evaluate(() => JSON.stringify(window.retroloc.drawn));
+      if (before === after) return JSON.parse(after);
+    }
+    throw new Error("the dots never held still through a screenshot");
+  };
+  const drawn1 = await still(`${out}/move-1.png`);
   await page.waitForTimeout(1000);
-  const drawn2 = await page.evaluate(() => window.retroloc.drawn);
-  await page.screenshot({ path: `${out}/move-2.png` });
+  const drawn2 = await still(`${out}/move-2.png`);
   result.move = { before: await onPage(page, drawn1), after: await onPage(page, drawn2) };
 
   // 3. Each dot where its user's last fix is, by the map's own projection.
