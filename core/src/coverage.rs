@@ -253,6 +253,14 @@ impl Coverage {
     }
 }
 
+/// The grid points along x and y over `area_m` (`[x0, y0, x1, y1]`) at
+/// `step_m`, as [`floor_coverage`] lays them out.
+pub fn grid_size(area_m: [f64; 4], step_m: f64) -> (usize, usize) {
+    let [x0, y0, x1, y1] = area_m;
+    let along = |len: f64| ((len / step_m).floor().max(0.0) as usize) + 1;
+    (along(x1 - x0), along(y1 - y0))
+}
+
 /// The coverage of floor `floor_index` over `area_m` (`[x0, y0, x1, y1]`)
 /// at grid step `step_m`.
 pub fn floor_coverage(
@@ -277,10 +285,9 @@ pub fn floor_coverage_within(
     step_m: f64,
     outline: Option<&Outline>,
 ) -> Coverage {
-    let [x0, y0, x1, y1] = area_m;
+    let [x0, y0, ..] = area_m;
     let step = step_m.max(1e-3);
-    let columns = (((x1 - x0) / step).floor().max(0.0) as usize) + 1;
-    let rows = (((y1 - y0) / step).floor().max(0.0) as usize) + 1;
+    let (columns, rows) = grid_size(area_m, step);
     let markers = FloorMarkers::new(map, camera, floor_index);
     let mut counts = Vec::with_capacity(columns * rows);
     let mut on_floor = Vec::with_capacity(columns * rows);
@@ -359,13 +366,7 @@ mod tests {
             let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a);
             m.floor_from_marker.rotation = lean * m.floor_from_marker.rotation * yaw;
         }
-        let map = BuildingMap::new(
-            paper.building.clone(),
-            paper.name.clone(),
-            paper.marker_types.clone(),
-            paper.floors.clone(),
-            markers,
-        );
+        let map = crate::pose::testing::with_markers(&paper, markers);
         let camera = CameraModel::reference();
         let fast = FloorMarkers::new(&map, &camera, 0);
         assert!(

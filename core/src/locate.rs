@@ -17,8 +17,8 @@
 //! fix on at least [`MIN_READ_MARKERS`] read markers, which the solver's
 //! consensus has checked against each other.
 //!
-//! After each solve, a read the fix dropped as an outlier that sits where
-//! the fix puts another map marker of an ID a cell or two away is that
+//! After each solve, a read the fix dropped as placed elsewhere that sits
+//! where the fix puts another map marker of an ID a few cells away is that
 //! marker misread ([`relabel_misreads`]): it takes the map's ID, and the
 //! pair is solved again.
 
@@ -259,12 +259,7 @@ pub fn relabel_misreads(
     let outliers: Vec<u64> = fix
         .dropped
         .iter()
-        .filter(|d| {
-            matches!(
-                d.reason,
-                DropReason::Outlier { .. } | DropReason::OtherFloor { .. } | DropReason::WrongSide
-            )
-        })
+        .filter(|d| placed_elsewhere(&d.reason))
         .map(|d| d.id)
         .collect();
     if outliers.is_empty() {
@@ -315,6 +310,15 @@ pub fn relabel_misreads(
     relabelled
 }
 
+/// Whether a detection dropped for `reason` is one the map places
+/// elsewhere than where it was seen (a misread is one of those).
+fn placed_elsewhere(reason: &DropReason) -> bool {
+    matches!(
+        reason,
+        DropReason::Outlier { .. } | DropReason::OtherFloor { .. } | DropReason::WrongSide
+    )
+}
+
 /// `fix` and its detections with [`relabel_misreads`] applied, solved
 /// again from `fix` when any was (the first fix stands, and the reads stay
 /// as they were, if the new solve fails).
@@ -326,6 +330,10 @@ pub(crate) fn with_misreads_relabelled(
     fix: Fix,
     detections: Vec<Detection>,
 ) -> (Fix, Vec<Detection>) {
+    // Most pairs drop nothing: they cost no copy.
+    if !fix.dropped.iter().any(|d| placed_elsewhere(&d.reason)) {
+        return (fix, detections);
+    }
     let mut relabelled = detections.clone();
     if relabel_misreads(map, camera, &fix, &mut relabelled) == 0 {
         return (fix, detections);
@@ -427,18 +435,19 @@ mod tests {
     use super::*;
     use crate::marker::CellGrid;
     use crate::pose::SolverConfig;
-    use crate::pose::testing::{Rng, camera_pose, observe, paper_map, with_marker_moved};
+    use crate::pose::testing::{
+        Rng, camera_pose, observe, paper_map, with_marker_moved, with_markers,
+    };
 
     /// The paper map with the marker of `far` given the ID that `near`'s
     /// cells read as with its cell (1, 1) flipped: a misread of `near` then
     /// names a marker the map places at `far`.
     fn map_with_close_id(near: u64, far: u64) -> (BuildingMap, u64, CellGrid) {
         let map = paper_map();
-        let m = map.markers.iter().find(|m| m.id == near).unwrap();
-        let mut cells = m.cells;
+        let mut cells = map.marker(near).unwrap().cells;
         cells.set(1, 1, !cells.get(1, 1));
         let close = cells.id().unwrap();
-        assert!(map.markers.iter().all(|m| m.id != close));
+        assert!(map.marker(close).is_none());
         let markers = map
             .markers
             .iter()
@@ -450,14 +459,7 @@ mod tests {
                 m
             })
             .collect();
-        let map = BuildingMap::new(
-            map.building.clone(),
-            map.name.clone(),
-            map.marker_types.clone(),
-            map.floors.clone(),
-            markers,
-        );
-        (map, close, cells)
+        (with_markers(&map, markers), close, cells)
     }
 
     #[test]
@@ -483,10 +485,7 @@ mod tests {
             .find(|d| d.id == near)
             .expect("relabelled");
         assert!(d.guided && d.cells_px.is_empty());
-        assert_eq!(
-            d.cells,
-            map.markers.iter().find(|m| m.id == near).unwrap().cells
-        );
+        assert_eq!(d.cells, map.marker(near).unwrap().cells);
         assert_eq!(d.corners_px, read.corners_px, "observed upright: no turn");
         assert!(relabelled.iter().all(|d| d.id != close));
         assert!(again.markers.contains(&near), "{:?}", again.markers);

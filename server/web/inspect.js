@@ -4,6 +4,7 @@
 // coverage, drawn on the map when asked for.
 import { el } from "./panel.js";
 import { headingRad, rotation } from "./geometry.js";
+import { COVERAGE_COLOURS } from "./mapview.js";
 
 const when = (ms) => new Date(ms).toLocaleString();
 const mm = (m) => `${(m * 1000).toFixed(1)} mm`;
@@ -26,7 +27,14 @@ export class Inspector {
     const label = el("label", " Show on the map");
     label.prepend(toggle);
     const legend = el("p", null, "legend");
-    ["no marker", "1", "2", "3 or more"].forEach((t, k) => legend.append(el("span", t, `cov-${k}`)));
+    ["no marker", "1", "2", "3 or more"].forEach((t, k) => {
+      // The swatches take the layer's own colours.
+      const swatch = el("i", null, "swatch");
+      swatch.style.background = `rgb(${COVERAGE_COLOURS[k].join(", ")})`;
+      const item = el("span", ` ${t}`);
+      item.prepend(swatch);
+      legend.append(item);
+    });
     root.append(
       el("h3", "Marker"),
       this.marker,

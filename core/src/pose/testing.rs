@@ -144,6 +144,11 @@ pub fn with_marker_moved(map: &BuildingMap, id: u64, offset_m: Vector3<f64>) -> 
             m
         })
         .collect();
+    with_markers(map, markers)
+}
+
+/// The same map (building, types, floors) with these markers instead.
+pub fn with_markers(map: &BuildingMap, markers: Vec<PlacedMarker>) -> BuildingMap {
     BuildingMap::new(
         map.building.clone(),
         map.name.clone(),

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use axum::Json;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{Path, Query, State};
-use retroloc_core::coverage::{Viewing, floor_coverage, marker_extent};
+use retroloc_core::coverage::{Viewing, floor_coverage, grid_size, marker_extent};
 use retroloc_core::{BuildingMap, CameraModel};
 use retroloc_proto::wire::FloorCoverage;
 use serde::Deserialize;
@@ -124,8 +124,8 @@ impl CoverageCache {
 
 /// Grid points over `area` at `step`.
 fn grid_points(area: [f64; 4], step: f64) -> usize {
-    let along = |len: f64| (len / step).floor().max(0.0) as usize + 1;
-    along(area[2] - area[0]) * along(area[3] - area[1])
+    let (columns, rows) = grid_size(area, step);
+    columns * rows
 }
 
 /// `step`, or the finest step (in whole centimetres) at which `area`

@@ -435,15 +435,7 @@ async fn stateless_locate_matches_truth() {
 async fn frame_pair_locate_with_default_camera() {
     let st = state();
     let a = setup(&st).await;
-    let (s, v) = call(
-        &st,
-        "PUT",
-        &format!("/v1/buildings/{BUILDING}/camera"),
-        Some(ADMIN),
-        Some(camera_json()),
-    )
-    .await;
-    assert_eq!(s, StatusCode::NO_CONTENT, "{v}");
+    put_camera(&st).await;
     let p = pair(1);
     for thin in [false, true] {
         let req = axum::http::Request::post(format!("/v1/buildings/{BUILDING}/locate/pair"))
@@ -475,15 +467,7 @@ async fn malformed_thin_pairs_are_refused_naming_the_fault() {
     use retroloc_core::detect::{ThinPair, ThinSpan};
     let st = state();
     let a = setup(&st).await;
-    let (s, v) = call(
-        &st,
-        "PUT",
-        &format!("/v1/buildings/{BUILDING}/camera"),
-        Some(ADMIN),
-        Some(camera_json()),
-    )
-    .await;
-    assert_eq!(s, StatusCode::NO_CONTENT, "{v}");
+    put_camera(&st).await;
     let post = |body: Vec<u8>| {
         let st = st.clone();
         let token = a.submit.clone();

@@ -27,25 +27,6 @@ async fn get_coverage(
     .await
 }
 
-#[track_caller]
-fn refused(got: (StatusCode, Value), status: StatusCode, needle: &str) {
-    assert_eq!(got.0, status, "{}", got.1);
-    let msg = got.1["message"].as_str().unwrap_or_default();
-    assert!(msg.contains(needle), "message {msg:?} lacks {needle:?}");
-}
-
-async fn put_camera(st: &retroloc_server::AppState) {
-    let (s, v) = call(
-        st,
-        "PUT",
-        &format!("/v1/buildings/{BUILDING}/camera"),
-        Some(ADMIN),
-        Some(camera_json()),
-    )
-    .await;
-    assert_eq!(s, StatusCode::NO_CONTENT, "{v}");
-}
-
 #[tokio::test]
 async fn a_floors_coverage_is_the_cores_with_the_buildings_camera() {
     let st = state();

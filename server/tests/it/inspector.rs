@@ -67,13 +67,6 @@ async fn put_plan(
     )
 }
 
-#[track_caller]
-fn refused(got: (StatusCode, Value), status: StatusCode, needle: &str) {
-    assert_eq!(got.0, status, "{}", got.1);
-    let msg = got.1["message"].as_str().unwrap_or_default();
-    assert!(msg.contains(needle), "message {msg:?} lacks {needle:?}");
-}
-
 /// A PNG of noise (it does not compress: its size is about 3 bytes a
 /// pixel).
 fn png_plan(width: u32, height: u32) -> Vec<u8> {

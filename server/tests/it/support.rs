@@ -413,3 +413,24 @@ async fn http_fallible(
         .unwrap_or_default();
     Ok((status, body))
 }
+
+/// Asserts a refusal: its status, and a message that holds `needle`.
+#[track_caller]
+pub fn refused(got: (StatusCode, Value), status: StatusCode, needle: &str) {
+    assert_eq!(got.0, status, "{}", got.1);
+    let msg = got.1["message"].as_str().unwrap_or_default();
+    assert!(msg.contains(needle), "message {msg:?} lacks {needle:?}");
+}
+
+/// Gives [`BUILDING`] the paper scene's camera as its default.
+pub async fn put_camera(st: &AppState) {
+    let (s, v) = call(
+        st,
+        "PUT",
+        &format!("/v1/buildings/{BUILDING}/camera"),
+        Some(ADMIN),
+        Some(camera_json()),
+    )
+    .await;
+    assert_eq!(s, StatusCode::NO_CONTENT, "{v}");
+}

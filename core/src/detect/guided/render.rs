@@ -368,13 +368,7 @@ impl GuidedScratch {
 /// outside each of its sides' lines by at most `d`: the quad grown by `d`
 /// with mitred corners, a little more than the rounded offset).
 fn near_quad(q: &[Point2<f64>; 4], p: Point2<f64>, d: f64) -> bool {
-    let twice_area: f64 = (0..4)
-        .map(|k| {
-            let (a, b) = (q[k], q[(k + 1) % 4]);
-            a.x * b.y - b.x * a.y
-        })
-        .sum();
-    let orient = twice_area.signum();
+    let orient = crate::detect::quad::signed_area(q).signum();
     (0..4).all(|k| {
         let (a, b) = (q[k], q[(k + 1) % 4]);
         let e = b - a;
