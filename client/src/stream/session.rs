@@ -131,6 +131,15 @@ impl Outbox {
         self.notify.notify_one();
     }
 
+    /// Whether the slot is empty: the last observation put was taken (a
+    /// replay waits for it, so that it loses none).
+    pub fn is_empty(&self) -> bool {
+        self.slot
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .is_none()
+    }
+
     /// Observations replaced before they could be sent.
     pub fn replaced(&self) -> u64 {
         self.replaced.load(Ordering::Relaxed)
@@ -338,7 +347,8 @@ async fn connect_and_stream(
     loop {
         let paced = tokio::time::Instant::now() >= next_send;
         let can_send = welcomed && in_flight.len() < IN_FLIGHT && paced;
-        if welcomed && outbox.is_closed() && in_flight.is_empty() {
+        // Closed, and the last observation put has gone and been answered.
+        if welcomed && outbox.is_closed() && outbox.is_empty() && in_flight.is_empty() {
             let _ = tx.send(Message::Close(None)).await;
             return Ok(Ended::Done);
         }

@@ -149,3 +149,54 @@ async fn a_fast_producer_is_paced_under_the_servers_limit() {
         outbox.replaced()
     );
 }
+
+/// The last observation put before the outbox closes is sent and
+/// answered, however soon the close follows it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_last_observation_before_the_close_is_sent() {
+    let scene = retroloc_sim::Scene::builtin("paper").expect("paper");
+    let server = LocalServer::start("127.0.0.1:0".parse().expect("addr"), &scene)
+        .await
+        .expect("server");
+    let mut config = config(&server.http_url());
+    config.building = server.building.clone();
+    config.token = server.submit_token.clone();
+    let outbox = std::sync::Arc::new(Outbox::default());
+    let (tx, mut rx) = mpsc::unbounded_channel();
+    let producer = {
+        let outbox = std::sync::Arc::clone(&outbox);
+        tokio::spawn(async move {
+            for seq in 1..=5u64 {
+                // Each after the one before has gone, the last closed at once.
+                while !outbox.is_empty() {
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                }
+                outbox.put(Outgoing {
+                    message: OutgoingMessage::Text(
+                        ClientMessage::Detections(Detections {
+                            seq: Some(seq),
+                            capture_ms: None,
+                            detections: Vec::new(),
+                        })
+                        .to_text(),
+                    ),
+                    ..outgoing(seq)
+                });
+            }
+            outbox.close();
+        })
+    };
+    let summary = run(&config, &outbox, &tx).await.expect("not refused");
+    producer.await.expect("producer");
+    drop(tx);
+    let mut answered = Vec::new();
+    while let Some(e) = rx.recv().await {
+        if let SessionEvent::Fix { fix, .. } = e {
+            answered.extend(fix.seq);
+        }
+    }
+    server.stop().await.expect("stop");
+    assert_eq!((summary.sent, summary.fixes), (5, 5), "{summary:?}");
+    assert_eq!(answered, [1, 2, 3, 4, 5]);
+    assert_eq!(outbox.replaced(), 0);
+}
