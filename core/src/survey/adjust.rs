@@ -494,6 +494,16 @@ impl Problem<'_> {
         // positive definite: a floor on the diagonal, raised until it
         // factors, keeps those markers' covariances finite and huge (they
         // are reported as too weakly constrained) and leaves the others'.
+        // The floor is relative to the system's largest diagonal entry,
+        // from 1e-12 up to 1e-6 of it: a camera that saw one marker by its
+        // corners alone leaves its block nearly singular, and an absolute
+        // floor is lost beside entries of 1e9.
+        let largest = s
+            .triplet_iter()
+            .filter(|(r, c, _)| r == c)
+            .map(|(_, _, v)| v.abs())
+            .fold(0.0f64, f64::max)
+            .max(f64::MIN_POSITIVE);
         let mut floor = 0.0;
         let chol = loop {
             let mut floored = s.clone();
@@ -506,12 +516,18 @@ impl Problem<'_> {
             }
             match CscCholesky::factor(&floored) {
                 Ok(chol) => break chol,
-                Err(e) if floor >= 1e4 => {
+                Err(e) if floor >= 1e-6 * largest => {
                     return Err(SurveyError::Adjustment(format!(
                         "the markers' system is singular ({e:?})"
                     )));
                 }
-                Err(_) => floor = if floor == 0.0 { 1e-2 } else { floor * 10.0 },
+                Err(_) => {
+                    floor = if floor == 0.0 {
+                        1e-12 * largest
+                    } else {
+                        floor * 10.0
+                    }
+                }
             }
         };
         let n = self.free_count;
@@ -534,14 +550,17 @@ impl Problem<'_> {
     }
 }
 
-/// The points of a detection, in its marker's frame, with their weights.
+/// The points of a detection, in its marker's frame, with their weights:
+/// its corners, and its cells' centres if `config` takes them (their
+/// sigmas scaled by its factor).
 fn points_of(
     camera: &CameraModel,
     map: &BuildingMap,
     placed: &crate::map::PlacedMarker,
     d: &crate::detection::Detection,
-    min_sigma_px: f64,
+    config: &SurveyConfig,
 ) -> Vec<Point> {
+    let min_sigma_px = config.min_sigma_px;
     let half_diagonal = 0.5 * f64::from(camera.width).hypot(f64::from(camera.height));
     let radial2 = |px: &Point2<f64>| {
         ((px.x - camera.cx).powi(2) + (px.y - camera.cy).powi(2)) / (half_diagonal * half_diagonal)
@@ -574,13 +593,17 @@ fn points_of(
             radial2: radial2(px),
         })
         .collect();
-    for c in &d.cells_px {
+    let (cells, factor) = match config.cell_sigma_factor {
+        Some(f) if f.is_finite() && f > 0.0 => (&d.cells_px[..], f),
+        _ => (&[][..], 1.0),
+    };
+    for c in cells {
         if placed.cells.get(c.row, c.col) {
             let [x, y] = shape.cell_centre_m(c.row, c.col);
             out.push(Point {
                 local: Vector3::new(x, y, 0.0),
                 px: c.centre_px,
-                weight: weight(c.sigma_px),
+                weight: weight(c.sigma_px) / factor,
                 outward: Vector2::zeros(),
                 radial2: 0.0,
             });
@@ -652,7 +675,7 @@ pub(super) fn adjust(
             {
                 continue;
             }
-            let points = points_of(camera, start, m, d, config.min_sigma_px);
+            let points = points_of(camera, start, m, d, config);
             obs.push((k, points));
         }
         if obs.is_empty() {

@@ -77,6 +77,16 @@ pub struct SurveyConfig {
     /// that bias makes every marker look nearer than it is and shrinks and
     /// bends a large survey).
     pub estimate_corner_bias: bool,
+    /// The detector's cell centres are points beside the corners, their
+    /// sigmas this many times the detector's; `None`: the corners alone (a
+    /// detection read from pairs has cells; a detection record, as a
+    /// wearable sends it or a session recording keeps it, has none).
+    /// Default 6: at their own sigmas the cells' bias, which the adjustment
+    /// does not model, outweighs the corners; left out, nothing but the
+    /// corners' bias model sets a marker's size, which corner anchors in
+    /// hostile light leave loose (docs/ACCURACY.md, "Survey"). A marker's
+    /// first placement, from single views, takes them either way.
+    pub cell_sigma_factor: Option<f64>,
     /// Hold the markers near one horizontal ceiling plane per floor (the
     /// plane through the floor's anchors), facing down.
     pub ceiling_plane: Option<CeilingPrior>,
@@ -106,6 +116,7 @@ impl Default for SurveyConfig {
             duplicate_m: 0.25,
             moved_m: 0.005,
             estimate_corner_bias: true,
+            cell_sigma_factor: Some(6.0),
             ceiling_plane: None,
         }
     }

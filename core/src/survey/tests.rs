@@ -131,8 +131,27 @@ fn a_walk_surveys_every_marker_from_three_anchors() {
         truth.markers[8].id,
     ];
     let start = start_of(&truth, &anchors);
-    let config = SurveyConfig::default();
+    // These cells carry no bias, so they add to what the corners say: at
+    // the detector's sigmas the survey is closer than with the corners
+    // alone, which hold it within the targets still.
+    let corners = SurveyConfig {
+        cell_sigma_factor: None,
+        ..SurveyConfig::default()
+    };
+    let corners_only =
+        survey(&start, &camera, &frames, &anchors, &corners).expect("a survey from the corners");
+    let (mean, max, rot_max) = errors(&corners_only, &truth);
+    assert!(
+        mean < 1e-3 && max < 3e-3 && rot_max.to_degrees() < 0.1,
+        "corners only: mean {mean} m, max {max} m, {} deg",
+        rot_max.to_degrees()
+    );
+    let config = SurveyConfig {
+        cell_sigma_factor: Some(1.0),
+        ..SurveyConfig::default()
+    };
     let survey = survey(&start, &camera, &frames, &anchors, &config).expect("a survey");
+    assert!(errors(&survey, &truth).0 < mean, "the cells add nothing");
     assert_eq!(
         survey.markers.len(),
         truth.markers.len(),
