@@ -115,6 +115,12 @@ pub struct WearableArgs {
     /// Print every fix as a JSON line (as the server sent it).
     #[arg(long)]
     pub json: bool,
+    /// Ask the server to keep a recording of what the session reads, pair
+    /// by pair (a survey walk: `retroloc survey` measures the markers from
+    /// it). Its ID is printed on connecting; an admin downloads it from
+    /// `GET /v1/buildings/{building}/recordings/{id}`.
+    #[arg(long, conflicts_with = "local")]
+    pub record: bool,
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(long)]
     pub seconds: Option<f64>,
@@ -199,6 +205,7 @@ pub fn session_config(args: &WearableArgs, camera: &CameraModel) -> SessionConfi
         building: args.building.clone().unwrap_or_default(),
         user: args.user.clone(),
         camera: Some(CameraFile::from_model(camera)),
+        record: args.record,
     }
 }
 
@@ -219,9 +226,13 @@ pub fn print_event(event: &SessionEvent) {
         SessionEvent::Connected {
             session,
             map_version,
+            recording,
         } => eprintln!(
-            "connected: session {session}, map version {}",
-            map_version.map_or_else(|| "none".into(), |v| v.to_string())
+            "connected: session {session}, map version {}{}",
+            map_version.map_or_else(|| "none".into(), |v| v.to_string()),
+            recording
+                .as_ref()
+                .map_or_else(String::new, |r| format!(", recording {r}"))
         ),
         SessionEvent::Map { version } => eprintln!("the building's map is now version {version}"),
         SessionEvent::Disconnected {

@@ -1,5 +1,7 @@
 //! Detections of a pair as `retroloc detect` prints them (FORMATS.md §8).
 
+use nalgebra::Point2;
+use retroloc_core::CellGrid;
 use retroloc_core::detection::Detection;
 use serde::{Deserialize, Serialize};
 
@@ -47,6 +49,34 @@ impl DetectionRecord {
     }
 }
 
+/// A detection record the solver cannot take: its grid and ID do not make
+/// a marker, or a corner is not finite.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct RecordError(String);
+
+impl DetectionRecord {
+    /// The detection of this record (its cells from its grid and ID; no
+    /// cell centres, which a record does not carry).
+    pub fn to_detection(&self) -> Result<Detection, RecordError> {
+        let cells = CellGrid::encode(self.grid, self.id)
+            .map_err(|e| RecordError(format!("id {} grid {}: {e}", self.id, self.grid)))?;
+        if !self.corners_px.iter().flatten().all(|v| v.is_finite()) {
+            return Err(RecordError("corners_px: not finite".into()));
+        }
+        Ok(Detection {
+            id: self.id,
+            grid: self.grid,
+            cells,
+            corners_px: self.corners_px.map(|[x, y]| Point2::new(x, y)),
+            corner_sigma_px: self.corner_sigma_px.unwrap_or([0.0; 4]),
+            cells_px: Vec::new(),
+            score: self.score,
+            guided: self.guided,
+        })
+    }
+}
+
 /// A candidate the detector dropped, and why (an extension, `--debug`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RejectedRecord {
@@ -66,4 +96,8 @@ pub struct DetectionsLine {
     /// Dropped candidates (an extension, only with `--debug`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rejected: Vec<RejectedRecord>,
+    /// Capture time of the pair, ms since the epoch (an extension: a
+    /// session recording's lines carry it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capture_ms: Option<u64>,
 }

@@ -2291,6 +2291,7 @@ fn hello_text(user: &str, camera: &CameraFile) -> String {
         building: BUILDING.into(),
         user: user.into(),
         camera: Some(camera.clone()),
+        record: false,
     })
     .to_text()
 }

@@ -5,13 +5,12 @@
 use std::cell::RefCell;
 use std::sync::Arc;
 
-use nalgebra::Point2;
-use retroloc_core::detect::{GrayFrame, ThinFrames};
+use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame, ThinFrames};
 use retroloc_core::health::expected_unseen;
 use retroloc_core::locator::{Located, Locator, LocatorConfig};
 use retroloc_core::pose::SolverConfig;
 use retroloc_core::track::TrackerConfig;
-use retroloc_core::{BuildingMap, CameraModel, CellGrid, Detection};
+use retroloc_core::{BuildingMap, CameraModel, Detection};
 use retroloc_proto::DetectionRecord;
 
 use crate::store::now_ms;
@@ -93,21 +92,9 @@ pub fn to_detections(records: &[DetectionRecord]) -> Result<Vec<Detection>, Obse
         .iter()
         .enumerate()
         .map(|(index, r)| {
-            let fail = |message: String| ObservationError::Detection { index, message };
-            let cells = CellGrid::encode(r.grid, r.id)
-                .map_err(|e| fail(format!("id {} grid {}: {e}", r.id, r.grid)))?;
-            if !r.corners_px.iter().flatten().all(|v| v.is_finite()) {
-                return Err(fail("corners_px: not finite".into()));
-            }
-            Ok(Detection {
-                id: r.id,
-                grid: r.grid,
-                cells,
-                corners_px: r.corners_px.map(|[x, y]| Point2::new(x, y)),
-                corner_sigma_px: r.corner_sigma_px.unwrap_or([0.0; 4]),
-                cells_px: Vec::new(),
-                score: r.score,
-                guided: r.guided,
+            r.to_detection().map_err(|e| ObservationError::Detection {
+                index,
+                message: e.to_string(),
             })
         })
         .collect()
@@ -120,6 +107,48 @@ pub struct Engine {
     /// The map version and camera the locator's detector is built for.
     scene: Option<(u64, CameraModel)>,
     floors: Vec<String>,
+    /// A recorded session's: what it reads of each observation for the
+    /// recording.
+    recording: Option<RecordingReader>,
+}
+
+/// What a recorded session reads of each observation: a wearable's
+/// detections as they came; of a frame pair, every marker of the map's
+/// types and grids, in the map or not (a survey walk measures markers the
+/// map does not hold yet), which the locator's detector, held to the map's
+/// IDs, does not give.
+struct RecordingReader {
+    /// The detector, for the map version and camera it is set up for.
+    detector: Option<(u64, CameraModel, Box<Detector>)>,
+    /// The last observation's reads, until the session takes them.
+    reads: Option<Vec<DetectionRecord>>,
+}
+
+impl RecordingReader {
+    /// The detector for `live`'s map version and `camera`.
+    fn detector(&mut self, live: &LiveMap, camera: &CameraModel) -> &mut Detector {
+        let fresh = !matches!(&self.detector, Some((v, c, _)) if *v == live.version && c == camera);
+        if fresh {
+            self.detector = None;
+        }
+        let (_, _, detector) = self.detector.get_or_insert_with(|| {
+            let mut d = Detector::new(DetectorConfig {
+                shapes: live.map.shapes(),
+                ..DetectorConfig::default()
+            });
+            d.set_camera(Some(camera));
+            (live.version, camera.clone(), Box::new(d))
+        });
+        detector
+    }
+}
+
+/// Records of detections, as a wearable sends them.
+fn records_of(detections: &[Detection]) -> Vec<DetectionRecord> {
+    detections
+        .iter()
+        .map(DetectionRecord::from_detection)
+        .collect()
 }
 
 impl Engine {
@@ -138,7 +167,23 @@ impl Engine {
             }),
             scene: None,
             floors: Vec::new(),
+            recording: None,
         }
+    }
+
+    /// Keeps, from now on, what each observation reads for a recording
+    /// ([`Engine::take_recorded`]).
+    pub fn record(&mut self) {
+        self.recording = Some(RecordingReader {
+            detector: None,
+            reads: None,
+        });
+    }
+
+    /// What the last observation read, when recording: the wearable's
+    /// detections, or every marker of the map's types read in the pair.
+    pub fn take_recorded(&mut self) -> Option<Vec<DetectionRecord>> {
+        self.recording.as_mut().and_then(|r| r.reads.take())
     }
 
     /// Locates one observation: the wearable's own detections, or a frame
@@ -155,6 +200,9 @@ impl Engine {
         match obs.data {
             ObservationData::Detections(r) => {
                 let detections = to_detections(&r)?;
+                if let Some(rec) = &mut self.recording {
+                    rec.reads = Some(r);
+                }
                 Ok(self.locator.locate_detections(map, camera, t_s, detections))
             }
             ObservationData::Pair(p) => {
@@ -171,10 +219,18 @@ impl Engine {
                         let (w, h) = (pair.width as usize, pair.height as usize);
                         let on = GrayFrame::packed(&pair.on, w, h)?;
                         let off = GrayFrame::packed(&pair.off, w, h)?;
+                        if let Some(rec) = &mut self.recording {
+                            let read = rec.detector(live, camera).detect(&on, &off)?;
+                            rec.reads = Some(records_of(&read.detections));
+                        }
                         Ok(self.locator.locate_pair(map, camera, t_s, &on, &off)?)
                     }
                     DecodedPair::Thin(thin) => THIN_FRAMES.with(|frames| {
                         let frames = &mut frames.borrow_mut();
+                        if let Some(rec) = &mut self.recording {
+                            let read = rec.detector(live, camera).detect_thin(&thin, frames)?;
+                            rec.reads = Some(records_of(&read.detections));
+                        }
                         Ok(self.locator.locate_thin(map, camera, t_s, &thin, frames)?)
                     }),
                 }

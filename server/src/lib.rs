@@ -21,6 +21,7 @@ pub mod occupancy;
 pub mod openapi;
 pub mod plan;
 pub mod pool;
+pub mod recorder;
 pub mod replica;
 pub mod routes;
 pub mod seen;

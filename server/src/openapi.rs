@@ -255,6 +255,7 @@ fn add_links(doc: &mut Value) {
                 "list_tokens",
                 "create_webhook",
                 "list_webhooks",
+                "list_recordings",
                 "versions",
                 "list_plans",
                 "all",

@@ -22,8 +22,9 @@ use crate::auth::Principal;
 use crate::engine::{Engine, LiveMap, Observation, ObservationData, ObservationError};
 use crate::limits::{ConnectionGuard, RateLimit, until_revoked};
 use crate::pool::PoolError;
+use crate::recorder::Recorder;
 use crate::state::{AppState, BuildingHub};
-use crate::store::{Role, now_ms};
+use crate::store::{Role, StoreError, now_ms};
 use crate::wsio::{close, code, linger, read_fault, send, until_set};
 use retroloc_proto::wire::PairMessage;
 use retroloc_proto::wire::{ClientMessage, Detections, FixOut, Hello, ServerMessage, check_user};
@@ -45,6 +46,8 @@ struct Greeted {
     user: String,
     hub: Arc<BuildingHub>,
     camera: Arc<CameraModel>,
+    /// The hello asked for a recording.
+    record: bool,
 }
 
 /// Reads and checks the hello; on a fault, the close code and reason.
@@ -84,6 +87,7 @@ where
         building,
         user,
         camera,
+        record,
     }) = msg
     else {
         return Err((code::PROTOCOL, "expected a hello message first".into()));
@@ -116,6 +120,7 @@ where
         user,
         hub,
         camera,
+        record,
     })
 }
 
@@ -184,6 +189,27 @@ pub async fn run<W, R, E>(
         Err(_) => format!("s_{:x}", now_ms()),
     };
     tracing::info!(building = %h.building, user = %h.user, session = %session_id, "session opened");
+    let mut recorder = if h.record {
+        match Recorder::start(&state, &h.building, &h.user, &session_id).await {
+            Ok(r) => Some(r),
+            Err(e) => {
+                let (c, reason) = match e {
+                    StoreError::NotFound(m) => (code::POLICY, format!("hello.building: {m}")),
+                    e => (
+                        code::TRY_AGAIN,
+                        format!("hello.record: the server cannot keep a recording now: {e}"),
+                    ),
+                };
+                tracing::warn!(reason = %reason, "session refused");
+                close(&mut sink, c, &reason).await;
+                linger(&mut stream).await;
+                metrics.sessions(-1);
+                return;
+            }
+        }
+    } else {
+        None
+    };
     let mut map_rx = h.hub.map.subscribe();
     let mut live = map_rx.borrow_and_update().clone();
     let welcome = ServerMessage::Welcome {
@@ -192,6 +218,7 @@ pub async fn run<W, R, E>(
         user: h.user.clone(),
         map_version: live.as_ref().map(|l| l.version),
         max_messages_per_s: Some(state.config().max_messages_per_s),
+        recording: recorder.as_ref().map(|r| r.id().to_string()),
     };
     let mut shutdown = state.shutdown().subscribe();
     let mut deleted = h.hub.deleted.subscribe();
@@ -201,6 +228,11 @@ pub async fn run<W, R, E>(
         true,
         state.config().solver_config(),
     )));
+    if recorder.is_some() {
+        if let Some(e) = engine.as_mut() {
+            e.record();
+        }
+    }
     let mut inflight: Option<Job> = None;
     let mut pending: Option<Observation> = None;
     let mut dropped: u64 = 0;
@@ -242,7 +274,7 @@ pub async fn run<W, R, E>(
                     }
                 }, if inflight.is_some() => {
                     inflight = None;
-                    let (eng, result, took) = match done {
+                    let (mut eng, result, took) = match done {
                         Ok(v) => v,
                         Err(e) => {
                             tracing::error!(error = %e, "session solve failed");
@@ -260,6 +292,9 @@ pub async fn run<W, R, E>(
                     };
                     fix.user = Some(h.user.clone());
                     fix.observations_dropped = Some(dropped);
+                    if let (Some(r), Some(reads)) = (recorder.as_mut(), eng.take_recorded()) {
+                        r.add(fix.seq, fix.capture_ms, reads);
+                    }
                     metrics.answer(fix.position_m.is_some());
                     // One fix, shared by the answer, the feed and the
                     // current-fix table: no copies.
@@ -317,6 +352,9 @@ pub async fn run<W, R, E>(
                 }
             }
         }
+    }
+    if let Some(r) = recorder {
+        r.finish();
     }
     if close_code != code::NORMAL {
         tracing::info!(building = %h.building, user = %h.user, code = close_code, reason = %close_reason, "session closed");
@@ -444,6 +482,7 @@ mod tests {
             building: "b".into(),
             user: "u".into(),
             camera: Some(camera),
+            record: false,
         });
         text(&tx, &hello.to_text()).await;
         let w = json_of(recv(&mut rx).await);
@@ -482,6 +521,7 @@ mod tests {
             building: "b".into(),
             user: "u".into(),
             camera: None,
+            record: false,
         });
         text(&tx, &hello.to_text()).await;
         let e = json_of(recv(&mut rx).await);

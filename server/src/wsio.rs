@@ -24,6 +24,8 @@ pub mod code {
     pub const TOO_BIG: u16 = 1009;
     /// A fault of the server.
     pub const INTERNAL: u16 = 1011;
+    /// The server cannot do it now (its store is away): try again later.
+    pub const TRY_AGAIN: u16 = 1013;
 }
 
 /// The close a failed read deserves: 1009 for a message over the size

@@ -19,6 +19,7 @@ pub mod locate_eval;
 pub mod mounting;
 pub mod numbers;
 pub mod pairs;
+pub mod recording;
 pub mod sheet;
 pub mod sim_rig;
 pub mod sim_wearable;

@@ -682,6 +682,7 @@ async fn open(plan: &Plan, index: usize) -> Result<Socket, String> {
         building: server.building.clone(),
         user: feed::wearable_user(index),
         camera: Some(plan.hello_camera.clone()),
+        record: false,
     });
     ws.send(Message::Text(hello.to_text().into()))
         .await

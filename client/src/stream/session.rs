@@ -63,6 +63,9 @@ pub struct SessionConfig {
     pub user: String,
     /// The camera, sent in the hello (else the building's default).
     pub camera: Option<CameraFile>,
+    /// Ask the server to record what the session reads (each connection
+    /// records on its own).
+    pub record: bool,
 }
 
 impl SessionConfig {
@@ -166,6 +169,8 @@ pub enum SessionEvent {
         session: String,
         /// The building's map version.
         map_version: Option<u64>,
+        /// The session's recording, when one was asked for.
+        recording: Option<String>,
     },
     /// A fix, with the time from sending its observation to the answer.
     Fix {
@@ -334,6 +339,7 @@ async fn connect_and_stream(
         building: config.building.clone(),
         user: config.user.clone(),
         camera: config.camera.clone(),
+        record: config.record,
     });
     if let Err(e) = tx.send(Message::Text(hello.to_text().into())).await {
         return Ok(Ended::Lost(format!("sending hello: {e}")));
@@ -388,13 +394,13 @@ async fn connect_and_stream(
                             Err(e) => return Ok(Ended::Lost(format!("a server message is not understood: {e}"))),
                         };
                         match parsed {
-                            ServerMessage::Welcome { session, map_version, max_messages_per_s, .. } => {
+                            ServerMessage::Welcome { session, map_version, max_messages_per_s, recording, .. } => {
                                 welcomed = true;
                                 summary.welcomes += 1;
                                 min_interval = pacing_interval(max_messages_per_s);
                                 // Anything waiting in the outbox can go now.
                                 outbox.notify.notify_one();
-                                let _ = events.send(SessionEvent::Connected { session, map_version });
+                                let _ = events.send(SessionEvent::Connected { session, map_version, recording });
                             }
                             ServerMessage::Fix(fix) => {
                                 summary.fixes += 1;
@@ -453,6 +459,7 @@ mod tests {
             building: "b".into(),
             user: "u".into(),
             camera: None,
+            record: false,
         }
     }
 

@@ -20,7 +20,8 @@
 //! - [`coverage`]: a floor's coverage by the map's markers;
 //! - [`events`]: zone and floor events, and a zone's occupants;
 //! - [`health`]: map health, per marker, and its changes;
-//! - [`webhook`]: webhooks, their registration and their deliveries.
+//! - [`webhook`]: webhooks, their registration and their deliveries;
+//! - [`recording`]: session recordings, what a session read pair by pair.
 
 pub mod coverage;
 pub mod events;
@@ -30,6 +31,7 @@ pub mod http;
 pub mod inspect;
 pub mod pair;
 pub mod plan;
+pub mod recording;
 pub mod replica;
 pub mod session;
 pub mod thin;
@@ -46,6 +48,7 @@ pub use http::{
 pub use inspect::{ClosePair, GridSummary, MapDiffOut, MapWarnings, MarkerSeen};
 pub use pair::{DecodedPair, Encoding, PairError, PairFrames, PairMessage};
 pub use plan::{PlanInfo, PlanMediaType, PlanPlacement};
+pub use recording::{MAX_RECORDING_BYTES, RecordingInfo, RecordingList, recording_frame};
 pub use replica::{Control, SeenReport};
 pub use session::{
     ClientMessage, Detections, DetectionsPreencoded, FixSummary, Hello, MessageError,

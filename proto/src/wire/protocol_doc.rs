@@ -88,7 +88,11 @@ fn check(line: usize, v: &Value) -> &'static str {
             _ => round_trip::<ServerMessage>(line, v),
         };
     }
-    if has("dropped_queue_full") {
+    if has("recordings") {
+        round_trip::<super::RecordingList>(line, v)
+    } else if has("observations") && has("session") {
+        round_trip::<super::RecordingInfo>(line, v)
+    } else if has("dropped_queue_full") {
         round_trip::<WebhookDeliveries>(line, v)
     } else if has("secret") {
         round_trip::<WebhookCreated>(line, v)

@@ -52,6 +52,11 @@ pub struct Hello {
     /// The camera; the building's default camera if absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera: Option<CameraFile>,
+    /// Extension: keep a recording of what this session reads, pair by
+    /// pair, for `retroloc survey` (docs/PROTOCOL.md, "Recordings").
+    /// Default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub record: bool,
 }
 
 /// One observation as detections.
@@ -137,6 +142,7 @@ struct AnyClientMessage {
     building: Option<String>,
     user: Option<String>,
     camera: Option<CameraFile>,
+    record: Option<bool>,
     seq: Option<u64>,
     capture_ms: Option<u64>,
     detections: Option<Vec<DetectionRecord>>,
@@ -172,6 +178,7 @@ impl ClientMessage {
                     building: m.building.ok_or_else(|| missing("building"))?,
                     user: m.user.ok_or_else(|| missing("user"))?,
                     camera: m.camera,
+                    record: m.record.unwrap_or(false),
                 }))
             }
             Some("detections") => {
@@ -179,6 +186,7 @@ impl ClientMessage {
                     (m.building.is_some(), "building"),
                     (m.user.is_some(), "user"),
                     (m.camera.is_some(), "camera"),
+                    (m.record.is_some(), "record"),
                 ] {
                     if present {
                         return Err(stray(field, "detections"));
@@ -254,6 +262,10 @@ pub enum ServerMessage {
         /// more closes it (1008). A client paces itself below it.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         max_messages_per_s: Option<f64>,
+        /// Extension: the ID of the session's recording, when its hello
+        /// asked for one.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        recording: Option<String>,
     },
     /// A fix.
     Fix(Arc<FixOut>),
@@ -423,6 +435,7 @@ mod tests {
                 building: "hq".into(),
                 user: "alice".into(),
                 camera: None,
+                record: false,
             }),
             ClientMessage::Detections(Detections {
                 seq: Some(7),
@@ -471,6 +484,7 @@ mod tests {
                 user: "alice".into(),
                 map_version: Some(2),
                 max_messages_per_s: Some(60.0),
+                recording: None,
             },
             ServerMessage::Fix(Arc::new(fix)),
             ServerMessage::Fix(Arc::new(FixOut::without_fix("hq", 2, Some(12), 5))),

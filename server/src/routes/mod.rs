@@ -12,6 +12,7 @@ pub mod maps;
 pub mod me;
 pub mod ops;
 pub mod plans;
+pub mod recordings;
 pub mod web;
 pub mod webhooks;
 pub mod ws;
@@ -74,6 +75,9 @@ building tokens (role `submit` or `read`) act on their building only. WebSocket 
         webhooks::list,
         webhooks::delete,
         webhooks::deliveries,
+        recordings::list,
+        recordings::get,
+        recordings::delete,
         ws::session,
         ws::feed,
         ws::events,
@@ -181,6 +185,11 @@ pub fn app(state: AppState) -> Router {
         .route(
             "/v1/buildings/{building}/webhooks/{id}/deliveries",
             get(webhooks::deliveries),
+        )
+        .route("/v1/buildings/{building}/recordings", get(recordings::list))
+        .route(
+            "/v1/buildings/{building}/recordings/{id}",
+            get(recordings::get).delete(recordings::delete),
         )
         .route("/v1/buildings/{building}/feed", get(ws::feed))
         .route("/v1/buildings/{building}/events", get(ws::events))

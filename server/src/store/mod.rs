@@ -1,4 +1,5 @@
-//! Storage of buildings, map versions, tokens, floor plans and webhooks behind the
+//! Storage of buildings, map versions, tokens, floor plans, webhooks and
+//! session recordings behind the
 //! [`MapStore`] trait, so that the handlers never see the backend.
 //!
 //! Two backends: [`SqliteStore`], the embedded default (one file in the
@@ -61,7 +62,9 @@ pub struct StoredMap {
     pub body: String,
 }
 
-pub use retroloc_proto::wire::{EventKind, MapVersion, PlanInfo, PlanMediaType, Role};
+pub use retroloc_proto::wire::{
+    EventKind, MapVersion, PlanInfo, PlanMediaType, RecordingInfo, Role,
+};
 
 /// A floor's plan as stored: its description and its image.
 #[derive(Debug, Clone, PartialEq)]
@@ -214,6 +217,48 @@ pub trait MapStore: Send + Sync + 'static {
     fn webhooks(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<WebhookRecord>>>;
     /// Deletes a webhook of a building.
     fn delete_webhook(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>>;
+    /// Starts a recording (`info`'s counters 0); `NotFound` without its
+    /// building, `Conflict` if the ID exists.
+    fn create_recording(&self, info: RecordingInfo) -> BoxFuture<'_, StoreResult<()>>;
+    /// Adds lines to a recording, after those added before, and its
+    /// counters and flags with them, in one transaction.
+    fn append_recording(
+        &self,
+        building: String,
+        id: String,
+        add: RecordingAppend,
+    ) -> BoxFuture<'_, StoreResult<()>>;
+    /// The recordings of a building, oldest first, without their lines.
+    fn recordings(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<RecordingInfo>>>;
+    /// One recording with its lines, in the order they were added.
+    fn recording(
+        &self,
+        building: String,
+        id: String,
+    ) -> BoxFuture<'_, StoreResult<(RecordingInfo, String)>>;
+    /// Deletes a recording with its lines.
+    fn delete_recording(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>>;
+}
+
+/// Lines added to a recording, and what they change in it.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct RecordingAppend {
+    /// FORMATS.md §8 lines, each ending in a newline (may be empty: the
+    /// flags alone change).
+    pub lines: String,
+    /// Observations the lines hold.
+    pub observations: u64,
+    /// When they were stored, ms since the epoch.
+    pub updated_ms: u64,
+    /// The session has ended.
+    pub ended: bool,
+    /// Lines were left out before these.
+    pub truncated: bool,
+}
+
+/// The error of a recording the building does not have.
+pub(crate) fn no_recording(building: &str, id: &str) -> StoreError {
+    StoreError::NotFound(format!("building \"{building}\" has no recording \"{id}\""))
 }
 
 /// The error of a floor without a plan.

@@ -15,9 +15,9 @@ use tokio_postgres::error::SqlState;
 use tokio_postgres::{NoTls, Row};
 
 use super::{
-    Building, MapStore, MapVersion, PlanInfo, PlanMediaType, Role, StoreError, StoreResult,
-    StoredMap, StoredPlan, TokenRecord, WebhookRecord, events_of, events_text, no_plan, no_webhook,
-    now_ms,
+    Building, MapStore, MapVersion, PlanInfo, PlanMediaType, RecordingAppend, RecordingInfo, Role,
+    StoreError, StoreResult, StoredMap, StoredPlan, TokenRecord, WebhookRecord, events_of,
+    events_text, no_plan, no_recording, no_webhook, now_ms,
 };
 
 mod embedded {
@@ -108,6 +108,25 @@ fn row_webhook(r: &Row) -> WebhookRecord {
         events: events_of(&events),
         secret: r.get(4),
         created_ms: as_u64(r.get(5)),
+    }
+}
+
+/// The columns of a recording, in [`row_recording`]'s order.
+const RECORDING_COLUMNS: &str =
+    "id, building, user_id, session, started_ms, updated_ms, ended, truncated, observations, bytes";
+
+fn row_recording(r: &Row) -> RecordingInfo {
+    RecordingInfo {
+        id: r.get(0),
+        building: r.get(1),
+        user: r.get(2),
+        session: r.get(3),
+        started_ms: as_u64(r.get(4)),
+        updated_ms: as_u64(r.get(5)),
+        ended: r.get(6),
+        truncated: r.get(7),
+        observations: as_u64(r.get(8)),
+        bytes: as_u64(r.get(9)),
     }
 }
 
@@ -686,6 +705,169 @@ impl MapStore for PostgresStore {
                     .map_err(db_error)?;
                 if n == 0 {
                     Err(no_webhook(&building, &id))
+                } else {
+                    Ok(())
+                }
+            })
+        })
+    }
+
+    fn create_recording(&self, r: RecordingInfo) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &r.building).await?;
+                c.execute(
+                    &format!(
+                        "INSERT INTO recordings ({RECORDING_COLUMNS}) \
+                         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10)"
+                    ),
+                    &[
+                        &r.id,
+                        &r.building,
+                        &r.user,
+                        &r.session,
+                        &(r.started_ms as i64),
+                        &(r.updated_ms as i64),
+                        &r.ended,
+                        &r.truncated,
+                        &(r.observations as i64),
+                        &(r.bytes as i64),
+                    ],
+                )
+                .await
+                .map_err(|e| {
+                    if e.code() == Some(&SqlState::UNIQUE_VIOLATION) {
+                        StoreError::Conflict(format!("recording \"{}\" exists already", r.id))
+                    } else {
+                        db_error(e)
+                    }
+                })?;
+                Ok(())
+            })
+        })
+    }
+
+    fn append_recording(
+        &self,
+        building: String,
+        id: String,
+        add: RecordingAppend,
+    ) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                let tx = c.transaction().await.map_err(db_error)?;
+                // The row's update locks it: appends to one recording queue
+                // behind each other, so their chunks' numbers do not clash.
+                let n = tx
+                    .execute(
+                        "UPDATE recordings SET updated_ms = $3, observations = observations + $4, \
+                         bytes = bytes + $5, ended = (ended OR $6), truncated = (truncated OR $7) \
+                         WHERE building = $1 AND id = $2",
+                        &[
+                            &building,
+                            &id,
+                            &(add.updated_ms as i64),
+                            &(add.observations as i64),
+                            &(add.lines.len() as i64),
+                            &add.ended,
+                            &add.truncated,
+                        ],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                if n == 0 {
+                    return Err(no_recording(&building, &id));
+                }
+                if !add.lines.is_empty() {
+                    tx.execute(
+                        "INSERT INTO recording_chunks (recording, seq, lines) VALUES ($1, \
+                         (SELECT COALESCE(MAX(seq), 0) + 1 FROM recording_chunks WHERE recording = $1), $2)",
+                        &[&id, &add.lines],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                }
+                tx.commit().await.map_err(db_error)
+            })
+        })
+    }
+
+    fn recordings(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<RecordingInfo>>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let rows = c
+                    .query(
+                        &format!(
+                            "SELECT {RECORDING_COLUMNS} FROM recordings WHERE building = $1 \
+                             ORDER BY started_ms, id"
+                        ),
+                        &[&building],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                Ok(rows.iter().map(row_recording).collect())
+            })
+        })
+    }
+
+    fn recording(
+        &self,
+        building: String,
+        id: String,
+    ) -> BoxFuture<'_, StoreResult<(RecordingInfo, String)>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                // One snapshot: the lines and the counters agree.
+                let tx = c
+                    .build_transaction()
+                    .isolation_level(tokio_postgres::IsolationLevel::RepeatableRead)
+                    .read_only(true)
+                    .start()
+                    .await
+                    .map_err(db_error)?;
+                let row = tx
+                    .query_opt(
+                        &format!(
+                            "SELECT {RECORDING_COLUMNS} FROM recordings WHERE building = $1 AND id = $2"
+                        ),
+                        &[&building, &id],
+                    )
+                    .await
+                    .map_err(db_error)?
+                    .ok_or_else(|| no_recording(&building, &id))?;
+                let info = row_recording(&row);
+                let chunks = tx
+                    .query(
+                        "SELECT lines FROM recording_chunks WHERE recording = $1 ORDER BY seq",
+                        &[&id],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                tx.commit().await.map_err(db_error)?;
+                let mut lines = String::with_capacity(info.bytes as usize);
+                for chunk in &chunks {
+                    lines.push_str(chunk.get::<_, &str>(0));
+                }
+                Ok((info, lines))
+            })
+        })
+    }
+
+    fn delete_recording(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            Box::pin(async move {
+                building_row(c, &building).await?;
+                let n = c
+                    .execute(
+                        "DELETE FROM recordings WHERE building = $1 AND id = $2",
+                        &[&building, &id],
+                    )
+                    .await
+                    .map_err(db_error)?;
+                if n == 0 {
+                    Err(no_recording(&building, &id))
                 } else {
                     Ok(())
                 }

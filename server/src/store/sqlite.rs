@@ -9,9 +9,9 @@ use futures_util::future::BoxFuture;
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
 use super::{
-    Building, MapStore, MapVersion, PlanInfo, PlanMediaType, Role, StoreError, StoreResult,
-    StoredMap, StoredPlan, TokenRecord, WebhookRecord, events_of, events_text, no_plan, no_webhook,
-    now_ms,
+    Building, MapStore, MapVersion, PlanInfo, PlanMediaType, RecordingAppend, RecordingInfo, Role,
+    StoreError, StoreResult, StoredMap, StoredPlan, TokenRecord, WebhookRecord, events_of,
+    events_text, no_plan, no_recording, no_webhook, now_ms,
 };
 
 const SCHEMA: &str = "
@@ -60,7 +60,30 @@ CREATE TABLE IF NOT EXISTS webhooks (
     created_ms INTEGER NOT NULL
 );
 CREATE INDEX IF NOT EXISTS webhooks_building ON webhooks (building);
+CREATE TABLE IF NOT EXISTS recordings (
+    id TEXT PRIMARY KEY,
+    building TEXT NOT NULL REFERENCES buildings(id) ON DELETE CASCADE,
+    user_id TEXT NOT NULL,
+    session TEXT NOT NULL,
+    started_ms INTEGER NOT NULL,
+    updated_ms INTEGER NOT NULL,
+    ended INTEGER NOT NULL DEFAULT 0,
+    truncated INTEGER NOT NULL DEFAULT 0,
+    observations INTEGER NOT NULL DEFAULT 0,
+    bytes INTEGER NOT NULL DEFAULT 0
+);
+CREATE INDEX IF NOT EXISTS recordings_building ON recordings (building);
+CREATE TABLE IF NOT EXISTS recording_chunks (
+    recording TEXT NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    seq INTEGER NOT NULL,
+    lines TEXT NOT NULL,
+    PRIMARY KEY (recording, seq)
+);
 ";
+
+/// The columns of a recording, in [`row_recording`]'s order.
+const RECORDING_COLUMNS: &str =
+    "id, building, user_id, session, started_ms, updated_ms, ended, truncated, observations, bytes";
 
 /// The columns of a plan before its size and image.
 const PLAN_COLUMNS: &str = "building, floor, media_type, width_px, height_px, m_per_px, x_m, y_m, \
@@ -150,6 +173,32 @@ fn row_building(r: &rusqlite::Row<'_>) -> rusqlite::Result<Building> {
         camera_json: r.get(3)?,
         map_version: r.get::<_, Option<i64>>(4)?.map(|v| v as u64),
     })
+}
+
+fn row_recording(r: &rusqlite::Row<'_>) -> rusqlite::Result<RecordingInfo> {
+    Ok(RecordingInfo {
+        id: r.get(0)?,
+        building: r.get(1)?,
+        user: r.get(2)?,
+        session: r.get(3)?,
+        started_ms: r.get::<_, i64>(4)? as u64,
+        updated_ms: r.get::<_, i64>(5)? as u64,
+        ended: r.get(6)?,
+        truncated: r.get(7)?,
+        observations: r.get::<_, i64>(8)? as u64,
+        bytes: r.get::<_, i64>(9)? as u64,
+    })
+}
+
+fn recording_row(c: &Connection, building: &str, id: &str) -> StoreResult<RecordingInfo> {
+    c.query_row(
+        &format!("SELECT {RECORDING_COLUMNS} FROM recordings WHERE building = ?1 AND id = ?2"),
+        params![building, id],
+        row_recording,
+    )
+    .optional()
+    .map_err(backend)?
+    .ok_or_else(|| no_recording(building, id))
 }
 
 fn row_token(r: &rusqlite::Row<'_>) -> rusqlite::Result<TokenRecord> {
@@ -587,6 +636,136 @@ impl MapStore for SqliteStore {
                 .map_err(backend)?;
             if n == 0 {
                 Err(no_webhook(&building, &id))
+            } else {
+                Ok(())
+            }
+        })
+    }
+
+    fn create_recording(&self, r: RecordingInfo) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            building_row(c, &r.building)?;
+            c.execute(
+                &format!(
+                    "INSERT INTO recordings ({RECORDING_COLUMNS}) \
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)"
+                ),
+                params![
+                    r.id,
+                    r.building,
+                    r.user,
+                    r.session,
+                    r.started_ms as i64,
+                    r.updated_ms as i64,
+                    r.ended,
+                    r.truncated,
+                    r.observations as i64,
+                    r.bytes as i64
+                ],
+            )
+            .map_err(|e| match e.sqlite_error_code() {
+                Some(rusqlite::ErrorCode::ConstraintViolation) => {
+                    StoreError::Conflict(format!("recording \"{}\" exists already", r.id))
+                }
+                _ => backend(e),
+            })?;
+            Ok(())
+        })
+    }
+
+    fn append_recording(
+        &self,
+        building: String,
+        id: String,
+        add: RecordingAppend,
+    ) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            let tx = c
+                .transaction_with_behavior(TransactionBehavior::Immediate)
+                .map_err(backend)?;
+            let n = tx
+                .execute(
+                    "UPDATE recordings SET updated_ms = ?3, observations = observations + ?4, \
+                     bytes = bytes + ?5, ended = (ended OR ?6), truncated = (truncated OR ?7) \
+                     WHERE building = ?1 AND id = ?2",
+                    params![
+                        building,
+                        id,
+                        add.updated_ms as i64,
+                        add.observations as i64,
+                        add.lines.len() as i64,
+                        add.ended,
+                        add.truncated
+                    ],
+                )
+                .map_err(backend)?;
+            if n == 0 {
+                return Err(no_recording(&building, &id));
+            }
+            if !add.lines.is_empty() {
+                tx.execute(
+                    "INSERT INTO recording_chunks (recording, seq, lines) VALUES (?1, \
+                     (SELECT COALESCE(MAX(seq), 0) + 1 FROM recording_chunks WHERE recording = ?1), ?2)",
+                    params![id, add.lines],
+                )
+                .map_err(backend)?;
+            }
+            tx.commit().map_err(backend)
+        })
+    }
+
+    fn recordings(&self, building: String) -> BoxFuture<'_, StoreResult<Vec<RecordingInfo>>> {
+        self.run(move |c| {
+            building_row(c, &building)?;
+            let mut st = c
+                .prepare(&format!(
+                    "SELECT {RECORDING_COLUMNS} FROM recordings WHERE building = ?1 \
+                     ORDER BY started_ms, id"
+                ))
+                .map_err(backend)?;
+            let rows = st
+                .query_map(params![building], row_recording)
+                .map_err(backend)?;
+            rows.collect::<Result<Vec<_>, _>>().map_err(backend)
+        })
+    }
+
+    fn recording(
+        &self,
+        building: String,
+        id: String,
+    ) -> BoxFuture<'_, StoreResult<(RecordingInfo, String)>> {
+        self.run(move |c| {
+            building_row(c, &building)?;
+            // One read transaction: the lines and the counters agree.
+            let tx = c.transaction().map_err(backend)?;
+            let info = recording_row(&tx, &building, &id)?;
+            let mut lines = String::with_capacity(info.bytes as usize);
+            {
+                let mut st = tx
+                    .prepare("SELECT lines FROM recording_chunks WHERE recording = ?1 ORDER BY seq")
+                    .map_err(backend)?;
+                let mut rows = st.query(params![id]).map_err(backend)?;
+                while let Some(row) = rows.next().map_err(backend)? {
+                    lines.push_str(&row.get::<_, String>(0).map_err(backend)?);
+                }
+            }
+            tx.commit().map_err(backend)?;
+            Ok((info, lines))
+        })
+    }
+
+    fn delete_recording(&self, building: String, id: String) -> BoxFuture<'_, StoreResult<()>> {
+        self.run(move |c| {
+            building_row(c, &building)?;
+            let n = c
+                .execute(
+                    "DELETE FROM recordings WHERE building = ?1 AND id = ?2",
+                    params![building, id],
+                )
+                .map_err(backend)?;
+            if n == 0 {
+                Err(no_recording(&building, &id))
             } else {
                 Ok(())
             }

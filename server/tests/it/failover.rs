@@ -218,6 +218,7 @@ async fn the_wearable_fails_over_and_acknowledged_maps_survive_kill_9() {
             building: BUILDING.into(),
             user: format!("wearer{attempt}"),
             camera: Some(camera()),
+            record: false,
         };
         let outbox = Arc::new(Outbox::default());
         let (sent, stop) = (

@@ -194,6 +194,7 @@ async fn frames_and_cameras_over_the_limits_are_refused_before_decoding() {
         building: BUILDING.into(),
         user: "bomb".into(),
         camera: Some(huge),
+        record: false,
     });
     send(&mut s, &hello).await;
     let (code, reason, _) = closed(&mut s).await;

@@ -18,6 +18,7 @@ mod hostile;
 mod inspector;
 mod live;
 mod mqtt;
+mod recordings;
 mod replicas;
 mod services;
 mod store_suite;

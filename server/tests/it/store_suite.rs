@@ -7,8 +7,8 @@ use std::sync::Arc;
 
 use retroloc_proto::wire::Role;
 use retroloc_server::store::{
-    EventKind, MapStore, PlanInfo, PlanMediaType, PostgresStore, SqliteStore, StoreError,
-    StoredPlan, TokenRecord, WebhookRecord, now_ms,
+    EventKind, MapStore, PlanInfo, PlanMediaType, PostgresStore, RecordingAppend, RecordingInfo,
+    SqliteStore, StoreError, StoredPlan, TokenRecord, WebhookRecord, now_ms,
 };
 
 use crate::services::Postgres;
@@ -381,6 +381,131 @@ pub async fn webhooks_are_deleted_with_their_building(s: Arc<dyn MapStore>) {
     assert_eq!(s.webhooks("b".into()).await.unwrap().len(), 1);
 }
 
+fn recording(id: &str, building: &str, started_ms: u64) -> RecordingInfo {
+    RecordingInfo {
+        id: id.into(),
+        building: building.into(),
+        user: "surveyor".into(),
+        session: format!("s_{id}"),
+        started_ms,
+        updated_ms: started_ms,
+        ended: false,
+        truncated: false,
+        observations: 0,
+        bytes: 0,
+    }
+}
+
+fn lines(from: u64, n: u64) -> RecordingAppend {
+    RecordingAppend {
+        lines: (from..from + n)
+            .map(|i| format!("{{\"frame\": \"{i:06}\", \"detections\": []}}\n"))
+            .collect(),
+        observations: n,
+        updated_ms: 1000 + from,
+        ended: false,
+        truncated: false,
+    }
+}
+
+pub async fn recordings_keep_their_lines_in_order(s: Arc<dyn MapStore>) {
+    s.create_building("a".into(), "A".into()).await.unwrap();
+    s.create_building("b".into(), "B".into()).await.unwrap();
+    s.create_recording(recording("rec_2", "a", 20))
+        .await
+        .unwrap();
+    s.create_recording(recording("rec_1", "a", 10))
+        .await
+        .unwrap();
+    s.create_recording(recording("rec_3", "b", 5))
+        .await
+        .unwrap();
+    assert!(matches!(
+        s.create_recording(recording("rec_1", "a", 10)).await,
+        Err(StoreError::Conflict(_))
+    ));
+    assert!(matches!(
+        s.create_recording(recording("rec_9", "nowhere", 1)).await,
+        Err(StoreError::NotFound(_))
+    ));
+    // Chunks go in in order; the counters add up; the flags stay set.
+    let mut want = String::new();
+    for (from, n) in [(1, 3), (4, 1), (5, 40)] {
+        let add = lines(from, n);
+        want.push_str(&add.lines);
+        s.append_recording("a".into(), "rec_1".into(), add)
+            .await
+            .unwrap();
+    }
+    let flags = RecordingAppend {
+        truncated: true,
+        updated_ms: 2000,
+        ..RecordingAppend::default()
+    };
+    s.append_recording("a".into(), "rec_1".into(), flags)
+        .await
+        .unwrap();
+    let last = RecordingAppend {
+        ended: true,
+        ..lines(45, 2)
+    };
+    want.push_str(&last.lines);
+    s.append_recording("a".into(), "rec_1".into(), last)
+        .await
+        .unwrap();
+    let (info, text) = s.recording("a".into(), "rec_1".into()).await.unwrap();
+    assert_eq!(text, want);
+    assert_eq!(
+        (info.observations, info.bytes, info.ended, info.truncated),
+        (46, want.len() as u64, true, true)
+    );
+    assert_eq!(info.updated_ms, 1045);
+    // Another building's recording is not this one's.
+    assert!(matches!(
+        s.recording("a".into(), "rec_3".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+    assert!(matches!(
+        s.append_recording("a".into(), "rec_3".into(), lines(1, 1))
+            .await,
+        Err(StoreError::NotFound(_))
+    ));
+    // Oldest first.
+    let listed: Vec<String> = s
+        .recordings("a".into())
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|r| r.id)
+        .collect();
+    assert_eq!(listed, ["rec_1", "rec_2"]);
+    s.delete_recording("a".into(), "rec_1".into())
+        .await
+        .unwrap();
+    assert!(matches!(
+        s.recording("a".into(), "rec_1".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+    assert!(matches!(
+        s.delete_recording("a".into(), "rec_1".into()).await,
+        Err(StoreError::NotFound(_))
+    ));
+    // Deleted with its building, lines and all.
+    s.append_recording("b".into(), "rec_3".into(), lines(1, 5))
+        .await
+        .unwrap();
+    s.delete_building("b".into()).await.unwrap();
+    s.create_building("b".into(), "B again".into())
+        .await
+        .unwrap();
+    assert!(s.recordings("b".into()).await.unwrap().is_empty());
+    s.create_recording(recording("rec_3", "b", 6))
+        .await
+        .unwrap();
+    let (info, text) = s.recording("b".into(), "rec_3".into()).await.unwrap();
+    assert_eq!((info.observations, text.as_str()), (0, ""));
+}
+
 /// The suite's tests for one backend.
 macro_rules! store_suite {
     ($backend:ident: $($test:ident),* $(,)?) => {
@@ -416,6 +541,7 @@ both_backends!(
     plans_are_deleted_with_their_building,
     webhooks_are_kept_listed_and_deleted,
     webhooks_are_deleted_with_their_building,
+    recordings_keep_their_lines_in_order,
 );
 
 #[tokio::test]

@@ -54,6 +54,7 @@ pub fn hello(user: &str) -> ClientMessage {
         building: BUILDING.into(),
         user: user.into(),
         camera: Some(camera()),
+        record: false,
     })
 }
 

@@ -40,6 +40,7 @@ async fn stream(mode: SendMode) -> (SimRunResult, Accuracy) {
         building: server.building.clone(),
         user: "e2e".into(),
         camera: Some(CameraFile::from_model(&scene.camera)),
+        record: false,
     };
     let result = wearable
         .run(

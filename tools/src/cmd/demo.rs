@@ -189,6 +189,7 @@ async fn demo(args: &Args, out: &mut dyn Write) -> Result<()> {
             building: server.building.clone(),
             user: user(i),
             camera: Some(camera.clone()),
+            record: false,
         };
         let latest = Arc::clone(&latest);
         let json_lines = Arc::clone(&json_lines);

@@ -95,6 +95,7 @@ fn record(detections: &[Detection], out: &DetectOutput, debug: bool, stem: &str)
         } else {
             Vec::new()
         },
+        capture_ms: None,
     }
 }
 

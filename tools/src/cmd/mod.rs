@@ -9,6 +9,7 @@ pub mod loadgen;
 pub mod locate;
 pub mod marker;
 pub mod progress;
+pub mod replay;
 pub mod run;
 pub mod sheet;
 pub mod sim;

@@ -35,10 +35,28 @@ pub struct Args {
     /// With `--sim`: the simulated LED's latency, milliseconds.
     #[arg(long, default_value_t = 4.0)]
     sim_led_latency_ms: f64,
+    /// Stream this folder's frame pairs (<stem>_on.png / <stem>_off.png,
+    /// in stem order) instead of a camera's, at `--fps`/2 pairs a second,
+    /// each after the one before it has gone (none lost): a walk captured
+    /// before, replayed into a server (with `--record`, for `retroloc
+    /// survey`). The camera is `--camera`, else the folder's camera.json.
+    #[arg(long, value_name = "DIR", conflicts_with = "sim")]
+    pairs: Option<std::path::PathBuf>,
 }
 
 /// Runs the wearable: on hardware, or on the simulator with `--sim`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
+    if let Some(dir) = &args.pairs {
+        let (runtime, stop) = app::runtime_with_stop()?;
+        let duration = args.wearable.seconds.map(Duration::from_secs_f64);
+        return runtime.block_on(super::replay::run_pairs(
+            &args.wearable,
+            dir,
+            stop,
+            duration,
+            out,
+        ));
+    }
     let Some(scene) = &args.sim else {
         return Ok(app::run(&args.wearable, out)?);
     };

@@ -17,13 +17,16 @@ use retroloc_proto::MapFile;
 use retroloc_proto::figures::round_decimals;
 use retroloc_tools::files::{read_camera, read_map};
 use retroloc_tools::pairs::{PairPaths, list_pairs, load_pair};
+use retroloc_tools::recording::read_recording;
 use serde::Serialize;
 
 /// Arguments of `retroloc survey`.
 #[derive(Debug, clap::Args)]
 #[command(
     after_help = "Every folder is one walk of <stem>_on.png / <stem>_off.png pairs, in \
-stem order. START.json holds the marker types, the floors and at least the anchors (three or \
+stem order. Every file is one walk of detection lines (FORMATS.md §8), in line order: a \
+session recording (the wearable's `--record`; an admin downloads it from \
+GET /v1/buildings/{building}/recordings/{id}), or `retroloc detect`'s output. START.json holds the marker types, the floors and at least the anchors (three or \
 more markers whose pose is known, held fixed); its other markers, if any, are where the walk \
 starts from and are measured anew (those that moved are listed). The written map holds every \
 marker surveyed, each with an `uncertainty` (one sigma of its position per axis and of its \
@@ -32,10 +35,13 @@ rotation; docs/FORMATS.md), and the start map's markers the walk did not see, as
 Examples:
   retroloc survey walk/ --camera camera.json --map start.json --anchors 17,100,183 -o map.json
   retroloc survey walk1/ walk2/ --camera camera.json --map current.json --anchors 17,100,183 \\
-      -o map.json --truth true-map.json --json"
+      -o map.json --truth true-map.json --json
+  retroloc survey rec_3f9a1c2b7d40.ndjson --camera camera.json --map start.json --anchors 17,100,183 \\
+      -o map.json"
 )]
 pub struct Args {
-    /// Folders of frame pairs, one walk each.
+    /// One walk each: a folder of frame pairs, or a file of detection
+    /// lines (FORMATS.md §8), such as a session recording the server kept.
     #[arg(required = true)]
     dirs: Vec<PathBuf>,
     /// Camera file (camera.json, or OpenCV calibration YAML/JSON).
@@ -86,6 +92,16 @@ pub struct Args {
     /// unknown of the adjustment).
     #[arg(long)]
     no_corner_bias: bool,
+    /// The cells' centres are fitted beside the corners with their sigmas
+    /// this many times the detector's (a walk read from pairs has cells; a
+    /// recording or detection lines have corners only): at their own
+    /// sigmas their bias outweighs the corners, left out the markers' size
+    /// rests on the corners' bias model alone (docs/ACCURACY.md, "Survey").
+    #[arg(long, value_name = "F", default_value_t = 6.0)]
+    cell_sigma_factor: f64,
+    /// Fit the corners alone, leaving the cells' centres out.
+    #[arg(long)]
+    corners_only: bool,
 }
 
 /// One marker of the report.
@@ -183,6 +199,33 @@ struct DuplicateLine {
     pairs: usize,
 }
 
+/// The frames of every walk, in the order given: a folder's pairs
+/// detected, a file's lines read (a session recording).
+fn read_walks(
+    walks: &[PathBuf],
+    camera: &CameraModel,
+    start: &BuildingMap,
+    gamma: Option<f64>,
+) -> Result<Vec<SurveyFrame>> {
+    let mut frames = Vec::new();
+    let mut dirs: Vec<PathBuf> = Vec::new();
+    for walk in walks {
+        if walk.is_file() {
+            frames.extend(detect_walks(
+                &std::mem::take(&mut dirs),
+                camera,
+                start,
+                gamma,
+            )?);
+            frames.extend(read_recording(walk)?);
+        } else {
+            dirs.push(walk.clone());
+        }
+    }
+    frames.extend(detect_walks(&dirs, camera, start, gamma)?);
+    Ok(frames)
+}
+
 /// Detects the markers of every pair of `dirs` (any ID of the start map's
 /// grids), on all cores, in walk order.
 fn detect_walks(
@@ -191,6 +234,9 @@ fn detect_walks(
     start: &BuildingMap,
     gamma: Option<f64>,
 ) -> Result<Vec<SurveyFrame>> {
+    if dirs.is_empty() {
+        return Ok(Vec::new());
+    }
     let mut pairs: Vec<PairPaths> = Vec::new();
     for dir in dirs {
         let list = list_pairs(dir).map_err(|e| anyhow!("{e}"))?;
@@ -259,6 +305,7 @@ fn detect_one(detector: &mut Detector, camera: &CameraModel, p: &PairPaths) -> R
         .with_context(|| format!("{}", p.on.display()))?
         .detections
         .clone();
+
     Ok(SurveyFrame {
         stem: p.stem.clone(),
         detections,
@@ -555,8 +602,14 @@ fn survey_config(args: &Args) -> Result<SurveyConfig> {
     if !(args.reject_sigma_mm.is_finite() && args.reject_sigma_mm > 0.0) {
         bail!("--reject-sigma-mm must be a positive number");
     }
+    if !(args.cell_sigma_factor.is_finite() && args.cell_sigma_factor > 0.0) {
+        bail!(
+            "--cell-sigma-factor must be a positive number (--corners-only leaves the cells out)"
+        );
+    }
     Ok(SurveyConfig {
         estimate_corner_bias: !args.no_corner_bias,
+        cell_sigma_factor: (!args.corners_only).then_some(args.cell_sigma_factor),
         reject_sigma_m: args.reject_sigma_mm * 1e-3,
         ceiling_plane,
         ..SurveyConfig::default()
@@ -572,7 +625,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     check_anchors(&start, &args.anchors).with_context(|| args.map.display().to_string())?;
     let config = survey_config(args)?;
     let started = Instant::now();
-    let frames = detect_walks(&args.dirs, &camera, &start, gamma)?;
+    let frames = read_walks(&args.dirs, &camera, &start, gamma)?;
     let detect_s = started.elapsed().as_secs_f64();
     let started = Instant::now();
     let result = survey(&start, &camera, &frames, &args.anchors, &config)?;

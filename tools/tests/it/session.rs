@@ -19,6 +19,7 @@ fn config(server: &str) -> SessionConfig {
         building: "b".into(),
         user: "u".into(),
         camera: None,
+        record: false,
     }
 }
 

@@ -108,3 +108,109 @@ fn a_survey_refuses_anchors_the_start_map_does_not_hold() {
     retroloc_fails(dir.path(), &args, &["three anchors", "got 2"]);
     assert!(!dir.path().join("out.json").exists());
 }
+
+/// A walk streamed to a server as a wearable does (`retroloc run --pairs
+/// --record`), its recording downloaded as the server keeps it, and
+/// surveyed: the same markers as from the folder, as closely.
+#[test]
+fn a_walk_streamed_with_record_is_surveyed_from_the_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    retroloc_ok(dir.path(), &["sim", "survey", "walk", "--frames", "70"]);
+    write_start(dir.path(), &[0, 3, 53]);
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let scene = retroloc_sim::Scene::builtin("survey").unwrap();
+    let server = runtime
+        .block_on(retroloc_tools::demo::LocalServer::start(
+            "127.0.0.1:0".parse().unwrap(),
+            &scene,
+        ))
+        .unwrap();
+    let url = server.http_url();
+    retroloc_ok(
+        dir.path(),
+        &[
+            "run",
+            "--pairs",
+            "walk",
+            "--server",
+            &url,
+            "--token",
+            &server.submit_token,
+            "--building",
+            &server.building,
+            "--user",
+            "surveyor",
+            "--mode",
+            "thin",
+            "--record",
+            "--fps",
+            "200",
+        ],
+    );
+    let store = server.state().store();
+    let mut ended = None;
+    for _ in 0..200 {
+        let list = runtime
+            .block_on(store.recordings(server.building.clone()))
+            .unwrap();
+        if let [r] = &list[..] {
+            if r.ended {
+                ended = Some(r.clone());
+                break;
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(25));
+    }
+    let info = ended.expect("one recording, ended, within 5 s");
+    assert_eq!((info.user.as_str(), info.observations), ("surveyor", 70));
+    let (_, lines) = runtime
+        .block_on(store.recording(server.building.clone(), info.id.clone()))
+        .unwrap();
+    std::fs::write(dir.path().join("walk.ndjson"), lines).unwrap();
+
+    let survey_of = |walk: &str| -> serde_json::Value {
+        let args = [
+            "survey",
+            walk,
+            "--camera",
+            "walk/camera.json",
+            "--map",
+            "start.json",
+            "-o",
+            "out.json",
+            "--anchors",
+            "0,3,53",
+            "--truth",
+            "walk/map.json",
+            "--json",
+            "--ceiling-plane",
+            "1",
+            "--corners-only",
+        ];
+        serde_json::from_str(&retroloc_ok(dir.path(), &args)).unwrap()
+    };
+    let (folder, recorded) = (survey_of("walk"), survey_of("walk.ndjson"));
+    assert_eq!(recorded["pairs"], 70, "{recorded}");
+    // Corners alone either way (a recording has no cells): the same
+    // markers, their errors within a tenth of a millimetre (the records
+    // keep corners to a thousandth of a pixel).
+    let ids = |r: &serde_json::Value| -> Vec<u64> {
+        r["marker_list"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| m["id"].as_u64().unwrap())
+            .collect()
+    };
+    assert_eq!(ids(&recorded), ids(&folder));
+    for key in ["position_mean_mm", "position_max_mm"] {
+        let (a, b) = (
+            recorded["truth"][key].as_f64().unwrap(),
+            folder["truth"][key].as_f64().unwrap(),
+        );
+        assert!(
+            (a - b).abs() < 0.1,
+            "{key}: {a} from the recording, {b} from the folder"
+        );
+    }
+}
