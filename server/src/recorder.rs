@@ -11,7 +11,9 @@ use std::time::{Duration, Instant};
 
 use retroloc_proto::DetectionRecord;
 use retroloc_proto::DetectionsLine;
-use retroloc_proto::wire::{MAX_RECORDING_BYTES, RecordingInfo, recording_frame};
+use retroloc_proto::wire::{
+    MAX_RECORDING_BYTES, MAX_RECORDINGS_PER_BUILDING, RecordingInfo, recording_frame,
+};
 use tokio::sync::mpsc;
 
 use crate::state::AppState;
@@ -48,13 +50,20 @@ pub struct Recorder {
 
 impl Recorder {
     /// Starts the recording of session `session` of `user` in `building`:
-    /// its row in the store, and its writer.
+    /// its row in the store, and its writer. `Conflict` when the building
+    /// keeps [`MAX_RECORDINGS_PER_BUILDING`] already.
     pub async fn start(
         state: &AppState,
         building: &str,
         user: &str,
         session: &str,
     ) -> Result<Recorder, StoreError> {
+        let kept = state.store().recordings(building.to_string()).await?.len();
+        if kept >= MAX_RECORDINGS_PER_BUILDING {
+            return Err(StoreError::Conflict(format!(
+                "building \"{building}\" keeps {kept} recordings, the most it may; delete some"
+            )));
+        }
         let mut id = [0u8; 6];
         let id = match getrandom::fill(&mut id) {
             Ok(()) => format!("rec_{}", hex::encode(id)),

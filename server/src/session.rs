@@ -195,6 +195,7 @@ pub async fn run<W, R, E>(
             Err(e) => {
                 let (c, reason) = match e {
                     StoreError::NotFound(m) => (code::POLICY, format!("hello.building: {m}")),
+                    StoreError::Conflict(m) => (code::POLICY, format!("hello.record: {m}")),
                     e => (
                         code::TRY_AGAIN,
                         format!("hello.record: the server cannot keep a recording now: {e}"),

@@ -48,7 +48,9 @@ pub use http::{
 pub use inspect::{ClosePair, GridSummary, MapDiffOut, MapWarnings, MarkerSeen};
 pub use pair::{DecodedPair, Encoding, PairError, PairFrames, PairMessage};
 pub use plan::{PlanInfo, PlanMediaType, PlanPlacement};
-pub use recording::{MAX_RECORDING_BYTES, RecordingInfo, RecordingList, recording_frame};
+pub use recording::{
+    MAX_RECORDING_BYTES, MAX_RECORDINGS_PER_BUILDING, RecordingInfo, RecordingList, recording_frame,
+};
 pub use replica::{Control, SeenReport};
 pub use session::{
     ClientMessage, Detections, DetectionsPreencoded, FixSummary, Hello, MessageError,

@@ -14,6 +14,11 @@ use serde::{Deserialize, Serialize};
 /// the recording stops (`truncated`) and the session goes on.
 pub const MAX_RECORDING_BYTES: u64 = 256 * 1024 * 1024;
 
+/// The most recordings a building keeps: a session asking for another is
+/// refused (1008) until an admin deletes some, so that sessions cannot fill
+/// the store.
+pub const MAX_RECORDINGS_PER_BUILDING: usize = 64;
+
 /// A recording, without its lines.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]

@@ -274,3 +274,40 @@ async fn recordings_of_an_unknown_building_or_id_are_not_found() {
         "{v}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_building_full_of_recordings_refuses_one_more_and_nothing_else() {
+    use retroloc_proto::wire::{MAX_RECORDINGS_PER_BUILDING, RecordingInfo};
+    let st = state();
+    let tokens = setup(&st).await;
+    for k in 0..MAX_RECORDINGS_PER_BUILDING {
+        st.store()
+            .create_recording(RecordingInfo {
+                id: format!("rec_{k:012}"),
+                building: BUILDING.into(),
+                user: "u".into(),
+                session: format!("s_{k}"),
+                started_ms: k as u64,
+                updated_ms: k as u64,
+                ended: true,
+                truncated: false,
+                observations: 0,
+                bytes: 0,
+            })
+            .await
+            .unwrap();
+    }
+    let srv = serve(&st).await;
+    let mut ws = ws(srv.addr, "/v1/session", &tokens.submit).await;
+    send(&mut ws, &recording_hello("surveyor")).await;
+    let (code, reason, _) = closed(&mut ws).await;
+    assert_eq!(code, 1008, "{reason}");
+    assert!(reason.contains("keeps 64 recordings"), "{reason}");
+    // A session that records nothing is not refused.
+    let mut plain = session(srv.addr, &tokens.submit, "passer-by").await;
+    plain
+        .send(Message::Binary(pair_message(&pair(1), 1, 1, false).into()))
+        .await
+        .unwrap();
+    next_of(&mut plain, "fix").await;
+}
