@@ -1,7 +1,7 @@
 //! A pair through the thin encoding as a wearable sends it and a server
 //! reads it: segmented by a wearable's detector, written as a frame-pair
 //! message, parsed and decoded again. The offline commands' `--thin` and
-//! `retroloc thin` use it, so that what they measure is the wire's.
+//! `retroloc uplink` use it, so that what they measure is the wire's.
 
 use retroloc_core::CameraModel;
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame, ThinConfig, ThinPair};

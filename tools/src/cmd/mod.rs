@@ -53,6 +53,7 @@ pub enum Command {
     Survey(survey::Args),
     /// Compare every pair of a folder read whole and through the thin
     /// encoding: bytes on the wire, and the server's detections.
+    #[command(name = "uplink", visible_alias = "thin")]
     Thin(thin::Args),
 }
 

@@ -1,4 +1,4 @@
-//! `retroloc thin`: every pair of a folder through the thin encoding
+//! `retroloc uplink` (alias `thin`): every pair of a folder through the thin encoding
 //! against the whole pair: the bytes each takes on the wire, and the
 //! server's detections from each (the detector with the map and camera, the
 //! map-guided search on), the differences listed.
@@ -6,7 +6,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use retroloc_core::Detection;
 use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame, ThinFrames};
 use retroloc_core::locate::{LocateOptions, locate_pair, locate_thin};
@@ -16,7 +16,7 @@ use retroloc_tools::pairs::{list_pairs, load_pair};
 use retroloc_tools::thin_wire::ThinWire;
 use serde::Serialize;
 
-/// Arguments of `retroloc thin`.
+/// Arguments of `retroloc uplink`.
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
 Each pair is segmented as a thin wearable does (the difference, the thresholds, the \
@@ -27,7 +27,9 @@ both, matched by ID, with the largest corner difference; every difference, pair 
 
 Example:
   retroloc sim paper /tmp/acc/paper --frames 100 --seed 1
-  retroloc thin /tmp/acc/paper --map /tmp/acc/paper/map.json --camera /tmp/acc/paper/camera.json")]
+  retroloc uplink /tmp/acc/paper --map /tmp/acc/paper/map.json --camera /tmp/acc/paper/camera.json
+
+The exit status is non-zero when any pair reads differently.")]
 pub struct Args {
     /// Folder of <stem>_on.png / <stem>_off.png pairs.
     dir: PathBuf,
@@ -94,7 +96,7 @@ struct Difference {
     moved: Vec<(u64, f64)>,
 }
 
-/// Runs `retroloc thin`.
+/// Runs `retroloc uplink`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     let map = read_map(&args.map)?;
     let camera = read_camera(&args.camera)?;
@@ -164,6 +166,14 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         writeln!(out, "{}", serde_json::to_string(&report)?)?;
     } else {
         write_text(&report, args.tolerance_px, out)?;
+    }
+    if !report.differences.is_empty() {
+        out.flush()?;
+        bail!(
+            "{} of {} pairs read differently through the thin encoding (listed above)",
+            report.differences.len(),
+            report.pairs
+        );
     }
     Ok(())
 }

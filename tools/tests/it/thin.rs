@@ -1,4 +1,4 @@
-//! `retroloc thin`, `detect --thin` and `locate --thin` on a short paper
+//! `retroloc uplink`, `detect --thin` and `locate --thin` on a short paper
 //! run: the thin pairs read as the whole ones, in a third of the PNG
 //! bytes or less.
 
@@ -12,7 +12,7 @@ fn thin_pairs_read_as_the_whole_ones() {
         &["sim", "paper", "run", "--frames", "3", "--seed", "1"],
     );
     let files = ["--map", "run/map.json", "--camera", "run/camera.json"];
-    let mut args = vec!["thin", "run", "--json"];
+    let mut args = vec!["uplink", "run", "--json"];
     args.extend(files);
     let report: serde_json::Value = serde_json::from_str(&retroloc_ok(dir.path(), &args)).unwrap();
     assert_eq!(report["pairs"], 3, "{report}");
@@ -48,4 +48,31 @@ fn thin_pairs_read_as_the_whole_ones() {
 fn detect_thin_needs_a_camera() {
     let dir = tempfile::tempdir().unwrap();
     retroloc_fails(dir.path(), &["detect", ".", "--thin"], &["--camera"]);
+}
+
+/// A pair whose reads differ (hostile's pair 13: a marker too faint for a
+/// candidate of its own, found by the guided search in the whole pair
+/// only) makes the exit status non-zero, the pair named.
+#[test]
+fn a_pair_read_differently_fails_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    retroloc_ok(
+        dir.path(),
+        &["sim", "hostile", "run", "--frames", "14", "--seed", "1"],
+    );
+    let args = [
+        "uplink",
+        "run",
+        "--map",
+        "run/map.json",
+        "--camera",
+        "run/camera.json",
+    ];
+    retroloc_fails(
+        dir.path(),
+        &args,
+        &["pairs read differently through the thin encoding"],
+    );
+    let listed = String::from_utf8(crate::support::retroloc(dir.path(), &args).stdout).unwrap();
+    assert!(listed.contains("000013: whole only"), "{listed}");
 }
