@@ -21,8 +21,9 @@
 //!   of each frame are the map's marker corners projected through the
 //!   scene's camera at that pose with 0.1 px noise, so every observation
 //!   differs and the session tracker follows a moving wearer;
-//! - pairs: the raw VGA frame pair of one rendered `paper` frame, the
-//!   server runs the detector.
+//! - pairs: the first [`WALK_PAIRS`] rendered frame pairs of the `paper`
+//!   walk, encoded once (raw, PNG or thin), sent ping pong like the
+//!   detections; the server runs the detector.
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
@@ -207,7 +208,7 @@ impl Latency {
 pub struct Summary {
     /// The mode.
     pub mode: Option<Mode>,
-    /// Pairs mode: the pair's encoding and its message's bytes.
+    /// Pairs mode: the pairs' encoding and their messages' mean bytes.
     pub pair: Option<(PairEncoding, usize)>,
     /// Wearables asked for.
     pub wearables: usize,
@@ -286,7 +287,9 @@ impl Summary {
     /// The summary as a few lines of text.
     pub fn to_text(&self) -> String {
         let mode = match (self.mode, self.pair) {
-            (Some(Mode::Pairs), Some((e, bytes))) => format!("pairs ({e:?}, {bytes} bytes)"),
+            (Some(Mode::Pairs), Some((e, bytes))) => {
+                format!("pairs ({e:?}, {bytes} bytes a message on average)")
+            }
             (Some(Mode::Pairs), None) => "pairs".to_string(),
             _ => "detections".to_string(),
         };
@@ -427,12 +430,27 @@ struct Plan {
     opened: tokio::sync::Barrier,
 }
 
+/// Frame pairs of the walk that pairs mode renders and sends: enough that
+/// consecutive observations differ as a moving wearer's do, few enough to
+/// render in a few seconds at start.
+pub const WALK_PAIRS: usize = 16;
+
 /// The prepared observations.
 enum Payload {
     /// The detections of each frame of the walk, serialized once.
     Detections(Vec<Box<serde_json::value::RawValue>>),
-    /// One encoded pair message; `seq` and `capture_ms` are patched.
-    Pair(Vec<u8>),
+    /// The encoded pair message of each rendered frame of the walk; `seq`
+    /// and `capture_ms` are patched.
+    Pairs(Vec<Vec<u8>>),
+}
+
+/// Index `n` steps after `phase` of a ping pong over `len` frames, so the
+/// walk never jumps.
+fn ping_pong(len: usize, phase: usize, n: u64) -> usize {
+    let cycle = (2 * len).saturating_sub(2).max(1);
+    let k = (phase + n as usize) % cycle;
+    let i = if k < len { k } else { cycle - k };
+    i.min(len.saturating_sub(1))
 }
 
 impl Plan {
@@ -445,20 +463,15 @@ impl Plan {
     fn message(&self, n: u64, phase: usize) -> Message {
         match &self.payload {
             Payload::Detections(frames) => {
-                let len = frames.len();
-                // Ping pong over the frames, so the walk never jumps.
-                let cycle = (2 * len).saturating_sub(2).max(1);
-                let k = (phase + n as usize) % cycle;
-                let i = if k < len { k } else { cycle - k };
                 let message = DetectionsPreencoded {
                     seq: Some(n),
                     capture_ms: Some(now_ms()),
-                    detections: &frames[i.min(len - 1)],
+                    detections: &frames[ping_pong(frames.len(), phase, n)],
                 };
                 Message::Text(message.to_text().into())
             }
-            Payload::Pair(bytes) => {
-                let mut b = bytes.clone();
+            Payload::Pairs(pairs) => {
+                let mut b = pairs[ping_pong(pairs.len(), phase, n)].clone();
                 b[4..12].copy_from_slice(&now_ms().to_le_bytes());
                 b[12..20].copy_from_slice(&n.to_le_bytes());
                 Message::Binary(b.into())
@@ -760,6 +773,46 @@ pub fn walk_detections(
     Ok(frames)
 }
 
+/// The frame-pair messages of the scene's first `count` frames, encoded as
+/// `encoding` says, rendered on every core.
+pub fn walk_pair_messages(
+    scene: &retroloc_sim::Scene,
+    encoding: PairEncoding,
+    count: usize,
+) -> Result<Vec<Vec<u8>>, LoadgenError> {
+    let workers = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, count.max(1));
+    /// One thread's messages, each with its frame's index.
+    type Rendered = Result<Vec<(usize, Vec<u8>)>, LoadgenError>;
+    let done: Vec<Rendered> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..workers)
+            .map(|w| {
+                s.spawn(move || {
+                    (w..count)
+                        .step_by(workers)
+                        .map(|i| pair_message_of(scene, i, encoding).map(|m| (i, m)))
+                        .collect()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(LoadgenError::Scene("a rendering thread failed".into()))
+                })
+            })
+            .collect()
+    });
+    let mut all = Vec::with_capacity(count);
+    for d in done {
+        all.extend(d?);
+    }
+    all.sort_by_key(|(i, _)| *i);
+    Ok(all.into_iter().map(|(_, m)| m).collect())
+}
+
 /// The frame-pair message of frame 0 of the scene, encoded as `encoding`
 /// says (thin: segmented by a detector with the scene's camera, as a
 /// wearable's).
@@ -767,8 +820,17 @@ pub fn pair_message(
     scene: &retroloc_sim::Scene,
     encoding: PairEncoding,
 ) -> Result<Vec<u8>, LoadgenError> {
+    pair_message_of(scene, 0, encoding)
+}
+
+/// The frame-pair message of frame `index` of the scene.
+fn pair_message_of(
+    scene: &retroloc_sim::Scene,
+    index: usize,
+    encoding: PairEncoding,
+) -> Result<Vec<u8>, LoadgenError> {
     let fail = |e: &dyn std::fmt::Display| LoadgenError::Scene(e.to_string());
-    let p = scene.render_pair(0, 1).map_err(|e| fail(&e))?;
+    let p = scene.render_pair(index, 1).map_err(|e| fail(&e))?;
     let frames = match encoding {
         PairEncoding::Raw => PairFrames::raw(p.on, p.off),
         PairEncoding::Png => {
@@ -949,10 +1011,17 @@ pub async fn run(config: &LoadConfig) -> Result<Summary, LoadgenError> {
     let scene = paper()?;
     let payload = match config.mode {
         Mode::Detections => Payload::Detections(walk_detections(&scene)?),
-        Mode::Pairs => Payload::Pair(pair_message(&scene, config.pair_encoding)?),
+        Mode::Pairs => Payload::Pairs(walk_pair_messages(
+            &scene,
+            config.pair_encoding,
+            WALK_PAIRS,
+        )?),
     };
     let pair = match &payload {
-        Payload::Pair(bytes) => Some((config.pair_encoding, bytes.len())),
+        Payload::Pairs(pairs) => Some((
+            config.pair_encoding,
+            pairs.iter().map(Vec::len).sum::<usize>() / pairs.len().max(1),
+        )),
         Payload::Detections(_) => None,
     };
     let hello_camera = CameraFile::from_model(&scene.camera);
@@ -1117,4 +1186,26 @@ fn pair_cost(
         }
     }
     Ok(total.as_secs_f64() / n as f64 * 1e3)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_walk_goes_back_and_forth_without_a_jump() {
+        let steps: Vec<usize> = (0..8).map(|n| ping_pong(3, 0, n)).collect();
+        assert_eq!(steps, [0, 1, 2, 1, 0, 1, 2, 1]);
+        assert_eq!(ping_pong(3, 2, 0), 2);
+        assert_eq!(ping_pong(1, 5, 7), 0);
+    }
+
+    #[test]
+    fn pairs_mode_sends_a_walk_of_different_pairs() {
+        let scene = paper().unwrap();
+        let pairs = walk_pair_messages(&scene, PairEncoding::Raw, 3).unwrap();
+        assert_eq!(pairs.len(), 3);
+        assert_eq!(pairs[0], pair_message(&scene, PairEncoding::Raw).unwrap());
+        assert!(pairs[0] != pairs[1] && pairs[1] != pairs[2]);
+    }
 }

@@ -32,8 +32,9 @@ pub enum PairEncodingArg {
 Each wearable opens a session (/v1/session), says hello and sends observations at --rate Hz \
 on its own schedule, spread evenly over one period; every answer is matched to its send by \
 seq. Detections mode walks the paper scene's trajectory (marker corners projected at each \
-frame's pose, 0.1 px noise), each wearable at its own phase; pairs mode sends the raw VGA pair \
-of one rendered paper frame. Latency is the round trip, send to answer. Drops are the \
+frame's pose, 0.1 px noise), each wearable at its own phase; pairs mode renders the first 16 \
+frame pairs of the paper walk at start, encodes each once (--pair-encoding), and sends them \
+ping pong alike. Latency is the round trip, send to answer. Drops are the \
 observations the server replaced by newer ones (the fixes' observations_dropped) and the sends \
 the generator could not make on time (late sends).
 
