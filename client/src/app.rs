@@ -106,10 +106,11 @@ pub struct WearableArgs {
     /// The wearer's user name.
     #[arg(long, default_value = "wearer")]
     pub user: String,
-    /// What to send: detections (the wearable runs the detector),
-    /// PNG-compressed frame pairs (the server does), or thin pairs (the
-    /// wearable segments and sends its candidates with the pixels around
-    /// them, a third to a half of a PNG pair; the server does the rest).
+    /// What to send: detections (the wearable runs the detector), frame
+    /// pairs (thin: the wearable segments and sends its candidates with the
+    /// pixels around them, a third of a PNG pair; the server does the
+    /// rest), or png-pairs (both frames PNG-compressed; the server does it
+    /// all).
     #[arg(long, value_enum, default_value = "detections")]
     pub mode: SendMode,
     /// Print every fix as a JSON line (as the server sent it).

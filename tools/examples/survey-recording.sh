@@ -2,18 +2,18 @@
 # A survey from a session recording (docs/ACCURACY.md, "Survey"): a local
 # server holds a start map of the anchors only; `retroloc run --pairs`
 # streams the survey walk to it as a wearable would (`--mode`, default
-# thin), with `--record`; the recording is downloaded and surveyed, and the
+# pairs: thin frame pairs), with `--record`; the recording is downloaded and surveyed, and the
 # same walk is surveyed from its folder beside it.
 #
 #   cargo build --release -p retroloc-server -p retroloc-tools
-#   tools/examples/survey-recording.sh [WALK=/tmp/sv/walk] [MODE=thin] [FPS=60] [OUT=/tmp/sv-rec]
+#   tools/examples/survey-recording.sh [WALK=/tmp/sv/walk] [MODE=pairs] [FPS=60] [OUT=/tmp/sv-rec]
 #
 # The walk is `retroloc sim survey WALK`; FPS/2 pairs a second are sent.
 # Needs curl and python3.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 walk=${1:-/tmp/sv/walk}
-mode=${2:-thin}
+mode=${2:-pairs}
 fps=${3:-60}
 out=${4:-/tmp/sv-rec}
 anchors=${ANCHORS:-0,51,807}

@@ -1,7 +1,7 @@
 //! Turns a captured pair into the message the server's session takes: a
-//! frame-pair message with both frames PNG-compressed, or thin (the
-//! wearable's segmentation and the pixels around its candidates; the server
-//! runs the rest of the detector), or the detections of the wearable's own
+//! thin frame-pair message (the wearable's segmentation and the pixels
+//! around its candidates; the server runs the rest of the detector), or one
+//! with both frames PNG-compressed, or the detections of the wearable's own
 //! detector (JSON) — with the building's map, those that read and those the
 //! map-guided search found where a fix from them puts the markers too faint
 //! to read.
@@ -20,12 +20,15 @@ use crate::capture::PairRef;
 /// What the wearable sends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum SendMode {
-    /// Frame pairs, PNG-compressed; the server runs the detector.
+    /// Thin frame pairs, the frame-pair default: the wearable segments the
+    /// pair and sends its candidates with the pixels around them
+    /// (docs/PROTOCOL.md, the thin encoding); the server runs the rest of
+    /// the detector. Also `thin`.
+    #[value(alias = "thin")]
     Pairs,
-    /// Thin frame pairs: the wearable segments the pair and sends its
-    /// candidates with the pixels around them (docs/PROTOCOL.md, the thin
-    /// encoding); the server runs the rest of the detector.
-    Thin,
+    /// Frame pairs, both frames PNG-compressed; the server runs the whole
+    /// detector.
+    PngPairs,
     /// The wearable runs the detector and sends the detections (a few
     /// hundred bytes a pair).
     Detections,
@@ -149,7 +152,7 @@ impl ObservationBuilder {
                     .to_text(),
                 )
             }
-            SendMode::Pairs => {
+            SendMode::PngPairs => {
                 for (buf, frame) in self.png.iter_mut().zip([pair.on, pair.off]) {
                     encode_png(&frame.data, frame.width, frame.height, buf)?;
                 }
@@ -162,7 +165,7 @@ impl ObservationBuilder {
                 };
                 OutgoingMessage::Binary(message.to_bytes())
             }
-            SendMode::Thin => {
+            SendMode::Pairs => {
                 let (w, h) = (pair.on.width as usize, pair.on.height as usize);
                 let on = GrayFrame::packed(&pair.on.data, w, h)?;
                 let off = GrayFrame::packed(&pair.off.data, w, h)?;
@@ -177,5 +180,22 @@ impl ObservationBuilder {
             on_sequence: pair.on.sequence,
             message,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::ValueEnum;
+
+    use super::SendMode;
+
+    #[test]
+    fn frame_pairs_are_thin_unless_png_is_asked_for() {
+        let mode = |s: &str| SendMode::from_str(s, false);
+        assert_eq!(mode("pairs"), Ok(SendMode::Pairs));
+        assert_eq!(mode("thin"), Ok(SendMode::Pairs));
+        assert_eq!(mode("png-pairs"), Ok(SendMode::PngPairs));
+        assert_eq!(mode("detections"), Ok(SendMode::Detections));
+        assert!(mode("png").is_err());
     }
 }

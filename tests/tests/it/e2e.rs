@@ -86,13 +86,13 @@ async fn wearable_sending_detections_is_located() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn wearable_sending_frame_pairs_is_located() {
-    let (result, acc) = stream(SendMode::Pairs).await;
+async fn wearable_sending_png_frame_pairs_is_located() {
+    let (result, acc) = stream(SendMode::PngPairs).await;
     check(&result, &acc);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn wearable_sending_thin_frame_pairs_is_located() {
-    let (result, acc) = stream(SendMode::Thin).await;
+    let (result, acc) = stream(SendMode::Pairs).await;
     check(&result, &acc);
 }

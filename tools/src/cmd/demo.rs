@@ -164,8 +164,8 @@ async fn demo(args: &Args, out: &mut dyn Write) -> Result<()> {
         args.fps,
         match args.mode {
             SendMode::Detections => "detections",
-            SendMode::Pairs => "PNG frame pairs",
-            SendMode::Thin => "thin frame pairs",
+            SendMode::PngPairs => "PNG frame pairs",
+            SendMode::Pairs => "thin frame pairs",
         },
         if args.keep_running {
             " (Ctrl-C to stop)"

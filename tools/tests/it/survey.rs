@@ -141,7 +141,7 @@ fn a_walk_streamed_with_record_is_surveyed_from_the_recording() {
             "--user",
             "surveyor",
             "--mode",
-            "thin",
+            "pairs",
             "--record",
             "--fps",
             "200",
