@@ -21,7 +21,7 @@ use crate::store::{RecordingAppend, StoreError, now_ms};
 
 /// Lines gathered before they are handed to the writer.
 const CHUNK_BYTES: usize = 64 * 1024;
-/// The longest lines wait in the session before they are handed on.
+/// Lines gathered this long ago go on with the next line added.
 const CHUNK_AGE: Duration = Duration::from_secs(2);
 /// Chunks waiting for the store: 64 of 64 kB, 4 MB a recording.
 const QUEUE_CHUNKS: usize = 64;
