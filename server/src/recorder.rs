@@ -17,7 +17,7 @@ use retroloc_proto::wire::{
 use tokio::sync::mpsc;
 
 use crate::state::AppState;
-use crate::store::{RecordingAppend, StoreError, now_ms};
+use crate::store::{RecordingAppend, StoreError, now_ms, random_id};
 
 /// Lines gathered before they are handed to the writer.
 const CHUNK_BYTES: usize = 64 * 1024;
@@ -41,10 +41,9 @@ pub struct Recorder {
     /// Bytes handed to the writer or gathered.
     bytes: u64,
     since: Instant,
-    /// Lines were left out (the size limit, or a full queue).
+    /// Lines were left out (the size limit, or a full queue): the
+    /// recording takes no more.
     truncated: bool,
-    /// Set once the recording stops taking lines.
-    stopped: bool,
     writer: mpsc::Sender<RecordingAppend>,
 }
 
@@ -64,11 +63,7 @@ impl Recorder {
                 "building \"{building}\" keeps {kept} recordings, the most it may; delete some"
             )));
         }
-        let mut id = [0u8; 6];
-        let id = match getrandom::fill(&mut id) {
-            Ok(()) => format!("rec_{}", hex::encode(id)),
-            Err(_) => format!("rec_{:012x}", now_ms()),
-        };
+        let id = random_id("rec_");
         let now = now_ms();
         state
             .store()
@@ -95,7 +90,6 @@ impl Recorder {
             bytes: 0,
             since: Instant::now(),
             truncated: false,
-            stopped: false,
             writer: tx,
         })
     }
@@ -107,7 +101,7 @@ impl Recorder {
 
     /// Adds the line of observation `seq`: what it read.
     pub fn add(&mut self, seq: Option<u64>, capture_ms: u64, reads: Vec<DetectionRecord>) {
-        if self.stopped {
+        if self.truncated {
             return;
         }
         let line = DetectionsLine {
@@ -121,7 +115,6 @@ impl Recorder {
         };
         if self.bytes + text.len() as u64 + 1 > MAX_RECORDING_BYTES {
             self.truncated = true;
-            self.stopped = true;
             self.hand_on(false);
             return;
         }
@@ -147,11 +140,10 @@ impl Recorder {
         };
         self.since = Instant::now();
         if let Err(e) = self.writer.try_send(add) {
-            if !self.stopped {
+            if !self.truncated {
                 tracing::warn!(recording = %self.id, "the store is behind: the recording stops here");
             }
             self.truncated = true;
-            self.stopped = true;
             if let mpsc::error::TrySendError::Full(mut add) = e {
                 // The last word must reach the store: the flags, no lines.
                 if ended {

@@ -24,7 +24,7 @@ use crate::limits::{ConnectionGuard, RateLimit, until_revoked};
 use crate::pool::PoolError;
 use crate::recorder::Recorder;
 use crate::state::{AppState, BuildingHub};
-use crate::store::{Role, StoreError, now_ms};
+use crate::store::{Role, StoreError, now_ms, random_id};
 use crate::wsio::{close, code, linger, read_fault, send, until_set};
 use retroloc_proto::wire::PairMessage;
 use retroloc_proto::wire::{ClientMessage, Detections, FixOut, Hello, ServerMessage, check_user};
@@ -183,11 +183,7 @@ pub async fn run<W, R, E>(
         }
     };
     metrics.sessions(1);
-    let mut id = [0u8; 6];
-    let session_id = match getrandom::fill(&mut id) {
-        Ok(()) => format!("s_{}", hex::encode(id)),
-        Err(_) => format!("s_{:x}", now_ms()),
-    };
+    let session_id = random_id("s_");
     tracing::info!(building = %h.building, user = %h.user, session = %session_id, "session opened");
     let mut recorder = if h.record {
         match Recorder::start(&state, &h.building, &h.user, &session_id).await {

@@ -774,43 +774,15 @@ pub fn walk_detections(
 }
 
 /// The frame-pair messages of the scene's first `count` frames, encoded as
-/// `encoding` says, rendered on every core.
+/// `encoding` says (each render already runs on every core).
 pub fn walk_pair_messages(
     scene: &retroloc_sim::Scene,
     encoding: PairEncoding,
     count: usize,
 ) -> Result<Vec<Vec<u8>>, LoadgenError> {
-    let workers = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .clamp(1, count.max(1));
-    /// One thread's messages, each with its frame's index.
-    type Rendered = Result<Vec<(usize, Vec<u8>)>, LoadgenError>;
-    let done: Vec<Rendered> = std::thread::scope(|s| {
-        let handles: Vec<_> = (0..workers)
-            .map(|w| {
-                s.spawn(move || {
-                    (w..count)
-                        .step_by(workers)
-                        .map(|i| pair_message_of(scene, i, encoding).map(|m| (i, m)))
-                        .collect()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| {
-                h.join().unwrap_or_else(|_| {
-                    Err(LoadgenError::Scene("a rendering thread failed".into()))
-                })
-            })
-            .collect()
-    });
-    let mut all = Vec::with_capacity(count);
-    for d in done {
-        all.extend(d?);
-    }
-    all.sort_by_key(|(i, _)| *i);
-    Ok(all.into_iter().map(|(_, m)| m).collect())
+    (0..count)
+        .map(|i| pair_message_of(scene, i, encoding))
+        .collect()
 }
 
 /// The frame-pair message of frame 0 of the scene, encoded as `encoding`

@@ -268,6 +268,16 @@ pub(crate) fn no_plan(building: &str, floor: &str) -> StoreError {
     ))
 }
 
+/// An identifier: `prefix` and 12 random hex digits (the clock's when the
+/// system has no randomness to give).
+pub fn random_id(prefix: &str) -> String {
+    let mut id = [0u8; 6];
+    match getrandom::fill(&mut id) {
+        Ok(()) => format!("{prefix}{}", hex::encode(id)),
+        Err(_) => format!("{prefix}{:012x}", now_ms()),
+    }
+}
+
 /// Milliseconds since the epoch, now.
 pub fn now_ms() -> u64 {
     std::time::SystemTime::now()

@@ -74,6 +74,18 @@ async fn ended_recordings(state: &retroloc_server::AppState, want: usize) -> Rec
     panic!("the recordings did not end within 5 s");
 }
 
+/// A session that asks for no recording sends a pair, gets its fix and
+/// leaves.
+async fn passer_by_gets_a_fix(addr: std::net::SocketAddr, token: &str) {
+    let mut plain = session(addr, token, "passer-by").await;
+    plain
+        .send(Message::Binary(pair_message(&pair(1), 1, 1, false).into()))
+        .await
+        .unwrap();
+    next_of(&mut plain, "fix").await;
+    plain.send(Message::Close(None)).await.unwrap();
+}
+
 fn recording_hello(user: &str) -> ClientMessage {
     let ClientMessage::Hello(h) = hello(user) else {
         unreachable!("hello() is a hello")
@@ -115,13 +127,7 @@ async fn a_recorded_session_keeps_every_marker_each_pair_showed() {
     ws.send(Message::Close(None)).await.unwrap();
 
     // A session without `record` keeps nothing.
-    let mut plain = session(srv.addr, &tokens.submit, "passer-by").await;
-    plain
-        .send(Message::Binary(pair_message(&pair(1), 1, 1, false).into()))
-        .await
-        .unwrap();
-    next_of(&mut plain, "fix").await;
-    plain.send(Message::Close(None)).await.unwrap();
+    passer_by_gets_a_fix(srv.addr, &tokens.submit).await;
 
     let list = ended_recordings(&st, 1).await;
     let info = &list.recordings[0];
@@ -304,10 +310,5 @@ async fn a_building_full_of_recordings_refuses_one_more_and_nothing_else() {
     assert_eq!(code, 1008, "{reason}");
     assert!(reason.contains("keeps 64 recordings"), "{reason}");
     // A session that records nothing is not refused.
-    let mut plain = session(srv.addr, &tokens.submit, "passer-by").await;
-    plain
-        .send(Message::Binary(pair_message(&pair(1), 1, 1, false).into()))
-        .await
-        .unwrap();
-    next_of(&mut plain, "fix").await;
+    passer_by_gets_a_fix(srv.addr, &tokens.submit).await;
 }

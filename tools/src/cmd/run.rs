@@ -44,11 +44,11 @@ pub struct Args {
     pairs: Option<std::path::PathBuf>,
 }
 
-/// Runs the wearable: on hardware, or on the simulator with `--sim`.
+/// Runs the wearable: on hardware, on the simulator with `--sim`, or
+/// replaying a folder with `--pairs`.
 pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     if let Some(dir) = &args.pairs {
-        let (runtime, stop) = app::runtime_with_stop()?;
-        let duration = args.wearable.seconds.map(Duration::from_secs_f64);
+        let (runtime, stop, duration) = runtime_of(&args.wearable)?;
         return runtime.block_on(super::replay::run_pairs(
             &args.wearable,
             dir,
@@ -60,9 +60,17 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     let Some(scene) = &args.sim else {
         return Ok(app::run(&args.wearable, out)?);
     };
-    let (runtime, stop) = app::runtime_with_stop()?;
-    let duration = args.wearable.seconds.map(Duration::from_secs_f64);
+    let (runtime, stop, duration) = runtime_of(&args.wearable)?;
     runtime.block_on(run_sim(args, scene, stop, duration, out))
+}
+
+/// The runtime a simulated or replayed wearable runs on, the flag its
+/// Ctrl-C sets, and how long it runs (`--seconds`).
+fn runtime_of(
+    wearable: &WearableArgs,
+) -> Result<(tokio::runtime::Runtime, Arc<AtomicBool>, Option<Duration>)> {
+    let (runtime, stop) = app::runtime_with_stop()?;
+    Ok((runtime, stop, wearable.seconds.map(Duration::from_secs_f64)))
 }
 
 async fn run_sim(

@@ -33,6 +33,21 @@ fn outgoing(seq: u64) -> Outgoing {
     }
 }
 
+/// Observation `seq`: a detections message without detections.
+fn empty_detections(seq: u64) -> Outgoing {
+    Outgoing {
+        message: OutgoingMessage::Text(
+            ClientMessage::Detections(Detections {
+                seq: Some(seq),
+                capture_ms: None,
+                detections: Vec::new(),
+            })
+            .to_text(),
+        ),
+        ..outgoing(seq)
+    }
+}
+
 /// A server that says "too many" (429) is retried, not a refusal.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn too_many_connections_is_retried_with_the_back_off() {
@@ -119,17 +134,7 @@ async fn a_fast_producer_is_paced_under_the_servers_limit() {
             let mut seq = 0;
             while started.elapsed() < Duration::from_millis(2500) {
                 seq += 1;
-                outbox.put(Outgoing {
-                    message: OutgoingMessage::Text(
-                        ClientMessage::Detections(Detections {
-                            seq: Some(seq),
-                            capture_ms: None,
-                            detections: Vec::new(),
-                        })
-                        .to_text(),
-                    ),
-                    ..outgoing(seq)
-                });
+                outbox.put(empty_detections(seq));
                 tokio::time::sleep(Duration::from_millis(1)).await;
             }
             outbox.close();
@@ -172,17 +177,7 @@ async fn the_last_observation_before_the_close_is_sent() {
                 while !outbox.is_empty() {
                     tokio::time::sleep(Duration::from_millis(1)).await;
                 }
-                outbox.put(Outgoing {
-                    message: OutgoingMessage::Text(
-                        ClientMessage::Detections(Detections {
-                            seq: Some(seq),
-                            capture_ms: None,
-                            detections: Vec::new(),
-                        })
-                        .to_text(),
-                    ),
-                    ..outgoing(seq)
-                });
+                outbox.put(empty_detections(seq));
             }
             outbox.close();
         })

@@ -19,9 +19,14 @@ fn write_start(dir: &std::path::Path, keep: &[u64]) {
 
 /// `retroloc survey` of `walk/` from `start.json` into `out`, then `extra`.
 fn survey_args<'a>(out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    survey_args_of("walk", out, extra)
+}
+
+/// [`survey_args`] of the walk `walk` (a folder or a file of lines).
+fn survey_args_of<'a>(walk: &'a str, out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
     let mut v = vec![
         "survey",
-        "walk",
+        walk,
         "--camera",
         "walk/camera.json",
         "--map",
@@ -169,24 +174,20 @@ fn a_walk_streamed_with_record_is_surveyed_from_the_recording() {
     std::fs::write(dir.path().join("walk.ndjson"), lines).unwrap();
 
     let survey_of = |walk: &str| -> serde_json::Value {
-        let args = [
-            "survey",
+        let args = survey_args_of(
             walk,
-            "--camera",
-            "walk/camera.json",
-            "--map",
-            "start.json",
-            "-o",
             "out.json",
-            "--anchors",
-            "0,3,53",
-            "--truth",
-            "walk/map.json",
-            "--json",
-            "--ceiling-plane",
-            "1",
-            "--corners-only",
-        ];
+            &[
+                "--anchors",
+                "0,3,53",
+                "--truth",
+                "walk/map.json",
+                "--json",
+                "--ceiling-plane",
+                "1",
+                "--corners-only",
+            ],
+        );
         serde_json::from_str(&retroloc_ok(dir.path(), &args)).unwrap()
     };
     let (folder, recorded) = (survey_of("walk"), survey_of("walk.ndjson"));
