@@ -25,6 +25,9 @@ pub enum Error {
     /// A frame buffer that does not match the size it claims.
     #[error("invalid frame: {0}")]
     InvalidFrame(String),
+    /// Settings that cannot work (a thin encoder's quantizer, say).
+    #[error("invalid settings: {0}")]
+    InvalidSettings(String),
 }
 
 /// Result with the core [`Error`].

@@ -4,14 +4,16 @@
 //! (`Detector::detect_thin`, which places its spans: spans and runs in and out
 //! of order and of the frame). The first byte chooses: even, the bytes are
 //! a thin section; odd, they are read directly as candidates, runs and
-//! spans (which a fuzzer reaches more easily than through Zstandard).
+//! spans (which a fuzzer reaches more easily than through Zstandard), as
+//! both frames' pixels or as difference codes.
 //! Frames are at most 96 x 72. Errors are fine; panics, aborts, timeouts
 //! and OOM are bugs.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 use retroloc_core::detect::{
-    Detector, DetectorConfig, Run, ThinCandidate, ThinFrames, ThinPair, ThinSpan,
+    Detector, DetectorConfig, DiffQuantizer, Run, ThinCandidate, ThinFrames, ThinPair, ThinPixels,
+    ThinSpan,
 };
 use retroloc_proto::wire::thin::decode_thin;
 
@@ -63,8 +65,22 @@ fn direct(w: u16, h: u16, data: &[u8]) -> ThinPair {
         saturated_px: u32::from(flags),
         candidates,
         spans,
-        on: (0..total.saturating_sub(short)).map(pixel).collect(),
-        off: (0..total).map(|k| pixel(k + 7)).collect(),
+        // Flag bit 3: the quantized difference, its step and floor from
+        // the flags' high byte (steps under 13 are refused).
+        pixels: if flags & 8 != 0 {
+            ThinPixels::Difference {
+                quantizer: DiffQuantizer {
+                    step: (flags >> 8) as u8,
+                    floor: (flags >> 4) as u8 & 15,
+                },
+                codes: (0..total.saturating_sub(short)).map(pixel).collect(),
+            }
+        } else {
+            ThinPixels::Frames {
+                on: (0..total.saturating_sub(short)).map(pixel).collect(),
+                off: (0..total).map(|k| pixel(k + 7)).collect(),
+            }
+        },
     }
 }
 

@@ -64,6 +64,16 @@ fn bench(c: &mut Criterion) {
                 .map(|m| m.to_bytes().len())
         })
     });
+    let compact = ThinConfig::compact();
+    g.bench_function("thin_encode_compact", |b| {
+        b.iter(|| {
+            encoder
+                .thin_pair(black_box(&on), black_box(&off), &compact)
+                .ok()
+                .and_then(|t| PairMessage::thin(0, 0, &t).ok())
+                .map(|m| m.to_bytes().len())
+        })
+    });
     g.bench_function("thin_segment", |b| {
         b.iter(|| {
             encoder
@@ -94,6 +104,29 @@ fn bench(c: &mut Criterion) {
         detect_thin()
     );
     g.bench_function("thin_detect", |b| b.iter(&mut detect_thin));
+    let compact_message = encoder
+        .thin_pair(&on, &off, &compact)
+        .ok()
+        .and_then(|t| PairMessage::thin(0, 0, &t).ok())
+        .map(|m| m.to_bytes())
+        .unwrap_or_default();
+    let mut detect_compact = || {
+        let Ok(DecodedPair::Thin(t)) =
+            PairMessage::parse(&compact_message).and_then(PairMessage::decode)
+        else {
+            return None;
+        };
+        detector
+            .detect_thin(&t, &mut frames)
+            .ok()
+            .map(|o| o.detections.len())
+    };
+    eprintln!(
+        "pair_vga: the compact message is {} bytes; {:?} markers detected from it",
+        compact_message.len(),
+        detect_compact()
+    );
+    g.bench_function("thin_detect_compact", |b| b.iter(&mut detect_compact));
     g.bench_function("read_floor", |b| {
         b.iter(|| plain_read_sum(black_box(&pair.on)) + plain_read_sum(black_box(&pair.off)))
     });

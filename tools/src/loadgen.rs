@@ -31,7 +31,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use futures_util::{SinkExt, StreamExt};
-use retroloc_core::detect::GrayFrame;
+use retroloc_core::detect::{GrayFrame, ThinConfig};
 use retroloc_core::pose::testing::{Rng, observe};
 use retroloc_proto::frame::encode_png;
 use retroloc_proto::wire::{
@@ -92,6 +92,8 @@ pub enum PairEncoding {
     Png,
     /// Thin: the wearable's candidates and the pixels around them.
     Thin,
+    /// Compact thin: those pixels as one code a pixel of their difference.
+    Compact,
 }
 
 /// A running server to load instead of the in-process one.
@@ -811,11 +813,17 @@ fn pair_message_of(
             encode_png(&p.off, p.width, p.height, &mut off).map_err(|e| fail(&e))?;
             PairFrames::files(on, off)
         }
-        PairEncoding::Thin => {
+        PairEncoding::Thin | PairEncoding::Compact => {
             let (w, h) = (p.width as usize, p.height as usize);
             let on = GrayFrame::packed(&p.on, w, h).map_err(|e| fail(&e))?;
             let off = GrayFrame::packed(&p.off, w, h).map_err(|e| fail(&e))?;
+            let config = if encoding == PairEncoding::Compact {
+                ThinConfig::compact()
+            } else {
+                ThinConfig::default()
+            };
             return ThinWire::new(&scene.camera)
+                .with_thin_config(config)
                 .message(&on, &off)
                 .map_err(|e| fail(&e));
         }

@@ -51,6 +51,13 @@ impl ThinWire {
         }
     }
 
+    /// The same encoder with the thin settings `config` (lossless, or the
+    /// difference's quantizer).
+    pub fn with_thin_config(mut self, config: ThinConfig) -> Self {
+        self.config = config;
+        self
+    }
+
     /// The frame-pair message of `on` and `off`, thin, as the wearable
     /// sends it (`seq` and `capture_ms` 0).
     pub fn message(

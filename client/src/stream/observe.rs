@@ -26,6 +26,10 @@ pub enum SendMode {
     /// the detector. Also `thin`.
     #[value(alias = "thin")]
     Pairs,
+    /// Thin frame pairs whose pixels are the linear difference quantized,
+    /// one byte a pixel instead of two (about half the bytes; corners move
+    /// by a fraction of their own noise: docs/ACCURACY.md, "Thin pairs").
+    CompactPairs,
     /// Frame pairs, both frames PNG-compressed; the server runs the whole
     /// detector.
     PngPairs,
@@ -165,11 +169,16 @@ impl ObservationBuilder {
                 };
                 OutgoingMessage::Binary(message.to_bytes())
             }
-            SendMode::Pairs => {
+            SendMode::Pairs | SendMode::CompactPairs => {
                 let (w, h) = (pair.on.width as usize, pair.on.height as usize);
                 let on = GrayFrame::packed(&pair.on.data, w, h)?;
                 let off = GrayFrame::packed(&pair.off.data, w, h)?;
-                let thin = self.detector.thin_pair(&on, &off, &ThinConfig::default())?;
+                let config = if self.mode == SendMode::CompactPairs {
+                    ThinConfig::compact()
+                } else {
+                    ThinConfig::default()
+                };
+                let thin = self.detector.thin_pair(&on, &off, &config)?;
                 OutgoingMessage::Binary(PairMessage::thin(capture_ms, seq, &thin)?.to_bytes())
             }
         };
@@ -194,6 +203,7 @@ mod tests {
         let mode = |s: &str| SendMode::from_str(s, false);
         assert_eq!(mode("pairs"), Ok(SendMode::Pairs));
         assert_eq!(mode("thin"), Ok(SendMode::Pairs));
+        assert_eq!(mode("compact-pairs"), Ok(SendMode::CompactPairs));
         assert_eq!(mode("png-pairs"), Ok(SendMode::PngPairs));
         assert_eq!(mode("detections"), Ok(SendMode::Detections));
         assert!(mode("png").is_err());

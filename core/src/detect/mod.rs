@@ -53,7 +53,10 @@ pub use frame::GrayFrame;
 pub use guided::{GuidedFailure, Prediction};
 pub use lens::Lens;
 pub use output::{DetectOutput, RejectReason, Rejection, StageTimes};
-pub use thin::{MAX_THIN_CANDIDATES, ThinCandidate, ThinConfig, ThinFrames, ThinPair, ThinSpan};
+pub use thin::{
+    DiffQuantizer, MAX_THIN_CANDIDATES, ReconstructionTable, SATURATED_CODE, ThinCandidate,
+    ThinConfig, ThinFrames, ThinPair, ThinPixels, ThinSpan,
+};
 pub use threshold::Run;
 
 use crate::camera::CameraModel;
@@ -95,6 +98,8 @@ pub struct Detector {
     full_size: (usize, usize),
     /// The thin encoder's rows of pixels to send.
     thin_rows: thin::RowSpans,
+    /// The thin encoder's codes of the last difference quantizer used.
+    thin_codes: Option<thin::CodeTable>,
 }
 
 impl Detector {
@@ -117,6 +122,7 @@ impl Detector {
             output: DetectOutput::default(),
             full_size: (0, 0),
             thin_rows: thin::RowSpans::default(),
+            thin_codes: None,
         }
     }
 

@@ -7,8 +7,10 @@
 //!
 //! | offset | size | field |
 //! |-------:|-----:|-------|
-//! | 0 | 1 | flags: bit 0 set when the runs are in bins of 2 x 2 pixels (the segmentation ran at half resolution); the other bits 0 |
-//! | 1 | 3 | reserved, 0 |
+//! | 0 | 1 | flags: bit 0 set when the runs are in bins of 2 x 2 pixels (the segmentation ran at half resolution); bit 1 set when the pixels are the quantized difference, one code a pixel; the other bits 0 |
+//! | 1 | 1 | the difference's step, hundredths (13 to 255); 0 without bit 1 |
+//! | 2 | 1 | the difference's floor, linear light; 0 without bit 1 |
+//! | 3 | 1 | reserved, 0 |
 //! | 4 | 4 | `saturated_px`, u32: saturated pixels of the LED-on frame |
 //! | 8 | 4 | `body_len`, u32: the body's length once decompressed |
 //! | 12 | … | the body, one Zstandard frame |
@@ -21,20 +23,25 @@
 //! | per candidate | u8 flags (bit 0: saturation within a tile of it), u32 run count `R`, then `R` runs of u16 row, u16 first column, u16 last column, in row then column order |
 //! | 4 | span count `S`, u32 |
 //! | `6 S` | spans: u16 row, u16 first column, u16 length, in row then column order, apart from each other |
-//! | `P` | the LED-on pixels of the spans, one span after the other (`P` is the spans' total length), each byte the difference (mod 256) from the byte before it in its span, the span's first byte as it is |
-//! | `P` | the LED-off pixels, likewise |
+//! | `P` | with flag bit 1, the codes of the spans' pixels ([`retroloc_core::detect::DiffQuantizer`]), one span after the other (`P` is the spans' total length); without it, the LED-on pixels; each byte the difference (mod 256) from the byte before it in its span, the span's first byte as it is |
+//! | `P` | without flag bit 1, the LED-off pixels, likewise |
 //!
 //! Differences from the left neighbour make the smooth ceiling a few
 //! values that Zstandard's entropy coder packs; what remains is the sensor
-//! noise, which no lossless code removes.
+//! noise, which no lossless code removes: the quantized difference keeps
+//! a fraction of it, in half the pixels.
 
-use retroloc_core::detect::{MAX_THIN_CANDIDATES, Run, ThinCandidate, ThinPair, ThinSpan};
+use retroloc_core::detect::{
+    DiffQuantizer, MAX_THIN_CANDIDATES, Run, ThinCandidate, ThinPair, ThinPixels, ThinSpan,
+};
 
 /// Bytes of the thin section's own header.
 pub const THIN_HEADER_BYTES: usize = 12;
 
 /// Zstandard level of the wearable's encoder: the fastest of the normal
-/// levels, which packs these bytes as tightly as the slower ones.
+/// levels, which packs both frames' bytes as tightly as the slower ones
+/// (and the compact pair's codes within 5 % of level 6, at a fraction of
+/// its time).
 const ZSTD_LEVEL: i32 = 1;
 
 /// A thin pair that does not decode.
@@ -44,8 +51,11 @@ pub enum ThinError {
     #[error("{0} bytes after the header, fewer than the {THIN_HEADER_BYTES} of the thin header")]
     Short(usize),
     /// Flag bits this version does not know.
-    #[error("unknown flags {0:#04x} (bit 0: half resolution)")]
+    #[error("unknown flags {0:#04x} (bit 0: half resolution, bit 1: difference)")]
     Flags(u8),
+    /// A quantizer that cannot be, or one given without the difference.
+    #[error("{0}")]
+    Quantizer(String),
     /// A body longer than a pair of this size can need.
     #[error("body of {says} bytes is over the {max} a {width}x{height} pair can need")]
     TooLong {
@@ -77,12 +87,33 @@ pub enum ThinError {
     /// The body ends inside a field.
     #[error("body ends inside {0}")]
     Truncated(&'static str),
-    /// Bytes after the LED-off pixels.
-    #[error("{0} bytes after the LED-off pixels")]
+    /// Bytes after the pixels.
+    #[error("{0} bytes after the pixels")]
     Trailing(usize),
     /// More candidates than a thin pair may hold.
     #[error("{0} candidates, more than the {MAX_THIN_CANDIDATES} a thin pair may hold")]
     Candidates(usize),
+    /// A span outside the frame (the difference codes are predicted from
+    /// their neighbours in it).
+    #[error("span {index} (row {y}, {len} pixels from column {x0}) does not lie inside the frame")]
+    Span {
+        /// Its index.
+        index: usize,
+        /// Row.
+        y: u16,
+        /// First column.
+        x0: u16,
+        /// Length.
+        len: u16,
+    },
+    /// A pair whose pixels are not its spans' (the encoder's input).
+    #[error("the spans hold {total} pixels but the pair has {got}")]
+    Pixels {
+        /// The spans' total length.
+        total: usize,
+        /// Pixels held.
+        got: usize,
+    },
     /// The encoder's compression failed.
     #[error("compressing the body failed: {0}")]
     Compress(String),
@@ -90,8 +121,16 @@ pub enum ThinError {
 
 /// The thin section of a pair message (what follows its header).
 pub fn encode_thin(thin: &ThinPair) -> Result<Vec<u8>, ThinError> {
+    let total: usize = thin.spans.iter().map(|s| usize::from(s.len)).sum();
+    let lengths = match &thin.pixels {
+        ThinPixels::Frames { on, off } => [on.len(), off.len()],
+        ThinPixels::Difference { codes, .. } => [codes.len(); 2],
+    };
+    if let Some(&got) = lengths.iter().find(|&&n| n != total) {
+        return Err(ThinError::Pixels { total, got });
+    }
     let runs: usize = thin.candidates.iter().map(|c| 5 + 6 * c.runs.len()).sum();
-    let mut body = Vec::with_capacity(8 + runs + 6 * thin.spans.len() + 2 * thin.on.len());
+    let mut body = Vec::with_capacity(8 + runs + 6 * thin.spans.len() + thin.pixels.bytes());
     put_u32(&mut body, thin.candidates.len());
     for c in &thin.candidates {
         body.push(u8::from(c.near_saturation));
@@ -108,19 +147,32 @@ pub fn encode_thin(thin: &ThinPair) -> Result<Vec<u8>, ThinError> {
             body.extend_from_slice(&v.to_le_bytes());
         }
     }
-    for pixels in [&thin.on, &thin.off] {
-        let mut at = 0;
-        for s in &thin.spans {
-            let span = &pixels[at..at + usize::from(s.len)];
-            push_differences(span, &mut body);
-            at += usize::from(s.len);
+    let quantizer = match &thin.pixels {
+        ThinPixels::Frames { .. } => None,
+        ThinPixels::Difference { quantizer, .. } => Some(*quantizer),
+    };
+    match &thin.pixels {
+        ThinPixels::Frames { on, off } => {
+            for pixels in [on, off] {
+                let mut at = 0;
+                for s in &thin.spans {
+                    let span = &pixels[at..at + usize::from(s.len)];
+                    push_differences(span, &mut body);
+                    at += usize::from(s.len);
+                }
+            }
+        }
+        ThinPixels::Difference { codes, .. } => {
+            let mut plane = CodePlane::new(thin.width, thin.height);
+            plane.predict(&thin.spans, codes, &mut body)?;
         }
     }
     let packed =
         zstd::bulk::compress(&body, ZSTD_LEVEL).map_err(|e| ThinError::Compress(e.to_string()))?;
     let mut out = Vec::with_capacity(THIN_HEADER_BYTES + packed.len());
-    out.push(u8::from(thin.half_resolution));
-    out.extend_from_slice(&[0, 0, 0]);
+    out.push(u8::from(thin.half_resolution) | u8::from(quantizer.is_some()) << 1);
+    let q = quantizer.unwrap_or(DiffQuantizer { step: 0, floor: 0 });
+    out.extend_from_slice(&[q.step, q.floor, 0]);
     out.extend_from_slice(&thin.saturated_px.to_le_bytes());
     put_u32(&mut out, body.len());
     out.extend_from_slice(&packed);
@@ -146,8 +198,27 @@ pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, Th
         return Err(ThinError::Short(bytes.len()));
     }
     let flags = bytes[0];
-    if flags & !1 != 0 {
+    if flags & !3 != 0 {
         return Err(ThinError::Flags(flags));
+    }
+    let difference = flags & 2 != 0;
+    let quantizer = DiffQuantizer {
+        step: bytes[1],
+        floor: bytes[2],
+    };
+    if difference {
+        quantizer.check().map_err(ThinError::Quantizer)?;
+    } else if bytes[1..3] != [0, 0] {
+        return Err(ThinError::Quantizer(format!(
+            "a difference step ({}) or floor ({}) without the difference flag",
+            bytes[1], bytes[2]
+        )));
+    }
+    if bytes[3] != 0 {
+        return Err(ThinError::Quantizer(format!(
+            "reserved byte 3 is {}, not 0",
+            bytes[3]
+        )));
     }
     let saturated_px = u32::from_le_bytes([bytes[4], bytes[5], bytes[6], bytes[7]]);
     let says = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
@@ -198,8 +269,17 @@ pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, Th
         spans.push(ThinSpan { y, x0, len });
         total += usize::from(len);
     }
-    let on = r.pixels(&spans, total, "the LED-on pixels")?;
-    let off = r.pixels(&spans, total, "the LED-off pixels")?;
+    let pixels = if difference {
+        let residuals = r.take(total, "the difference codes")?;
+        let mut codes = Vec::with_capacity(total);
+        CodePlane::new(w, h).unpredict(&spans, residuals, &mut codes)?;
+        ThinPixels::Difference { quantizer, codes }
+    } else {
+        ThinPixels::Frames {
+            on: r.pixels(&spans, total, "the LED-on pixels")?,
+            off: r.pixels(&spans, total, "the LED-off pixels")?,
+        }
+    };
     if !r.b.is_empty() {
         return Err(ThinError::Trailing(r.b.len()));
     }
@@ -210,8 +290,7 @@ pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, Th
         saturated_px,
         candidates,
         spans,
-        on,
-        off,
+        pixels,
     })
 }
 
@@ -259,6 +338,110 @@ impl Reader<'_> {
         let mut out = vec![0u8; total];
         sum_spans(deltas, spans, &mut out);
         Ok(out)
+    }
+}
+
+/// The difference codes of a frame as they are coded: each code is sent as
+/// its difference (mod 256) from the median edge predictor of its left,
+/// upper and upper-left neighbours (LOCO-I's, as in JPEG-LS), read from the
+/// codes placed so far, [`ZERO_CODE`] where none is.
+struct CodePlane {
+    width: usize,
+    height: usize,
+    codes: Vec<u8>,
+}
+
+/// The code of a zero difference, which every pixel not sent holds.
+const ZERO_CODE: u8 = 127;
+
+impl CodePlane {
+    fn new(width: u16, height: u16) -> Self {
+        let (width, height) = (usize::from(width), usize::from(height));
+        CodePlane {
+            width,
+            height,
+            codes: vec![ZERO_CODE; width * height],
+        }
+    }
+
+    /// The span's row offset, if it lies inside the frame.
+    fn row_of(&self, i: usize, s: &ThinSpan) -> Result<usize, ThinError> {
+        if s.len == 0 || usize::from(s.y) >= self.height || s.end() > self.width {
+            return Err(ThinError::Span {
+                index: i,
+                y: s.y,
+                x0: s.x0,
+                len: s.len,
+            });
+        }
+        Ok(usize::from(s.y) * self.width)
+    }
+
+    /// Runs `step` over each pixel of each span in order with its
+    /// prediction, the code placed being what `step` returns: the median
+    /// of left, up and `left + up - up_left` is `left + up - up_left`
+    /// clamped between the two, which needs no branch.
+    fn walk(
+        &mut self,
+        spans: &[ThinSpan],
+        mut step: impl FnMut(usize, u8) -> u8,
+    ) -> Result<(), ThinError> {
+        let w = self.width;
+        let mut from = 0;
+        for (i, s) in spans.iter().enumerate() {
+            let row = self.row_of(i, s)?;
+            let (x0, n) = (usize::from(s.x0), usize::from(s.len));
+            let (above, here) = self.codes.split_at_mut(row);
+            let up_row = if row >= w {
+                Some(&above[row - w..])
+            } else {
+                None
+            };
+            let here = &mut here[..w];
+            let mut left = if x0 > 0 { here[x0 - 1] } else { ZERO_CODE };
+            let mut up_left = match (up_row, x0) {
+                (Some(u), x) if x > 0 => u[x - 1],
+                _ => ZERO_CODE,
+            };
+            for x in x0..x0 + n {
+                let up = up_row.map_or(ZERO_CODE, |u| u[x]);
+                let (lo, hi) = (i16::from(left.min(up)), i16::from(left.max(up)));
+                let grad = i16::from(left) + i16::from(up) - i16::from(up_left);
+                let prediction = grad.clamp(lo, hi) as u8;
+                let code = step(from, prediction);
+                here[x] = code;
+                (left, up_left) = (code, up);
+                from += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// Appends the residuals of `codes` (the spans' codes in order).
+    fn predict(
+        &mut self,
+        spans: &[ThinSpan],
+        codes: &[u8],
+        out: &mut Vec<u8>,
+    ) -> Result<(), ThinError> {
+        self.walk(spans, |k, prediction| {
+            out.push(codes[k].wrapping_sub(prediction));
+            codes[k]
+        })
+    }
+
+    /// Appends the codes of `residuals` (the spans' residuals in order).
+    fn unpredict(
+        &mut self,
+        spans: &[ThinSpan],
+        residuals: &[u8],
+        out: &mut Vec<u8>,
+    ) -> Result<(), ThinError> {
+        self.walk(spans, |k, prediction| {
+            let code = residuals[k].wrapping_add(prediction);
+            out.push(code);
+            code
+        })
     }
 }
 
@@ -329,26 +512,48 @@ mod tests {
                     len: 4,
                 },
             ],
-            on: vec![10, 200, 0, 255, 1, 2, 3, 4],
-            off: vec![9, 8, 7, 6, 250, 5, 255, 0],
+            pixels: ThinPixels::Frames {
+                on: vec![10, 200, 0, 255, 1, 2, 3, 4],
+                off: vec![9, 8, 7, 6, 250, 5, 255, 0],
+            },
+        }
+    }
+
+    fn coded() -> ThinPair {
+        ThinPair {
+            pixels: ThinPixels::Difference {
+                quantizer: DiffQuantizer::default(),
+                codes: vec![127, 130, 0, 255, 254, 126, 127, 200],
+            },
+            ..sample()
         }
     }
 
     #[test]
     fn a_thin_pair_round_trips() {
-        let t = sample();
-        assert_eq!(decode_thin(64, 48, &encode_thin(&t).unwrap()).unwrap(), t);
-        let empty = ThinPair {
-            candidates: vec![],
-            spans: vec![],
-            on: vec![],
-            off: vec![],
-            ..t
-        };
-        assert_eq!(
-            decode_thin(64, 48, &encode_thin(&empty).unwrap()).unwrap(),
-            empty
-        );
+        for t in [sample(), coded()] {
+            assert_eq!(decode_thin(64, 48, &encode_thin(&t).unwrap()).unwrap(), t);
+            let pixels = match &t.pixels {
+                ThinPixels::Frames { .. } => ThinPixels::Frames {
+                    on: vec![],
+                    off: vec![],
+                },
+                ThinPixels::Difference { quantizer, .. } => ThinPixels::Difference {
+                    quantizer: *quantizer,
+                    codes: vec![],
+                },
+            };
+            let empty = ThinPair {
+                candidates: vec![],
+                spans: vec![],
+                pixels,
+                ..t
+            };
+            assert_eq!(
+                decode_thin(64, 48, &encode_thin(&empty).unwrap()).unwrap(),
+                empty
+            );
+        }
     }
 
     #[test]
@@ -377,6 +582,96 @@ mod tests {
     }
 
     #[test]
+    fn difference_codes_round_trip_through_their_predictions_in_any_span_order() {
+        let spans = vec![
+            ThinSpan {
+                y: 0,
+                x0: 0,
+                len: 64,
+            },
+            ThinSpan {
+                y: 1,
+                x0: 3,
+                len: 20,
+            },
+            ThinSpan {
+                y: 1,
+                x0: 30,
+                len: 34,
+            },
+            ThinSpan {
+                y: 47,
+                x0: 0,
+                len: 1,
+            },
+            // Out of order and overlapping: the detector refuses it, the
+            // codec still round-trips it.
+            ThinSpan {
+                y: 1,
+                x0: 10,
+                len: 5,
+            },
+        ];
+        let total: usize = spans.iter().map(|s| usize::from(s.len)).sum();
+        let codes: Vec<u8> = (0..total).map(|i| (i * 73 % 256) as u8).collect();
+        let t = ThinPair {
+            spans,
+            pixels: ThinPixels::Difference {
+                quantizer: DiffQuantizer::default(),
+                codes,
+            },
+            ..sample()
+        };
+        assert_eq!(decode_thin(64, 48, &encode_thin(&t).unwrap()).unwrap(), t);
+        let mut outside = t.clone();
+        outside.spans[3].x0 = 64;
+        let e = encode_thin(&outside).unwrap_err().to_string();
+        assert!(
+            e.contains("span 3 (row 47, 1 pixels from column 64)"),
+            "{e}"
+        );
+        let mut short = t;
+        short.spans[0].len = 63;
+        assert!(
+            encode_thin(&short)
+                .unwrap_err()
+                .to_string()
+                .contains("but the pair has")
+        );
+    }
+
+    #[test]
+    fn smooth_codes_cost_less_than_noise() {
+        let spans: Vec<ThinSpan> = (0..48).map(|y| ThinSpan { y, x0: 0, len: 64 }).collect();
+        let ramp: Vec<u8> = (0..48 * 64)
+            .map(|i| (100 + i % 64 / 4 + i / 64 / 4) as u8)
+            .collect();
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let noise: Vec<u8> = (0..48 * 64)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 56) as u8
+            })
+            .collect();
+        let bytes = |codes: Vec<u8>| {
+            encode_thin(&ThinPair {
+                spans: spans.clone(),
+                pixels: ThinPixels::Difference {
+                    quantizer: DiffQuantizer::default(),
+                    codes,
+                },
+                ..sample()
+            })
+            .unwrap()
+            .len()
+        };
+        let (smooth, rough) = (bytes(ramp), bytes(noise));
+        assert!(smooth * 8 < rough, "{smooth} vs {rough}");
+    }
+
+    #[test]
     fn faults_are_named() {
         let b = encode_thin(&sample()).unwrap();
         let err = |bytes: &[u8]| decode_thin(64, 48, bytes).unwrap_err().to_string();
@@ -384,6 +679,15 @@ mod tests {
         let mut flags = b.clone();
         flags[0] = 0x81;
         assert!(err(&flags).contains("unknown flags 0x81"));
+        let mut stray = b.clone();
+        stray[1] = 40;
+        assert!(err(&stray).contains("without the difference flag"));
+        let mut reserved = b.clone();
+        reserved[3] = 1;
+        assert!(err(&reserved).contains("reserved byte 3 is 1"));
+        let mut coarse = encode_thin(&coded()).unwrap();
+        coarse[1] = 12;
+        assert!(err(&coarse).contains("difference step 12 is under 13"));
         let mut long = b.clone();
         long[8..12].copy_from_slice(&u32::MAX.to_le_bytes());
         assert!(err(&long).contains("is over the"));

@@ -464,7 +464,7 @@ async fn frame_pair_locate_with_default_camera() {
 
 #[tokio::test]
 async fn malformed_thin_pairs_are_refused_naming_the_fault() {
-    use retroloc_core::detect::{ThinPair, ThinSpan};
+    use retroloc_core::detect::{DiffQuantizer, ThinPair, ThinPixels, ThinSpan};
     let st = state();
     let a = setup(&st).await;
     put_camera(&st).await;
@@ -494,8 +494,10 @@ async fn malformed_thin_pairs_are_refused_naming_the_fault() {
         saturated_px: 0,
         candidates: vec![],
         spans,
-        on: vec![7; pixels],
-        off: vec![3; pixels],
+        pixels: ThinPixels::Frames {
+            on: vec![7; pixels],
+            off: vec![3; pixels],
+        },
     };
     let message = |t: &ThinPair| {
         retroloc_proto::wire::PairMessage::thin(0, 1, t)
@@ -517,6 +519,27 @@ async fn malformed_thin_pairs_are_refused_naming_the_fault() {
         text.contains("span 0 (row 10, 5 pixels from column"),
         "{text}"
     );
+    // A difference quantizer too coarse to reach full scale.
+    let mut coded = thin(
+        vec![ThinSpan {
+            y: 10,
+            x0: 20,
+            len: 5,
+        }],
+        5,
+    );
+    coded.pixels = ThinPixels::Difference {
+        quantizer: DiffQuantizer::default(),
+        codes: vec![127, 128, 140, 255, 0],
+    };
+    let (status, text) = post(message(&coded)).await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    let mut coarse = message(&coded);
+    // The thin section's step byte, after the 28-byte header and its flags.
+    coarse[29] = 5;
+    let (status, text) = post(coarse).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{text}");
+    assert!(text.contains("difference step 5 is under 13"), "{text}");
     // A body that is not Zstandard.
     let mut junk = message(&thin(vec![], 0));
     junk.truncate(28 + 12);

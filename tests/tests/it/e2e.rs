@@ -96,3 +96,9 @@ async fn wearable_sending_thin_frame_pairs_is_located() {
     let (result, acc) = stream(SendMode::Pairs).await;
     check(&result, &acc);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn wearable_sending_compact_frame_pairs_is_located() {
+    let (result, acc) = stream(SendMode::CompactPairs).await;
+    check(&result, &acc);
+}

@@ -166,6 +166,7 @@ async fn demo(args: &Args, out: &mut dyn Write) -> Result<()> {
             SendMode::Detections => "detections",
             SendMode::PngPairs => "PNG frame pairs",
             SendMode::Pairs => "thin frame pairs",
+            SendMode::CompactPairs => "compact thin frame pairs",
         },
         if args.keep_running {
             " (Ctrl-C to stop)"

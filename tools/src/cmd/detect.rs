@@ -67,6 +67,8 @@ pub struct Args {
     /// the pixels around them) and read from that.
     #[arg(long, requires = "camera")]
     thin: bool,
+    #[command(flatten)]
+    thin_encoding: super::thin::ThinArgs,
     /// Segment (threshold and label) at full resolution instead of on 2 x 2
     /// bins (the edges and the decode read full resolution either way).
     #[arg(long, conflicts_with = "max_pool_segmentation")]
@@ -126,13 +128,16 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         config.gamma = g as f32;
     }
     let mut wire = match (&camera, args.thin) {
-        (Some(camera), true) => Some(ThinWire::with_config(
-            camera,
-            DetectorConfig {
-                debug: false,
-                ..config.clone()
-            },
-        )),
+        (Some(camera), true) => Some(
+            ThinWire::with_config(
+                camera,
+                DetectorConfig {
+                    debug: false,
+                    ..config.clone()
+                },
+            )
+            .with_thin_config(args.thin_encoding.config()),
+        ),
         _ => None,
     };
     let mut thin_frames = ThinFrames::default();

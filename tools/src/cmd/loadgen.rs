@@ -24,6 +24,8 @@ pub enum PairEncodingArg {
     Png,
     /// The wearable's candidates and the pixels around them.
     Thin,
+    /// The same pixels compact, one code a pixel of their difference.
+    Compact,
 }
 
 /// Arguments of `retroloc loadgen`.
@@ -183,6 +185,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         PairEncodingArg::Raw => PairEncoding::Raw,
         PairEncodingArg::Png => PairEncoding::Png,
         PairEncodingArg::Thin => PairEncoding::Thin,
+        PairEncodingArg::Compact => PairEncoding::Compact,
     };
     config.targets = targets(args)?;
     config.subscribe = args.subscribe;

@@ -102,6 +102,8 @@ pub struct Args {
     /// and the pixels around them) and located from that.
     #[arg(long)]
     thin: bool,
+    #[command(flatten)]
+    thin_encoding: super::thin::ThinArgs,
 }
 
 /// Each pair's time in seconds: numeric stems (strictly increasing) at
@@ -360,7 +362,9 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         no_guided: args.no_guided,
         ..LocatorConfig::default()
     });
-    let mut wire = args.thin.then(|| ThinWire::new(&camera));
+    let mut wire = args
+        .thin
+        .then(|| ThinWire::new(&camera).with_thin_config(args.thin_encoding.config()));
     let mut thin_frames = ThinFrames::default();
     // With --smooth the lines wait for the whole folder.
     let mut recorded: Vec<Recorded> = Vec::new();

@@ -8,7 +8,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, anyhow, bail};
 use retroloc_core::Detection;
-use retroloc_core::detect::{Detector, DetectorConfig, GrayFrame, ThinFrames};
+use retroloc_core::detect::{
+    Detector, DetectorConfig, DiffQuantizer, GrayFrame, ThinConfig, ThinFrames,
+};
 use retroloc_core::locate::{LocateOptions, locate_pair, locate_thin};
 use retroloc_core::pose::{Solver, SolverConfig};
 use retroloc_proto::files::{read_camera, read_map};
@@ -29,6 +31,11 @@ Example:
   retroloc sim paper /tmp/acc/paper --frames 100 --seed 1
   retroloc uplink /tmp/acc/paper --map /tmp/acc/paper/map.json --camera /tmp/acc/paper/camera.json
 
+With --compact the pairs go compact (one code a pixel of the difference): the markers read \
+are the same and the corners move by a fraction of their own noise, so give a --tolerance-px \
+to judge them by; the summary prints the corners' differences (median, p95, largest) in pixels \
+and in their sigmas.
+
 The exit status is non-zero when any pair reads differently.")]
 pub struct Args {
     /// Folder of <stem>_on.png / <stem>_off.png pairs.
@@ -46,6 +53,40 @@ pub struct Args {
     /// Print the summary as one JSON object.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    encoding: ThinArgs,
+}
+
+/// How a thin wearable sends its pixels: the commands that encode thin
+/// pairs take these.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ThinArgs {
+    /// Send the pixels as the quantized linear difference, one byte a pixel
+    /// (the compact thin pair: about half the bytes, corners moved by a
+    /// fraction of their own noise) instead of both frames as they are.
+    #[arg(long)]
+    pub compact: bool,
+    /// The compact pair's step on its square-root scale, in hundredths (13
+    /// to 255): larger sends fewer bytes and moves corners more.
+    #[arg(long, requires = "compact", default_value_t = DiffQuantizer::default().step, value_parser = clap::value_parser!(u8).range(13..))]
+    pub compact_step: u8,
+    /// The compact pair's floor, linear light (0-255 scale): the steps near
+    /// zero are those of this difference.
+    #[arg(long, requires = "compact", default_value_t = DiffQuantizer::default().floor)]
+    pub compact_floor: u8,
+}
+
+impl ThinArgs {
+    /// The thin encoder's settings.
+    pub fn config(&self) -> ThinConfig {
+        ThinConfig {
+            difference: self.compact.then_some(DiffQuantizer {
+                step: self.compact_step,
+                floor: self.compact_floor,
+            }),
+            ..ThinConfig::default()
+        }
+    }
 }
 
 /// What the run found.
@@ -58,6 +99,13 @@ struct Report {
     detections_thin: usize,
     pairs_alike: usize,
     corner_diff_max_px: f64,
+    corner_diff_max_sigmas: f64,
+    /// Median and 95th percentile of the corners' differences, pixels and
+    /// in their own sigmas.
+    corner_diff_px: [f64; 2],
+    corner_diff_sigmas: [f64; 2],
+    /// Pixels sent a pair, mean.
+    pixels_sent_mean: f64,
     differences: Vec<Difference>,
 }
 
@@ -109,10 +157,12 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     };
     let (mut whole_detector, mut thin_detector) = (server_detector(), server_detector());
     let mut solvers = [(); 2].map(|()| Solver::new(SolverConfig::default()));
-    let mut wire = ThinWire::new(&camera);
+    let mut wire = ThinWire::new(&camera).with_thin_config(args.encoding.config());
     let mut frames = ThinFrames::default();
     let mut report = Report::default();
     let (mut thin_bytes, mut png_bytes) = (Vec::new(), Vec::new());
+    let mut corner_diffs = Vec::new();
+    let mut pixels_sent = 0usize;
     for p in &pairs {
         let size = |path: &PathBuf| std::fs::metadata(path).map(|m| m.len() as usize);
         png_bytes.push(size(&p.on)? + size(&p.off)?);
@@ -134,6 +184,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         .detections;
         let sent = wire.send(&on, &off).with_context(context)?;
         thin_bytes.push(sent.bytes);
+        pixels_sent += sent.pair.pixels.len();
         let thin = locate_thin(
             &mut thin_detector,
             &mut solvers[1],
@@ -154,6 +205,8 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             &thin,
             args.tolerance_px,
             &mut report.corner_diff_max_px,
+            &mut report.corner_diff_max_sigmas,
+            &mut corner_diffs,
         );
         match diff {
             None => report.pairs_alike += 1,
@@ -161,6 +214,16 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         }
     }
     report.thin_bytes = Stats::of(thin_bytes);
+    report.pixels_sent_mean = pixels_sent as f64 / report.pairs.max(1) as f64;
+    let quantile = |v: &mut Vec<f64>, q: f64| {
+        v.sort_unstable_by(f64::total_cmp);
+        v.get(((v.len() as f64 * q).ceil() as usize).saturating_sub(1))
+            .copied()
+            .unwrap_or(0.0)
+    };
+    let (mut px, mut sig): (Vec<f64>, Vec<f64>) = corner_diffs.into_iter().unzip();
+    report.corner_diff_px = [quantile(&mut px, 0.5), quantile(&mut px, 0.95)];
+    report.corner_diff_sigmas = [quantile(&mut sig, 0.5), quantile(&mut sig, 0.95)];
     report.png_bytes = Stats::of(png_bytes);
     if args.json {
         writeln!(out, "{}", serde_json::to_string(&report)?)?;
@@ -187,6 +250,8 @@ fn compare(
     thin: &[Detection],
     tolerance_px: f64,
     max_px: &mut f64,
+    max_sigmas: &mut f64,
+    all: &mut Vec<(f64, f64)>,
 ) -> Option<Difference> {
     let label = |d: &Detection| format!("{}{}", d.id, if d.guided { "g" } else { "" });
     let mut thin_left: Vec<&Detection> = thin.iter().collect();
@@ -205,7 +270,23 @@ fn compare(
                     .zip(&t.corners_px)
                     .map(|(a, b)| (a - b).norm())
                     .fold(0.0f64, f64::max);
+                let sigmas = d
+                    .corners_px
+                    .iter()
+                    .zip(&t.corners_px)
+                    .zip(&d.corner_sigma_px)
+                    .map(|((a, b), s)| (a - b).norm() / s.max(1e-9))
+                    .fold(0.0f64, f64::max);
                 *max_px = max_px.max(px);
+                *max_sigmas = max_sigmas.max(sigmas);
+                for ((a, b), s) in d
+                    .corners_px
+                    .iter()
+                    .zip(&t.corners_px)
+                    .zip(&d.corner_sigma_px)
+                {
+                    all.push(((a - b).norm(), (a - b).norm() / s.max(1e-9)));
+                }
                 if px > tolerance_px {
                     moved.push((d.id, px));
                 }
@@ -229,7 +310,8 @@ fn write_text(r: &Report, tolerance_px: f64, out: &mut dyn Write) -> Result<()> 
         "{} pairs\nthin message bytes: mean {:.0}, p95 {}, max {} ({:.1} Mbit/s at 15 pairs/s)\n\
          PNG pair bytes:     mean {:.0}, p95 {}, max {} ({:.1} Mbit/s at 15 pairs/s); thin is {:.1} times smaller\n\
          detections: {} from the whole pairs, {} from the thin ones; {} of {} pairs alike \
-         (same IDs, corners within {tolerance_px} px); largest corner difference {:.2e} px",
+         (same IDs, corners within {tolerance_px} px); largest corner difference {:.2e} px, \
+         {:.2} of its corner's sigma",
         r.pairs,
         r.thin_bytes.mean,
         r.thin_bytes.p95,
@@ -245,6 +327,7 @@ fn write_text(r: &Report, tolerance_px: f64, out: &mut dyn Write) -> Result<()> 
         r.pairs_alike,
         r.pairs,
         r.corner_diff_max_px,
+        r.corner_diff_max_sigmas,
     )?;
     for d in &r.differences {
         writeln!(

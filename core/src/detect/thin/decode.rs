@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use super::{MAX_THIN_CANDIDATES, ThinPair, ThinSpan};
+use super::{MAX_THIN_CANDIDATES, ReconstructionTable, ThinPair, ThinPixels, ThinSpan};
 use crate::detect::candidate::ThinFlags;
 use crate::detect::components::Component;
 use crate::detect::linear::LinearDiff;
@@ -23,13 +23,17 @@ pub struct ThinFrames {
     height: usize,
     /// The spans written by the last pair placed.
     written: Vec<ThinSpan>,
+    /// The pixel pairs of the last difference quantizer's codes.
+    pairs: Option<ReconstructionTable>,
 }
 
 impl ThinFrames {
-    /// Places the pixels of `thin`, clearing those of the last pair. Fails,
-    /// naming the span, if the spans are not in row and column order apart
-    /// from each other inside the frame, or the pixels are not theirs.
-    pub(in crate::detect) fn place(&mut self, thin: &ThinPair) -> Result<()> {
+    /// Places the pixels of `thin`, clearing those of the last pair (a
+    /// difference's codes as the pair of values whose difference through
+    /// `lut` is theirs). Fails, naming the fault, if the spans are not in
+    /// row and column order apart from each other inside the frame, the
+    /// pixels are not theirs, or the quantizer cannot be.
+    pub(in crate::detect) fn place(&mut self, thin: &ThinPair, lut: &[f32; 256]) -> Result<()> {
         let (w, h) = (usize::from(thin.width), usize::from(thin.height));
         if w == 0 || h == 0 {
             return Err(Error::InvalidFrame(format!("empty frame {w}x{h}")));
@@ -67,19 +71,49 @@ impl ThinFrames {
             last = Some(*s);
             total += n;
         }
-        if thin.on.len() != total || thin.off.len() != total {
-            return Err(Error::InvalidFrame(format!(
-                "the spans hold {total} pixels but {} LED-on and {} LED-off bytes came",
-                thin.on.len(),
-                thin.off.len()
-            )));
-        }
-        let mut from = 0;
-        for s in &thin.spans {
-            let (n, at) = (usize::from(s.len), usize::from(s.y) * w + usize::from(s.x0));
-            self.on[at..at + n].copy_from_slice(&thin.on[from..from + n]);
-            self.off[at..at + n].copy_from_slice(&thin.off[from..from + n]);
-            from += n;
+        match &thin.pixels {
+            ThinPixels::Frames { on, off } => {
+                if on.len() != total || off.len() != total {
+                    return Err(Error::InvalidFrame(format!(
+                        "the spans hold {total} pixels but {} LED-on and {} LED-off bytes came",
+                        on.len(),
+                        off.len()
+                    )));
+                }
+                let mut from = 0;
+                for s in &thin.spans {
+                    let (n, at) = (usize::from(s.len), usize::from(s.y) * w + usize::from(s.x0));
+                    self.on[at..at + n].copy_from_slice(&on[from..from + n]);
+                    self.off[at..at + n].copy_from_slice(&off[from..from + n]);
+                    from += n;
+                }
+            }
+            ThinPixels::Difference { quantizer, codes } => {
+                if codes.len() != total {
+                    return Err(Error::InvalidFrame(format!(
+                        "the spans hold {total} pixels but {} difference codes came",
+                        codes.len()
+                    )));
+                }
+                quantizer.check().map_err(Error::InvalidFrame)?;
+                let table = match self.pairs.take() {
+                    Some(t) if t.is_for(*quantizer, lut) => t,
+                    _ => ReconstructionTable::new(*quantizer, lut),
+                };
+                let mut from = 0;
+                for s in &thin.spans {
+                    let (n, at) = (usize::from(s.len), usize::from(s.y) * w + usize::from(s.x0));
+                    let pixels = self.on[at..at + n]
+                        .iter_mut()
+                        .zip(&mut self.off[at..at + n])
+                        .zip(&codes[from..from + n]);
+                    for ((on, off), &code) in pixels {
+                        (*on, *off) = table.pair(code);
+                    }
+                    from += n;
+                }
+                self.pairs = Some(table);
+            }
         }
         self.written.extend_from_slice(&thin.spans);
         Ok(())
@@ -116,7 +150,7 @@ impl Detector {
                 thin.candidates.len()
             )));
         }
-        frames.place(thin)?;
+        frames.place(thin, &self.lut)?;
         self.detect_placed(thin, frames)
     }
 

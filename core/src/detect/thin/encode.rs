@@ -4,7 +4,10 @@
 
 use nalgebra::Point2;
 
-use super::{MAX_THIN_CANDIDATES, ThinCandidate, ThinConfig, ThinPair, ThinSpan};
+use super::{
+    CodeTable, DiffQuantizer, MAX_THIN_CANDIDATES, ThinCandidate, ThinConfig, ThinPair, ThinPixels,
+    ThinSpan,
+};
 use crate::detect::linear::floor_i64;
 use crate::detect::quad;
 use crate::detect::{Detector, GrayFrame, Segmentation};
@@ -75,13 +78,7 @@ impl Detector {
         self.components.components = components;
         let spans = rows.spans();
         self.thin_rows = rows;
-        let total: usize = spans.iter().map(|s| usize::from(s.len)).sum();
-        let (mut on_px, mut off_px) = (Vec::with_capacity(total), Vec::with_capacity(total));
-        for s in &spans {
-            let (y, x0) = (usize::from(s.y), usize::from(s.x0));
-            on_px.extend_from_slice(&on.row(y)[x0..s.end()]);
-            off_px.extend_from_slice(&off.row(y)[x0..s.end()]);
-        }
+        let pixels = self.span_pixels(&spans, on, off, config.difference)?;
         Ok(ThinPair {
             width: w as u16,
             height: h as u16,
@@ -89,9 +86,46 @@ impl Detector {
             saturated_px: u32::try_from(saturated_px).unwrap_or(u32::MAX),
             candidates,
             spans,
-            on: on_px,
-            off: off_px,
+            pixels,
         })
+    }
+
+    /// The pixels of `spans`: of both frames, or coded under `difference`.
+    fn span_pixels(
+        &mut self,
+        spans: &[ThinSpan],
+        on: &GrayFrame<'_>,
+        off: &GrayFrame<'_>,
+        difference: Option<DiffQuantizer>,
+    ) -> Result<ThinPixels> {
+        let total: usize = spans.iter().map(|s| usize::from(s.len)).sum();
+        let rows = spans.iter().map(|s| {
+            let (y, x0) = (usize::from(s.y), usize::from(s.x0));
+            (&on.row(y)[x0..s.end()], &off.row(y)[x0..s.end()])
+        });
+        let Some(quantizer) = difference else {
+            let (mut on_px, mut off_px) = (Vec::with_capacity(total), Vec::with_capacity(total));
+            for (a, b) in rows {
+                on_px.extend_from_slice(a);
+                off_px.extend_from_slice(b);
+            }
+            return Ok(ThinPixels::Frames {
+                on: on_px,
+                off: off_px,
+            });
+        };
+        quantizer.check().map_err(Error::InvalidSettings)?;
+        let lut = &self.lut;
+        let table = match self.thin_codes.take() {
+            Some(t) if t.is_for(quantizer, lut) => t,
+            _ => CodeTable::new(quantizer, lut),
+        };
+        let mut codes = Vec::with_capacity(total);
+        for (a, b) in rows {
+            codes.extend(a.iter().zip(b).map(|(&a, &b)| table.code(a, b)));
+        }
+        self.thin_codes = Some(table);
+        Ok(ThinPixels::Difference { quantizer, codes })
     }
 
     /// Pixels sent around quad `q`: `config.margin_px`, or where the

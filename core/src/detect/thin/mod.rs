@@ -10,8 +10,9 @@
 //! scanlines across its sides, past its corners where a side is searched
 //! again along the line through its points, the decode's cells and the
 //! band outside the frame — lie within [`ThinConfig`]'s reach of its quad;
-//! those pixels of both frames travel losslessly as [`ThinSpan`]s, stretches
-//! of rows. Empty ceiling, most of a frame, is not sent.
+//! those pixels travel as [`ThinSpan`]s, stretches of rows, of both frames
+//! losslessly or, compact, as one code a pixel of their linear difference
+//! ([`DiffQuantizer`]). Empty ceiling, most of a frame, is not sent.
 //!
 //! The server ([`Detector::detect_thin`]) places the spans in frames that
 //! are dark elsewhere ([`ThinFrames`]) and runs each candidate through the
@@ -25,11 +26,14 @@
 
 mod decode;
 mod encode;
+mod quantize;
 #[cfg(test)]
 mod tests;
 
 pub use decode::ThinFrames;
 pub(super) use encode::RowSpans;
+pub(super) use quantize::CodeTable;
+pub use quantize::{DiffQuantizer, ReconstructionTable, SATURATED_CODE};
 
 use super::threshold::Run;
 
@@ -56,6 +60,11 @@ pub struct ThinConfig {
     /// the line through the points it found, which runs past a corner
     /// that the quad of a broken ring cut off. Default 0.15.
     pub side_reach: f64,
+    /// How the pixels travel: `None` (the default), both frames as they
+    /// are, so that the server reads them bit for bit as the whole pair;
+    /// `Some`, one byte a pixel, the linear difference quantized
+    /// ([`ThinPixels::Difference`]: about half the bytes).
+    pub difference: Option<DiffQuantizer>,
 }
 
 impl Default for ThinConfig {
@@ -63,6 +72,18 @@ impl Default for ThinConfig {
         ThinConfig {
             margin_px: 9,
             side_reach: 0.15,
+            difference: None,
+        }
+    }
+}
+
+impl ThinConfig {
+    /// The default settings with the pixels sent as the quantized
+    /// difference under the default quantizer.
+    pub fn compact() -> Self {
+        ThinConfig {
+            difference: Some(DiffQuantizer::default()),
+            ..ThinConfig::default()
         }
     }
 }
@@ -115,10 +136,52 @@ pub struct ThinPair {
     /// The pixels sent: stretches of rows in row and column order, apart
     /// from each other.
     pub spans: Vec<ThinSpan>,
-    /// The LED-on frame's pixels of the spans, one after the other.
-    pub on: Vec<u8>,
-    /// The LED-off frame's.
-    pub off: Vec<u8>,
+    /// The spans' pixels, one span after the other.
+    pub pixels: ThinPixels,
+}
+
+/// The pixels of a thin pair's spans.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ThinPixels {
+    /// Both frames as they are: the server reads what it would read of the
+    /// whole pair, bit for bit.
+    Frames {
+        /// The LED-on frame's pixels.
+        on: Vec<u8>,
+        /// The LED-off frame's.
+        off: Vec<u8>,
+    },
+    /// One code a pixel: the linear difference under `quantizer`, or
+    /// [`SATURATED_CODE`].
+    Difference {
+        /// The quantizer.
+        quantizer: DiffQuantizer,
+        /// The codes.
+        codes: Vec<u8>,
+    },
+}
+
+impl ThinPixels {
+    /// Pixels held (not bytes: a frame pair holds two bytes a pixel).
+    pub fn len(&self) -> usize {
+        match self {
+            ThinPixels::Frames { on, .. } => on.len(),
+            ThinPixels::Difference { codes, .. } => codes.len(),
+        }
+    }
+
+    /// Whether no pixel is held.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        match self {
+            ThinPixels::Frames { on, off } => on.len() + off.len(),
+            ThinPixels::Difference { codes, .. } => codes.len(),
+        }
+    }
 }
 
 impl ThinPair {
@@ -142,8 +205,9 @@ impl ThinPair {
         true
     }
 
-    /// Pixels sent, both frames.
+    /// Bytes of pixels sent (two a pixel for both frames, one for the
+    /// difference).
     pub fn pixels_sent(&self) -> usize {
-        self.on.len() + self.off.len()
+        self.pixels.bytes()
     }
 }

@@ -1,5 +1,7 @@
 //! The thin pair against the whole pair on the detector tests' renders:
-//! the same detections, bit for bit, and no read outside the spans.
+//! losslessly the same detections, bit for bit; compact (the quantized
+//! difference) the same markers, corners within their own noise; and no
+//! read outside the spans.
 
 use nalgebra::{Point2, Vector2};
 
@@ -25,17 +27,18 @@ fn both_ways(
     config: &DetectorConfig,
     map: Option<&BuildingMap>,
     poison: bool,
+    thin_config: &ThinConfig,
 ) -> (DetectOutput, ThinPair, DetectOutput) {
     let on = GrayFrame::packed(&shot.on, shot.w, shot.h).unwrap();
     let off = GrayFrame::packed(&shot.off, shot.w, shot.h).unwrap();
     let full = detector(config, map).detect(&on, &off).unwrap().clone();
     let thin = detector(config, map)
-        .thin_pair(&on, &off, &ThinConfig::default())
+        .thin_pair(&on, &off, thin_config)
         .unwrap();
     let mut frames = ThinFrames::default();
     let mut d = detector(config, map);
     let from_thin = if poison {
-        frames.place(&thin).unwrap();
+        frames.place(&thin, &d.lut).unwrap();
         frames.poison_outside(7);
         d.detect_placed(&thin, &frames).unwrap().clone()
     } else {
@@ -88,7 +91,8 @@ fn the_thin_pair_finds_what_the_whole_pair_finds_at_both_resolutions() {
         let mut config = debug_config();
         config.segment.segmentation = segmentation;
         for (name, shot, map) in shots() {
-            let (full, thin, from_thin) = both_ways(&shot, &config, map.as_ref(), false);
+            let lossless = ThinConfig::default();
+            let (full, thin, from_thin) = both_ways(&shot, &config, map.as_ref(), false, &lossless);
             assert!(!full.detections.is_empty(), "{name}: {:?}", full.rejected);
             assert_eq!(
                 full.detections, from_thin.detections,
@@ -106,11 +110,59 @@ fn the_thin_pair_finds_what_the_whole_pair_finds_at_both_resolutions() {
     }
 }
 
+/// The largest distance between a corner of `a`'s detections and the
+/// same corner of `b`'s, which must be of the same markers: in pixels, and
+/// in the sigmas `a` gives its corners.
+fn corners_apart(name: &str, a: &DetectOutput, b: &DetectOutput) -> (f64, f64) {
+    assert_eq!(a.detections.len(), b.detections.len(), "{name}");
+    let (mut px, mut sigmas) = (0.0f64, 0.0f64);
+    for (x, y) in a.detections.iter().zip(&b.detections) {
+        assert_eq!((x.id, x.grid), (y.id, y.grid), "{name}");
+        for ((p, q), s) in x
+            .corners_px
+            .iter()
+            .zip(&y.corners_px)
+            .zip(&x.corner_sigma_px)
+        {
+            px = px.max((p - q).norm());
+            sigmas = sigmas.max((p - q).norm() / s);
+        }
+    }
+    (px, sigmas)
+}
+
+#[test]
+fn the_compact_pair_reads_the_same_markers_within_their_own_noise() {
+    for (name, shot, map) in shots() {
+        let config = debug_config();
+        let (full, thin, from_thin) =
+            both_ways(&shot, &config, map.as_ref(), false, &ThinConfig::compact());
+        assert!(
+            matches!(thin.pixels, ThinPixels::Difference { .. }),
+            "{name}"
+        );
+        // The sharp markers' corners (sigmas 0.02-0.03 px) within a
+        // hundredth of a pixel; the far, faint one's (0.2-0.4 px) within
+        // one and a half sigmas.
+        let (px, sigmas) = corners_apart(name, &full, &from_thin);
+        assert!(sigmas < 1.5, "{name}: corners {sigmas:.2} sigmas apart");
+        if map.is_none() {
+            assert!(px < 0.01, "{name}: corners {px:.4} px apart");
+        }
+        let (_, frames, _) = both_ways(&shot, &config, map.as_ref(), false, &ThinConfig::default());
+        assert_eq!(2 * thin.pixels_sent(), frames.pixels_sent(), "{name}");
+    }
+}
+
 #[test]
 fn nothing_outside_the_spans_is_read() {
-    for (name, shot, map) in shots() {
-        let (full, _, from_thin) = both_ways(&shot, &debug_config(), map.as_ref(), true);
-        assert_eq!(full.detections, from_thin.detections, "{name}");
+    for thin_config in [ThinConfig::default(), ThinConfig::compact()] {
+        for (name, shot, map) in shots() {
+            let config = debug_config();
+            let (_, _, clean) = both_ways(&shot, &config, map.as_ref(), false, &thin_config);
+            let (_, _, poisoned) = both_ways(&shot, &config, map.as_ref(), true, &thin_config);
+            assert_eq!(clean.detections, poisoned.detections, "{name}");
+        }
     }
 }
 
@@ -130,7 +182,9 @@ fn an_empty_pair_sends_nothing() {
 #[test]
 fn hostile_thin_pairs_are_refused_naming_the_fault() {
     let shot = render(&MarkerType::LARGE, 1234, 0.3, 0.2, 1.0, (0.0, 0.0), 1.0, 3);
-    let (_, good, _) = both_ways(&shot, &DetectorConfig::default(), None, false);
+    let config = DetectorConfig::default();
+    let (_, good, _) = both_ways(&shot, &config, None, false, &ThinConfig::default());
+    let (_, coded, _) = both_ways(&shot, &config, None, false, &ThinConfig::compact());
     let refused = |thin: &ThinPair| {
         let mut frames = ThinFrames::default();
         Detector::new(DetectorConfig::default())
@@ -153,8 +207,20 @@ fn hostile_thin_pairs_are_refused_naming_the_fault() {
     twice.spans[1] = twice.spans[0];
     assert!(refused(&twice).contains("span 1 is out of row and column order"));
     let mut short = good.clone();
-    short.on.pop();
+    if let ThinPixels::Frames { on, .. } = &mut short.pixels {
+        on.pop();
+    }
     assert!(refused(&short).contains("LED-on"));
+    let mut short = coded.clone();
+    if let ThinPixels::Difference { codes, .. } = &mut short.pixels {
+        codes.pop();
+    }
+    assert!(refused(&short).contains("difference codes came"));
+    let mut coarse = coded;
+    if let ThinPixels::Difference { quantizer, .. } = &mut coarse.pixels {
+        quantizer.step = 5;
+    }
+    assert!(refused(&coarse).contains("difference step 5 is under 13"));
     let mut many = good.clone();
     many.candidates = vec![good.candidates[0].clone(); MAX_THIN_CANDIDATES + 1];
     assert!(refused(&many).contains("1025 candidates, more than the 1024"));
@@ -178,8 +244,10 @@ fn a_pair_covers_what_its_spans_hold() {
             span(21, 8, 9),
             span(22, 10, 5),
         ],
-        on: vec![0; 22],
-        off: vec![0; 22],
+        pixels: ThinPixels::Frames {
+            on: vec![0; 22],
+            off: vec![0; 22],
+        },
     };
     assert!(thin.covers([10, 20, 14, 22]));
     assert!(
