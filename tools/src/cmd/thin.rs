@@ -32,8 +32,8 @@ Example:
   retroloc uplink /tmp/acc/paper --map /tmp/acc/paper/map.json --camera /tmp/acc/paper/camera.json
 
 With --compact the pairs go compact (one code a pixel of the difference): the markers read \
-are the same and the corners move by a fraction of their own noise, so give a --tolerance-px \
-to judge them by; the summary prints the corners' differences (median, p95, largest) in pixels \
+are the same and the corners move by a fraction of their own noise, so judge them with \
+--tolerance-sigmas (a few); the summary prints the corners' differences (median, p95, largest) in pixels \
 and in their sigmas.
 
 The exit status is non-zero when any pair reads differently.")]
@@ -50,6 +50,11 @@ pub struct Args {
     /// pixels.
     #[arg(long, default_value_t = 0.01)]
     tolerance_px: f64,
+    /// A corner also reads alike when it lies within this many of its own
+    /// sigmas (the whole pair's corner sigma): the judge for --compact,
+    /// whose corners move by a fraction of their noise.
+    #[arg(long)]
+    tolerance_sigmas: Option<f64>,
     /// Print the summary as one JSON object.
     #[arg(long)]
     json: bool,
@@ -203,9 +208,7 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             &p.stem,
             &whole,
             &thin,
-            args.tolerance_px,
-            &mut report.corner_diff_max_px,
-            &mut report.corner_diff_max_sigmas,
+            (args.tolerance_px, args.tolerance_sigmas),
             &mut corner_diffs,
         );
         match diff {
@@ -222,13 +225,15 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
             .unwrap_or(0.0)
     };
     let (mut px, mut sig): (Vec<f64>, Vec<f64>) = corner_diffs.into_iter().unzip();
+    report.corner_diff_max_px = px.iter().copied().fold(0.0, f64::max);
+    report.corner_diff_max_sigmas = sig.iter().copied().fold(0.0, f64::max);
     report.corner_diff_px = [quantile(&mut px, 0.5), quantile(&mut px, 0.95)];
     report.corner_diff_sigmas = [quantile(&mut sig, 0.5), quantile(&mut sig, 0.95)];
     report.png_bytes = Stats::of(png_bytes);
     if args.json {
         writeln!(out, "{}", serde_json::to_string(&report)?)?;
     } else {
-        write_text(&report, args.tolerance_px, out)?;
+        write_text(&report, args.tolerance_px, args.tolerance_sigmas, out)?;
     }
     if !report.differences.is_empty() {
         out.flush()?;
@@ -242,16 +247,16 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
 }
 
 /// The difference between a pair's detections from the whole pair and from
-/// the thin one, if any; the largest corner difference of the IDs both
-/// found raises `max_px`.
+/// the thin one, if any: a corner of an ID both found differs beyond
+/// `tolerance_px` and, if given, beyond `tolerance_sigmas` of its sigma.
+/// Each such corner's difference, in pixels and in sigmas, goes to
+/// `corners`.
 fn compare(
     stem: &str,
     whole: &[Detection],
     thin: &[Detection],
-    tolerance_px: f64,
-    max_px: &mut f64,
-    max_sigmas: &mut f64,
-    all: &mut Vec<(f64, f64)>,
+    (tolerance_px, tolerance_sigmas): (f64, Option<f64>),
+    corners: &mut Vec<(f64, f64)>,
 ) -> Option<Difference> {
     let label = |d: &Detection| format!("{}{}", d.id, if d.guided { "g" } else { "" });
     let mut thin_left: Vec<&Detection> = thin.iter().collect();
@@ -264,30 +269,19 @@ fn compare(
         {
             Some(k) => {
                 let t = thin_left.swap_remove(k);
-                let px = d
-                    .corners_px
-                    .iter()
-                    .zip(&t.corners_px)
-                    .map(|(a, b)| (a - b).norm())
-                    .fold(0.0f64, f64::max);
-                let sigmas = d
-                    .corners_px
-                    .iter()
-                    .zip(&t.corners_px)
-                    .zip(&d.corner_sigma_px)
-                    .map(|((a, b), s)| (a - b).norm() / s.max(1e-9))
-                    .fold(0.0f64, f64::max);
-                *max_px = max_px.max(px);
-                *max_sigmas = max_sigmas.max(sigmas);
+                let (mut px, mut sigmas) = (0.0f64, 0.0f64);
                 for ((a, b), s) in d
                     .corners_px
                     .iter()
                     .zip(&t.corners_px)
                     .zip(&d.corner_sigma_px)
                 {
-                    all.push(((a - b).norm(), (a - b).norm() / s.max(1e-9)));
+                    let apart = (a - b).norm();
+                    corners.push((apart, apart / s.max(1e-9)));
+                    px = px.max(apart);
+                    sigmas = sigmas.max(apart / s.max(1e-9));
                 }
-                if px > tolerance_px {
+                if px > tolerance_px && tolerance_sigmas.is_none_or(|t| sigmas > t) {
                     moved.push((d.id, px));
                 }
             }
@@ -303,14 +297,23 @@ fn compare(
     })
 }
 
-fn write_text(r: &Report, tolerance_px: f64, out: &mut dyn Write) -> Result<()> {
+fn write_text(
+    r: &Report,
+    tolerance_px: f64,
+    tolerance_sigmas: Option<f64>,
+    out: &mut dyn Write,
+) -> Result<()> {
+    let within = match tolerance_sigmas {
+        Some(t) => format!("{tolerance_px} px or {t} sigmas"),
+        None => format!("{tolerance_px} px"),
+    };
     let mbit = |bytes: f64| bytes * 15.0 * 8.0 / 1e6;
     writeln!(
         out,
         "{} pairs\nthin message bytes: mean {:.0}, p95 {}, max {} ({:.1} Mbit/s at 15 pairs/s)\n\
          PNG pair bytes:     mean {:.0}, p95 {}, max {} ({:.1} Mbit/s at 15 pairs/s); thin is {:.1} times smaller\n\
          detections: {} from the whole pairs, {} from the thin ones; {} of {} pairs alike \
-         (same IDs, corners within {tolerance_px} px); largest corner difference {:.2e} px, \
+         (same IDs, corners within {within}); largest corner difference {:.2e} px, \
          {:.2} of its corner's sigma",
         r.pairs,
         r.thin_bytes.mean,

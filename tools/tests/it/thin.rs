@@ -44,6 +44,41 @@ fn thin_pairs_read_as_the_whole_ones() {
     assert_eq!(retroloc_ok(dir.path(), &detect), plain);
 }
 
+/// Compact pairs: half the bytes of thin ones or less, the same markers,
+/// corners within a few of their sigmas; alike only by that judge.
+#[test]
+fn compact_pairs_read_the_same_markers_within_their_noise() {
+    let dir = tempfile::tempdir().unwrap();
+    retroloc_ok(
+        dir.path(),
+        &["sim", "paper", "run", "--frames", "3", "--seed", "1"],
+    );
+    let files = ["--map", "run/map.json", "--camera", "run/camera.json"];
+    let report = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["uplink", "run", "--json"];
+        args.extend(files);
+        args.extend(extra);
+        let out = crate::support::retroloc(dir.path(), &args);
+        serde_json::from_str(&String::from_utf8(out.stdout).unwrap()).unwrap()
+    };
+    let thin = report(&[]);
+    let strict = report(&["--compact"]);
+    assert_eq!(strict["pairs_alike"], 0, "{strict}");
+    assert_eq!(
+        strict["detections_thin"], thin["detections_thin"],
+        "{strict}"
+    );
+    let bytes = |r: &serde_json::Value| r["thin_bytes"]["mean"].as_f64().unwrap();
+    assert!(bytes(&strict) < 0.55 * bytes(&thin), "{strict} {thin}");
+    let judged = report(&["--compact", "--tolerance-sigmas", "4"]);
+    assert_eq!(judged["pairs_alike"], 3, "{judged}");
+    let median = judged["corner_diff_sigmas"][0].as_f64().unwrap();
+    assert!(median > 0.0 && median < 0.6, "{judged}");
+    let mut locate = vec!["locate", "run", "--thin", "--compact"];
+    locate.extend(files);
+    assert_eq!(retroloc_ok(dir.path(), &locate).lines().count(), 3);
+}
+
 #[test]
 fn detect_thin_needs_a_camera() {
     let dir = tempfile::tempdir().unwrap();
