@@ -109,8 +109,9 @@ pub struct WearableArgs {
     /// What to send: detections (the wearable runs the detector), frame
     /// pairs (thin: the wearable segments and sends its candidates with the
     /// pixels around them, a third of a PNG pair; the server does the
-    /// rest), or png-pairs (both frames PNG-compressed; the server does it
-    /// all).
+    /// rest), compact-pairs (the same with one byte a pixel of their
+    /// difference, half that again), or png-pairs (both frames
+    /// PNG-compressed; the server does it all).
     #[arg(long, value_enum, default_value = "detections")]
     pub mode: SendMode,
     /// Print every fix as a JSON line (as the server sent it).
