@@ -173,19 +173,23 @@ impl ReconstructionTable {
 }
 
 /// The `(on, off)`, `on` below 255, whose `lut[on] - lut[off]` lies
-/// nearest `v` (ties to the darker pair: zero is `(0, 0)`).
+/// nearest `v` (ties to the darker pair: zero is `(0, 0)`). As `on` rises
+/// so does the `off` nearest `lut[on] - v` (`lut` increases), so one pass
+/// over both finds it.
 fn nearest_pair(v: f32, lut: &[f32; 256]) -> (u8, u8) {
     let mut best = (0u8, 0u8);
     let mut best_err = f32::INFINITY;
+    let mut off = 0usize;
     for on in 0..255usize {
-        // lut[off] nearest lut[on] - v; lut increases.
         let target = lut[on] - v;
-        let at = lut.partition_point(|&l| l < target);
-        for off in [at.saturating_sub(1), at.min(255)] {
-            let err = (lut[on] - lut[off] - v).abs();
+        while off < 255 && lut[off + 1] < target {
+            off += 1;
+        }
+        for o in [off, (off + 1).min(255)] {
+            let err = (lut[on] - lut[o] - v).abs();
             if err < best_err {
                 best_err = err;
-                best = (on as u8, off as u8);
+                best = (on as u8, o as u8);
             }
         }
     }
