@@ -23,13 +23,13 @@
 //! | per candidate | u8 flags (bit 0: saturation within a tile of it), u32 run count `R`, then `R` runs of u16 row, u16 first column, u16 last column, in row then column order |
 //! | 4 | span count `S`, u32 |
 //! | `6 S` | spans: u16 row, u16 first column, u16 length, in row then column order, apart from each other |
-//! | `P` | with flag bit 1, the codes of the spans' pixels ([`retroloc_core::detect::DiffQuantizer`]), one span after the other (`P` is the spans' total length); without it, the LED-on pixels; each byte the difference (mod 256) from the byte before it in its span, the span's first byte as it is |
-//! | `P` | without flag bit 1, the LED-off pixels, likewise |
+//! | `P` | with flag bit 1, the codes of the spans' pixels ([`retroloc_core::detect::DiffQuantizer`]), one span after the other (`P` is the spans' total length), each the difference (mod 256) from the median edge predictor of its neighbours ([`CodePlane`]); without it, the LED-on pixels, each the difference (mod 256) from the byte before it in its span, the span's first byte as it is |
+//! | `P` | without flag bit 1, the LED-off pixels, like the LED-on ones |
 //!
-//! Differences from the left neighbour make the smooth ceiling a few
-//! values that Zstandard's entropy coder packs; what remains is the sensor
-//! noise, which no lossless code removes: the quantized difference keeps
-//! a fraction of it, in half the pixels.
+//! Differences from a neighbour make the smooth ceiling a few values that
+//! Zstandard's entropy coder packs; what remains is the sensor noise,
+//! which no lossless code removes: the quantized difference keeps a
+//! fraction of it, in one byte a pixel instead of two.
 
 use retroloc_core::detect::{
     DiffQuantizer, MAX_THIN_CANDIDATES, Run, ThinCandidate, ThinPair, ThinPixels, ThinSpan,
@@ -53,7 +53,8 @@ pub enum ThinError {
     /// Flag bits this version does not know.
     #[error("unknown flags {0:#04x} (bit 0: half resolution, bit 1: difference)")]
     Flags(u8),
-    /// A quantizer that cannot be, or one given without the difference.
+    /// A quantizer that cannot be, one given without the difference, or a
+    /// reserved byte set.
     #[error("{0}")]
     Quantizer(String),
     /// A body longer than a pair of this size can need.
@@ -93,9 +94,9 @@ pub enum ThinError {
     /// More candidates than a thin pair may hold.
     #[error("{0} candidates, more than the {MAX_THIN_CANDIDATES} a thin pair may hold")]
     Candidates(usize),
-    /// A span outside the frame (the difference codes are predicted from
-    /// their neighbours in it).
-    #[error("span {index} (row {y}, {len} pixels from column {x0}) does not lie inside the frame")]
+    /// A compact pair's span outside the frame or out of order (its codes
+    /// are predicted from their neighbours, row by row).
+    #[error("span {index} (row {y}, {len} pixels from column {x0}) {why}")]
     Span {
         /// Its index.
         index: usize,
@@ -105,6 +106,8 @@ pub enum ThinError {
         x0: u16,
         /// Length.
         len: u16,
+        /// What is wrong with it.
+        why: &'static str,
     },
     /// A pair whose pixels are not its spans' (the encoder's input).
     #[error("the spans hold {total} pixels but the pair has {got}")]
@@ -151,6 +154,9 @@ pub fn encode_thin(thin: &ThinPair) -> Result<Vec<u8>, ThinError> {
         ThinPixels::Frames { .. } => None,
         ThinPixels::Difference { quantizer, .. } => Some(*quantizer),
     };
+    if let Some(q) = quantizer {
+        q.check().map_err(ThinError::Quantizer)?;
+    }
     match &thin.pixels {
         ThinPixels::Frames { on, off } => {
             for pixels in [on, off] {
@@ -187,9 +193,10 @@ pub fn max_body_bytes(width: u32, height: u32) -> usize {
 }
 
 /// Decodes the thin section of a `width` x `height` pair. The body is
-/// decompressed into at most [`max_body_bytes`]; the candidates' runs and
-/// the spans are checked against the frame by the detector
-/// ([`retroloc_core::detect::Detector::detect_thin`]).
+/// decompressed into at most [`max_body_bytes`]; a compact pair's spans
+/// are checked here (its codes are read row by row, keeping two rows of
+/// the frame), the candidates' runs and a lossless pair's spans by the
+/// detector ([`retroloc_core::detect::Detector::detect_thin`]).
 pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, ThinError> {
     let (Ok(w), Ok(h)) = (u16::try_from(width), u16::try_from(height)) else {
         return Err(ThinError::Size { width, height });
@@ -343,12 +350,19 @@ impl Reader<'_> {
 
 /// The difference codes of a frame as they are coded: each code is sent as
 /// its difference (mod 256) from the median edge predictor of its left,
-/// upper and upper-left neighbours (LOCO-I's, as in JPEG-LS), read from the
-/// codes placed so far, [`ZERO_CODE`] where none is.
+/// upper and upper-left neighbours (LOCO-I's, as in JPEG-LS), [`ZERO_CODE`]
+/// where a neighbour was not sent or lies outside the frame. The spans come
+/// in row and column order, apart from each other, so the row above and
+/// the row at hand are all it keeps.
 struct CodePlane {
     width: usize,
     height: usize,
-    codes: Vec<u8>,
+    /// The row above the one at hand.
+    up: Vec<u8>,
+    /// The row at hand.
+    here: Vec<u8>,
+    /// The rows `up` and `here` hold, and the end of the last span.
+    rows: Option<(usize, usize)>,
 }
 
 /// The code of a zero difference, which every pixel not sent holds.
@@ -356,25 +370,48 @@ const ZERO_CODE: u8 = 127;
 
 impl CodePlane {
     fn new(width: u16, height: u16) -> Self {
-        let (width, height) = (usize::from(width), usize::from(height));
+        let width = usize::from(width);
         CodePlane {
             width,
-            height,
-            codes: vec![ZERO_CODE; width * height],
+            height: usize::from(height),
+            up: vec![ZERO_CODE; width],
+            here: vec![ZERO_CODE; width],
+            rows: None,
         }
     }
 
-    /// The span's row offset, if it lies inside the frame.
-    fn row_of(&self, i: usize, s: &ThinSpan) -> Result<usize, ThinError> {
-        if s.len == 0 || usize::from(s.y) >= self.height || s.end() > self.width {
-            return Err(ThinError::Span {
-                index: i,
-                y: s.y,
-                x0: s.x0,
-                len: s.len,
-            });
+    /// Moves to span `i`'s row, if the span lies inside the frame after
+    /// the one before, apart from it.
+    fn enter(&mut self, i: usize, s: &ThinSpan) -> Result<(), ThinError> {
+        let refused = |why: &'static str| ThinError::Span {
+            index: i,
+            y: s.y,
+            x0: s.x0,
+            len: s.len,
+            why,
+        };
+        let (y, x0) = (usize::from(s.y), usize::from(s.x0));
+        if s.len == 0 || y >= self.height || s.end() > self.width {
+            return Err(refused("does not lie inside the frame"));
         }
-        Ok(usize::from(s.y) * self.width)
+        match self.rows {
+            Some((row, end)) if y == row => {
+                if x0 <= end {
+                    return Err(refused("is out of column order, or touches the one before"));
+                }
+            }
+            Some((row, _)) if y < row => return Err(refused("is out of row order")),
+            last => {
+                if last.is_some_and(|(row, _)| row + 1 == y) {
+                    std::mem::swap(&mut self.up, &mut self.here);
+                } else {
+                    self.up.fill(ZERO_CODE);
+                }
+                self.here.fill(ZERO_CODE);
+            }
+        }
+        self.rows = Some((y, s.end()));
+        Ok(())
     }
 
     /// Runs `step` over each pixel of each span in order with its
@@ -386,31 +423,21 @@ impl CodePlane {
         spans: &[ThinSpan],
         mut step: impl FnMut(usize, u8) -> u8,
     ) -> Result<(), ThinError> {
-        let w = self.width;
         let mut from = 0;
         for (i, s) in spans.iter().enumerate() {
-            let row = self.row_of(i, s)?;
+            self.enter(i, s)?;
             let (x0, n) = (usize::from(s.x0), usize::from(s.len));
-            let (above, here) = self.codes.split_at_mut(row);
-            let up_row = if row >= w {
-                Some(&above[row - w..])
-            } else {
-                None
-            };
-            let here = &mut here[..w];
+            let (up, here) = (&self.up, &mut self.here);
             let mut left = if x0 > 0 { here[x0 - 1] } else { ZERO_CODE };
-            let mut up_left = match (up_row, x0) {
-                (Some(u), x) if x > 0 => u[x - 1],
-                _ => ZERO_CODE,
-            };
+            let mut up_left = if x0 > 0 { up[x0 - 1] } else { ZERO_CODE };
             for x in x0..x0 + n {
-                let up = up_row.map_or(ZERO_CODE, |u| u[x]);
-                let (lo, hi) = (i16::from(left.min(up)), i16::from(left.max(up)));
-                let grad = i16::from(left) + i16::from(up) - i16::from(up_left);
+                let above = up[x];
+                let (lo, hi) = (i16::from(left.min(above)), i16::from(left.max(above)));
+                let grad = i16::from(left) + i16::from(above) - i16::from(up_left);
                 let prediction = grad.clamp(lo, hi) as u8;
                 let code = step(from, prediction);
                 here[x] = code;
-                (left, up_left) = (code, up);
+                (left, up_left) = (code, above);
                 from += 1;
             }
         }
@@ -582,35 +609,14 @@ mod tests {
     }
 
     #[test]
-    fn difference_codes_round_trip_through_their_predictions_in_any_span_order() {
+    fn difference_codes_round_trip_through_their_predictions() {
+        let span = |y, x0, len| ThinSpan { y, x0, len };
         let spans = vec![
-            ThinSpan {
-                y: 0,
-                x0: 0,
-                len: 64,
-            },
-            ThinSpan {
-                y: 1,
-                x0: 3,
-                len: 20,
-            },
-            ThinSpan {
-                y: 1,
-                x0: 30,
-                len: 34,
-            },
-            ThinSpan {
-                y: 47,
-                x0: 0,
-                len: 1,
-            },
-            // Out of order and overlapping: the detector refuses it, the
-            // codec still round-trips it.
-            ThinSpan {
-                y: 1,
-                x0: 10,
-                len: 5,
-            },
+            span(0, 0, 64),
+            span(1, 3, 20),
+            span(1, 30, 34),
+            span(3, 5, 9),
+            span(47, 0, 1),
         ];
         let total: usize = spans.iter().map(|s| usize::from(s.len)).sum();
         let codes: Vec<u8> = (0..total).map(|i| (i * 73 % 256) as u8).collect();
@@ -623,21 +629,28 @@ mod tests {
             ..sample()
         };
         assert_eq!(decode_thin(64, 48, &encode_thin(&t).unwrap()).unwrap(), t);
-        let mut outside = t.clone();
-        outside.spans[3].x0 = 64;
-        let e = encode_thin(&outside).unwrap_err().to_string();
+        let refused = |edit: &dyn Fn(&mut ThinPair)| {
+            let mut bad = t.clone();
+            edit(&mut bad);
+            encode_thin(&bad).unwrap_err().to_string()
+        };
+        let e = refused(&|b| b.spans[4].x0 = 64);
         assert!(
-            e.contains("span 3 (row 47, 1 pixels from column 64)"),
+            e.contains("span 4 (row 47, 1 pixels from column 64) does not lie inside the frame"),
             "{e}"
         );
-        let mut short = t;
-        short.spans[0].len = 63;
+        let e = refused(&|b| b.spans[2].x0 = 23);
         assert!(
-            encode_thin(&short)
-                .unwrap_err()
-                .to_string()
-                .contains("but the pair has")
+            e.contains("span 2 (row 1, 34 pixels from column 23) is out of column order"),
+            "{e}"
         );
+        let e = refused(&|b| b.spans.swap(3, 4));
+        assert!(
+            e.contains("span 4 (row 3, 9 pixels from column 5) is out of row order"),
+            "{e}"
+        );
+        let e = refused(&|b| b.spans[0].len = 63);
+        assert!(e.contains("but the pair has"), "{e}");
     }
 
     #[test]

@@ -32,8 +32,8 @@ Example:
   retroloc uplink /tmp/acc/paper --map /tmp/acc/paper/map.json --camera /tmp/acc/paper/camera.json
 
 With --compact the pairs go compact (one code a pixel of the difference): the markers read \
-are the same and the corners move by a fraction of their own noise, so judge them with \
---tolerance-sigmas (a few); the summary prints the corners' differences (median, p95, largest) in pixels \
+are the same but at the margin of reading, and the corners move by a fraction of their own \
+noise, so judge them with --tolerance-sigmas (a few); the summary prints the corners' differences (median, p95, largest) in pixels \
 and in their sigmas.
 
 The exit status is non-zero when any pair reads differently.")]
@@ -247,10 +247,10 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
 }
 
 /// The difference between a pair's detections from the whole pair and from
-/// the thin one, if any: a corner of an ID both found differs beyond
-/// `tolerance_px` and, if given, beyond `tolerance_sigmas` of its sigma.
-/// Each such corner's difference, in pixels and in sigmas, goes to
-/// `corners`.
+/// the thin one, if any: an ID found by one only, or by both with a corner
+/// that lies beyond `tolerance_px` and, if given, beyond `tolerance_sigmas`
+/// of its sigma. Every corner of an ID both found has its difference, in
+/// pixels and in sigmas, pushed to `corners`.
 fn compare(
     stem: &str,
     whole: &[Detection],
@@ -269,19 +269,19 @@ fn compare(
         {
             Some(k) => {
                 let t = thin_left.swap_remove(k);
-                let (mut px, mut sigmas) = (0.0f64, 0.0f64);
+                let (mut px, mut differs) = (0.0f64, false);
                 for ((a, b), s) in d
                     .corners_px
                     .iter()
                     .zip(&t.corners_px)
                     .zip(&d.corner_sigma_px)
                 {
-                    let apart = (a - b).norm();
-                    corners.push((apart, apart / s.max(1e-9)));
+                    let (apart, sigmas) = ((a - b).norm(), (a - b).norm() / s.max(1e-9));
+                    corners.push((apart, sigmas));
                     px = px.max(apart);
-                    sigmas = sigmas.max(apart / s.max(1e-9));
+                    differs |= apart > tolerance_px && tolerance_sigmas.is_none_or(|t| sigmas > t);
                 }
-                if px > tolerance_px && tolerance_sigmas.is_none_or(|t| sigmas > t) {
+                if differs {
                     moved.push((d.id, px));
                 }
             }

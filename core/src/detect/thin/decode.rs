@@ -12,6 +12,9 @@ use crate::detect::threshold::{HALF_TILE, Run, TILE};
 use crate::detect::{DetectOutput, Detector, GrayFrame, StageTimes};
 use crate::error::{Error, Result};
 
+/// Reconstruction tables a [`ThinFrames`] keeps.
+const RECONSTRUCTION_TABLES: usize = 4;
+
 /// Two frames holding a thin pair's pixels, 0 elsewhere: what the edge
 /// and decode stages and the map-guided search read. Reused across pairs
 /// of one size, so that only the last pair's spans are cleared.
@@ -23,8 +26,10 @@ pub struct ThinFrames {
     height: usize,
     /// The spans written by the last pair placed.
     written: Vec<ThinSpan>,
-    /// The pixel pairs of the last difference quantizer's codes.
-    pairs: Option<ReconstructionTable>,
+    /// The pixel pairs of the last few quantizers' codes, the latest
+    /// first: a worker serving sessions of several cameras or quantizers
+    /// builds each table once, not at every pair.
+    pairs: Vec<ReconstructionTable>,
 }
 
 impl ThinFrames {
@@ -96,9 +101,16 @@ impl ThinFrames {
                     )));
                 }
                 quantizer.check().map_err(Error::InvalidFrame)?;
-                let table = match self.pairs.take() {
-                    Some(t) if t.is_for(*quantizer, lut) => t,
-                    _ => ReconstructionTable::new(*quantizer, lut),
+                if codes.is_empty() {
+                    self.written.extend_from_slice(&thin.spans);
+                    return Ok(());
+                }
+                let table = match self.pairs.iter().position(|t| t.is_for(*quantizer, lut)) {
+                    Some(k) => self.pairs.remove(k),
+                    None => {
+                        self.pairs.truncate(RECONSTRUCTION_TABLES - 1);
+                        ReconstructionTable::new(*quantizer, lut)
+                    }
                 };
                 let mut from = 0;
                 for s in &thin.spans {
@@ -112,7 +124,7 @@ impl ThinFrames {
                     }
                     from += n;
                 }
-                self.pairs = Some(table);
+                self.pairs.insert(0, table);
             }
         }
         self.written.extend_from_slice(&thin.spans);

@@ -17,7 +17,8 @@
 //! The server ([`Detector::detect_thin`]) places the spans in frames that
 //! are dark elsewhere ([`ThinFrames`]) and runs each candidate through the
 //! quad, edge and decode stages: the same code on the same pixels and runs
-//! as from the whole pair. The map-guided search then fits only the
+//! as from the whole pair (compact, on pixels whose linear difference is
+//! the codes'). The map-guided search then fits only the
 //! predicted markers whose region was sent ([`ThinPair::covers`]): a marker
 //! too faint to leave a candidate of its own has no pixels here.
 //!

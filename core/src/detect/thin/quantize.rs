@@ -24,9 +24,10 @@ const ZERO_CODE: i32 = 127;
 const MAX_STEPS: i32 = 127;
 
 /// The quantizer of [`ThinPixels::Difference`](super::ThinPixels): code
-/// `127 + k` for the difference `d` with `k = round(sign(d) (sqrt(|d| +
-/// floor) - sqrt(floor)) / step)` (`|k| <= 127`), `255` for a saturated
-/// pixel; linear light on the 0-255 scale of the frames' gamma.
+/// `127 + k` for the difference `d` with `k = sign(d) min(127,
+/// round((sqrt(|d| + floor) - sqrt(floor)) / (step / 100)))` (halves
+/// away from zero), `255` for a pixel whose LED-on byte is 255; linear
+/// light on the 0-255 scale of the frames' gamma.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct DiffQuantizer {
     /// The step on the square-root scale, in hundredths: at a difference
