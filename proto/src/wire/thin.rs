@@ -23,7 +23,7 @@
 //! | per candidate | u8 flags (bit 0: saturation within a tile of it), u32 run count `R`, then `R` runs of u16 row, u16 first column, u16 last column, in row then column order |
 //! | 4 | span count `S`, u32 |
 //! | `6 S` | spans: u16 row, u16 first column, u16 length, in row then column order, apart from each other |
-//! | `P` | with flag bit 1, the codes of the spans' pixels ([`retroloc_core::detect::DiffQuantizer`]), one span after the other (`P` is the spans' total length), each the difference (mod 256) from the median edge predictor of its neighbours ([`CodePlane`]); without it, the LED-on pixels, each the difference (mod 256) from the byte before it in its span, the span's first byte as it is |
+//! | `P` | with flag bit 1, the codes of the spans' pixels ([`retroloc_core::detect::DiffQuantizer`]), one span after the other (`P` is the spans' total length), each the difference (mod 256) from the median edge predictor of its neighbours (docs/PROTOCOL.md gives it); without it, the LED-on pixels, each the difference (mod 256) from the byte before it in its span, the span's first byte as it is |
 //! | `P` | without flag bit 1, the LED-off pixels, like the LED-on ones |
 //!
 //! Differences from a neighbour make the smooth ceiling a few values that
