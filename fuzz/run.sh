@@ -74,7 +74,15 @@ if ! "${fuzz[@]}" build ${RETROLOC_FUZZ_BUILD_FLAGS:-} --target "$triple" >"$out
     exit 1
 fi
 echo "fuzz: built in $(($(date +%s) - start)) s; ${secs} s per target"
-bin_dir=target/$triple/release
+# `cargo fuzz build --dev` (or -D) builds into debug/, the default into
+# release/.
+profile=release
+for flag in ${RETROLOC_FUZZ_BUILD_FLAGS:-}; do
+    case $flag in
+        --dev | -D) profile=debug ;;
+    esac
+done
+bin_dir=target/$triple/$profile
 failed=()
 
 for t in "${targets[@]}"; do
