@@ -54,26 +54,34 @@ fn bench(c: &mut Criterion) {
     // A thin wearable's encoder: the camera, no map.
     let mut encoder = Detector::new(DetectorConfig::default());
     encoder.set_camera(Some(&scene.camera));
+    let mut frames = ThinFrames::default();
+    for (form, suffix, config) in [
+        ("thin", "", ThinConfig::default()),
+        ("compact", "_compact", ThinConfig::compact()),
+    ] {
+        g.bench_function(format!("thin_encode{suffix}"), |b| {
+            b.iter(|| thin_message(&mut encoder, black_box(&on), black_box(&off), &config))
+        });
+        let message = thin_message(&mut encoder, &on, &off, &config).unwrap_or_default();
+        let mut detect_thin = || {
+            let Ok(DecodedPair::Thin(t)) =
+                PairMessage::parse(&message).and_then(PairMessage::decode)
+            else {
+                return None;
+            };
+            detector
+                .detect_thin(&t, &mut frames)
+                .ok()
+                .map(|o| o.detections.len())
+        };
+        eprintln!(
+            "pair_vga: the {form} message is {} bytes; {:?} markers detected from it",
+            message.len(),
+            detect_thin()
+        );
+        g.bench_function(format!("thin_detect{suffix}"), |b| b.iter(&mut detect_thin));
+    }
     let config = ThinConfig::default();
-    g.bench_function("thin_encode", |b| {
-        b.iter(|| {
-            encoder
-                .thin_pair(black_box(&on), black_box(&off), &config)
-                .ok()
-                .and_then(|t| PairMessage::thin(0, 0, &t).ok())
-                .map(|m| m.to_bytes().len())
-        })
-    });
-    let compact = ThinConfig::compact();
-    g.bench_function("thin_encode_compact", |b| {
-        b.iter(|| {
-            encoder
-                .thin_pair(black_box(&on), black_box(&off), &compact)
-                .ok()
-                .and_then(|t| PairMessage::thin(0, 0, &t).ok())
-                .map(|m| m.to_bytes().len())
-        })
-    });
     g.bench_function("thin_segment", |b| {
         b.iter(|| {
             encoder
@@ -81,52 +89,6 @@ fn bench(c: &mut Criterion) {
                 .map(|t| t.spans.len())
         })
     });
-    let message = encoder
-        .thin_pair(&on, &off, &config)
-        .ok()
-        .and_then(|t| PairMessage::thin(0, 0, &t).ok())
-        .map(|m| m.to_bytes())
-        .unwrap_or_default();
-    let mut frames = ThinFrames::default();
-    let mut detect_thin = || {
-        let Ok(DecodedPair::Thin(t)) = PairMessage::parse(&message).and_then(PairMessage::decode)
-        else {
-            return None;
-        };
-        detector
-            .detect_thin(&t, &mut frames)
-            .ok()
-            .map(|o| o.detections.len())
-    };
-    eprintln!(
-        "pair_vga: the thin message is {} bytes; {:?} markers detected from it",
-        message.len(),
-        detect_thin()
-    );
-    g.bench_function("thin_detect", |b| b.iter(&mut detect_thin));
-    let compact_message = encoder
-        .thin_pair(&on, &off, &compact)
-        .ok()
-        .and_then(|t| PairMessage::thin(0, 0, &t).ok())
-        .map(|m| m.to_bytes())
-        .unwrap_or_default();
-    let mut detect_compact = || {
-        let Ok(DecodedPair::Thin(t)) =
-            PairMessage::parse(&compact_message).and_then(PairMessage::decode)
-        else {
-            return None;
-        };
-        detector
-            .detect_thin(&t, &mut frames)
-            .ok()
-            .map(|o| o.detections.len())
-    };
-    eprintln!(
-        "pair_vga: the compact message is {} bytes; {:?} markers detected from it",
-        compact_message.len(),
-        detect_compact()
-    );
-    g.bench_function("thin_detect_compact", |b| b.iter(&mut detect_compact));
     g.bench_function("read_floor", |b| {
         b.iter(|| plain_read_sum(black_box(&pair.on)) + plain_read_sum(black_box(&pair.off)))
     });
@@ -167,3 +129,14 @@ fn bench(c: &mut Criterion) {
 
 criterion_group!(benches, bench);
 criterion_main!(benches);
+
+/// A thin wearable's frame-pair message of `on` and `off` under `config`.
+fn thin_message(
+    encoder: &mut Detector,
+    on: &GrayFrame<'_>,
+    off: &GrayFrame<'_>,
+    config: &ThinConfig,
+) -> Option<Vec<u8>> {
+    let thin = encoder.thin_pair(on, off, config).ok()?;
+    Some(PairMessage::thin(0, 0, &thin).ok()?.to_bytes())
+}

@@ -22,6 +22,18 @@ fn survey_args<'a>(out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
     survey_args_of("walk", out, extra)
 }
 
+/// Anchors 0, 3 and 53, scored against the walk's truth as JSON, with the
+/// ceiling-plane prior.
+const SCORED_WITH_PLANE: [&str; 7] = [
+    "--anchors",
+    "0,3,53",
+    "--truth",
+    "walk/map.json",
+    "--json",
+    "--ceiling-plane",
+    "1",
+];
+
 /// [`survey_args`] of the walk `walk` (a folder or a file of lines).
 fn survey_args_of<'a>(walk: &'a str, out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
     let mut v = vec![
@@ -43,18 +55,7 @@ fn a_walk_under_the_ceiling_measures_its_markers_from_three_anchors() {
     let dir = tempfile::tempdir().unwrap();
     retroloc_ok(dir.path(), &["sim", "survey", "walk", "--frames", "70"]);
     write_start(dir.path(), &[0, 3, 53]);
-    let args = survey_args(
-        "surveyed.json",
-        &[
-            "--anchors",
-            "0,3,53",
-            "--truth",
-            "walk/map.json",
-            "--json",
-            "--ceiling-plane",
-            "1",
-        ],
-    );
+    let args = survey_args("surveyed.json", &SCORED_WITH_PLANE);
     let report: serde_json::Value = serde_json::from_str(&retroloc_ok(dir.path(), &args)).unwrap();
     assert_eq!(report["pairs"], 70, "{report}");
     let markers = report["markers"].as_u64().unwrap();
@@ -174,20 +175,9 @@ fn a_walk_streamed_with_record_is_surveyed_from_the_recording() {
     std::fs::write(dir.path().join("walk.ndjson"), lines).unwrap();
 
     let survey_of = |walk: &str| -> serde_json::Value {
-        let args = survey_args_of(
-            walk,
-            "out.json",
-            &[
-                "--anchors",
-                "0,3,53",
-                "--truth",
-                "walk/map.json",
-                "--json",
-                "--ceiling-plane",
-                "1",
-                "--corners-only",
-            ],
-        );
+        let mut extra = SCORED_WITH_PLANE.to_vec();
+        extra.push("--corners-only");
+        let args = survey_args_of(walk, "out.json", &extra);
         serde_json::from_str(&retroloc_ok(dir.path(), &args)).unwrap()
     };
     let (folder, recorded) = (survey_of("walk"), survey_of("walk.ndjson"));

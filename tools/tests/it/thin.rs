@@ -4,14 +4,23 @@
 
 use crate::support::{retroloc_fails, retroloc_ok};
 
-#[test]
-fn thin_pairs_read_as_the_whole_ones() {
+/// The map and camera of [`paper_run`]'s folder.
+const FILES: [&str; 4] = ["--map", "run/map.json", "--camera", "run/camera.json"];
+
+/// A directory holding `run/`, three paper pairs of seed 1.
+fn paper_run() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     retroloc_ok(
         dir.path(),
         &["sim", "paper", "run", "--frames", "3", "--seed", "1"],
     );
-    let files = ["--map", "run/map.json", "--camera", "run/camera.json"];
+    dir
+}
+
+#[test]
+fn thin_pairs_read_as_the_whole_ones() {
+    let dir = paper_run();
+    let files = FILES;
     let mut args = vec!["uplink", "run", "--json"];
     args.extend(files);
     let report: serde_json::Value = serde_json::from_str(&retroloc_ok(dir.path(), &args)).unwrap();
@@ -48,12 +57,8 @@ fn thin_pairs_read_as_the_whole_ones() {
 /// corners within a few of their sigmas; alike only by that judge.
 #[test]
 fn compact_pairs_read_the_same_markers_within_their_noise() {
-    let dir = tempfile::tempdir().unwrap();
-    retroloc_ok(
-        dir.path(),
-        &["sim", "paper", "run", "--frames", "3", "--seed", "1"],
-    );
-    let files = ["--map", "run/map.json", "--camera", "run/camera.json"];
+    let dir = paper_run();
+    let files = FILES;
     let report = |extra: &[&str]| -> serde_json::Value {
         let mut args = vec!["uplink", "run", "--json"];
         args.extend(files);

@@ -4,7 +4,9 @@
 
 use std::time::Instant;
 
-use super::{MAX_THIN_CANDIDATES, ReconstructionTable, ThinPair, ThinPixels, ThinSpan};
+use super::{
+    DiffQuantizer, MAX_THIN_CANDIDATES, ReconstructionTable, ThinPair, ThinPixels, ThinSpan,
+};
 use crate::detect::candidate::ThinFlags;
 use crate::detect::components::Component;
 use crate::detect::linear::LinearDiff;
@@ -101,34 +103,46 @@ impl ThinFrames {
                     )));
                 }
                 quantizer.check().map_err(Error::InvalidFrame)?;
-                if codes.is_empty() {
-                    self.written.extend_from_slice(&thin.spans);
-                    return Ok(());
-                }
-                let table = match self.pairs.iter().position(|t| t.is_for(*quantizer, lut)) {
-                    Some(k) => self.pairs.remove(k),
-                    None => {
-                        self.pairs.truncate(RECONSTRUCTION_TABLES - 1);
-                        ReconstructionTable::new(*quantizer, lut)
-                    }
-                };
-                let mut from = 0;
-                for s in &thin.spans {
-                    let (n, at) = (usize::from(s.len), usize::from(s.y) * w + usize::from(s.x0));
-                    let pixels = self.on[at..at + n]
-                        .iter_mut()
-                        .zip(&mut self.off[at..at + n])
-                        .zip(&codes[from..from + n]);
-                    for ((on, off), &code) in pixels {
-                        (*on, *off) = table.pair(code);
-                    }
-                    from += n;
-                }
-                self.pairs.insert(0, table);
+                self.place_codes(&thin.spans, *quantizer, codes, lut);
             }
         }
         self.written.extend_from_slice(&thin.spans);
         Ok(())
+    }
+
+    /// Writes each of `codes` (the spans' pixels in order) as its pixel
+    /// pair under `quantizer` and `lut`; an empty pair builds no table.
+    fn place_codes(
+        &mut self,
+        spans: &[ThinSpan],
+        quantizer: DiffQuantizer,
+        codes: &[u8],
+        lut: &[f32; 256],
+    ) {
+        if codes.is_empty() {
+            return;
+        }
+        let w = self.width;
+        let table = match self.pairs.iter().position(|t| t.is_for(quantizer, lut)) {
+            Some(k) => self.pairs.remove(k),
+            None => {
+                self.pairs.truncate(RECONSTRUCTION_TABLES - 1);
+                ReconstructionTable::new(quantizer, lut)
+            }
+        };
+        let mut from = 0;
+        for s in spans {
+            let (n, at) = (usize::from(s.len), usize::from(s.y) * w + usize::from(s.x0));
+            let pixels = self.on[at..at + n]
+                .iter_mut()
+                .zip(&mut self.off[at..at + n])
+                .zip(&codes[from..from + n]);
+            for ((on, off), &code) in pixels {
+                (*on, *off) = table.pair(code);
+            }
+            from += n;
+        }
+        self.pairs.insert(0, table);
     }
 
     /// The LED-on frame.
