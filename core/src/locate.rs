@@ -20,9 +20,11 @@
 //! After each solve, a read the fix dropped as placed elsewhere that sits
 //! where the fix puts another map marker of an ID a few cells away is that
 //! marker misread ([`relabel_misreads`]): it takes the map's ID, and the
-//! pair is solved again.
+//! pair is solved again. A read of an ID that the fix holds from another
+//! read of the pair, away from that marker, is another marker misread and
+//! leaves the detections ([`drop_second_reads`]).
 
-use nalgebra::{Isometry3, Point3};
+use nalgebra::{Isometry3, Point2, Point3, Vector2};
 
 use crate::camera::CameraModel;
 use crate::detect::{Detector, GrayFrame, Prediction, ThinFrames, ThinPair};
@@ -80,7 +82,7 @@ pub fn predict_markers(
         if (m.floor_from_marker.inverse() * eye).z <= 0.0 {
             continue;
         }
-        let mut corners_px = [nalgebra::Point2::origin(); 4];
+        let mut corners_px = [Point2::origin(); 4];
         let mut inside = true;
         for (k, p) in map.corners_floor(m).iter().enumerate() {
             match camera.project(&(camera_from_floor * p).coords) {
@@ -103,6 +105,77 @@ pub fn predict_markers(
         }
     }
     out
+}
+
+/// The reads of an ID that `fix` holds from another read of the same pair,
+/// taken out of `detections`: a marker is in one place, so of two reads of
+/// its ID the one the fix dropped as placed elsewhere, away from where the
+/// fix puts that marker, is another marker misread (on a map of IDs chosen
+/// at random, one a cell or two from it, under a dark blob). Its entry in
+/// `fix.dropped` becomes [`DropReason::ReadTwice`], so that nothing counts
+/// it against the marker whose ID it took (map health counts outliers).
+/// Returns how many.
+pub fn drop_second_reads(
+    map: &BuildingMap,
+    camera: &CameraModel,
+    fix: &mut Fix,
+    detections: &mut Vec<Detection>,
+) -> usize {
+    let mut dropped = 0;
+    for k in 0..fix.dropped.len() {
+        let id = fix.dropped[k].id;
+        if !placed_elsewhere(&fix.dropped[k].reason) || !fix.markers.contains(&id) {
+            continue;
+        }
+        let Some(predicted) = predict_markers(
+            map,
+            camera,
+            fix.floor_index,
+            &fix.floor_from_camera,
+            &|other| other != id,
+        )
+        .pop() else {
+            continue;
+        };
+        let reads: Vec<usize> = (0..detections.len())
+            .filter(|&i| detections[i].id == id)
+            .collect();
+        if reads.len() < 2 {
+            continue;
+        }
+        // The read farthest from the prediction is the one dropped, if it
+        // lies off the marker the fix places there.
+        let off = |i: usize| centre_distance(&detections[i].corners_px, &predicted.corners_px);
+        let Some(worst) = reads
+            .iter()
+            .copied()
+            .max_by(|&a, &b| off(a).total_cmp(&off(b)))
+        else {
+            continue;
+        };
+        if off(worst) <= 0.5 * mean_side(&predicted.corners_px) {
+            continue;
+        }
+        let rms_px = match fix.dropped[k].reason {
+            DropReason::Outlier { rms_px, .. } | DropReason::OtherFloor { rms_px, .. } => rms_px,
+            _ => f64::NAN,
+        };
+        fix.dropped[k].reason = DropReason::ReadTwice { rms_px };
+        detections.remove(worst);
+        dropped += 1;
+    }
+    dropped
+}
+
+/// The distance between two quads' centres, pixels.
+fn centre_distance(a: &[Point2<f64>; 4], b: &[Point2<f64>; 4]) -> f64 {
+    let centre = |q: &[Point2<f64>; 4]| q.iter().fold(Vector2::zeros(), |s, p| s + p.coords) / 4.0;
+    (centre(a) - centre(b)).norm()
+}
+
+/// A quad's mean side, pixels.
+fn mean_side(q: &[Point2<f64>; 4]) -> f64 {
+    (0..4).map(|k| (q[k] - q[(k + 1) % 4]).norm()).sum::<f64>() / 4.0
 }
 
 /// What [`locate_pair`] starts from, beyond the pair itself.
@@ -321,7 +394,7 @@ fn placed_elsewhere(reason: &DropReason) -> bool {
 
 /// `fix` and its detections with [`relabel_misreads`] applied, solved
 /// again from `fix` when any was (the first fix stands, and the reads stay
-/// as they were, if the new solve fails).
+/// as they were, if the new solve fails), then [`drop_second_reads`].
 pub(crate) fn with_misreads_relabelled(
     solver: &mut Solver,
     map: &BuildingMap,
@@ -335,17 +408,20 @@ pub(crate) fn with_misreads_relabelled(
         return (fix, detections);
     }
     let mut relabelled = detections.clone();
-    if relabel_misreads(map, camera, &fix, &mut relabelled) == 0 {
-        return (fix, detections);
-    }
-    let warm = WarmStart {
-        floor_index: fix.floor_index,
-        floor_from_camera: fix.floor_from_camera,
+    let (mut fix, mut detections) = if relabel_misreads(map, camera, &fix, &mut relabelled) == 0 {
+        (fix, detections)
+    } else {
+        let warm = WarmStart {
+            floor_index: fix.floor_index,
+            floor_from_camera: fix.floor_from_camera,
+        };
+        match solver.solve_warm(map, camera, &relabelled, prior, Some(&warm)) {
+            Ok(again) => (again, relabelled),
+            Err(_) => (fix, detections),
+        }
     };
-    match solver.solve_warm(map, camera, &relabelled, prior, Some(&warm)) {
-        Ok(again) => (again, relabelled),
-        Err(_) => (fix, detections),
-    }
+    drop_second_reads(map, camera, &mut fix, &mut detections);
+    (fix, detections)
 }
 
 /// The rest of [`locate_pair`] from the pair's detections: the solve, the
@@ -506,5 +582,48 @@ mod tests {
         let mut relabelled = dets.clone();
         assert_eq!(relabel_misreads(&map, &camera, &fix, &mut relabelled), 0);
         assert_eq!(relabelled, dets);
+        // Read once, it stays, an outlier (map health counts it so).
+        let (again, kept) = with_misreads_relabelled(&mut solver, &map, &camera, None, fix, dets);
+        assert_eq!(kept, relabelled);
+        let dropped = again.dropped.iter().find(|d| d.id == id).unwrap();
+        assert!(matches!(dropped.reason, DropReason::Outlier { .. }));
+    }
+
+    #[test]
+    fn a_second_read_of_an_id_away_from_its_marker_is_dropped() {
+        let camera = CameraModel::reference();
+        let pose = camera_pose([0.52, 0.6, 1.3], [3.0, -2.0, 30.0]);
+        let truth = paper_map();
+        let mut dets = observe(&truth, &camera, 0, &pose, 0.1, 0.2, &mut Rng::new(9));
+        let (near, other) = (dets[2].id, dets[5].id);
+        // `other` is missing from the map, so no marker of the map sits
+        // where it is seen, and it reads as `near`, which is read too.
+        let markers = truth.markers.iter().filter(|m| m.id != other).cloned();
+        let map = with_markers(&truth, markers.collect());
+        let cells = dets[2].cells;
+        (dets[5].id, dets[5].cells) = (near, cells);
+        let right = dets[2].clone();
+        let mut solver = Solver::new(SolverConfig::default());
+        let fix = solver.solve(&map, &camera, &dets, None).unwrap();
+        assert!(fix.markers.contains(&near));
+        assert!(
+            fix.dropped.iter().any(|d| d.id == near),
+            "{:?}",
+            fix.dropped
+        );
+        let (again, kept) =
+            with_misreads_relabelled(&mut solver, &map, &camera, None, fix, dets.clone());
+        assert_eq!(kept.len(), dets.len() - 1);
+        let reads: Vec<_> = kept.iter().filter(|d| d.id == near).collect();
+        assert_eq!(reads, [&right], "the read where the fix puts it stays");
+        let dropped = again.dropped.iter().find(|d| d.id == near).unwrap();
+        assert!(matches!(dropped.reason, DropReason::ReadTwice { .. }));
+        assert!(
+            dropped
+                .reason
+                .to_string()
+                .contains("another marker misread")
+        );
+        assert!(again.markers.contains(&near));
     }
 }

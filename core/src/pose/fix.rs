@@ -146,6 +146,14 @@ pub enum DropReason {
         /// RMS reprojection error against the fix, pixels.
         rms_px: f64,
     },
+    /// Its ID is also read where the fix places that marker: this read,
+    /// away from it, is another marker misread
+    /// ([`drop_second_reads`](crate::locate::drop_second_reads)).
+    ReadTwice {
+        /// RMS reprojection error against the fix, pixels (NaN when the
+        /// solve did not measure it).
+        rms_px: f64,
+    },
 }
 
 impl fmt::Display for DropReason {
@@ -172,6 +180,10 @@ impl fmt::Display for DropReason {
             } => write!(
                 f,
                 "marker of floor #{floor_index}, inconsistent (rms {rms_px:.1} px)"
+            ),
+            DropReason::ReadTwice { rms_px } => write!(
+                f,
+                "another marker misread: its ID reads where the fix places it (rms {rms_px:.1} px here)"
             ),
         }
     }
