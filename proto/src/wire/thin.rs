@@ -13,7 +13,7 @@
 //! | 3 | 1 | reserved, 0 |
 //! | 4 | 4 | `saturated_px`, u32: saturated pixels of the LED-on frame |
 //! | 8 | 4 | `body_len`, u32: the body's length once decompressed |
-//! | 12 | … | the body, one Zstandard frame |
+//! | 12 | … | the body as Zstandard frames back to back (one decompresses them as one): the encoder gives the candidates and spans one, and each pixel section its own |
 //!
 //! The body:
 //!
@@ -157,6 +157,10 @@ pub fn encode_thin(thin: &ThinPair) -> Result<Vec<u8>, ThinError> {
     if let Some(q) = quantizer {
         q.check().map_err(ThinError::Quantizer)?;
     }
+    // Each section is its own Zstandard frame (frames back to back
+    // decompress to their contents back to back): the entropy coder's
+    // tables then fit the runs and spans apart from the pixels' noise.
+    let mut sections = vec![body.len()];
     match &thin.pixels {
         ThinPixels::Frames { on, off } => {
             for pixels in [on, off] {
@@ -166,15 +170,23 @@ pub fn encode_thin(thin: &ThinPair) -> Result<Vec<u8>, ThinError> {
                     push_differences(span, &mut body);
                     at += usize::from(s.len);
                 }
+                sections.push(body.len());
             }
         }
         ThinPixels::Difference { codes, .. } => {
             let mut plane = CodePlane::new(thin.width, thin.height);
             plane.predict(&thin.spans, codes, &mut body)?;
+            sections.push(body.len());
         }
     }
-    let packed =
-        zstd::bulk::compress(&body, ZSTD_LEVEL).map_err(|e| ThinError::Compress(e.to_string()))?;
+    let mut packed = Vec::new();
+    let mut from = 0;
+    for to in sections {
+        let frame = zstd::bulk::compress(&body[from..to], ZSTD_LEVEL)
+            .map_err(|e| ThinError::Compress(e.to_string()))?;
+        packed.extend_from_slice(&frame);
+        from = to;
+    }
     let mut out = Vec::with_capacity(THIN_HEADER_BYTES + packed.len());
     out.push(u8::from(thin.half_resolution) | u8::from(quantizer.is_some()) << 1);
     let q = quantizer.unwrap_or(DiffQuantizer { step: 0, floor: 0 });
@@ -580,6 +592,22 @@ mod tests {
                 decode_thin(64, 48, &encode_thin(&empty).unwrap()).unwrap(),
                 empty
             );
+        }
+    }
+
+    #[test]
+    fn the_body_reads_the_same_in_one_frame_or_in_its_sections_frames() {
+        for t in [sample(), coded()] {
+            let sent = encode_thin(&t).unwrap();
+            let body = zstd::bulk::decompress(&sent[THIN_HEADER_BYTES..], 1 << 20).unwrap();
+            let frames = zstd::bulk::compress(&body, ZSTD_LEVEL).unwrap();
+            assert_ne!(
+                frames,
+                sent[THIN_HEADER_BYTES..],
+                "sections in frames of their own"
+            );
+            let one = [&sent[..THIN_HEADER_BYTES], &frames].concat();
+            assert_eq!(decode_thin(64, 48, &one).unwrap(), t);
         }
     }
 
