@@ -1,13 +1,15 @@
 //! Fuzzes the text messages of a wearable session (docs/PROTOCOL.md,
 //! "Wearable session"): `ClientMessage::parse` on UTF-8 text, then what the
 //! session does next with a parsed message: the hello's camera through
-//! `CameraFile::to_model`, the detections through `engine::to_detections`.
-//! Errors are fine; panics, aborts, timeouts and OOM are bugs.
+//! `CameraFile::to_model`, the detections through
+//! `retroloc_proto::detections::to_detections` (which the server's
+//! `engine::to_detections` wraps). Errors are fine; panics, aborts,
+//! timeouts and OOM are bugs.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
+use retroloc_proto::detections::to_detections;
 use retroloc_proto::wire::ClientMessage;
-use retroloc_server::engine::to_detections;
 
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else {

@@ -77,6 +77,31 @@ impl DetectionRecord {
     }
 }
 
+/// A list of detection records that the solver cannot take: the first
+/// record that does not make a detection.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("detections[{index}]: {source}")]
+pub struct RecordsError {
+    /// The record's index in the list.
+    pub index: usize,
+    /// What is wrong with it.
+    pub source: RecordError,
+}
+
+/// The detections of `records` ([`DetectionRecord::to_detection`] of each),
+/// or the first that is not one: what a server does with a wearable's or a
+/// locate request's detections.
+pub fn to_detections(records: &[DetectionRecord]) -> Result<Vec<Detection>, RecordsError> {
+    records
+        .iter()
+        .enumerate()
+        .map(|(index, r)| {
+            r.to_detection()
+                .map_err(|source| RecordsError { index, source })
+        })
+        .collect()
+}
+
 /// A candidate the detector dropped, and why (an extension, `--debug`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RejectedRecord {

@@ -86,18 +86,13 @@ pub enum ObservationError {
     Detector(#[from] retroloc_core::Error),
 }
 
-/// Converts wire detections to the solver's, checking each.
+/// Converts wire detections to the solver's, checking each
+/// ([`retroloc_proto::detections::to_detections`]).
 pub fn to_detections(records: &[DetectionRecord]) -> Result<Vec<Detection>, ObservationError> {
-    records
-        .iter()
-        .enumerate()
-        .map(|(index, r)| {
-            r.to_detection().map_err(|e| ObservationError::Detection {
-                index,
-                message: e.to_string(),
-            })
-        })
-        .collect()
+    retroloc_proto::detections::to_detections(records).map_err(|e| ObservationError::Detection {
+        index: e.index,
+        message: e.source.to_string(),
+    })
 }
 
 /// One user's tracked locator (`retroloc_core::locator`), and what the

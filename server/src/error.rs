@@ -161,15 +161,7 @@ pub async fn json_errors(res: Response) -> Response {
 
 /// Parses a JSON body, naming the offending place on failure
 /// (`detections[2].corners_px: invalid length 3`).
+/// ([`retroloc_proto::wire::http::parse_json`], as a `400`).
 pub fn parse_json<T: serde::de::DeserializeOwned>(what: &str, body: &[u8]) -> Result<T, AppError> {
-    let de = &mut serde_json::Deserializer::from_slice(body);
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let path = e.path().to_string();
-        let place = if path == "." {
-            what.to_string()
-        } else {
-            format!("{what}.{path}")
-        };
-        AppError::BadRequest(format!("{place}: {}", e.inner()))
-    })
+    retroloc_proto::wire::http::parse_json(what, body).map_err(AppError::BadRequest)
 }

@@ -308,6 +308,22 @@ pub struct ErrorBody {
     pub message: String,
 }
 
+/// Parses a JSON request body into `T`, naming the offending place on
+/// failure: `what.detections[2].corners_px: invalid length 3` (`what` alone
+/// when the fault is at the top).
+pub fn parse_json<T: serde::de::DeserializeOwned>(what: &str, body: &[u8]) -> Result<T, String> {
+    let de = &mut serde_json::Deserializer::from_slice(body);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let place = if path == "." {
+            what.to_string()
+        } else {
+            format!("{what}.{path}")
+        };
+        format!("{place}: {}", e.inner())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
