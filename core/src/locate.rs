@@ -49,8 +49,8 @@ pub const MISREAD_MAX_CELLS: u32 = 3;
 /// What [`locate_pair`] found in one pair.
 #[derive(Debug, Clone)]
 pub struct PairOutcome {
-    /// Every detection: those read, then those found by the guided search
-    /// (marked `guided`).
+    /// Every detection but second reads ([`drop_second_reads`]): those
+    /// read, then those found by the guided search (marked `guided`).
     pub detections: Vec<Detection>,
     /// The fix from all of them, or why there is none.
     pub fix: std::result::Result<Fix, NoFix>,
@@ -108,23 +108,30 @@ pub fn predict_markers(
 }
 
 /// The reads of an ID that `fix` holds from another read of the same pair,
-/// taken out of `detections`: a marker is in one place, so of two reads of
-/// its ID the one the fix dropped as placed elsewhere, away from where the
-/// fix puts that marker, is another marker misread (on a map of IDs chosen
-/// at random, one a cell or two from it, under a dark blob). Its entry in
-/// `fix.dropped` becomes [`DropReason::ReadTwice`], so that nothing counts
-/// it against the marker whose ID it took (map health counts outliers).
-/// Returns how many.
+/// taken out of `detections`: a marker is in one place, so where one read
+/// of its ID sits on it (within half its side of where the fix puts it)
+/// and the fix dropped the others as placed elsewhere, away from it, those
+/// are other markers misread (on a map of IDs chosen at random, one a cell
+/// or two from it, under a dark blob). Their entries in `fix.dropped`
+/// become [`DropReason::ReadTwice`], so that nothing counts them against
+/// the marker whose ID they took (map health counts outliers). Only from a
+/// fix on at least [`MIN_READ_MARKERS`] markers, and only where every read
+/// away from the marker is one of those entries. Returns how many.
 pub fn drop_second_reads(
     map: &BuildingMap,
     camera: &CameraModel,
     fix: &mut Fix,
     detections: &mut Vec<Detection>,
 ) -> usize {
+    if fix.markers.len() < MIN_READ_MARKERS {
+        return 0;
+    }
     let mut dropped = 0;
-    for k in 0..fix.dropped.len() {
-        let id = fix.dropped[k].id;
-        if !placed_elsewhere(&fix.dropped[k].reason) || !fix.markers.contains(&id) {
+    for id in fix.markers.clone() {
+        let entries: Vec<usize> = (0..fix.dropped.len())
+            .filter(|&k| fix.dropped[k].id == id && placed_elsewhere(&fix.dropped[k].reason))
+            .collect();
+        if entries.is_empty() {
             continue;
         }
         let Some(predicted) = predict_markers(
@@ -137,32 +144,26 @@ pub fn drop_second_reads(
         .pop() else {
             continue;
         };
-        let reads: Vec<usize> = (0..detections.len())
-            .filter(|&i| detections[i].id == id)
-            .collect();
-        if reads.len() < 2 {
+        let half_side = 0.5 * mean_side(&predicted.corners_px);
+        let off = |d: &Detection| centre_distance(&d.corners_px, &predicted.corners_px);
+        let reads = detections.iter().filter(|d| d.id == id);
+        let (near, away): (Vec<&Detection>, Vec<&Detection>) =
+            reads.partition(|d| off(d) <= half_side);
+        if near.len() != 1 || away.len() != entries.len() {
             continue;
         }
-        // The read farthest from the prediction is the one dropped, if it
-        // lies off the marker the fix places there.
-        let off = |i: usize| centre_distance(&detections[i].corners_px, &predicted.corners_px);
-        let Some(worst) = reads
-            .iter()
-            .copied()
-            .max_by(|&a, &b| off(a).total_cmp(&off(b)))
-        else {
-            continue;
-        };
-        if off(worst) <= 0.5 * mean_side(&predicted.corners_px) {
-            continue;
+        for k in entries {
+            let rms_px = match fix.dropped[k].reason {
+                DropReason::Outlier { rms_px, .. } | DropReason::OtherFloor { rms_px, .. } => {
+                    Some(rms_px)
+                }
+                _ => None,
+            };
+            fix.dropped[k].reason = DropReason::ReadTwice { rms_px };
         }
-        let rms_px = match fix.dropped[k].reason {
-            DropReason::Outlier { rms_px, .. } | DropReason::OtherFloor { rms_px, .. } => rms_px,
-            _ => f64::NAN,
-        };
-        fix.dropped[k].reason = DropReason::ReadTwice { rms_px };
-        detections.remove(worst);
-        dropped += 1;
+        let before = detections.len();
+        detections.retain(|d| d.id != id || off(d) <= half_side);
+        dropped += before - detections.len();
     }
     dropped
 }
@@ -611,6 +612,15 @@ mod tests {
             "{:?}",
             fix.dropped
         );
+        // Held by one marker alone, the fix may have chosen the misread.
+        let mut alone = fix.clone();
+        alone.markers = vec![near];
+        let mut untouched = dets.clone();
+        assert_eq!(
+            drop_second_reads(&map, &camera, &mut alone, &mut untouched),
+            0
+        );
+        assert_eq!(untouched, dets);
         let (again, kept) =
             with_misreads_relabelled(&mut solver, &map, &camera, None, fix, dets.clone());
         assert_eq!(kept.len(), dets.len() - 1);
@@ -625,5 +635,24 @@ mod tests {
                 .contains("another marker misread")
         );
         assert!(again.markers.contains(&near));
+
+        // Two markers read as `near`: both go.
+        let third = dets[7].id;
+        let markers = map.markers.iter().filter(|m| m.id != third).cloned();
+        let map = with_markers(&map, markers.collect());
+        let mut two = dets.clone();
+        (two[7].id, two[7].cells) = (near, cells);
+        let fix = solver.solve(&map, &camera, &two, None).unwrap();
+        let (again, kept) =
+            with_misreads_relabelled(&mut solver, &map, &camera, None, fix, two.clone());
+        assert_eq!(kept.len(), two.len() - 2);
+        assert_eq!(kept.iter().filter(|d| d.id == near).count(), 1);
+        let twice: Vec<_> = again.dropped.iter().filter(|d| d.id == near).collect();
+        assert_eq!(twice.len(), 2);
+        assert!(
+            twice
+                .iter()
+                .all(|d| matches!(d.reason, DropReason::ReadTwice { .. }))
+        );
     }
 }

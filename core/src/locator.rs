@@ -208,8 +208,9 @@ impl Locator {
         let fix = self
             .solver
             .solve_warm(map, camera, &detections, prior.as_ref(), warm.as_ref());
-        // The wearable's misreads of the map's markers take their IDs, as a
-        // pair's do (`locate::relabel_misreads`).
+        // The wearable's misreads of the map's markers take their IDs, and
+        // its second reads of an ID held elsewhere go, as a pair's do
+        // (`locate::relabel_misreads`, `locate::drop_second_reads`).
         let (fix, detections) = match fix {
             Ok(f) if self.guided => {
                 let (f, d) = with_misreads_relabelled(

@@ -80,12 +80,12 @@ impl DetectionRecord {
 /// A list of detection records that the solver cannot take: the first
 /// record that does not make a detection.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("detections[{index}]: {source}")]
+#[error("detections[{index}]: {fault}")]
 pub struct RecordsError {
     /// The record's index in the list.
     pub index: usize,
     /// What is wrong with it.
-    pub source: RecordError,
+    pub fault: RecordError,
 }
 
 /// The detections of `records` ([`DetectionRecord::to_detection`] of each),
@@ -97,7 +97,7 @@ pub fn to_detections(records: &[DetectionRecord]) -> Result<Vec<Detection>, Reco
         .enumerate()
         .map(|(index, r)| {
             r.to_detection()
-                .map_err(|source| RecordsError { index, source })
+                .map_err(|fault| RecordsError { index, fault })
         })
         .collect()
 }

@@ -91,7 +91,7 @@ pub enum ObservationError {
 pub fn to_detections(records: &[DetectionRecord]) -> Result<Vec<Detection>, ObservationError> {
     retroloc_proto::detections::to_detections(records).map_err(|e| ObservationError::Detection {
         index: e.index,
-        message: e.source.to_string(),
+        message: e.fault.to_string(),
     })
 }
 

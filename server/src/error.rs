@@ -159,9 +159,9 @@ pub async fn json_errors(res: Response) -> Response {
     (status, Json(ErrorBody { error, message })).into_response()
 }
 
-/// Parses a JSON body, naming the offending place on failure
-/// (`detections[2].corners_px: invalid length 3`).
-/// ([`retroloc_proto::wire::http::parse_json`], as a `400`).
+/// Parses a JSON body as [`retroloc_proto::wire::http::parse_json`] does,
+/// naming the offending place (`body.detections[2].corners_px: invalid
+/// length 3`), as a `400`.
 pub fn parse_json<T: serde::de::DeserializeOwned>(what: &str, body: &[u8]) -> Result<T, AppError> {
     retroloc_proto::wire::http::parse_json(what, body).map_err(AppError::BadRequest)
 }

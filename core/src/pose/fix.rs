@@ -150,9 +150,9 @@ pub enum DropReason {
     /// away from it, is another marker misread
     /// ([`drop_second_reads`](crate::locate::drop_second_reads)).
     ReadTwice {
-        /// RMS reprojection error against the fix, pixels (NaN when the
-        /// solve did not measure it).
-        rms_px: f64,
+        /// RMS reprojection error against the fix, pixels, when the solve
+        /// measured it.
+        rms_px: Option<f64>,
     },
 }
 
@@ -181,10 +181,16 @@ impl fmt::Display for DropReason {
                 f,
                 "marker of floor #{floor_index}, inconsistent (rms {rms_px:.1} px)"
             ),
-            DropReason::ReadTwice { rms_px } => write!(
-                f,
-                "another marker misread: its ID reads where the fix places it (rms {rms_px:.1} px here)"
-            ),
+            DropReason::ReadTwice { rms_px } => {
+                write!(
+                    f,
+                    "another marker misread: its ID reads where the fix places it"
+                )?;
+                match rms_px {
+                    Some(rms) => write!(f, " (rms {rms:.1} px here)"),
+                    None => Ok(()),
+                }
+            }
         }
     }
 }
