@@ -66,14 +66,24 @@ fn direct(w: u16, h: u16, data: &[u8]) -> ThinPair {
         candidates,
         spans,
         // Flag bit 3: the quantized difference, its step and floor from
-        // the flags' high byte (steps under 13 are refused).
+        // the flags' high byte (steps under 13 are refused); bit 1 with
+        // it, ambient levels from the data, any count and value (the
+        // detector refuses those that do not fit).
         pixels: if flags & 8 != 0 {
+            let blocks = usize::from(w).div_ceil(16) * usize::from(h).div_ceil(16);
             ThinPixels::Difference {
                 quantizer: DiffQuantizer {
                     step: (flags >> 8) as u8,
                     floor: (flags >> 4) as u8 & 15,
                 },
                 codes: (0..total.saturating_sub(short)).map(pixel).collect(),
+                ambient: if flags & 2 != 0 {
+                    (0..blocks.saturating_sub(short))
+                        .map(|k| pixel(k + 3) % 10)
+                        .collect()
+                } else {
+                    Vec::new()
+                },
             }
         } else {
             ThinPixels::Frames {

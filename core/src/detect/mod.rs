@@ -54,8 +54,9 @@ pub use guided::{GuidedFailure, Prediction};
 pub use lens::Lens;
 pub use output::{DetectOutput, RejectReason, Rejection, StageTimes};
 pub use thin::{
-    DiffQuantizer, MAX_THIN_CANDIDATES, ReconstructionTable, SATURATED_CODE, ThinCandidate,
-    ThinConfig, ThinFrames, ThinPair, ThinPixels, ThinSpan,
+    AMBIENT_BLOCK_PX, DiffQuantizer, MAX_AMBIENT_LEVEL, MAX_THIN_CANDIDATES, ReconstructionTable,
+    SATURATED_CODE, ThinCandidate, ThinConfig, ThinFrames, ThinPair, ThinPixels, ThinSpan,
+    ambient_level, ambient_of,
 };
 pub use threshold::Run;
 
@@ -99,7 +100,7 @@ pub struct Detector {
     /// The thin encoder's rows of pixels to send.
     thin_rows: thin::RowSpans,
     /// The thin encoder's codes of the last difference quantizer used.
-    thin_codes: Option<thin::CodeTable>,
+    thin_codes: Vec<thin::CodeTable>,
 }
 
 impl Detector {
@@ -122,7 +123,7 @@ impl Detector {
             output: DetectOutput::default(),
             full_size: (0, 0),
             thin_rows: thin::RowSpans::default(),
-            thin_codes: None,
+            thin_codes: Vec::new(),
         }
     }
 

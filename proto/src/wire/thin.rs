@@ -7,7 +7,7 @@
 //!
 //! | offset | size | field |
 //! |-------:|-----:|-------|
-//! | 0 | 1 | flags: bit 0 set when the runs are in bins of 2 x 2 pixels (the segmentation ran at half resolution); bit 1 set when the pixels are the quantized difference, one code a pixel; the other bits 0 |
+//! | 0 | 1 | flags: bit 0 set when the runs are in bins of 2 x 2 pixels (the segmentation ran at half resolution); bit 1 set when the pixels are the quantized difference, one code a pixel; bit 2 (with bit 1 only) when the body holds ambient levels; the other bits 0 |
 //! | 1 | 1 | the difference's step, hundredths (13 to 255); 0 without bit 1 |
 //! | 2 | 1 | the difference's floor, linear light; 0 without bit 1 |
 //! | 3 | 1 | reserved, 0 |
@@ -23,6 +23,7 @@
 //! | per candidate | u8 flags (bit 0: saturation within a tile of it), u32 run count `R`, then `R` runs of u16 row, u16 first column, u16 last column, in row then column order |
 //! | 4 | span count `S`, u32 |
 //! | `6 S` | spans: u16 row, u16 first column, u16 length, in row then column order, apart from each other |
+//! | `B` | with flag bit 2, the ambient level of each block of 16 x 16 pixels, in row order (`B = ceil(width / 16) ceil(height / 16)`), each at most 8 ([`retroloc_core::detect::ambient_of`]) |
 //! | `P` | with flag bit 1, the codes of the spans' pixels ([`retroloc_core::detect::DiffQuantizer`]), one span after the other (`P` is the spans' total length), each the difference (mod 256) from the median edge predictor of its neighbours (docs/PROTOCOL.md gives it); without it, the LED-on pixels, each the difference (mod 256) from the byte before it in its span, the span's first byte as it is |
 //! | `P` | without flag bit 1, the LED-off pixels, like the LED-on ones |
 //!
@@ -32,7 +33,8 @@
 //! fraction of it, in one byte a pixel instead of two.
 
 use retroloc_core::detect::{
-    DiffQuantizer, MAX_THIN_CANDIDATES, Run, ThinCandidate, ThinPair, ThinPixels, ThinSpan,
+    AMBIENT_BLOCK_PX, DiffQuantizer, MAX_AMBIENT_LEVEL, MAX_THIN_CANDIDATES, Run, ThinCandidate,
+    ThinPair, ThinPixels, ThinSpan,
 };
 
 /// Bytes of the thin section's own header.
@@ -50,9 +52,15 @@ pub enum ThinError {
     /// Shorter than its own header.
     #[error("{0} bytes after the header, fewer than the {THIN_HEADER_BYTES} of the thin header")]
     Short(usize),
-    /// Flag bits this version does not know.
-    #[error("unknown flags {0:#04x} (bit 0: half resolution, bit 1: difference)")]
+    /// Flag bits this version does not know, or ambient levels without
+    /// the difference.
+    #[error(
+        "unknown flags {0:#04x} (bit 0: half resolution, bit 1: difference, bit 2: ambient levels, with bit 1 only)"
+    )]
     Flags(u8),
+    /// Ambient levels that do not fit the frame or the scale.
+    #[error("ambient levels: {0}")]
+    Ambient(String),
     /// A quantizer that cannot be, one given without the difference, or a
     /// reserved byte set.
     #[error("{0}")]
@@ -150,12 +158,18 @@ pub fn encode_thin(thin: &ThinPair) -> Result<Vec<u8>, ThinError> {
             body.extend_from_slice(&v.to_le_bytes());
         }
     }
-    let quantizer = match &thin.pixels {
-        ThinPixels::Frames { .. } => None,
-        ThinPixels::Difference { quantizer, .. } => Some(*quantizer),
+    let (quantizer, ambient) = match &thin.pixels {
+        ThinPixels::Frames { .. } => (None, &[][..]),
+        ThinPixels::Difference {
+            quantizer, ambient, ..
+        } => (Some(*quantizer), &ambient[..]),
     };
     if let Some(q) = quantizer {
         q.check().map_err(ThinError::Quantizer)?;
+    }
+    if !ambient.is_empty() {
+        check_ambient(ambient, thin.ambient_blocks())?;
+        body.extend_from_slice(ambient);
     }
     // Each section is its own Zstandard frame (frames back to back
     // decompress to their contents back to back): the entropy coder's
@@ -188,7 +202,11 @@ pub fn encode_thin(thin: &ThinPair) -> Result<Vec<u8>, ThinError> {
         from = to;
     }
     let mut out = Vec::with_capacity(THIN_HEADER_BYTES + packed.len());
-    out.push(u8::from(thin.half_resolution) | u8::from(quantizer.is_some()) << 1);
+    out.push(
+        u8::from(thin.half_resolution)
+            | u8::from(quantizer.is_some()) << 1
+            | u8::from(!ambient.is_empty()) << 2,
+    );
     let q = quantizer.unwrap_or(DiffQuantizer { step: 0, floor: 0 });
     out.extend_from_slice(&[q.step, q.floor, 0]);
     out.extend_from_slice(&thin.saturated_px.to_le_bytes());
@@ -217,10 +235,11 @@ pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, Th
         return Err(ThinError::Short(bytes.len()));
     }
     let flags = bytes[0];
-    if flags & !3 != 0 {
+    if flags & !7 != 0 || flags & 6 == 4 {
         return Err(ThinError::Flags(flags));
     }
     let difference = flags & 2 != 0;
+    let has_ambient = flags & 4 != 0;
     let quantizer = DiffQuantizer {
         step: bytes[1],
         floor: bytes[2],
@@ -289,10 +308,23 @@ pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, Th
         total += usize::from(len);
     }
     let pixels = if difference {
+        let ambient = if has_ambient {
+            let blocks = usize::from(w).div_ceil(AMBIENT_BLOCK_PX)
+                * usize::from(h).div_ceil(AMBIENT_BLOCK_PX);
+            let levels = r.take(blocks, "the ambient levels")?.to_vec();
+            check_ambient(&levels, blocks)?;
+            levels
+        } else {
+            Vec::new()
+        };
         let residuals = r.take(total, "the difference codes")?;
         let mut codes = Vec::with_capacity(total);
         CodePlane::new(w, h).unpredict(&spans, residuals, &mut codes)?;
-        ThinPixels::Difference { quantizer, codes }
+        ThinPixels::Difference {
+            quantizer,
+            codes,
+            ambient,
+        }
     } else {
         ThinPixels::Frames {
             on: r.pixels(&spans, total, "the LED-on pixels")?,
@@ -311,6 +343,23 @@ pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, Th
         spans,
         pixels,
     })
+}
+
+/// Whether `levels` are `blocks` ambient levels, each on the scale.
+fn check_ambient(levels: &[u8], blocks: usize) -> Result<(), ThinError> {
+    if levels.len() != blocks {
+        return Err(ThinError::Ambient(format!(
+            "{} came for the frame's {blocks} blocks",
+            levels.len()
+        )));
+    }
+    if let Some(b) = levels.iter().position(|&l| l > MAX_AMBIENT_LEVEL) {
+        return Err(ThinError::Ambient(format!(
+            "block {b}'s level {} is over {MAX_AMBIENT_LEVEL}",
+            levels[b]
+        )));
+    }
+    Ok(())
 }
 
 fn put_u32(out: &mut Vec<u8>, v: usize) {
@@ -563,23 +612,36 @@ mod tests {
             pixels: ThinPixels::Difference {
                 quantizer: DiffQuantizer::default(),
                 codes: vec![127, 130, 0, 255, 254, 126, 127, 200],
+                ambient: vec![],
             },
             ..sample()
         }
     }
 
+    /// `coded` with ambient levels: 4 x 3 blocks of the 64 x 48 frame.
+    fn leveled() -> ThinPair {
+        let mut t = coded();
+        if let ThinPixels::Difference { ambient, .. } = &mut t.pixels {
+            *ambient = vec![0, 1, 2, 3, 4, 5, 6, 7, 8, 0, 0, 3];
+        }
+        t
+    }
+
     #[test]
     fn a_thin_pair_round_trips() {
-        for t in [sample(), coded()] {
+        for t in [sample(), coded(), leveled()] {
             assert_eq!(decode_thin(64, 48, &encode_thin(&t).unwrap()).unwrap(), t);
             let pixels = match &t.pixels {
                 ThinPixels::Frames { .. } => ThinPixels::Frames {
                     on: vec![],
                     off: vec![],
                 },
-                ThinPixels::Difference { quantizer, .. } => ThinPixels::Difference {
+                ThinPixels::Difference {
+                    quantizer, ambient, ..
+                } => ThinPixels::Difference {
                     quantizer: *quantizer,
                     codes: vec![],
+                    ambient: ambient.clone(),
                 },
             };
             let empty = ThinPair {
@@ -597,15 +659,22 @@ mod tests {
 
     #[test]
     fn the_body_reads_the_same_in_one_frame_or_in_its_sections_frames() {
-        for t in [sample(), coded()] {
+        for t in [sample(), coded(), leveled()] {
             let sent = encode_thin(&t).unwrap();
             let body = zstd::bulk::decompress(&sent[THIN_HEADER_BYTES..], 1 << 20).unwrap();
+            // Runs and spans, then each pixel section: three frames for
+            // both frames' pixels, two for codes.
+            let (mut rest, mut sections) = (&sent[THIN_HEADER_BYTES..], 0);
+            while !rest.is_empty() {
+                let n = zstd::zstd_safe::find_frame_compressed_size(rest).unwrap();
+                (rest, sections) = (&rest[n..], sections + 1);
+            }
+            let want = match t.pixels {
+                ThinPixels::Frames { .. } => 3,
+                ThinPixels::Difference { .. } => 2,
+            };
+            assert_eq!(sections, want);
             let frames = zstd::bulk::compress(&body, ZSTD_LEVEL).unwrap();
-            assert_ne!(
-                frames,
-                sent[THIN_HEADER_BYTES..],
-                "sections in frames of their own"
-            );
             let one = [&sent[..THIN_HEADER_BYTES], &frames].concat();
             assert_eq!(decode_thin(64, 48, &one).unwrap(), t);
         }
@@ -653,6 +722,7 @@ mod tests {
             pixels: ThinPixels::Difference {
                 quantizer: DiffQuantizer::default(),
                 codes,
+                ambient: vec![],
             },
             ..sample()
         };
@@ -702,6 +772,7 @@ mod tests {
                 pixels: ThinPixels::Difference {
                     quantizer: DiffQuantizer::default(),
                     codes,
+                    ambient: vec![],
                 },
                 ..sample()
             })
@@ -729,6 +800,37 @@ mod tests {
         let mut coarse = encode_thin(&coded()).unwrap();
         coarse[1] = 12;
         assert!(err(&coarse).contains("difference step 12 is under 13"));
+        // Ambient levels: only with the difference, one a block, on the
+        // scale.
+        let mut levels_alone = b.clone();
+        levels_alone[0] |= 4;
+        assert!(err(&levels_alone).contains("unknown flags 0x05"));
+        let mut leveled = leveled();
+        if let ThinPixels::Difference { ambient, .. } = &mut leveled.pixels {
+            ambient[4] = 9;
+        }
+        let refused = encode_thin(&leveled).unwrap_err().to_string();
+        assert!(refused.contains("block 4's level 9 is over 8"), "{refused}");
+        if let ThinPixels::Difference { ambient, .. } = &mut leveled.pixels {
+            ambient.pop();
+        }
+        let refused = encode_thin(&leveled).unwrap_err().to_string();
+        assert!(
+            refused.contains("11 came for the frame's 12 blocks"),
+            "{refused}"
+        );
+        // The decoder checks them too: block 4 of the 12 before the 8 codes.
+        let sent = encode_thin(&self::leveled()).unwrap();
+        let mut body = zstd::bulk::decompress(&sent[THIN_HEADER_BYTES..], 1 << 20).unwrap();
+        let at = body.len() - 8 - 12 + 4;
+        body[at] = 9;
+        let packed = zstd::bulk::compress(&body, ZSTD_LEVEL).unwrap();
+        let forged = [&sent[..THIN_HEADER_BYTES], &packed].concat();
+        assert!(
+            err(&forged).contains("block 4's level 9 is over 8"),
+            "{}",
+            err(&forged)
+        );
         let mut long = b.clone();
         long[8..12].copy_from_slice(&u32::MAX.to_le_bytes());
         assert!(err(&long).contains("is over the"));

@@ -531,6 +531,7 @@ async fn malformed_thin_pairs_are_refused_naming_the_fault() {
     coded.pixels = ThinPixels::Difference {
         quantizer: DiffQuantizer::default(),
         codes: vec![127, 128, 140, 255, 0],
+        ambient: vec![],
     };
     let (status, text) = post(message(&coded)).await;
     assert_eq!(status, StatusCode::OK, "{text}");

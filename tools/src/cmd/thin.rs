@@ -79,6 +79,11 @@ pub struct ThinArgs {
     /// zero are those of this difference.
     #[arg(long, requires = "compact", default_value_t = DiffQuantizer::default().floor)]
     pub compact_floor: u8,
+    /// The compact pair's steps the same everywhere, instead of coarser
+    /// where the LED-off frame is bright, with its shot noise (the ambient
+    /// levels of each 16 x 16 block: docs/PROTOCOL.md, "Thin pairs").
+    #[arg(long, requires = "compact")]
+    pub compact_uniform: bool,
 }
 
 impl ThinArgs {
@@ -89,6 +94,7 @@ impl ThinArgs {
                 step: self.compact_step,
                 floor: self.compact_floor,
             }),
+            ambient_levels: self.compact && !self.compact_uniform,
             ..ThinConfig::default()
         }
     }

@@ -5,7 +5,8 @@
 use std::time::Instant;
 
 use super::{
-    DiffQuantizer, MAX_THIN_CANDIDATES, ReconstructionTable, ThinPair, ThinPixels, ThinSpan,
+    AMBIENT_BLOCK_PX, DiffQuantizer, MAX_AMBIENT_LEVEL, MAX_THIN_CANDIDATES, ReconstructionTable,
+    ThinPair, ThinPixels, ThinSpan,
 };
 use crate::detect::candidate::ThinFlags;
 use crate::detect::components::Component;
@@ -14,8 +15,9 @@ use crate::detect::threshold::{HALF_TILE, Run, TILE};
 use crate::detect::{DetectOutput, Detector, GrayFrame, StageTimes};
 use crate::error::{Error, Result};
 
-/// Reconstruction tables a [`ThinFrames`] keeps.
-const RECONSTRUCTION_TABLES: usize = 4;
+/// Reconstruction tables a [`ThinFrames`] keeps: every ambient level of
+/// two quantizers.
+const RECONSTRUCTION_TABLES: usize = 2 * (MAX_AMBIENT_LEVEL as usize + 1);
 
 /// Two frames holding a thin pair's pixels, 0 elsewhere: what the edge
 /// and decode stages and the map-guided search read. Reused across pairs
@@ -28,9 +30,9 @@ pub struct ThinFrames {
     height: usize,
     /// The spans written by the last pair placed.
     written: Vec<ThinSpan>,
-    /// The pixel pairs of the last few quantizers' codes, the latest
-    /// first: a worker serving sessions of several cameras or quantizers
-    /// builds each table once, not at every pair.
+    /// The pixel pairs of the last few quantizers' and ambient levels'
+    /// codes, the latest first: a worker serving sessions of several
+    /// cameras or quantizers builds each table once, not at every pair.
     pairs: Vec<ReconstructionTable>,
 }
 
@@ -95,7 +97,11 @@ impl ThinFrames {
                     from += n;
                 }
             }
-            ThinPixels::Difference { quantizer, codes } => {
+            ThinPixels::Difference {
+                quantizer,
+                codes,
+                ambient,
+            } => {
                 if codes.len() != total {
                     return Err(Error::InvalidFrame(format!(
                         "the spans hold {total} pixels but {} difference codes came",
@@ -103,7 +109,20 @@ impl ThinFrames {
                     )));
                 }
                 quantizer.check().map_err(Error::InvalidFrame)?;
-                self.place_codes(&thin.spans, *quantizer, codes, lut);
+                if !ambient.is_empty() && ambient.len() != thin.ambient_blocks() {
+                    return Err(Error::InvalidFrame(format!(
+                        "a {w}x{h} frame has {} blocks of {AMBIENT_BLOCK_PX} pixels but {} ambient levels came",
+                        thin.ambient_blocks(),
+                        ambient.len()
+                    )));
+                }
+                if let Some(b) = ambient.iter().position(|&l| l > MAX_AMBIENT_LEVEL) {
+                    return Err(Error::InvalidFrame(format!(
+                        "block {b}'s ambient level {} is over {MAX_AMBIENT_LEVEL}",
+                        ambient[b]
+                    )));
+                }
+                self.place_codes(&thin.spans, *quantizer, codes, ambient, lut);
             }
         }
         self.written.extend_from_slice(&thin.spans);
@@ -111,38 +130,86 @@ impl ThinFrames {
     }
 
     /// Writes each of `codes` (the spans' pixels in order) as its pixel
-    /// pair under `quantizer` and `lut`; an empty pair builds no table.
+    /// pair under `quantizer` at its block's `ambient` level (0 without
+    /// levels) and `lut`; an empty pair builds no table.
     fn place_codes(
         &mut self,
         spans: &[ThinSpan],
         quantizer: DiffQuantizer,
         codes: &[u8],
+        ambient: &[u8],
         lut: &[f32; 256],
     ) {
         if codes.is_empty() {
             return;
         }
         let w = self.width;
-        let table = match self.pairs.iter().position(|t| t.is_for(quantizer, lut)) {
-            Some(k) => self.pairs.remove(k),
-            None => {
-                self.pairs.truncate(RECONSTRUCTION_TABLES - 1);
-                ReconstructionTable::new(quantizer, lut)
-            }
-        };
+        let cols = w.div_ceil(AMBIENT_BLOCK_PX);
+        // The table of each level in use, found or built once a pair.
+        let mut tables: [Option<usize>; MAX_AMBIENT_LEVEL as usize + 1] = Default::default();
         let mut from = 0;
         for s in spans {
-            let (n, at) = (usize::from(s.len), usize::from(s.y) * w + usize::from(s.x0));
-            let pixels = self.on[at..at + n]
-                .iter_mut()
-                .zip(&mut self.off[at..at + n])
-                .zip(&codes[from..from + n]);
-            for ((on, off), &code) in pixels {
-                (*on, *off) = table.pair(code);
+            let (y, x0, n) = (usize::from(s.y), usize::from(s.x0), usize::from(s.len));
+            let row = y / AMBIENT_BLOCK_PX * cols;
+            let mut x = x0;
+            while x < x0 + n {
+                // The stretch of this span within one block.
+                let m = (AMBIENT_BLOCK_PX - x % AMBIENT_BLOCK_PX).min(x0 + n - x);
+                let level = ambient
+                    .get(row + x / AMBIENT_BLOCK_PX)
+                    .copied()
+                    .unwrap_or(0);
+                let k = match tables[usize::from(level)] {
+                    Some(k) => k,
+                    None => {
+                        let k = self.table_index(quantizer, level, lut, &tables);
+                        tables[usize::from(level)] = Some(k);
+                        k
+                    }
+                };
+                let table = &self.pairs[k];
+                let at = y * w + x;
+                let pixels = self.on[at..at + m]
+                    .iter_mut()
+                    .zip(&mut self.off[at..at + m])
+                    .zip(&codes[from..from + m]);
+                for ((on, off), &code) in pixels {
+                    (*on, *off) = table.pair(code);
+                }
+                (x, from) = (x + m, from + m);
             }
-            from += n;
         }
-        self.pairs.insert(0, table);
+    }
+
+    /// The index in `self.pairs` of the table of `quantizer` at `level`
+    /// over `lut`, built if it is not there (dropping the oldest not in
+    /// `in_use`, the indices this pair holds).
+    fn table_index(
+        &mut self,
+        quantizer: DiffQuantizer,
+        level: u8,
+        lut: &[f32; 256],
+        in_use: &[Option<usize>],
+    ) -> usize {
+        if let Some(k) = self
+            .pairs
+            .iter()
+            .position(|t| t.is_for(quantizer, level, lut))
+        {
+            return k;
+        }
+        let table = ReconstructionTable::new(quantizer, level, lut);
+        if self.pairs.len() < RECONSTRUCTION_TABLES {
+            self.pairs.push(table);
+            return self.pairs.len() - 1;
+        }
+        // Replace the first table this pair does not use (at most nine
+        // levels are in use, of more tables kept).
+        let k = (0..self.pairs.len())
+            .find(|k| !in_use.contains(&Some(*k)))
+            .unwrap_or(0);
+        self.pairs[k] = table;
+        k
     }
 
     /// The LED-on frame.

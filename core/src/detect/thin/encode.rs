@@ -5,8 +5,8 @@
 use nalgebra::Point2;
 
 use super::{
-    CodeTable, DiffQuantizer, MAX_THIN_CANDIDATES, ThinCandidate, ThinConfig, ThinPair, ThinPixels,
-    ThinSpan,
+    AMBIENT_BLOCK_PX, CodeTable, DiffQuantizer, MAX_AMBIENT_LEVEL, MAX_THIN_CANDIDATES,
+    ThinCandidate, ThinConfig, ThinPair, ThinPixels, ThinSpan, ambient_level,
 };
 use crate::detect::linear::floor_i64;
 use crate::detect::quad;
@@ -78,7 +78,7 @@ impl Detector {
         self.components.components = components;
         let spans = rows.spans();
         self.thin_rows = rows;
-        let pixels = self.span_pixels(&spans, on, off, config.difference)?;
+        let pixels = self.span_pixels(&spans, on, off, config)?;
         Ok(ThinPair {
             width: w as u16,
             height: h as u16,
@@ -90,22 +90,23 @@ impl Detector {
         })
     }
 
-    /// The pixels of `spans`: of both frames, or coded under `difference`.
+    /// The pixels of `spans`: of both frames, or coded under
+    /// `config.difference` (with ambient levels if `config` says so).
     fn span_pixels(
         &mut self,
         spans: &[ThinSpan],
         on: &GrayFrame<'_>,
         off: &GrayFrame<'_>,
-        difference: Option<DiffQuantizer>,
+        config: &ThinConfig,
     ) -> Result<ThinPixels> {
         let total: usize = spans.iter().map(|s| usize::from(s.len)).sum();
         let rows = spans.iter().map(|s| {
             let (y, x0) = (usize::from(s.y), usize::from(s.x0));
-            (&on.row(y)[x0..s.end()], &off.row(y)[x0..s.end()])
+            (s, &on.row(y)[x0..s.end()], &off.row(y)[x0..s.end()])
         });
-        let Some(quantizer) = difference else {
+        let Some(quantizer) = config.difference else {
             let (mut on_px, mut off_px) = (Vec::with_capacity(total), Vec::with_capacity(total));
-            for (a, b) in rows {
+            for (_, a, b) in rows {
                 on_px.extend_from_slice(a);
                 off_px.extend_from_slice(b);
             }
@@ -115,17 +116,96 @@ impl Detector {
             });
         };
         quantizer.check().map_err(Error::InvalidSettings)?;
-        let lut = &self.lut;
-        let table = match self.thin_codes.take() {
-            Some(t) if t.is_for(quantizer, lut) => t,
-            _ => CodeTable::new(quantizer, lut),
+        let (w, h) = (on.width(), on.height());
+        let cols = w.div_ceil(AMBIENT_BLOCK_PX);
+        let ambient = if config.ambient_levels {
+            self.ambient_levels(spans, off, cols * h.div_ceil(AMBIENT_BLOCK_PX), cols)
+        } else {
+            Vec::new()
         };
         let mut codes = Vec::with_capacity(total);
-        for (a, b) in rows {
-            codes.extend(a.iter().zip(b).map(|(&a, &b)| table.code(a, b)));
+        for (s, a, b) in rows {
+            let row = usize::from(s.y) / AMBIENT_BLOCK_PX * cols;
+            let mut x = usize::from(s.x0);
+            let mut at = 0;
+            while at < a.len() {
+                // The stretch of this span within one block.
+                let n = (AMBIENT_BLOCK_PX - x % AMBIENT_BLOCK_PX).min(a.len() - at);
+                let level = ambient
+                    .get(row + x / AMBIENT_BLOCK_PX)
+                    .copied()
+                    .unwrap_or(0);
+                let table = self.code_table(quantizer, level);
+                codes.extend(
+                    a[at..at + n]
+                        .iter()
+                        .zip(&b[at..at + n])
+                        .map(|(&a, &b)| table.code(a, b)),
+                );
+                (x, at) = (x + n, at + n);
+            }
         }
-        self.thin_codes = Some(table);
-        Ok(ThinPixels::Difference { quantizer, codes })
+        Ok(ThinPixels::Difference {
+            quantizer,
+            codes,
+            ambient,
+        })
+    }
+
+    /// Each block's ambient level: of the least LED-off light among its
+    /// pixels in `spans` (level 0 where it has none).
+    fn ambient_levels(
+        &self,
+        spans: &[ThinSpan],
+        off: &GrayFrame<'_>,
+        blocks: usize,
+        cols: usize,
+    ) -> Vec<u8> {
+        let mut least = vec![u8::MAX; blocks];
+        let mut any = vec![false; blocks];
+        for s in spans {
+            let (y, x0) = (usize::from(s.y), usize::from(s.x0));
+            let row = y / AMBIENT_BLOCK_PX * cols;
+            for (x, &v) in (x0..).zip(&off.row(y)[x0..s.end()]) {
+                let b = row + x / AMBIENT_BLOCK_PX;
+                least[b] = least[b].min(v);
+                any[b] = true;
+            }
+        }
+        least
+            .iter()
+            .zip(&any)
+            .map(|(&v, &seen)| {
+                if seen {
+                    ambient_level(self.lut[usize::from(v)])
+                } else {
+                    0
+                }
+            })
+            .collect()
+    }
+
+    /// The encoder's code table of `quantizer` at ambient `level` (built
+    /// once and kept: one a level in use).
+    fn code_table(&mut self, quantizer: DiffQuantizer, level: u8) -> &CodeTable {
+        let lut = &self.lut;
+        let k = match self
+            .thin_codes
+            .iter()
+            .position(|t| t.is_for(quantizer, level, lut))
+        {
+            Some(k) => k,
+            None => {
+                // One table a level of one quantizer: a wearable changes
+                // neither.
+                if self.thin_codes.len() > usize::from(MAX_AMBIENT_LEVEL) {
+                    self.thin_codes.clear();
+                }
+                self.thin_codes.push(CodeTable::new(quantizer, level, lut));
+                self.thin_codes.len() - 1
+            }
+        };
+        &self.thin_codes[k]
     }
 
     /// Pixels sent around quad `q`: `config.margin_px`, or where the

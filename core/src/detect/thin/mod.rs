@@ -34,7 +34,10 @@ mod tests;
 pub use decode::ThinFrames;
 pub(super) use encode::RowSpans;
 pub(super) use quantize::CodeTable;
-pub use quantize::{DiffQuantizer, ReconstructionTable, SATURATED_CODE};
+pub use quantize::{
+    AMBIENT_BLOCK_PX, DiffQuantizer, MAX_AMBIENT_LEVEL, ReconstructionTable, SATURATED_CODE,
+    ambient_level, ambient_of,
+};
 
 use super::threshold::Run;
 
@@ -66,6 +69,13 @@ pub struct ThinConfig {
     /// `Some`, one byte a pixel, the linear difference quantized
     /// ([`ThinPixels::Difference`]: about half the bytes).
     pub difference: Option<DiffQuantizer>,
+    /// With `difference`, raise the quantizer's floor in each block of
+    /// [`AMBIENT_BLOCK_PX`] pixels by its ambient light (the least LED-off
+    /// light among its pixels sent), so that the steps stay the same
+    /// fraction of the noise where lamps and sun light the ceiling
+    /// ([`ThinPixels::Difference::ambient`]). Default on for
+    /// [`ThinConfig::compact`].
+    pub ambient_levels: bool,
 }
 
 impl Default for ThinConfig {
@@ -74,16 +84,18 @@ impl Default for ThinConfig {
             margin_px: 9,
             side_reach: 0.15,
             difference: None,
+            ambient_levels: false,
         }
     }
 }
 
 impl ThinConfig {
     /// The default settings with the pixels sent as the quantized
-    /// difference under the default quantizer.
+    /// difference under the default quantizer, with ambient levels.
     pub fn compact() -> Self {
         ThinConfig {
             difference: Some(DiffQuantizer::default()),
+            ambient_levels: true,
             ..ThinConfig::default()
         }
     }
@@ -159,6 +171,11 @@ pub enum ThinPixels {
         quantizer: DiffQuantizer,
         /// The codes.
         codes: Vec<u8>,
+        /// Empty, or the ambient level ([`DiffQuantizer::code_at`]) of each
+        /// block of [`AMBIENT_BLOCK_PX`] pixels, in row order:
+        /// `ceil(width / 16) * ceil(height / 16)` levels, each at most
+        /// [`MAX_AMBIENT_LEVEL`] ([`ThinPair::ambient_blocks`]).
+        ambient: Vec<u8>,
     },
 }
 
@@ -186,6 +203,13 @@ impl ThinPixels {
 }
 
 impl ThinPair {
+    /// The ambient levels a compact pair of this size holds, if it holds
+    /// them: one a block of [`AMBIENT_BLOCK_PX`] pixels.
+    pub fn ambient_blocks(&self) -> usize {
+        usize::from(self.width).div_ceil(AMBIENT_BLOCK_PX)
+            * usize::from(self.height).div_ceil(AMBIENT_BLOCK_PX)
+    }
+
     /// Whether every pixel of the rectangle `[x0, y0, x1, y1]` (inclusive)
     /// was sent.
     pub fn covers(&self, [x0, y0, x1, y1]: [i64; 4]) -> bool {

@@ -133,25 +133,65 @@ fn corners_apart(name: &str, a: &DetectOutput, b: &DetectOutput) -> (f64, f64) {
 
 #[test]
 fn the_compact_pair_reads_the_same_markers_within_their_own_noise() {
+    let uniform = ThinConfig {
+        ambient_levels: false,
+        ..ThinConfig::compact()
+    };
     for (name, shot, map) in shots() {
         let config = debug_config();
-        let (full, thin, from_thin) =
-            both_ways(&shot, &config, map.as_ref(), false, &ThinConfig::compact());
-        assert!(
-            matches!(thin.pixels, ThinPixels::Difference { .. }),
-            "{name}"
-        );
-        // The sharp markers' corners (sigmas 0.02-0.03 px) within a
-        // hundredth of a pixel; the far, faint one's (0.2-0.4 px) within
-        // one and a half sigmas.
-        let (px, sigmas) = corners_apart(name, &full, &from_thin);
-        assert!(sigmas < 1.5, "{name}: corners {sigmas:.2} sigmas apart");
-        if map.is_none() {
-            assert!(px < 0.01, "{name}: corners {px:.4} px apart");
+        for (form, thin_config, sharp_px) in [
+            ("uniform", uniform, 0.01),
+            ("ambient levels", ThinConfig::compact(), 0.02),
+        ] {
+            let (full, thin, from_thin) =
+                both_ways(&shot, &config, map.as_ref(), false, &thin_config);
+            let ThinPixels::Difference { ambient, .. } = &thin.pixels else {
+                panic!("{name}: not compact");
+            };
+            assert_eq!(ambient.is_empty(), !thin_config.ambient_levels, "{name}");
+            if !ambient.is_empty() {
+                assert_eq!(ambient.len(), thin.ambient_blocks(), "{name}");
+            }
+            // The sharp markers' corners (sigmas 0.02-0.03 px) within a
+            // hundredth of a pixel (two where a lamp's light coarsens the
+            // steps with the noise); the far, faint one's (0.2-0.4 px)
+            // within one and a half sigmas.
+            let (px, sigmas) = corners_apart(name, &full, &from_thin);
+            assert!(
+                sigmas < 1.5,
+                "{name}, {form}: corners {sigmas:.2} sigmas apart"
+            );
+            if map.is_none() {
+                assert!(px < sharp_px, "{name}, {form}: corners {px:.4} px apart");
+            }
+            let (_, frames, _) =
+                both_ways(&shot, &config, map.as_ref(), false, &ThinConfig::default());
+            assert_eq!(2 * thin.pixels_sent(), frames.pixels_sent(), "{name}");
         }
-        let (_, frames, _) = both_ways(&shot, &config, map.as_ref(), false, &ThinConfig::default());
-        assert_eq!(2 * thin.pixels_sent(), frames.pixels_sent(), "{name}");
     }
+}
+
+#[test]
+fn ambient_levels_follow_the_lamps_light() {
+    let lamp = shots()
+        .into_iter()
+        .find(|(name, _, _)| name.contains("lamp"))
+        .expect("a shot with a lamp");
+    let (name, shot, map) = lamp;
+    let (_, thin, _) = both_ways(
+        &shot,
+        &debug_config(),
+        map.as_ref(),
+        false,
+        &ThinConfig::compact(),
+    );
+    let ThinPixels::Difference { ambient, .. } = &thin.pixels else {
+        panic!("{name}: not compact");
+    };
+    // Blocks under the lamp's glow take levels above the dark ceiling's.
+    let (least, most) = (ambient.iter().min(), ambient.iter().max());
+    assert!(least < most, "{name}: levels {least:?}..{most:?}");
+    assert!(*ambient.iter().max().unwrap() <= MAX_AMBIENT_LEVEL);
 }
 
 #[test]
