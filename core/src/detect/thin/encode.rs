@@ -123,7 +123,22 @@ impl Detector {
         } else {
             Vec::new()
         };
-        let mut codes = Vec::with_capacity(total);
+        // Each level's table, built or found once a pair.
+        let mut used = [false; MAX_AMBIENT_LEVEL as usize + 1];
+        used[0] = true;
+        for &l in &ambient {
+            used[usize::from(l.min(MAX_AMBIENT_LEVEL))] = true;
+        }
+        // Tables of another quantizer or gamma go: at most one a level stays.
+        let lut = self.lut;
+        self.thin_codes.retain(|t| t.is_of(quantizer, &lut));
+        let mut at_level = [0usize; MAX_AMBIENT_LEVEL as usize + 1];
+        for (level, _) in used.iter().enumerate().filter(|(_, u)| **u) {
+            at_level[level] = self.code_table(quantizer, level as u8);
+        }
+        let tables = &self.thin_codes;
+        let mut codes = vec![0u8; total];
+        let mut out = 0;
         for (s, a, b) in rows {
             let row = usize::from(s.y) / AMBIENT_BLOCK_PX * cols;
             let mut x = usize::from(s.x0);
@@ -135,14 +150,15 @@ impl Detector {
                     .get(row + x / AMBIENT_BLOCK_PX)
                     .copied()
                     .unwrap_or(0);
-                let table = self.code_table(quantizer, level);
-                codes.extend(
-                    a[at..at + n]
-                        .iter()
-                        .zip(&b[at..at + n])
-                        .map(|(&a, &b)| table.code(a, b)),
-                );
-                (x, at) = (x + n, at + n);
+                let table = &tables[at_level[usize::from(level.min(MAX_AMBIENT_LEVEL))]];
+                for ((c, &a), &b) in codes[out..out + n]
+                    .iter_mut()
+                    .zip(&a[at..at + n])
+                    .zip(&b[at..at + n])
+                {
+                    *c = table.code(a, b);
+                }
+                (x, at, out) = (x + n, at + n, out + n);
             }
         }
         Ok(ThinPixels::Difference {
@@ -166,10 +182,17 @@ impl Detector {
         for s in spans {
             let (y, x0) = (usize::from(s.y), usize::from(s.x0));
             let row = y / AMBIENT_BLOCK_PX * cols;
-            for (x, &v) in (x0..).zip(&off.row(y)[x0..s.end()]) {
+            let pixels = &off.row(y)[x0..s.end()];
+            let mut x = x0;
+            let mut at = 0;
+            while at < pixels.len() {
+                // The stretch of this span within one block.
+                let n = (AMBIENT_BLOCK_PX - x % AMBIENT_BLOCK_PX).min(pixels.len() - at);
                 let b = row + x / AMBIENT_BLOCK_PX;
-                least[b] = least[b].min(v);
+                let m = pixels[at..at + n].iter().copied().min().unwrap_or(u8::MAX);
+                least[b] = least[b].min(m);
                 any[b] = true;
+                (x, at) = (x + n, at + n);
             }
         }
         least
@@ -185,27 +208,22 @@ impl Detector {
             .collect()
     }
 
-    /// The encoder's code table of `quantizer` at ambient `level` (built
-    /// once and kept: one a level in use).
-    fn code_table(&mut self, quantizer: DiffQuantizer, level: u8) -> &CodeTable {
+    /// The index in `thin_codes` of the encoder's code table of
+    /// `quantizer` at ambient `level` (built once and kept: one a level in
+    /// use).
+    fn code_table(&mut self, quantizer: DiffQuantizer, level: u8) -> usize {
         let lut = &self.lut;
-        let k = match self
+        match self
             .thin_codes
             .iter()
             .position(|t| t.is_for(quantizer, level, lut))
         {
             Some(k) => k,
             None => {
-                // One table a level of one quantizer: a wearable changes
-                // neither.
-                if self.thin_codes.len() > usize::from(MAX_AMBIENT_LEVEL) {
-                    self.thin_codes.clear();
-                }
                 self.thin_codes.push(CodeTable::new(quantizer, level, lut));
                 self.thin_codes.len() - 1
             }
-        };
-        &self.thin_codes[k]
+        }
     }
 
     /// Pixels sent around quad `q`: `config.margin_px`, or where the

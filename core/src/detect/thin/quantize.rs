@@ -186,6 +186,11 @@ impl CodeTable {
         self.key == (quantizer, level, lut_key(lut))
     }
 
+    /// Whether this is a table of `quantizer` over `lut`, at any level.
+    pub(in crate::detect) fn is_of(&self, quantizer: DiffQuantizer, lut: &[f32; 256]) -> bool {
+        (self.key.0, self.key.2) == (quantizer, lut_key(lut))
+    }
+
     /// The code of a pixel pair.
     #[inline]
     pub(in crate::detect) fn code(&self, on: u8, off: u8) -> u8 {
