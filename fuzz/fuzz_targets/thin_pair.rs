@@ -12,8 +12,8 @@
 
 use libfuzzer_sys::fuzz_target;
 use retroloc_core::detect::{
-    Detector, DetectorConfig, DiffQuantizer, Run, ThinCandidate, ThinFrames, ThinPair, ThinPixels,
-    ThinSpan,
+    AMBIENT_BLOCK_PX, Detector, DetectorConfig, DiffQuantizer, Run, ThinCandidate, ThinFrames,
+    ThinPair, ThinPixels, ThinSpan,
 };
 use retroloc_proto::wire::thin::decode_thin;
 
@@ -67,10 +67,14 @@ fn direct(w: u16, h: u16, data: &[u8]) -> ThinPair {
         spans,
         // Flag bit 3: the quantized difference, its step and floor from
         // the flags' high byte (steps under 13 are refused); bit 1 with
-        // it, ambient levels from the data, any count and value (the
-        // detector refuses those that do not fit).
+        // it, ambient levels from the data, 0-8, one short when the step
+        // is odd, one over the scale when the floor is 15 (the detector
+        // refuses those).
         pixels: if flags & 8 != 0 {
-            let blocks = usize::from(w).div_ceil(16) * usize::from(h).div_ceil(16);
+            let blocks = usize::from(w).div_ceil(AMBIENT_BLOCK_PX)
+                * usize::from(h).div_ceil(AMBIENT_BLOCK_PX);
+            let short_levels = usize::from((flags >> 8) & 1 == 1);
+            let over = (flags >> 4) & 15 == 15;
             ThinPixels::Difference {
                 quantizer: DiffQuantizer {
                     step: (flags >> 8) as u8,
@@ -78,8 +82,8 @@ fn direct(w: u16, h: u16, data: &[u8]) -> ThinPair {
                 },
                 codes: (0..total.saturating_sub(short)).map(pixel).collect(),
                 ambient: if flags & 2 != 0 {
-                    (0..blocks.saturating_sub(short))
-                        .map(|k| pixel(k + 3) % 10)
+                    (0..blocks.saturating_sub(short_levels))
+                        .map(|k| if over && k == 0 { 9 } else { pixel(k + 3) % 9 })
                         .collect()
                 } else {
                     Vec::new()

@@ -541,6 +541,26 @@ async fn malformed_thin_pairs_are_refused_naming_the_fault() {
     let (status, text) = post(coarse).await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{text}");
     assert!(text.contains("difference step 5 is under 13"), "{text}");
+    // Ambient levels are answered; a level over the scale is refused.
+    let blocks = coded.ambient_blocks();
+    if let ThinPixels::Difference { ambient, .. } = &mut coded.pixels {
+        *ambient = vec![3; blocks];
+    }
+    let (status, text) = post(message(&coded)).await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    if let ThinPixels::Difference { ambient, .. } = &mut coded.pixels {
+        ambient[2] = 9;
+    }
+    let over = retroloc_proto::wire::PairMessage::thin(0, 0, &coded)
+        .unwrap_err()
+        .to_string();
+    assert!(over.contains("block 2's level 9 is over 8"), "{over}");
+    // A level bit without the difference's.
+    let mut alone = message(&thin(vec![], 0));
+    alone[28] |= 4;
+    let (status, text) = post(alone).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{text}");
+    assert!(text.contains("unknown flags"), "{text}");
     // A body that is not Zstandard.
     let mut junk = message(&thin(vec![], 0));
     junk.truncate(28 + 12);

@@ -31,9 +31,12 @@ pub struct ThinFrames {
     /// The spans written by the last pair placed.
     written: Vec<ThinSpan>,
     /// The pixel pairs of the last few quantizers' and ambient levels'
-    /// codes, the latest first: a worker serving sessions of several
-    /// cameras or quantizers builds each table once, not at every pair.
-    pairs: Vec<ReconstructionTable>,
+    /// codes, each with the count of pairs placed when it was last used: a
+    /// worker serving sessions of several cameras or quantizers builds each
+    /// table once, not at every pair, and replaces the least recently used.
+    pairs: Vec<(ReconstructionTable, u64)>,
+    /// Compact pairs placed.
+    placed: u64,
 }
 
 impl ThinFrames {
@@ -145,6 +148,7 @@ impl ThinFrames {
         }
         let w = self.width;
         let cols = w.div_ceil(AMBIENT_BLOCK_PX);
+        self.placed += 1;
         // The table of each level in use, found or built once a pair.
         let mut tables: [Option<usize>; MAX_AMBIENT_LEVEL as usize + 1] = Default::default();
         let mut from = 0;
@@ -167,7 +171,7 @@ impl ThinFrames {
                         k
                     }
                 };
-                let table = &self.pairs[k];
+                let table = &self.pairs[k].0;
                 let at = y * w + x;
                 let pixels = self.on[at..at + m]
                     .iter_mut()
@@ -182,8 +186,9 @@ impl ThinFrames {
     }
 
     /// The index in `self.pairs` of the table of `quantizer` at `level`
-    /// over `lut`, built if it is not there (dropping the oldest not in
-    /// `in_use`, the indices this pair holds).
+    /// over `lut`, built if it is not there (replacing the least recently
+    /// used not in `in_use`, the indices this pair holds). A pair builds at
+    /// most one table a level, nine in all.
     fn table_index(
         &mut self,
         quantizer: DiffQuantizer,
@@ -191,22 +196,24 @@ impl ThinFrames {
         lut: &[f32; 256],
         in_use: &[Option<usize>],
     ) -> usize {
+        let now = self.placed;
         if let Some(k) = self
             .pairs
             .iter()
-            .position(|t| t.is_for(quantizer, level, lut))
+            .position(|(t, _)| t.is_for(quantizer, level, lut))
         {
+            self.pairs[k].1 = now;
             return k;
         }
-        let table = ReconstructionTable::new(quantizer, level, lut);
+        let table = (ReconstructionTable::new(quantizer, level, lut), now);
         if self.pairs.len() < RECONSTRUCTION_TABLES {
             self.pairs.push(table);
             return self.pairs.len() - 1;
         }
-        // Replace the first table this pair does not use (at most nine
-        // levels are in use, of more tables kept).
+        // At most nine are in use, of more kept.
         let k = (0..self.pairs.len())
-            .find(|k| !in_use.contains(&Some(*k)))
+            .filter(|k| !in_use.contains(&Some(*k)))
+            .min_by_key(|&k| self.pairs[k].1)
             .unwrap_or(0);
         self.pairs[k] = table;
         k

@@ -173,11 +173,10 @@ fn the_compact_pair_reads_the_same_markers_within_their_own_noise() {
 
 #[test]
 fn ambient_levels_follow_the_lamps_light() {
-    let lamp = shots()
+    let (name, shot, map) = shots()
         .into_iter()
         .find(|(name, _, _)| name.contains("lamp"))
         .expect("a shot with a lamp");
-    let (name, shot, map) = lamp;
     let (_, thin, _) = both_ways(
         &shot,
         &debug_config(),
@@ -188,10 +187,120 @@ fn ambient_levels_follow_the_lamps_light() {
     let ThinPixels::Difference { ambient, .. } = &thin.pixels else {
         panic!("{name}: not compact");
     };
-    // Blocks under the lamp's glow take levels above the dark ceiling's.
-    let (least, most) = (ambient.iter().min(), ambient.iter().max());
-    assert!(least < most, "{name}: levels {least:?}..{most:?}");
-    assert!(*ambient.iter().max().unwrap() <= MAX_AMBIENT_LEVEL);
+    // Each block's least LED-off byte among the pixels sent in it.
+    let cols = shot.w.div_ceil(AMBIENT_BLOCK_PX);
+    let mut least = vec![None::<u8>; ambient.len()];
+    for sp in &thin.spans {
+        for x in sp.x0 as usize..sp.end() {
+            let b = sp.y as usize / AMBIENT_BLOCK_PX * cols + x / AMBIENT_BLOCK_PX;
+            let v = shot.off[sp.y as usize * shot.w + x];
+            least[b] = Some(least[b].map_or(v, |l| l.min(v)));
+        }
+    }
+    let mut sent: Vec<(u8, u8)> = least
+        .iter()
+        .zip(ambient)
+        .filter_map(|(l, &level)| l.map(|l| (l, level)))
+        .collect();
+    sent.sort();
+    // A block's level rises with its darkest pixel sent, from 0 where the
+    // ceiling is dark to above it under the lamp's glow.
+    assert!(
+        sent.windows(2).all(|w| w[0].1 <= w[1].1),
+        "{name}: {sent:?}"
+    );
+    assert!(sent.iter().all(|&(l, level)| l > 0 || level == 0), "{name}");
+    let levels: Vec<u8> = sent.iter().map(|s| s.1).collect();
+    assert!(levels.first() < levels.last(), "{name}: {sent:?}");
+    // Blocks with nothing sent stay at 0.
+    let unsent = least.iter().zip(ambient).filter(|(l, _)| l.is_none());
+    assert!(unsent.into_iter().all(|(_, &level)| level == 0));
+}
+
+#[test]
+fn every_pixel_takes_its_blocks_level_through_any_number_of_tables() {
+    // 150 x 20: ten blocks a row, the last 6 px wide, two rows of blocks;
+    // spans across block edges.
+    let (w, h) = (150u16, 20u16);
+    let spans = vec![
+        ThinSpan {
+            y: 3,
+            x0: 5,
+            len: 140,
+        },
+        ThinSpan {
+            y: 3,
+            x0: 147,
+            len: 3,
+        },
+        ThinSpan {
+            y: 18,
+            x0: 0,
+            len: 150,
+        },
+    ];
+    let total: usize = spans.iter().map(|s| usize::from(s.len)).sum();
+    let codes: Vec<u8> = (0..total).map(|i| (i * 37 % 256) as u8).collect();
+    let ambient: Vec<u8> = (0..20).map(|b| (b * 5 % 9) as u8).collect();
+    let lut = crate::detect::linear::linear_lut(2.2);
+    let mut frames = ThinFrames::default();
+    // Three quantizers in turn, twice: 27 tables through a cache of 18.
+    for step in [13u8, 20, 30, 13, 20, 30] {
+        let quantizer = DiffQuantizer { step, floor: 8 };
+        let thin = ThinPair {
+            width: w,
+            height: h,
+            half_resolution: true,
+            saturated_px: 0,
+            candidates: vec![],
+            spans: spans.clone(),
+            pixels: ThinPixels::Difference {
+                quantizer,
+                codes: codes.clone(),
+                ambient: ambient.clone(),
+            },
+        };
+        frames.place(&thin, &lut).unwrap();
+        let (on, off) = (frames.on().unwrap(), frames.off().unwrap());
+        let mut k = 0;
+        for s in &spans {
+            for x in s.x0 as usize..s.end() {
+                let y = usize::from(s.y);
+                let level = ambient[y / AMBIENT_BLOCK_PX * 10 + x / AMBIENT_BLOCK_PX];
+                let want = ReconstructionTable::new(quantizer, level, &lut).pair(codes[k]);
+                assert_eq!(
+                    (on.row(y)[x], off.row(y)[x]),
+                    want,
+                    "step {step} ({x}, {y})"
+                );
+                k += 1;
+            }
+        }
+    }
+    // Levels that do not fit are refused by name, before any pixel.
+    let mut bad = ThinPair {
+        width: w,
+        height: h,
+        half_resolution: true,
+        saturated_px: 0,
+        candidates: vec![],
+        spans,
+        pixels: ThinPixels::Difference {
+            quantizer: DiffQuantizer::default(),
+            codes,
+            ambient: vec![0; 19],
+        },
+    };
+    let err = frames.place(&bad, &lut).unwrap_err().to_string();
+    assert!(
+        err.contains("20 blocks of 16 pixels but 19 ambient levels"),
+        "{err}"
+    );
+    if let ThinPixels::Difference { ambient, .. } = &mut bad.pixels {
+        *ambient = vec![9; 20];
+    }
+    let err = frames.place(&bad, &lut).unwrap_err().to_string();
+    assert!(err.contains("ambient level 9 is over 8"), "{err}");
 }
 
 #[test]
