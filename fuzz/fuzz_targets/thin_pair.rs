@@ -12,8 +12,8 @@
 
 use libfuzzer_sys::fuzz_target;
 use retroloc_core::detect::{
-    AMBIENT_BLOCK_PX, Detector, DetectorConfig, DiffQuantizer, Run, ThinCandidate, ThinFrames,
-    ThinPair, ThinPixels, ThinSpan,
+    Detector, DetectorConfig, DiffQuantizer, Run, ThinCandidate, ThinFrames, ThinPair, ThinPixels,
+    ThinSpan, ambient_blocks,
 };
 use retroloc_proto::wire::thin::decode_thin;
 
@@ -71,8 +71,7 @@ fn direct(w: u16, h: u16, data: &[u8]) -> ThinPair {
         // is odd, one over the scale when the floor is 15 (the detector
         // refuses those).
         pixels: if flags & 8 != 0 {
-            let blocks = usize::from(w).div_ceil(AMBIENT_BLOCK_PX)
-                * usize::from(h).div_ceil(AMBIENT_BLOCK_PX);
+            let blocks = ambient_blocks(usize::from(w), usize::from(h));
             let short_levels = usize::from((flags >> 8) & 1 == 1);
             let over = (flags >> 4) & 15 == 15;
             ThinPixels::Difference {

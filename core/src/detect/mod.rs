@@ -56,7 +56,7 @@ pub use output::{DetectOutput, RejectReason, Rejection, StageTimes};
 pub use thin::{
     AMBIENT_BLOCK_PX, DiffQuantizer, MAX_AMBIENT_LEVEL, MAX_THIN_CANDIDATES, ReconstructionTable,
     SATURATED_CODE, ThinCandidate, ThinConfig, ThinFrames, ThinPair, ThinPixels, ThinSpan,
-    ambient_level, ambient_of,
+    ambient_blocks, ambient_level, ambient_of,
 };
 pub use threshold::Run;
 

@@ -33,8 +33,8 @@
 //! fraction of it, in one byte a pixel instead of two.
 
 use retroloc_core::detect::{
-    AMBIENT_BLOCK_PX, DiffQuantizer, MAX_AMBIENT_LEVEL, MAX_THIN_CANDIDATES, Run, ThinCandidate,
-    ThinPair, ThinPixels, ThinSpan,
+    DiffQuantizer, MAX_AMBIENT_LEVEL, MAX_THIN_CANDIDATES, Run, ThinCandidate, ThinPair,
+    ThinPixels, ThinSpan, ambient_blocks,
 };
 
 /// Bytes of the thin section's own header.
@@ -309,8 +309,7 @@ pub fn decode_thin(width: u32, height: u32, bytes: &[u8]) -> Result<ThinPair, Th
     }
     let pixels = if difference {
         let ambient = if has_ambient {
-            let blocks = usize::from(w).div_ceil(AMBIENT_BLOCK_PX)
-                * usize::from(h).div_ceil(AMBIENT_BLOCK_PX);
+            let blocks = ambient_blocks(usize::from(w), usize::from(h));
             let levels = r.take(blocks, "the ambient levels")?.to_vec();
             check_ambient(&levels, blocks)?;
             levels

@@ -153,16 +153,9 @@ impl ThinFrames {
         let mut tables: [Option<usize>; MAX_AMBIENT_LEVEL as usize + 1] = Default::default();
         let mut from = 0;
         for s in spans {
-            let (y, x0, n) = (usize::from(s.y), usize::from(s.x0), usize::from(s.len));
-            let row = y / AMBIENT_BLOCK_PX * cols;
-            let mut x = x0;
-            while x < x0 + n {
-                // The stretch of this span within one block.
-                let m = (AMBIENT_BLOCK_PX - x % AMBIENT_BLOCK_PX).min(x0 + n - x);
-                let level = ambient
-                    .get(row + x / AMBIENT_BLOCK_PX)
-                    .copied()
-                    .unwrap_or(0);
+            let row_at = usize::from(s.y) * w + usize::from(s.x0);
+            for (block, x, m) in s.block_pieces(cols) {
+                let level = ambient.get(block).copied().unwrap_or(0);
                 let k = match tables[usize::from(level)] {
                     Some(k) => k,
                     None => {
@@ -172,16 +165,16 @@ impl ThinFrames {
                     }
                 };
                 let table = &self.pairs[k].0;
-                let at = y * w + x;
+                let at = row_at + x;
                 let pixels = self.on[at..at + m]
                     .iter_mut()
                     .zip(&mut self.off[at..at + m])
-                    .zip(&codes[from..from + m]);
+                    .zip(&codes[from + x..from + x + m]);
                 for ((on, off), &code) in pixels {
                     (*on, *off) = table.pair(code);
                 }
-                (x, from) = (x + m, from + m);
             }
+            from += usize::from(s.len);
         }
     }
 

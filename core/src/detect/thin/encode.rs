@@ -6,7 +6,7 @@ use nalgebra::Point2;
 
 use super::{
     AMBIENT_BLOCK_PX, CodeTable, DiffQuantizer, MAX_AMBIENT_LEVEL, MAX_THIN_CANDIDATES,
-    ThinCandidate, ThinConfig, ThinPair, ThinPixels, ThinSpan, ambient_level,
+    ThinCandidate, ThinConfig, ThinPair, ThinPixels, ThinSpan, ambient_blocks, ambient_level,
 };
 use crate::detect::linear::floor_i64;
 use crate::detect::quad;
@@ -116,49 +116,30 @@ impl Detector {
             });
         };
         quantizer.check().map_err(Error::InvalidSettings)?;
-        let (w, h) = (on.width(), on.height());
-        let cols = w.div_ceil(AMBIENT_BLOCK_PX);
+        let cols = on.width().div_ceil(AMBIENT_BLOCK_PX);
         let ambient = if config.ambient_levels {
-            self.ambient_levels(spans, off, cols * h.div_ceil(AMBIENT_BLOCK_PX), cols)
+            self.ambient_levels(spans, off, ambient_blocks(on.width(), on.height()), cols)
         } else {
             Vec::new()
         };
-        // Each level's table, built or found once a pair.
-        let mut used = [false; MAX_AMBIENT_LEVEL as usize + 1];
-        used[0] = true;
-        for &l in &ambient {
-            used[usize::from(l.min(MAX_AMBIENT_LEVEL))] = true;
-        }
-        // Tables of another quantizer or gamma go: at most one a level stays.
+        // Tables of another quantizer or gamma go: at most one a level
+        // stays. Then each level's table in use, built or found once a pair.
         let lut = self.lut;
         self.thin_codes.retain(|t| t.is_of(quantizer, &lut));
-        let mut at_level = [0usize; MAX_AMBIENT_LEVEL as usize + 1];
-        for (level, _) in used.iter().enumerate().filter(|(_, u)| **u) {
-            at_level[level] = self.code_table(quantizer, level as u8);
+        let mut at_level = [usize::MAX; MAX_AMBIENT_LEVEL as usize + 1];
+        for level in std::iter::once(0).chain(ambient.iter().copied()) {
+            if at_level[usize::from(level)] == usize::MAX {
+                at_level[usize::from(level)] = self.code_table(quantizer, level);
+            }
         }
         let tables = &self.thin_codes;
-        let mut codes = vec![0u8; total];
-        let mut out = 0;
+        let mut codes = Vec::with_capacity(total);
         for (s, a, b) in rows {
-            let row = usize::from(s.y) / AMBIENT_BLOCK_PX * cols;
-            let mut x = usize::from(s.x0);
-            let mut at = 0;
-            while at < a.len() {
-                // The stretch of this span within one block.
-                let n = (AMBIENT_BLOCK_PX - x % AMBIENT_BLOCK_PX).min(a.len() - at);
-                let level = ambient
-                    .get(row + x / AMBIENT_BLOCK_PX)
-                    .copied()
-                    .unwrap_or(0);
-                let table = &tables[at_level[usize::from(level.min(MAX_AMBIENT_LEVEL))]];
-                for ((c, &a), &b) in codes[out..out + n]
-                    .iter_mut()
-                    .zip(&a[at..at + n])
-                    .zip(&b[at..at + n])
-                {
-                    *c = table.code(a, b);
-                }
-                (x, at, out) = (x + n, at + n, out + n);
+            for (block, at, n) in s.block_pieces(cols) {
+                let level = ambient.get(block).copied().unwrap_or(0);
+                let table = &tables[at_level[usize::from(level)]];
+                let pixels = a[at..at + n].iter().zip(&b[at..at + n]);
+                codes.extend(pixels.map(|(&a, &b)| table.code(a, b)));
             }
         }
         Ok(ThinPixels::Difference {
@@ -177,34 +158,17 @@ impl Detector {
         blocks: usize,
         cols: usize,
     ) -> Vec<u8> {
-        let mut least = vec![u8::MAX; blocks];
-        let mut any = vec![false; blocks];
+        let mut least: Vec<Option<u8>> = vec![None; blocks];
         for s in spans {
-            let (y, x0) = (usize::from(s.y), usize::from(s.x0));
-            let row = y / AMBIENT_BLOCK_PX * cols;
-            let pixels = &off.row(y)[x0..s.end()];
-            let mut x = x0;
-            let mut at = 0;
-            while at < pixels.len() {
-                // The stretch of this span within one block.
-                let n = (AMBIENT_BLOCK_PX - x % AMBIENT_BLOCK_PX).min(pixels.len() - at);
-                let b = row + x / AMBIENT_BLOCK_PX;
+            let pixels = &off.row(usize::from(s.y))[usize::from(s.x0)..s.end()];
+            for (block, at, n) in s.block_pieces(cols) {
                 let m = pixels[at..at + n].iter().copied().min().unwrap_or(u8::MAX);
-                least[b] = least[b].min(m);
-                any[b] = true;
-                (x, at) = (x + n, at + n);
+                least[block] = Some(least[block].map_or(m, |l| l.min(m)));
             }
         }
         least
             .iter()
-            .zip(&any)
-            .map(|(&v, &seen)| {
-                if seen {
-                    ambient_level(self.lut[usize::from(v)])
-                } else {
-                    0
-                }
-            })
+            .map(|v| v.map_or(0, |v| ambient_level(self.lut[usize::from(v)])))
             .collect()
     }
 

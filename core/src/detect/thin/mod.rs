@@ -130,6 +130,30 @@ impl ThinSpan {
     pub fn end(&self) -> usize {
         usize::from(self.x0) + usize::from(self.len)
     }
+
+    /// The span cut at the edges of the blocks of [`AMBIENT_BLOCK_PX`]
+    /// pixels, in a frame `cols` blocks wide: each piece's block index,
+    /// its first pixel's offset in the span, and its length.
+    pub(super) fn block_pieces(&self, cols: usize) -> impl Iterator<Item = (usize, usize, usize)> {
+        let (x0, end) = (usize::from(self.x0), self.end());
+        let row = usize::from(self.y) / AMBIENT_BLOCK_PX * cols;
+        let mut x = x0;
+        std::iter::from_fn(move || {
+            if x >= end {
+                return None;
+            }
+            let n = (AMBIENT_BLOCK_PX - x % AMBIENT_BLOCK_PX).min(end - x);
+            let piece = (row + x / AMBIENT_BLOCK_PX, x - x0, n);
+            x += n;
+            Some(piece)
+        })
+    }
+}
+
+/// Blocks of [`AMBIENT_BLOCK_PX`] pixels of a `width` x `height` frame: the
+/// ambient levels a compact pair of that size holds, if it holds them.
+pub fn ambient_blocks(width: usize, height: usize) -> usize {
+    width.div_ceil(AMBIENT_BLOCK_PX) * height.div_ceil(AMBIENT_BLOCK_PX)
 }
 
 /// What a thin wearable sends of one frame pair.
@@ -204,10 +228,9 @@ impl ThinPixels {
 
 impl ThinPair {
     /// The ambient levels a compact pair of this size holds, if it holds
-    /// them: one a block of [`AMBIENT_BLOCK_PX`] pixels.
+    /// them ([`ambient_blocks`]).
     pub fn ambient_blocks(&self) -> usize {
-        usize::from(self.width).div_ceil(AMBIENT_BLOCK_PX)
-            * usize::from(self.height).div_ceil(AMBIENT_BLOCK_PX)
+        ambient_blocks(usize::from(self.width), usize::from(self.height))
     }
 
     /// Whether every pixel of the rectangle `[x0, y0, x1, y1]` (inclusive)
