@@ -2,7 +2,7 @@
 //! (FORMATS.md §7): how many visible markers were found, how many IDs were
 //! wrong, and how far the corners are from the truth.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use retroloc_core::{BuildingMap, Detection};
 use retroloc_proto::{GroundTruth, TruthMarker};
@@ -41,6 +41,25 @@ pub struct DetectionScore {
     pub visible_large_cells: usize,
     /// Of those, detected with the right ID.
     pub found_large_cells: usize,
+    /// Each map marker's frame as a fraction of its edge (from
+    /// [`DetectionScore::with_map`]).
+    pub frame_fraction: HashMap<u64, f64>,
+    /// The outward corner errors of markers read (not guided), by the
+    /// width their frame images at in half pixels (rounded): the edge
+    /// stage's bias grows as the blur spans the frame.
+    pub outward_by_frame: BTreeMap<u32, Vec<f64>>,
+}
+
+/// The outward corner bias of the read markers whose frames image at one
+/// width.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FrameWidthBias {
+    /// The frame's width, pixels (to the half pixel).
+    pub frame_px: f64,
+    /// Markers counted.
+    pub markers: usize,
+    /// Their corners' mean outward error, pixels.
+    pub bias_px: f64,
 }
 
 /// Cells this large (pixels, the mean side of the marker's image times its
@@ -83,6 +102,9 @@ pub struct ScoreSummary {
     pub visible_large_cells: usize,
     /// Of those, found with the right ID.
     pub found_large_cells: usize,
+    /// The read markers' corner bias by the width of their frame (empty
+    /// without a map).
+    pub bias_by_frame: Vec<FrameWidthBias>,
 }
 
 /// The `q` quantile (0..1) of sorted values (nearest rank), 0 when empty.
@@ -138,16 +160,18 @@ impl DetectionScore {
     /// A score that also counts the markers with cells of
     /// [`LARGE_CELL_PX`] or more, from `map`'s marker types.
     pub fn with_map(map: &BuildingMap) -> Self {
-        let cell_fraction = map
-            .markers
-            .iter()
-            .map(|m| {
-                let shape = map.shape(m);
-                (m.id, shape.cell_m / shape.edge_m)
-            })
-            .collect();
+        let fractions = |of: fn(&retroloc_core::MarkerType) -> f64| {
+            map.markers
+                .iter()
+                .map(|m| {
+                    let shape = map.shape(m);
+                    (m.id, of(shape) / shape.edge_m)
+                })
+                .collect()
+        };
         DetectionScore {
-            cell_fraction,
+            cell_fraction: fractions(|s| s.cell_m),
+            frame_fraction: fractions(|s| s.frame_m),
             ..DetectionScore::default()
         }
     }
@@ -187,6 +211,7 @@ impl DetectionScore {
         self.found += 1;
         self.guided += usize::from(d.guided);
         let centre = centre(&t.corners_px);
+        let mut outward = 0.0;
         for (c, tc) in d.corners_px.iter().zip(&t.corners_px) {
             let (ex, ey) = (c.x - tc[0], c.y - tc[1]);
             self.corner_errors_px.push((ex * ex + ey * ey).sqrt());
@@ -194,7 +219,15 @@ impl DetectionScore {
             let norm = (ox * ox + oy * oy).sqrt();
             if norm > 0.0 {
                 self.corner_outward_px.push((ex * ox + ey * oy) / norm);
+                outward += (ex * ox + ey * oy) / norm / 4.0;
             }
+        }
+        if let (false, Some(fraction)) = (d.guided, self.frame_fraction.get(&t.id)) {
+            let half_px = (2.0 * mean_side(&t.corners_px) * fraction).round() as u32;
+            self.outward_by_frame
+                .entry(half_px)
+                .or_default()
+                .push(outward);
         }
     }
 
@@ -225,6 +258,15 @@ impl DetectionScore {
             time_median_us: quantile(&t, 0.5),
             visible_large_cells: self.visible_large_cells,
             found_large_cells: self.found_large_cells,
+            bias_by_frame: self
+                .outward_by_frame
+                .iter()
+                .map(|(&half_px, v)| FrameWidthBias {
+                    frame_px: f64::from(half_px) / 2.0,
+                    markers: v.len(),
+                    bias_px: mean_and_standard_error(v).0,
+                })
+                .collect(),
         }
     }
 }
@@ -362,5 +404,23 @@ mod tests {
         let mut s = DetectionScore::default();
         s.add(&truth(5), &[grown(5, -0.05)], 1.0);
         assert!(s.summary().corner_bias_px < 0.0);
+        // By the frame's width: a tenth of the 10 px edge is 1 px, a
+        // quarter 2.5 px; guided finds are not the edge stage's.
+        let mut s = DetectionScore {
+            frame_fraction: [(5, 0.1), (6, 0.25), (7, 0.1)].into_iter().collect(),
+            ..DetectionScore::default()
+        };
+        s.add(&truth(5), &[grown(5, 0.1)], 1.0);
+        s.add(&truth(5), &[grown(5, 0.3)], 1.0);
+        s.add(&truth(6), &[grown(6, -0.05)], 1.0);
+        let mut guided = grown(7, 1.0);
+        guided.guided = true;
+        s.add(&truth(7), &[guided], 1.0);
+        let bins = s.summary().bias_by_frame;
+        assert_eq!(bins.len(), 2, "{bins:?}");
+        assert_eq!((bins[0].frame_px, bins[0].markers), (1.0, 2));
+        assert!((bins[0].bias_px - 0.2 * 2f64.sqrt()).abs() < 1e-9);
+        assert_eq!((bins[1].frame_px, bins[1].markers), (2.5, 1));
+        assert!((bins[1].bias_px + 0.05 * 2f64.sqrt()).abs() < 1e-9);
     }
 }

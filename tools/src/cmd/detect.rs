@@ -259,6 +259,17 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
                 100.0 * s.found_large_cells as f64 / s.visible_large_cells as f64
             );
         }
+        if !s.bias_by_frame.is_empty() {
+            let bins: Vec<String> = s
+                .bias_by_frame
+                .iter()
+                .map(|b| format!("{:.1} px {:+.3} ({})", b.frame_px, b.bias_px, b.markers))
+                .collect();
+            eprintln!(
+                "eval: read markers' outward corner bias by the width of their frame (markers): {}",
+                bins.join(", ")
+            );
+        }
     }
     Ok(())
 }
