@@ -87,9 +87,11 @@ try {
   result.move = { before: await onPage(page, drawn1), after: await onPage(page, drawn2) };
 
   // 3. Each dot where its user's last fix is, by the map's own projection.
+  // Once the stream is frozen the last fixes still have to cross the feed
+  // (slow on a loaded machine): the dots are compared with the current
+  // fixes until they agree or 10 s pass, and the last comparison counts.
   await ask("freeze");
-  await page.waitForTimeout(800);
-  const placed = await page.evaluate(async ({ building, token }) => {
+  const placedNow = () => page.evaluate(async ({ building, token }) => {
     const res = await fetch(`/v1/buildings/${building}/fixes`, { headers: { Authorization: `Bearer ${token}` } });
     const fixes = (await res.json()).fixes.filter((f) => f.position_m && f.floor.id === window.retroloc.floor);
     return fixes.map((f) => {
@@ -98,10 +100,17 @@ try {
       return { user: f.user, want, got };
     });
   }, { building: cfg.demo.building, token: cfg.demo.read });
+  const drawnAll = (placed) => placed.length === cfg.demo.users && placed.every((p) => p.got);
+  const worst = (placed) => Math.max(0, ...placed.filter((p) => p.got).map((p) => Math.hypot(p.got.x - p.want.x, p.got.y - p.want.y)));
+  let placed = await placedNow();
+  for (let waited = 0; waited < 10000 && !(drawnAll(placed) && worst(placed) <= 2); waited += 250) {
+    await page.waitForTimeout(250);
+    placed = await placedNow();
+  }
   await page.screenshot({ path: `${out}/frozen.png` });
   check(placed.length === cfg.demo.users, `${cfg.demo.users} users on the floor (got ${placed.length})`);
   check(placed.every((p) => p.got), "every user with a fix is drawn");
-  result.position_error_px = Math.max(...placed.map((p) => Math.hypot(p.got.x - p.want.x, p.got.y - p.want.y)));
+  result.position_error_px = worst(placed);
   result.frozen = await onPage(page, placed.map((p) => ({ user: p.user, x: p.want.x, y: p.want.y })));
   // With no new fix for over 3 s every user turns grey, in the list too.
   await waitFor(page, () => window.retroloc.drawn.every((d) => d.stale), null, 8000);
