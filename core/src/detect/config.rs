@@ -106,6 +106,14 @@ pub struct EdgeConfig {
     /// against the map's IDs like any other. Default 0.45; at or above
     /// `edges.min_fraction` there is no retry.
     pub relaxed_fraction: f64,
+    /// Once a marker is read and a map gives its type, the sides of a
+    /// frame that images under 4 px wide are placed from the centre of the
+    /// bar each images as, less half the frame's width (the steepest rise
+    /// of a blurred bar lies outside its edge: 0.36 px at a 2 px frame
+    /// under a blur of σ 1.2 px). It takes a call 2.3 times the
+    /// instructions (docs/PERFORMANCE.md), so it is the survey's, not the
+    /// live pipeline's: default false ([`DetectorConfig::survey_grade`]).
+    pub bar_centres: bool,
 }
 
 /// Decoding: the cells read against the frame, hard and soft.
@@ -142,6 +150,11 @@ pub struct DecodeConfig {
     pub frame_plane: bool,
     /// Least decision margin (0..1) of the weakest cell or gap. Default 0.25.
     pub min_margin: f64,
+    /// Take the pull of the light's gradient across a marker (the frame
+    /// plane's slope: LED fall-off, vignetting) out of each set cell's
+    /// centroid, which it moves towards the brighter side. Default false
+    /// ([`DetectorConfig::survey_grade`]).
+    pub cell_light_gradient: bool,
     /// With a map, a quad whose cells do not read one by one (cells of 1-2
     /// px far off axis, blurred into their gaps) is read softly: each cell
     /// averaged over its footprint, then the best-fitting of the map's IDs
@@ -224,6 +237,20 @@ impl Default for DetectorConfig {
     }
 }
 
+impl DetectorConfig {
+    /// The survey's geometry on top of `self`: thin frames' sides from
+    /// their bars ([`EdgeConfig::bar_centres`]) and the cells' centroids
+    /// corrected for the light's gradient
+    /// ([`DecodeConfig::cell_light_gradient`]), for markers whose type the
+    /// map gives. Corners lose their outward bias (+0.21 to +0.01 px on
+    /// `hostile-views`) for 2.3 times the instructions a call.
+    pub fn survey_grade(mut self) -> Self {
+        self.edges.bar_centres = true;
+        self.decode.cell_light_gradient = true;
+        self
+    }
+}
+
 impl Default for SegmentConfig {
     fn default() -> Self {
         SegmentConfig {
@@ -257,6 +284,7 @@ impl Default for EdgeConfig {
             along_half_taps: 1,
             min_fraction: 0.6,
             relaxed_fraction: 0.45,
+            bar_centres: false,
         }
     }
 }
@@ -269,6 +297,7 @@ impl Default for DecodeConfig {
             cell_model_sigma_px: 0.05,
             frame_plane: true,
             min_margin: 0.25,
+            cell_light_gradient: false,
             soft: true,
             min_separation: 30.0,
             soft_min_contrast: 4.0,

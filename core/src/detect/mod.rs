@@ -22,6 +22,7 @@
 //! wearable that runs no detector ([`Detector::thin_pair`],
 //! [`Detector::detect_thin`]) is `thin/`'s.
 
+mod bar;
 mod candidate;
 mod components;
 mod config;
@@ -79,6 +80,10 @@ pub struct Detector {
     lut: [f32; 256],
     /// ID -> shape index, when a map restricts the IDs.
     valid_ids: Option<HashMap<u64, usize>>,
+    /// ID -> shape index of the markers whose type a map gives (those of
+    /// `valid_ids`, or of [`Detector::set_known_shapes`]): a read of one
+    /// of them in its own shape knows its frame's width.
+    known_shapes: Option<HashMap<u64, usize>>,
     /// The map's IDs per shape, for soft reads.
     books: Vec<IdBook>,
     /// The difference and threshold stages' images, tiles and runs.
@@ -113,6 +118,7 @@ impl Detector {
             lens: Lens::pinhole(),
             lut,
             valid_ids: None,
+            known_shapes: None,
             books: Vec::new(),
             threshold: ThresholdScratch::default(),
             components: ComponentScratch::default(),
@@ -141,9 +147,35 @@ impl Detector {
 
     /// Looks for the map's marker shapes only, and reports only its IDs.
     pub fn set_map(&mut self, map: &BuildingMap) {
+        let ids = self.shapes_of(map);
+        let mut books = vec![IdBook::default(); self.config.shapes.len()];
+        for (&id, &si) in &ids {
+            books[si].push(self.config.shapes[si].grid, id);
+        }
+        for b in &mut books {
+            b.entries.sort_unstable_by_key(|e| e.0);
+        }
+        self.books = books;
+        self.known_shapes = Some(ids.clone());
+        self.valid_ids = Some(ids);
+    }
+
+    /// Looks for the map's marker shapes only, reports any ID of them, and
+    /// takes each map marker's type as known (a read of it in that type
+    /// places a thin frame's sides from their bars: `bar.rs`). For a
+    /// survey, whose walk reads markers the map does not hold yet.
+    pub fn set_known_shapes(&mut self, map: &BuildingMap) {
+        let ids = self.shapes_of(map);
+        self.books = Vec::new();
+        self.valid_ids = None;
+        self.known_shapes = Some(ids);
+    }
+
+    /// Sets the map's shapes as the detector's and gives each map marker's
+    /// ID its shape's index among them.
+    fn shapes_of(&mut self, map: &BuildingMap) -> HashMap<u64, usize> {
         self.config.shapes = map.shapes();
-        let ids: HashMap<u64, usize> = map
-            .markers
+        map.markers
             .iter()
             .filter_map(|m| {
                 let shape = map.shape(m);
@@ -153,16 +185,7 @@ impl Detector {
                     .position(|s| s == shape)
                     .map(|i| (m.id, i))
             })
-            .collect();
-        let mut books = vec![IdBook::default(); self.config.shapes.len()];
-        for (&id, &si) in &ids {
-            books[si].push(self.config.shapes[si].grid, id);
-        }
-        for b in &mut books {
-            b.entries.sort_unstable_by_key(|e| e.0);
-        }
-        self.books = books;
-        self.valid_ids = Some(ids);
+            .collect()
     }
 
     /// The configuration in use.
@@ -299,6 +322,7 @@ impl Detector {
             config: &self.config,
             lens: &self.lens,
             valid_ids: self.valid_ids.as_ref(),
+            known_shapes: self.known_shapes.as_ref(),
             books: &self.books,
         };
         (reader, &mut self.decode_scratch)

@@ -5,6 +5,7 @@
 
 use std::collections::HashMap;
 
+use super::bar;
 use super::decode::{
     DecodeFailure, DecodeParams, GridRead, GridSampler, IdBook, ReadPoints, ReadScratch,
     SoftParams, SoftRead, SquareHomography,
@@ -38,6 +39,8 @@ pub(super) struct Reader<'a> {
     pub lens: &'a Lens,
     /// ID -> shape index, when a map restricts the IDs.
     pub valid_ids: Option<&'a HashMap<u64, usize>>,
+    /// ID -> shape index of the markers whose type a map gives.
+    pub known_shapes: Option<&'a HashMap<u64, usize>>,
     /// The map's IDs per shape, for soft reads.
     pub books: &'a [IdBook],
 }
@@ -128,6 +131,7 @@ impl Reader<'_> {
                 shape,
                 img,
                 lens: self.lens,
+                light_gradient: false,
             };
             let read = match sampler.read(&params, &mut points[slot], scratch) {
                 Ok(r) => r,
@@ -200,12 +204,29 @@ impl Reader<'_> {
             shape,
             img,
             lens: self.lens,
+            light_gradient: self.config.decode.cell_light_gradient,
         };
         let k = decoded.rotation;
         let n = shape.grid;
+        // A thin frame's sides from the centres of its bars, now that its
+        // width is known.
+        // Only a shape the map confirms gives the frame's width: without a
+        // map the two shapes of one grid read alike.
+        let confirmed = self
+            .known_shapes
+            .is_some_and(|known| known.get(&decoded.id) == Some(&si));
+        let centred = if self.config.edges.bar_centres && confirmed {
+            bar::centred_corners(&fit.corners_ideal, &h, shape, img, self.lens)
+        } else {
+            None
+        };
+        let quad_px = match centred {
+            Some(ideal) => ideal.map(|q| self.lens.to_pixel(q)),
+            None => fit.corners_px,
+        };
         // Corner i of the upright marker is quad corner (i - k) mod 4.
         let corner = |i: usize| (i + 4 - usize::from(k)) % 4;
-        let corners_px = [0, 1, 2, 3].map(|i| fit.corners_px[corner(i)]);
+        let corners_px = [0, 1, 2, 3].map(|i| quad_px[corner(i)]);
         let corner_sigma_px = [0, 1, 2, 3].map(|i| fit.sigma_px[corner(i)]);
         let mut cells_px = Vec::with_capacity(read.sampled.bits().count_ones() as usize);
         for r in 0..n {
@@ -289,6 +310,7 @@ impl Reader<'_> {
                 shape,
                 img,
                 lens: self.lens,
+                light_gradient: false,
             };
             match sampler.read_soft(&params, book) {
                 Ok(r) => match &found {

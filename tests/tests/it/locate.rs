@@ -382,7 +382,10 @@ fn detect_command_uses_the_camera_and_its_gamma() {
     assert!(plain.contains(", 0 wrong IDs"), "{plain}");
     assert!(eval_figure(&plain, "corner error median") < 0.08, "{plain}");
     assert!(eval_figure(&plain, "bias outwards").abs() < 0.05, "{plain}");
-    // --gamma 1.0 on gamma-2.2 frames: edges on encoded levels, outwards.
+    // --gamma 1.0 on gamma-2.2 frames: steepest rises on encoded levels,
+    // outwards; the thin frames' bar centres hardly move.
     let linear = run(&["--gamma", "1.0"]);
     assert!(eval_figure(&linear, "bias outwards") > 0.1, "{linear}");
+    let centred = run(&["--gamma", "1.0", "--bar-centres"]);
+    assert!(eval_figure(&centred, "bias outwards") < 0.05, "{centred}");
 }

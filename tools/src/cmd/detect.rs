@@ -77,6 +77,12 @@ pub struct Args {
     /// (the half-resolution segmentation's variant 2).
     #[arg(long)]
     max_pool_segmentation: bool,
+    /// The survey's geometry: a frame under 4 px wide placed from the
+    /// centre of its bar once the marker is read (not at the steepest
+    /// rise, which lies outside a thin blurred frame), and the cells'
+    /// centroids corrected for the light's gradient; about twice the time.
+    #[arg(long)]
+    bar_centres: bool,
 }
 
 fn record(detections: &[Detection], out: &DetectOutput, debug: bool, stem: &str) -> DetectionsLine {
@@ -122,6 +128,9 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
         config.segment.segmentation = retroloc_core::detect::Segmentation::Full;
     } else if args.max_pool_segmentation {
         config.segment.segmentation = retroloc_core::detect::Segmentation::HalfMax;
+    }
+    if args.bar_centres {
+        config = config.survey_grade();
     }
     // Without a camera file the flag is the detector's own gamma.
     if let Some(g) = gamma {

@@ -3,7 +3,7 @@
 //! position, with its noise, the window's integer sums packed into one
 //! add a pixel.
 
-use nalgebra::Point2;
+use nalgebra::{Matrix2, Point2, Vector2};
 
 use super::{GridRead, GridSampler, ReadPoints};
 use crate::detect::linear::round_i64;
@@ -51,9 +51,13 @@ impl GridSampler<'_> {
             sw,
             sx,
             sy,
+            sxx,
+            sxy,
+            syy,
             packed,
             s1y,
             s2y,
+            sdxdy,
         } = self.window_sums(cx, cy, hw, floor)?;
         let n = packed >> COUNT_SHIFT;
         let s1x = (packed & FIELD) - DX_OFFSET * n;
@@ -66,11 +70,56 @@ impl GridSampler<'_> {
         if (m - centre).norm() > 0.75 {
             return None;
         }
+        // The light's gradient across the cell pulls its centroid toward
+        // the brighter side by the weights' covariance times the gradient
+        // of the log of the light: taken back out.
+        // A pixel's light is its weight plus the floor: the moments of
+        // the light over the pixels above the floor, about the centroid,
+        // per unit of weight.
+        let f = f64::from(floor);
+        let count = (packed >> COUNT_SHIFT) as f64;
+        let dx_sum = ((packed & FIELD) - DX_OFFSET * (packed >> COUNT_SHIFT)) as f64;
+        let dx2_sum = ((packed >> DX2_SHIFT) & FIELD) as f64;
+        let light = |weighted: f64, pixels: f64| weighted + f * pixels;
+        let (lx, ly, l1) = (light(sx, dx_sum), light(sy, s1y as f64), light(sw, count));
+        let moments = Matrix2::new(
+            light(sxx, dx2_sum) - 2.0 * mx * lx + mx * mx * l1,
+            light(sxy, sdxdy as f64) - mx * ly - my * lx + mx * my * l1,
+            light(sxy, sdxdy as f64) - mx * ly - my * lx + mx * my * l1,
+            light(syy, s2y as f64) - 2.0 * my * ly + my * my * l1,
+        ) / sw;
+        let m = if self.light_gradient {
+            m - moments * self.light_gradient_px(read, x, y).unwrap_or_default()
+        } else {
+            m
+        };
         // Centroid noise: each pixel's noise moves it by (position - mean)/sum.
         let (n, s1x, s1y, s2) = (n as f64, s1x as f64, s1y as f64, s2 as f64);
         let spread2 = (s2 - 2.0 * (mx * s1x + my * s1y) + n * (mx * mx + my * my)).max(0.0);
         let noise = f64::from(read.noise) * (spread2 / 2.0).sqrt() / sw;
         Some((m, noise))
+    }
+
+    /// The gradient of the log of the light (per pixel, image axes) at the
+    /// cell centred at marker point `(x, y)` (metres): the frame plane's
+    /// slope over its contrast there, carried from the marker's axes to the
+    /// image's by the local Jacobian.
+    fn light_gradient_px(&self, read: &GridRead, x: f64, y: f64) -> Option<Vector2<f64>> {
+        let half = self.shape.edge_m / 2.0;
+        let [a, b, c] = read.frame_plane.map(f64::from);
+        let level = a + b * x / half + c * y / half - f64::from(read.gap_level);
+        if level.is_nan() || level <= 0.0 {
+            return None;
+        }
+        // Per metre of the marker's axes.
+        let g = Vector2::new(b / half, c / half) / level;
+        let step = 0.1 * self.shape.cell_m;
+        let base = self.pixel_of(x, y);
+        let jx = (self.pixel_of(x + step, y) - base) / step;
+        let jy = (self.pixel_of(x, y + step) - base) / step;
+        let j = Matrix2::new(jx.x, jy.x, jx.y, jy.y);
+        // d ln g / d pixel = J^-T (d ln g / d metre).
+        j.transpose().try_inverse().map(|jt| jt * g)
     }
 
     /// The sums of [`Self::cell_centroid`] over the window of half-width
@@ -85,9 +134,10 @@ impl GridSampler<'_> {
         // them). Those are integers: summed as such, they are the very
         // values the f64 sums held (every partial sum below 2^53 is exact).
         let (mut sw, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
+        let (mut sxx, mut sxy, mut syy) = (0.0f64, 0.0f64, 0.0f64);
         // The pixel sums of `dx` and `dx^2` go into one packed integer
         // (see `COLUMN_PACKED`), the count per row with them.
-        let (mut packed, mut s1y, mut s2y) = (0i64, 0i64, 0i64);
+        let (mut packed, mut s1y, mut s2y, mut sdxdy) = (0i64, 0i64, 0i64, 0i64);
         let lut = self.img.lut();
         let side = (2 * hw + 1) as usize;
         // The window's columns in the tables (hw is 0 to 12).
@@ -99,7 +149,7 @@ impl GridSampler<'_> {
             // than searched for before it.
             let (on, off) = self.img.rows(cx - hw, cy + dy, side)?;
             let mut saturated = false;
-            let (mut rw, mut rx) = (0.0f64, 0.0f64);
+            let (mut rw, mut rx, mut rxx) = (0.0f64, 0.0f64, 0.0f64);
             let mut row = 0i64;
             for (((&a, &b), &dxf), &column) in on.iter().zip(off).zip(column_dx).zip(column_packed)
             {
@@ -113,6 +163,7 @@ impl GridSampler<'_> {
                 let above = -i64::from(w > 0.0);
                 rw += w;
                 rx += w * dxf;
+                rxx += w * dxf * dxf;
                 row += column & above;
             }
             if saturated {
@@ -121,18 +172,26 @@ impl GridSampler<'_> {
             sw += rw;
             sx += rx;
             sy += rw * dy as f64;
+            sxx += rxx;
+            sxy += rx * dy as f64;
+            syy += rw * (dy * dy) as f64;
             let rn = row >> COUNT_SHIFT;
             packed += row;
             s1y += rn * dy;
             s2y += rn * dy * dy;
+            sdxdy += ((row & FIELD) - DX_OFFSET * rn) * dy;
         }
         Some(WindowSums {
             sw,
             sx,
             sy,
+            sxx,
+            sxy,
+            syy,
             packed,
             s1y,
             s2y,
+            sdxdy,
         })
     }
 }
@@ -145,9 +204,13 @@ struct WindowSums {
     sw: f64,
     sx: f64,
     sy: f64,
+    sxx: f64,
+    sxy: f64,
+    syy: f64,
     packed: i64,
     s1y: i64,
     s2y: i64,
+    sdxdy: i64,
 }
 
 /// Widest half window of [`GridSampler::cell_centroid`], pixels.

@@ -258,6 +258,11 @@ pub struct GridRead {
     pub noise: f32,
     /// Decision margin 0..1.
     pub margin: f64,
+    /// The frame's brightness plane over the marker, `[a, b, c]` of `a + b
+    /// x + c y` in half-edge units (flat, `[frame_level, 0, 0]`, where
+    /// none was fitted): the light's gradient across the marker, which
+    /// pulls each cell's centroid toward the brighter side.
+    pub frame_plane: [f32; 3],
 }
 
 /// Most cells of a grid.
@@ -402,6 +407,9 @@ pub struct GridSampler<'a> {
     pub img: &'a LinearDiff<'a>,
     /// Pixel mapping.
     pub lens: &'a Lens,
+    /// Correct each set cell's centroid for the light's gradient across
+    /// the marker ([`super::super::DecodeConfig::cell_light_gradient`]).
+    pub light_gradient: bool,
 }
 
 /// The unit-square fractions `(s, t)` of a point `(x_m, y_m)` of a marker
@@ -570,6 +578,7 @@ impl GridSampler<'_> {
             gap_level,
             noise,
             margin,
+            frame_plane: [plane.a, plane.b, plane.c],
         })
     }
 

@@ -155,6 +155,7 @@ impl GridSampler<'_> {
                 gap_level: mu0 as f32,
                 noise: sigma as f32,
                 margin: (separation / (4.0 * params.min_separation)).min(1.0),
+                frame_plane: [frame_level, 0.0, 0.0],
             },
             decoded: crate::marker::Decoded { id, rotation: k },
             separation,

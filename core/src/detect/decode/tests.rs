@@ -292,6 +292,7 @@ fn grid_points_map_to_the_bits_of_pixel_of() {
             shape: &shape,
             img: &img,
             lens: &lens,
+            light_gradient: false,
         };
         let e = shape.edge_m;
         // More than one batch of lanes, the last one partial.
