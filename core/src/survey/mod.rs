@@ -46,7 +46,9 @@ pub struct SurveyFrame {
 /// Settings of a survey.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SurveyConfig {
-    /// Most Levenberg–Marquardt iterations of one adjustment.
+    /// Most Levenberg–Marquardt iterations of one adjustment. Default 200:
+    /// without a ceiling prior a floor's bowl is a weak mode that takes
+    /// 60 or more.
     pub max_iterations: usize,
     /// Where the Huber loss turns linear, in sigmas of a point.
     pub huber_sigmas: f64,
@@ -105,7 +107,7 @@ pub struct CeilingPrior {
 impl Default for SurveyConfig {
     fn default() -> Self {
         SurveyConfig {
-            max_iterations: 40,
+            max_iterations: 200,
             huber_sigmas: 3.0,
             outlier_sigmas: 12.0,
             min_sigma_px: 0.02,

@@ -102,6 +102,10 @@ pub struct Args {
     /// Fit the corners alone, leaving the cells' centres out.
     #[arg(long)]
     corners_only: bool,
+    /// Most Levenberg–Marquardt iterations of one adjustment (without a
+    /// ceiling prior a floor's bowl is a weak mode that takes many).
+    #[arg(long, value_name = "N", default_value_t = SurveyConfig::default().max_iterations)]
+    max_iterations: usize,
 }
 
 /// One marker of the report.
@@ -206,6 +210,7 @@ fn read_walks(
     camera: &CameraModel,
     start: &BuildingMap,
     gamma: Option<f64>,
+    known: Option<&BuildingMap>,
 ) -> Result<Vec<SurveyFrame>> {
     let mut frames = Vec::new();
     let mut dirs: Vec<PathBuf> = Vec::new();
@@ -216,23 +221,26 @@ fn read_walks(
                 camera,
                 start,
                 gamma,
+                known,
             )?);
             frames.extend(read_recording(walk)?);
         } else {
             dirs.push(walk.clone());
         }
     }
-    frames.extend(detect_walks(&dirs, camera, start, gamma)?);
+    frames.extend(detect_walks(&dirs, camera, start, gamma, known)?);
     Ok(frames)
 }
 
 /// Detects the markers of every pair of `dirs` (any ID of the start map's
-/// grids), on all cores, in walk order.
+/// grids, or with `known` only its IDs), on all cores, in walk order; the
+/// markers of `known`, else of the start map, in their own types.
 fn detect_walks(
     dirs: &[PathBuf],
     camera: &CameraModel,
     start: &BuildingMap,
     gamma: Option<f64>,
+    known: Option<&BuildingMap>,
 ) -> Result<Vec<SurveyFrame>> {
     if dirs.is_empty() {
         return Ok(Vec::new());
@@ -248,10 +256,13 @@ fn detect_walks(
         }
         pairs.extend(list);
     }
+    // The survey's geometry: thin frames from their bars, cells corrected
+    // for the light (for the markers whose type a map gives).
     let mut config = DetectorConfig {
         shapes: start.shapes(),
         ..DetectorConfig::default()
-    };
+    }
+    .survey_grade();
     if let Some(g) = gamma {
         config.gamma = g as f32;
     }
@@ -269,6 +280,12 @@ fn detect_walks(
                 scope.spawn(move || -> Result<Vec<(usize, SurveyFrame)>> {
                     let mut detector = Detector::new(config);
                     detector.set_camera(Some(camera));
+                    // A second pass reads the surveyed map's markers
+                    // only, with its soft reads of faint ones.
+                    match known {
+                        Some(map) => detector.set_map(map),
+                        None => detector.set_known_shapes(start),
+                    }
                     let mut out = Vec::new();
                     for (i, p) in pairs.iter().enumerate().skip(w).step_by(workers) {
                         out.push((i, detect_one(&mut detector, camera, p)?));
@@ -612,6 +629,7 @@ fn survey_config(args: &Args) -> Result<SurveyConfig> {
         cell_sigma_factor: (!args.corners_only).then_some(args.cell_sigma_factor),
         reject_sigma_m: args.reject_sigma_mm * 1e-3,
         ceiling_plane,
+        max_iterations: args.max_iterations.max(1),
         ..SurveyConfig::default()
     })
 }
@@ -625,11 +643,22 @@ pub fn run(args: &Args, out: &mut dyn Write) -> Result<()> {
     check_anchors(&start, &args.anchors).with_context(|| args.map.display().to_string())?;
     let config = survey_config(args)?;
     let started = Instant::now();
-    let frames = read_walks(&args.dirs, &camera, &start, gamma)?;
-    let detect_s = started.elapsed().as_secs_f64();
+    let frames = read_walks(&args.dirs, &camera, &start, gamma, None)?;
+    let mut detect_s = started.elapsed().as_secs_f64();
     let started = Instant::now();
-    let result = survey(&start, &camera, &frames, &args.anchors, &config)?;
-    let survey_s = started.elapsed().as_secs_f64();
+    let mut result = survey(&start, &camera, &frames, &args.anchors, &config)?;
+    let mut survey_s = started.elapsed().as_secs_f64();
+    // A second pass over the pair folders with the surveyed map: each
+    // marker's type is then known, so the detector places a thin frame's
+    // sides from its bars (docs/ACCURACY.md, "Survey").
+    if args.dirs.iter().any(|d| !d.is_file()) {
+        let started = Instant::now();
+        let frames = read_walks(&args.dirs, &camera, &start, gamma, Some(&result.map))?;
+        detect_s += started.elapsed().as_secs_f64();
+        let started = Instant::now();
+        result = survey(&start, &camera, &frames, &args.anchors, &config)?;
+        survey_s += started.elapsed().as_secs_f64();
+    }
     let text = serde_json::to_string_pretty(&map_file(&result))?;
     std::fs::write(&args.out, text + "\n")
         .with_context(|| format!("cannot write {}", args.out.display()))?;

@@ -183,8 +183,10 @@ fn a_walk_streamed_with_record_is_surveyed_from_the_recording() {
     let (folder, recorded) = (survey_of("walk"), survey_of("walk.ndjson"));
     assert_eq!(recorded["pairs"], 70, "{recorded}");
     // Corners alone either way (a recording has no cells): the same
-    // markers, their errors within a tenth of a millimetre (the records
-    // keep corners to a thousandth of a pixel).
+    // markers, their errors within a third of a millimetre (the records
+    // keep corners to a thousandth of a pixel; the folder is read twice,
+    // the second time with the surveyed map's soft reads of faint
+    // markers, the recording once).
     let ids = |r: &serde_json::Value| -> Vec<u64> {
         r["marker_list"]
             .as_array()
@@ -200,7 +202,7 @@ fn a_walk_streamed_with_record_is_surveyed_from_the_recording() {
             folder["truth"][key].as_f64().unwrap(),
         );
         assert!(
-            (a - b).abs() < 0.1,
+            (a - b).abs() < 0.35,
             "{key}: {a} from the recording, {b} from the folder"
         );
     }
