@@ -117,7 +117,8 @@ fn a_survey_refuses_anchors_the_start_map_does_not_hold() {
 
 /// A walk streamed to a server as a wearable does (`retroloc run --pairs
 /// --record`), its recording downloaded as the server keeps it, and
-/// surveyed: the same markers as from the folder, as closely.
+/// surveyed: the same markers as from the folder, within the survey's
+/// targets.
 #[test]
 fn a_walk_streamed_with_record_is_surveyed_from_the_recording() {
     let dir = tempfile::tempdir().unwrap();
@@ -183,10 +184,12 @@ fn a_walk_streamed_with_record_is_surveyed_from_the_recording() {
     let (folder, recorded) = (survey_of("walk"), survey_of("walk.ndjson"));
     assert_eq!(recorded["pairs"], 70, "{recorded}");
     // Corners alone either way (a recording has no cells): the same
-    // markers, their errors within a third of a millimetre (the records
-    // keep corners to a thousandth of a pixel; the folder is read twice,
-    // the second time with the surveyed map's soft reads of faint
-    // markers, the recording once).
+    // markers. The folder is read twice, the second time with the
+    // surveyed map (thin frames from their bars, soft reads of faint
+    // markers); the recording holds the live detector's corners, read
+    // once. So the folder's survey is no worse, and the recording's is a
+    // survey all the same (within the survey's targets of 1 mm mean and
+    // 3 mm max).
     let ids = |r: &serde_json::Value| -> Vec<u64> {
         r["marker_list"]
             .as_array()
@@ -196,13 +199,13 @@ fn a_walk_streamed_with_record_is_surveyed_from_the_recording() {
             .collect()
     };
     assert_eq!(ids(&recorded), ids(&folder));
-    for key in ["position_mean_mm", "position_max_mm"] {
+    for (key, bound) in [("position_mean_mm", 1.0), ("position_max_mm", 3.0)] {
         let (a, b) = (
             recorded["truth"][key].as_f64().unwrap(),
             folder["truth"][key].as_f64().unwrap(),
         );
         assert!(
-            (a - b).abs() < 0.35,
+            a < bound && b <= a + 0.05,
             "{key}: {a} from the recording, {b} from the folder"
         );
     }
