@@ -167,7 +167,6 @@ fn side_shift(
     // `sample`, with the frames' fields read once).
     let mut xs = Vec::with_capacity(along.len() * len);
     let mut ys = Vec::with_capacity(along.len() * len);
-    let mut rows = 0usize;
     for &f in along {
         let o = lens.to_pixel(at(side_point(side, f, 0.0)));
         let q = lens.to_pixel(at(side_point(side, f, frame_fraction)));
@@ -180,10 +179,8 @@ fn side_shift(
             xs.push(p.x);
             ys.push(p.y);
         }
-        rows += 1;
     }
-    let count = rows * len;
-    let mut samples = vec![None; count];
+    let mut samples = vec![None; xs.len()];
     img.sample_lanes(&xs, &ys, &mut samples);
     let mut sum = [0f64; MAX_SAMPLES];
     let mut used = 0usize;
@@ -198,8 +195,11 @@ fn side_shift(
     if used == 0 || (used as f64) < MIN_SHARE * along.len() as f64 {
         return None;
     }
-    let mean: Vec<f64> = sum[..len].iter().map(|s| s / used as f64).collect();
-    let centre_px = bar_centre(&mean, mid, width_px)?;
+    let mean = &mut sum[..len];
+    for s in mean.iter_mut() {
+        *s /= used as f64;
+    }
+    let centre_px = bar_centre(mean, mid, width_px)?;
     // Pixels along the crossing direction to ideal units along the normal.
     Some(centre_px * (inner - outer).dot(&n) / width_px)
 }

@@ -80,9 +80,9 @@ pub struct Detector {
     lut: [f32; 256],
     /// ID -> shape index, when a map restricts the IDs.
     valid_ids: Option<HashMap<u64, usize>>,
-    /// ID -> shape index of the markers whose type a map gives (those of
-    /// `valid_ids`, or of [`Detector::set_known_shapes`]): a read of one
-    /// of them in its own shape knows its frame's width.
+    /// ID -> shape index of the markers whose type a map gives without
+    /// restricting the IDs ([`Detector::set_known_shapes`]; after
+    /// [`Detector::set_map`] they are `valid_ids`).
     known_shapes: Option<HashMap<u64, usize>>,
     /// The map's IDs per shape, for soft reads.
     books: Vec<IdBook>,
@@ -156,7 +156,7 @@ impl Detector {
             b.entries.sort_unstable_by_key(|e| e.0);
         }
         self.books = books;
-        self.known_shapes = Some(ids.clone());
+        self.known_shapes = None;
         self.valid_ids = Some(ids);
     }
 
@@ -322,7 +322,7 @@ impl Detector {
             config: &self.config,
             lens: &self.lens,
             valid_ids: self.valid_ids.as_ref(),
-            known_shapes: self.known_shapes.as_ref(),
+            known_shapes: self.known_shapes.as_ref().or(self.valid_ids.as_ref()),
             books: &self.books,
         };
         (reader, &mut self.decode_scratch)

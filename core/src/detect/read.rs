@@ -39,7 +39,8 @@ pub(super) struct Reader<'a> {
     pub lens: &'a Lens,
     /// ID -> shape index, when a map restricts the IDs.
     pub valid_ids: Option<&'a HashMap<u64, usize>>,
-    /// ID -> shape index of the markers whose type a map gives.
+    /// ID -> shape index of the markers whose type a map gives (the
+    /// restricting map's, or those of `Detector::set_known_shapes`).
     pub known_shapes: Option<&'a HashMap<u64, usize>>,
     /// The map's IDs per shape, for soft reads.
     pub books: &'a [IdBook],

@@ -73,22 +73,25 @@ impl GridSampler<'_> {
         // The light's gradient across the cell pulls its centroid toward
         // the brighter side by the weights' covariance times the gradient
         // of the log of the light: taken back out.
-        // A pixel's light is its weight plus the floor: the moments of
-        // the light over the pixels above the floor, about the centroid,
-        // per unit of weight.
-        let f = f64::from(floor);
-        let count = (packed >> COUNT_SHIFT) as f64;
-        let dx_sum = ((packed & FIELD) - DX_OFFSET * (packed >> COUNT_SHIFT)) as f64;
-        let dx2_sum = ((packed >> DX2_SHIFT) & FIELD) as f64;
-        let light = |weighted: f64, pixels: f64| weighted + f * pixels;
-        let (lx, ly, l1) = (light(sx, dx_sum), light(sy, s1y as f64), light(sw, count));
-        let moments = Matrix2::new(
-            light(sxx, dx2_sum) - 2.0 * mx * lx + mx * mx * l1,
-            light(sxy, sdxdy as f64) - mx * ly - my * lx + mx * my * l1,
-            light(sxy, sdxdy as f64) - mx * ly - my * lx + mx * my * l1,
-            light(syy, s2y as f64) - 2.0 * my * ly + my * my * l1,
-        ) / sw;
         let m = if self.light_gradient {
+            // A pixel's light is its weight plus the floor: the moments of
+            // the light over the pixels above the floor, about the
+            // centroid, per unit of weight.
+            let f = f64::from(floor);
+            let dx2_sum = ((packed >> DX2_SHIFT) & FIELD) as f64;
+            let light = |weighted: f64, pixels: f64| weighted + f * pixels;
+            let (lx, ly, l1) = (
+                light(sx, s1x as f64),
+                light(sy, s1y as f64),
+                light(sw, n as f64),
+            );
+            let cross = light(sxy, sdxdy as f64) - mx * ly - my * lx + mx * my * l1;
+            let moments = Matrix2::new(
+                light(sxx, dx2_sum) - 2.0 * mx * lx + mx * mx * l1,
+                cross,
+                cross,
+                light(syy, s2y as f64) - 2.0 * my * ly + my * my * l1,
+            ) / sw;
             m - moments * self.light_gradient_px(read, x, y).unwrap_or_default()
         } else {
             m
